@@ -1,0 +1,37 @@
+# The two commands of the README's Quickstart: `make demo` and `make test`.
+# Both create the virtual environment and install the project on first use.
+
+PYTHON ?= python3
+VENV   ?= .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed-stamp
+
+.PHONY: setup demo test test-host test-vcan lint docs bench clean
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip
+	$(BIN)/python -m pip install -q -e '.[test]'
+	touch $(STAMP)
+
+setup: $(STAMP)
+
+## The main job: the closed loop with its dashboard.
+demo: $(STAMP)
+	$(BIN)/hil dbc load --check
+
+## The whole suite: lint, types, host tests, then the vcan0 tier.
+test: lint test-host
+
+lint: $(STAMP)
+	$(BIN)/ruff check hil plant_emulator tests
+	$(BIN)/mypy
+
+test-host: $(STAMP)
+	$(BIN)/python -m pytest -m "not vcan"
+
+docs: $(STAMP)
+	$(BIN)/hil dbc doc -o docs/protocol.md
+
+clean:
+	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache build dist

@@ -1,0 +1,394 @@
+"""Engineering values <-> CAN frames, with end-to-end protection, driven by the DBC.
+
+The codec compiles every message of the database once (cantools does the bit packing)
+and adds what the rig needs around it:
+
+* SI values in, SI values out; the most negative raw value of a measured signal means
+  *signal not available* (``SNA`` in the DBC's value table) and decodes to NaN;
+* out-of-range values on encode raise :class:`EncodeRangeError` naming the signal and
+  its range (clipping only when asked with ``clip=True``);
+* AUTOSAR E2E Profile 1 protection (CRC-8 + alive counter) on every message that has an
+  ``E2EDataID`` attribute;
+* a receive path that *classifies* every frame (:class:`RxStatus`) and never raises.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, cast
+
+from cantools.database.can import Database, Signal
+
+from hil.wire import e2e
+from hil.wire.database import load_database
+
+if TYPE_CHECKING:
+    import can
+
+
+class UnknownMessageError(KeyError):
+    """A message name that the DBC does not define."""
+
+    def __str__(self) -> str:
+        return str(self.args[0]) if self.args else "unknown message"
+
+
+class EncodeRangeError(ValueError):
+    """A value given to :meth:`FrameCodec.encode` is outside its signal's range, or missing."""
+
+
+class RxStatus(enum.Enum):
+    """Classification of one received frame."""
+
+    OK = "ok"
+    """Valid and fresh (also the first frame after start: E2E 'initial')."""
+    SKIPPED = "skipped"
+    """Valid and fresh, but the alive counter shows that frames were lost before it."""
+    REPEATED = "repeated"
+    """Valid CRC but the same counter as the previous frame: stale, rejected."""
+    WRONG_SEQUENCE = "wrong_sequence"
+    """Counter jumped too far: rejected, the receiver resynchronises on the next frame."""
+    BAD_CRC = "bad_crc"
+    """CRC does not match (or counter 15, invalid in Profile 1): rejected."""
+    BAD_LENGTH = "bad_length"
+    """Known identifier with a data length other than the DBC's: rejected."""
+    UNKNOWN_ID = "unknown_id"
+    """Identifier not in the DBC: ignored."""
+    ID_TYPE_MISMATCH = "id_type_mismatch"
+    """Identifier known, but standard where the DBC says extended or vice versa: rejected."""
+    NOT_DATA = "not_data"
+    """Remote or error frame: ignored."""
+    DECODE_ERROR = "decode_error"
+    """cantools could not unpack the payload: rejected."""
+
+    @property
+    def accepted(self) -> bool:
+        """True when the frame's values may be used."""
+        return self in (RxStatus.OK, RxStatus.SKIPPED)
+
+
+@dataclass(frozen=True, slots=True)
+class SignalSpec:
+    """One signal as the DBC defines it (scale/offset map raw integers to SI)."""
+
+    name: str
+    scale: float
+    offset: float
+    minimum: float
+    maximum: float
+    unit: str
+    raw_min: int
+    raw_max: int
+    sna_raw: int | None
+
+    @property
+    def resolution(self) -> float:
+        """One raw step in SI units."""
+        return abs(self.scale)
+
+    def to_raw(self, value: float, *, clip: bool) -> int:
+        """Quantise ``value`` (SI) to the nearest raw step; NaN encodes as SNA."""
+        if math.isnan(value):
+            if self.sna_raw is None:
+                raise EncodeRangeError(f"signal {self.name}: NaN given but the signal has no SNA value")
+            return self.sna_raw
+        half_step = 0.5 * self.resolution
+        if not self.minimum - half_step <= value <= self.maximum + half_step:
+            if not clip:
+                raise EncodeRangeError(
+                    f"signal {self.name} = {value:g} {self.unit} is outside "
+                    f"[{self.minimum:g}, {self.maximum:g}] {self.unit}"
+                )
+            value = min(max(value, self.minimum), self.maximum)
+        raw = round((value - self.offset) / self.scale)
+        return min(max(raw, self.raw_min), self.raw_max)
+
+    def to_si(self, raw: int) -> float:
+        """Raw integer to SI (NaN for SNA)."""
+        if raw == self.sna_raw:
+            return math.nan
+        return raw * self.scale + self.offset
+
+    def quantize(self, value: float, *, clip: bool = True) -> float:
+        """The value a receiver sees after this signal crossed the wire."""
+        return self.to_si(self.to_raw(value, clip=clip))
+
+
+@dataclass(frozen=True, slots=True)
+class MessageSpec:
+    """One message of the DBC, with its schedule and E2E attributes."""
+
+    name: str
+    frame_id: int
+    is_extended_id: bool
+    length: int
+    senders: tuple[str, ...]
+    cycle_time_s: float | None
+    start_delay_s: float
+    send_type: str
+    data_id: int | None
+    crc_signal: str | None
+    counter_signal: str | None
+    signals: tuple[SignalSpec, ...]
+    """Signals the application fills and reads (CRC and counter excluded)."""
+
+    @property
+    def protected(self) -> bool:
+        """True when the frame carries E2E Profile 1 protection."""
+        return self.data_id is not None
+
+    def signal(self, name: str) -> SignalSpec:
+        for spec in self.signals:
+            if spec.name == name:
+                return spec
+        raise UnknownMessageError(f"message {self.name} has no signal {name!r}")
+
+
+@dataclass(slots=True)
+class RxResult:
+    """What the receive path made of one frame."""
+
+    status: RxStatus
+    name: str | None = None
+    values: dict[str, float] | None = None
+    lost: int = 0
+    counter: int | None = None
+    detail: str = ""
+
+
+def _attribute(message: object, name: str) -> object | None:
+    attributes = getattr(getattr(message, "dbc", None), "attributes", {}) or {}
+    attr = attributes.get(name)
+    return None if attr is None else attr.value
+
+
+def _signal_spec(signal: Signal) -> SignalSpec:
+    length = int(signal.length)
+    if signal.is_signed:
+        raw_min, raw_max = -(1 << (length - 1)), (1 << (length - 1)) - 1
+    else:
+        raw_min, raw_max = 0, (1 << length) - 1
+    choices: Mapping[int, object] = signal.choices or {}
+    sna_raw = next((int(raw) for raw, label in choices.items() if str(label) == "SNA"), None)
+    scale, offset = float(signal.scale), float(signal.offset)
+    return SignalSpec(
+        name=signal.name,
+        scale=scale,
+        offset=offset,
+        minimum=float(signal.minimum) if signal.minimum is not None else raw_min * scale + offset,
+        maximum=float(signal.maximum) if signal.maximum is not None else raw_max * scale + offset,
+        unit=signal.unit or "",
+        raw_min=raw_min,
+        raw_max=raw_max,
+        sna_raw=sna_raw,
+    )
+
+
+def message_specs(database: Database) -> dict[str, MessageSpec]:
+    """Compile every message of ``database`` into a :class:`MessageSpec`, by name."""
+    specs: dict[str, MessageSpec] = {}
+    for message in database.messages:
+        data_id = _attribute(message, "E2EDataID")
+        crc_name = f"{message.name}_CRC"
+        counter_name = f"{message.name}_Counter"
+        names = {s.name for s in message.signals}
+        if data_id is not None and not {crc_name, counter_name} <= names:
+            raise ValueError(f"message {message.name} has E2EDataID but no {crc_name}/{counter_name} signals")
+        cycle_ms = message.cycle_time
+        delay_ms = _attribute(message, "GenMsgStartDelayTime")
+        specs[message.name] = MessageSpec(
+            name=message.name,
+            frame_id=message.frame_id,
+            is_extended_id=bool(message.is_extended_frame),
+            length=message.length,
+            senders=tuple(message.senders),
+            cycle_time_s=cycle_ms * 1e-3 if cycle_ms else None,
+            start_delay_s=float(delay_ms) * 1e-3 if isinstance(delay_ms, (int, float)) else 0.0,
+            send_type=str(message.send_type or "Cyclic"),
+            data_id=int(data_id) if isinstance(data_id, int) else None,
+            crc_signal=crc_name if data_id is not None else None,
+            counter_signal=counter_name if data_id is not None else None,
+            signals=tuple(
+                _signal_spec(s) for s in message.signals if s.name not in (crc_name, counter_name)
+            ),
+        )
+    return specs
+
+
+class FrameCodec:
+    """Encode and decode the rig's frames (one instance per node).
+
+    The transmit side keeps one alive counter per message; the receive side keeps one
+    :class:`~hil.wire.e2e.CounterChecker` per message and counts every classification in
+    :attr:`counts`.
+
+    Parameters
+    ----------
+    database : cantools Database, str or Path, optional
+        Default: the rig's DBC.
+    max_delta_counter : int
+        Largest accepted alive-counter jump (see :class:`~hil.wire.e2e.CounterChecker`).
+    """
+
+    def __init__(
+        self,
+        database: Database | str | Path | None = None,
+        *,
+        max_delta_counter: int = e2e.DEFAULT_MAX_DELTA_COUNTER,
+    ) -> None:
+        self.database = database if isinstance(database, Database) else load_database(database)
+        self.specs = message_specs(self.database)
+        self._cantools = {m.name: m for m in self.database.messages}
+        self._by_id: dict[int, MessageSpec] = {spec.frame_id: spec for spec in self.specs.values()}
+        self._tx_counter: dict[str, int] = dict.fromkeys(self.specs, 0)
+        self._rx_checker = {name: e2e.CounterChecker(max_delta_counter) for name in self.specs}
+        self.counts: dict[RxStatus, int] = dict.fromkeys(RxStatus, 0)
+
+    # ------------------------------------------------------------------ lookup
+    def spec(self, name: str) -> MessageSpec:
+        """The :class:`MessageSpec` of message ``name``."""
+        try:
+            return self.specs[name]
+        except KeyError:
+            raise UnknownMessageError(
+                f"unknown message {name!r}; the DBC defines: {', '.join(sorted(self.specs))}"
+            ) from None
+
+    def spec_by_id(self, frame_id: int) -> MessageSpec | None:
+        return self._by_id.get(frame_id)
+
+    # ------------------------------------------------------------------ transmit
+    def encode(self, name: str, values: Mapping[str, float], *, clip: bool = False) -> bytes:
+        """Pack SI ``values`` into the payload of message ``name``, E2E-protected.
+
+        Every application signal of the message must be given (CRC and counter are filled
+        here). NaN encodes as the signal's SNA value.
+
+        Raises
+        ------
+        UnknownMessageError
+            ``name`` is not in the DBC.
+        EncodeRangeError
+            A value is missing, unknown or out of range (unless ``clip``).
+        """
+        spec = self.spec(name)
+        raw: dict[str, int] = {}
+        for signal in spec.signals:
+            try:
+                value = values[signal.name]
+            except KeyError:
+                raise EncodeRangeError(f"message {name}: no value given for signal {signal.name}") from None
+            raw[signal.name] = signal.to_raw(float(value), clip=clip)
+        if len(values) != len(spec.signals):
+            extra = sorted(set(values) - set(raw))
+            raise EncodeRangeError(f"message {name} has no signal(s) {', '.join(extra)}")
+        counter = 0
+        if spec.protected:
+            assert spec.crc_signal is not None and spec.counter_signal is not None
+            counter = self._tx_counter[name]
+            self._tx_counter[name] = (counter + 1) % e2e.COUNTER_MODULUS
+            raw[spec.crc_signal] = 0
+            raw[spec.counter_signal] = counter
+        frame = bytearray(self._cantools[name].encode(raw, scaling=False, padding=False, strict=False))
+        if spec.protected:
+            assert spec.data_id is not None
+            e2e.protect(frame, spec.data_id, counter)
+        return bytes(frame)
+
+    def encode_message(self, name: str, values: Mapping[str, float], *, clip: bool = False) -> can.Message:
+        """:meth:`encode` wrapped in a python-can :class:`can.Message` with the DBC's identifier."""
+        import can  # the codec itself works without python-can
+
+        spec = self.spec(name)
+        return can.Message(
+            arbitration_id=spec.frame_id,
+            is_extended_id=spec.is_extended_id,
+            data=self.encode(name, values, clip=clip),
+        )
+
+    def quantize(self, name: str, values: Mapping[str, float]) -> dict[str, float]:
+        """The values a receiver would decode after ``values`` crossed the wire (clipped, not E2E'd)."""
+        spec = self.spec(name)
+        return {s.name: s.quantize(float(values[s.name])) for s in spec.signals if s.name in values}
+
+    # ------------------------------------------------------------------ receive
+    def reset_receiver(self, name: str | None = None) -> None:
+        """Forget alive counters (all messages, or one): the next frame is 'initial'."""
+        for key, checker in self._rx_checker.items():
+            if name is None or key == name:
+                checker.reset()
+
+    def decode(
+        self,
+        arbitration_id: int,
+        data: bytes | bytearray,
+        *,
+        is_extended_id: bool = False,
+        is_remote_frame: bool = False,
+        is_error_frame: bool = False,
+    ) -> RxResult:
+        """Classify and, when valid, decode one frame. Never raises."""
+        try:
+            result = self._classify(arbitration_id, data, is_extended_id, is_remote_frame, is_error_frame)
+        except Exception as exc:  # last line of defence: a receive loop must never see an exception
+            result = RxResult(RxStatus.DECODE_ERROR, detail=f"{type(exc).__name__}: {exc}")
+        self.counts[result.status] += 1
+        return result
+
+    def decode_message(self, message: can.Message) -> RxResult:
+        """:meth:`decode` for a python-can :class:`can.Message`. Never raises."""
+        return self.decode(
+            message.arbitration_id,
+            message.data,
+            is_extended_id=message.is_extended_id,
+            is_remote_frame=message.is_remote_frame,
+            is_error_frame=message.is_error_frame,
+        )
+
+    def _classify(
+        self,
+        arbitration_id: int,
+        data: bytes | bytearray,
+        is_extended_id: bool,
+        is_remote_frame: bool,
+        is_error_frame: bool,
+    ) -> RxResult:
+        if is_error_frame or is_remote_frame:
+            return RxResult(RxStatus.NOT_DATA, detail="error frame" if is_error_frame else "remote frame")
+        spec = self._by_id.get(arbitration_id)
+        if spec is None:
+            return RxResult(RxStatus.UNKNOWN_ID, detail=f"id 0x{arbitration_id:X}")
+        if spec.is_extended_id != bool(is_extended_id):
+            kind = "extended" if is_extended_id else "standard"
+            return RxResult(RxStatus.ID_TYPE_MISMATCH, spec.name, detail=f"{kind} id 0x{arbitration_id:X}")
+        if len(data) != spec.length:
+            return RxResult(RxStatus.BAD_LENGTH, spec.name, detail=f"{len(data)} bytes, DBC says {spec.length}")
+        counter: int | None = None
+        lost = 0
+        status = RxStatus.OK
+        if spec.protected:
+            assert spec.data_id is not None
+            if not e2e.crc_ok(data, spec.data_id):
+                return RxResult(RxStatus.BAD_CRC, spec.name)
+            counter = data[1] & 0x0F
+        try:
+            decoded = self._cantools[spec.name].decode(bytes(data), decode_choices=False, scaling=False)
+            if not isinstance(decoded, dict):
+                return RxResult(RxStatus.DECODE_ERROR, spec.name, detail="multiplexed/container frame")
+            raw = cast("dict[str, int]", decoded)
+        except Exception as exc:  # a receive loop must never see an exception
+            return RxResult(RxStatus.DECODE_ERROR, spec.name, detail=str(exc))
+        if counter is not None:
+            seq, lost = self._rx_checker[spec.name].check(counter)
+            if seq is e2e.SequenceStatus.REPEATED:
+                return RxResult(RxStatus.REPEATED, spec.name, counter=counter)
+            if seq is e2e.SequenceStatus.WRONG_SEQUENCE:
+                return RxResult(RxStatus.WRONG_SEQUENCE, spec.name, lost=lost, counter=counter)
+            if seq is e2e.SequenceStatus.SKIPPED:
+                status = RxStatus.SKIPPED
+        values = {s.name: s.to_si(int(raw[s.name])) for s in spec.signals}
+        return RxResult(status, spec.name, values, lost, counter)

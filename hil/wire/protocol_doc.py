@@ -1,0 +1,99 @@
+"""Render ``docs/protocol.md`` from the DBC, so the document cannot drift from the wire."""
+
+from __future__ import annotations
+
+from hil.wire.busload import format_table, load_table, total_load
+from hil.wire.codec import FrameCodec
+
+INTRO = """\
+# Wire protocol
+
+*Generated from `dbc/rudder_hil.dbc` by `hil dbc doc -o docs/protocol.md`; a test fails when
+this file is out of date. Do not edit by hand: edit the DBC.*
+
+One classic CAN bus at 1 Mbit/s carries the 1 kHz control loop between two nodes:
+**CTRL** (the controller, `hil controller`) and **ACT** (the actuator electronics of the
+three EHA channels and the rudder RVDT: the real hardware, or `plant-emulator`).
+All identifiers are standard (11-bit). All signals are little-endian (Intel); values are SI
+(A, N, m, Pa, rad, rad/s) after the DBC's scale and offset.
+
+## Why the frames are grouped by quantity
+
+At 1 Mbit/s an 8-byte frame takes up to 135 bit times with worst-case stuffing, so a
+1 kHz tick has room for at most three full frames and one short one inside the 50% load
+budget. Per-channel frames would cost about 63% before the rudder sensor is even sent.
+So every-tick data is packed by quantity: one frame for the three current commands, one
+for the three forces, one for the three piston positions. Slower quantities (rudder
+angle and rate, pressures, spool positions and status) run at 250 Hz and 100 Hz, phased so
+that they do not pile onto the same tick. A channel whose electronics fall silent sends
+the *SNA* raw value (the most negative) in its slot of the grouped frames.
+
+## End-to-end protection (AUTOSAR E2E Profile 1 style)
+
+Every frame with an `E2EDataID` carries:
+
+| byte / bits | content |
+|---|---|
+| byte 0 | CRC-8 SAE J1850 (poly 0x1D, init 0xFF, xor-out 0xFF) over the data ID \
+(low byte, then high byte) and bytes 1..n-1 |
+| byte 1, bits 0-3 | alive counter 0..14, +1 per frame, wraps 14 -> 0 (15 is invalid) |
+
+The receiver classifies every frame: `ok`, `skipped` (counter jumped by 2..3: data used,
+losses counted), `repeated` (same counter: rejected), `wrong_sequence` (jump > 3:
+rejected, resynchronise), `bad_crc`, `bad_length`, `unknown_id`, `id_type_mismatch`
+(standard vs extended), `not_data` (remote/error frames), `decode_error`. No frame can
+raise out of a receive loop.
+
+## Lockstep simulation frames
+
+`SimStep` / `SimAck` exist only when the emulator runs in lockstep mode: the controller
+sends its commands for tick k, then `SimStep(k)`; the emulator integrates one control
+period, sends the feedback frames due at tick k+1, then `SimAck(k+1)`. They are not part of
+the real-rig schedule and are not E2E-protected (the tick number is their sequence check).
+"""
+
+
+def _message_section(codec: FrameCodec, name: str) -> list[str]:
+    spec = codec.spec(name)
+    cantools_msg = codec.database.get_message_by_name(name)
+    period = f"{spec.cycle_time_s * 1e3:g} ms" if spec.cycle_time_s else "event"
+    lines = [
+        f"### 0x{spec.frame_id:03X} {name}",
+        "",
+        f"{cantools_msg.comment or ''}".strip(),
+        "",
+        f"- sender: {', '.join(spec.senders)}; length {spec.length} bytes; cycle {period}"
+        + (f" (phase {spec.start_delay_s * 1e3:g} ms)" if spec.start_delay_s else "")
+        + f"; send type {spec.send_type}",
+        f"- E2E data ID: 0x{spec.data_id:04X}" if spec.data_id is not None else "- no E2E protection",
+        "",
+        "| signal | start bit | bits | signed | scale | offset | min | max | unit | SNA raw |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for signal in cantools_msg.signals:
+        sna = next((str(raw) for raw, label in (signal.choices or {}).items() if str(label) == "SNA"), "")
+        lines.append(
+            f"| {signal.name} | {signal.start} | {signal.length} | {'yes' if signal.is_signed else 'no'} | "
+            f"{signal.scale:g} | {signal.offset:g} | {signal.minimum:g} | {signal.maximum:g} | "
+            f"{signal.unit or ''} | {sna} |"
+        )
+    lines.append("")
+    return lines
+
+
+def render(codec: FrameCodec | None = None) -> str:
+    """The whole protocol document as markdown."""
+    codec = codec or FrameCodec()
+    rows = load_table(codec)
+    fd_rows = load_table(codec, fd=True, data_bitrate=2_000_000)
+    lines = [INTRO, "## Bus load (worst case, 1 kHz schedule)", ""]
+    lines.append(f"Classic CAN, 1 Mbit/s: **{100 * total_load(rows):.2f}%** (design rule: at most 50%).")
+    lines += ["", format_table(rows, bitrate=1_000_000, markdown=True), ""]
+    lines.append(
+        f"The same frames as CAN FD, 1 Mbit/s arbitration, 2 Mbit/s data: "
+        f"**{100 * total_load(fd_rows):.2f}%**. Reproduce with `hil dbc load [--fd --data-bitrate 2000000]`."
+    )
+    lines += ["", "## Messages", ""]
+    for spec in sorted(codec.specs.values(), key=lambda s: s.frame_id):
+        lines += _message_section(codec, spec.name)
+    return "\n".join(lines).rstrip() + "\n"

@@ -1,0 +1,90 @@
+"""The cyclic transmit schedule, read from the DBC's cycle-time attributes.
+
+``GenMsgCycleTime`` gives each message's period and ``GenMsgStartDelayTime`` its phase,
+both in milliseconds; at a control period ``T`` a message with period ``P`` and phase
+``D`` is due on every tick ``k`` with ``k % round(P/T) == round(D/T) % round(P/T)``.
+Lockstep-only messages (``GenMsgSendType`` = ``LockstepOnly``) are not in the schedule.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from hil.wire.codec import FrameCodec, MessageSpec
+
+LOCKSTEP_ONLY = "LockstepOnly"
+
+FEEDBACK_MESSAGES: dict[str, str] = {
+    "force": "FbForce",
+    "position": "FbPosition",
+    "rudder": "FbRudder",
+    "pressure": "FbPressure",
+    "spool": "FbSpoolStatus",
+}
+"""Measurement group -> the DBC message that carries it."""
+
+
+@dataclass(frozen=True, slots=True)
+class ScheduledMessage:
+    """One cyclic message at a given control period."""
+
+    name: str
+    sender: str
+    period_ticks: int
+    phase_ticks: int
+
+    def due(self, tick: int) -> bool:
+        return tick % self.period_ticks == self.phase_ticks
+
+
+def _ticks(seconds: float, control_period_s: float) -> int:
+    return max(1, round(seconds / control_period_s))
+
+
+def scheduled(spec: MessageSpec, control_period_s: float) -> ScheduledMessage | None:
+    """The schedule entry of ``spec``, or None for event / lockstep-only messages."""
+    if spec.cycle_time_s is None or spec.send_type == LOCKSTEP_ONLY:
+        return None
+    period = _ticks(spec.cycle_time_s, control_period_s)
+    phase = round(spec.start_delay_s / control_period_s) % period
+    return ScheduledMessage(spec.name, spec.senders[0] if spec.senders else "", period, phase)
+
+
+class Schedule:
+    """Which messages a node sends on which tick.
+
+    Parameters
+    ----------
+    codec : FrameCodec
+        Source of the message specs (and so of the DBC).
+    control_period_s : float
+        The loop period [s].
+    """
+
+    def __init__(self, codec: FrameCodec, control_period_s: float) -> None:
+        if not control_period_s > 0:
+            raise ValueError(f"control period must be > 0 s, got {control_period_s}")
+        self.control_period_s = control_period_s
+        entries = (scheduled(spec, control_period_s) for spec in codec.specs.values())
+        self.entries: tuple[ScheduledMessage, ...] = tuple(e for e in entries if e is not None)
+
+    def for_sender(self, sender: str) -> tuple[ScheduledMessage, ...]:
+        return tuple(e for e in self.entries if e.sender == sender)
+
+    def entry(self, name: str) -> ScheduledMessage:
+        for e in self.entries:
+            if e.name == name:
+                return e
+        raise KeyError(f"{name} is not a cyclic message of the DBC")
+
+
+def feedback_period_ticks(control_period_s: float = 1e-3, codec: FrameCodec | None = None) -> dict[str, int]:
+    """Period, in control ticks, of each feedback group ("force", "position", "rudder", ...)."""
+    schedule = Schedule(codec or FrameCodec(), control_period_s)
+    return {group: schedule.entry(name).period_ticks for group, name in FEEDBACK_MESSAGES.items()}
+
+
+def feedback_phase_ticks(control_period_s: float = 1e-3, codec: FrameCodec | None = None) -> dict[str, int]:
+    """Phase, in control ticks, of each feedback group (due when ``tick % period == phase``)."""
+    schedule = Schedule(codec or FrameCodec(), control_period_s)
+    return {group: schedule.entry(name).phase_ticks for group, name in FEEDBACK_MESSAGES.items()}
