@@ -1,0 +1,353 @@
+"""Declarative telemetry schemas: which series a process logs, where, and in what unit.
+
+A :class:`TelemetrySchema` is an ordered list of :class:`Series`. The position of a
+series in the list is its column in the :class:`~hil.telemetry.buffer.TickBuffer`
+row the real-time tick fills, so the tick looks a column up once at start-up
+(:meth:`TelemetrySchema.index`) and then writes plain floats.
+
+Values are pushed in SI units (rad, N, m, Pa, A, s, fraction). Each series carries a
+display ``scale`` and ``unit`` (e.g. rad -> deg, s -> us) applied by the publisher,
+off the real-time path.
+
+Series that share an entity path are sent as one multi-instance ``Scalars`` entity
+(one plotted line per series, legend from :attr:`Series.label`). Rerun's cost is per
+entity and per call, almost independent of the number of rows (about 40-80 us per
+entity per batch measured with 0.41), so grouping the three channels of one quantity
+into one entity keeps the publisher at a few percent of a core.
+
+This module does not import Rerun.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from types import MappingProxyType
+
+from hil.params import N_CHANNELS
+
+_ENTITY_PATH_RE = re.compile(r"^(/[A-Za-z0-9_.\-]+)+$")
+_NAME_RE = re.compile(r"^[a-z][a-z0-9_]*$")
+_SOURCE_RE = re.compile(r"^[a-z][a-z0-9_]*$")
+
+#: Causes a received frame can be classified under by the controller's frame checker,
+#: in the order the ``/bus/frames/controller`` entity lists them. ``ok`` counts accepted frames.
+FRAME_CAUSES: tuple[str, ...] = (
+    "ok",
+    "repeated",
+    "skipped",
+    "wrong_sequence",
+    "bad_crc",
+    "bad_length",
+    "unknown_id",
+    "id_type_mismatch",
+    "not_data",
+    "decode_error",
+)
+
+#: Channel health states, as pushed in the ``health_<n>`` series.
+HEALTH_STATES: Mapping[int, str] = MappingProxyType({0: "ok", 1: "suspect", 2: "failed", 3: "readmitting"})
+
+RAD_TO_DEG = 180.0 / math.pi
+
+
+class SchemaError(ValueError):
+    """A telemetry schema is malformed (duplicate name, bad entity path, mixed units in an entity...)."""
+
+
+@dataclass(frozen=True)
+class Series:
+    """One scalar signal logged once per tick.
+
+    Attributes
+    ----------
+    name : str
+        Key unique within a schema (``[a-z][a-z0-9_]*``), e.g. ``"force_1"``. The tick
+        finds its column with :meth:`TelemetrySchema.index`.
+    entity_path : str
+        Rerun entity path, e.g. ``"/force/controller"``. Series sharing a path become
+        instances of one multi-instance entity (one line each).
+    unit : str
+        Display unit after scaling, e.g. ``"deg"``, ``"us"``, ``"N"``; ``""`` for counts.
+    scale : float
+        Display value = pushed SI value * ``scale`` (e.g. ``180/pi`` for rad -> deg).
+    label : str
+        Legend text of the line, e.g. ``"F1"``.
+    view : str
+        Key of the blueprint view that shows it (see :data:`hil.telemetry.blueprint.VIEWS`).
+    labels : Mapping[str, str]
+        Free-form tags (``channel``, ``source``, ``quantity``...) for tooling and docs.
+    """
+
+    name: str
+    entity_path: str
+    unit: str
+    label: str
+    view: str
+    scale: float = 1.0
+    labels: Mapping[str, str] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if not _NAME_RE.match(self.name):
+            raise SchemaError(f"series name {self.name!r}: must match {_NAME_RE.pattern}")
+        if not _ENTITY_PATH_RE.match(self.entity_path):
+            raise SchemaError(
+                f"series {self.name!r}: entity path {self.entity_path!r} must be '/'-separated "
+                "parts of letters, digits, '_', '-', '.'"
+            )
+        if not (math.isfinite(self.scale) and self.scale != 0.0):
+            raise SchemaError(f"series {self.name!r}: scale must be finite and non-zero, got {self.scale!r}")
+        # Freeze the tags so a schema stays immutable.
+        object.__setattr__(self, "labels", MappingProxyType(dict(self.labels)))
+
+
+@dataclass(frozen=True)
+class EntityGroup:
+    """The series that are sent together as one Rerun entity.
+
+    Attributes
+    ----------
+    entity_path : str
+        The shared entity path.
+    columns : tuple of int
+        Columns of the tick row, in instance order.
+    series : tuple of Series
+        The series, in instance order.
+    """
+
+    entity_path: str
+    columns: tuple[int, ...]
+    series: tuple[Series, ...]
+
+    @property
+    def scales(self) -> tuple[float, ...]:
+        """Display scale of each instance."""
+        return tuple(s.scale for s in self.series)
+
+
+class TelemetrySchema:
+    """An ordered, validated set of series logged by one source (process role).
+
+    Parameters
+    ----------
+    source : str
+        Who logs it: ``"controller"``, ``"plant"``, ... Used for the drop-counter and
+        event entity paths (``/telemetry/<source>/dropped``, ``/events/<source>``).
+    series : iterable of Series
+        The series; their order defines the tick-row columns.
+
+    Raises
+    ------
+    SchemaError
+        On an empty schema, duplicate names, or series of one entity with different units.
+    """
+
+    def __init__(self, source: str, series: Iterable[Series]) -> None:
+        if not _SOURCE_RE.match(source):
+            raise SchemaError(f"schema source {source!r}: must match {_SOURCE_RE.pattern}")
+        self.source = source
+        self.series: tuple[Series, ...] = tuple(series)
+        if not self.series:
+            raise SchemaError(f"schema {source!r}: no series")
+        self._index: dict[str, int] = {}
+        for i, s in enumerate(self.series):
+            if s.name in self._index:
+                raise SchemaError(f"schema {source!r}: duplicate series name {s.name!r}")
+            self._index[s.name] = i
+        reserved = (self.drop_entity_path, self.event_entity_path)
+        groups: dict[str, list[int]] = {}
+        for i, s in enumerate(self.series):
+            if s.entity_path in reserved:
+                raise SchemaError(f"schema {source!r}: series {s.name!r} uses reserved path {s.entity_path!r}")
+            groups.setdefault(s.entity_path, []).append(i)
+        self.groups: tuple[EntityGroup, ...] = tuple(
+            EntityGroup(path, tuple(cols), tuple(self.series[c] for c in cols)) for path, cols in groups.items()
+        )
+        for g in self.groups:
+            units = {s.unit for s in g.series}
+            if len(units) != 1:
+                raise SchemaError(
+                    f"schema {source!r}: entity {g.entity_path!r} mixes units {sorted(units)} "
+                    f"(series {[s.name for s in g.series]})"
+                )
+
+    @property
+    def n_fields(self) -> int:
+        """Number of columns of a tick row."""
+        return len(self.series)
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        """Series names in column order."""
+        return tuple(s.name for s in self.series)
+
+    @property
+    def drop_entity_path(self) -> str:
+        """Entity of the cumulative count of rows dropped from this source's buffer."""
+        return f"/telemetry/{self.source}/dropped"
+
+    @property
+    def event_entity_path(self) -> str:
+        """Entity of this source's text-log events."""
+        return f"/events/{self.source}"
+
+    def index(self, name: str) -> int:
+        """Column of series ``name`` in the tick row.
+
+        Raises
+        ------
+        KeyError
+            If there is no such series (the message lists the schema).
+        """
+        try:
+            return self._index[name]
+        except KeyError:
+            raise KeyError(f"schema {self.source!r} has no series {name!r}") from None
+
+    def indices(self, names: Sequence[str]) -> tuple[int, ...]:
+        """Columns of several series, in the given order."""
+        return tuple(self.index(n) for n in names)
+
+    def __repr__(self) -> str:
+        return f"TelemetrySchema({self.source!r}, {self.n_fields} series, {len(self.groups)} entities)"
+
+
+def _per_channel(
+    stem: str, entity_path: str, unit: str, scale: float, view: str, label: str, source: str, quantity: str
+) -> list[Series]:
+    return [
+        Series(
+            name=f"{stem}_{n}",
+            entity_path=entity_path,
+            unit=unit,
+            scale=scale,
+            label=label.format(n=n),
+            view=view,
+            labels={"channel": str(n), "source": source, "quantity": quantity},
+        )
+        for n in range(1, N_CHANNELS + 1)
+    ]
+
+
+def _channel_physics(source: str) -> list[Series]:
+    """Forces, spread, positions, pressures, spools and currents seen by ``source``."""
+    out: list[Series] = []
+    out += _per_channel("force", f"/force/{source}", "N", 1.0, "forces", "F{n}", source, "force")
+    out.append(
+        Series(
+            "force_spread",
+            f"/force/spread/{source}",
+            "N",
+            "spread (max-min)",
+            "spread",
+            labels={"source": source, "quantity": "force_spread"},
+        )
+    )
+    out += _per_channel(
+        "position", f"/piston/position/{source}", "mm", 1e3, "positions", "x{n}", source, "piston_position"
+    )
+    out += _per_channel(
+        "pressure", f"/pressure/load/{source}", "bar", 1e-5, "pressures", "p_L{n}", source, "load_pressure"
+    )
+    out += _per_channel("spool", f"/spool/position/{source}", "um", 1e6, "spools", "x_v{n}", source, "spool")
+    out += _per_channel("current", f"/servo/current/{source}", "mA", 1e3, "currents", "i{n}", source, "current")
+    return out
+
+
+def controller_schema() -> TelemetrySchema:
+    """What the controller process logs every tick.
+
+    Columns (push SI values; display unit in brackets):
+
+    - ``rudder_command``, ``rudder_measured``, ``rudder_estimated`` [deg]: rudder angle, rad in.
+    - ``force_1..3`` [N], ``force_spread`` [N] (max-min of the three).
+    - ``position_1..3`` [mm], ``pressure_1..3`` [bar], ``spool_1..3`` [um]: as measured or
+      estimated by the controller (m, Pa, m in).
+    - ``current_1..3`` [mA]: servo current commands (A in).
+    - ``error_norm_n`` |e_n|, ``sync_error_norm_n`` |Delta e_n|, ``sliding_n``
+      s_n = B_m^T P E_n, ``switching_n`` (switching term), ``z_n`` (synchronisation
+      input, A): the law's internals per channel (SI of the law's scaled state).
+    - ``health_1..3``: 0 ok, 1 suspect, 2 failed, 3 readmitting.
+    - ``wake_lateness``, ``compute_time``, ``io_time`` [us] (s in); ``overruns``
+      (cumulative count).
+    - ``frames_<cause>`` for each of :data:`FRAME_CAUSES` (cumulative counts).
+    - ``bus_load`` [%] (fraction 0..1 in).
+    """
+    src = "controller"
+    series: list[Series] = [
+        Series(
+            f"rudder_{what}",
+            "/rudder/angle/controller",
+            "deg",
+            what,
+            "rudder",
+            scale=RAD_TO_DEG,
+            labels={"source": src, "quantity": "rudder_angle"},
+        )
+        for what in ("command", "measured", "estimated")
+    ]
+    series += _channel_physics(src)
+    law = (
+        ("error_norm", "|e{n}|", "control_error_norm"),
+        ("sync_error_norm", "|Δe{n}|", "sync_error_norm"),
+        ("sliding", "s{n}", "sliding_variable"),
+        ("switching", "sw{n}", "switching_term"),
+        ("z", "z{n}", "sync_input"),
+    )
+    for stem, label, quantity in law:
+        view = "law_errors" if stem.endswith("error_norm") else "law_sliding"
+        series += _per_channel(stem, f"/law/{stem}", "", 1.0, view, label, src, quantity)
+    series += _per_channel("health", "/health/channel", "", 1.0, "health", "health{n}", src, "health")
+    series += [
+        Series(
+            name,
+            "/loop/timing",
+            "us",
+            name.replace("_", " "),
+            "loop",
+            scale=1e6,
+            labels={"source": src, "quantity": name},
+        )
+        for name in ("wake_lateness", "compute_time", "io_time")
+    ]
+    series.append(Series("overruns", "/loop/overruns", "", "overruns", "overruns", labels={"source": src}))
+    series += [
+        Series(f"frames_{cause}", "/bus/frames/controller", "", cause, "frames", labels={"source": src, "cause": cause})
+        for cause in FRAME_CAUSES
+    ]
+    series.append(Series("bus_load", "/bus/load", "%", "bus load", "bus_load", scale=100.0, labels={"source": src}))
+    return TelemetrySchema(src, series)
+
+
+def plant_schema() -> TelemetrySchema:
+    """What the plant emulator logs every step (the truth).
+
+    Columns (push SI values; display unit in brackets):
+
+    - ``rudder_truth`` [deg] (rad in).
+    - ``force_1..3``, ``force_spread`` [N]; ``position_1..3`` [mm]; ``pressure_1..3``
+      [bar]; ``spool_1..3`` [um]; ``current_1..3`` [mA]: the emulator's states and the
+      servo currents it applied.
+    - ``mode_1..3``: channel mode as the emulator's enum value (e.g. 0 active, 1 bypass...).
+    - ``faults_active``: number of injected faults currently active.
+    """
+    src = "plant"
+    series: list[Series] = [
+        Series(
+            "rudder_truth",
+            "/rudder/angle/plant",
+            "deg",
+            "truth",
+            "rudder",
+            scale=RAD_TO_DEG,
+            labels={"source": src, "quantity": "rudder_angle"},
+        )
+    ]
+    series += _channel_physics(src)
+    series += _per_channel("mode", "/plant/channel_mode", "", 1.0, "health", "mode{n}", src, "channel_mode")
+    series.append(
+        Series("faults_active", "/plant/faults_active", "", "faults active", "health", labels={"source": src})
+    )
+    return TelemetrySchema(src, series)
