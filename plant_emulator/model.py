@@ -1,0 +1,610 @@
+"""Nonlinear model of three electro-hydraulic actuators (EHAs) on one rudder.
+
+Seed equations (1)-(6), the rudder shared by the three channels (``n = 1..3``)::
+
+    tau  dxv_n/dt   = -xv_n + k (i_n + i_null_n)                        spool
+    Q_n             = K_v xv_n sqrt(max(0, P_s,n - sgn(xv_n) P_n))      orifice, K_v = KQx / sqrt(P_s,nom)
+    Q_n             = A dx_n/dt + V/(2E) dP_n/dt + C P_n                 continuity
+    m d2x_n/dt2     = A P_n - B dx_n/dt - F_n,   F_n = K (x_n - r theta) piston, attachment
+    J d2theta/dt2   = r sum_n F_n - b_r dtheta/dt - M_L(t)               rudder
+
+State vector (14, SI), grouped by quantity so each group is a contiguous slice::
+
+    [theta, theta_dot, x_1, x_2, x_3, xdot_1, xdot_2, xdot_3, P_1, P_2, P_3, xv_1, xv_2, xv_3]
+
+Integrator (see ``docs/model.md``): the model is written as a linear part plus
+the orifice correction ``Q_n - KQx_n xv_n = K_v g_n`` with
+``g_n = xv_n (sqrt(max(0, P_s,n - sgn(xv_n) P_n)) - sqrt(P_s,nom))`` (zero at
+``P_n = 0`` and nominal supply).  The linear part -- including the linear flow ``KQx xv`` and the stiff
+structural / hydraulic modes -- is discretised exactly (matrix exponential,
+inputs held over a substep); the correction enters as an input extrapolated
+linearly from the last two substeps (exponential Adams-Bashforth 2).  One
+substep is a single matrix-vector product plus three square roots.  Matrices
+depend on the channel configuration (mode, jam) and are computed once per
+configuration and cached.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+import numpy.typing as npt
+from scipy.linalg import expm
+
+from hil.params import N_CHANNELS, RigParameters
+
+from .faults import FaultSet
+
+FloatArray = npt.NDArray[np.float64]
+
+# State layout ---------------------------------------------------------------------------
+N_STATES = 2 + 4 * N_CHANNELS
+THETA = 0
+THETA_DOT = 1
+POSITION = slice(2, 5)
+VELOCITY = slice(5, 8)
+PRESSURE = slice(8, 11)
+SPOOL = slice(11, 14)
+STATE_NAMES: tuple[str, ...] = (
+    "theta",
+    "theta_dot",
+    *(f"x_{n}" for n in range(1, 4)),
+    *(f"xdot_{n}" for n in range(1, 4)),
+    *(f"P_{n}" for n in range(1, 4)),
+    *(f"xv_{n}" for n in range(1, 4)),
+)
+#: Typical magnitude of each state, used to scale the matrices before ``expm``.
+STATE_SCALES = np.array([0.1, 1.0] + [0.05] * 3 + [0.5] * 3 + [1e7] * 3 + [1e-3] * 3)
+
+
+class ChannelMode(enum.Enum):
+    """Operating mode of one channel.
+
+    ACTIVE
+        Servo valve drives the piston (full model).
+    DAMPING
+        Mode valve isolates the servo valve from the cylinder (orifice flow 0),
+        the spool is de-energised (relaxes to centre with ``tau``) and the bypass
+        valve joins the two chambers through ``ChannelParameters.bypass_leakage``:
+        the piston is a damper with coefficient about ``A^2 / C_bypass``.
+    OFF
+        Channel unpowered.  Same hydraulics as DAMPING (a de-energised mode valve
+        fails to bypass); the distinction is for the controller and the node.
+    """
+
+    ACTIVE = "active"
+    DAMPING = "damping"
+    OFF = "off"
+
+
+class ModelError(ValueError):
+    """Invalid argument to the plant model (bad shape, duration, channel, ...)."""
+
+
+@dataclass(frozen=True)
+class PlantState:
+    """A snapshot of the plant (SI).
+
+    Attributes
+    ----------
+    time_s : float
+        Simulation time [s].
+    theta_rad, theta_dot_rad_s : float
+        Rudder angle [rad] and rate [rad/s].
+    position_m, velocity_m_s : ndarray, shape (3,)
+        Piston positions [m] and velocities [m/s].
+    load_pressure_Pa : ndarray, shape (3,)
+        Load pressures ``P_n`` [Pa].
+    spool_m : ndarray, shape (3,)
+        Spool displacements ``xv_n`` [m].
+    force_N : ndarray, shape (3,)
+        Attachment forces ``F_n = K (x_n - r theta)`` [N].
+    mode : tuple of ChannelMode
+        Channel modes.
+    external_torque_Nm : float
+        Load torque ``M_L`` held over the last step [N m].
+    supply_pressure_Pa : ndarray, shape (3,)
+        Supply pressure per channel over the last step [Pa].
+    jammed : tuple of bool
+        Spool jammed, per channel.
+    """
+
+    time_s: float
+    theta_rad: float
+    theta_dot_rad_s: float
+    position_m: FloatArray
+    velocity_m_s: FloatArray
+    load_pressure_Pa: FloatArray
+    spool_m: FloatArray
+    force_N: FloatArray
+    mode: tuple[ChannelMode, ...]
+    external_torque_Nm: float
+    supply_pressure_Pa: FloatArray
+    jammed: tuple[bool, ...]
+
+
+# Continuous-time model ---------------------------------------------------------------------
+
+#: Per-channel configuration: (valve connected to the cylinder, spool jammed).
+ChannelConfig = tuple[bool, bool]
+RigConfig = tuple[ChannelConfig, ...]
+
+
+def channel_config(modes: Sequence[ChannelMode], jammed: Sequence[bool]) -> RigConfig:
+    """The per-channel configuration key of the linear part."""
+    return tuple((m is ChannelMode.ACTIVE, bool(j)) for m, j in zip(modes, jammed, strict=True))
+
+
+def linear_part(params: RigParameters, config: RigConfig) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Continuous-time linear part ``dz/dt = A z + B_f f + B_u u``.
+
+    Parameters
+    ----------
+    params : RigParameters
+        The rig.
+    config : tuple of (bool, bool)
+        Per channel: (valve connected / ACTIVE, spool jammed).
+
+    Returns
+    -------
+    A : ndarray, shape (14, 14)
+    B_f : ndarray, shape (14, 3)
+        Input matrix of the orifice correction
+        ``g_n = xv_n (sqrt(max(0, P_s,n - sgn(xv_n) P_n)) - sqrt(P_s,nom))`` [m Pa^0.5];
+        ``Q_n - KQx_n xv_n = K_v,n g_n`` with ``K_v = KQx / sqrt(P_s,nom)``, which is
+        folded into ``B_f`` (zero for an isolated valve).
+    B_u : ndarray, shape (14, 4)
+        Input matrix of ``u = [i_1, i_2, i_3 (incl. null bias) [A], M_L [N m]]``.
+    """
+    rud = params.rudder
+    r = rud.lever_arm
+    A = np.zeros((N_STATES, N_STATES))
+    B_f = np.zeros((N_STATES, N_CHANNELS))
+    B_u = np.zeros((N_STATES, N_CHANNELS + 1))
+    A[THETA, THETA_DOT] = 1.0
+    A[THETA_DOT, THETA_DOT] = -rud.damping / rud.inertia
+    B_u[THETA_DOT, N_CHANNELS] = -1.0 / rud.inertia
+    for n, (ch, (connected, jammed)) in enumerate(zip(params.channels, config, strict=True)):
+        ix, iv, ip, ixv = 2 + n, 5 + n, 8 + n, 11 + n
+        # rudder: + r K (x_n - r theta) / J
+        A[THETA_DOT, THETA] -= r * r * ch.stiffness / rud.inertia
+        A[THETA_DOT, ix] += r * ch.stiffness / rud.inertia
+        # piston
+        A[ix, iv] = 1.0
+        A[iv, ix] = -ch.stiffness / ch.mass
+        A[iv, THETA] = ch.stiffness * r / ch.mass
+        A[iv, iv] = -ch.damping / ch.mass
+        A[iv, ip] = ch.area / ch.mass
+        # continuity: dP/dt = 2E/V (Q - A xdot - C P)
+        c_p = 2.0 * ch.bulk_modulus / ch.volume
+        leak = ch.leakage + (0.0 if connected else ch.bypass_leakage)
+        A[ip, iv] = -c_p * ch.area
+        A[ip, ip] = -c_p * leak
+        if connected:
+            A[ip, ixv] = c_p * ch.kqx
+            B_f[ip, n] = c_p * ch.kqx / math.sqrt(ch.supply_pressure)
+        # spool (jammed: frozen; not connected: current ignored, relaxes to centre)
+        if not jammed:
+            A[ixv, ixv] = -1.0 / ch.tau_valve
+            if connected:
+                B_u[ixv, n] = ch.k_valve / ch.tau_valve
+    return A, B_f, B_u
+
+
+@dataclass(frozen=True)
+class Discretisation:
+    """Exact discretisation of the linear part over one substep ``h``.
+
+    ``z+ = Phi z + G0 g_k + G1 (g_k - g_{k-1}) + G_u u``, which is the exact
+    solution when the orifice correction ``g`` varies linearly in time through
+    ``g_{k-1}, g_k`` and ``u`` is held.
+
+    Attributes
+    ----------
+    phi : ndarray, shape (14, 14)
+    g0, g1 : ndarray, shape (14, 3)
+    g_u : ndarray, shape (14, 4)
+        ``u = [i_1, i_2, i_3 (with null bias) [A], M_L [N m]]``.
+    """
+
+    phi: FloatArray
+    g0: FloatArray
+    g1: FloatArray
+    g_u: FloatArray
+
+
+def discretise(params: RigParameters, config: RigConfig, substep_s: float) -> Discretisation:
+    """Discretise the linear part over ``substep_s`` (cached per arguments)."""
+    return _discretise_cached(params, config, float(substep_s))
+
+
+@lru_cache(maxsize=512)
+def _discretise_cached(params: RigParameters, config: RigConfig, h: float) -> Discretisation:
+    A, B_f, B_u = linear_part(params, config)
+    nc = N_CHANNELS
+    size = N_STATES + 2 * nc + nc + 1
+    # augmented: [z; g(t); slope; u], g(t) = g_k + (t/h) (g_k - g_{k-1})
+    M = np.zeros((size, size))
+    M[:N_STATES, :N_STATES] = A
+    M[:N_STATES, N_STATES : N_STATES + nc] = B_f
+    M[N_STATES : N_STATES + nc, N_STATES + nc : N_STATES + 2 * nc] = np.eye(nc) / h
+    M[:N_STATES, N_STATES + 2 * nc :] = B_u
+    # scale so expm sees O(1) entries (positions ~1e-2 m, pressures ~1e7 Pa)
+    scales = np.concatenate([STATE_SCALES, np.full(2 * nc, 1.0), np.full(nc, 0.1), [1e4]])
+    M_scaled = M * scales[None, :] / scales[:, None]
+    E_scaled = expm(M_scaled * h)
+    E = E_scaled * scales[:, None] / scales[None, :]
+    phi = E[:N_STATES, :N_STATES]
+    g0 = E[:N_STATES, N_STATES : N_STATES + nc]
+    g1 = E[:N_STATES, N_STATES + nc : N_STATES + 2 * nc]
+    g_u = E[:N_STATES, N_STATES + 2 * nc :]
+    for a in (phi, g0, g1, g_u):
+        a.setflags(write=False)
+    return Discretisation(phi, g0, g1, g_u)
+
+
+def pingpong_matrices(disc: Discretisation) -> tuple[FloatArray, FloatArray]:
+    """The substep matrices for the two overlapping rows of the ping-pong buffer.
+
+    Row 0 is ``[z (14), u (4), g_a (3), g_b (3)]`` with the newest correction in
+    ``g_a``; row 1 is ``[g_a, g_b, u, z]`` with the newest in ``g_b``.  Both rows
+    live in one 42-element buffer (row 1 starts at offset 18), so they share the
+    correction slots.
+    """
+    g_new = disc.g0 + disc.g1
+    m0 = np.ascontiguousarray(np.hstack([disc.phi, disc.g_u, g_new, -disc.g1]))
+    m1 = np.ascontiguousarray(np.hstack([-disc.g1, g_new, disc.g_u, disc.phi]))
+    return m0, m1
+
+
+#: Offsets in the 42-element ping-pong buffer (see :func:`pingpong_matrices`).
+PP_SIZE = 42
+PP_ROWS = (slice(0, 24), slice(18, 42))
+PP_Z = (slice(0, 14), slice(28, 42))
+PP_READ = (slice(8, 14), slice(36, 42))
+PP_SLOT_A = slice(18, 21)
+PP_SLOT_B = slice(21, 24)
+PP_INPUT = (slice(14, 18), slice(24, 28))
+
+
+def orifice_flow(
+    spool_m: FloatArray,
+    load_pressure_Pa: FloatArray,
+    kqx: FloatArray,
+    supply_Pa: FloatArray,
+    nominal_supply_Pa: FloatArray,
+) -> FloatArray:
+    """Orifice flow of eq. (2), ``Q = KQx xv sqrt(max(0, Ps - sgn(xv) P) / Ps_nom)`` [m^3/s].
+
+    ``mu b sqrt(1/rho) = KQx / sqrt(Ps_nom)`` is a property of the orifice, so a
+    supply pressure below nominal reduces the flow.  Broadcasts over leading axes.
+    """
+    head = np.maximum(0.0, supply_Pa - np.sign(spool_m) * load_pressure_Pa)
+    result: FloatArray = kqx * spool_m * np.sqrt(head / nominal_supply_Pa)
+    return result
+
+
+def derivatives(
+    state: FloatArray,
+    current_A: FloatArray,
+    load_torque_Nm: float,
+    params: RigParameters,
+    modes: Sequence[ChannelMode] = (ChannelMode.ACTIVE,) * N_CHANNELS,
+    supply_Pa: FloatArray | None = None,
+    jammed: Sequence[bool] = (False,) * N_CHANNELS,
+) -> FloatArray:
+    """Right-hand side ``dz/dt`` of the nonlinear model, written from the equations.
+
+    This is the reference for tests and the benchmark (``scipy.integrate.solve_ivp``);
+    the stepping code uses :func:`discretise` instead.  ``current_A`` includes any
+    null bias.
+    """
+    rud = params.rudder
+    r = rud.lever_arm
+    theta, theta_dot = state[THETA], state[THETA_DOT]
+    x, xdot, P, xv = state[POSITION], state[VELOCITY], state[PRESSURE], state[SPOOL]
+    chans = params.channels
+    K = np.array([c.stiffness for c in chans])
+    area = np.array([c.area for c in chans])
+    mass = np.array([c.mass for c in chans])
+    B = np.array([c.damping for c in chans])
+    kqx = np.array([c.kqx for c in chans])
+    ps_nom = np.array([c.supply_pressure for c in chans])
+    ps = ps_nom if supply_Pa is None else np.asarray(supply_Pa, dtype=float)
+    connected = np.array([m is ChannelMode.ACTIVE for m in modes])
+    leak = np.array([c.leakage + (0.0 if on else c.bypass_leakage) for c, on in zip(chans, connected, strict=True)])
+    c_p = np.array([2.0 * c.bulk_modulus / c.volume for c in chans])
+    k_valve = np.array([c.k_valve for c in chans])
+    tau = np.array([c.tau_valve for c in chans])
+
+    force = K * (x - r * theta)
+    Q = np.where(connected, orifice_flow(xv, P, kqx, ps, ps_nom), 0.0)
+    i_eff = np.where(connected, current_A, 0.0)
+    dxv = np.where(np.asarray(jammed), 0.0, (-xv + k_valve * i_eff) / tau)
+    d = np.empty(N_STATES)
+    d[THETA] = theta_dot
+    d[THETA_DOT] = (r * force.sum() - rud.damping * theta_dot - load_torque_Nm) / rud.inertia
+    d[POSITION] = xdot
+    d[VELOCITY] = (area * P - B * xdot - force) / mass
+    d[PRESSURE] = c_p * (Q - area * xdot - leak * P)
+    d[SPOOL] = dxv
+    return d
+
+
+def rest_state(params: RigParameters, theta0_rad: float = 0.0, load_torque_Nm: float = 0.0) -> FloatArray:
+    """Static equilibrium at rest: rudder at ``theta0``, load shared equally.
+
+    With a load torque ``M_L`` each channel carries ``F = M_L / (3 r)`` (its piston
+    offset by ``F / K`` and its load pressure ``F / A``), so forces balance and
+    nothing accelerates.  The spools are centred: with zero current the leakage
+    ``C P`` then lets the loaded pistons creep at ``C P / A`` (about 3.5 mm/s at
+    3 kN m) until the controller opens the valves to make up the flow.
+    """
+    r = params.rudder.lever_arm
+    z = np.zeros(N_STATES)
+    z[THETA] = theta0_rad
+    share = load_torque_Nm / (N_CHANNELS * r)
+    for n, ch in enumerate(params.channels):
+        z[2 + n] = r * theta0_rad + share / ch.stiffness
+        z[8 + n] = share / ch.area
+    return z
+
+
+# The plant -------------------------------------------------------------------------------
+
+
+class Plant:
+    """One rig: three nonlinear EHAs on one rudder, with faults.
+
+    Parameters
+    ----------
+    params : RigParameters
+        Physical parameters (per-channel mismatch included).
+    substep_s : float
+        Internal integration step [s] (default 100 us).  ``step`` durations must
+        be whole multiples of it.
+    faults : FaultSet or None
+        Faults and load torques played from time 0; replace ``plant.faults`` at
+        run time to inject or clear faults.  They are evaluated at the start of
+        every ``step`` call and held over it.
+
+    Notes
+    -----
+    Accuracy against a tight ``solve_ivp`` reference and speed are in
+    ``docs/model.md`` and ``python -m plant_emulator.bench``.
+    """
+
+    def __init__(self, params: RigParameters, *, substep_s: float = 1e-4, faults: FaultSet | None = None):
+        if not (isinstance(substep_s, (int, float)) and 0.0 < substep_s <= 1e-3):
+            raise ModelError(f"substep_s must be in (0, 1e-3] s, got {substep_s!r}")
+        self.params = params
+        self.substep_s = float(substep_s)
+        self.faults = faults if faults is not None else FaultSet()
+        chans = params.channels
+        self._sqrt_nominal = tuple(math.sqrt(c.supply_pressure) for c in chans)
+        self._last_duration, self._last_n = -1.0, 0
+        self._nominal_supply = np.array([c.supply_pressure for c in chans])
+        self._nominal_list = [float(c.supply_pressure) for c in chans]
+        self._stiffness = np.array([c.stiffness for c in chans])
+        self._lever = params.rudder.lever_arm
+        self._modes: list[ChannelMode] = [ChannelMode.ACTIVE] * N_CHANNELS
+        self.reset()
+
+    # -- state ---------------------------------------------------------------------------
+    def reset(self, theta0_rad: float = 0.0) -> None:
+        """Return to time 0 at rest (static equilibrium with the load at t = 0), modes ACTIVE."""
+        self._modes = [ChannelMode.ACTIVE] * N_CHANNELS
+        self._substeps = 0
+        inputs = self.faults.plant_inputs(0.0, self._nominal_supply)
+        # Two augmented vectors used in turn (ping-pong), overlapping in one buffer so
+        # that both share the two correction slots g_a, g_b:
+        #   row 0 = buf[0:24]  = [z (14), u (4), g_a (3), g_b (3)]   newest correction in g_a
+        #   row 1 = buf[18:42] = [g_a (3), g_b (3), u (4), z (14)]   newest correction in g_b
+        # A substep reads one row's z and writes the other's (no copies) and writes the
+        # new correction once: it is "newest" for this row, "previous" for the next.
+        buf = np.zeros(PP_SIZE)
+        self._buf = buf
+        self._rows = (buf[PP_ROWS[0]], buf[PP_ROWS[1]])
+        self._z_views = (buf[PP_Z[0]], buf[PP_Z[1]])
+        self._reads = (buf[PP_READ[0]], buf[PP_READ[1]])
+        self._slot_a = buf[PP_SLOT_A]
+        self._slot_b = buf[PP_SLOT_B]
+        self._inputs = (buf[PP_INPUT[0]], buf[PP_INPUT[1]])
+        z0 = rest_state(self.params, theta0_rad, inputs.load_torque_Nm)
+        for view in self._z_views:
+            view[:] = z0
+        self._set_torque(inputs.load_torque_Nm)
+        self._cur = 0
+        self._null_bias = (0.0, 0.0, 0.0)
+        self._fault_effects = bool(self.faults.faults)
+        self._supply = [float(p) for p in inputs.supply_pressure_Pa]
+        self._jammed = tuple(inputs.jammed)
+        self._history_valid = False
+        self._config: RigConfig = ()
+        self._update_config()
+
+    @property
+    def _z(self) -> FloatArray:
+        z: FloatArray = self._z_views[self._cur]
+        return z
+
+    def _set_torque(self, torque_Nm: float) -> None:
+        for view in self._inputs:
+            view[N_CHANNELS] = torque_Nm
+
+    @property
+    def time_s(self) -> float:
+        """Simulation time [s] (whole substeps)."""
+        return self._substeps * self.substep_s
+
+    def state_vector(self) -> FloatArray:
+        """Copy of the state, order :data:`STATE_NAMES`."""
+        return self._z.copy()
+
+    def set_state_vector(self, z: FloatArray) -> None:
+        """Overwrite the state (order :data:`STATE_NAMES`); time is unchanged."""
+        z = np.asarray(z, dtype=float)
+        if z.shape != (N_STATES,):
+            raise ModelError(f"state vector must have shape ({N_STATES},), got {z.shape}")
+        for view in self._z_views:
+            view[:] = z
+        self._history_valid = False
+
+    @property
+    def state(self) -> PlantState:
+        """A snapshot of the plant."""
+        z = self._z
+        return PlantState(
+            time_s=self.time_s,
+            theta_rad=float(z[THETA]),
+            theta_dot_rad_s=float(z[THETA_DOT]),
+            position_m=z[POSITION].copy(),
+            velocity_m_s=z[VELOCITY].copy(),
+            load_pressure_Pa=z[PRESSURE].copy(),
+            spool_m=z[SPOOL].copy(),
+            force_N=self._stiffness * (z[POSITION] - self._lever * z[THETA]),
+            mode=tuple(self._modes),
+            external_torque_Nm=float(self._inputs[0][N_CHANNELS]),
+            supply_pressure_Pa=np.array(self._supply),
+            jammed=self._jammed,
+        )
+
+    @property
+    def force_N(self) -> FloatArray:
+        """Attachment forces ``K (x_n - r theta)`` [N], shape (3,) (cheaper than ``state``)."""
+        z = self._z
+        force: FloatArray = self._stiffness * (z[POSITION] - self._lever * z[THETA])
+        return force
+
+    @property
+    def modes(self) -> tuple[ChannelMode, ...]:
+        """Channel modes."""
+        return tuple(self._modes)
+
+    def set_mode(self, channel: int, mode: ChannelMode) -> None:
+        """Set the mode of ``channel`` (0-based)."""
+        if isinstance(channel, bool) or not isinstance(channel, int) or not 0 <= channel < N_CHANNELS:
+            raise ModelError(f"channel must be 0..{N_CHANNELS - 1}, got {channel!r}")
+        if not isinstance(mode, ChannelMode):
+            raise ModelError(f"mode must be a ChannelMode, got {mode!r}")
+        self._modes[channel] = mode
+        self._update_config()
+
+    def silent_channels(self) -> frozenset[int]:
+        """0-based channels whose bus node the faults silence now (read by the CAN node)."""
+        return self.faults.silent_channels(self.time_s)
+
+    # -- stepping ------------------------------------------------------------------------
+    def _update_config(self) -> None:
+        config = channel_config(self._modes, self._jammed)
+        if config != self._config:
+            self._config = config
+            disc = discretise(self.params, config, self.substep_s)
+            self._step_a, self._step_b = pingpong_matrices(disc)
+            self._history_valid = False  # the correction jumps when a channel connects
+
+    def _apply_faults(self) -> None:
+        if not self.faults.faults:
+            if self._fault_effects:  # a fault set was just removed: back to healthy
+                self._fault_effects = False
+                self._null_bias = (0.0, 0.0, 0.0)
+                self._supply = list(self._nominal_list)
+                self._set_torque(0.0)
+                if any(self._jammed):
+                    self._jammed = (False,) * N_CHANNELS
+                    self._update_config()
+            return
+        self._fault_effects = True
+        inputs = self.faults.plant_inputs(self.time_s, self._nominal_supply)
+        self._null_bias = tuple(inputs.null_bias_A.tolist())
+        self._supply = inputs.supply_pressure_Pa.tolist()
+        self._set_torque(inputs.load_torque_Nm)
+        if inputs.jammed != self._jammed:
+            self._jammed = inputs.jammed
+            self._update_config()
+
+    def n_substeps(self, duration_s: float) -> int:
+        """Number of substeps in ``duration_s``; raises ModelError unless it is a whole multiple."""
+        if duration_s == self._last_duration:
+            return self._last_n
+        n = round(duration_s / self.substep_s)
+        if n < 1 or abs(n * self.substep_s - duration_s) > 1e-9 * max(1.0, abs(duration_s)):
+            raise ModelError(
+                f"duration_s = {duration_s!r} s is not a positive whole multiple of substep_s = {self.substep_s} s"
+            )
+        self._last_duration, self._last_n = duration_s, int(n)
+        return int(n)
+
+    def step(self, current_A: FloatArray | Sequence[float], duration_s: float) -> None:
+        """Advance ``duration_s`` with the currents held (zero-order hold).
+
+        Parameters
+        ----------
+        current_A : array_like, shape (3,)
+            Servo-valve currents [A] (channel 1..3); ignored by non-ACTIVE channels.
+        duration_s : float
+            Whole multiple of ``substep_s`` [s], e.g. one 1 ms control period.
+        """
+        values = current_A.tolist() if isinstance(current_A, np.ndarray) else list(current_A)
+        if np.shape(current_A) != (N_CHANNELS,):
+            raise ModelError(f"current_A must have shape ({N_CHANNELS},), got {np.shape(current_A)}")
+        c1, c2, c3 = (float(v) for v in values)
+        if not math.isfinite(c1 + c2 + c3):
+            raise ModelError(f"current_A must be finite, got {current_A}")
+        n = self.n_substeps(duration_s)
+        self._apply_faults()
+        b1, b2, b3 = self._null_bias
+        currents = (c1 + b1, c2 + b2, c3 + b3)
+        for view in self._inputs:
+            view[:N_CHANNELS] = currents
+        ps1, ps2, ps3 = self._supply
+        sq1, sq2, sq3 = self._sqrt_nominal
+        sqrt = math.sqrt
+        dot = np.dot
+        step_a, step_b = self._step_a, self._step_b
+        read0, read1 = self._reads
+        slot_a, slot_b = self._slot_a, self._slot_b
+        z0, z1 = self._z_views
+        row0, row1 = self._rows
+        cur = self._cur
+        if not self._history_valid:
+            # no previous correction yet: start with a zero slope (exponential Euler)
+            p1, p2, p3, x1, x2, x3 = (read0 if cur == 0 else read1).tolist()
+            h1 = ps1 - p1 if x1 >= 0.0 else ps1 + p1
+            h2 = ps2 - p2 if x2 >= 0.0 else ps2 + p2
+            h3 = ps3 - p3 if x3 >= 0.0 else ps3 + p3
+            g = (
+                x1 * (sqrt(h1) - sq1) if h1 > 0.0 else -x1 * sq1,
+                x2 * (sqrt(h2) - sq2) if h2 > 0.0 else -x2 * sq2,
+                x3 * (sqrt(h3) - sq3) if h3 > 0.0 else -x3 * sq3,
+            )
+            slot_a[:] = g
+            slot_b[:] = g
+            self._history_valid = True
+        for _ in range(n):
+            # orifice correction g_n = xv (sqrt(max(0, Ps - sgn(xv) P)) - sqrt(Ps_nom)),
+            # Q_n - KQx_n xv_n = K_v,n g_n (K_v is in the matrices)
+            p1, p2, p3, x1, x2, x3 = (read0 if cur == 0 else read1).tolist()
+            h1 = ps1 - p1 if x1 >= 0.0 else ps1 + p1
+            h2 = ps2 - p2 if x2 >= 0.0 else ps2 + p2
+            h3 = ps3 - p3 if x3 >= 0.0 else ps3 + p3
+            g = (
+                x1 * (sqrt(h1) - sq1) if h1 > 0.0 else -x1 * sq1,
+                x2 * (sqrt(h2) - sq2) if h2 > 0.0 else -x2 * sq2,
+                x3 * (sqrt(h3) - sq3) if h3 > 0.0 else -x3 * sq3,
+            )
+            if cur == 0:
+                slot_a[:] = g
+                dot(step_a, row0, out=z1)
+                cur = 1
+            else:
+                slot_b[:] = g
+                dot(step_b, row1, out=z0)
+                cur = 0
+        self._cur = cur
+        self._substeps += n

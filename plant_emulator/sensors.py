@@ -1,0 +1,215 @@
+"""Sensor model: what the rig's transducers report about a :class:`~plant_emulator.model.PlantState`.
+
+Per channel: attachment force, piston position, load pressure, spool position;
+on the rudder: angle and rate.  Each sensor adds ``bias + drift t + noise``
+(baseline from :class:`SensorConfig`) plus whatever sensor faults of a
+:class:`~plant_emulator.faults.FaultSet` are active; a stuck sensor repeats the
+value it gave when it stuck.  Noise comes from a seeded ``numpy`` generator
+(one draw of 14 normals per call, whatever the settings, so a run is
+reproducible from its seed).  No quantisation here: the CAN codec quantises.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields
+
+import numpy as np
+import numpy.typing as npt
+
+from hil.params import N_CHANNELS, RigParameters
+
+from .faults import (
+    CHANNEL_SENSORS,
+    RUDDER_SENSORS,
+    SENSOR_NAMES,
+    FaultSet,
+    SensorBias,
+    SensorDrift,
+    SensorNoise,
+    SensorStuck,
+)
+from .model import PlantState
+
+FloatArray = npt.NDArray[np.float64]
+
+# Index of each sensor in the flat 14-vector [force(3), position(3), pressure(3), spool(3), angle, rate].
+_OFFSET = {"force": 0, "position": 3, "pressure": 6, "spool": 9, "rudder_angle": 12, "rudder_rate": 13}
+N_SENSORS = 4 * N_CHANNELS + 2
+
+
+class SensorConfigError(ValueError):
+    """An invalid sensor setting (names the sensor and the field)."""
+
+
+@dataclass(frozen=True)
+class SensorSpec:
+    """Baseline imperfection of one kind of sensor (all channels alike).
+
+    Attributes
+    ----------
+    bias : float
+        Constant offset [sensor unit].
+    drift_per_s : float
+        Offset growth rate [sensor unit / s] from t = 0.
+    noise_std : float
+        White Gaussian noise standard deviation [sensor unit], >= 0.
+    """
+
+    bias: float = 0.0
+    drift_per_s: float = 0.0
+    noise_std: float = 0.0
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise SensorConfigError(f"SensorSpec.{f.name} must be a finite number, got {value!r}")
+        if self.noise_std < 0.0:
+            raise SensorConfigError(f"SensorSpec.noise_std must be >= 0, got {self.noise_std}")
+
+
+@dataclass(frozen=True)
+class SensorConfig:
+    """Baseline settings of every sensor kind (units: N, m, Pa, m, rad, rad/s).
+
+    Attributes
+    ----------
+    force, position, pressure, spool : SensorSpec
+        Per-channel sensors (same spec on the three channels).
+    rudder_angle, rudder_rate : SensorSpec
+        Rudder sensors.
+    """
+
+    force: SensorSpec = field(default_factory=SensorSpec)
+    position: SensorSpec = field(default_factory=SensorSpec)
+    pressure: SensorSpec = field(default_factory=SensorSpec)
+    spool: SensorSpec = field(default_factory=SensorSpec)
+    rudder_angle: SensorSpec = field(default_factory=SensorSpec)
+    rudder_rate: SensorSpec = field(default_factory=SensorSpec)
+
+    def spec(self, sensor: str) -> SensorSpec:
+        """The spec of ``sensor`` (one of :data:`plant_emulator.faults.SENSOR_NAMES`)."""
+        if sensor not in SENSOR_NAMES:
+            raise SensorConfigError(f"unknown sensor {sensor!r}; known: {', '.join(SENSOR_NAMES)}")
+        spec: SensorSpec = getattr(self, sensor)
+        return spec
+
+    @classmethod
+    def ideal(cls) -> SensorConfig:
+        """Perfect sensors."""
+        return cls()
+
+
+@dataclass(frozen=True)
+class Measurement:
+    """One reading of every sensor (SI).
+
+    Attributes
+    ----------
+    t_s : float
+        Time of the reading [s].
+    force_N, position_m, pressure_Pa, spool_m : ndarray, shape (3,)
+        Per-channel readings.
+    rudder_angle_rad, rudder_rate_rad_s : float
+        Rudder readings.
+    """
+
+    t_s: float
+    force_N: FloatArray
+    position_m: FloatArray
+    pressure_Pa: FloatArray
+    spool_m: FloatArray
+    rudder_angle_rad: float
+    rudder_rate_rad_s: float
+
+
+def _index(sensor: str, channel: int | None) -> int:
+    return _OFFSET[sensor] + (channel if channel is not None and sensor in CHANNEL_SENSORS else 0)
+
+
+class SensorModel:
+    """Turns plant states into sensor readings.
+
+    Parameters
+    ----------
+    params : RigParameters
+        The rig (kept for sensors that need it; the readings are of the state).
+    config : SensorConfig
+        Baseline bias / drift / noise per sensor kind.
+    seed : int
+        Seed of the noise generator.
+    faults : FaultSet or None
+        Sensor faults (other faults in the set are ignored here); replace
+        ``model.faults`` at run time.
+    """
+
+    def __init__(self, params: RigParameters, config: SensorConfig, seed: int, *, faults: FaultSet | None = None):
+        self.params = params
+        self.config = config
+        self.faults = faults if faults is not None else FaultSet()
+        self._rng = np.random.default_rng(seed)
+        self._bias = np.zeros(N_SENSORS)
+        self._drift = np.zeros(N_SENSORS)
+        self._std = np.zeros(N_SENSORS)
+        for sensor in SENSOR_NAMES:
+            spec = config.spec(sensor)
+            width = N_CHANNELS if sensor in CHANNEL_SENSORS else 1
+            span = slice(_OFFSET[sensor], _OFFSET[sensor] + width)
+            self._bias[span] = spec.bias
+            self._drift[span] = spec.drift_per_s
+            self._std[span] = spec.noise_std
+        self._stuck: dict[int, float] = {}
+
+    def measure(self, state: PlantState, t_s: float) -> Measurement:
+        """Read every sensor at time ``t_s`` [s]."""
+        true = np.empty(N_SENSORS)
+        true[0:3] = state.force_N
+        true[3:6] = state.position_m
+        true[6:9] = state.load_pressure_Pa
+        true[9:12] = state.spool_m
+        true[12] = state.theta_rad
+        true[13] = state.theta_dot_rad_s
+        noise = self._rng.standard_normal(N_SENSORS)
+        offset = self._bias + self._drift * t_s
+        variance = self._std**2
+        stuck_now: set[int] = set()
+        for f in self.faults.sensor_faults(t_s):
+            i = _index(f.sensor, f.channel)
+            if isinstance(f, SensorBias):
+                offset[i] += f.bias
+            elif isinstance(f, SensorDrift):
+                offset[i] += f.rate_per_s * (t_s - f.start_s)
+            elif isinstance(f, SensorNoise):
+                variance[i] += f.std**2
+            elif isinstance(f, SensorStuck):
+                stuck_now.add(i)
+        reading = true + offset + np.sqrt(variance) * noise
+        for i in list(self._stuck):
+            if i not in stuck_now:
+                del self._stuck[i]  # fault over: the sensor reads again
+        for i in stuck_now:
+            if i not in self._stuck:
+                self._stuck[i] = float(reading[i])
+            reading[i] = self._stuck[i]
+        return Measurement(
+            t_s=float(t_s),
+            force_N=reading[0:3].copy(),
+            position_m=reading[3:6].copy(),
+            pressure_Pa=reading[6:9].copy(),
+            spool_m=reading[9:12].copy(),
+            rudder_angle_rad=float(reading[12]),
+            rudder_rate_rad_s=float(reading[13]),
+        )
+
+
+__all__ = [
+    "CHANNEL_SENSORS",
+    "RUDDER_SENSORS",
+    "SENSOR_NAMES",
+    "Measurement",
+    "SensorConfig",
+    "SensorConfigError",
+    "SensorModel",
+    "SensorSpec",
+]

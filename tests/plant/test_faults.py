@@ -1,0 +1,149 @@
+"""Every fault changes what it should, and only when it is active."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hil.params import RigParameters
+from plant_emulator.faults import (
+    ConstantLoad,
+    FaultError,
+    FaultSet,
+    SensorBias,
+    SilentChannel,
+    SineLoad,
+    SupplyPressureLoss,
+    TableLoad,
+    ValveJam,
+    ValveNullBias,
+)
+from plant_emulator.model import Plant
+
+CURRENT = np.array([0.02, 0.02, 0.02])
+
+
+def _run(plant: Plant, periods: int, current: np.ndarray = CURRENT) -> None:
+    for _ in range(periods):
+        plant.step(current, 1e-3)
+
+
+def test_null_bias_moves_the_spool_from_its_start() -> None:
+    ch = RigParameters.paper().channels[1]
+    plant = Plant(RigParameters.paper(), faults=FaultSet.of(ValveNullBias(1, 0.004, start_s=0.05)))
+    _run(plant, 50, np.zeros(3))
+    assert np.all(plant.state.spool_m == 0.0)  # not active yet
+    _run(plant, 100, np.zeros(3))  # 10 tau
+    spool = plant.state.spool_m
+    assert spool[1] == pytest.approx(ch.k_valve * 0.004, rel=1e-3)
+    assert spool[0] == 0.0 and spool[2] == 0.0
+    assert plant.state.theta_rad > 0.0
+
+
+def test_valve_jam_freezes_the_spool() -> None:
+    plant = Plant(RigParameters.paper(), faults=FaultSet.of(ValveJam(1, start_s=0.01, end_s=0.05)))
+    _run(plant, 10)
+    frozen = plant.state.spool_m[1]
+    _run(plant, 20, -CURRENT)
+    s = plant.state
+    assert s.jammed == (False, True, False)
+    assert s.spool_m[1] == frozen  # exactly frozen
+    assert s.spool_m[0] < 0.0  # the free spools follow the reversed current
+    _run(plant, 30, -CURRENT)  # fault over: the spool moves again
+    assert plant.state.spool_m[1] < 0.0
+
+
+def test_pressure_loss_ramps_supply_and_cuts_flow() -> None:
+    loss = SupplyPressureLoss(2, final_pressure_Pa=1e6, ramp_s=0.02, start_s=0.01)
+    plant = Plant(RigParameters.identical(), faults=FaultSet.of(loss))
+    healthy = Plant(RigParameters.identical())
+    _run(plant, 20)
+    # held over each step from its start: the last step started at 19 ms, 9 ms into the ramp
+    assert plant.state.supply_pressure_Pa[2] == pytest.approx(21e6 - 20e6 * 9 / 20, rel=1e-9)
+    _run(plant, 60)
+    _run(healthy, 80)
+    s = plant.state
+    assert s.supply_pressure_Pa[2] == 1e6
+    assert s.supply_pressure_Pa[0] == 21e6
+    # channel 3 can no longer keep up: the others drag it, it pulls back (negative force)
+    assert s.force_N[2] < -1000.0
+    assert s.theta_rad < healthy.state.theta_rad
+    np.testing.assert_allclose(healthy.state.force_N, healthy.state.force_N[0], atol=1e-6)
+
+
+@pytest.mark.parametrize(
+    ("load", "t_check", "expected"),
+    [
+        (ConstantLoad(1000.0), 0.3, 1000.0),
+        (ConstantLoad(1000.0, start_s=0.1), 0.05, 0.0),
+        (SineLoad(500.0, 2.0, offset_Nm=100.0), 0.125, 600.0),
+        (TableLoad((0.0, 0.2), (0.0, 2000.0)), 0.1, 1000.0),
+    ],
+)
+def test_load_torques(load: ConstantLoad | SineLoad | TableLoad, t_check: float, expected: float) -> None:
+    fs = FaultSet.of(load)
+    assert fs.load_torque_Nm(t_check) == pytest.approx(expected)
+    plant = Plant(RigParameters.identical(), faults=fs)
+    _run(plant, round(t_check * 1e3), np.zeros(3))
+    assert plant.state.external_torque_Nm == pytest.approx(fs.load_torque_Nm(t_check - 1e-3), abs=1e-9)
+
+
+def test_constant_load_is_carried_by_the_channels() -> None:
+    # with the spools centred the oil holds the load: r sum(F) = M_L after the transient
+    plant = Plant(RigParameters.identical(), faults=FaultSet.of(ConstantLoad(3000.0, start_s=0.01)))
+    _run(plant, 300, np.zeros(3))
+    s = plant.state
+    assert 0.54 * s.force_N.sum() == pytest.approx(3000.0, rel=1e-2)
+    assert s.theta_rad < 0.0  # the load pushed the rudder back a little
+
+
+def test_reset_starts_in_equilibrium_with_a_load() -> None:
+    params = RigParameters.identical()
+    ch = params.channels[0]
+    plant = Plant(params, faults=FaultSet.of(ConstantLoad(3000.0)))
+    s = plant.state
+    assert 0.54 * s.force_N.sum() == pytest.approx(3000.0, rel=1e-9)
+    _run(plant, 10, np.zeros(3))
+    # no transient (the load alone would accelerate the rudder at M/J = 222 rad/s^2);
+    # only the leakage creep C P / A of the loaded pistons remains, spools centred
+    creep = ch.leakage * s.load_pressure_Pa[0] / ch.area / 0.54
+    assert -1.2 * creep < plant.state.theta_dot_rad_s < 0.0
+
+
+def test_silent_channel_flag_only() -> None:
+    fs = FaultSet.of(SilentChannel(0, start_s=0.02, end_s=0.04))
+    plant, reference = Plant(RigParameters.paper(), faults=fs), Plant(RigParameters.paper())
+    seen = []
+    for _ in range(60):
+        seen.append(plant.silent_channels())
+        plant.step(CURRENT, 1e-3)
+        reference.step(CURRENT, 1e-3)
+    assert seen[10] == frozenset() and seen[30] == frozenset({0}) and seen[50] == frozenset()
+    np.testing.assert_array_equal(plant.state_vector(), reference.state_vector())
+
+
+def test_faults_switch_at_run_time() -> None:
+    plant = Plant(RigParameters.paper())
+    _run(plant, 10, np.zeros(3))
+    plant.faults = plant.faults.with_fault(ValveNullBias(0, 0.01, start_s=plant.time_s))
+    _run(plant, 10, np.zeros(3))
+    assert plant.state.spool_m[0] > 0.0
+
+
+@pytest.mark.parametrize(
+    "make",
+    [
+        lambda: ValveJam(3),
+        lambda: ValveNullBias(0, float("nan")),
+        lambda: SupplyPressureLoss(0, final_pressure_Pa=-1.0),
+        lambda: ConstantLoad(1.0, start_s=0.5, end_s=0.2),
+        lambda: SineLoad(1.0, 0.0),
+        lambda: TableLoad((0.0, 0.0), (1.0, 2.0)),
+        lambda: SensorBias("thermometer", 0, 1.0),
+        lambda: SensorBias("rudder_angle", 0, 1.0),
+        lambda: SensorBias("force", None, 1.0),
+    ],
+)
+def test_invalid_faults_rejected(make: object) -> None:
+    with pytest.raises(FaultError):
+        make()  # type: ignore[operator]
