@@ -12,13 +12,15 @@ $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
 	$(BIN)/python -m pip install -q -e '.[test]'
+	@# The Rerun viewer would try to send usage analytics; this machine keeps its traffic local.
+	-$(BIN)/rerun analytics disable >/dev/null 2>&1
 	touch $(STAMP)
 
 setup: $(STAMP)
 
 ## The main job: the closed loop with its dashboard.
 demo: $(STAMP)
-	$(BIN)/hil dbc load --check
+	$(BIN)/hil run --scenario demo
 
 ## The whole suite: lint, types, host tests, then the vcan0 tier.
 test: lint test-host

@@ -13,7 +13,12 @@ from collections.abc import Sequence
 
 # Subcommand modules, in the order ``hil --help`` lists them.
 SUBCOMMANDS: tuple[str, ...] = (
+    "run",
+    "controller",
     "dbc",
+    "bench",
+    "design",
+    "sim",
 )
 
 

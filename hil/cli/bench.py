@@ -1,0 +1,197 @@
+"""``hil bench``: benchmarks that print numbers (performance claims come from here, never from tests).
+
+* ``loop``  — the 1 kHz controller against the emulator over the in-process bus:
+  ticks, overruns, wake lateness, compute / I/O / telemetry time, dropped telemetry,
+  resident memory at start and end;
+* ``codec`` — encode/decode cost per frame;
+* ``plant`` — the plant model's real-time factor, batch throughput and speed against solve_ivp.
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import json
+import os
+import sys
+import tempfile
+import time
+import timeit
+from pathlib import Path
+from typing import Any
+
+
+def register(subparsers: Any) -> None:
+    parser = subparsers.add_parser("bench", help="benchmarks: loop timing, codec cost, plant speed")
+    sub = parser.add_subparsers(dest="bench_command", metavar="WHAT")
+    sub.required = True
+    loop = sub.add_parser("loop", help="1 kHz loop against the emulator over the in-process bus")
+    loop.add_argument("--duration", type=float, default=10.0, help="seconds (default 10)")
+    loop.add_argument("--law", default="paper")
+    loop.add_argument("--scenario", default="paper")
+    loop.add_argument("--no-telemetry", action="store_true", help="run without the Rerun publisher")
+    loop.add_argument("--memory-every", type=float, default=10.0, help="sample RSS every S seconds")
+    loop.add_argument("--json", type=Path, default=None, help="also write the results here")
+    loop.set_defaults(func=run_loop)
+    codec = sub.add_parser("codec", help="codec encode/decode cost")
+    codec.add_argument("--json", type=Path, default=None)
+    codec.set_defaults(func=run_codec)
+    plant = sub.add_parser("plant", help="plant real-time factor, batch throughput, speed against solve_ivp")
+    plant.add_argument("rest", nargs=argparse.REMAINDER, help="passed to plant_emulator.bench")
+    plant.set_defaults(func=run_plant)
+
+
+def machine() -> dict[str, Any]:
+    import platform
+
+    return {"python": platform.python_version(), "machine": platform.machine(), "cpus": os.cpu_count(),
+            "system": f"{platform.system()} {platform.release()}", "load_avg": os.getloadavg()}
+
+
+def run_loop(args: argparse.Namespace) -> int:
+    import can
+    import psutil
+
+    from hil.control.design import build_design
+    from hil.control.registry import make_law, settings_for_law
+    from hil.reference import from_command
+    from hil.runtime.controller_node import ControllerConfig, ControllerNode
+    from hil.runtime.hygiene import apply_hygiene, release_gc
+    from hil.runtime.together import run_together
+    from hil.scenario import load_scenario
+    from plant_emulator.model import Plant
+    from plant_emulator.node import EmulatorConfig, EmulatorNode
+    from plant_emulator.sensors import SensorModel
+
+    scenario = load_scenario(args.scenario)
+    period = scenario.control_period_s
+    law = make_law(args.law, build_design(scenario.params, period, settings_for_law(args.law), law_name=args.law))
+    # A step every second keeps the loop busy over the whole run.
+    amplitude = scenario.command.amplitude_rad or 0.05
+
+    def reference(t_s: float) -> float:
+        return amplitude if int(t_s) % 2 == 0 else -amplitude
+
+    _ = from_command  # the scenario's command is replaced by the square wave above
+    process = psutil.Process()
+    channel = f"bench-{os.getpid()}"
+    ctrl_bus, emu_bus = can.Bus(interface="virtual", channel=channel), can.Bus(interface="virtual", channel=channel)
+    publishers: list[Any] = []
+    buffers: list[Any] = [None, None]
+    tmp = tempfile.TemporaryDirectory(prefix="hil-bench-")
+    if not args.no_telemetry:
+        from hil.telemetry import (
+            TelemetryPublisher,
+            TickBuffer,
+            controller_schema,
+            new_recording_id,
+            parse_rerun_spec,
+            plant_schema,
+        )
+
+        rid = new_recording_id()
+        for i, (schema, name) in enumerate(((controller_schema(), "controller"), (plant_schema(), "plant"))):
+            buffers[i] = TickBuffer(schema, capacity=16384)
+            publishers.append(TelemetryPublisher([buffers[i]], parse_rerun_spec(f"save:{tmp.name}/{name}.rrd"),
+                                                 recording_id=rid).start())
+    emulator = EmulatorNode(emu_bus, Plant(scenario.params, faults=scenario.faults),
+                            SensorModel(scenario.params, scenario.sensors, scenario.seed, faults=scenario.faults),
+                            EmulatorConfig(control_period_s=period), telemetry=buffers[1],
+                            events=publishers[1].events if publishers else None, log=lambda s: None)
+    controller = ControllerNode(ctrl_bus, law, scenario.params, reference,
+                                ControllerConfig(control_period_s=period, duration_s=args.duration),
+                                telemetry=buffers[0], events=publishers[0].events if publishers else None,
+                                log=lambda s: None)
+    rss: list[tuple[float, float]] = [(0.0, process.memory_info().rss / 2**20)]
+    sys.setswitchinterval(2e-4)
+    hygiene = apply_hygiene(freeze_gc=True)
+    # RSS is sampled from a thread so the loop itself stays untouched.
+    import threading
+
+    done = threading.Event()
+    t_start = time.perf_counter()
+
+    def sample() -> None:
+        while not done.wait(args.memory_every):
+            rss.append((time.perf_counter() - t_start, process.memory_info().rss / 2**20))
+
+    sampler = threading.Thread(target=sample, daemon=True)
+    sampler.start()
+    try:
+        run_together(controller, emulator)
+    finally:
+        done.set()
+        release_gc()
+        stats = [p.close() for p in publishers]
+        ctrl_bus.shutdown()
+        emu_bus.shutdown()
+    rss.append((time.perf_counter() - t_start, process.memory_info().rss / 2**20))
+    summary: dict[str, Any] = controller.summary.timing.summary()
+    # Memory growth after warm-up (the first sample after 10% of the run), to ignore one-time allocations.
+    warm = [m for t, m in rss if t >= 0.1 * args.duration] or [rss[-1][1]]
+    result = {
+        "machine": machine(),
+        "duration_s": args.duration,
+        "law": args.law,
+        "hygiene": hygiene.format(),
+        "controller": summary,
+        "emulator": emulator.summary.timing.summary(),
+        "telemetry_rows_sent": [s.rows_sent for s in stats],
+        "telemetry_rows_dropped": [s.rows_dropped for s in stats],
+        "rss_mb": rss,
+        "rss_growth_after_warmup_mb": warm[-1] - warm[0],
+    }
+    tmp.cleanup()
+    c = summary
+    print(f"hil bench loop: {args.duration:g} s at {1 / period:g} Hz, law {args.law}, in-process bus, "
+          f"telemetry {'off' if args.no_telemetry else 'on (save sinks)'}")
+    print(f"  machine: {result['machine']}")
+    print(controller.summary.timing.format())
+    print(f"  emulator compute p50 {result['emulator']['compute_us']['p50']:.1f} us, "
+          f"p99 {result['emulator']['compute_us']['p99']:.1f} us")
+    print(f"  overruns {c['overruns']} of {c['ticks']} ticks ({c['overrun_pct']:.3f}%)")
+    print(f"  telemetry cost in tick p99 {c['telemetry_us']['p99']:.1f} us; rows dropped "
+          f"{result['telemetry_rows_dropped']}")
+    print(f"  RSS {rss[0][1]:.1f} MB at start, {rss[-1][1]:.1f} MB at end, growth after warm-up "
+          f"{result['rss_growth_after_warmup_mb']:.2f} MB")
+    if args.json:
+        args.json.write_text(json.dumps(result, indent=2, default=float) + "\n")
+    return 0
+
+
+def run_codec(args: argparse.Namespace) -> int:
+    from hil.wire.codec import FrameCodec
+
+    tx, rx = FrameCodec(), FrameCodec()
+    results: dict[str, dict[str, float]] = {}
+    for name in ("CmdCurrent", "FbForce", "FbPosition", "FbSpoolStatus"):
+        spec = tx.spec(name)
+        values = {s.name: 0.25 * (s.minimum + 3 * s.maximum) / 4 for s in spec.signals}
+        n = 20000
+        enc = timeit.repeat(functools.partial(tx.encode, name, values), number=n, repeat=3)
+        frames = [tx.encode(name, values) for _ in range(n)]
+        dec = timeit.repeat(functools.partial(_decode_all, rx, spec.frame_id, frames), number=1, repeat=3)
+        results[name] = {"encode_us": min(enc) / n * 1e6, "decode_us": min(dec) / n * 1e6,
+                         "signals": len(spec.signals)}
+    print("hil bench codec (best of 3, us per frame, E2E included):")
+    for name, r in results.items():
+        print(f"  {name:<14} {int(r['signals'])} signals  encode {r['encode_us']:6.2f} us  "
+              f"decode {r['decode_us']:6.2f} us")
+    if args.json:
+        args.json.write_text(json.dumps({"machine": machine(), "codec": results}, indent=2) + "\n")
+    return 0
+
+
+def _decode_all(codec: Any, frame_id: int, frames: list[bytes]) -> None:
+    codec.reset_receiver()
+    for data in frames:
+        codec.decode(frame_id, data)
+
+
+def run_plant(args: argparse.Namespace) -> int:
+    from plant_emulator import bench
+
+    rest = [a for a in args.rest if a != "--"]
+    return int(bench.main(rest) or 0)
+
+

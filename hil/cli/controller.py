@@ -1,0 +1,106 @@
+"""``hil controller``: the controller node on a CAN bus (python-can CLI conventions)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+from hil.cli.common import (
+    SetupError,
+    add_run_dir_argument,
+    add_scenario_arguments,
+    fail,
+    install_stop_handlers,
+    make_run_dir,
+    resolve,
+    start_telemetry,
+    write_json,
+)
+from hil.runtime.controller_node import ControllerConfig, ControllerNode, ControllerSummary
+from hil.runtime.health import HealthSettings
+from hil.runtime.hygiene import apply_hygiene, release_gc
+from hil.telemetry import add_rerun_argument
+from hil.wire.bus import BusUnavailableError, add_bus_arguments, open_bus
+
+
+def add_controller_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--lockstep", action="store_true", help="advance on the emulator's SimAck (deterministic)")
+    parser.add_argument("--period", type=float, default=None, help="control period [s] (default: the scenario's)")
+    parser.add_argument("--failed-after", type=int, default=3, metavar="TICKS",
+                        help="declare a channel failed after this many ticks without valid feedback")
+    parser.add_argument("--auto-readmit", action="store_true",
+                        help="re-admit a recovered channel automatically (default: stays failed)")
+    rt = parser.add_argument_group("real-time hygiene (each optional, reported at start)")
+    rt.add_argument("--no-gc-freeze", action="store_true", help="leave the garbage collector running in the loop")
+    rt.add_argument("--fifo", type=int, default=None, metavar="PRIO", help="SCHED_FIFO priority (needs root)")
+    rt.add_argument("--cpu", type=int, default=None, help="pin to this CPU")
+    rt.add_argument("--mlockall", action="store_true", help="lock the process's memory")
+    rt.add_argument("--spin-us", type=float, default=200.0, help="spin this long before each deadline [us]")
+    parser.add_argument("--summary-json", type=Path, default=None, help="write the end-of-run summary here")
+
+
+def register(subparsers: Any) -> None:
+    parser = subparsers.add_parser("controller", help="run the controller node on a CAN bus")
+    add_bus_arguments(parser)
+    add_scenario_arguments(parser)
+    add_run_dir_argument(parser)
+    add_controller_arguments(parser)
+    add_rerun_argument(parser)
+    parser.set_defaults(func=run)
+
+
+def summary_dict(summary: ControllerSummary) -> dict[str, Any]:
+    return {
+        "ticks": summary.ticks,
+        "stop_reason": summary.stop_reason,
+        "timing": summary.timing.summary(),
+        "frames": summary.frames,
+        "health_events": [
+            {"tick": e.tick, "channel": e.channel, "from": e.old.name, "to": e.new.name, "reason": e.reason}
+            for e in summary.health_events
+        ],
+        "lockstep_retries": summary.lockstep_retries,
+    }
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        setup = resolve(args)
+        law = setup.law()
+    except SetupError as exc:
+        return fail("hil controller", exc)
+    scenario = setup.scenario
+    period = setup.control_period_s
+    try:
+        bus = open_bus(args, default_interface="virtual", default_channel="rudder-hil")
+    except BusUnavailableError as exc:
+        return fail("hil controller", exc)
+    run_dir = make_run_dir(args, f"{scenario.name}-controller")
+    buffer, publisher = start_telemetry(args, "controller", run_dir, "controller.rrd")
+    config = ControllerConfig(
+        control_period_s=period, lockstep=args.lockstep, duration_s=setup.duration_s,
+        spin_s=args.spin_us * 1e-6,
+        health=HealthSettings(timeout_ticks=args.failed_after, auto_readmit=args.auto_readmit),
+    )
+    node = ControllerNode(bus, law, scenario.params, setup.reference, config, telemetry=buffer,
+                          events=publisher.events, log=lambda line: print(line, file=sys.stderr, flush=True))
+    install_stop_handlers(node)
+    sys.setswitchinterval(2e-4)  # the publisher thread must not hold the GIL across a tick
+    hygiene = apply_hygiene(freeze_gc=not args.no_gc_freeze, fifo_priority=args.fifo, cpu=args.cpu,
+                            lock_memory=args.mlockall)
+    print(f"hil controller: {bus.channel_info}, scenario {scenario.name}, law {setup.law_name}, "
+          f"{'lockstep' if args.lockstep else 'realtime'} at {1 / period:g} Hz, logs in {run_dir}", flush=True)
+    print(f"  real-time hygiene: {hygiene.format()}", flush=True)
+    try:
+        summary = node.run()
+    finally:
+        release_gc()
+        stats = publisher.close()
+        bus.shutdown()
+    print(summary.format(), flush=True)
+    print(f"  telemetry: rows sent {stats.rows_sent}, dropped {stats.rows_dropped}", flush=True)
+    if args.summary_json:
+        write_json(args.summary_json, summary_dict(summary))
+    return 0

@@ -1,0 +1,192 @@
+"""``hil run``: the closed loop — controller and plant emulator — with its dashboard.
+
+Where the host has a SocketCAN ``vcan0`` the two nodes run as two OS processes on it
+(``-i socketcan -c vcan0``); elsewhere both run in this process over python-can's
+in-process ``virtual`` bus, co-scheduled on one clock (see :mod:`hil.runtime.together`).
+Both log into one Rerun recording (shared recording id).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+from hil.cli.common import (
+    SetupError,
+    add_run_dir_argument,
+    add_scenario_arguments,
+    fail,
+    install_stop_handlers,
+    make_run_dir,
+    resolve,
+    write_json,
+)
+from hil.cli.controller import add_controller_arguments, summary_dict
+from hil.telemetry import add_rerun_argument, new_recording_id
+
+
+def register(subparsers: Any) -> None:
+    parser = subparsers.add_parser("run", help="run the closed loop (controller + plant emulator) with its dashboard")
+    add_scenario_arguments(parser)
+    add_run_dir_argument(parser)
+    parser.add_argument("--transport", choices=("auto", "virtual", "vcan"), default="auto",
+                        help="auto: two processes on vcan0 when the host has it, else the in-process bus")
+    parser.add_argument("--channel", default="vcan0", help="SocketCAN channel for --transport vcan (default vcan0)")
+    parser.add_argument("--viewer", choices=("auto", "yes", "no"), default="auto",
+                        help="open the Rerun viewer at the end (auto: when a display exists)")
+    add_controller_arguments(parser)
+    add_rerun_argument(parser)
+    parser.set_defaults(func=run)
+
+
+def native_vcan(channel: str) -> bool:
+    """True when this host can open SocketCAN ``channel``."""
+    try:
+        import can
+
+        bus = can.Bus(interface="socketcan", channel=channel)
+    except Exception:
+        return False
+    bus.shutdown()
+    return True
+
+
+def has_display() -> bool:
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
+def _finish(args: argparse.Namespace, run_dir: Path) -> None:
+    recordings = sorted(str(p) for p in run_dir.glob("*.rrd"))
+    want_viewer = args.viewer == "yes" or (args.viewer == "auto" and has_display())
+    rerun = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
+    if recordings and want_viewer and Path(rerun).exists():
+        print("opening the dashboard: " + " ".join(["rerun", *recordings]))
+        subprocess.Popen([rerun, "--memory-limit", "25%", *recordings])
+    elif recordings:
+        print("dashboard recording: " + ", ".join(recordings))
+        print("open it with: " + " ".join([rerun if Path(rerun).exists() else "rerun", *recordings]))
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        setup = resolve(args)
+    except SetupError as exc:
+        return fail("hil run", exc)
+    transport = args.transport
+    if transport == "auto":
+        transport = "vcan" if native_vcan(args.channel) else "virtual"
+        if transport == "virtual":
+            print(f"hil run: no SocketCAN {args.channel} on this host: running both nodes in this process over "
+                  "the in-process bus. For two processes on a real vcan0: `sudo modprobe vcan && sudo ip link add "
+                  f"dev {args.channel} type vcan && sudo ip link set up {args.channel}` (or `hil vcan run -- hil run`)",
+                  flush=True)
+    run_dir = make_run_dir(args, setup.scenario.name)
+    if args.recording_id is None:
+        args.recording_id = new_recording_id()
+    if transport == "vcan":
+        code = _run_two_processes(args, setup.scenario.name, run_dir)
+    else:
+        code = _run_in_process(args, setup, run_dir)
+    _finish(args, run_dir)
+    return code
+
+
+def _forwarded(args: argparse.Namespace) -> list[str]:
+    out = ["--scenario", str(args.scenario), "--recording-id", args.recording_id]
+    for flag, value in (("--duration", args.duration), ("--seed", args.seed), ("--reference", args.reference),
+                        ("--period", args.period)):
+        if value is not None:
+            out += [flag, str(value)]
+    if args.lockstep:
+        out.append("--lockstep")
+    return out
+
+
+def _run_two_processes(args: argparse.Namespace, name: str, run_dir: Path) -> int:
+    bus = ["-i", "socketcan", "-c", args.channel]
+    rerun_spec = ["--rerun", args.rerun_raw] if getattr(args, "rerun_raw", None) else []
+    emulator_cmd = [sys.executable, "-m", "plant_emulator", *bus, *_forwarded(args), "--run-dir", str(run_dir),
+                    "--summary-json", str(run_dir / "plant-summary.json"), *rerun_spec]
+    if args.lockstep:
+        emulator_cmd += ["--idle-exit", "3"]
+    else:
+        emulator_cmd.append("--forever")
+    controller_cmd = [sys.executable, "-m", "hil", "controller", *bus, *_forwarded(args), "--run-dir", str(run_dir),
+                      "--summary-json", str(run_dir / "controller-summary.json"), *rerun_spec]
+    if args.law:
+        controller_cmd += ["--law", args.law]
+    for item in args.settings:
+        controller_cmd += ["--set", item]
+    emulator = subprocess.Popen(emulator_cmd)
+    print(f"hil run: plant emulator pid {emulator.pid}, controller starting on {args.channel}", flush=True)
+    try:
+        code = subprocess.call(controller_cmd)
+    finally:
+        emulator.terminate()
+        try:
+            emulator.wait(10)
+        except subprocess.TimeoutExpired:
+            emulator.kill()
+    print(f"hil run: logs in {run_dir}")
+    return code
+
+
+def _run_in_process(args: argparse.Namespace, setup: Any, run_dir: Path) -> int:
+    import can
+
+    from hil.cli.common import start_telemetry
+    from hil.runtime.controller_node import ControllerConfig, ControllerNode
+    from hil.runtime.health import HealthSettings
+    from hil.runtime.hygiene import apply_hygiene, release_gc
+    from hil.runtime.together import run_together
+    from plant_emulator.model import Plant
+    from plant_emulator.node import EmulatorConfig, EmulatorNode
+    from plant_emulator.sensors import SensorModel
+    from plant_emulator.truth import TruthWriter
+
+    scenario = setup.scenario
+    period = setup.control_period_s
+    try:
+        law = setup.law()
+    except SetupError as exc:
+        return fail("hil run", exc)
+    channel = f"hil-run-{os.getpid()}"
+    ctrl_bus = can.Bus(interface="virtual", channel=channel)
+    emu_bus = can.Bus(interface="virtual", channel=channel)
+    ctrl_buf, ctrl_pub = start_telemetry(args, "controller", run_dir, "controller.rrd")
+    plant_buf, plant_pub = start_telemetry(args, "plant", run_dir, "plant.rrd")
+    log = lambda line: print(line, file=sys.stderr, flush=True)  # noqa: E731
+    emulator = EmulatorNode(
+        emu_bus, Plant(scenario.params, faults=scenario.faults),
+        SensorModel(scenario.params, scenario.sensors, setup.seed, faults=scenario.faults),
+        EmulatorConfig(control_period_s=period), truth=TruthWriter(run_dir / "truth.csv"),
+        telemetry=plant_buf, events=plant_pub.events, log=log)
+    controller = ControllerNode(
+        ctrl_bus, law, scenario.params, setup.reference,
+        ControllerConfig(control_period_s=period, duration_s=setup.duration_s, spin_s=args.spin_us * 1e-6,
+                         health=HealthSettings(timeout_ticks=args.failed_after, auto_readmit=args.auto_readmit)),
+        telemetry=ctrl_buf, events=ctrl_pub.events, log=log)
+    install_stop_handlers(controller, emulator)
+    sys.setswitchinterval(2e-4)
+    hygiene = apply_hygiene(freeze_gc=not args.no_gc_freeze, fifo_priority=args.fifo, cpu=args.cpu,
+                            lock_memory=args.mlockall)
+    print(f"hil run: scenario {scenario.name}, law {setup.law_name}, realtime at {1 / period:g} Hz on the in-process "
+          f"bus, {setup.duration_s:g} s; logs in {run_dir}", flush=True)
+    print(f"  real-time hygiene: {hygiene.format()}", flush=True)
+    try:
+        run_together(controller, emulator, spin_s=args.spin_us * 1e-6)
+    finally:
+        release_gc()
+        stats = [ctrl_pub.close(), plant_pub.close()]
+        ctrl_bus.shutdown()
+        emu_bus.shutdown()
+    print(controller.summary.format())
+    print(emulator.summary.format())
+    print(f"  telemetry: rows sent {[s.rows_sent for s in stats]}, dropped {[s.rows_dropped for s in stats]}")
+    write_json(run_dir / "controller-summary.json", summary_dict(controller.summary))
+    return 0

@@ -1,0 +1,175 @@
+"""Every gain and pole of the controller, in one frozen dataclass.
+
+Overrides come as ``key=value`` strings (``hil sim --set k_s=10``) or as a
+``dict`` (a scenario's ``[controller]`` table) and are converted by field type.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+
+class SettingsError(ValueError):
+    """An unknown key or an invalid value in controller settings."""
+
+
+READINGS = ("explicit", "literal")
+
+
+@dataclass(frozen=True)
+class ControllerSettings:
+    """Controller design settings (SI).
+
+    Attributes
+    ----------
+    current_limit_A : float
+        Servo current limit [A]; commands are saturated to +/- this.
+    integrator_pole_rad_s : float
+        Where the piston-integrator pole (open loop 0) is placed [rad/s].
+    spool_pole_rad_s : float
+        Where the spool pole (open loop ``-1/tau``) is placed [rad/s].  The
+        hydraulic and structural pairs stay at their open-loop places.
+    observer_poles_rad_s : tuple of complex
+        The six observer poles (of ``A - G C``) in the s-plane [rad/s].
+    q_diag : tuple of float
+        Diagonal of ``Q`` (scaled states, order theta, theta_dot, x, x_dot, p, spool)
+        in the Lyapunov equation (13); all > 0.
+    k_s : float
+        Synchronisation coefficient ``k`` of (9), the same for every state, >= 0.
+    k_per_state : tuple of float
+        ``k = diag(k_per_state)`` (6 values, state order) instead of ``k_s I``; empty
+        means ``k_s`` for all states.  The paper's ``k`` is a diagonal matrix.
+    k_deflection : float
+        Extra synchronisation coefficient on the attachment deflection ``x - r theta``
+        (``= F / K``): adds ``k_deflection (Delta x - r Delta theta)`` to the ``x`` row
+        of ``k``, making ``k`` a (non-diagonal) matrix. Unlike ``k`` on ``x`` alone it is
+        blind to a position-sensor bias (the bias cancels in ``x - r theta``).
+    h : float
+        Switching gain ``h`` [A]; ignored when ``h_from_bound`` is true.
+    h_from_bound : bool
+        Use ``h = ||B_m^+|| sup ||rho_n||`` (scaled) from the channel parameter spread.
+    boundary_layer : float
+        Width ``phi`` of the saturation replacing ``sign`` (dimensionless, on the
+        normalised switching variable); 0 means the pure ``sign``.
+    reference_tau_s : float
+        Time constant [s] of the first-order prefilter on the commanded angle
+        (0: none). It shapes the program signal ``g`` and the reference model input.
+    reading : str
+        ``"explicit"``: ``u_n = g - K x_n + z_n``; ``"literal"``: ``u_n = g + z_n`` (14).
+    kp_force : float
+        Force-equalisation proportional gain [A/N] on ``F_n - mean(F)``.
+    ki_force : float
+        Force-equalisation integral gain [A/(N s)].
+    stability_margin_rad_s : float
+        Required margin: every coupled closed-loop pole must have
+        ``log|z| / T <= -stability_margin_rad_s``.
+    """
+
+    current_limit_A: float = 0.5
+    integrator_pole_rad_s: float = -30.0
+    spool_pole_rad_s: float = -150.0
+    observer_poles_rad_s: tuple[complex, ...] = (
+        -800.0,
+        -900.0,
+        complex(-1000.0, 1000.0),
+        complex(-1000.0, -1000.0),
+        complex(-1500.0, 1500.0),
+        complex(-1500.0, -1500.0),
+    )
+    q_diag: tuple[float, ...] = (1.0, 1.0, 1.0, 1.0, 1.0, 1.0)
+    k_s: float = 0.0
+    k_per_state: tuple[float, ...] = ()
+    k_deflection: float = 500.0
+    h: float = 0.005
+    h_from_bound: bool = False
+    boundary_layer: float = 0.01
+    reference_tau_s: float = 0.02
+    reading: str = "explicit"
+    kp_force: float = 1.5e-5
+    ki_force: float = 5e-4
+    stability_margin_rad_s: float = 5.0
+
+    def __post_init__(self) -> None:
+        if not self.current_limit_A > 0.0:
+            raise SettingsError(f"current_limit_A must be > 0, got {self.current_limit_A}")
+        for name in ("integrator_pole_rad_s", "spool_pole_rad_s"):
+            if not getattr(self, name) < 0.0:
+                raise SettingsError(f"{name} must be < 0 (a stable pole), got {getattr(self, name)}")
+        if len(self.observer_poles_rad_s) != 6:
+            raise SettingsError(f"observer_poles_rad_s needs 6 poles, got {len(self.observer_poles_rad_s)}")
+        if any(complex(p).real >= 0.0 for p in self.observer_poles_rad_s):
+            raise SettingsError(f"observer poles must be stable: {self.observer_poles_rad_s}")
+        if len(self.q_diag) != 6 or not all(q > 0.0 for q in self.q_diag):
+            raise SettingsError(f"q_diag needs 6 values > 0, got {self.q_diag}")
+        for name in ("k_s", "k_deflection", "h", "boundary_layer", "kp_force", "ki_force", "stability_margin_rad_s"):
+            if not getattr(self, name) >= 0.0:
+                raise SettingsError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if self.k_per_state and (len(self.k_per_state) != 6 or min(self.k_per_state) < 0.0):
+            raise SettingsError(f"k_per_state needs 6 values >= 0 (or none), got {self.k_per_state}")
+        if not self.reference_tau_s >= 0.0:
+            raise SettingsError(f"reference_tau_s must be >= 0, got {self.reference_tau_s}")
+        if self.reading not in READINGS:
+            raise SettingsError(f"reading must be one of {READINGS}, got {self.reading!r}")
+
+    def sync_matrix(self, lever_arm_m: float) -> list[list[float]]:
+        """The synchronisation matrix ``k`` (6 x 6): ``diag(sync_coefficients())`` plus the deflection term."""
+        k = [[0.0] * 6 for _ in range(6)]
+        for i, value in enumerate(self.sync_coefficients()):
+            k[i][i] = value
+        k[2][2] += self.k_deflection
+        k[2][0] -= self.k_deflection * lever_arm_m
+        return k
+
+    def sync_coefficients(self) -> tuple[float, ...]:
+        """Diagonal of the synchronisation matrix ``k`` (6 values)."""
+        return self.k_per_state if self.k_per_state else (self.k_s,) * 6
+
+    def with_overrides(self, overrides: Mapping[str, Any]) -> ControllerSettings:
+        """Return a copy with ``overrides`` applied (values may be strings)."""
+        types = {f.name: f.type for f in dataclasses.fields(self)}
+        changes: dict[str, Any] = {}
+        for key, raw in overrides.items():
+            if key not in types:
+                raise SettingsError(f"unknown controller setting {key!r}; known: {', '.join(sorted(types))}")
+            changes[key] = _convert(key, str(types[key]), raw)
+        return dataclasses.replace(self, **changes)
+
+
+def _convert(key: str, type_name: str, raw: Any) -> Any:
+    try:
+        if type_name == "bool":
+            if isinstance(raw, bool):
+                return raw
+            text = str(raw).strip().lower()
+            if text in ("1", "true", "yes", "on"):
+                return True
+            if text in ("0", "false", "no", "off"):
+                return False
+            raise ValueError(f"not a boolean: {raw!r}")
+        if type_name == "float":
+            return float(raw)
+        if type_name == "str":
+            return str(raw)
+        if type_name.startswith("tuple[float"):
+            items = raw if isinstance(raw, (list, tuple)) else [p for p in str(raw).split(",") if p.strip()]
+            return tuple(float(p) for p in items)
+        if type_name.startswith("tuple"):
+            items = raw if isinstance(raw, (list, tuple)) else str(raw).split(",")
+            return tuple(complex(str(p).replace(" ", "")) if isinstance(p, str) else complex(p) for p in items)
+    except ValueError as exc:
+        raise SettingsError(f"controller setting {key}: {exc}") from exc
+    raise SettingsError(f"controller setting {key}: unsupported type {type_name}")
+
+
+def parse_assignments(items: list[str] | None) -> dict[str, str]:
+    """Parse ``["k_s=10", "h=0.1"]`` into a dict; raise :class:`SettingsError` on a bad item."""
+    result: dict[str, str] = {}
+    for item in items or []:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise SettingsError(f"--set expects key=value, got {item!r}")
+        result[key.strip()] = value.strip()
+    return result

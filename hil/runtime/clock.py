@@ -1,0 +1,162 @@
+"""Fixed-rate timing on absolute deadlines, and fixed-memory timing statistics.
+
+Deadlines are ``t0 + k T`` (no drift: lateness never accumulates). The wait sleeps
+until ``spin_s`` before the deadline and spins the rest, since ``time.sleep`` alone
+wakes up to a scheduler quantum late. A tick that starts more than one period late
+is an overrun: the missed deadlines are skipped (counted), never replayed in a burst.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+
+class LatencyHistogram:
+    """Streaming histogram of durations with 1 us bins up to ``max_us`` (fixed memory).
+
+    Percentiles are exact to one bin; the maximum is exact.
+    """
+
+    __slots__ = ("_bins", "count", "max_s", "max_us", "total_s")
+
+    def __init__(self, max_us: int = 50_000) -> None:
+        self.max_us = max_us
+        self._bins = np.zeros(max_us + 2, dtype=np.int64)
+        self.count = 0
+        self.max_s = 0.0
+        self.total_s = 0.0
+
+    def add(self, seconds: float) -> None:
+        us = int(seconds * 1e6)
+        self._bins[us if 0 <= us <= self.max_us else (0 if us < 0 else self.max_us + 1)] += 1
+        self.count += 1
+        self.total_s += seconds
+        if seconds > self.max_s:
+            self.max_s = seconds
+
+    def percentile_s(self, q: float) -> float:
+        """The ``q``-th percentile (0..100) [s], to 1 us (NaN when empty)."""
+        if self.count == 0:
+            return float("nan")
+        rank = max(1, int(np.ceil(q / 100.0 * self.count)))
+        index = int(np.searchsorted(np.cumsum(self._bins), rank))
+        return min(index, self.max_us + 1) * 1e-6
+
+    def summary_us(self) -> dict[str, float]:
+        """``{"p50", "p99", "max", "mean"}`` in microseconds."""
+        if self.count == 0:
+            return {"p50": float("nan"), "p99": float("nan"), "max": float("nan"), "mean": float("nan")}
+        return {
+            "p50": self.percentile_s(50) * 1e6,
+            "p99": self.percentile_s(99) * 1e6,
+            "max": self.max_s * 1e6,
+            "mean": self.total_s / self.count * 1e6,
+        }
+
+
+@dataclass(slots=True)
+class TickTiming:
+    """Timing of one tick."""
+
+    tick: int
+    deadline_s: float
+    lateness_s: float
+    skipped: int
+
+
+class FixedRateClock:
+    """Wake up once per ``period_s`` on absolute deadlines.
+
+    Parameters
+    ----------
+    period_s : float
+        Tick period [s].
+    spin_s : float
+        How long before each deadline to stop sleeping and spin [s].
+    """
+
+    def __init__(self, period_s: float, *, spin_s: float = 200e-6) -> None:
+        if not period_s > 0:
+            raise ValueError(f"period must be > 0 s, got {period_s}")
+        self.period_s = period_s
+        self.spin_s = spin_s
+        self.tick = -1
+        self.overruns = 0
+        self.skipped_ticks = 0
+        self._t0: float | None = None
+
+    def start(self, t0_s: float | None = None) -> None:
+        """Tick 0 is due at ``t0_s`` (default: now)."""
+        self._t0 = time.perf_counter() if t0_s is None else t0_s
+        self.tick = -1
+
+    def wait_next(self) -> TickTiming:
+        """Block until the next deadline; skip deadlines already more than one period past."""
+        if self._t0 is None:
+            self.start()
+        assert self._t0 is not None
+        self.tick += 1
+        deadline = self._t0 + self.tick * self.period_s
+        now = time.perf_counter()
+        skipped = 0
+        if now - deadline > self.period_s:
+            # Overrun: jump to the latest deadline that has passed instead of bursting through the backlog.
+            skipped = int((now - deadline) / self.period_s)
+            self.tick += skipped
+            self.overruns += 1
+            self.skipped_ticks += skipped
+            deadline = self._t0 + self.tick * self.period_s
+        else:
+            remaining = deadline - now - self.spin_s
+            if remaining > 0:
+                time.sleep(remaining)
+            while time.perf_counter() < deadline:
+                pass
+            now = time.perf_counter()
+        return TickTiming(self.tick, deadline, now - deadline, skipped)
+
+
+@dataclass
+class LoopTiming:
+    """Per-tick timing statistics of a node's loop."""
+
+    lateness: LatencyHistogram
+    compute: LatencyHistogram
+    io: LatencyHistogram
+    telemetry: LatencyHistogram
+    ticks: int = 0
+    overruns: int = 0
+    skipped_ticks: int = 0
+
+    @classmethod
+    def new(cls) -> LoopTiming:
+        return cls(LatencyHistogram(), LatencyHistogram(), LatencyHistogram(), LatencyHistogram())
+
+    def summary(self) -> dict[str, object]:
+        return {
+            "ticks": self.ticks,
+            "overruns": self.overruns,
+            "skipped_ticks": self.skipped_ticks,
+            "overrun_pct": 100.0 * self.overruns / self.ticks if self.ticks else 0.0,
+            "wake_lateness_us": self.lateness.summary_us(),
+            "compute_us": self.compute.summary_us(),
+            "io_us": self.io.summary_us(),
+            "telemetry_us": self.telemetry.summary_us(),
+        }
+
+    def format(self) -> str:
+        def row(name: str, h: LatencyHistogram) -> str:
+            s = h.summary_us()
+            return f"  {name:<14} p50 {s['p50']:8.1f} us  p99 {s['p99']:8.1f} us  max {s['max']:8.1f} us"
+
+        pct = 100.0 * self.overruns / self.ticks if self.ticks else 0.0
+        return "\n".join([
+            f"  ticks {self.ticks}, overruns {self.overruns} ({pct:.3f}%), skipped ticks {self.skipped_ticks}",
+            row("wake lateness", self.lateness),
+            row("compute", self.compute),
+            row("I/O", self.io),
+            row("telemetry", self.telemetry),
+        ])

@@ -1,0 +1,470 @@
+"""The controller as a CAN node: feedback frames in, law, current commands out, at a fixed rate.
+
+Realtime mode runs on the wall clock (:class:`~hil.runtime.clock.FixedRateClock`).
+Lockstep mode advances one tick per ``SimAck`` of the emulator, so a run is
+deterministic whatever the host's speed: the controller sends its commands for tick k
+and ``SimStep(k)``; the emulator integrates one period and answers with the feedback
+of tick k+1 and ``SimAck(k+1)``.
+
+The node never dies on a frame: every frame goes through the codec's classifying
+receive path; bad or late feedback is counted and handled by the health monitor.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+import can
+import numpy as np
+
+from hil.control.laws import ControlLaw, LawInputs, LawOutputs
+from hil.params import N_CHANNELS, RigParameters
+from hil.runtime.clock import FixedRateClock, LoopTiming, TickTiming
+from hil.runtime.health import ChannelHealthMonitor, HealthEvent, HealthSettings, HealthState
+from hil.runtime.rig_io import (
+    MODE_ACTIVE,
+    MODE_DAMPING,
+    NODE_DEGRADED,
+    NODE_RUN,
+    NODE_STOPPING,
+    Feedback,
+    NodeTx,
+    current_values,
+    heartbeat_values,
+    mode_values,
+)
+from hil.wire.codec import FrameCodec, RxStatus
+
+if TYPE_CHECKING:
+    from hil.telemetry.buffer import TickBuffer
+    from hil.telemetry.events import EventQueue
+
+Reference = Callable[[float], float]
+
+
+class LockstepTimeoutError(TimeoutError):
+    """The emulator did not answer a lockstep step in time."""
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """How the controller node runs.
+
+    Attributes
+    ----------
+    control_period_s : float
+        Loop period [s].
+    lockstep : bool
+        Advance on the emulator's ``SimAck`` instead of the wall clock.
+    duration_s : float, optional
+        Stop after this much (simulated) time; None runs until stopped.
+    startup_timeout_s : float
+        How long to wait for the actuators' first feedback (realtime) or the emulator's
+        reset acknowledgement (lockstep) [s].
+    lockstep_timeout_s : float
+        Longest wait for one ``SimAck`` [s] before the run stops with a clear error.
+    stop_after_all_failed_s : float, optional
+        End the run when every channel has been failed this long [s].
+    scenario_id : int
+        Sent in ``SimStep`` so both nodes can check they play the same scenario.
+    spin_s : float
+        Spin before each deadline [s] (0 in threads that share a process).
+    health : HealthSettings
+        Channel health thresholds.
+    """
+
+    control_period_s: float = 1e-3
+    lockstep: bool = False
+    duration_s: float | None = None
+    startup_timeout_s: float = 10.0
+    lockstep_timeout_s: float = 2.0
+    stop_after_all_failed_s: float | None = 0.5
+    scenario_id: int = 0
+    spin_s: float = 200e-6
+    health: HealthSettings = field(default_factory=HealthSettings)
+
+
+@dataclass
+class ControllerSummary:
+    """End-of-run report."""
+
+    ticks: int = 0
+    stop_reason: str = ""
+    timing: LoopTiming = field(default_factory=LoopTiming.new)
+    frames: dict[str, int] = field(default_factory=dict)
+    health_events: list[HealthEvent] = field(default_factory=list)
+    lockstep_retries: int = 0
+    telemetry_dropped: int = 0
+
+    def format(self) -> str:
+        lines = [f"controller stopped after {self.ticks} ticks: {self.stop_reason}", self.timing.format()]
+        rejected = {k: v for k, v in self.frames.items() if k not in ("ok", "skipped") and v}
+        lines.append(f"  frames: ok {self.frames.get('ok', 0)}, skipped {self.frames.get('skipped', 0)}, "
+                     f"rejected {sum(rejected.values())} {rejected if rejected else ''}".rstrip())
+        lines.append(f"  health events: {len(self.health_events)}")
+        lines += [f"    {e.format()}" for e in self.health_events[:20]]
+        if len(self.health_events) > 20:
+            lines.append(f"    ... {len(self.health_events) - 20} more")
+        if self.lockstep_retries:
+            lines.append(f"  lockstep retries: {self.lockstep_retries}")
+        return "\n".join(lines)
+
+
+class ControllerNode:
+    """One controller on one bus.
+
+    Parameters
+    ----------
+    bus : can.BusABC
+        Opened by :func:`hil.wire.bus.open_bus`.
+    law : ControlLaw
+        From :func:`hil.control.registry.make_law`.
+    params : RigParameters
+        For the health monitor's plausibility checks.
+    reference : callable
+        ``theta_ref_rad = reference(t_s)``.
+    config : ControllerConfig
+    telemetry : TickBuffer, optional
+        Per-tick rows (schema :func:`hil.telemetry.controller_schema`).
+    events : EventQueue, optional
+        Health events and mode changes.
+    log : callable
+        Where progress lines go (never called inside a tick).
+    """
+
+    def __init__(
+        self,
+        bus: can.BusABC,
+        law: ControlLaw,
+        params: RigParameters,
+        reference: Reference,
+        config: ControllerConfig | None = None,
+        *,
+        telemetry: TickBuffer | None = None,
+        events: EventQueue | None = None,
+        codec: FrameCodec | None = None,
+        log: Callable[[str], None] = print,
+    ) -> None:
+        self.bus = bus
+        self.law = law
+        self.params = params
+        self.reference = reference
+        self.config = config or ControllerConfig()
+        self.codec = codec or FrameCodec()
+        self.tx = NodeTx(self.codec, "CTRL", self.config.control_period_s)
+        self.monitor = ChannelHealthMonitor(params, self.config.health, self.config.control_period_s)
+        self.feedback = Feedback()
+        self.inputs = LawInputs()
+        self.outputs: LawOutputs | None = None
+        self.telemetry = telemetry
+        self.events = events
+        self.log = log
+        self.summary = ControllerSummary()
+        self._stop = False
+        self._modes = np.full(N_CHANNELS, MODE_ACTIVE, dtype=np.int64)
+        self._events_seen = 0
+        self._row = np.zeros(telemetry.schema.n_fields) if telemetry is not None else None
+        self._columns = self._telemetry_columns()
+        self._total: int | None = None
+        self._all_failed_limit: int | None = None
+        self._all_failed_for = 0
+        self._inv_scale = 1.0 / law.design.for_n(N_CHANNELS).model.state_scale
+        self._tmp = np.zeros((N_CHANNELS, self._inv_scale.size))
+
+    # ------------------------------------------------------------------ control
+    def stop(self) -> None:
+        """Ask the loop to end after the current tick (safe from a signal handler)."""
+        self._stop = True
+
+    def readmit(self, channel: int) -> None:
+        self.monitor.readmit(channel)
+
+    def _drain(self) -> None:
+        recv = self.bus.recv
+        decode = self.codec.decode_message
+        accept = self.feedback.accept
+        while (msg := recv(0.0)) is not None:
+            accept(decode(msg))
+
+    def _send(self, msg: can.Message) -> None:
+        try:
+            self.bus.send(msg)
+        except can.CanError as exc:  # a full TX queue must not kill the loop; it is counted
+            self.summary.frames["tx_error"] = self.summary.frames.get("tx_error", 0) + 1
+            if self.summary.frames["tx_error"] in (1, 10, 100, 1000):
+                self.log(f"controller: send failed ({exc}); {self.summary.frames['tx_error']} so far")
+
+    def _compute(self, tick: int, t_s: float) -> LawOutputs:
+        fb, inp = self.feedback, self.inputs
+        healthy = self.monitor.update(tick, fb)
+        inp.theta_ref_rad = self.reference(t_s)
+        np.copyto(inp.force_N, fb.force_N)
+        np.copyto(inp.position_m, fb.position_m)
+        np.copyto(inp.pressure_Pa, fb.pressure_Pa)
+        np.copyto(inp.spool_m, fb.spool_m)
+        inp.rudder_angle_rad = fb.rudder_angle_rad
+        inp.rudder_rate_rad_s = fb.rudder_rate_rad_s
+        np.copyto(inp.healthy, healthy)
+        return self.law.step(inp)
+
+    def _send_commands(self, tick: int, out: LawOutputs) -> None:
+        self._send(self.tx.message("CmdCurrent", current_values(out.current_A)))
+        self.monitor.note_command(tick, out.current_A)
+        desired = np.where(self.monitor.healthy, MODE_ACTIVE, MODE_DAMPING)
+        changed = not np.array_equal(desired, self._modes)
+        if changed:
+            self._modes[:] = desired
+        due = self.tx.due(tick)
+        if changed or "CmdMode" in due:
+            self._send(self.tx.message("CmdMode", mode_values(self._modes)))
+        if "HeartbeatCtrl" in due:
+            state = NODE_RUN if self.monitor.healthy.all() else NODE_DEGRADED
+            self._send(self.tx.message("HeartbeatCtrl", heartbeat_values("Ctrl", state, 0, self.codec)))
+
+    def _post_events(self, tick: int, t_s: float) -> None:
+        events = self.monitor.events
+        while self._events_seen < len(events):
+            event = events[self._events_seen]
+            self._events_seen += 1
+            if self.events is not None:
+                from hil.telemetry.events import EventLevel
+
+                level = EventLevel.ERROR if event.new is HealthState.FAILED else EventLevel.INFO
+                self.events.post(tick, t_s, event.format(), level)
+
+    # ------------------------------------------------------------------ telemetry
+    def _telemetry_columns(self) -> dict[str, int]:
+        if self.telemetry is None:
+            return {}
+        names = self.telemetry.schema.names
+        return {name: i for i, name in enumerate(names)}
+
+    def _push_telemetry(self, tick: int, t_s: float, out: LawOutputs, lateness_s: float,
+                        compute_s: float, io_s: float) -> None:
+        row, cols, fb = self._row, self._columns, self.feedback
+        if row is None or self.telemetry is None:
+            return
+        c = cols.get
+        row[c("rudder_command", 0)] = self.inputs.theta_ref_rad
+        row[c("rudder_measured", 0)] = fb.rudder_angle_rad
+        row[c("rudder_estimated", 0)] = float(out.x_hat[:, 0].mean())
+        np.multiply(out.control_error, self._inv_scale, out=self._tmp)
+        err = np.sqrt(np.einsum("ij,ij->i", self._tmp, self._tmp))
+        np.multiply(out.sync_error, self._inv_scale, out=self._tmp)
+        sync = np.sqrt(np.einsum("ij,ij->i", self._tmp, self._tmp))
+        for i in range(N_CHANNELS):
+            n = i + 1
+            row[cols[f"force_{n}"]] = fb.force_N[i]
+            row[cols[f"position_{n}"]] = fb.position_m[i]
+            row[cols[f"pressure_{n}"]] = fb.pressure_Pa[i]
+            row[cols[f"spool_{n}"]] = fb.spool_m[i]
+            row[cols[f"current_{n}"]] = out.current_A[i]
+            row[cols[f"error_norm_{n}"]] = err[i]
+            row[cols[f"sync_error_norm_{n}"]] = sync[i]
+            row[cols[f"sliding_{n}"]] = out.sigma[i]
+            row[cols[f"switching_{n}"]] = out.switching_A[i]
+            row[cols[f"z_{n}"]] = out.z_A[i]
+            row[cols[f"health_{n}"]] = self.monitor.states[i]
+        row[cols["force_spread"]] = float(np.nanmax(fb.force_N) - np.nanmin(fb.force_N)) \
+            if np.isfinite(fb.force_N).any() else math.nan
+        row[cols["wake_lateness"]] = lateness_s
+        row[cols["compute_time"]] = compute_s
+        row[cols["io_time"]] = io_s
+        row[cols["overruns"]] = self.summary.timing.overruns
+        counts = self.codec.counts
+        for status in RxStatus:
+            key = f"frames_{status.value}"
+            if key in cols:
+                row[cols[key]] = counts[status]
+        self.telemetry.push(tick, t_s, row)
+
+    # ------------------------------------------------------------------ loops
+    def run(self) -> ControllerSummary:
+        """Run until the duration is reached, :meth:`stop` is called or the rig is lost."""
+        try:
+            if self.config.lockstep:
+                self._run_lockstep()
+            else:
+                self._run_realtime()
+        except LockstepTimeoutError as exc:
+            self.summary.stop_reason = str(exc)
+        finally:
+            self.finish()
+        return self.summary
+
+    def finish(self) -> None:
+        """Complete the summary and leave the actuators in damping."""
+        s = self.summary
+        s.frames = {status.value: n for status, n in self.codec.counts.items()} | {
+            k: v for k, v in s.frames.items() if k == "tx_error"}
+        s.health_events = list(self.monitor.events)
+        if not s.stop_reason:
+            s.stop_reason = "stopped"
+        # Leave the actuators in a safe state: damping on every channel.
+        try:
+            heartbeat = self.tx.message("HeartbeatCtrl", heartbeat_values("Ctrl", NODE_STOPPING, 0, self.codec))
+            self.bus.send(heartbeat)
+            self.bus.send(self.tx.message("CmdMode", mode_values([MODE_DAMPING] * N_CHANNELS)))
+        except can.CanError:
+            pass
+
+    def _ticks_total(self) -> int | None:
+        d = self.config.duration_s
+        return None if d is None else round(d / self.config.control_period_s)
+
+    def _all_failed_ticks(self) -> int | None:
+        s = self.config.stop_after_all_failed_s
+        return None if s is None else max(1, round(s / self.config.control_period_s))
+
+    def _wait_for_feedback(self) -> None:
+        """Realtime start: wait until every channel's every-tick feedback has arrived once."""
+        deadline = time.monotonic() + self.config.startup_timeout_s
+        seen = np.zeros(N_CHANNELS, dtype=bool)
+        while not seen.all():
+            msg = self.bus.recv(0.05)
+            if msg is not None:
+                self.feedback.accept(self.codec.decode_message(msg))
+                seen |= np.isfinite(self.feedback.force_N) & np.isfinite(self.feedback.position_m)
+            if time.monotonic() > deadline:
+                missing = [i + 1 for i in range(N_CHANNELS) if not seen[i]]
+                raise LockstepTimeoutError(
+                    f"no feedback from channel(s) {missing} within {self.config.startup_timeout_s:g} s: "
+                    "is the plant emulator (or the actuator electronics) running on this bus?"
+                )
+            if self._stop:
+                return
+
+    def _run_realtime(self) -> None:
+        try:
+            self._wait_for_feedback()
+        except LockstepTimeoutError as exc:
+            self.summary.stop_reason = str(exc)
+            return
+        clock = FixedRateClock(self.config.control_period_s, spin_s=self.config.spin_s)
+        self.start_realtime()
+        clock.start()
+        while not self._stop and self.realtime_tick(clock.wait_next()):
+            pass
+        self.finish_realtime(clock)
+
+    def start_realtime(self) -> None:
+        """Prepare the realtime loop (tick 0 next); used by :meth:`run` and by co-scheduled runners."""
+        self.monitor.start(0)
+        self._total = self._ticks_total()
+        self._all_failed_limit = self._all_failed_ticks()
+        self._all_failed_for = 0
+
+    def realtime_tick(self, tt: TickTiming) -> bool:
+        """One realtime tick: drain feedback, law, send. Returns False when the run should end."""
+        cfg, s, timing, perf = self.config, self.summary, self.summary.timing, time.perf_counter
+        tick = tt.tick
+        if self._total is not None and tick >= self._total:
+            s.stop_reason = f"duration {cfg.duration_s:g} s reached"
+            return False
+        t_s = tick * cfg.control_period_s
+        t0 = perf()
+        self.feedback.clear()
+        self._drain()
+        t1 = perf()
+        out = self._compute(tick, t_s)
+        t2 = perf()
+        self._send_commands(tick, out)
+        t3 = perf()
+        self._post_events(tick, t_s)
+        self._push_telemetry(tick, t_s, out, tt.lateness_s, t2 - t1, (t1 - t0) + (t3 - t2))
+        t4 = perf()
+        timing.ticks += 1
+        timing.lateness.add(tt.lateness_s)
+        timing.compute.add(t2 - t1)
+        timing.io.add((t1 - t0) + (t3 - t2))
+        timing.telemetry.add(t4 - t3)
+        s.ticks = timing.ticks
+        self._all_failed_for = self._all_failed_for + 1 if not self.monitor.healthy.any() else 0
+        if self._all_failed_limit is not None and self._all_failed_for >= self._all_failed_limit:
+            s.stop_reason = f"every channel failed for {cfg.stop_after_all_failed_s:g} s (actuators lost?)"
+            return False
+        return True
+
+    def finish_realtime(self, clock: FixedRateClock) -> None:
+        self.summary.timing.overruns = clock.overruns
+        self.summary.timing.skipped_ticks = clock.skipped_ticks
+        if self._stop and not self.summary.stop_reason:
+            self.summary.stop_reason = "stopped on request"
+
+    def _sim_step(self, tick: int, *, reset: bool) -> None:
+        self._send(self.tx.message("SimStep", {
+            "SimStepTick": float(tick), "SimScenarioId": float(self.config.scenario_id),
+            "SimReset": 1.0 if reset else 0.0, "SimStop": 0.0}))
+
+    def _await_ack(self, tick: int, timeout_s: float) -> bool:
+        """Collect frames until ``SimAck(tick)``; False on timeout."""
+        deadline = time.monotonic() + timeout_s
+        fb = self.feedback
+        while True:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                return False
+            msg = self.bus.recv(min(remaining, 0.1))
+            if msg is None:
+                if self._stop:
+                    return False
+                continue
+            fb.accept(self.codec.decode_message(msg))
+            if fb.sim_ack_tick == tick:
+                return True
+
+    def _run_lockstep(self) -> None:
+        cfg, s = self.config, self.summary
+        # Reset handshake: repeat SimStep(reset) until the emulator answers (start order does not matter).
+        deadline = time.monotonic() + cfg.startup_timeout_s
+        self.feedback.clear()
+        while True:
+            self._sim_step(0, reset=True)
+            if self._await_ack(0, 0.25):
+                break
+            s.lockstep_retries += 1
+            if self._stop:
+                s.stop_reason = "stopped before the emulator answered"
+                return
+            if time.monotonic() > deadline:
+                raise LockstepTimeoutError(
+                    f"lockstep: the emulator did not acknowledge a reset within {cfg.startup_timeout_s:g} s")
+        self.codec.reset_receiver()
+        total = self._ticks_total()
+        timing = s.timing
+        perf = time.perf_counter
+        tick = 0
+        while not self._stop:
+            if total is not None and tick >= total:
+                s.stop_reason = f"duration {cfg.duration_s:g} s reached"
+                break
+            t_s = tick * cfg.control_period_s
+            t1 = perf()
+            out = self._compute(tick, t_s)
+            t2 = perf()
+            self._send_commands(tick, out)
+            self._sim_step(tick, reset=False)
+            self._post_events(tick, t_s)
+            self._push_telemetry(tick, t_s, out, 0.0, t2 - t1, 0.0)
+            timing.ticks += 1
+            timing.compute.add(t2 - t1)
+            s.ticks = timing.ticks
+            t3 = perf()
+            self.feedback.clear()
+            if not self._await_ack(tick + 1, cfg.lockstep_timeout_s):
+                if self._stop:
+                    break
+                raise LockstepTimeoutError(
+                    f"lockstep: no SimAck for tick {tick + 1} within {cfg.lockstep_timeout_s:g} s "
+                    "(emulator stopped?)")
+            timing.io.add(perf() - t3)
+            tick += 1
+
+
+def describe_law_settings(law: ControlLaw) -> dict[str, Any]:
+    """A short description of the law for logs and summaries."""
+    return {"law": getattr(law, "name", "?")}

@@ -1,0 +1,197 @@
+"""Channel health monitor: decides, every tick, which channels the law may use.
+
+A channel is *failed* when, for ``timeout_ticks`` ticks in a row, its every-tick
+feedback (force and piston position) did not arrive valid (lost, bad CRC, stale
+counter, SNA), when its actuator reports fail-safe damping, or when its measurements
+contradict each other ``implausible_count`` checks in a row:
+
+* kinematics: ``x_n = r theta + F_n / K`` (piston, rudder RVDT and load cell agree);
+* load path: ``F_n ~ A P_n`` (load cell and pressure agree, up to friction and inertia);
+* servo valve: the measured spool stays within the range ``k i`` of the commanded current
+  swept over the last four valve time constants (a jammed or broken valve does not).
+
+The actuator's own status also fails a channel at once: fail-safe damping (its commands
+were lost) or low supply pressure.
+
+A failed channel is commanded to damping and leaves the synchronisation mean. It is
+re-admitted only after its feedback has been valid for ``recovery_ticks`` and it has
+been re-enabled (``readmit()`` or ``auto_readmit``); it then spends ``readmit_ticks`` in
+READMITTING (already used by the law, which re-initialises it bumplessly) before OK.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from hil.params import N_CHANNELS, RigParameters
+from hil.runtime.rig_io import Feedback
+
+
+class HealthState(enum.IntEnum):
+    OK = 0
+    SUSPECT = 1
+    FAILED = 2
+    READMITTING = 3
+
+
+@dataclass(frozen=True)
+class HealthSettings:
+    """Thresholds of the monitor (ticks are control periods)."""
+
+    timeout_ticks: int = 3
+    position_tolerance_m: float = 0.5e-3
+    force_tolerance_N: float = 60e3
+    spool_tolerance_m: float = 0.1e-3
+    implausible_count: int = 3
+    recovery_ticks: int = 100
+    readmit_ticks: int = 50
+    auto_readmit: bool = False
+    startup_grace_ticks: int = 20
+    """Fail-safe flags are ignored this long after start (the actuators leave fail-safe on our first commands)."""
+
+    def __post_init__(self) -> None:
+        for name in ("timeout_ticks", "implausible_count", "recovery_ticks", "readmit_ticks"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"HealthSettings.{name} must be >= 1, got {getattr(self, name)}")
+        if not (self.position_tolerance_m > 0 and self.force_tolerance_N > 0 and self.spool_tolerance_m > 0):
+            raise ValueError("HealthSettings tolerances must be > 0")
+
+
+@dataclass(frozen=True, slots=True)
+class HealthEvent:
+    tick: int
+    channel: int
+    """1-based channel number."""
+    old: HealthState
+    new: HealthState
+    reason: str
+
+    def format(self) -> str:
+        return f"tick {self.tick}: channel {self.channel} {self.old.name} -> {self.new.name} ({self.reason})"
+
+
+@dataclass
+class ChannelHealthMonitor:
+    """Per-channel health state machine (see module docstring)."""
+
+    params: RigParameters
+    settings: HealthSettings = field(default_factory=HealthSettings)
+    control_period_s: float = 1e-3
+
+    def __post_init__(self) -> None:
+        self.states = np.full(N_CHANNELS, HealthState.OK, dtype=np.int64)
+        self.healthy: NDArray[np.bool_] = np.ones(N_CHANNELS, dtype=bool)
+        self._last_valid = np.zeros(N_CHANNELS, dtype=np.int64)
+        self._good_streak = np.zeros(N_CHANNELS, dtype=np.int64)
+        self._implausible = np.zeros((N_CHANNELS, 3), dtype=np.int64)  # kinematics, load path, valve
+        self._since_readmit = np.zeros(N_CHANNELS, dtype=np.int64)
+        self._readmit_requested = np.zeros(N_CHANNELS, dtype=bool)
+        self.events: list[HealthEvent] = []
+        self._area = np.array([c.area for c in self.params.channels])
+        self._stiffness = np.array([c.stiffness for c in self.params.channels])
+        self._lever = self.params.rudder.lever_arm
+        self._valve_gain = np.array([c.k_valve for c in self.params.channels])
+        tau = max(c.tau_valve for c in self.params.channels)
+        self._envelope_ticks = max(4, math.ceil(4.0 * tau / self.control_period_s))
+        size = 2 * self._envelope_ticks
+        self._cmd_ticks = np.full(size, -(10**9), dtype=np.int64)  # ring of the last commands sent
+        self._cmd_current = np.zeros((size, N_CHANNELS))
+
+    def start(self, tick: int = 0) -> None:
+        """(Re)start supervision at ``tick``: every channel counts as seen then."""
+        self._last_valid[:] = tick
+
+    def readmit(self, channel: int) -> None:
+        """Operator re-enable of ``channel`` (1-based): re-admitted once its feedback is good."""
+        self._readmit_requested[channel - 1] = True
+
+    def _set(self, tick: int, i: int, new: HealthState, reason: str) -> None:
+        old = HealthState(int(self.states[i]))
+        if old is new:
+            return
+        self.states[i] = new
+        self.events.append(HealthEvent(tick, i + 1, old, new, reason))
+
+    def note_command(self, tick: int, current_A: NDArray[np.float64]) -> None:
+        """Record the current command sent at ``tick`` (for the servo-valve check)."""
+        slot = tick % self._cmd_ticks.size
+        self._cmd_ticks[slot] = tick
+        self._cmd_current[slot] = current_A
+
+    def _spool_envelope(self, tick: int) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
+        """Range of ``k i`` over the commands of the last few valve time constants.
+
+        The spool is a first-order lag of the current, so after ~4 tau it lies inside the
+        range the command swept, whatever the transport delay or skipped ticks; a jammed
+        spool leaves that range as soon as the command moves away from it.
+        """
+        recent = self._cmd_ticks >= tick - self._envelope_ticks
+        if recent.sum() < self._cmd_ticks.size // 2:
+            return None  # not enough history yet (start, or commands were not sent)
+        spool = self._cmd_current[recent] * self._valve_gain
+        return spool.min(axis=0), spool.max(axis=0)
+
+    def update(self, tick: int, fb: Feedback) -> NDArray[np.bool_]:
+        """Advance to ``tick`` with the feedback received during it; returns the healthy mask."""
+        s = self.settings
+        angle = fb.rudder_angle_rad
+        envelope = self._spool_envelope(tick)
+        for i in range(N_CHANNELS):
+            force, position = fb.force_N[i], fb.position_m[i]
+            valid = not (math.isnan(force) or math.isnan(position))
+            if valid:
+                self._last_valid[i] = tick
+                self._good_streak[i] += 1
+                # Each check keeps its own count of consecutive failures (they run at different rates).
+                bad = self._implausible[i]
+                if not math.isnan(angle):
+                    residual = position - self._lever * angle - force / self._stiffness[i]
+                    bad[0] = bad[0] + 1 if abs(residual) > s.position_tolerance_m else 0
+                pressure = fb.pressure_Pa[i]
+                if not math.isnan(pressure):
+                    bad[1] = bad[1] + 1 if abs(force - self._area[i] * pressure) > s.force_tolerance_N else 0
+                spool = fb.spool_m[i]
+                if envelope is not None and not math.isnan(spool):
+                    low, high = envelope
+                    outside = spool < low[i] - s.spool_tolerance_m or spool > high[i] + s.spool_tolerance_m
+                    # A failed channel is commanded 0 A and centred by damping: its valve is not judged.
+                    bad[2] = bad[2] + 1 if outside and self.states[i] != HealthState.FAILED else 0
+                if bad.max() > 0:
+                    self._good_streak[i] = 0
+            else:
+                self._good_streak[i] = 0
+            missing = tick - int(self._last_valid[i])
+            state = HealthState(int(self.states[i]))
+            if state in (HealthState.OK, HealthState.SUSPECT, HealthState.READMITTING):
+                if fb.fail_safe[i] and tick >= s.startup_grace_ticks:
+                    self._set(tick, i, HealthState.FAILED, "actuator reports fail-safe damping")
+                elif fb.supply_low[i]:
+                    self._set(tick, i, HealthState.FAILED, "actuator reports low supply pressure")
+                elif missing >= s.timeout_ticks:
+                    self._set(tick, i, HealthState.FAILED, f"no valid feedback for {missing} ticks")
+                elif self._implausible[i].max() >= s.implausible_count:
+                    which = ("position/angle/force disagree", "force and pressure disagree",
+                             "spool does not follow the current")[int(np.argmax(self._implausible[i]))]
+                    self._set(tick, i, HealthState.FAILED, f"implausible: {which}")
+                elif state is HealthState.READMITTING:
+                    self._since_readmit[i] += 1
+                    if self._since_readmit[i] >= s.readmit_ticks:
+                        self._set(tick, i, HealthState.OK, "re-admission complete")
+                elif missing > 0:
+                    self._set(tick, i, HealthState.SUSPECT, "feedback missing this tick")
+                else:
+                    self._set(tick, i, HealthState.OK, "feedback valid again")
+            elif state is HealthState.FAILED:
+                recovered = self._good_streak[i] >= s.recovery_ticks and not (fb.fail_safe[i] or fb.supply_low[i])
+                if recovered and (s.auto_readmit or self._readmit_requested[i]):
+                    self._readmit_requested[i] = False
+                    self._since_readmit[i] = 0
+                    self._implausible[i] = 0
+                    self._set(tick, i, HealthState.READMITTING, "feedback valid and channel re-enabled")
+            self.healthy[i] = self.states[i] != HealthState.FAILED
+        return self.healthy

@@ -1,0 +1,37 @@
+"""Controller and emulator co-scheduled in one thread on the in-process bus.
+
+Two realtime loops in two Python threads fight for the GIL (a spinning thread holds it
+for a whole switch interval); on the in-process ``virtual`` bus both nodes therefore tick
+from one fixed-rate clock: first the emulator (commands in, sensors out, integrate), then
+the controller (feedback in, law, commands out). The controller's command of tick k is
+applied by the emulator from tick k+1: one period of transport delay, as on a real rig.
+Over SocketCAN the two nodes are separate processes and keep their own clocks.
+"""
+
+from __future__ import annotations
+
+from hil.runtime.clock import FixedRateClock
+from hil.runtime.controller_node import ControllerNode
+from plant_emulator.node import EmulatorNode
+
+
+def run_together(controller: ControllerNode, emulator: EmulatorNode, *, spin_s: float = 200e-6) -> None:
+    """Run both nodes' realtime ticks from one clock until the controller's run ends."""
+    clock = FixedRateClock(controller.config.control_period_s, spin_s=spin_s)
+    emulator.start_realtime()
+    controller.start_realtime()
+    clock.start()
+    try:
+        while not controller._stop:
+            tt = clock.wait_next()
+            if not emulator.realtime_tick(tt):
+                controller.summary.stop_reason = emulator.summary.stop_reason
+                break
+            if not controller.realtime_tick(tt):
+                break
+    finally:
+        controller.finish_realtime(clock)
+        controller.finish()
+        emulator.finish()
+        emulator.summary.timing.overruns = clock.overruns
+        emulator.summary.timing.skipped_ticks = clock.skipped_ticks

@@ -1,0 +1,116 @@
+"""``plant-emulator``: the three EHAs and the rudder as a CAN node (python-can CLI conventions)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from hil.cli.common import (
+    SetupError,
+    add_run_dir_argument,
+    add_scenario_arguments,
+    fail,
+    install_stop_handlers,
+    make_run_dir,
+    resolve,
+    start_telemetry,
+    write_json,
+)
+from hil.telemetry import add_rerun_argument
+from hil.wire.bus import BusUnavailableError, add_bus_arguments, open_bus
+from plant_emulator.model import Plant
+from plant_emulator.node import EmulatorConfig, EmulatorNode
+from plant_emulator.sensors import SensorModel
+from plant_emulator.truth import TruthWriter
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="plant-emulator",
+        description="Emulate the actuator electronics of three EHAs and the rudder on a CAN bus.",
+    )
+    add_bus_arguments(parser)
+    add_scenario_arguments(parser, law=False)
+    add_run_dir_argument(parser)
+    parser.add_argument("--lockstep", action="store_true", help="advance one period per SimStep frame")
+    parser.add_argument("--period", type=float, default=None, help="control period [s] (default: the scenario's)")
+    parser.add_argument("--failsafe-ticks", type=int, default=3, help="periods without valid commands before damping")
+    parser.add_argument("--truth", type=Path, default=None, help="truth CSV (default: <run-dir>/truth.csv)")
+    parser.add_argument("--no-truth", action="store_true", help="do not write the truth CSV")
+    parser.add_argument(
+        "--idle-exit", type=float, default=None, metavar="S", help="lockstep: exit after S seconds without SimStep"
+    )
+    parser.add_argument("--forever", action="store_true", help="ignore the scenario duration (run until stopped)")
+    parser.add_argument("--summary-json", type=Path, default=None, help="write the end-of-run summary here")
+    add_rerun_argument(parser)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        setup = resolve(args)
+    except SetupError as exc:
+        return fail("plant-emulator", exc)
+    scenario = setup.scenario
+    period = setup.control_period_s
+    try:
+        bus = open_bus(args, default_interface="virtual", default_channel="rudder-hil")
+    except BusUnavailableError as exc:
+        return fail("plant-emulator", exc)
+    run_dir = make_run_dir(args, f"{scenario.name}-plant")
+    truth = None if args.no_truth else TruthWriter(args.truth or run_dir / "truth.csv")
+    buffer, publisher = start_telemetry(args, "plant", run_dir, "plant.rrd")
+    plant = Plant(scenario.params, faults=scenario.faults)
+    sensors = SensorModel(scenario.params, scenario.sensors, setup.seed, faults=scenario.faults)
+    config = EmulatorConfig(
+        control_period_s=period,
+        lockstep=args.lockstep,
+        duration_s=None if args.forever or args.lockstep else setup.duration_s,
+        failsafe_ticks=args.failsafe_ticks,
+        idle_exit_s=args.idle_exit,
+    )
+    node = EmulatorNode(
+        bus,
+        plant,
+        sensors,
+        config,
+        truth=truth,
+        telemetry=buffer,
+        events=publisher.events,
+        log=lambda line: print(line, file=sys.stderr, flush=True),
+    )
+    install_stop_handlers(node)
+    print(
+        f"plant-emulator: {bus.channel_info}, scenario {scenario.name}, "
+        f"{'lockstep' if args.lockstep else 'realtime'} at {1 / period:g} Hz, logs in {run_dir}",
+        flush=True,
+    )
+    try:
+        summary = node.run()
+    finally:
+        stats = publisher.close()
+        bus.shutdown()
+    print(summary.format(), flush=True)
+    print(f"  telemetry: {stats.format() if hasattr(stats, 'format') else stats}", flush=True)
+    if args.summary_json:
+        write_json(
+            args.summary_json,
+            {
+                "ticks": summary.ticks,
+                "stop_reason": summary.stop_reason,
+                "frames": summary.frames,
+                "failsafe_entries": summary.failsafe_entries,
+                "first_failsafe_tick": summary.first_failsafe_tick,
+                "last_valid_command_tick": summary.last_valid_command_tick,
+                "timing": summary.timing.summary(),
+                "lockstep_timeouts": summary.lockstep_timeouts,
+            },
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

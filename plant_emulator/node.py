@@ -1,0 +1,452 @@
+"""The plant emulator as a CAN node: it plays the actuator electronics of the three EHAs.
+
+Every tick it takes the latest valid command frames, checks them (E2E through the
+codec), applies the currents and modes, samples the sensors, sends the feedback frames
+the DBC schedules for that tick, and integrates the plant over one control period.
+
+* **realtime**: its own fixed-rate clock, holding the last valid command, like hardware;
+* **lockstep**: one period per ``SimStep(k)`` from the controller, answered by the
+  feedback of tick k+1 and ``SimAck(k+1)``. A step that does not come within the
+  timeout is reported (log line and heartbeat fault code), never a silent hang.
+
+Fail-safe: when no valid current command has arrived for ``failsafe_ticks`` periods
+(default 3) every channel goes to damping (valve centred, bypass open) and says so in
+``FbForce.FailSafeN`` and ``FbSpoolStatus.CmdTimeoutN``; it leaves fail-safe only on
+valid commands again.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
+
+import can
+import numpy as np
+
+from hil.params import N_CHANNELS
+from hil.runtime.clock import FixedRateClock, LoopTiming, TickTiming
+from hil.runtime.rig_io import (
+    CMD_TIMEOUT_SIGNALS,
+    FAILSAFE_SIGNALS,
+    FORCE_SIGNALS,
+    MODE_ACTIVE,
+    MODE_DAMPING,
+    MODE_OFF,
+    MODE_SIGNALS,
+    NODE_DEGRADED,
+    NODE_RUN,
+    POSITION_SIGNALS,
+    PRESSURE_SIGNALS,
+    SPOOL_SIGNALS,
+    SUPPLY_LOW_SIGNALS,
+    Commands,
+    NodeTx,
+    heartbeat_values,
+)
+from hil.wire.codec import FrameCodec, RxStatus
+from plant_emulator.model import ChannelMode, Plant
+from plant_emulator.sensors import Measurement, SensorModel
+from plant_emulator.truth import TruthWriter
+
+if TYPE_CHECKING:
+    from hil.telemetry.buffer import TickBuffer
+    from hil.telemetry.events import EventQueue
+
+FAULT_NONE, FAULT_LOCKSTEP_TIMEOUT, FAULT_COMMAND_TIMEOUT = 0, 1, 2
+"""Heartbeat fault codes of the emulator."""
+
+_MODE_OF_RAW = {MODE_ACTIVE: ChannelMode.ACTIVE, MODE_DAMPING: ChannelMode.DAMPING, MODE_OFF: ChannelMode.OFF}
+_RAW_OF_MODE = {v: k for k, v in _MODE_OF_RAW.items()}
+
+
+@dataclass(frozen=True)
+class EmulatorConfig:
+    """How the emulator node runs.
+
+    Attributes
+    ----------
+    control_period_s : float
+        Period of the actuator electronics [s].
+    lockstep : bool
+        Advance on ``SimStep`` frames instead of the wall clock.
+    duration_s : float, optional
+        Stop after this much simulated time.
+    failsafe_ticks : int
+        Periods without a valid command before fail-safe damping.
+    lockstep_timeout_s : float
+        Report a missing ``SimStep`` after this long (and again every period of it).
+    idle_exit_s : float, optional
+        Lockstep: leave when no ``SimStep`` came for this long (None: wait forever).
+    supply_low_Pa : float
+        ``SupplyLowN`` is set below this supply pressure.
+    spin_s : float
+        Spin before each deadline [s].
+    """
+
+    control_period_s: float = 1e-3
+    lockstep: bool = False
+    duration_s: float | None = None
+    failsafe_ticks: int = 3
+    lockstep_timeout_s: float = 1.0
+    idle_exit_s: float | None = None
+    supply_low_Pa: float = 5e6
+    spin_s: float = 200e-6
+
+
+@dataclass
+class EmulatorSummary:
+    ticks: int = 0
+    stop_reason: str = ""
+    timing: LoopTiming = field(default_factory=LoopTiming.new)
+    frames: dict[str, int] = field(default_factory=dict)
+    failsafe_entries: int = 0
+    failsafe_exits: int = 0
+    lockstep_timeouts: int = 0
+    first_failsafe_tick: int | None = None
+    last_valid_command_tick: int | None = None
+
+    def format(self) -> str:
+        rejected = {k: v for k, v in self.frames.items() if k not in ("ok", "skipped") and v}
+        return "\n".join(
+            [
+                f"plant emulator stopped after {self.ticks} ticks: {self.stop_reason}",
+                self.timing.format(),
+                f"  frames: ok {self.frames.get('ok', 0)}, rejected {sum(rejected.values())} "
+                f"{rejected if rejected else ''}".rstrip(),
+                f"  fail-safe entries {self.failsafe_entries}, exits {self.failsafe_exits}"
+                + (
+                    f" (first at tick {self.first_failsafe_tick}, last valid command at tick "
+                    f"{self.last_valid_command_tick})"
+                    if self.first_failsafe_tick is not None
+                    else ""
+                ),
+                f"  lockstep timeouts {self.lockstep_timeouts}" if self.lockstep_timeouts else "",
+            ]
+        ).rstrip()
+
+
+class EmulatorNode:
+    """Plant + sensors on a bus, answering like the real actuator electronics.
+
+    Parameters
+    ----------
+    bus : can.BusABC
+    plant : Plant
+        Its ``faults`` are played (plant faults and silent channels).
+    sensors : SensorModel
+    config : EmulatorConfig
+    truth : TruthWriter, optional
+        Full state trajectory, one row per tick.
+    telemetry : TickBuffer, optional
+        Per-tick rows of :func:`hil.telemetry.plant_schema`.
+    events : EventQueue, optional
+    """
+
+    def __init__(
+        self,
+        bus: can.BusABC,
+        plant: Plant,
+        sensors: SensorModel,
+        config: EmulatorConfig | None = None,
+        *,
+        truth: TruthWriter | None = None,
+        telemetry: TickBuffer | None = None,
+        events: EventQueue | None = None,
+        codec: FrameCodec | None = None,
+        log: Callable[[str], None] = print,
+    ) -> None:
+        self.bus = bus
+        self.plant = plant
+        self.sensors = sensors
+        self.config = config or EmulatorConfig()
+        self.codec = codec or FrameCodec()
+        self.tx = NodeTx(self.codec, "ACT", self.config.control_period_s)
+        self.commands = Commands()
+        self.truth = truth
+        self.telemetry = telemetry
+        self.events = events
+        self.log = log
+        self.summary = EmulatorSummary()
+        self.fail_safe = np.zeros(N_CHANNELS, dtype=bool)
+        self.applied_current_A = np.zeros(N_CHANNELS)
+        self._last_command_tick = 0
+        self._total: int | None = None
+        self._ticks_done = 0
+        self._fault_code = FAULT_NONE
+        self._stop = False
+        self._row = np.zeros(telemetry.schema.n_fields) if telemetry is not None else None
+        self._cols = {n: i for i, n in enumerate(telemetry.schema.names)} if telemetry is not None else {}
+
+    def stop(self) -> None:
+        self._stop = True
+
+    # ------------------------------------------------------------------ per tick
+    def _drain(self) -> None:
+        recv, decode, accept = self.bus.recv, self.codec.decode_message, self.commands.accept
+        while (msg := recv(0.0)) is not None:
+            accept(decode(msg))
+
+    def _send(self, msg: can.Message) -> None:
+        try:
+            self.bus.send(msg)
+        except can.CanError:
+            self.summary.frames["tx_error"] = self.summary.frames.get("tx_error", 0) + 1
+
+    def _event(self, tick: int, text: str, error: bool = False) -> None:
+        self.log(f"plant emulator: tick {tick}: {text}")
+        if self.events is not None:
+            from hil.telemetry.events import EventLevel
+
+            self.events.post(
+                tick, tick * self.config.control_period_s, text, EventLevel.ERROR if error else EventLevel.INFO
+            )
+
+    def _apply_commands(self, tick: int, fresh: bool) -> None:
+        """Fail-safe supervision, then modes and currents for the coming period."""
+        s = self.summary
+        if fresh:
+            self._last_command_tick = tick
+            s.last_valid_command_tick = tick
+        missing = tick - self._last_command_tick
+        in_failsafe = bool(self.fail_safe.any())
+        if not in_failsafe and missing >= self.config.failsafe_ticks:
+            self.fail_safe[:] = True
+            self._fault_code = FAULT_COMMAND_TIMEOUT
+            s.failsafe_entries += 1
+            if s.first_failsafe_tick is None:
+                s.first_failsafe_tick = tick
+            self._event(tick, f"no valid command for {missing} periods: all channels to fail-safe damping", error=True)
+        elif in_failsafe and fresh:
+            self.fail_safe[:] = False
+            self._fault_code = FAULT_NONE
+            s.failsafe_exits += 1
+            self._event(tick, "valid commands again: leaving fail-safe")
+        for i in range(N_CHANNELS):
+            raw = MODE_DAMPING if self.fail_safe[i] else int(self.commands.mode[i])
+            mode = _MODE_OF_RAW.get(raw, ChannelMode.DAMPING)
+            if self.plant.modes[i] is not mode:
+                self.plant.set_mode(i, mode)
+        if self.fail_safe.any():
+            self.applied_current_A[:] = 0.0
+        else:
+            np.copyto(self.applied_current_A, self.commands.current_A)
+
+    def _send_feedback(self, tick: int, m: Measurement) -> None:
+        silent = self.plant.silent_channels()
+        state = self.plant.state
+        nan = math.nan
+        for name in self.tx.due(tick):
+            if name == "FbForce":
+                values = {FORCE_SIGNALS[i]: nan if i in silent else float(m.force_N[i]) for i in range(N_CHANNELS)}
+                values |= {FAILSAFE_SIGNALS[i]: float(self.fail_safe[i]) for i in range(N_CHANNELS)}
+            elif name == "FbPosition":
+                values = {
+                    POSITION_SIGNALS[i]: nan if i in silent else float(m.position_m[i]) for i in range(N_CHANNELS)
+                }
+            elif name == "FbRudder":
+                values = {"RudderAngle": m.rudder_angle_rad, "RudderRate": m.rudder_rate_rad_s}
+            elif name == "FbPressure":
+                values = {
+                    PRESSURE_SIGNALS[i]: nan if i in silent else float(m.pressure_Pa[i]) for i in range(N_CHANNELS)
+                }
+            elif name == "FbSpoolStatus":
+                values = {}
+                for i in range(N_CHANNELS):
+                    values[SPOOL_SIGNALS[i]] = nan if i in silent else float(m.spool_m[i])
+                    values[MODE_SIGNALS[i]] = float(_RAW_OF_MODE[state.mode[i]])
+                    values[CMD_TIMEOUT_SIGNALS[i]] = float(self.fail_safe[i])
+                    values[SUPPLY_LOW_SIGNALS[i]] = float(state.supply_pressure_Pa[i] < self.config.supply_low_Pa)
+            elif name == "HeartbeatAct":
+                node_state = NODE_DEGRADED if (self.fail_safe.any() or self._fault_code) else NODE_RUN
+                values = heartbeat_values("Act", node_state, self._fault_code, self.codec)
+            else:
+                continue
+            self._send(self.tx.message(name, values))
+
+    def _sample_and_send(self, tick: int) -> None:
+        """Read the sensors at t_k and send the feedback frames due at tick k."""
+        m = self.sensors.measure(self.plant.state, tick * self.config.control_period_s)
+        self._send_feedback(tick, m)
+
+    def _record_and_integrate(self, tick: int) -> None:
+        """Truth row and telemetry of t_k, then integrate to t_k+1 with the applied currents."""
+        state = self.plant.state
+        modes = np.array([_RAW_OF_MODE[mo] for mo in state.mode])
+        if self.truth is not None:
+            self.truth.write(tick, state, self.applied_current_A, modes, self.fail_safe)
+        if self.telemetry is not None and self._row is not None:
+            self._fill_row(modes)
+            self.telemetry.push(tick, tick * self.config.control_period_s, self._row)
+        self.plant.step(self.applied_current_A, self.config.control_period_s)
+
+    def _fill_row(self, modes: np.ndarray) -> None:
+        row, cols = self._row, self._cols
+        assert row is not None
+        st = self.plant.state
+        row[cols["rudder_truth"]] = st.theta_rad
+        for i in range(N_CHANNELS):
+            n = i + 1
+            row[cols[f"force_{n}"]] = st.force_N[i]
+            row[cols[f"position_{n}"]] = st.position_m[i]
+            row[cols[f"pressure_{n}"]] = st.load_pressure_Pa[i]
+            row[cols[f"spool_{n}"]] = st.spool_m[i]
+            row[cols[f"current_{n}"]] = self.applied_current_A[i]
+            row[cols[f"mode_{n}"]] = modes[i]
+        row[cols["force_spread"]] = float(st.force_N.max() - st.force_N.min())
+        row[cols["faults_active"]] = float(len(self.plant.faults.faults))
+
+    # ------------------------------------------------------------------ loops
+    def run(self) -> EmulatorSummary:
+        try:
+            if self.config.lockstep:
+                self._run_lockstep()
+            else:
+                self._run_realtime()
+        finally:
+            self.finish()
+        return self.summary
+
+    def finish(self) -> None:
+        """Complete the summary and close the truth file."""
+        self.summary.frames = {st.value: n for st, n in self.codec.counts.items()} | {
+            k: v for k, v in self.summary.frames.items() if k == "tx_error"
+        }
+        if not self.summary.stop_reason:
+            self.summary.stop_reason = "stopped"
+        if self.truth is not None:
+            self.truth.close()
+
+    def _run_realtime(self) -> None:
+        clock = FixedRateClock(self.config.control_period_s, spin_s=self.config.spin_s)
+        self.start_realtime()
+        clock.start()
+        while not self._stop and self.realtime_tick(clock.wait_next()):
+            pass
+        self.summary.timing.overruns = clock.overruns
+        self.summary.timing.skipped_ticks = clock.skipped_ticks
+
+    def start_realtime(self) -> None:
+        """Prepare the realtime loop; used by :meth:`run` and by co-scheduled runners."""
+        cfg = self.config
+        self._total = None if cfg.duration_s is None else round(cfg.duration_s / cfg.control_period_s)
+        self._ticks_done = 0
+        # Like the hardware: damping until the first valid command arrives.
+        self.fail_safe[:] = True
+        self._last_command_tick = -cfg.failsafe_ticks
+
+    def realtime_tick(self, tt: TickTiming) -> bool:
+        """One period of the actuator electronics. Returns False when the run should end."""
+        cfg, s, perf = self.config, self.summary, time.perf_counter
+        if self._total is not None and self._ticks_done >= self._total:
+            s.stop_reason = f"duration {cfg.duration_s:g} s reached"
+            return False
+        tick = self._ticks_done
+        t0 = perf()
+        self._drain()
+        t1 = perf()
+        self._apply_commands(tick, self.commands.take_fresh())
+        self._sample_and_send(tick)
+        self._record_and_integrate(tick)
+        t2 = perf()
+        # Ticks skipped by an overrun still pass as periods (without commands): the plant time is wall time.
+        self._ticks_done += 1 + tt.skipped
+        if tt.skipped:
+            self.plant.step(self.applied_current_A, cfg.control_period_s * tt.skipped)
+        s.timing.ticks += 1
+        s.timing.lateness.add(tt.lateness_s)
+        s.timing.io.add(t1 - t0)
+        s.timing.compute.add(t2 - t1)
+        s.ticks = self._ticks_done
+        return True
+
+    def _await_step(self) -> bool:
+        """Lockstep: wait for a SimStep; True when one arrived (commands drained on the way)."""
+        cfg, s = self.config, self.summary
+        waited = 0.0
+        self.commands.sim_step_tick = None
+        while not self._stop:
+            msg = self.bus.recv(cfg.lockstep_timeout_s)
+            if msg is not None:
+                self.commands.accept(self.codec.decode_message(msg))
+                if self.commands.sim_step_tick is not None:
+                    return True
+                continue
+            waited += cfg.lockstep_timeout_s
+            s.lockstep_timeouts += 1
+            self._fault_code = FAULT_LOCKSTEP_TIMEOUT
+            self.log(
+                f"plant emulator: lockstep: no SimStep for {waited:g} s at tick {s.ticks} "
+                "(controller stopped or not started?)"
+            )
+            # Say it on the bus too: a heartbeat with the fault code.
+            self._send(
+                self.tx.message("HeartbeatAct", heartbeat_values("Act", NODE_DEGRADED, self._fault_code, self.codec))
+            )
+            if cfg.idle_exit_s is not None and waited >= cfg.idle_exit_s:
+                s.stop_reason = f"no SimStep for {waited:g} s"
+                return False
+        return False
+
+    def _ack(self, tick: int, *, reset_done: bool, command_missing: bool) -> None:
+        self._send(
+            self.tx.message(
+                "SimAck",
+                {
+                    "SimAckTick": float(tick),
+                    "SimAckScenarioId": float(self.commands.sim_values["SimScenarioId"])
+                    if self.commands.sim_values
+                    else 0.0,
+                    "SimCmdMissing": float(command_missing),
+                    "SimResetDone": float(reset_done),
+                },
+            )
+        )
+
+    def _run_lockstep(self) -> None:
+        cfg, s = self.config, self.summary
+        total = None if cfg.duration_s is None else round(cfg.duration_s / cfg.control_period_s)
+        tick: int | None = None
+        perf = time.perf_counter
+        while not self._stop:
+            if not self._await_step():
+                break
+            values = self.commands.sim_values or {}
+            step_tick = int(self.commands.sim_step_tick or 0)
+            if values.get("SimStop", 0.0) >= 0.5:
+                s.stop_reason = "SimStop received"
+                break
+            if values.get("SimReset", 0.0) >= 0.5:
+                self.plant.reset()
+                self.fail_safe[:] = False
+                self.commands = Commands()
+                self._last_command_tick = 0
+                tick = 0
+                # Feedback of tick 0 without integrating: the controller computes u_0 from it.
+                self._sample_and_send(0)
+                self.codec.reset_receiver()
+                self._ack(0, reset_done=True, command_missing=False)
+                continue
+            if tick is None or step_tick != tick:
+                self.log(f"plant emulator: lockstep: SimStep({step_tick}) while at tick {tick}; ignored")
+                continue
+            t0 = perf()
+            fresh = self.commands.take_fresh()
+            self._apply_commands(tick, fresh)
+            self._record_and_integrate(tick)
+            tick += 1
+            s.ticks = tick
+            s.timing.ticks += 1
+            # Feedback of the new tick, then the acknowledgement (CAN keeps the order).
+            self._sample_and_send(tick)
+            self._ack(tick, reset_done=False, command_missing=not fresh)
+            s.timing.compute.add(perf() - t0)
+            if total is not None and tick >= total:
+                s.stop_reason = f"duration {cfg.duration_s:g} s reached"
+                break
+
+
+def rejected_total(summary: EmulatorSummary) -> int:
+    return sum(v for k, v in summary.frames.items() if k not in (RxStatus.OK.value, RxStatus.SKIPPED.value))

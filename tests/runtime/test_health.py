@@ -1,0 +1,133 @@
+"""Channel health monitor: bounded failure detection, plausibility, re-admission."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from hil.params import RigParameters
+from hil.runtime.health import ChannelHealthMonitor, HealthSettings, HealthState
+from hil.runtime.rig_io import Feedback
+
+PARAMS = RigParameters.paper()
+R = PARAMS.rudder.lever_arm
+K = PARAMS.channels[0].stiffness
+A = PARAMS.channels[0].area
+
+
+def consistent(theta: float = 0.01, force: float = 2000.0) -> Feedback:
+    """Feedback that satisfies x = r theta + F/K and F = A P for every channel."""
+    fb = Feedback()
+    fb.force_N[:] = force
+    fb.position_m[:] = R * theta + force / K
+    fb.rudder_angle_rad = theta
+    fb.pressure_Pa[:] = force / A
+    return fb
+
+
+def monitor(**kw: object) -> ChannelHealthMonitor:
+    m = ChannelHealthMonitor(PARAMS, HealthSettings(startup_grace_ticks=0, **kw))  # type: ignore[arg-type]
+    m.start(0)
+    return m
+
+
+def test_all_ok_on_consistent_feedback() -> None:
+    m = monitor()
+    for tick in range(50):
+        assert m.update(tick, consistent()).all()
+    assert m.events == []
+
+
+@pytest.mark.parametrize("timeout", [1, 3, 5])
+def test_missing_feedback_fails_the_channel_after_exactly_timeout_ticks(timeout: int) -> None:
+    m = monitor(timeout_ticks=timeout)
+    for tick in range(10):
+        m.update(tick, consistent())
+    last_valid = 9
+    tick = last_valid
+    while True:
+        tick += 1
+        fb = consistent()
+        fb.force_N[1] = math.nan  # channel 2's load-cell slot is SNA / the frame was rejected
+        healthy = m.update(tick, fb)
+        if not healthy[1]:
+            break
+        assert tick - last_valid < timeout
+    assert tick - last_valid == timeout
+    assert healthy[0] and healthy[2]
+    failed = [e for e in m.events if e.new is HealthState.FAILED]
+    assert [(e.channel, e.tick) for e in failed] == [(2, last_valid + timeout)]
+
+
+def test_fail_safe_flag_fails_at_once_but_not_during_startup_grace() -> None:
+    m = ChannelHealthMonitor(PARAMS, HealthSettings(startup_grace_ticks=5))
+    m.start(0)
+    fb = consistent()
+    fb.fail_safe[0] = True
+    assert m.update(0, fb).all(), "grace period: actuators leave fail-safe on our first commands"
+    assert not m.update(5, fb)[0]
+
+
+def test_implausible_measurements_fail_after_the_count() -> None:
+    m = monitor(implausible_count=3)
+    for tick in range(3):
+        fb = consistent()
+        fb.position_m[2] += 2e-3  # LVDT disagrees with RVDT + load cell by 2 mm
+        healthy = m.update(tick, fb)
+    assert not healthy[2] and healthy[:2].all()
+    m2 = monitor(implausible_count=3)
+    for tick in range(3):
+        fb = consistent()
+        fb.pressure_Pa[0] += 100e3 / A  # pressure says 100 kN more than the load cell
+        healthy = m2.update(tick, fb)
+    assert not healthy[0]
+
+
+def test_small_position_bias_is_not_a_failure() -> None:
+    m = monitor()
+    for tick in range(100):
+        fb = consistent()
+        fb.position_m[0] += 10e-6
+        assert m.update(tick, fb).all()
+
+
+def test_readmission_needs_recovery_and_re_enable_then_passes_through_readmitting() -> None:
+    m = monitor(timeout_ticks=3, recovery_ticks=10, readmit_ticks=5)
+    tick = 0
+    for tick in range(5):
+        fb = consistent()
+        fb.force_N[0] = math.nan
+        m.update(tick, fb)
+    assert m.states[0] == HealthState.FAILED
+    for _ in range(30):  # feedback is good again, but nobody re-enabled the channel
+        tick += 1
+        assert not m.update(tick, consistent())[0]
+    m.readmit(1)
+    tick += 1
+    assert m.update(tick, consistent())[0]
+    assert m.states[0] == HealthState.READMITTING
+    for _ in range(5):
+        tick += 1
+        m.update(tick, consistent())
+    assert m.states[0] == HealthState.OK
+    assert [e.new for e in m.events if e.channel == 1][-2:] == [HealthState.READMITTING, HealthState.OK]
+
+
+def test_auto_readmit() -> None:
+    m = monitor(timeout_ticks=2, recovery_ticks=4, auto_readmit=True)
+    for tick in range(3):
+        fb = consistent()
+        fb.position_m[1] = math.nan
+        m.update(tick, fb)
+    assert m.states[1] == HealthState.FAILED
+    for tick in range(3, 8):
+        m.update(tick, consistent())
+    assert m.states[1] == HealthState.READMITTING
+
+
+def test_settings_are_validated() -> None:
+    with pytest.raises(ValueError, match="timeout_ticks"):
+        HealthSettings(timeout_ticks=0)
+    assert np.all(monitor().healthy)

@@ -1,0 +1,202 @@
+"""Controller and emulator nodes over the in-process bus: both clock modes, fail-safe, faults, bad frames."""
+
+from __future__ import annotations
+
+import csv
+import threading
+import time
+from typing import Any
+
+import can
+import numpy as np
+import pytest
+
+from hil.runtime.health import HealthSettings, HealthState
+from hil.runtime.together import run_together
+from hil.wire import e2e
+from hil.wire.codec import FrameCodec
+from plant_emulator.faults import FaultSet, SilentChannel, SupplyPressureLoss, ValveJam
+
+
+def truth(rig: Any) -> dict[str, np.ndarray]:
+    with open(rig.truth_path) as f:
+        rows = list(csv.DictReader(f))
+    return {k: np.array([float(r[k]) for r in rows]) for k in rows[0]}
+
+
+def test_lockstep_closes_the_loop_and_is_deterministic(rigs: Any) -> None:
+    a, b = rigs(duration_s=0.3), rigs(duration_s=0.3)
+    a.run_lockstep()
+    b.run_lockstep()
+    ta, tb = truth(a), truth(b)
+    assert a.controller.summary.ticks == 300 and len(ta["t"]) == 300
+    assert abs(ta["theta"][-1] - 0.05) < 0.05 * 0.05, "rudder within 5% of the 0.05 rad command"
+    for key in ("theta", "F1", "F2", "F3", "i1"):
+        np.testing.assert_array_equal(ta[key], tb[key], err_msg=f"lockstep run not deterministic in {key}")
+    assert a.controller.summary.frames["bad_crc"] == 0
+
+
+def test_realtime_together_follows_the_command(rigs: Any) -> None:
+    rig = rigs(lockstep=False, duration_s=1.0)
+    run_together(rig.controller, rig.emulator, spin_s=0.0)
+    t = truth(rig)
+    # A loaded machine may skip ticks (counted as overruns); the loop must still close.
+    assert rig.controller.summary.ticks >= 100, rig.controller.summary.format()
+    assert not any(e.new is HealthState.FAILED for e in rig.controller.summary.health_events), \
+        rig.controller.summary.format()
+    assert abs(t["theta"][-1] - 0.05) < 0.05 * 0.05
+    timing = rig.controller.summary.timing.summary()
+    assert timing["ticks"] == rig.controller.summary.ticks
+    assert np.isfinite(timing["compute_us"]["p99"])
+
+
+def test_emulator_goes_to_damping_when_commands_stop_and_recovers_on_valid_ones(rigs: Any) -> None:
+    rig = rigs(lockstep=True)
+    codec = FrameCodec()
+    bus = rig.extra_bus()
+    emu = rig.emulator
+    thread = threading.Thread(target=emu.run, daemon=True)
+    thread.start()
+    # Drive the emulator by hand: reset, then steps with and without commands.
+    def step(tick: int, *, command: bool, reset: bool = False) -> None:
+        if command:
+            bus.send(codec.encode_message("CmdCurrent", {f"ValveCurrent{n}": 0.01 for n in (1, 2, 3)}))
+        bus.send(codec.encode_message("SimStep", {"SimStepTick": tick, "SimScenarioId": 0,
+                                                  "SimReset": float(reset), "SimStop": 0}))
+        deadline = time.monotonic() + 2
+        while time.monotonic() < deadline:
+            msg = bus.recv(0.5)
+            if msg is not None and msg.arbitration_id == 0x7F1:
+                return
+        raise AssertionError(f"no SimAck for step {tick}")
+
+    step(0, command=False, reset=True)
+    for k in range(5):
+        step(k, command=True)
+    assert not emu.fail_safe.any()
+    for k in range(5, 8):
+        step(k, command=False)
+    assert emu.fail_safe.all(), "3 periods without valid commands: fail-safe damping"
+    assert emu.summary.first_failsafe_tick == 8 - 0 or emu.summary.first_failsafe_tick is not None
+    assert [m.name for m in emu.plant.modes] == ["DAMPING"] * 3
+    # Frames with a bad CRC are not valid commands: still fail-safe.
+    bad = bytearray(codec.encode("CmdCurrent", {f"ValveCurrent{n}": 0.01 for n in (1, 2, 3)}))
+    bad[3] ^= 0xFF
+    bus.send(can.Message(arbitration_id=0x100, data=bytes(bad), is_extended_id=False))
+    step(8, command=False)
+    assert emu.fail_safe.all()
+    step(9, command=True)
+    assert not emu.fail_safe.any(), "valid commands again: fail-safe left"
+    assert [m.name for m in emu.plant.modes] == ["ACTIVE"] * 3
+    emu.stop()
+    thread.join(5)
+    assert emu.summary.frames["bad_crc"] >= 1
+
+
+@pytest.mark.parametrize(
+    ("fault", "channel"),
+    [
+        (SilentChannel(channel=1, start_s=0.1), 2),
+        (ValveJam(channel=2, start_s=0.1), 3),
+        (SupplyPressureLoss(channel=0, start_s=0.1), 1),
+    ],
+    ids=["silent", "valve_jam", "pressure_loss"],
+)
+def test_faults_over_the_bus(rigs: Any, fault: Any, channel: int) -> None:
+    rig = rigs(duration_s=0.4, faults=FaultSet.of(fault))
+    rig.run_lockstep()
+    t = truth(rig)
+    assert abs(t["theta"][-1] - 0.05) < 0.1 * 0.05, "the remaining channels keep the rudder on command"
+    if isinstance(fault, SilentChannel):
+        failed = [e for e in rig.controller.summary.health_events if e.new is HealthState.FAILED]
+        assert failed and failed[0].channel == channel
+        # Last valid feedback at tick 99 (silent from 0.1 s): failed exactly 3 periods later (lockstep).
+        assert failed[0].tick - 99 == 3
+        assert t[f"mode{channel}"][-1] == 1, "the failed channel was commanded to damping"
+
+
+def test_foreign_frames_are_rejected_and_counted_and_the_loop_keeps_running(rigs: Any) -> None:
+    rig = rigs(duration_s=0.3)
+    intruder = rig.extra_bus()
+    codec = FrameCodec()
+    stop = threading.Event()
+
+    def inject() -> None:
+        replay = codec.encode("FbForce", {"Force1": 0, "Force2": 0, "Force3": 0,
+                                          "FailSafe1": 0, "FailSafe2": 0, "FailSafe3": 0})
+        while not stop.is_set():
+            bad = bytearray(replay)
+            bad[4] ^= 0x5A
+            for msg in (
+                can.Message(arbitration_id=0x100, data=bytes(bad), is_extended_id=False),  # bad CRC command
+                can.Message(arbitration_id=0x110, data=bytes(bad), is_extended_id=False),  # bad CRC feedback
+                can.Message(arbitration_id=0x110, data=replay, is_extended_id=False),  # replayed counter
+                can.Message(arbitration_id=0x123, data=b"\x00" * 8, is_extended_id=False),  # unknown id
+                can.Message(arbitration_id=0x100, data=b"\x00" * 3, is_extended_id=False),  # wrong length
+                can.Message(arbitration_id=0x110, data=replay, is_extended_id=True),  # id type confusion
+            ):
+                intruder.send(msg)
+            time.sleep(0.0005)
+
+    thread = threading.Thread(target=inject, daemon=True)
+    thread.start()
+    try:
+        rig.run_lockstep()
+    finally:
+        stop.set()
+        thread.join(2)
+    c, e = rig.controller.summary.frames, rig.emulator.summary.frames
+    assert rig.controller.summary.ticks == 300
+    for counts in (c, e):
+        assert counts["bad_crc"] > 0 and counts["unknown_id"] > 0 and counts["bad_length"] > 0
+        assert counts["id_type_mismatch"] > 0
+    assert c["repeated"] + c["wrong_sequence"] > 0
+    assert abs(truth(rig)["theta"][-1] - 0.05) < 0.05 * 0.05
+
+
+def test_controller_ends_cleanly_when_the_actuators_fall_silent(rigs: Any) -> None:
+    rig = rigs(lockstep=False, duration_s=None, health=HealthSettings(timeout_ticks=3))
+    rig.controller.config = type(rig.controller.config)(
+        lockstep=False, duration_s=5.0, spin_s=0.0, stop_after_all_failed_s=0.05, startup_timeout_s=1.0)
+
+    # The emulator runs 0.3 s of wall time in the shared loop, then its node stops answering.
+    class StopsAfter:
+        def __init__(self, node: Any, ticks: int) -> None:
+            self.node, self.ticks = node, ticks
+
+        def start_realtime(self) -> None:
+            self.node.start_realtime()
+
+        last_tick = -1
+
+        def realtime_tick(self, tt: Any) -> bool:
+            if tt.tick < self.ticks:
+                self.node.realtime_tick(tt)
+                self.last_tick = tt.tick
+            return True
+
+        def finish(self) -> None:
+            self.node.finish()
+
+        @property
+        def summary(self) -> Any:
+            return self.node.summary
+
+    emulator = StopsAfter(rig.emulator, 300)
+    run_together(rig.controller, emulator, spin_s=0.0)  # type: ignore[arg-type]
+    s = rig.controller.summary
+    assert "every channel failed" in s.stop_reason
+    failed = [ev for ev in s.health_events if ev.new is HealthState.FAILED]
+    assert len({ev.channel for ev in failed}) == 3
+    # Declared failed 3 periods after the last feedback; ticks skipped by overruns on a loaded host shift it.
+    delay = max(ev.tick for ev in failed) - emulator.last_tick
+    assert 3 <= delay <= 3 + 1 + s.timing.skipped_ticks, s.format()
+
+
+def test_counter_supervision_detects_a_babbling_replay() -> None:
+    codec = FrameCodec()
+    frame = codec.encode("CmdCurrent", {"ValveCurrent1": 0, "ValveCurrent2": 0, "ValveCurrent3": 0})
+    rx = FrameCodec()
+    statuses = [rx.decode(0x100, frame).status.value for _ in range(100)]
+    assert statuses[0] == "ok" and set(statuses[1:]) == {"repeated"}
+    assert e2e.COUNTER_MODULUS == 15

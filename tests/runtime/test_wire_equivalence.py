@@ -1,0 +1,63 @@
+"""Lockstep over a bus == offline simulation with the codec's quantisation applied in process."""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hil.params import RigParameters
+from hil.reference import Step
+from hil.sim import run_closed_loop
+from hil.wire.inprocess import WireImage
+from plant_emulator.model import Plant
+from plant_emulator.sensors import SensorConfig, SensorModel
+
+
+def read_truth(path: Path) -> dict[str, np.ndarray]:
+    with open(path) as f:
+        rows = list(csv.DictReader(f))
+    return {k: np.array([float(r[k]) for r in rows]) for k in rows[0]}
+
+
+def simulate_like_the_wire(law_name: str, duration_s: float, reference: Any) -> Any:
+    from tests.runtime.conftest import law
+
+    params = RigParameters.paper()
+    wire = WireImage()
+    sensors = SensorModel(params, SensorConfig.ideal(), 1)
+    return run_closed_loop(
+        Plant(params), law(law_name), reference, duration_s=duration_s, control_period_s=1e-3,
+        measure=sensors.measure, measurement_filter=wire.measurement, command_filter=wire.command,
+    )
+
+
+def test_lockstep_over_the_bus_equals_sim_with_quantisation(rigs: Any) -> None:
+    reference = Step(0.05, 0.01)
+    rig = rigs(duration_s=0.25, reference=reference)
+    rig.run_lockstep()
+    wire = read_truth(rig.truth_path)
+    sim = simulate_like_the_wire("paper", 0.25, reference)
+    n = len(wire["t"])
+    assert n == 250
+    np.testing.assert_allclose(wire["theta"], sim.theta[:n], rtol=0, atol=1e-12)
+    for i in range(3):
+        np.testing.assert_allclose(wire[f"F{i + 1}"], sim.force[:n, i], rtol=0, atol=1e-6)
+        np.testing.assert_allclose(wire[f"i{i + 1}"], sim.current[:n, i], rtol=0, atol=1e-12)
+
+
+def test_without_quantisation_the_sim_differs(rigs: Any) -> None:
+    """The comparison above can fail: the wire's quantisation is visible in the trajectories."""
+    from tests.runtime.conftest import law
+
+    reference = Step(0.05, 0.01)
+    rig = rigs(duration_s=0.1, reference=reference)
+    rig.run_lockstep()
+    wire = read_truth(rig.truth_path)
+    params = RigParameters.paper()
+    sensors = SensorModel(params, SensorConfig.ideal(), 1)
+    plain = run_closed_loop(Plant(params), law("paper"), reference, duration_s=0.1, control_period_s=1e-3,
+                            measure=sensors.measure)
+    assert np.abs(wire["i1"] - plain.current[: len(wire["i1"]), 0]).max() > 1e-7
