@@ -23,7 +23,7 @@ demo: $(STAMP)
 	$(BIN)/hil run --scenario demo
 
 ## The whole suite: lint, types, host tests, then the vcan0 tier.
-test: lint test-host
+test: lint test-host test-vcan
 
 lint: $(STAMP)
 	$(BIN)/ruff check hil plant_emulator tests
@@ -31,6 +31,11 @@ lint: $(STAMP)
 
 test-host: $(STAMP)
 	$(BIN)/python -m pytest -m "not vcan"
+
+## Two real processes on a real SocketCAN vcan0: natively where the kernel has it, else in a small VM.
+## Under CI=true a tier that cannot run is a failure; elsewhere it says why and skips.
+test-vcan: $(STAMP)
+	$(BIN)/python tools/run_vcan_tier.py
 
 docs: $(STAMP)
 	$(BIN)/hil dbc doc -o docs/protocol.md

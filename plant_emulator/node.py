@@ -176,6 +176,7 @@ class EmulatorNode:
         self._total: int | None = None
         self._ticks_done = 0
         self._fault_code = FAULT_NONE
+        self._reset_nonce: int | None = None
         self._stop = False
         self._row = np.zeros(telemetry.schema.n_fields) if telemetry is not None else None
         self._cols = {n: i for i, n in enumerate(telemetry.schema.names)} if telemetry is not None else {}
@@ -276,7 +277,8 @@ class EmulatorNode:
         state = self.plant.state
         modes = np.array([_RAW_OF_MODE[mo] for mo in state.mode])
         if self.truth is not None:
-            self.truth.write(tick, state, self.applied_current_A, modes, self.fail_safe)
+            self.truth.write(tick, state, self.applied_current_A, modes, self.fail_safe,
+                             tick - self._last_command_tick)
         if self.telemetry is not None and self._row is not None:
             self._fill_row(modes)
             self.telemetry.push(tick, tick * self.config.control_period_s, self._row)
@@ -340,6 +342,11 @@ class EmulatorNode:
     def realtime_tick(self, tt: TickTiming) -> bool:
         """One period of the actuator electronics. Returns False when the run should end."""
         cfg, s, perf = self.config, self.summary, time.perf_counter
+        if tt.skipped:
+            # Periods missed before this tick (an overrun) still pass for the plant, with the held
+            # command and without sensor frames: plant time stays wall time and ticks stay aligned.
+            self.plant.step(self.applied_current_A, cfg.control_period_s * tt.skipped)
+            self._ticks_done += tt.skipped
         if self._total is not None and self._ticks_done >= self._total:
             s.stop_reason = f"duration {cfg.duration_s:g} s reached"
             return False
@@ -351,10 +358,7 @@ class EmulatorNode:
         self._sample_and_send(tick)
         self._record_and_integrate(tick)
         t2 = perf()
-        # Ticks skipped by an overrun still pass as periods (without commands): the plant time is wall time.
-        self._ticks_done += 1 + tt.skipped
-        if tt.skipped:
-            self.plant.step(self.applied_current_A, cfg.control_period_s * tt.skipped)
+        self._ticks_done += 1
         s.timing.ticks += 1
         s.timing.lateness.add(tt.lateness_s)
         s.timing.io.add(t1 - t0)
@@ -419,6 +423,9 @@ class EmulatorNode:
                 s.stop_reason = "SimStop received"
                 break
             if values.get("SimReset", 0.0) >= 0.5:
+                if step_tick == self._reset_nonce and tick == 0:
+                    continue  # a repeat of the reset just done (queued while we were starting)
+                self._reset_nonce = step_tick
                 self.plant.reset()
                 self.fail_safe[:] = False
                 self.commands = Commands()
@@ -427,7 +434,7 @@ class EmulatorNode:
                 # Feedback of tick 0 without integrating: the controller computes u_0 from it.
                 self._sample_and_send(0)
                 self.codec.reset_receiver()
-                self._ack(0, reset_done=True, command_missing=False)
+                self._ack(step_tick, reset_done=True, command_missing=False)
                 continue
             if tick is None or step_tick != tick:
                 self.log(f"plant emulator: lockstep: SimStep({step_tick}) while at tick {tick}; ignored")

@@ -44,9 +44,10 @@ TRUTH_COLUMNS: tuple[str, ...] = (
     "fail_safe1",
     "fail_safe2",
     "fail_safe3",
-    "M_L",
+    "M_L", "cmd_age",
 )
-"""Units: s, rad, rad/s, m, m/s, Pa, m, N, A; modes as the DBC's raw values."""
+"""Units: s, rad, rad/s, m, m/s, Pa, m, N, A, N m; modes as the DBC's raw values; ``cmd_age``: periods
+since the last valid current command (0: one arrived for this tick)."""
 
 
 class TruthWriter:
@@ -75,6 +76,7 @@ class TruthWriter:
         current_A: np.ndarray,
         modes: np.ndarray,
         fail_safe: np.ndarray,
+        command_age: int = 0,
     ) -> None:
         """One row: the state sampled at ``tick`` and the currents applied from it on."""
         row = [tick, repr(state.time_s), repr(state.theta_rad), repr(state.theta_dot_rad_s)]
@@ -87,7 +89,8 @@ class TruthWriter:
             current_A,
         ):
             row += [repr(float(v)) for v in arr]
-        row += [int(m) for m in modes] + [int(bool(f)) for f in fail_safe] + [repr(state.external_torque_Nm)]
+        row += [int(m) for m in modes] + [int(bool(f)) for f in fail_safe]
+        row += [repr(state.external_torque_Nm), command_age]
         self._file.write(",".join(map(str, row)) + "\n")
         self._file.flush()
         self.rows += 1

@@ -19,6 +19,7 @@ SUBCOMMANDS: tuple[str, ...] = (
     "bench",
     "design",
     "sim",
+    "vcan",
 )
 
 

@@ -13,6 +13,7 @@ receive path; bad or late feedback is counted and handled by the health monitor.
 from __future__ import annotations
 
 import math
+import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -358,11 +359,15 @@ class ControllerNode:
         self._all_failed_limit = self._all_failed_ticks()
         self._all_failed_for = 0
 
+    def reached_duration(self, tick: int) -> bool:
+        """True once ``tick`` is past the configured run length."""
+        return self._total is not None and tick >= self._total
+
     def realtime_tick(self, tt: TickTiming) -> bool:
         """One realtime tick: drain feedback, law, send. Returns False when the run should end."""
         cfg, s, timing, perf = self.config, self.summary, self.summary.timing, time.perf_counter
         tick = tt.tick
-        if self._total is not None and tick >= self._total:
+        if self.reached_duration(tick):
             s.stop_reason = f"duration {cfg.duration_s:g} s reached"
             return False
         t_s = tick * cfg.control_period_s
@@ -396,6 +401,7 @@ class ControllerNode:
             self.summary.stop_reason = "stopped on request"
 
     def _sim_step(self, tick: int, *, reset: bool) -> None:
+        """``SimStep(tick)``; a reset carries this run's nonce in the tick field instead."""
         self._send(self.tx.message("SimStep", {
             "SimStepTick": float(tick), "SimScenarioId": float(self.config.scenario_id),
             "SimReset": 1.0 if reset else 0.0, "SimStop": 0.0}))
@@ -419,12 +425,14 @@ class ControllerNode:
 
     def _run_lockstep(self) -> None:
         cfg, s = self.config, self.summary
-        # Reset handshake: repeat SimStep(reset) until the emulator answers (start order does not matter).
+        # Reset handshake: repeat SimStep(reset, nonce) until the emulator answers (start order does not
+        # matter). The emulator resets once per nonce, so resets queued while it was starting are harmless.
         deadline = time.monotonic() + cfg.startup_timeout_s
+        nonce = 1 + (os.getpid() * 7919 + int(time.time() * 1e3)) % 0x7FFFFFFE
         self.feedback.clear()
         while True:
-            self._sim_step(0, reset=True)
-            if self._await_ack(0, 0.25):
+            self._sim_step(nonce, reset=True)
+            if self._await_ack(nonce, 0.5):
                 break
             s.lockstep_retries += 1
             if self._stop:

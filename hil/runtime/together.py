@@ -24,6 +24,9 @@ def run_together(controller: ControllerNode, emulator: EmulatorNode, *, spin_s: 
     try:
         while not controller._stop:
             tt = clock.wait_next()
+            if controller.reached_duration(tt.tick):
+                controller.realtime_tick(tt)  # records the stop reason
+                break
             if not emulator.realtime_tick(tt):
                 controller.summary.stop_reason = emulator.summary.stop_reason
                 break

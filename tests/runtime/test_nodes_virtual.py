@@ -15,7 +15,19 @@ from hil.runtime.health import HealthSettings, HealthState
 from hil.runtime.together import run_together
 from hil.wire import e2e
 from hil.wire.codec import FrameCodec
-from plant_emulator.faults import FaultSet, SilentChannel, SupplyPressureLoss, ValveJam
+from plant_emulator.faults import (
+    ConstantLoad,
+    FaultSet,
+    SensorBias,
+    SensorDrift,
+    SensorNoise,
+    SensorStuck,
+    SilentChannel,
+    SineLoad,
+    SupplyPressureLoss,
+    ValveJam,
+    ValveNullBias,
+)
 
 
 def truth(rig: Any) -> dict[str, np.ndarray]:
@@ -200,3 +212,73 @@ def test_counter_supervision_detects_a_babbling_replay() -> None:
     statuses = [rx.decode(0x100, frame).status.value for _ in range(100)]
     assert statuses[0] == "ok" and set(statuses[1:]) == {"repeated"}
     assert e2e.COUNTER_MODULUS == 15
+
+
+def _recorded(rig: Any, message: str, signal: str) -> np.ndarray:
+    """Values of ``signal`` as they crossed the bus (a passive listener's decode)."""
+    return np.array(rig.listener_values[message][signal])
+
+
+def _run_with_listener(rig: Any) -> None:
+    listener = rig.extra_bus()
+    codec = FrameCodec()
+    values: dict[str, dict[str, list[float]]] = {}
+    stop = threading.Event()
+
+    def listen() -> None:
+        while not stop.is_set():
+            msg = listener.recv(0.05)
+            if msg is None:
+                continue
+            result = codec.decode_message(msg)
+            if result.values is not None and result.name is not None:
+                for key, value in result.values.items():
+                    values.setdefault(result.name, {}).setdefault(key, []).append(value)
+
+    thread = threading.Thread(target=listen, daemon=True)
+    thread.start()
+    rig.run_lockstep()
+    time.sleep(0.2)
+    stop.set()
+    thread.join(2)
+    rig.listener_values = values
+
+
+@pytest.mark.parametrize(
+    "fault",
+    [
+        SensorBias(sensor="position", channel=0, bias=10e-6, start_s=0.0),
+        SensorDrift(sensor="force", channel=1, rate_per_s=2000.0, start_s=0.1),
+        SensorStuck(sensor="pressure", channel=2, start_s=0.1),
+        SensorNoise(sensor="force", channel=0, std=50.0, start_s=0.0),
+        ValveNullBias(channel=1, current_A=0.01, start_s=0.0),
+        ConstantLoad(torque_Nm=2000.0, start_s=0.15),
+        SineLoad(amplitude_Nm=1000.0, frequency_hz=10.0, start_s=0.0),
+    ],
+    ids=["position_bias", "force_drift", "pressure_stuck", "force_noise", "null_bias", "load_step", "load_sine"],
+)
+def test_every_other_fault_is_played_through_the_node(rigs: Any, fault: Any) -> None:
+    rig = rigs(duration_s=0.3, faults=FaultSet.of(fault))
+    _run_with_listener(rig)
+    t = truth(rig)
+    assert rig.controller.summary.ticks == 300
+    on_wire = rig.listener_values
+    if isinstance(fault, SensorBias):
+        offset = np.array(on_wire["FbPosition"]["Position1"][:300]) - t["x1"][:300]
+        assert abs(np.median(offset) - 10e-6) <= 1e-6, "the LVDT of channel 1 reads 10 um high on the wire"
+    elif isinstance(fault, SensorDrift):
+        err = np.array(on_wire["FbForce"]["Force2"][:300]) - t["F2"][:300]
+        assert err[250] - err[150] == pytest.approx(2000.0 * 0.1, abs=25.0), "2 kN/s drift after 0.1 s"
+    elif isinstance(fault, SensorStuck):
+        stuck = np.array(on_wire["FbPressure"]["LoadPressure3"])
+        assert np.ptp(stuck[-40:]) == 0.0 and np.ptp(t["P3"][100:]) > 1e4
+    elif isinstance(fault, SensorNoise):
+        err = np.array(on_wire["FbForce"]["Force1"][:300]) - t["F1"][:300]
+        assert 30.0 < np.std(err) < 80.0
+    elif isinstance(fault, ValveNullBias):
+        # At rest the spool of channel 2 sits k * i_null away from k * i_commanded.
+        k = 3.04e-3
+        assert abs((t["xv2"][-1] - k * t["i2"][-1]) - k * 0.01) < 0.2 * k * 0.01 + 2e-6
+    else:
+        assert np.ptp(t["M_L"]) > 0 and np.max(np.abs(t["M_L"])) <= 2000.0 + 1e-9
+        assert abs(t["theta"][-1] - 0.05) < 0.2 * 0.05, "the loop holds the rudder against the load"
