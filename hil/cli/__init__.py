@@ -20,6 +20,8 @@ SUBCOMMANDS: tuple[str, ...] = (
     "design",
     "sim",
     "vcan",
+    "compare",
+    "results",
 )
 
 

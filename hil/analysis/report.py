@@ -1,0 +1,465 @@
+"""Generate ``docs/results.md``: comparison, sensitivity, Monte Carlo and benchmarks, all measured now.
+
+:func:`generate` runs everything (``hil bench loop``, ``hil bench codec``,
+``hil bench plant`` as subprocesses writing JSON; the comparison, the sweeps and the
+Monte Carlo in process), stores the raw numbers as JSON in ``data_dir`` and the
+figures in ``img_dir``, and writes the markdown.  Every number in the report comes
+from those runs; the prose around them is fixed text or computed from them.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import os
+import platform
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from hil.analysis import compare as _compare
+from hil.analysis import montecarlo as _mc
+from hil.analysis import sensitivity as _sens
+from hil.analysis.tables import fmt, markdown_table, write_json
+from hil.control.registry import LAW_NAMES
+
+VCAN_JSON = Path("runs/vcan-bench.json")
+"""Where a vcan0 round-trip measurement is read from (schema in :func:`vcan_section`)."""
+
+LIBRARY_SCENARIOS: tuple[str, ...] = (
+    "paper",
+    "sensor_bias",
+    "valve_null_bias",
+    "sine",
+    "chirp",
+    "aero_load",
+    "tolerances",
+    "valve_jam",
+    "pressure_loss",
+    "silent_channel",
+)
+"""Scenarios of the library table (``demo`` is the 8 s live demo, left out)."""
+
+QUICK_SCENARIOS: tuple[str, ...] = ("paper", "sensor_bias", "valve_null_bias", "silent_channel")
+
+
+class ReportError(RuntimeError):
+    """A benchmark subprocess failed in a way the report cannot describe."""
+
+
+@dataclass(frozen=True)
+class ReportConfig:
+    """What :func:`generate` runs.
+
+    Attributes
+    ----------
+    quick : bool
+        Fewer sweep points, scenarios, rigs and shorter benchmarks.
+    out : Path
+        The markdown file.
+    img_dir : Path
+        Figures (PNG), referenced relative to ``out``.
+    data_dir : Path
+        Raw JSON of every part.
+    mc_rigs : int
+        Monte Carlo rigs per law.
+    loop_seconds : float
+        ``hil bench loop --duration``.
+    benchmarks : bool
+        Run the three benchmark subprocesses.
+    """
+
+    quick: bool = False
+    out: Path = Path("docs/results.md")
+    img_dir: Path = Path("docs/img")
+    data_dir: Path = Path("runs/results")
+    mc_rigs: int = 100
+    loop_seconds: float = 10.0
+    benchmarks: bool = True
+
+
+# --------------------------------------------------------------------------- machine
+
+
+def machine_info() -> dict[str, Any]:
+    """CPU model (``/proc/cpuinfo``), cores, Python, numpy, scipy, matplotlib versions, load average."""
+    import matplotlib
+    import numpy
+    import scipy
+
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {
+        "cpu_model": cpu,
+        "cores": os.cpu_count(),
+        "system": f"{platform.system()} {platform.release()}",
+        "python": platform.python_version(),
+        "numpy": numpy.__version__,
+        "scipy": scipy.__version__,
+        "matplotlib": matplotlib.__version__,
+        "load_average": list(os.getloadavg()),
+    }
+
+
+# --------------------------------------------------------------------------- benchmarks
+
+
+def run_bench(args: Sequence[str], json_path: Path, log: Callable[[str], None] = print) -> dict[str, Any]:
+    """Run ``python -m hil bench ARGS`` (it writes ``json_path``); return the JSON, or the failure."""
+    cmd = [sys.executable, "-m", "hil", "bench", *args]
+    log("  $ " + " ".join(["hil", "bench", *args]))
+    t0 = time.perf_counter()
+    proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    wall = time.perf_counter() - t0
+    if proc.returncode != 0 or not json_path.exists():
+        return {"error": f"exit {proc.returncode}: {proc.stderr.strip()[-400:]}", "command": " ".join(args)}
+    data: dict[str, Any] = json.loads(json_path.read_text())
+    data["_wall_s"] = wall
+    data["_stdout"] = proc.stdout
+    return data
+
+
+def run_benchmarks(config: ReportConfig, log: Callable[[str], None] = print) -> dict[str, dict[str, Any]]:
+    """The three ``hil bench`` commands (shorter settings in quick mode)."""
+    d = config.data_dir
+    loop_s = min(config.loop_seconds, 3.0) if config.quick else config.loop_seconds
+    plant_extra = ["--rigs", "200", "--repeats", "2", "--seconds", "0.2"] if config.quick else []
+    return {
+        "loop": run_bench(
+            ["loop", "--duration", f"{loop_s:g}", "--json", str(d / "bench-loop.json")], d / "bench-loop.json", log
+        ),
+        "codec": run_bench(["codec", "--json", str(d / "bench-codec.json")], d / "bench-codec.json", log),
+        "plant": run_bench(
+            ["plant", "--", "--json", str(d / "bench-plant.json"), *plant_extra], d / "bench-plant.json", log
+        ),
+    }
+
+
+def flatten(data: Any, prefix: str = "", skip: Sequence[str] = ()) -> list[tuple[str, Any]]:
+    """``[(dotted.key, scalar)]`` of a JSON tree; lists of scalars longer than 4 and ``skip`` keys are left out."""
+    rows: list[tuple[str, Any]] = []
+    if isinstance(data, dict):
+        for k, v in data.items():
+            if k in skip or str(k).startswith("_"):
+                continue
+            rows += flatten(v, f"{prefix}.{k}" if prefix else str(k), skip)
+    elif isinstance(data, list):
+        if all(not isinstance(v, (dict, list)) for v in data):
+            if len(data) <= 4:
+                rows.append((prefix, ", ".join(fmt(float(v)) if isinstance(v, (int, float)) else str(v) for v in data)))
+        else:
+            for i, v in enumerate(data):
+                rows += flatten(v, f"{prefix}[{i}]", skip)
+    else:
+        rows.append((prefix, data))
+    return rows
+
+
+def bench_section(benches: dict[str, dict[str, Any]]) -> str:
+    """Markdown of the benchmark JSON (every numeric field, as measured)."""
+    parts = []
+    titles = {
+        "loop": "`hil bench loop`: 1 kHz controller against the emulator over the in-process bus",
+        "codec": "`hil bench codec`: encode / decode cost per frame (E2E included)",
+        "plant": "`hil bench plant`: plant real-time factor, batch throughput, speed against solve_ivp",
+    }
+    for name, data in benches.items():
+        parts.append(f"### {titles.get(name, name)}\n")
+        if "error" in data:
+            parts.append(f"Not measured: the command failed ({data['error']}).\n")
+            continue
+        if "_wall_s" in data:
+            load = data.get("machine", {}).get("load_avg") if isinstance(data.get("machine"), dict) else None
+            where = (
+                f" (1/5/15-min load average recorded by the benchmark: {', '.join(f'{v:.2f}' for v in load)})"
+                if load
+                else ""
+            )
+            parts.append(f"Wall time of the command: {data['_wall_s']:.1f} s{where}.\n")
+        rows = flatten(data, skip=("machine", "rss_mb", "hygiene"))
+        parts.append(markdown_table(["quantity", "value"], rows))
+    return "\n".join(parts)
+
+
+def vcan_section(path: Path = VCAN_JSON) -> str:
+    """vcan0 round trip from ``path`` (``{"round_trip_us": {"p50", "p99", "max"}, "kernel": ...}``) if present."""
+    if not path.exists():
+        return f"vcan0 round trip: not measured in this run (no `{path}`).\n"
+    try:
+        data = json.loads(path.read_text())
+        rt = data["round_trip_us"]
+        rows = [[k, rt.get(k)] for k in ("p50", "p99", "max")]
+    except (ValueError, KeyError, TypeError, AttributeError) as exc:
+        return f"vcan0 round trip: `{path}` could not be read ({exc}); not measured in this run.\n"
+    extra = [(k, v) for k, v in data.items() if k != "round_trip_us" and not isinstance(v, (dict, list))]
+    text = f"vcan0 round trip, from `{path}` (kernel {data.get('kernel', 'not stated')}):\n\n"
+    text += markdown_table(["percentile", "round trip (us)"], rows)
+    if extra:
+        text += "\n" + markdown_table(["field", "value"], [[k, v] for k, v in extra if k != "kernel"])
+    return text
+
+
+# --------------------------------------------------------------------------- report
+
+
+def _rel(path: Path, start: Path) -> str:
+    return os.path.relpath(path, start.parent)
+
+
+def _img(path: Path, out: Path, alt: str) -> str:
+    return f"![{alt}]({_rel(path, out)})\n"
+
+
+def paper_section(comp: _compare.Comparison, figures: dict[str, Path], out: Path) -> str:
+    """Paper scenario: ratio paper / none, best law, table, figures."""
+    ratio = comp.ratio("paper")
+    best = comp.best_law()
+    ratios = {r.law: comp.ratio(r.law) for r in comp.runs if r.law != "none"}
+    peak = {r.law: (r.metrics or {}).get("peak_force_spread_N") for r in comp.runs}
+    lines = [
+        f"Scenario `paper` ({comp.description}), {comp.duration_s:g} s simulated per law, offline closed loop "
+        "(`hil.sim`: same laws and plant as the rig, no CAN).\n",
+        f"* **Paper law against none:** peak force spread {fmt(peak.get('none'))} N without synchronisation, "
+        f"{fmt(peak.get('paper'))} N with the paper's law: **{fmt(ratio, 3)} times smaller**.",
+        f"* **Best law** (smallest peak force spread among the laws that settle): **{best}** "
+        f"({fmt(peak.get(best) if best else None)} N).",
+        "* Ratio none / law of the peak spread: "
+        + ", ".join(f"{law} {fmt(v, 3)}" for law, v in ratios.items())
+        + ".\n",
+        comp.markdown(),
+        "Forces per channel without and with synchronisation (the paper's Fig. 3 and Fig. 4):\n",
+        _img(figures["forces"], out, "channel forces, none vs paper"),
+        "Force spread of every law:\n",
+        _img(figures["spread"], out, "force spread per law"),
+        "Rudder angle:\n",
+        _img(figures["tracking"], out, "rudder angle per law"),
+    ]
+    return "\n".join(lines)
+
+
+def library_section(comps: Sequence[_compare.Comparison]) -> str:
+    """One table over the scenario library: peak / final spread, settling per law."""
+    laws = [r.law for r in comps[0].runs] if comps else []
+    header = ["scenario"] + [f"{law}: peak / final spread (N), settling (s)" for law in laws] + ["best"]
+    rows: list[list[Any]] = []
+    for c in comps:
+        row: list[Any] = [c.scenario]
+        for r in c.runs:
+            if r.metrics is None:
+                row.append("refused" if r.refused and "refused" in r.refused else (r.refused or "-"))
+            else:
+                m = r.metrics
+                row.append(
+                    f"{fmt(m['peak_force_spread_N'])} / {fmt(m['final_force_spread_N'])}, {fmt(m['settling_time_s'])}"
+                )
+        row.append(c.best_law() or "-")
+        rows.append(row)
+    notes = []
+    for c in comps:
+        for r in c.runs:
+            notes += [f"* `{c.scenario}`, {r.law}: {n}" for n in r.notes]
+    descr = "\n".join(f"* `{c.scenario}`: {c.description}" for c in comps)
+    text = descr + "\n\n" + markdown_table(header, rows)
+    text += (
+        "\nSettling `-`: the rudder does not stay within 1 % of the final command (sine / chirp commands "
+        "never settle by construction). Spreads are over the healthy channels. Offline there is no bus: a "
+        "silent channel's feedback is blanked and the channel is failed after the health monitor's timeout and "
+        "set to damping; valve jams and pressure losses are *not* detected offline (the runtime monitor's "
+        "plausibility checks are not in this loop), so every law keeps using the faulty channel there.\n"
+    )
+    if notes:
+        text += "\n" + "\n".join(sorted(set(notes))) + "\n"
+    return text
+
+
+def sensitivity_section(results: Sequence[_sens.SweepResult], figure: Path, out: Path) -> str:
+    """Sweep tables, plot, and what they show (computed)."""
+    parts = []
+    by_key = {r.spec.name: r for r in results}
+    ks = by_key.get("k_s")
+    ks_sign = by_key.get("k_s_sign")
+    kd = by_key.get("k_deflection")
+
+    def peak_range(res: _sens.SweepResult) -> tuple[float, float, float] | None:
+        peaks = [p.metrics["peak_force_spread_N"] for p in res.points if p.metrics]
+        if not peaks:
+            return None
+        return min(peaks), max(peaks), (max(peaks) - min(peaks)) / max(peaks) * 100.0
+
+    for res, what in ((ks, "boundary layer 0.01 (the default)"), (ks_sign, "pure sign (boundary layer 0)")):
+        if res is None or (rng := peak_range(res)) is None:
+            continue
+        refused = [p.value for p in res.points if p.metrics is None]
+        parts.append(
+            f"* **Paper's scalar `k_s`** (same coefficient on all six states, `k_deflection = 0`), {what}: "
+            f"`k_s` from {fmt(min(res.spec.values))} to {fmt(max(res.spec.values))} moves the peak force spread "
+            f"between {fmt(rng[0])} and {fmt(rng[1])} N (a {fmt(rng[2], 2)} % change)."
+            + (f" Refused by the coupled check: k_s = {', '.join(fmt(v) for v in refused)}." if refused else "")
+        )
+    if ks is not None or ks_sign is not None:
+        parts.append(
+            "  Eq. (12)'s prediction (larger `k`, smaller channel differences) does not show with the scalar `k`. "
+            "Why: with the exact `eta_n` and the modal feedback written explicitly the law is "
+            "`z_n = -h (mean(s) + (s_n - mean(s)) / (1 + k_s))` (docs/controller.md s. 5). Inside the boundary "
+            "layer `s_n = w . E_n / phi` and `E_n - mean(E) = (1 + k_s) Delta e_n`, so `s_n - mean(s)` grows by "
+            "exactly `(1 + k_s)` and the division cancels it: the scalar `k_s` drops out of the currents. With the "
+            "pure sign the `s_n` saturate and `k_s` only scales down the differential switching, which is small "
+            "(`h` = 0.005 A)."
+        )
+    if kd is not None:
+        ok = [p for p in kd.points if p.metrics]
+        refused_kd = [p.value for p in kd.points if p.metrics is None]
+        if ok:
+            best = min(ok, key=lambda p: p.metrics["peak_force_spread_N"] if p.metrics else 0.0)
+            best_peak = best.metrics["peak_force_spread_N"] if best.metrics else None
+            zero = next((p for p in ok if p.value == 0.0), None)
+            base = zero.metrics["peak_force_spread_N"] if zero and zero.metrics else None
+            largest = max(p.value for p in ok)
+            text = (
+                "* **Synchronising the attachment deflection** (`k_deflection`, the working extension, `k_s = 0`): "
+                f"the peak spread goes from {fmt(base)} N at 0 to {fmt(best_peak)} N at k_deflection = "
+                f"{fmt(best.value)} (the smallest in this sweep); the largest value the coupled check accepts here "
+                f"is {fmt(largest)}"
+            )
+            if refused_kd:
+                text += (
+                    f"; refused (coupled loop unstable, reason in the table): {', '.join(fmt(v) for v in refused_kd)}"
+                )
+            parts.append(text + ".")
+    parts.append("")
+    for r in results:
+        parts.append(f"#### `{r.spec.name}` ({r.spec.label}), law `{r.spec.law}`, scenario `{r.scenario}`\n")
+        parts.append(r.markdown())
+    parts.append(_img(figure, out, "sensitivity sweeps"))
+    return "\n".join(parts)
+
+
+def montecarlo_section(result: _mc.MonteCarloResult, figure: Path, out: Path, wall_s: float) -> str:
+    """Tolerances, table, figure."""
+    tol_rows = [[f"channel `{k}`", f"+/- {v * 100:g} %"] for k, v in _mc.CHANNEL_TOLERANCES.items()]
+    tol_rows += [[f"rudder `{k}`", f"+/- {v * 100:g} %"] for k, v in _mc.RUDDER_TOLERANCES.items()]
+    text = (
+        f"{result.n_rigs} rigs per law (seed {result.seed}), the same rigs for every law, a {result.step_rad:g} rad "
+        f"step, {result.duration_s:g} s each. Each toleranced parameter of each channel is drawn uniformly and "
+        "independently around the nominal (paper) value; the controller is the nominal design (not redesigned per "
+        'rig). Plants stepped together in `BatchPlant`, laws per rig. "Stable": state finite, final angle within '
+        f"{_mc.STABLE_BAND * 100:g} % of the step and no oscillation above that in the last 10 %; the spread "
+        f"percentiles are over the stable rigs. Wall time of the Monte Carlo: {wall_s:.1f} s.\n\n"
+    )
+    text += markdown_table(["parameter", "tolerance (uniform)"], tol_rows) + "\n"
+    text += result.markdown() + "\n"
+    text += _img(figure, out, "Monte Carlo peak force spread")
+    return text
+
+
+def generate(config: ReportConfig, log: Callable[[str], None] = print) -> Path:
+    """Run everything and write the report; returns the markdown path."""
+    t_start = time.perf_counter()
+    started = _dt.datetime.now(_dt.UTC)
+    config.data_dir.mkdir(parents=True, exist_ok=True)
+    config.img_dir.mkdir(parents=True, exist_ok=True)
+    config.out.parent.mkdir(parents=True, exist_ok=True)
+    machine_before = machine_info()
+    timings: dict[str, float] = {}
+
+    log("comparison: paper scenario, all laws")
+    t0 = time.perf_counter()
+    paper = _compare.compare_laws("paper", LAW_NAMES)
+    paper_figs = {
+        "forces": _compare.plot_forces(paper, config.img_dir / "results-paper-forces.png"),
+        "spread": _compare.plot_spread(paper, config.img_dir / "results-paper-spread.png"),
+        "tracking": _compare.plot_tracking(paper, config.img_dir / "results-paper-tracking.png"),
+    }
+    write_json(config.data_dir / "compare-paper.json", paper.to_dict())
+    scenarios = QUICK_SCENARIOS if config.quick else LIBRARY_SCENARIOS
+    library = [paper]
+    for name in scenarios:
+        if name == "paper":
+            continue
+        log(f"comparison: {name}")
+        library.append(_compare.compare_laws(name, LAW_NAMES))
+    write_json(config.data_dir / "compare-library.json", [c.to_dict() for c in library])
+    library_fig = _compare.plot_library_spread(library, config.img_dir / "results-library-spread.png")
+    timings["comparison_s"] = time.perf_counter() - t0
+
+    log("sensitivity sweeps")
+    t0 = time.perf_counter()
+    sweeps = _sens.run_sweeps("paper", _sens.QUICK_SWEEPS if config.quick else _sens.DEFAULT_SWEEPS)
+    sweep_fig = _sens.plot_sweeps(sweeps, config.img_dir / "results-sensitivity.png")
+    write_json(config.data_dir / "sensitivity.json", [s.to_dict() for s in sweeps])
+    timings["sensitivity_s"] = time.perf_counter() - t0
+
+    n_rigs = min(config.mc_rigs, 20) if config.quick else config.mc_rigs
+    log(f"Monte Carlo: {n_rigs} rigs x {len(LAW_NAMES)} laws")
+    t0 = time.perf_counter()
+    mc = _mc.monte_carlo(n_rigs, LAW_NAMES)
+    timings["montecarlo_s"] = time.perf_counter() - t0
+    mc_fig = _mc.plot_monte_carlo(mc, config.img_dir / "results-montecarlo.png")
+    write_json(config.data_dir / "montecarlo.json", mc.to_dict())
+    log(mc.markdown())
+
+    benches: dict[str, dict[str, Any]] = {}
+    if config.benchmarks:
+        log("benchmarks")
+        t0 = time.perf_counter()
+        benches = run_benchmarks(config, log)
+        timings["benchmarks_s"] = time.perf_counter() - t0
+    timings["total_s"] = time.perf_counter() - t_start
+    machine_after = machine_info()
+
+    out = config.out
+    mode = "quick" if config.quick else "full"
+    cmd = "hil results" + (" --quick" if config.quick else "")
+    m = machine_before
+    sections = [
+        "# Measured results\n",
+        f"Generated by `{cmd}` ({mode} mode) on {started:%Y-%m-%d %H:%M} UTC; every number below comes from "
+        f"that run (raw JSON in `{config.data_dir}/`). Do not edit by hand: regenerate.\n",
+        "## Machine\n",
+        markdown_table(
+            ["item", "value"],
+            [
+                ["CPU", m["cpu_model"]],
+                ["cores", m["cores"]],
+                ["system", m["system"]],
+                ["Python", m["python"]],
+                ["numpy", m["numpy"]],
+                ["scipy", m["scipy"]],
+                ["matplotlib", m["matplotlib"]],
+                ["load average (1, 5, 15 min) at start", ", ".join(f"{v:.2f}" for v in m["load_average"])],
+                ["load average at end", ", ".join(f"{v:.2f}" for v in machine_after["load_average"])],
+                *[[f"wall time: {k.removesuffix('_s')} (s)", v] for k, v in timings.items()],
+            ],
+        ),
+        "The machine is shared with other jobs: timings move with the load average above.\n",
+        "## 1. The paper's scenario (Fig. 3 / Fig. 4)\n",
+        paper_section(paper, paper_figs, out),
+        "## 2. Scenario library, every law\n",
+        library_section(library),
+        _img(library_fig, out, "force spread, every scenario and law"),
+        "## 3. Sensitivity: synchronisation coefficient, switching gain, boundary layer\n",
+        sensitivity_section(sweeps, sweep_fig, out),
+        "## 4. Monte Carlo robustness\n",
+        montecarlo_section(mc, mc_fig, out, timings["montecarlo_s"]),
+        "## 5. Benchmarks\n",
+        bench_section(benches) if benches else "Benchmarks not run (`--no-bench`).\n",
+        "### vcan0\n",
+        vcan_section(),
+    ]
+    out.write_text("\n".join(sections))
+    write_json(
+        config.data_dir / "report-meta.json",
+        {"machine_start": machine_before, "machine_end": machine_after, "timings_s": timings, "mode": mode},
+    )
+    log(f"wrote {out} in {timings['total_s']:.0f} s")
+    return out

@@ -1,0 +1,246 @@
+"""Sensitivity sweeps of one controller setting (``k_s``, ``k_deflection``, ``h``, ``boundary_layer``).
+
+The paper's eq. (12) predicts smaller channel differences for a larger synchronisation
+coefficient ``k``.  :func:`sweep` runs one scenario and law for every value of one
+setting (all other settings at the law's defaults plus ``base``) and records the
+metrics, or the coupled check's refusal: refused designs are kept in the result and
+the tables, never dropped.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from hil.analysis.compare import _pyplot, design_for, run_law
+from hil.analysis.tables import markdown_table, write_json
+from hil.control.design import DesignError
+from hil.control.settings import SettingsError
+from hil.sim import resolve_scenario
+
+
+@dataclass(frozen=True)
+class SweepSpec:
+    """One sweep: setting ``key`` over ``values`` with ``base`` settings held."""
+
+    key: str
+    values: tuple[float, ...]
+    base: Mapping[str, Any] = field(default_factory=dict)
+    law: str = "paper"
+    label: str = ""
+    tag: str = ""
+    """Distinguishes two sweeps of the same key (default: the key)."""
+
+    @property
+    def name(self) -> str:
+        """``tag`` or ``key``."""
+        return self.tag or self.key
+
+
+DEFAULT_SWEEPS: tuple[SweepSpec, ...] = (
+    SweepSpec(
+        "k_s",
+        (0.0, 1.0, 3.0, 10.0, 30.0, 100.0),
+        {"k_deflection": 0.0},
+        label="paper's scalar k_s (all states), k_deflection = 0, boundary layer 0.01",
+    ),
+    SweepSpec(
+        "k_s",
+        (0.0, 1.0, 3.0, 10.0, 30.0, 100.0),
+        {"k_deflection": 0.0, "boundary_layer": 0.0},
+        label="paper's scalar k_s (all states), k_deflection = 0, pure sign (boundary layer 0)",
+        tag="k_s_sign",
+    ),
+    SweepSpec(
+        "k_deflection",
+        (0.0, 100.0, 250.0, 500.0, 750.0, 1000.0, 2000.0, 5000.0),
+        {"k_s": 0.0},
+        label="k on the attachment deflection x - r theta, k_s = 0",
+    ),
+    SweepSpec("h", (0.0, 0.002, 0.005, 0.01, 0.02, 0.05), {}, label="switching gain h [A], boundary layer 0.01"),
+    SweepSpec(
+        "boundary_layer", (0.0, 0.003, 0.01, 0.03, 0.1), {}, label="boundary layer phi (0 = pure sign), h = 0.005 A"
+    ),
+)
+"""The sweeps of the results report (law ``paper``, paper scenario)."""
+
+QUICK_SWEEPS: tuple[SweepSpec, ...] = (
+    dataclasses.replace(DEFAULT_SWEEPS[0], values=(0.0, 10.0, 100.0)),
+    dataclasses.replace(DEFAULT_SWEEPS[1], values=(0.0, 10.0, 100.0)),
+    dataclasses.replace(DEFAULT_SWEEPS[2], values=(0.0, 250.0, 500.0, 2000.0)),
+    dataclasses.replace(DEFAULT_SWEEPS[3], values=(0.0, 0.005, 0.02)),
+    dataclasses.replace(DEFAULT_SWEEPS[4], values=(0.0, 0.01, 0.1)),
+)
+"""Fewer points, for ``--quick``."""
+
+
+@dataclass
+class SweepPoint:
+    """One value of the swept setting.
+
+    Attributes
+    ----------
+    value : float
+    metrics : dict or None
+        Run metrics; None when refused.
+    refused : str or None
+        The coupled check's (or the run's) reason.
+    slowest_pole_rad_s : float or None
+        Slowest pole ``log|z| / T`` over the coupled checks [1/s] (None when refused).
+    """
+
+    value: float
+    metrics: dict[str, Any] | None
+    refused: str | None = None
+    slowest_pole_rad_s: float | None = None
+
+
+@dataclass
+class SweepResult:
+    """A whole sweep."""
+
+    spec: SweepSpec
+    scenario: str
+    duration_s: float
+    points: list[SweepPoint]
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready."""
+        return {
+            "key": self.spec.key,
+            "name": self.spec.name,
+            "law": self.spec.law,
+            "label": self.spec.label,
+            "base": dict(self.spec.base),
+            "scenario": self.scenario,
+            "duration_s": self.duration_s,
+            "points": [
+                {
+                    "value": p.value,
+                    "metrics": p.metrics,
+                    "refused": p.refused,
+                    "slowest_pole_rad_s": p.slowest_pole_rad_s,
+                }
+                for p in self.points
+            ],
+        }
+
+    def markdown(self) -> str:
+        """One row per value: spreads, settling, chattering, design margin or the refusal."""
+        header = [
+            self.spec.key,
+            "peak spread (N)",
+            "RMS spread (N)",
+            "final spread (N)",
+            "settling (s)",
+            "di sign changes (1/s)",
+            "slowest coupled pole (1/s)",
+            "design",
+        ]
+        rows: list[list[Any]] = []
+        for p in self.points:
+            if p.metrics is None:
+                rows.append([p.value, "-", "-", "-", "-", "-", "-", f"refused: {p.refused}"])
+            else:
+                m = p.metrics
+                rows.append(
+                    [
+                        p.value,
+                        m["peak_force_spread_N"],
+                        m["rms_force_spread_N"],
+                        m["final_force_spread_N"],
+                        m["settling_time_s"],
+                        m["di_sign_changes_per_s"],
+                        p.slowest_pole_rad_s,
+                        "accepted",
+                    ]
+                )
+        return markdown_table(header, rows)
+
+
+def sweep(scenario: str | Path | Any, spec: SweepSpec, *, duration_s: float | None = None) -> SweepResult:
+    """Run ``spec.law`` on ``scenario`` for every value of ``spec.key``."""
+    setup = resolve_scenario(scenario)
+    points: list[SweepPoint] = []
+    for value in spec.values:
+        overrides = {**spec.base, spec.key: value}
+        try:
+            design = design_for(setup, spec.law, overrides)
+        except (DesignError, SettingsError) as exc:
+            points.append(SweepPoint(float(value), None, refused=str(exc)))
+            continue
+        run = run_law(scenario, spec.law, duration_s=duration_s, overrides=overrides)
+        slowest = max((c.slowest_rad_s for c in design.coupled), default=math.nan)
+        points.append(SweepPoint(float(value), run.metrics, refused=run.refused, slowest_pole_rad_s=float(slowest)))
+    return SweepResult(spec, setup.name, duration_s if duration_s is not None else setup.duration_s, points)
+
+
+def run_sweeps(
+    scenario: str | Path | Any = "paper",
+    specs: Sequence[SweepSpec] = DEFAULT_SWEEPS,
+    *,
+    duration_s: float | None = None,
+) -> list[SweepResult]:
+    """Every sweep of ``specs``."""
+    return [sweep(scenario, s, duration_s=duration_s) for s in specs]
+
+
+def plot_sweeps(results: Sequence[SweepResult], path: str | Path) -> Path:
+    """One panel per sweep: peak and final force spread against the value; refused values as red crosses."""
+    plt = _pyplot()
+    n = len(results)
+    cols = 2 if n > 1 else 1
+    rows = math.ceil(n / cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(6.0 * cols, 3.6 * rows), squeeze=False)
+    for ax, res in zip(axes.flat, results, strict=False):
+        ok = [p for p in res.points if p.metrics is not None]
+        bad = [p for p in res.points if p.metrics is None]
+        xs = [p.value for p in ok]
+        symlog = any(v == 0.0 for v in res.spec.values) and max(res.spec.values) > 0
+        ax.plot(xs, [p.metrics["peak_force_spread_N"] for p in ok if p.metrics], "o-", label="peak spread")
+        ax.plot(
+            xs, [max(p.metrics["final_force_spread_N"], 1e-6) for p in ok if p.metrics], "s--", label="final spread"
+        )
+        ax.set_yscale("log")
+        if bad:
+            top = max((p.metrics["peak_force_spread_N"] for p in ok if p.metrics), default=1e3)
+            ax.plot(
+                [p.value for p in bad], [top * 1.5] * len(bad), "rx", ms=10, mew=2, label="refused by coupled check"
+            )
+        if symlog:
+            positive = [v for v in res.spec.values if v > 0]
+            ax.set_xscale("symlog", linthresh=min(positive))
+            ax.set_xlim(-0.2 * min(positive), 1.3 * max(positive))
+        ax.set_xlabel(res.spec.key)
+        ax.set_ylabel("force spread (N)")
+        ax.set_title(res.spec.label or res.spec.key, fontsize=8)
+        ax.grid(True, alpha=0.3, which="both")
+        ax.legend(fontsize=8)
+    for ax in list(axes.flat)[n:]:
+        ax.set_visible(False)
+    fig.suptitle(
+        f"Sensitivity, law {results[0].spec.law if results else ''}, scenario {results[0].scenario if results else ''}"
+    )
+    fig.tight_layout()
+    out = Path(path)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
+def write_sweeps(results: Sequence[SweepResult], out_dir: str | Path) -> dict[str, Path]:
+    """``sensitivity.md`` / ``.json`` / ``.png`` into ``out_dir``."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = {"markdown": out / "sensitivity.md", "json": out / "sensitivity.json", "figure": out / "sensitivity.png"}
+    text = "# Sensitivity sweeps\n\n" + "\n".join(
+        f"## {r.spec.name}: {r.spec.label}\n\n{r.markdown()}" for r in results
+    )
+    paths["markdown"].write_text(text)
+    write_json(paths["json"], [r.to_dict() for r in results])
+    plot_sweeps(results, paths["figure"])
+    return paths

@@ -1,0 +1,77 @@
+"""Monte Carlo: draws within tolerance, batch loop equal to the single-rig loop, stability rule."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from hil.analysis.montecarlo import (
+    CHANNEL_TOLERANCES,
+    RUDDER_TOLERANCES,
+    STABLE_BAND,
+    LawSpread,
+    draw_rigs,
+    rig_stable,
+    run_batch,
+)
+from hil.control.design import build_design
+from hil.control.registry import settings_for_law
+from hil.params import ChannelParameters, RigParameters, RudderParameters
+from hil.reference import Step
+from hil.sim import run_scenario
+
+
+def test_draws_stay_within_tolerances_and_repeat() -> None:
+    rigs = draw_rigs(30, seed=3)
+    nominal, rudder = ChannelParameters(), RudderParameters()
+    for rig in rigs:
+        for ch in rig.channels:
+            for key, tol in CHANNEL_TOLERANCES.items():
+                assert abs(getattr(ch, key) / getattr(nominal, key) - 1.0) <= tol + 1e-12
+        for key, tol in RUDDER_TOLERANCES.items():
+            assert abs(getattr(rig.rudder, key) / getattr(rudder, key) - 1.0) <= tol + 1e-12
+    kqx = np.array([[c.kqx for c in r.channels] for r in rigs])
+    assert kqx.std() > 0.01 * 2.8  # actually spread, not all nominal
+    assert draw_rigs(30, seed=3) == rigs
+    assert draw_rigs(30, seed=4) != rigs
+
+
+def test_batch_loop_matches_single_rig_loop() -> None:
+    design = build_design(RigParameters.paper(), 1e-3, settings_for_law("paper"), law_name="paper")
+    single, _ = run_scenario("paper", "paper", duration_s=0.03, design=design)
+    other = RigParameters.paper().with_channel(0, kqx=2.5)
+    batch = run_batch(
+        "paper", design, [RigParameters.paper(), other], Step(0.05, 0.0), duration_s=0.03, control_period_s=1e-3
+    )
+    assert batch.force.shape == (2, single.t.size, 3)
+    np.testing.assert_allclose(batch.force[0], single.force, atol=1e-6 * np.abs(single.force).max())
+    np.testing.assert_allclose(batch.current[0], single.current, atol=1e-9)
+    # the second rig is a different plant: different forces
+    assert np.abs(batch.force[1] - batch.force[0]).max() > 10.0
+    assert not batch.diverged.any()
+
+
+def test_stability_rule_on_hand_made_angles() -> None:
+    t = np.arange(0.0, 0.5, 1e-3)
+    ref = np.full(t.size, 0.05)
+    settled = 0.05 * (1.0 - np.exp(-t / 0.03))
+    assert rig_stable(t, ref, settled)
+    assert not rig_stable(t, ref, 0.9 * settled)  # ends 10 % short
+    oscillating = settled + 0.05 * STABLE_BAND * 2 * np.sin(2 * np.pi * 50 * t)
+    assert not rig_stable(t, ref, oscillating)
+    diverging = settled.copy()
+    diverging[-1] = np.nan
+    assert not rig_stable(t, ref, diverging)
+
+
+def test_summary_percentiles_over_stable_rigs() -> None:
+    peaks = np.array([*np.arange(1.0, 101.0), np.nan])  # 100 stable rigs, one unstable
+    s = LawSpread("x", 101, 100, peaks, peaks / 10, np.full(101, 0.2))
+    m = s.summary()
+    assert m["stable_share"] == pytest.approx(100 / 101)
+    assert m["peak_force_spread_N"]["p50"] == pytest.approx(50.5)
+    assert m["peak_force_spread_N"]["p95"] == pytest.approx(95.05)
+    assert m["peak_force_spread_N"]["max"] == pytest.approx(100.0)
+    assert dataclasses.asdict(s)["law"] == "x"
