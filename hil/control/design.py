@@ -157,7 +157,7 @@ class ControllerDesign:
     period_s : float
         Control period [s].
     settings : ControllerSettings
-        Gains and poles.
+        Gains and poles as used at ``period_s`` (after :meth:`ControllerSettings.for_period`).
     by_n_active : dict of int to ChannelDesign
         Per-channel designs for ``N = 1, 2, 3`` active channels.
     h_A : float
@@ -275,7 +275,8 @@ def build_design(
     period_s : float
         Control period [s].
     settings : ControllerSettings, optional
-        Gains and poles (defaults if omitted).
+        Gains and poles (defaults if omitted), adapted to ``period_s`` by
+        :meth:`ControllerSettings.for_period` (unchanged at 1 ms).
     law_name : str
         Law whose linear part is checked (see :mod:`hil.control.registry`).
     check : bool
@@ -287,7 +288,7 @@ def build_design(
         Uncontrollable/unobservable model, non-Hurwitz ``A_M``, non-positive-definite
         ``P``, or a coupled closed loop that is unstable or lacks the margin.
     """
-    settings = settings or ControllerSettings()
+    settings = (settings or ControllerSettings()).for_period(period_s)
     if not period_s > 0.0:
         raise DesignError(f"control period must be > 0 s, got {period_s}")
     by_n = {n: _channel_design(params, period_s, settings, n) for n in range(1, N_CHANNELS + 1)}

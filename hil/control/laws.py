@@ -11,7 +11,9 @@ name (see :mod:`hil.control.registry`):
 The runtime and :mod:`hil.sim` call ``step(inputs)`` once per control tick, with
 the measurements sampled at that tick (NaN = not received this tick), and apply
 the returned currents over the next period. ``step()`` allocates little: all
-arrays are preallocated, no scipy.
+arrays are preallocated, no scipy. The tick is written out for three channels
+(``N_CHANNELS == 3``): a few fused numpy products for the (3, 6) algebra, plain floats
+for the per-channel scalars (the forms of :mod:`hil.control.sync_law`, inlined).
 """
 
 from __future__ import annotations
@@ -21,9 +23,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from hil.control.design import ControllerDesign
+from hil.control.design import ChannelDesign, ControllerDesign
 from hil.control.model import IDX_P, IDX_SPOOL, IDX_THETA, IDX_THETA_DOT, IDX_X, N_STATES
-from hil.control.sync_law import switching_signal, z_exact
 from hil.params import N_CHANNELS
 
 FloatArray = NDArray[np.float64]
@@ -149,36 +150,83 @@ class ControlLaw:
         self._stiffness = np.array([c.stiffness for c in design.params.channels])
         self._area = np.array([c.area for c in design.params.channels])
         self._lever = design.params.rudder.lever_arm
-        self._x_pred = np.zeros((N_CHANNELS, N_STATES))
-        self._x_ref = np.zeros(N_STATES)
+        self._stiffness_list: list[float] = self._stiffness.tolist()
+        # Buffers are grouped by the products the tick does on them; the named arrays are views.
+        # State rows: x_hat(k|k-1) (3) and x_M(k) (1), written by one predict product.
+        self._state_rows = np.zeros((N_CHANNELS + 1, N_STATES))
+        self._x_pred = self._state_rows[:N_CHANNELS]
+        self._x_ref = self._state_rows[N_CHANNELS]
+        # Tick rows: x_hat(k|k) (3), x_M(k) (1), e (3), Delta e (3), E (3). [e; Delta e] is one
+        # product of the first four rows; one product of all rows gives every dot of the tick.
+        n = N_CHANNELS
+        self._tick_rows = np.zeros((4 * n + 1, N_STATES))
+        out = self.outputs
+        out.x_hat = self._tick_rows[0:n]
+        out.x_ref = self._tick_rows[n]
+        self._errors = self._tick_rows[n + 1 : 3 * n + 1]
+        out.control_error = self._tick_rows[n + 1 : 2 * n + 1]
+        out.sync_error = self._tick_rows[2 * n + 1 : 3 * n + 1]
+        out.sliding_error = self._tick_rows[3 * n + 1 :]
+        # The (3,) float outputs are rows of one buffer, written with one flat assignment.
+        self._out_rows = np.zeros((6, N_CHANNELS))
+        self._out_flat = self._out_rows.reshape(-1)
+        out.current_A = self._out_rows[0]
+        out.current_unsaturated_A = self._out_rows[1]
+        out.sigma = self._out_rows[2]
+        out.switching_A = self._out_rows[3]
+        out.z_A = self._out_rows[4]
+        out.force_eq_A = self._out_rows[5]
+        self._zeros9 = [0.0] * (3 * N_CHANNELS)
+        # [x_hat(k|k), u(k)] per channel and [x_M(k), u_M(k)]: the rows of the predict product.
+        self._predict_rows = np.zeros((N_CHANNELS + 1, N_STATES + 1))
+        self._dot_rows = np.zeros((4 * N_CHANNELS + 1, 4))
+        self._innov = np.zeros((N_CHANNELS, 2))
+        self._innov_flat = self._innov.reshape(-1)
         self._force_integral = np.zeros(N_CHANNELS)
-        self._was_healthy = np.zeros(N_CHANNELS, dtype=bool)
+        self._was: list[bool] = [False] * N_CHANNELS
         self._started = False
         self._theta_cmd = 0.0
         tau = design.settings.reference_tau_s
         self._prefilter_gain = 1.0 - float(np.exp(-self.period_s / tau)) if tau > 0.0 else 1.0
-        # Scratch arrays (no allocation in the tick beyond small temporaries).
-        self._innov = np.zeros((N_CHANNELS, 2))
-        self._weights = np.zeros(N_CHANNELS)
-        self._mean_x = np.zeros(N_STATES)
-        self._s = np.zeros(N_CHANNELS)
-        self._tmp3 = np.zeros(N_CHANNELS)
-        self._force = np.zeros(N_CHANNELS)
-        self._spread = np.zeros(N_CHANNELS)
-        self._innov_nan = np.zeros((N_CHANNELS, 2), dtype=bool)
-        self._tmp36 = np.zeros((N_CHANNELS, N_STATES))
-        self._transposed = {
-            n: (np.ascontiguousarray(cd.M.T), np.ascontiguousarray(cd.A_d.T)) for n, cd in design.by_n_active.items()
-        }
+        self._matrices = {n: self._tick_matrices(cd) for n, cd in design.by_n_active.items()}
+        self._boundary_layer = design.settings.boundary_layer
+        self._explicit = design.settings.reading == "explicit"
+        self._kp_force = design.settings.kp_force
+        self._ki_force = design.settings.ki_force
+        # Per pattern of healthy channels: weights 1/N_active (array and floats), the 0/1 mask,
+        # and the map [x_hat; x_M] -> [e; Delta e] = [[I, -1], [I - 1 w^T, 0]].
+        self._patterns: dict[tuple[bool, ...], tuple[FloatArray, list[float], list[float], FloatArray]] = {}
+        for bits in range(1, 2**N_CHANNELS):
+            pattern = tuple(bool(bits >> n & 1) for n in range(N_CHANNELS))
+            mask = np.array(pattern, dtype=float)
+            weights = mask * (1.0 / float(mask.sum()))
+            errors = np.zeros((2 * N_CHANNELS, N_CHANNELS + 1))
+            errors[:N_CHANNELS, :N_CHANNELS] = np.eye(N_CHANNELS)
+            errors[:N_CHANNELS, N_CHANNELS] = -1.0
+            errors[N_CHANNELS:, :N_CHANNELS] = np.eye(N_CHANNELS) - np.outer(np.ones(N_CHANNELS), weights)
+            self._patterns[pattern] = (weights, weights.tolist(), mask.tolist(), errors)
         self.reset()
+
+    def _tick_matrices(self, cd: ChannelDesign) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, float, float]:
+        """``(M^T, dot columns, [A_d^T; B_d^T], k^T, feed-forward, switch share)`` of one channel design.
+
+        The dot columns are ``[K, w, r, c]`` (modal gain, switching direction, ``eta`` row,
+        attachment deflection ``c . x = x - r theta``), applied to all tick rows at once.
+        """
+        deflection = np.zeros(N_STATES)
+        deflection[IDX_X] = 1.0
+        deflection[IDX_THETA] = -self._lever
+        columns = np.ascontiguousarray(np.column_stack([cd.K, cd.switching_direction, cd.eta_row, deflection]))
+        predict = np.ascontiguousarray(np.vstack([cd.A_d.T, cd.B_d[np.newaxis, :]]))
+        sync_k_T = np.ascontiguousarray(cd.sync_k.T)
+        return np.ascontiguousarray(cd.M.T), columns, predict, sync_k_T, cd.feedforward_A_per_rad, cd.switch_share
 
     # ----------------------------------------------------------------- state
     def reset(self) -> None:
         """Forget all state; the next ``step()`` initialises from its measurements."""
-        self._x_pred[:] = 0.0
-        self._x_ref[:] = 0.0
+        self._state_rows[:] = 0.0
         self._force_integral[:] = 0.0
-        self._was_healthy[:] = False
+        self._was = [False] * N_CHANNELS
         self._started = False
         self._theta_cmd = 0.0
 
@@ -208,7 +256,7 @@ class ControlLaw:
         self._x_ref[:] = state[n : n + N_STATES]
         if self._integrating:
             self._force_integral[:] = state[n + N_STATES :]
-        self._was_healthy[:] = healthy
+        self._was = [bool(v) for v in healthy]
         self._started = True
         self._theta_cmd = 0.0
 
@@ -243,123 +291,152 @@ class ControlLaw:
         -------
         LawOutputs
             The law's preallocated output object (overwritten next tick).
+
+        Notes
+        -----
+        Numpy does the (3, 6) and (6, 6) products, a few fused ones; the per-channel
+        scalars (switching, ``z``, force equalisation, limits, anti-windup) are plain
+        floats: on three channels Python arithmetic is cheaper than a numpy call.
         """
         out = self.outputs
-        healthy = inp.healthy
-        was = self._was_healthy
-        n_active = 0
-        for n in range(N_CHANNELS):
-            ok = bool(healthy[n])
-            n_active += ok
-            if not (ok and was[n] and self._started):
-                self._initialise_channel(n, inp)
+        healthy: list[bool] = inp.healthy.tolist()
+        was = self._was
+        if not (self._started and healthy == was and all(healthy)):
+            for n in range(N_CHANNELS):
+                if not (healthy[n] and was[n] and self._started):
+                    self._initialise_channel(n, inp)
+        n_active = healthy.count(True)
         out.n_active = n_active
         if n_active == 0:
             out.current_A[:] = 0.0
             out.current_unsaturated_A[:] = 0.0
-            was[:] = False
+            self._was = healthy
             return out
-        d = self.design.for_n(n_active)
-        M_T, A_d_T = self._transposed[n_active]
-        st = self.settings
-        w = self._weights
-        np.multiply(healthy, 1.0 / n_active, out=w)
+        M_T, columns, predict, sync_k_T, feedforward, switch_share = self._matrices[n_active]
+        weights, (w0, w1, w2), (m0, m1, m2), errors = self._patterns[tuple(healthy)]
+        pred = self._x_pred
+        x_ref = self._x_ref
         if not self._started:
             # Reference model starts where the rudder is (mean of the healthy estimates).
-            np.dot(w, self._x_pred, out=self._x_ref)
-            self._theta_cmd = float(self._x_ref[IDX_THETA])
+            np.dot(weights, pred, out=x_ref)
+            self._theta_cmd = float(x_ref[IDX_THETA])
             self._started = True
 
         # Observer correction with this tick's x_n and F_n (skip a channel's missing sample).
+        lever = self._lever
+        k0, k1, k2 = self._stiffness_list
+        x0, x1, x2 = inp.position_m.tolist()
+        f0, f1, f2 = inp.force_N.tolist()
+        p0, p1, p2 = pred.tolist()
+        i00 = x0 - p0[IDX_X]
+        i10 = x1 - p1[IDX_X]
+        i20 = x2 - p2[IDX_X]
+        i01 = f0 - (p0[IDX_THETA] * -lever + p0[IDX_X]) * k0
+        i11 = f1 - (p1[IDX_THETA] * -lever + p1[IDX_X]) * k1
+        i21 = f2 - (p2[IDX_THETA] * -lever + p2[IDX_X]) * k2
+        self._innov_flat[:] = (
+            0.0 if i00 != i00 else i00,
+            0.0 if i01 != i01 else i01,
+            0.0 if i10 != i10 else i10,
+            0.0 if i11 != i11 else i11,
+            0.0 if i20 != i20 else i20,
+            0.0 if i21 != i21 else i21,
+        )
         xh = out.x_hat
-        innov = self._innov
-        pred = self._x_pred
-        innov[:, 0] = inp.position_m
-        innov[:, 1] = inp.force_N
-        innov[:, 0] -= pred[:, IDX_X]
-        np.multiply(pred[:, IDX_THETA], -self._lever, out=self._tmp3)
-        self._tmp3 += pred[:, IDX_X]
-        self._tmp3 *= self._stiffness
-        innov[:, 1] -= self._tmp3
-        np.isnan(innov, out=self._innov_nan)
-        np.copyto(innov, 0.0, where=self._innov_nan)
-        np.dot(innov, M_T, out=xh)
+        np.dot(self._innov, M_T, out=xh)
         xh += pred
 
         # Errors of (9): control error against x_M, sync error against the healthy mean.
-        x_ref = self._x_ref
+        rows = self._tick_rows
         out.x_ref[:] = x_ref
-        np.subtract(xh, x_ref, out=out.control_error)
-        np.dot(w, xh, out=self._mean_x)
-        np.subtract(xh, self._mean_x, out=out.sync_error)
-        np.dot(out.sync_error, d.sync_k.T, out=out.sliding_error)
+        np.dot(errors, rows[: N_CHANNELS + 1], out=self._errors)
+        np.dot(out.sync_error, sync_k_T, out=out.sliding_error)
         out.sliding_error += out.control_error
+        # Every dot product of the tick in one: rows x_hat, x_M, e, Delta e, E against [K, w, r, c].
+        np.dot(rows, columns, out=self._dot_rows)
+        (kx0, _, _, c0), (kx1, _, _, c1), (kx2, _, _, c2), (kref, _, _, _), _, _, _, *rest = self._dot_rows.tolist()
+        (_, _, r0, _), (_, _, r1, _), (_, _, r2, _), (_, sg0, _, _), (_, sg1, _, _), (_, sg2, _, _) = rest
 
         # Prefiltered command (exact first-order ZOH); gain 1 = no filter.
         self._theta_cmd += self._prefilter_gain * (inp.theta_ref_rad - self._theta_cmd)
-        g = d.feedforward_A_per_rad * self._theta_cmd
-        u = out.current_unsaturated_A
+        g = feedforward * self._theta_cmd
         if self.sync:
-            np.dot(out.sliding_error, d.switching_direction, out=out.sigma)
-            s = switching_signal(out.sigma, st.boundary_layer, self._s)
-            if self.linear_probe and st.boundary_layer <= 0.0:
-                s[:] = 0.0  # the pure sign has no linear part
-            np.multiply(s, -self.h_A, out=out.switching_A)
-            np.dot(out.sync_error, d.eta_row, out=self._tmp3)
-            z_exact(s, w, self.h_A, d.switch_share, self._tmp3, out.z_A)
-            if st.reading == "explicit":
-                np.dot(xh, d.K, out=u)
-                np.subtract(g, u, out=u)
+            h = self.h_A
+            phi = self._boundary_layer
+            if self.linear_probe and phi <= 0.0:
+                s0 = s1 = s2 = 0.0  # the pure sign has no linear part
+            elif phi > 0.0:
+                s0, s1, s2 = sg0 / phi, sg1 / phi, sg2 / phi
+                s0 = 1.0 if s0 > 1.0 else (-1.0 if s0 < -1.0 else s0)
+                s1 = 1.0 if s1 > 1.0 else (-1.0 if s1 < -1.0 else s1)
+                s2 = 1.0 if s2 > 1.0 else (-1.0 if s2 < -1.0 else s2)
             else:
-                u[:] = g
-            u += out.z_A
+                s0, s1, s2 = float(np.sign(sg0)), float(np.sign(sg1)), float(np.sign(sg2))
+            # Exact z of (24): -h mean(s) - h share (s_n - mean(s)) + r . Delta e_n.
+            mean_s = w0 * s0 + w1 * s1 + w2 * s2
+            share = -h * switch_share
+            z0 = (s0 - mean_s) * share - h * mean_s + r0
+            z1 = (s1 - mean_s) * share - h * mean_s + r1
+            z2 = (s2 - mean_s) * share - h * mean_s + r2
+            if self._explicit:
+                u0, u1, u2 = (g - kx0) + z0, (g - kx1) + z1, (g - kx2) + z2
+            else:
+                u0, u1, u2 = g + z0, g + z1, g + z2
+            sync_rows = [sg0, sg1, sg2, s0 * -h, s1 * -h, s2 * -h, z0, z1, z2]
         else:
-            np.dot(xh, d.K, out=u)
-            np.subtract(g, u, out=u)
+            u0, u1, u2 = g - kx0, g - kx1, g - kx2
+            sync_rows = self._zeros9
 
-        spread = self._spread
+        fe0 = fe1 = fe2 = 0.0
+        d0 = d1 = d2 = 0.0
         if self.force_eq:
-            force = self._force
-            force[:] = inp.force_N
-            for n in range(N_CHANNELS):
-                if force[n] != force[n]:  # NaN: not received, use the estimate
-                    force[n] = self._stiffness[n] * (xh[n, IDX_X] - self._lever * xh[n, IDX_THETA])
-            np.subtract(force, float(w @ force), out=spread)
-            fe = out.force_eq_A
-            np.multiply(spread, -st.kp_force, out=fe)
-            np.multiply(self._force_integral, st.ki_force, out=self._tmp3)
-            fe -= self._tmp3
-            u += fe
+            # A force sample that did not arrive is replaced by the estimate K (x - r theta).
+            F0 = f0 if f0 == f0 else k0 * c0
+            F1 = f1 if f1 == f1 else k1 * c1
+            F2 = f2 if f2 == f2 else k2 * c2
+            mean_F = w0 * F0 + w1 * F1 + w2 * F2
+            d0, d1, d2 = F0 - mean_F, F1 - mean_F, F2 - mean_F
+            kp, ki = self._kp_force, self._ki_force
+            q0, q1, q2 = self._force_integral.tolist()
+            fe0 = d0 * -kp - q0 * ki
+            fe1 = d1 * -kp - q1 * ki
+            fe2 = d2 * -kp - q2 * ki
+            u0 += fe0
+            u1 += fe1
+            u2 += fe2
 
-        u *= healthy
+        u0 *= m0
+        u1 *= m1
+        u2 *= m2
         limit = self.current_limit_A
-        np.minimum(u, limit, out=out.current_A)
-        np.maximum(out.current_A, -limit, out=out.current_A)
-        np.not_equal(u, out.current_A, out=out.saturated)
+        a0 = limit if u0 > limit else (-limit if u0 < -limit else u0)
+        a1 = limit if u1 > limit else (-limit if u1 < -limit else u1)
+        a2 = limit if u2 > limit else (-limit if u2 < -limit else u2)
+        self._out_flat[:] = [a0, a1, a2, u0, u1, u2, *sync_rows, fe0, fe1, fe2]
+        out.saturated[:] = (u0 != a0, u1 != a1, u2 != a2)
 
         if self._integrating:
             # Conditional integration (anti-windup): freeze a channel's integral when the
             # integral term would push it further into the current limit.
-            q = self._force_integral
-            for n in range(N_CHANNELS):
-                if not healthy[n]:
-                    continue
-                if out.saturated[n] and (-st.ki_force * spread[n]) * u[n] > 0.0:
-                    continue
-                q[n] += spread[n] * self.period_s
+            T = self.period_s
+            ki = self._ki_force
+            if healthy[0] and not (u0 != a0 and (-ki * d0) * u0 > 0.0):
+                q0 += d0 * T
+            if healthy[1] and not (u1 != a1 and (-ki * d1) * u1 > 0.0):
+                q1 += d1 * T
+            if healthy[2] and not (u2 != a2 and (-ki * d2) * u2 > 0.0):
+                q2 += d2 * T
             # Keep the integrals zero-mean over the healthy channels: their sum is not
             # observable in the spread (it would be a marginal mode and a common bias).
-            q -= float(w @ q)
-            q *= healthy
+            mean_q = w0 * q0 + w1 * q1 + w2 * q2
+            self._force_integral[:] = ((q0 - mean_q) * m0, (q1 - mean_q) * m1, (q2 - mean_q) * m2)
 
-        # Predict: x_hat(k+1|k) = A_d x_hat(k|k) + B_d u(k) with the applied current.
-        np.dot(xh, A_d_T, out=pred)
-        np.multiply(out.current_A[:, np.newaxis], d.B_d, out=self._tmp36)
-        pred += self._tmp36
-        # Reference model (8) as sampled, aware of the current limit.
-        u_ref = min(max(g - float(d.K @ x_ref), -limit), limit)
-        np.dot(d.A_d, x_ref, out=self._mean_x)
-        np.multiply(d.B_d, u_ref, out=x_ref)
-        x_ref += self._mean_x
-        was[:] = healthy
+        # Predict x_hat(k+1|k) = A_d x_hat(k|k) + B_d u(k) with the applied current, and the
+        # reference model (8) as sampled, aware of the current limit, in one product.
+        u_ref = min(max(g - kref, -limit), limit)
+        ext = self._predict_rows
+        ext[:, :N_STATES] = rows[: N_CHANNELS + 1]
+        ext[:, N_STATES] = (a0, a1, a2, u_ref)
+        np.dot(ext, predict, out=self._state_rows)
+        self._was = healthy
         return out

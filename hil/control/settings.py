@@ -7,6 +7,7 @@ Overrides come as ``key=value`` strings (``hil sim --set k_s=10``) or as a
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -17,6 +18,9 @@ class SettingsError(ValueError):
 
 
 READINGS = ("explicit", "literal")
+
+REFERENCE_PERIOD_S = 1e-3
+"""Control period [s] the gains are specified for (see :meth:`ControllerSettings.for_period`)."""
 
 
 @dataclass(frozen=True)
@@ -66,6 +70,15 @@ class ControllerSettings:
     stability_margin_rad_s : float
         Required margin: every coupled closed-loop pole must have
         ``log|z| / T <= -stability_margin_rad_s``.
+    period_scaling : bool
+        Adapt the settings to the control period (:meth:`for_period`, applied by
+        :func:`hil.control.design.build_design`): the gains above are then the values
+        for :data:`REFERENCE_PERIOD_S` (1 ms). False: every value is used as given.
+    observer_max_sT : float
+        With ``period_scaling``, the largest ``|Re s| T`` and ``|Im s| T`` any observer
+        pole may have (dimensionless; 3 keeps ``|z| >= exp(-3) = 0.05`` and the pole
+        below 95 % of the Nyquist frequency ``pi / T``); faster sets are shrunk by one
+        common factor. Must be in (0, pi).
     """
 
     current_limit_A: float = 0.5
@@ -91,6 +104,8 @@ class ControllerSettings:
     kp_force: float = 1.5e-5
     ki_force: float = 5e-4
     stability_margin_rad_s: float = 5.0
+    period_scaling: bool = True
+    observer_max_sT: float = 3.0
 
     def __post_init__(self) -> None:
         if not self.current_limit_A > 0.0:
@@ -113,6 +128,50 @@ class ControllerSettings:
             raise SettingsError(f"reference_tau_s must be >= 0, got {self.reference_tau_s}")
         if self.reading not in READINGS:
             raise SettingsError(f"reading must be one of {READINGS}, got {self.reading!r}")
+        if not 0.0 < self.observer_max_sT < math.pi:
+            raise SettingsError(f"observer_max_sT must be in (0, pi), got {self.observer_max_sT}")
+
+    def for_period(self, period_s: float) -> ControllerSettings:
+        """The settings as used at control period ``period_s`` [s].
+
+        With ``period_scaling`` false, or at periods up to :data:`REFERENCE_PERIOD_S` with
+        the observer poles within ``observer_max_sT``, this is ``self``. Otherwise:
+
+        * the observer poles are multiplied by one common factor
+          ``min(1, observer_max_sT / (T max |Re s|), observer_max_sT / (T max |Im s|))``
+          (same pattern, slower; ``z = exp(s T)`` stays away from 0 and inside the Nyquist band);
+        * the per-tick loop gains ``k_deflection``, ``kp_force`` and ``ki_force`` are
+          multiplied by ``min(1, REFERENCE_PERIOD_S / T)``: what one tick's correction does
+          to the fast force-fight modes grows with ``T`` (the flow acts for a whole period).
+
+        The returned copy has ``period_scaling = False`` (its values are literal).
+
+        Raises
+        ------
+        SettingsError
+            If ``period_s`` is not > 0.
+        """
+        if not period_s > 0.0:
+            raise SettingsError(f"control period must be > 0 s, got {period_s}")
+        if not self.period_scaling:
+            return self
+        poles = [complex(p) for p in self.observer_poles_rad_s]
+        fastest_re = max(abs(p.real) for p in poles) * period_s
+        fastest_im = max(abs(p.imag) for p in poles) * period_s
+        pole_factor = min(1.0, self.observer_max_sT / fastest_re)
+        if fastest_im > 0.0:
+            pole_factor = min(pole_factor, self.observer_max_sT / fastest_im)
+        gain_factor = min(1.0, REFERENCE_PERIOD_S / period_s)
+        if pole_factor == 1.0 and gain_factor == 1.0:
+            return self
+        return dataclasses.replace(
+            self,
+            observer_poles_rad_s=tuple(p * pole_factor for p in poles),
+            k_deflection=self.k_deflection * gain_factor,
+            kp_force=self.kp_force * gain_factor,
+            ki_force=self.ki_force * gain_factor,
+            period_scaling=False,
+        )
 
     def sync_matrix(self, lever_arm_m: float) -> list[list[float]]:
         """The synchronisation matrix ``k`` (6 x 6): ``diag(sync_coefficients())`` plus the deflection term."""
