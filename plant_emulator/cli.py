@@ -18,7 +18,7 @@ from hil.cli.common import (
     start_telemetry,
     write_json,
 )
-from hil.telemetry import add_rerun_argument
+from hil.telemetry.sinks import add_rerun_argument
 from hil.wire.bus import BusUnavailableError, add_bus_arguments, open_bus
 from plant_emulator.model import Plant
 from plant_emulator.node import EmulatorConfig, EmulatorNode

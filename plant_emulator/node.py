@@ -21,7 +21,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import can
 import numpy as np
@@ -47,7 +47,7 @@ from hil.runtime.rig_io import (
     heartbeat_values,
 )
 from hil.wire.codec import FrameCodec, RxStatus
-from plant_emulator.model import ChannelMode, Plant
+from plant_emulator.model import ChannelMode, Plant, PlantState
 from plant_emulator.sensors import Measurement, SensorModel
 from plant_emulator.truth import TruthWriter
 
@@ -60,6 +60,18 @@ FAULT_NONE, FAULT_LOCKSTEP_TIMEOUT, FAULT_COMMAND_TIMEOUT = 0, 1, 2
 
 _MODE_OF_RAW = {MODE_ACTIVE: ChannelMode.ACTIVE, MODE_DAMPING: ChannelMode.DAMPING, MODE_OFF: ChannelMode.OFF}
 _RAW_OF_MODE = {v: k for k, v in _MODE_OF_RAW.items()}
+
+
+def _plant_columns(names: tuple[str, ...]) -> dict[str, Any]:
+    """Column indices of the plant schema, looked up once (the tick only assigns)."""
+    index = {name: i for i, name in enumerate(names)}
+    cols: dict[str, Any] = {
+        key: np.array([index[f"{key}_{n}"] for n in range(1, N_CHANNELS + 1)])
+        for key in ("force", "position", "pressure", "spool", "current", "mode")
+    }
+    for key in ("rudder_truth", "force_spread", "faults_active"):
+        cols[key] = index[key]
+    return cols
 
 
 @dataclass(frozen=True)
@@ -179,7 +191,7 @@ class EmulatorNode:
         self._reset_nonce: int | None = None
         self._stop = False
         self._row = np.zeros(telemetry.schema.n_fields) if telemetry is not None else None
-        self._cols = {n: i for i, n in enumerate(telemetry.schema.names)} if telemetry is not None else {}
+        self._cols = _plant_columns(telemetry.schema.names) if telemetry is not None else {}
 
     def stop(self) -> None:
         self._stop = True
@@ -235,9 +247,8 @@ class EmulatorNode:
         else:
             np.copyto(self.applied_current_A, self.commands.current_A)
 
-    def _send_feedback(self, tick: int, m: Measurement) -> None:
+    def _send_feedback(self, tick: int, m: Measurement, state: PlantState) -> None:
         silent = self.plant.silent_channels()
-        state = self.plant.state
         nan = math.nan
         for name in self.tx.due(tick):
             if name == "FbForce":
@@ -269,8 +280,8 @@ class EmulatorNode:
 
     def _sample_and_send(self, tick: int) -> None:
         """Read the sensors at t_k and send the feedback frames due at tick k."""
-        m = self.sensors.measure(self.plant.state, tick * self.config.control_period_s)
-        self._send_feedback(tick, m)
+        state = self.plant.state
+        self._send_feedback(tick, self.sensors.measure(state, tick * self.config.control_period_s), state)
 
     def _record_and_integrate(self, tick: int) -> None:
         """Truth row and telemetry of t_k, then integrate to t_k+1 with the applied currents."""
@@ -280,24 +291,22 @@ class EmulatorNode:
             self.truth.write(tick, state, self.applied_current_A, modes, self.fail_safe,
                              tick - self._last_command_tick)
         if self.telemetry is not None and self._row is not None:
-            self._fill_row(modes)
+            self._fill_row(state, modes)
             self.telemetry.push(tick, tick * self.config.control_period_s, self._row)
         self.plant.step(self.applied_current_A, self.config.control_period_s)
 
-    def _fill_row(self, modes: np.ndarray) -> None:
+    def _fill_row(self, st: PlantState, modes: np.ndarray) -> None:
         row, cols = self._row, self._cols
         assert row is not None
-        st = self.plant.state
         row[cols["rudder_truth"]] = st.theta_rad
-        for i in range(N_CHANNELS):
-            n = i + 1
-            row[cols[f"force_{n}"]] = st.force_N[i]
-            row[cols[f"position_{n}"]] = st.position_m[i]
-            row[cols[f"pressure_{n}"]] = st.load_pressure_Pa[i]
-            row[cols[f"spool_{n}"]] = st.spool_m[i]
-            row[cols[f"current_{n}"]] = self.applied_current_A[i]
-            row[cols[f"mode_{n}"]] = modes[i]
-        row[cols["force_spread"]] = float(st.force_N.max() - st.force_N.min())
+        row[cols["force"]] = st.force_N
+        row[cols["position"]] = st.position_m
+        row[cols["pressure"]] = st.load_pressure_Pa
+        row[cols["spool"]] = st.spool_m
+        row[cols["current"]] = self.applied_current_A
+        row[cols["mode"]] = modes
+        f1, f2, f3 = st.force_N.tolist()
+        row[cols["force_spread"]] = max(f1, f2, f3) - min(f1, f2, f3)
         row[cols["faults_active"]] = float(len(self.plant.faults.faults))
 
     # ------------------------------------------------------------------ loops
@@ -371,6 +380,7 @@ class EmulatorNode:
         cfg, s = self.config, self.summary
         waited = 0.0
         self.commands.sim_step_tick = None
+        started = self.summary.ticks > 0 or self._reset_nonce is not None
         while not self._stop:
             msg = self.bus.recv(cfg.lockstep_timeout_s)
             if msg is not None:
@@ -389,7 +399,8 @@ class EmulatorNode:
             self._send(
                 self.tx.message("HeartbeatAct", heartbeat_values("Act", NODE_DEGRADED, self._fault_code, self.codec))
             )
-            if cfg.idle_exit_s is not None and waited >= cfg.idle_exit_s:
+            # Idle exit only once a controller has been stepping us: at start-up we wait for it.
+            if started and cfg.idle_exit_s is not None and waited >= cfg.idle_exit_s:
                 s.stop_reason = f"no SimStep for {waited:g} s"
                 return False
         return False

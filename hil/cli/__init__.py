@@ -14,12 +14,13 @@ from collections.abc import Sequence
 # Subcommand modules, in the order ``hil --help`` lists them.
 SUBCOMMANDS: tuple[str, ...] = (
     "run",
+    "monitor",
     "controller",
     "dbc",
     "bench",
+    "vcan",
     "design",
     "sim",
-    "vcan",
     "compare",
     "results",
 )

@@ -30,6 +30,9 @@ def register(subparsers: Any) -> None:
     loop.add_argument("--law", default="paper")
     loop.add_argument("--scenario", default="paper")
     loop.add_argument("--no-telemetry", action="store_true", help="run without the Rerun publisher")
+    loop.add_argument("--telemetry-mode", choices=("process", "thread", "buffers-only"), default="process",
+                      help="publisher in its own process (default), in a thread of the loop's process (the old way), "
+                           "or no publisher at all (rows fill the buffers and wrap: the tick's own telemetry cost)")
     loop.add_argument("--memory-every", type=float, default=10.0, help="sample RSS every S seconds")
     loop.add_argument("--json", type=Path, default=None, help="also write the results here")
     loop.set_defaults(func=run_loop)
@@ -92,8 +95,12 @@ def run_loop(args: argparse.Namespace) -> int:
         rid = new_recording_id()
         for i, (schema, name) in enumerate(((controller_schema(), "controller"), (plant_schema(), "plant"))):
             buffers[i] = TickBuffer(schema, capacity=16384)
+            if args.telemetry_mode == "buffers-only":
+                continue
             publishers.append(TelemetryPublisher([buffers[i]], parse_rerun_spec(f"save:{tmp.name}/{name}.rrd"),
-                                                 recording_id=rid).start())
+                                                 recording_id=rid, mode=args.telemetry_mode))
+        for publisher in publishers:  # both publisher processes boot in parallel, then start
+            publisher.start()
     emulator = EmulatorNode(emu_bus, Plant(scenario.params, faults=scenario.faults),
                             SensorModel(scenario.params, scenario.sensors, scenario.seed, faults=scenario.faults),
                             EmulatorConfig(control_period_s=period), telemetry=buffers[1],
@@ -136,6 +143,7 @@ def run_loop(args: argparse.Namespace) -> int:
         "hygiene": hygiene.format(),
         "controller": summary,
         "emulator": emulator.summary.timing.summary(),
+        "telemetry_mode": None if args.no_telemetry else args.telemetry_mode,
         "telemetry_rows_sent": [s.rows_sent for s in stats],
         "telemetry_rows_dropped": [s.rows_dropped for s in stats],
         "rss_mb": rss,
@@ -144,7 +152,7 @@ def run_loop(args: argparse.Namespace) -> int:
     tmp.cleanup()
     c = summary
     print(f"hil bench loop: {args.duration:g} s at {1 / period:g} Hz, law {args.law}, in-process bus, "
-          f"telemetry {'off' if args.no_telemetry else 'on (save sinks)'}")
+          f"telemetry {'off' if args.no_telemetry else f'on (save sinks, publisher {args.telemetry_mode})'}")
     print(f"  machine: {result['machine']}")
     print(controller.summary.timing.format())
     print(f"  emulator compute p50 {result['emulator']['compute_us']['p50']:.1f} us, "

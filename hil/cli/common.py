@@ -13,16 +13,21 @@ import datetime
 import json
 import signal
 import sys
+import threading
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from hil.control.design import ControllerDesign, DesignError, build_design
-from hil.control.laws import ControlLaw
-from hil.control.registry import LAW_NAMES, UnknownLawError, make_law, settings_for_law
-from hil.control.settings import ControllerSettings, SettingsError
 from hil.reference import Reference, ReferenceSpecError, from_command
 from hil.scenario import CommandSpec, Scenario, ScenarioError, load_scenario
+
+if TYPE_CHECKING:  # the design pulls in scipy.signal (seconds to import in the VM): only the controller needs it
+    from hil.control.design import ControllerDesign
+    from hil.control.laws import ControlLaw
+    from hil.control.settings import ControllerSettings
+
+LAW_NAMES: tuple[str, ...] = ("none", "paper", "force-eq", "paper+force-eq")
+"""Mirrors :data:`hil.control.registry.LAW_NAMES` (checked by a test) without importing the design."""
 
 
 class SetupError(ValueError):
@@ -91,17 +96,24 @@ class RigSetup:
     duration_s: float
     reference: Reference
     law_name: str
-    settings: ControllerSettings
+    settings: ControllerSettings | None
+    """None where no law is chosen (the emulator's command line)."""
     seed: int
     control_period_s: float
 
     def design(self) -> ControllerDesign:
+        from hil.control.design import DesignError, build_design
+
+        if self.settings is None:
+            raise SetupError("no controller settings: this command line has no --law")
         try:
             return build_design(self.scenario.params, self.control_period_s, self.settings, law_name=self.law_name)
         except DesignError as exc:
             raise SetupError(f"design refused: {exc}") from exc
 
     def law(self, design: ControllerDesign | None = None) -> ControlLaw:
+        from hil.control.registry import UnknownLawError, make_law
+
         try:
             return make_law(self.law_name, design or self.design())
         except UnknownLawError as exc:
@@ -125,11 +137,16 @@ def resolve(args: argparse.Namespace) -> RigSetup:
     except (ReferenceSpecError, OSError) as exc:
         raise SetupError(f"reference: {exc}") from exc
     law_name = getattr(args, "law", None) or scenario.controller.law or "paper"
-    overrides = {**dict(scenario.controller.settings), **parse_settings(getattr(args, "settings", []) or [])}
-    try:
-        settings = settings_for_law(law_name, overrides)
-    except (SettingsError, UnknownLawError) as exc:
-        raise SetupError(str(exc)) from exc
+    settings = None
+    if hasattr(args, "law"):  # only the controller side designs (the emulator does not import scipy.signal)
+        from hil.control.registry import UnknownLawError, settings_for_law
+        from hil.control.settings import SettingsError
+
+        overrides = {**dict(scenario.controller.settings), **parse_settings(getattr(args, "settings", []) or [])}
+        try:
+            settings = settings_for_law(law_name, overrides)
+        except (SettingsError, UnknownLawError) as exc:
+            raise SetupError(str(exc)) from exc
     seed = int(args.seed) if getattr(args, "seed", None) is not None else scenario.seed
     period = float(getattr(args, "period", None) or scenario.control_period_s)
     if not 1e-4 <= period <= 0.1:
@@ -157,6 +174,8 @@ def install_stop_handlers(*stoppables: Any) -> None:
         for s in stoppables:
             s.stop()
 
+    if threading.current_thread() is not threading.main_thread():
+        return  # only the main thread may install handlers (nodes run in threads in tests)
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, handler)
 
@@ -167,8 +186,34 @@ def fail(command: str, exc: BaseException) -> int:
     return 2
 
 
-def start_telemetry(args: argparse.Namespace, schema_name: str, run_dir: Path, file_name: str) -> tuple[Any, Any]:
-    """A tick buffer and a running publisher for ``--rerun`` (save next to the run's logs by default)."""
+@dataclass
+class _NoTelemetryStats:
+    rows_sent: dict[str, int]
+    rows_dropped: dict[str, int]
+
+
+class NoTelemetry:
+    """Stands in for the publisher with ``--rerun none``: no worker process, nothing imported."""
+
+    events = None
+
+    def start(self) -> NoTelemetry:
+        return self
+
+    def close(self) -> _NoTelemetryStats:
+        return _NoTelemetryStats({}, {})
+
+
+def start_telemetry(
+    args: argparse.Namespace, schema_name: str, run_dir: Path, file_name: str, *, start: bool = True
+) -> tuple[Any, Any]:
+    """A tick buffer and a running publisher for ``--rerun`` (save next to the run's logs by default).
+
+    The publisher runs in its own process; ``start=False`` returns it not yet started, so
+    several can boot in parallel before the caller starts them all.
+    """
+    if args.rerun.disabled:
+        return None, NoTelemetry()
     from hil.telemetry import TelemetryPublisher, TickBuffer, controller_schema, plant_schema
 
     schema = controller_schema() if schema_name == "controller" else plant_schema()
@@ -176,5 +221,7 @@ def start_telemetry(args: argparse.Namespace, schema_name: str, run_dir: Path, f
     publisher = TelemetryPublisher(
         [buffer], args.rerun, recording_id=args.recording_id, default_save_path=run_dir / file_name,
         blueprint_schemas=[controller_schema(), plant_schema()],
-    ).start()
+    )
+    if start:
+        publisher.start()
     return buffer, publisher

@@ -21,7 +21,7 @@ from hil.cli.common import (
 from hil.runtime.controller_node import ControllerConfig, ControllerNode, ControllerSummary
 from hil.runtime.health import HealthSettings
 from hil.runtime.hygiene import apply_hygiene, release_gc
-from hil.telemetry import add_rerun_argument
+from hil.telemetry.sinks import add_rerun_argument
 from hil.wire.bus import BusUnavailableError, add_bus_arguments, open_bus
 
 
@@ -30,6 +30,8 @@ def add_controller_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--period", type=float, default=None, help="control period [s] (default: the scenario's)")
     parser.add_argument("--failed-after", type=int, default=3, metavar="TICKS",
                         help="declare a channel failed after this many ticks without valid feedback")
+    parser.add_argument("--startup-timeout", type=float, default=30.0, metavar="S",
+                        help="wait this long for the actuators' first feedback (lockstep: reset answer)")
     parser.add_argument("--auto-readmit", action="store_true",
                         help="re-admit a recovered channel automatically (default: stays failed)")
     rt = parser.add_argument_group("real-time hygiene (each optional, reported at start)")
@@ -81,7 +83,7 @@ def run(args: argparse.Namespace) -> int:
     buffer, publisher = start_telemetry(args, "controller", run_dir, "controller.rrd")
     config = ControllerConfig(
         control_period_s=period, lockstep=args.lockstep, duration_s=setup.duration_s,
-        spin_s=args.spin_us * 1e-6,
+        spin_s=args.spin_us * 1e-6, startup_timeout_s=args.startup_timeout,
         health=HealthSettings(timeout_ticks=args.failed_after, auto_readmit=args.auto_readmit),
     )
     node = ControllerNode(bus, law, scenario.params, setup.reference, config, telemetry=buffer,

@@ -27,7 +27,7 @@ from hil.cli.common import (
     write_json,
 )
 from hil.cli.controller import add_controller_arguments, summary_dict
-from hil.telemetry import add_rerun_argument, new_recording_id
+from hil.telemetry.sinks import add_rerun_argument, new_recording_id
 
 
 def register(subparsers: Any) -> None:
@@ -107,9 +107,25 @@ def _forwarded(args: argparse.Namespace) -> list[str]:
     return out
 
 
+def _child_rerun_spec(spec: Any) -> str:
+    """The ``--rerun`` spec each node process gets: the same live sinks; each saves its own default file.
+
+    Explicit ``save:PATH`` files are not forwarded (two processes cannot write one file).
+    """
+    if spec.disabled:
+        return "none"
+    items = ["save"]
+    if spec.spawn:
+        items.append(f"spawn:{spec.spawn_memory_limit}")
+    items += [f"connect:{url}" for url in spec.connect_urls]
+    if spec.serve:
+        items.append(f"serve:{spec.serve_web_port}")
+    return ",".join(items)
+
+
 def _run_two_processes(args: argparse.Namespace, name: str, run_dir: Path) -> int:
     bus = ["-i", "socketcan", "-c", args.channel]
-    rerun_spec = ["--rerun", args.rerun_raw] if getattr(args, "rerun_raw", None) else []
+    rerun_spec = ["--rerun", _child_rerun_spec(args.rerun)]
     emulator_cmd = [sys.executable, "-m", "plant_emulator", *bus, *_forwarded(args), "--run-dir", str(run_dir),
                     "--summary-json", str(run_dir / "plant-summary.json"), *rerun_spec]
     if args.lockstep:
@@ -158,8 +174,11 @@ def _run_in_process(args: argparse.Namespace, setup: Any, run_dir: Path) -> int:
     channel = f"hil-run-{os.getpid()}"
     ctrl_bus = can.Bus(interface="virtual", channel=channel)
     emu_bus = can.Bus(interface="virtual", channel=channel)
-    ctrl_buf, ctrl_pub = start_telemetry(args, "controller", run_dir, "controller.rrd")
-    plant_buf, plant_pub = start_telemetry(args, "plant", run_dir, "plant.rrd")
+    # Both publisher processes boot in parallel; start() waits until each is up.
+    ctrl_buf, ctrl_pub = start_telemetry(args, "controller", run_dir, "controller.rrd", start=False)
+    plant_buf, plant_pub = start_telemetry(args, "plant", run_dir, "plant.rrd", start=False)
+    ctrl_pub.start()
+    plant_pub.start()
     log = lambda line: print(line, file=sys.stderr, flush=True)  # noqa: E731
     emulator = EmulatorNode(
         emu_bus, Plant(scenario.params, faults=scenario.faults),

@@ -175,6 +175,7 @@ class ControllerNode:
         self._all_failed_for = 0
         self._inv_scale = 1.0 / law.design.for_n(N_CHANNELS).model.state_scale
         self._tmp = np.zeros((N_CHANNELS, self._inv_scale.size))
+        self._norm = np.zeros(N_CHANNELS)
 
     # ------------------------------------------------------------------ control
     def stop(self) -> None:
@@ -238,49 +239,60 @@ class ControllerNode:
                 self.events.post(tick, t_s, event.format(), level)
 
     # ------------------------------------------------------------------ telemetry
-    def _telemetry_columns(self) -> dict[str, int]:
+    def _telemetry_columns(self) -> dict[str, Any]:
+        """Column indices of the controller schema, looked up once (the tick only assigns)."""
         if self.telemetry is None:
             return {}
-        names = self.telemetry.schema.names
-        return {name: i for i, name in enumerate(names)}
+        index = {name: i for i, name in enumerate(self.telemetry.schema.names)}
+
+        def per_channel(prefix: str) -> np.ndarray:
+            return np.array([index[f"{prefix}_{n}"] for n in range(1, N_CHANNELS + 1)])
+
+        cols: dict[str, Any] = {key: per_channel(key) for key in (
+            "force", "position", "pressure", "spool", "current", "error_norm", "sync_error_norm", "sliding",
+            "switching", "z", "health")}
+        for key in ("rudder_command", "rudder_measured", "rudder_estimated", "force_spread", "wake_lateness",
+                    "compute_time", "io_time", "overruns"):
+            cols[key] = index[key]
+        cols["frames"] = [(index[f"frames_{st.value}"], st) for st in RxStatus if f"frames_{st.value}" in index]
+        return cols
 
     def _push_telemetry(self, tick: int, t_s: float, out: LawOutputs, lateness_s: float,
                         compute_s: float, io_s: float) -> None:
         row, cols, fb = self._row, self._columns, self.feedback
         if row is None or self.telemetry is None:
             return
-        c = cols.get
-        row[c("rudder_command", 0)] = self.inputs.theta_ref_rad
-        row[c("rudder_measured", 0)] = fb.rudder_angle_rad
-        row[c("rudder_estimated", 0)] = float(out.x_hat[:, 0].mean())
-        np.multiply(out.control_error, self._inv_scale, out=self._tmp)
-        err = np.sqrt(np.einsum("ij,ij->i", self._tmp, self._tmp))
-        np.multiply(out.sync_error, self._inv_scale, out=self._tmp)
-        sync = np.sqrt(np.einsum("ij,ij->i", self._tmp, self._tmp))
-        for i in range(N_CHANNELS):
-            n = i + 1
-            row[cols[f"force_{n}"]] = fb.force_N[i]
-            row[cols[f"position_{n}"]] = fb.position_m[i]
-            row[cols[f"pressure_{n}"]] = fb.pressure_Pa[i]
-            row[cols[f"spool_{n}"]] = fb.spool_m[i]
-            row[cols[f"current_{n}"]] = out.current_A[i]
-            row[cols[f"error_norm_{n}"]] = err[i]
-            row[cols[f"sync_error_norm_{n}"]] = sync[i]
-            row[cols[f"sliding_{n}"]] = out.sigma[i]
-            row[cols[f"switching_{n}"]] = out.switching_A[i]
-            row[cols[f"z_{n}"]] = out.z_A[i]
-            row[cols[f"health_{n}"]] = self.monitor.states[i]
-        row[cols["force_spread"]] = float(np.nanmax(fb.force_N) - np.nanmin(fb.force_N)) \
-            if np.isfinite(fb.force_N).any() else math.nan
+        row[cols["rudder_command"]] = self.inputs.theta_ref_rad
+        row[cols["rudder_measured"]] = fb.rudder_angle_rad
+        x_hat = out.x_hat
+        row[cols["rudder_estimated"]] = (x_hat[0, 0] + x_hat[1, 0] + x_hat[2, 0]) / 3.0
+        row[cols["force"]] = fb.force_N
+        row[cols["position"]] = fb.position_m
+        row[cols["pressure"]] = fb.pressure_Pa
+        row[cols["spool"]] = fb.spool_m
+        row[cols["current"]] = out.current_A
+        row[cols["sliding"]] = out.sigma
+        row[cols["switching"]] = out.switching_A
+        row[cols["z"]] = out.z_A
+        row[cols["health"]] = self.monitor.states
+        # Norms of the scaled errors (states mix metres and pascals: unscaled norms mean nothing).
+        tmp, norm = self._tmp, self._norm
+        np.multiply(out.control_error, self._inv_scale, out=tmp)
+        np.einsum("ij,ij->i", tmp, tmp, out=norm)
+        row[cols["error_norm"]] = np.sqrt(norm, out=norm)
+        np.multiply(out.sync_error, self._inv_scale, out=tmp)
+        np.einsum("ij,ij->i", tmp, tmp, out=norm)
+        row[cols["sync_error_norm"]] = np.sqrt(norm, out=norm)
+        f1, f2, f3 = fb.force_N
+        finite = [f for f in (f1, f2, f3) if f == f]
+        row[cols["force_spread"]] = max(finite) - min(finite) if finite else math.nan
         row[cols["wake_lateness"]] = lateness_s
         row[cols["compute_time"]] = compute_s
         row[cols["io_time"]] = io_s
         row[cols["overruns"]] = self.summary.timing.overruns
         counts = self.codec.counts
-        for status in RxStatus:
-            key = f"frames_{status.value}"
-            if key in cols:
-                row[cols[key]] = counts[status]
+        for col, status in cols["frames"]:
+            row[col] = counts[status]
         self.telemetry.push(tick, t_s, row)
 
     # ------------------------------------------------------------------ loops

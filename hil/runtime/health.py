@@ -39,6 +39,9 @@ class HealthState(enum.IntEnum):
     READMITTING = 3
 
 
+_OK, _SUSPECT, _FAILED, _READMITTING = (int(s) for s in HealthState)  # plain ints for the tick
+
+
 @dataclass(frozen=True)
 class HealthSettings:
     """Thresholds of the monitor (ticks are control periods)."""
@@ -86,14 +89,15 @@ class ChannelHealthMonitor:
     def __post_init__(self) -> None:
         self.states = np.full(N_CHANNELS, HealthState.OK, dtype=np.int64)
         self.healthy: NDArray[np.bool_] = np.ones(N_CHANNELS, dtype=bool)
-        self._last_valid = np.zeros(N_CHANNELS, dtype=np.int64)
-        self._good_streak = np.zeros(N_CHANNELS, dtype=np.int64)
-        self._implausible = np.zeros((N_CHANNELS, 3), dtype=np.int64)  # kinematics, load path, valve
-        self._since_readmit = np.zeros(N_CHANNELS, dtype=np.int64)
-        self._readmit_requested = np.zeros(N_CHANNELS, dtype=bool)
+        # Per-channel counters as Python ints: the tick touches them one by one, numpy would only slow it.
+        self._last_valid = [0] * N_CHANNELS
+        self._good_streak = [0] * N_CHANNELS
+        self._implausible = [[0, 0, 0] for _ in range(N_CHANNELS)]  # kinematics, load path, valve
+        self._since_readmit = [0] * N_CHANNELS
+        self._readmit_requested = [False] * N_CHANNELS
         self.events: list[HealthEvent] = []
-        self._area = np.array([c.area for c in self.params.channels])
-        self._stiffness = np.array([c.stiffness for c in self.params.channels])
+        self._area_f = [c.area for c in self.params.channels]
+        self._stiffness_f = [c.stiffness for c in self.params.channels]
         self._lever = self.params.rudder.lever_arm
         self._valve_gain = np.array([c.k_valve for c in self.params.channels])
         tau = max(c.tau_valve for c in self.params.channels)
@@ -104,7 +108,7 @@ class ChannelHealthMonitor:
 
     def start(self, tick: int = 0) -> None:
         """(Re)start supervision at ``tick``: every channel counts as seen then."""
-        self._last_valid[:] = tick
+        self._last_valid = [tick] * N_CHANNELS
 
     def readmit(self, channel: int) -> None:
         """Operator re-enable of ``channel`` (1-based): re-admitted once its feedback is good."""
@@ -140,58 +144,64 @@ class ChannelHealthMonitor:
         """Advance to ``tick`` with the feedback received during it; returns the healthy mask."""
         s = self.settings
         angle = fb.rudder_angle_rad
-        envelope = self._spool_envelope(tick)
+        angle_ok = angle == angle  # not NaN
+        forces, positions = fb.force_N.tolist(), fb.position_m.tolist()
+        pressures, spools = fb.pressure_Pa.tolist(), fb.spool_m.tolist()
+        # The spool arrives every 10th tick: only then is the command envelope worth computing.
+        envelope = self._spool_envelope(tick) if any(x == x for x in spools) else None
+        low, high = envelope if envelope is not None else (None, None)
+        fail_safe, supply_low = fb.fail_safe.tolist(), fb.supply_low.tolist()
         for i in range(N_CHANNELS):
-            force, position = fb.force_N[i], fb.position_m[i]
-            valid = not (math.isnan(force) or math.isnan(position))
-            if valid:
+            force, position = forces[i], positions[i]
+            state = int(self.states[i])
+            if force == force and position == position:  # both fresh and valid
                 self._last_valid[i] = tick
                 self._good_streak[i] += 1
                 # Each check keeps its own count of consecutive failures (they run at different rates).
                 bad = self._implausible[i]
-                if not math.isnan(angle):
-                    residual = position - self._lever * angle - force / self._stiffness[i]
+                if angle_ok:
+                    residual = position - self._lever * angle - force / self._stiffness_f[i]
                     bad[0] = bad[0] + 1 if abs(residual) > s.position_tolerance_m else 0
-                pressure = fb.pressure_Pa[i]
-                if not math.isnan(pressure):
-                    bad[1] = bad[1] + 1 if abs(force - self._area[i] * pressure) > s.force_tolerance_N else 0
-                spool = fb.spool_m[i]
-                if envelope is not None and not math.isnan(spool):
-                    low, high = envelope
+                pressure = pressures[i]
+                if pressure == pressure:
+                    bad[1] = bad[1] + 1 if abs(force - self._area_f[i] * pressure) > s.force_tolerance_N else 0
+                spool = spools[i]
+                if low is not None and high is not None and spool == spool:
                     outside = spool < low[i] - s.spool_tolerance_m or spool > high[i] + s.spool_tolerance_m
                     # A failed channel is commanded 0 A and centred by damping: its valve is not judged.
-                    bad[2] = bad[2] + 1 if outside and self.states[i] != HealthState.FAILED else 0
-                if bad.max() > 0:
+                    bad[2] = bad[2] + 1 if outside and state != _FAILED else 0
+                if bad[0] or bad[1] or bad[2]:
                     self._good_streak[i] = 0
             else:
                 self._good_streak[i] = 0
-            missing = tick - int(self._last_valid[i])
-            state = HealthState(int(self.states[i]))
-            if state in (HealthState.OK, HealthState.SUSPECT, HealthState.READMITTING):
-                if fb.fail_safe[i] and tick >= s.startup_grace_ticks:
+            missing = tick - self._last_valid[i]
+            if state != _FAILED:
+                worst = max(self._implausible[i])
+                if fail_safe[i] and tick >= s.startup_grace_ticks:
                     self._set(tick, i, HealthState.FAILED, "actuator reports fail-safe damping")
-                elif fb.supply_low[i]:
+                elif supply_low[i]:
                     self._set(tick, i, HealthState.FAILED, "actuator reports low supply pressure")
                 elif missing >= s.timeout_ticks:
                     self._set(tick, i, HealthState.FAILED, f"no valid feedback for {missing} ticks")
-                elif self._implausible[i].max() >= s.implausible_count:
+                elif worst >= s.implausible_count:
                     which = ("position/angle/force disagree", "force and pressure disagree",
-                             "spool does not follow the current")[int(np.argmax(self._implausible[i]))]
+                             "spool does not follow the current")[self._implausible[i].index(worst)]
                     self._set(tick, i, HealthState.FAILED, f"implausible: {which}")
-                elif state is HealthState.READMITTING:
+                elif state == _READMITTING:
                     self._since_readmit[i] += 1
                     if self._since_readmit[i] >= s.readmit_ticks:
                         self._set(tick, i, HealthState.OK, "re-admission complete")
                 elif missing > 0:
-                    self._set(tick, i, HealthState.SUSPECT, "feedback missing this tick")
-                else:
+                    if state != _SUSPECT:
+                        self._set(tick, i, HealthState.SUSPECT, "feedback missing this tick")
+                elif state != _OK:
                     self._set(tick, i, HealthState.OK, "feedback valid again")
-            elif state is HealthState.FAILED:
-                recovered = self._good_streak[i] >= s.recovery_ticks and not (fb.fail_safe[i] or fb.supply_low[i])
+            else:
+                recovered = self._good_streak[i] >= s.recovery_ticks and not (fail_safe[i] or supply_low[i])
                 if recovered and (s.auto_readmit or self._readmit_requested[i]):
                     self._readmit_requested[i] = False
                     self._since_readmit[i] = 0
-                    self._implausible[i] = 0
+                    self._implausible[i] = [0, 0, 0]
                     self._set(tick, i, HealthState.READMITTING, "feedback valid and channel re-enabled")
-            self.healthy[i] = self.states[i] != HealthState.FAILED
+            self.healthy[i] = self.states[i] != _FAILED
         return self.healthy

@@ -1,8 +1,12 @@
 """Telemetry: live dashboards and recordings of the whole loop (the only package that imports Rerun).
 
-Nothing here runs inside the 1 kHz tick except :meth:`TickBuffer.push` (about a
-microsecond, no Rerun call, no lock). A :class:`TelemetryPublisher` thread drains the
-buffers every 20-50 ms and sends them with ``rr.send_columns``.
+Nothing here runs inside the 1 kHz tick except :meth:`TickBuffer.push` and
+:meth:`EventQueue.post` (about a microsecond each: a write into shared memory, no Rerun
+call, no syscall). A :class:`TelemetryPublisher` process (``python -m
+hil.telemetry.worker``, started by the publisher) maps the same shared memory, drains the
+buffers every 20-50 ms and sends them with ``rr.send_columns``. Importing this package
+does not import Rerun; only that process (or ``mode="thread"``, the old in-process
+thread) and :func:`load_recording` do.
 
 Typical use in a process (controller, plant emulator or simulation)::
 
@@ -16,21 +20,23 @@ Typical use in a process (controller, plant emulator or simulation)::
     col_f1 = schema.index("force_1")                 # look columns up once
     row = np.zeros(schema.n_fields)
     pub = TelemetryPublisher([buf], args.rerun, recording_id=args.recording_id,
-                             default_save_path=run_dir / "controller.rrd").start()
+                             default_save_path=run_dir / "controller.rrd").start()  # process up
     ...                                              # in the tick:
     row[col_f1] = f1                                 # SI units
     buf.push(tick, t, row)
     pub.events.post(tick, t, "channel 2 failed", EventLevel.ERROR)
     ...
-    stats = pub.close()                              # flushes everything
+    stats = pub.close()                              # flushes everything, joins, unlinks
 
 Public API
 ----------
 Series, TelemetrySchema, controller_schema(), plant_schema(), FRAME_CAUSES, HEALTH_STATES
-TickBuffer(schema, capacity).push(tick, time_s, values) / .drain()
-EventQueue, EventLevel
-TelemetryPublisher(buffers, sinks, *, recording_id, default_save_path, period_s, ...)
-    .start(), .publish_now(), .close() -> PublisherStats, .events
+TickBuffer(schema, capacity).push(tick, time_s, values) / .drain() / .unlink()   (shared memory)
+EventQueue(capacity, text_bytes).post(...) / .take_all(), EventLevel           (shared memory)
+TelemetryPublisher(buffers, sinks, *, recording_id, default_save_path, period_s, ...,
+                   mode="process"|"thread", worker_nice=10)
+    .start(wait=True), .wait_ready(), .worker_pid, .publish_now(), .close() -> PublisherStats, .events
+TelemetryWorkerError
 flush_on_sigterm(*publishers)
 parse_rerun_spec(spec) -> RerunSinkSpec, add_rerun_argument(parser), new_recording_id()
 build_blueprint(schemas=None)
@@ -49,6 +55,7 @@ from hil.telemetry.publisher import (
     WALL_TIME_TIMELINE,
     PublisherStats,
     TelemetryPublisher,
+    TelemetryWorkerError,
     flush_on_sigterm,
 )
 from hil.telemetry.readback import RecordedScalars, RecordedText, Recording, load_recording
@@ -92,6 +99,7 @@ __all__ = [
     "Series",
     "TelemetryPublisher",
     "TelemetrySchema",
+    "TelemetryWorkerError",
     "TickBuffer",
     "add_rerun_argument",
     "build_blueprint",

@@ -10,10 +10,12 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Mapping
 from types import MappingProxyType
-
-import rerun.blueprint as rrb
+from typing import TYPE_CHECKING
 
 from hil.telemetry.schema import TelemetrySchema, controller_schema, plant_schema
+
+if TYPE_CHECKING:
+    import rerun.blueprint as rrb
 
 #: View key -> title, grouped by tab. The order is the on-screen order.
 VIEWS: Mapping[str, str] = MappingProxyType(
@@ -33,14 +35,19 @@ VIEWS: Mapping[str, str] = MappingProxyType(
         "frames": "Received frames by check result (cumulative)",
         "bus_load": "Bus load [%]",
         "drops": "Telemetry rows dropped (cumulative)",
+        "bus_messages": "Decoded bus signals: one plot per message",
     }
 )
+
+#: View keys drawn as one plot per entity (e.g. one per CAN message), titled by the entity path.
+PER_ENTITY_VIEWS: frozenset[str] = frozenset({"bus_messages"})
 
 _TABS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("Rudder & force fight", ("rudder", "forces", "spread")),
     ("Channels", ("positions", "pressures", "spools", "currents")),
     ("Law", ("law_errors", "law_sliding", "health")),
     ("Loop & bus", ("loop", "overruns", "frames", "bus_load", "drops")),
+    ("Bus messages", ("bus_messages",)),
 )
 
 
@@ -74,13 +81,19 @@ def build_blueprint(schemas: Iterable[TelemetrySchema] | None = None) -> rrb.Blu
     -------
     rerun.blueprint.Blueprint
     """
+    # Imported here: the real-time process imports this package but never loads Rerun.
+    import rerun.blueprint as rrb
+
     chosen = list(schemas) if schemas is not None else [controller_schema(), plant_schema()]
     contents = view_contents(chosen)
     tabs = []
     for tab_name, keys in _TABS:
-        views = [
-            rrb.TimeSeriesView(origin="/", contents=contents[key], name=VIEWS[key]) for key in keys if contents[key]
-        ]
+        views = []
+        for key in keys:
+            if key in PER_ENTITY_VIEWS:
+                views += [rrb.TimeSeriesView(origin="/", contents=[path], name=path) for path in contents[key]]
+            elif contents[key]:
+                views.append(rrb.TimeSeriesView(origin="/", contents=contents[key], name=VIEWS[key]))
         if views:
             tabs.append(rrb.Grid(*views, name=tab_name))
     events = rrb.TextLogView(origin="/events", contents=[s.event_entity_path for s in chosen], name="Events")

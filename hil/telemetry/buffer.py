@@ -1,12 +1,17 @@
-"""Bounded, preallocated ring buffer between the real-time tick and the publisher thread.
+"""Bounded, preallocated ring buffer in shared memory between the real-time tick and the publisher.
 
-One producer (the tick) calls :meth:`TickBuffer.push`; one consumer (the publisher)
-calls :meth:`TickBuffer.drain`. No lock: the producer writes the row into slot
-``written % capacity`` and only then advances ``written`` (a single int store, atomic
-under the GIL). The consumer copies the slots it has not read yet and re-reads
-``written`` after copying; any row the producer may have overwritten meanwhile is
-discarded and counted as dropped. So the producer never waits, a slow consumer loses
-the oldest rows, and every lost row is counted.
+One producer (the tick, in the real-time process) calls :meth:`TickBuffer.push`; one
+consumer (the publisher, normally in its own process) calls :meth:`TickBuffer.drain`.
+Rows, ticks, times and the write index all live in one ``multiprocessing.shared_memory``
+segment (see :mod:`hil.telemetry.shm`); pickling a buffer (as ``multiprocessing`` does
+when it starts the publisher process) attaches the other process to the same segment.
+
+No lock: the producer writes the row into slot ``written % capacity`` and only then
+stores the new ``written`` (one aligned 8-byte store). The consumer copies the slots it
+has not read yet and re-reads ``written`` after copying; any row the producer may have
+overwritten meanwhile is discarded and counted as dropped. So the producer never waits,
+a slow consumer loses the oldest rows, and every lost row is counted. The consumer's
+read index and drop count are in the segment too, so both processes can read them.
 
 This module does not import Rerun.
 """
@@ -20,9 +25,16 @@ import numpy as np
 import numpy.typing as npt
 
 from hil.telemetry.schema import TelemetrySchema
+from hil.telemetry.shm import ArraySpec, SharedArrays
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
+
+# Header words (int64): the producer's word and the consumer's words sit on different cache lines.
+_WRITTEN = 0
+_READ = 8
+_DROPPED = 9
+_HEADER_WORDS = 16
 
 
 @dataclass(frozen=True)
@@ -66,6 +78,7 @@ class TickBuffer:
     capacity : int
         Rows kept before the oldest are overwritten. At 1 kHz and a 40 ms publisher
         period, 40 rows are needed; the default 8192 (8 s) absorbs long viewer stalls.
+        The segment holds ``capacity * (n_fields + 3) * 8`` bytes.
 
     Raises
     ------
@@ -73,20 +86,53 @@ class TickBuffer:
         If ``capacity`` < 2.
     """
 
-    def __init__(self, schema: TelemetrySchema, capacity: int = 8192) -> None:
+    def __init__(self, schema: TelemetrySchema, capacity: int = 8192, *, _attach: SharedArrays | None = None) -> None:
         if capacity < 2:
             raise ValueError(f"TickBuffer capacity must be >= 2, got {capacity}")
         self.schema = schema
         self.capacity = int(capacity)
-        self._values: FloatArray = np.zeros((self.capacity, schema.n_fields), dtype=np.float64)
-        self._ticks: IntArray = np.zeros(self.capacity, dtype=np.int64)
-        self._times: FloatArray = np.zeros(self.capacity, dtype=np.float64)
-        self._wall: FloatArray = np.zeros(self.capacity, dtype=np.float64)
         self._row_shape = (schema.n_fields,)
-        # Rows ever pushed (producer-owned) and rows ever consumed or dropped (consumer-owned).
-        self._written = 0
-        self._read = 0
-        self._dropped_total = 0
+        shared = _attach or SharedArrays.create(
+            f"hil_tb_{schema.source}",
+            {
+                "header": ("<i8", (_HEADER_WORDS,)),
+                "ticks": ("<i8", (self.capacity,)),
+                "times": ("<f8", (self.capacity,)),
+                "wall": ("<f8", (self.capacity,)),
+                "values": ("<f8", (self.capacity, schema.n_fields)),
+            },
+        )
+        self._shared = shared
+        a = shared.arrays
+        self._header: IntArray = a["header"]  # type: ignore[assignment]
+        self._ticks: IntArray = a["ticks"]  # type: ignore[assignment]
+        self._times: FloatArray = a["times"]  # type: ignore[assignment]
+        self._wall: FloatArray = a["wall"]  # type: ignore[assignment]
+        self._values: FloatArray = a["values"]  # type: ignore[assignment]
+        # memoryview stores cost ~30 ns against ~100 ns for a numpy scalar store: the tick uses these.
+        self._header_mv = shared.memoryview_of("header", "q")
+        self._ticks_mv = shared.memoryview_of("ticks", "q")
+        self._times_mv = shared.memoryview_of("times", "d")
+        self._wall_mv = shared.memoryview_of("wall", "d")
+        # Producer-local copy of the write index (the producer is the only writer).
+        self._written = int(self._header[_WRITTEN])
+
+    @classmethod
+    def _attach_to(cls, name: str, specs: dict[str, ArraySpec], schema: TelemetrySchema, capacity: int) -> TickBuffer:
+        return cls(schema, capacity, _attach=SharedArrays.attach(name, specs))
+
+    def __reduce__(self) -> tuple[object, ...]:
+        # Pickled into the publisher process: attach there to the same segment.
+        return (TickBuffer._attach_to, (self._shared.name, self._shared.specs, self.schema, self.capacity))
+
+    @property
+    def shm_name(self) -> str:
+        """Name of the shared-memory segment (``/dev/shm/<name>`` on Linux until unlinked)."""
+        return self._shared.name
+
+    def unlink(self) -> None:
+        """Remove the segment's name (mappings stay valid; pushes still work). Idempotent."""
+        self._shared.unlink()
 
     # -- producer side -------------------------------------------------------------------
 
@@ -114,28 +160,29 @@ class TickBuffer:
         i = self._written
         slot = i % self.capacity
         self._values[slot] = values
-        self._ticks[slot] = tick
-        self._times[slot] = time_s
-        self._wall[slot] = time.time()
+        self._ticks_mv[slot] = tick
+        self._times_mv[slot] = time_s
+        self._wall_mv[slot] = time.time()
         # Publish the row only after it is complete.
         self._written = i + 1
+        self._header_mv[_WRITTEN] = i + 1
 
     # -- consumer side -------------------------------------------------------------------
 
     @property
     def pushed(self) -> int:
-        """Rows pushed since creation."""
-        return self._written
+        """Rows pushed since creation (readable from either process)."""
+        return int(self._header_mv[_WRITTEN])
 
     @property
     def dropped_total(self) -> int:
-        """Rows lost since creation (as counted by the drains so far)."""
-        return self._dropped_total
+        """Rows lost since creation (as counted by the drains so far, in whichever process)."""
+        return int(self._header_mv[_DROPPED])
 
     @property
     def pending(self) -> int:
         """Rows pushed but not yet drained or dropped (may exceed capacity before a drain)."""
-        return self._written - self._read
+        return int(self._header_mv[_WRITTEN]) - int(self._header_mv[_READ])
 
     def drain(self, max_rows: int | None = None) -> Drained:
         """Copy out the rows not yet read, oldest first.
@@ -151,8 +198,9 @@ class TickBuffer:
             The copied rows and the drop counts.
         """
         cap = self.capacity
-        start = self._read
-        end = self._written
+        hdr = self._header_mv
+        start = int(hdr[_READ])
+        end = int(hdr[_WRITTEN])
         dropped = 0
         # The row being written right now occupies slot ``end % cap``: it held row end-cap.
         if end - start > cap - 1:
@@ -166,19 +214,20 @@ class TickBuffer:
         wall = self._wall[idx]
         values = self._values[idx]
         # Anything the producer reached while we copied is suspect: drop it.
-        now = self._written
+        now = int(hdr[_WRITTEN])
         oldest_safe = now - (cap - 1)
         if oldest_safe > start:
             lost = min(oldest_safe, end) - start
             dropped += lost
             ticks, times, wall, values = ticks[lost:], times[lost:], wall[lost:], values[lost:]
             start += lost
-        self._read = end
-        self._dropped_total += dropped
-        return Drained(ticks, times, wall, values, dropped, self._dropped_total)
+        dropped_total = int(hdr[_DROPPED]) + dropped
+        hdr[_DROPPED] = dropped_total
+        hdr[_READ] = end
+        return Drained(ticks, times, wall, values, dropped, dropped_total)
 
     def __repr__(self) -> str:
         return (
-            f"TickBuffer({self.schema.source!r}, capacity={self.capacity}, pushed={self._written}, "
-            f"dropped={self._dropped_total})"
+            f"TickBuffer({self.schema.source!r}, capacity={self.capacity}, pushed={self.pushed}, "
+            f"dropped={self.dropped_total}, shm={self.shm_name!r})"
         )

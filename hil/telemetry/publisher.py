@@ -1,51 +1,58 @@
-"""The non-real-time publisher thread: drains tick buffers and events into Rerun.
+"""The telemetry publisher: drains tick buffers and events into Rerun, by default from its own process.
 
-Every ``period_s`` (default 40 ms) it drains each :class:`~hil.telemetry.buffer.TickBuffer`
-and sends one ``rr.send_columns`` per entity (series sharing an entity path go as one
-multi-instance ``Scalars`` column) on the time lines ``tick`` (sequence), ``sim_time``
-(duration) and ``wall_time`` (timestamp). Rows lost to a full buffer are published as
-``/telemetry/<source>/dropped`` (cumulative) and as a WARN event. Events go to
-``/events/<source>`` as ``TextLog`` rows at their own tick and time.
+The real-time process only writes rows into shared-memory :class:`~hil.telemetry.buffer.TickBuffer`
+rings and events into a shared-memory :class:`~hil.telemetry.events.EventQueue`. A
+publisher process (:mod:`hil.telemetry.worker`, started with the ``spawn`` method) attaches
+to them and does all the Rerun work (:class:`~hil.telemetry.core.PublisherCore`): every
+``period_s`` (default 40 ms) it drains the buffers and sends one ``rr.send_columns`` per
+entity. Rerun's calls hold the GIL for 40-150 us each and a cycle costs ~5 ms of CPU; in
+its own process that no longer delays the tick. ``mode="thread"`` keeps the old
+in-process thread (for comparison and tests).
 
-Rerun's cost is per entity and call (about 40-80 us each with 0.41, nearly independent
-of the row count), so the publisher yields the GIL between entities to let the
-real-time thread in quickly.
+This module does not import Rerun (the real-time process never loads it in process mode).
 """
 
 from __future__ import annotations
 
 import atexit
 import logging
+import os
 import signal
+import socket
 import subprocess
+import sys
 import threading
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from multiprocessing.connection import Connection
 from pathlib import Path
 from types import FrameType
+from typing import TYPE_CHECKING, Any, Literal
 
-import numpy as np
-import rerun as rr
+from hil.telemetry.buffer import TickBuffer
+from hil.telemetry.events import EventQueue
+from hil.telemetry.schema import TelemetrySchema
+from hil.telemetry.sinks import RerunSinkSpec, new_recording_id
 
-from hil.telemetry.blueprint import build_blueprint
-from hil.telemetry.buffer import Drained, TickBuffer
-from hil.telemetry.events import Event, EventLevel, EventQueue
-from hil.telemetry.schema import EntityGroup, TelemetrySchema
-from hil.telemetry.sinks import (
-    DEFAULT_VIEWER_URL,
-    SERVE_GRPC_PORT,
-    RerunSinkSpec,
-    new_recording_id,
-)
+if TYPE_CHECKING:
+    from hil.telemetry.core import PublisherCore
 
 APPLICATION_ID = "rudder-hil"
 TICK_TIMELINE = "tick"
 SIM_TIME_TIMELINE = "sim_time"
 WALL_TIME_TIMELINE = "wall_time"
 
+#: Longest wait for the publisher process to start (import Rerun, open its sinks) [s].
+WORKER_START_TIMEOUT_S = 120.0
+
 _log = logging.getLogger(__name__)
-_SCALARS = rr.Scalars.descriptor_scalars()
+
+PublisherMode = Literal["process", "thread"]
+
+
+class TelemetryWorkerError(RuntimeError):
+    """The publisher process failed to start, died, or did not answer."""
 
 
 @dataclass
@@ -67,7 +74,10 @@ class PublisherStats:
     send_time_s : float
         Wall time spent inside drain-and-send cycles [s].
     errors : int
-        Cycles that raised (logged, then the publisher carries on).
+        Cycles that raised (logged, then the publisher carries on), plus a failed start,
+        flush or shutdown of the publisher process.
+    publisher_pid : int
+        Process that ran the Rerun calls (differs from the caller's in process mode).
     """
 
     rows_sent: dict[str, int] = field(default_factory=dict)
@@ -77,41 +87,16 @@ class PublisherStats:
     cycles: int = 0
     send_time_s: float = 0.0
     errors: int = 0
-
-
-@dataclass
-class _Source:
-    buffer: TickBuffer
-    scales: list[np.ndarray]
-    last_tick: int = 0
-    last_time_s: float = 0.0
-    last_wall_s: float = 0.0
-    sent: int = 0
-    reported_dropped: int = 0
-
-
-def _time_columns(ticks: np.ndarray, times_s: np.ndarray, wall_s: np.ndarray, wall: bool) -> list[rr.TimeColumn]:
-    # Round to whole nanoseconds ourselves: Rerun truncates, which turns 7 ms into 6.999999 ms.
-    sim_ns = np.round(times_s * 1e9).astype(np.int64).astype("timedelta64[ns]")
-    cols = [
-        rr.TimeColumn(TICK_TIMELINE, sequence=ticks.astype(np.int64)),
-        rr.TimeColumn(SIM_TIME_TIMELINE, duration=sim_ns),
-    ]
-    if wall:
-        wall_ns = np.round(wall_s * 1e9).astype(np.int64).astype("datetime64[ns]")
-        cols.append(rr.TimeColumn(WALL_TIME_TIMELINE, timestamp=wall_ns))
-    return cols
-
-
-def _rerun_cli_binary() -> str:
-    """Path of the packaged ``rerun`` executable (not its Python wrapper, which would outlive a terminate)."""
-    import rerun_cli
-
-    return str(Path(rerun_cli.__file__).parent / "rerun")
+    publisher_pid: int = 0
 
 
 class TelemetryPublisher:
-    """Drains tick buffers and events into one Rerun recording from a background thread.
+    """Drains tick buffers and events into one Rerun recording, off the real-time path.
+
+    Construction starts the publisher process (or, in thread mode, builds the recording
+    here); :meth:`start` waits for it to be up and begins the periodic cycles;
+    :meth:`close` drains everything, flushes, stops the process and unlinks the shared
+    memory. Several publishers start faster in parallel: construct them all, then start.
 
     Parameters
     ----------
@@ -134,20 +119,24 @@ class TelemetryPublisher:
     wall_time : bool
         Also log the ``wall_time`` time line.
     yield_between_entities : bool
-        Release the GIL (``time.sleep(0)``) after each entity so a waiting real-time
-        thread gets it within one entity's send (~50 us) rather than after the whole
-        cycle. Against a thread that spins holding the GIL this makes each yield cost
-        up to ``sys.getswitchinterval()``, and ``sleep(0)`` itself costs 0.1 ms on a
-        loaded machine, so it is off by default; prefer a short
-        ``sys.setswitchinterval`` in the real-time process (see
-        ``hil.telemetry.bench.loop_interference``).
+        Thread mode only: release the GIL (``time.sleep(0)``) after each entity so a
+        waiting real-time thread gets it within one entity's send (~50 us). Against a
+        thread that spins holding the GIL each yield costs up to
+        ``sys.getswitchinterval()``, so it is off by default.
     application_id : str
         Rerun application id (``"rudder-hil"``).
+    mode : {"process", "thread"}
+        ``"process"`` (default): Rerun runs in a separate publisher process.
+        ``"thread"``: in a daemon thread of this process, as before (tests, comparisons).
+    worker_nice : int
+        Process mode: niceness added to the publisher process (default 10), so a
+        saturated machine gives the CPU to the real-time process first. The buffers
+        absorb the publisher's delays (16384 rows = 16 s at 1 kHz in the CLI).
 
     Raises
     ------
     ValueError
-        If no buffer is given or two buffers share a source.
+        If no buffer is given, two buffers share a source, or ``mode`` is unknown.
     """
 
     def __init__(
@@ -164,6 +153,8 @@ class TelemetryPublisher:
         wall_time: bool = True,
         yield_between_entities: bool = False,
         application_id: str = APPLICATION_ID,
+        mode: PublisherMode = "process",
+        worker_nice: int = 10,
     ) -> None:
         if not buffers:
             raise ValueError("TelemetryPublisher needs at least one TickBuffer")
@@ -172,205 +163,231 @@ class TelemetryPublisher:
             raise ValueError(f"TelemetryPublisher: buffers share a source: {sources}")
         if not period_s > 0.0:
             raise ValueError(f"TelemetryPublisher period_s must be > 0, got {period_s}")
+        if mode not in ("process", "thread"):
+            raise ValueError(f"TelemetryPublisher mode must be 'process' or 'thread', got {mode!r}")
+        self.mode: PublisherMode = mode
         self.period_s = float(period_s)
-        self.wall_time = wall_time
-        self.yield_between_entities = yield_between_entities
+        self.buffers = tuple(buffers)
         self.sinks = (sinks or RerunSinkSpec()).resolve(default_save_path)
         self.recording_id = recording_id or new_recording_id()
         self.events = EventQueue(event_capacity)
         self.event_source = event_source or sources[0]
-        self.stats = PublisherStats(rows_sent=dict.fromkeys(sources, 0), rows_dropped=dict.fromkeys(sources, 0))
-        self._sources = [_Source(b, [np.asarray(g.scales, dtype=np.float64) for g in b.schema.groups]) for b in buffers]
+        self.stats = PublisherStats(
+            rows_sent=dict.fromkeys(sources, 0), rows_dropped=dict.fromkeys(sources, 0), publisher_pid=os.getpid()
+        )
+        self._closed = False
+        self._started = False
+        # Serialises requests to the worker and close(); never held while joining the thread.
+        self._lock = threading.RLock()
+        # Thread mode: one cycle at a time (the thread's or publish_now's).
+        self._cycle_lock = threading.Lock()
+        self._core: PublisherCore | None = None
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
-        self._cycle_lock = threading.Lock()
-        self._closed = False
-        self._web_viewer: subprocess.Popen[bytes] | None = None
-        enabled = not self.sinks.is_empty
-        self.recording = rr.RecordingStream(application_id, recording_id=self.recording_id, default_enabled=enabled)
-        if enabled:
-            self._attach_sinks()
-            self.recording.send_blueprint(build_blueprint(blueprint_schemas), make_active=True, make_default=True)
-            self._send_static()
+        # Process mode.
+        self._process: subprocess.Popen[bytes] | None = None
+        self._conn: Connection | None = None
+        self._worker_pid: int | None = None
+        self._worker_failure: str | None = None
+        schemas = tuple(blueprint_schemas) if blueprint_schemas is not None else None
+        if mode == "thread":
+            from hil.telemetry.core import PublisherCore
 
-    # -- set-up ----------------------------------------------------------------------------
-
-    def _attach_sinks(self) -> None:
-        spec = self.sinks
-        sinks: list[rr.FileSink | rr.GrpcSink | rr.GrpcServerSink] = []
-        for path in spec.save_paths:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            sinks.append(rr.FileSink(path))
-        urls = list(spec.connect_urls)
-        if spec.spawn:
-            # Reuses a viewer already listening on 9876 (e.g. started by the other process of the run).
-            self.recording.spawn(port=9876, connect=False, memory_limit=spec.spawn_memory_limit)
-            if DEFAULT_VIEWER_URL not in urls:
-                urls.append(DEFAULT_VIEWER_URL)
-        sinks.extend(rr.GrpcSink(url) for url in urls)
-        server: rr.GrpcServerSink | None = None
-        if spec.serve:
-            server = rr.GrpcServerSink(bind_ip="127.0.0.1", port=SERVE_GRPC_PORT)
-            sinks.append(server)
-        self.recording.set_sinks(*sinks)
-        if server is not None:
-            # rr.serve_web_viewer binds 0.0.0.0; the CLI's --bind keeps the web viewer on loopback.
-            self._web_viewer = subprocess.Popen(
-                [
-                    _rerun_cli_binary(),
-                    "--serve-web",
-                    "--bind",
-                    "127.0.0.1",
-                    "--web-viewer-port",
-                    str(spec.serve_web_port),
-                    server.uri,
-                ],
-                stdout=subprocess.DEVNULL,
-                stderr=subprocess.DEVNULL,
+            self._core = PublisherCore(
+                self.buffers,
+                self.events,
+                self.sinks,
+                recording_id=self.recording_id,
+                event_source=self.event_source,
+                blueprint_schemas=schemas,
+                wall_time=wall_time,
+                yield_between_entities=yield_between_entities,
+                application_id=application_id,
             )
-            _log.info("web viewer on http://127.0.0.1:%d (gRPC %s)", spec.serve_web_port, server.uri)
+        else:
+            self._spawn_worker(schemas, wall_time, yield_between_entities, application_id, worker_nice)
+        atexit.register(self.close)
 
-    def _send_static(self) -> None:
-        rec = self.recording
-        for src in self._sources:
-            schema = src.buffer.schema
-            for group in schema.groups:
-                names = [f"{s.label} ({schema.source})" for s in group.series]
-                rec.log(group.entity_path, rr.SeriesLines(names=names), static=True)
-            rec.log(schema.drop_entity_path, rr.SeriesLines(names=[f"dropped ({schema.source})"]), static=True)
+    # -- the publisher process -------------------------------------------------------------
+
+    def _spawn_worker(
+        self,
+        schemas: tuple[TelemetrySchema, ...] | None,
+        wall_time: bool,
+        yield_between_entities: bool,
+        application_id: str,
+        nice: int,
+    ) -> None:
+        from hil.telemetry.worker import WorkerConfig
+
+        config = WorkerConfig(
+            buffers=self.buffers,
+            events=self.events,
+            sinks=self.sinks,
+            recording_id=self.recording_id,
+            event_source=self.event_source,
+            blueprint_schemas=schemas,
+            wall_time=wall_time,
+            yield_between_entities=yield_between_entities,
+            application_id=application_id,
+            period_s=self.period_s,
+            parent_pid=os.getpid(),
+            nice=nice,
+        )
+        # A fresh interpreter (as multiprocessing's "spawn") that inherits none of this
+        # process's threads or locks, and never re-runs this process's main script.
+        ours, theirs = socket.socketpair()
+        package_root = str(Path(__file__).resolve().parents[2])
+        env = dict(os.environ)
+        env["PYTHONPATH"] = os.pathsep.join(p for p in (package_root, env.get("PYTHONPATH", "")) if p)
+        try:
+            process = subprocess.Popen(
+                [sys.executable, "-m", "hil.telemetry.worker", "--fd", str(theirs.fileno())],
+                pass_fds=(theirs.fileno(),),
+                stdin=subprocess.DEVNULL,
+                env=env,
+            )
+        finally:
+            theirs.close()
+        conn = Connection(ours.detach())
+        self._process, self._conn = process, conn
+        conn.send(config)
+
+    def _receive(self, kind: str, timeout_s: float) -> Any:
+        """Wait for the worker's next ``kind`` message; ``ready`` on the way is noted."""
+        conn, process = self._conn, self._process
+        assert conn is not None and process is not None
+        deadline = time.monotonic() + timeout_s
+        while True:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                raise TelemetryWorkerError(f"telemetry worker pid {process.pid}: no {kind!r} within {timeout_s:g} s")
+            # A message, or EOF when the worker exits.
+            if not conn.poll(min(remaining, 1.0)):
+                if process.poll() is not None:
+                    raise TelemetryWorkerError(
+                        f"telemetry worker pid {process.pid} exited with status {process.returncode} before {kind!r}"
+                    )
+                continue
+            try:
+                message = conn.recv()
+            except EOFError:
+                raise TelemetryWorkerError(f"telemetry worker pid {process.pid} closed its pipe") from None
+            if message[0] == "ready":
+                self._worker_pid = int(message[1])
+                if kind == "ready":
+                    return message[1]
+            elif message[0] == "failed":
+                self._worker_failure = str(message[1])
+                raise TelemetryWorkerError(f"telemetry worker failed to start:\n{message[1]}")
+            elif message[0] == kind:
+                return message[1]
+
+    def _request(self, message: tuple[object, ...]) -> None:
+        assert self._conn is not None
+        if self._worker_failure is not None:
+            raise TelemetryWorkerError(f"telemetry worker failed to start:\n{self._worker_failure}")
+        try:
+            self._conn.send(message)
+        except (BrokenPipeError, OSError) as exc:
+            raise TelemetryWorkerError(f"telemetry worker gone: {exc}") from exc
+
+    @property
+    def worker_pid(self) -> int | None:
+        """Pid of the publisher process as it reported itself (waits until it is up); None in thread mode.
+
+        Raises
+        ------
+        TelemetryWorkerError
+            If the process failed to start.
+        """
+        if self.mode == "thread":
+            return None
+        with self._lock:
+            if self._worker_pid is None:
+                self._receive("ready", WORKER_START_TIMEOUT_S)
+        return self._worker_pid
+
+    def wait_ready(self, timeout_s: float = WORKER_START_TIMEOUT_S) -> TelemetryPublisher:
+        """Block until the publisher process has attached and opened its sinks (no-op in thread mode).
+
+        Raises
+        ------
+        TelemetryWorkerError
+            If it failed to start or did not within ``timeout_s``.
+        """
+        if self.mode == "process":
+            with self._lock:
+                if self._worker_pid is None:
+                    self._receive("ready", timeout_s)
+        return self
 
     # -- running ---------------------------------------------------------------------------
 
-    def start(self) -> TelemetryPublisher:
-        """Start the background thread (daemon; :meth:`close` runs at interpreter exit)."""
+    def start(self, *, wait: bool = True) -> TelemetryPublisher:
+        """Begin the periodic cycles.
+
+        Parameters
+        ----------
+        wait : bool
+            Process mode: return only once the publisher process is up (its start-up,
+            importing Rerun and opening the sinks, takes 1-2 s of CPU that would
+            otherwise compete with the first seconds of the real-time loop). ``False``
+            returns at once (then :meth:`wait_ready` before the loop).
+
+        Raises
+        ------
+        TelemetryWorkerError
+            If the publisher process failed to start.
+        """
         if self._closed:
             raise RuntimeError("TelemetryPublisher.start after close")
-        if self._thread is None:
-            self._thread = threading.Thread(target=self._run, name="telemetry-publisher", daemon=True)
-            self._thread.start()
-            atexit.register(self.close)
+        with self._lock:
+            if not self._started:
+                self._started = True
+                if self.mode == "thread":
+                    self._thread = threading.Thread(target=self._run_thread, name="telemetry-publisher", daemon=True)
+                    self._thread.start()
+                else:
+                    self._request(("start",))
+        if wait:
+            self.wait_ready()
         return self
 
-    def _run(self) -> None:
+    def _run_thread(self) -> None:
+        assert self._core is not None
         while not self._stop.wait(self.period_s):
-            self.publish_now()
+            with self._cycle_lock:
+                self._core.publish_now()
 
     def publish_now(self) -> int:
-        """Run one drain-and-send cycle now (the thread calls this every ``period_s``).
+        """Run one drain-and-send cycle now and wait for it (the publisher also runs them every ``period_s``).
 
         Returns
         -------
         int
             Tick rows sent in this cycle.
+
+        Raises
+        ------
+        TelemetryWorkerError
+            In process mode, if the publisher process is not running.
         """
-        with self._cycle_lock:
-            t0 = time.perf_counter()
-            sent = 0
-            try:
-                for src in self._sources:
-                    sent += self._publish_source(src, src.buffer.drain())
-                self._publish_events()
-            except Exception:
-                # Telemetry must never take the loop down: count, log, carry on.
-                self.stats.errors += 1
-                _log.exception("telemetry publish cycle failed")
-            self.stats.cycles += 1
-            self.stats.send_time_s += time.perf_counter() - t0
-            return sent
-
-    def _publish_source(self, src: _Source, rows: Drained) -> int:
-        schema = src.buffer.schema
-        n = len(rows)
-        if n:
-            indexes = _time_columns(rows.ticks, rows.times_s, rows.wall_s, self.wall_time)
-            for group, scales in zip(schema.groups, src.scales, strict=True):
-                self._send_group(group, scales, rows, indexes)
-                if self.yield_between_entities:
-                    time.sleep(0)  # let the real-time thread take the GIL between entities
-            src.last_tick = int(rows.ticks[-1])
-            src.last_time_s = float(rows.times_s[-1])
-            src.last_wall_s = float(rows.wall_s[-1])
-            src.sent += n
-            self.stats.rows_sent[schema.source] = src.sent
-        self.stats.rows_dropped[schema.source] = rows.dropped_total
-        if n or rows.dropped:
-            self._send_drop_counter(src, rows.dropped_total)
-        if rows.dropped:
-            self._send_events(
-                schema.event_entity_path,
-                [
-                    Event(
-                        src.last_tick,
-                        src.last_time_s,
-                        f"telemetry: {rows.dropped} {schema.source} rows dropped (buffer of "
-                        f"{src.buffer.capacity} full, publisher too slow); {rows.dropped_total} in total",
-                        EventLevel.WARN,
-                        time.time(),
-                    )
-                ],
-            )
-        return n
-
-    def _send_group(self, group: EntityGroup, scales: np.ndarray, rows: Drained, indexes: list[rr.TimeColumn]) -> None:
-        block = rows.values[:, group.columns] * scales
-        n, k = block.shape
-        # A ComponentColumn built directly skips Scalars.columns' validation (~20 us a call).
-        column = rr.ComponentColumn(
-            _SCALARS, rr.components.ScalarBatch(block.ravel()), lengths=np.full(n, k, dtype=np.int32)
-        )
-        self.recording.send_columns(group.entity_path, indexes=indexes, columns=[column])
-
-    def _send_drop_counter(self, src: _Source, dropped_total: int) -> None:
-        indexes = _time_columns(
-            np.array([src.last_tick]), np.array([src.last_time_s]), np.array([src.last_wall_s]), self.wall_time
-        )
-        self.recording.send_columns(
-            src.buffer.schema.drop_entity_path,
-            indexes=indexes,
-            columns=rr.Scalars.columns(scalars=np.array([float(dropped_total)])),
-        )
-        src.reported_dropped = dropped_total
-
-    def _publish_events(self) -> None:
-        events = self.events.take_all()
-        lost = self.events.dropped_total - self.stats.events_dropped
-        if lost:
-            self.stats.events_dropped = self.events.dropped_total
-            last = events[0] if events else None
-            events.insert(
-                0,
-                Event(
-                    last.tick if last else 0,
-                    last.time_s if last else 0.0,
-                    f"telemetry: {lost} events dropped (event queue of {self.events.capacity} full)",
-                    EventLevel.WARN,
-                    time.time(),
-                ),
-            )
-        if events:
-            self._send_events(f"/events/{self.event_source}", events)
-
-    def _send_events(self, entity_path: str, events: list[Event]) -> None:
-        indexes = _time_columns(
-            np.array([e.tick for e in events], dtype=np.int64),
-            np.array([e.time_s for e in events], dtype=np.float64),
-            np.array([e.wall_s for e in events], dtype=np.float64),
-            self.wall_time,
-        )
-        self.recording.send_columns(
-            entity_path,
-            indexes=indexes,
-            columns=rr.TextLog.columns(text=[e.text for e in events], level=[e.level.value for e in events]),
-        )
-        self.stats.events_sent += len(events)
+        if self._core is not None:
+            with self._cycle_lock:
+                return self._core.publish_now()
+        with self._lock:
+            self._request(("publish",))
+            return int(self._receive("published", WORKER_START_TIMEOUT_S))
 
     # -- shutting down ---------------------------------------------------------------------
 
     def close(self, timeout_s: float = 10.0) -> PublisherStats:
-        """Stop the thread, send everything still buffered, flush and close the sinks.
+        """Stop publishing, send everything still buffered, flush and close the sinks.
 
-        Idempotent. Nothing pushed before ``close`` is lost unless it had already been
-        overwritten (then it is counted in ``stats.rows_dropped``).
+        In process mode also waits for the publisher process to exit and unlinks the
+        shared memory. Idempotent. Nothing pushed before ``close`` is lost unless it had
+        already been overwritten (then it is counted in ``stats.rows_dropped``).
 
         Parameters
         ----------
@@ -381,35 +398,45 @@ class TelemetryPublisher:
         -------
         PublisherStats
         """
-        if self._closed:
-            return self.stats
-        self._closed = True
-        self._stop.set()
-        if self._thread is not None and self._thread is not threading.current_thread():
-            self._thread.join(timeout=timeout_s)
-        # Drain until empty: a producer may still be finishing its last tick.
-        for _ in range(1000):
-            self.publish_now()
-            if all(s.buffer.pending == 0 for s in self._sources):
-                break
-        for src in self._sources:
-            # Always leave a final drop-counter value, even when it is 0.
-            if src.sent or src.buffer.dropped_total:
-                self._send_drop_counter(src, src.buffer.dropped_total)
-        try:
-            self.recording.flush(timeout_sec=timeout_s)
-        except Exception:
-            self.stats.errors += 1
-            _log.exception("telemetry flush failed")
-        self.recording.disconnect()
-        if self._web_viewer is not None:
-            self._web_viewer.terminate()
-            try:
-                self._web_viewer.wait(timeout=5.0)
-            except subprocess.TimeoutExpired:
-                self._web_viewer.kill()
+        with self._lock:
+            if self._closed:
+                return self.stats
+            self._closed = True
+        if self._core is not None:
+            self._stop.set()
+            if self._thread is not None and self._thread is not threading.current_thread():
+                self._thread.join(timeout=timeout_s)
+            with self._cycle_lock:
+                self.stats = self._core.close(timeout_s)
+        else:
+            with self._lock:
+                self._close_worker(timeout_s)
+        for buf in self.buffers:
+            buf.unlink()
+        self.events.unlink()
         atexit.unregister(self.close)
         return self.stats
+
+    def _close_worker(self, timeout_s: float) -> None:
+        process, conn = self._process, self._conn
+        assert process is not None and conn is not None
+        try:
+            self._request(("close", timeout_s))
+            # The worker may still be starting: allow for that, then for the drain and flush.
+            self.stats = self._receive("closed", WORKER_START_TIMEOUT_S + timeout_s)
+        except TelemetryWorkerError:
+            self.stats.errors += 1
+            _log.exception("telemetry: publisher process did not close cleanly")
+        try:
+            process.wait(timeout=5.0)
+        except subprocess.TimeoutExpired:
+            process.terminate()
+            try:
+                process.wait(timeout=5.0)
+            except subprocess.TimeoutExpired:
+                process.kill()
+                process.wait()
+        conn.close()
 
     def __enter__(self) -> TelemetryPublisher:
         return self.start()

@@ -9,13 +9,15 @@ from __future__ import annotations
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
-import pyarrow as pa
-from rerun.chunk import RrdReader
 
 from hil.telemetry.schema import TelemetrySchema
+
+if TYPE_CHECKING:
+    import pyarrow as pa
 
 
 @dataclass(frozen=True)
@@ -99,6 +101,8 @@ def _column(batch: pa.RecordBatch, name: str) -> pa.Array | None:
 
 
 def _as_ns(array: pa.Array) -> npt.NDArray[np.float64]:
+    import pyarrow as pa
+
     return np.asarray(array.cast(pa.int64()).to_numpy(zero_copy_only=False), dtype=np.float64)
 
 
@@ -117,6 +121,10 @@ def load_recording(paths: Path | str | Iterable[Path | str], *, recording_id: st
     ValueError
         If a file holds no (matching) recording, or the files belong to different recordings.
     """
+    # Imported here: importing hil.telemetry must not load Rerun (the real-time process does not need it).
+    import pyarrow as pa
+    from rerun.chunk import RrdReader
+
     path_list = [Path(paths)] if isinstance(paths, (str, Path)) else [Path(p) for p in paths]
     parts: dict[str, dict[str, list[npt.NDArray[np.float64]]]] = {}
     timelines: dict[str, set[str]] = {}

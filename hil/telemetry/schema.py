@@ -102,6 +102,10 @@ class Series:
         # Freeze the tags so a schema stays immutable.
         object.__setattr__(self, "labels", MappingProxyType(dict(self.labels)))
 
+    def __reduce__(self) -> tuple[object, ...]:
+        # A mappingproxy does not pickle; the publisher process gets schemas by pickle.
+        return (Series, (self.name, self.entity_path, self.unit, self.label, self.view, self.scale, dict(self.labels)))
+
 
 @dataclass(frozen=True)
 class EntityGroup:
@@ -209,6 +213,9 @@ class TelemetrySchema:
     def indices(self, names: Sequence[str]) -> tuple[int, ...]:
         """Columns of several series, in the given order."""
         return tuple(self.index(n) for n in names)
+
+    def __reduce__(self) -> tuple[object, ...]:
+        return (TelemetrySchema, (self.source, self.series))
 
     def __repr__(self) -> str:
         return f"TelemetrySchema({self.source!r}, {self.n_fields} series, {len(self.groups)} entities)"

@@ -127,3 +127,31 @@ def test_event_queue_drops_oldest_and_counts() -> None:
     assert q.dropped_total == 2
     assert q.posted == 5
     assert q.take_all() == []
+
+
+def test_event_text_is_cut_to_its_slot_on_a_character_boundary() -> None:
+    q = EventQueue(capacity=4, text_bytes=32)
+    q.post(1, 0.001, "short")
+    q.post(2, 0.002, "Δ" * 40)  # 80 bytes of UTF-8: cut, never mid-character
+    q.post(3, 0.003, "after")
+    short, long_, after = q.take_all()
+    assert short.text == "short"
+    assert long_.text == "Δ" * 14 + "..."
+    assert len(long_.text.encode()) <= 32
+    assert (after.tick, after.time_s, after.text) == (3, 0.003, "after")
+
+
+def test_event_queue_keeps_exactly_capacity_across_wraps() -> None:
+    q = EventQueue(capacity=5)
+    taken = []
+    for k in range(23):
+        q.post(k, k * 1e-3, f"e{k}", EventLevel.ERROR)
+        if k % 7 == 6:
+            taken += q.take_all()
+    taken += q.take_all()
+    # Drained at k = 6, 13, 20 and at the end: 7 posted each time, 5 kept, 2 dropped.
+    assert [e.tick for e in taken] == [2, 3, 4, 5, 6, 9, 10, 11, 12, 13, 16, 17, 18, 19, 20, 21, 22]
+    assert [e.text for e in taken] == [f"e{e.tick}" for e in taken]
+    assert all(e.level is EventLevel.ERROR for e in taken)
+    assert q.dropped_total == 6
+    assert q.posted == 23

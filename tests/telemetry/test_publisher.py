@@ -21,12 +21,14 @@ from hil.telemetry import (
     Series,
     TelemetryPublisher,
     TelemetrySchema,
+    TelemetryWorkerError,
     TickBuffer,
     controller_schema,
     load_recording,
     parse_rerun_spec,
     plant_schema,
 )
+from hil.telemetry.publisher import PublisherMode
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -53,11 +55,12 @@ def run_producer(bufs: list[TickBuffer], n: int, rate_hz: float) -> None:
     thread.join()
 
 
-def test_two_seconds_at_1khz_arrive_complete(tmp_path: Path) -> None:
+@pytest.mark.parametrize("mode", ["process", "thread"])
+def test_two_seconds_at_1khz_arrive_complete(tmp_path: Path, mode: PublisherMode) -> None:
     ctrl, plant = controller_schema(), plant_schema()
     bufs = [TickBuffer(ctrl, 8192), TickBuffer(plant, 8192)]
     path = tmp_path / "x.rrd"
-    pub = TelemetryPublisher(bufs, parse_rerun_spec(f"save:{path}"), recording_id="test-roundtrip").start()
+    pub = TelemetryPublisher(bufs, parse_rerun_spec(f"save:{path}"), recording_id="test-roundtrip", mode=mode).start()
     pub.events.post(500, 0.5, "fault injected: channel 2 valve bias", EventLevel.WARN)
     pub.events.post(1500, 1.5, "channel 2 failed", EventLevel.ERROR)
     run_producer(bufs, 2000, 1000.0)
@@ -180,6 +183,18 @@ def test_disabled_spec_writes_nothing_but_still_drains(tmp_path: Path) -> None:
     stats = pub.close()
     assert stats.rows_sent["controller"] == 10
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_publisher_process_that_cannot_open_its_sink_is_reported(tmp_path: Path) -> None:
+    blocker = tmp_path / "a-file"
+    blocker.write_text("not a directory")
+    buf = TickBuffer(controller_schema(), 64)
+    pub = TelemetryPublisher([buf], parse_rerun_spec(f"save:{blocker / 'x.rrd'}"))
+    with pytest.raises(TelemetryWorkerError, match="failed to start"):
+        pub.start()
+    stats = pub.close()
+    assert stats.errors >= 1
+    assert not (Path("/dev/shm") / buf.shm_name).exists()
 
 
 def test_publisher_rejects_duplicate_sources() -> None:

@@ -1,0 +1,112 @@
+"""A real 2 s closed loop (`hil run`, in-process bus) leaves complete, aligned Rerun recordings.
+
+One run (a subprocess, ~5-20 s on a shared 2-core host) is shared by the tests of this module.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from hil.telemetry import FRAME_CAUSES, Recording, controller_schema, load_recording, plant_schema
+
+REPO = Path(__file__).resolve().parents[2]
+DURATION_S = 2.0
+PERIOD_S = 1e-3
+TICKS = round(DURATION_S / PERIOD_S)
+
+pytestmark = pytest.mark.slow
+
+
+@dataclass(frozen=True)
+class ClosedLoopRun:
+    run_dir: Path
+    recording: Recording
+    summary: dict[str, Any]
+    stdout: str
+
+
+@pytest.fixture(scope="module")
+def closed_loop(tmp_path_factory: pytest.TempPathFactory) -> ClosedLoopRun:
+    run_dir = tmp_path_factory.mktemp("closed-loop")
+    cmd = [sys.executable, "-m", "hil", "run", "--duration", str(DURATION_S), "--run-dir", str(run_dir),
+           "--viewer", "no", "--transport", "virtual"]
+    proc = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=180,
+                          env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    summary = json.loads((run_dir / "controller-summary.json").read_text())
+    recording = load_recording([run_dir / "controller.rrd", run_dir / "plant.rrd"])
+    return ClosedLoopRun(run_dir, recording, summary, proc.stdout)
+
+
+def test_both_recordings_hold_every_entity_on_both_time_lines(closed_loop: ClosedLoopRun) -> None:
+    rec = closed_loop.recording
+    assert rec.application_id == "rudder-hil"
+    assert rec.has_blueprint
+    for schema in (controller_schema(), plant_schema()):
+        expected = {g.entity_path for g in schema.groups} | {schema.drop_entity_path}
+        missing = expected - set(rec.scalars)
+        assert not missing, f"{schema.source}: entities not recorded: {sorted(missing)}"
+        for group in schema.groups:
+            got = rec.scalars[group.entity_path]
+            assert {"tick", "sim_time"} <= got.timelines, group.entity_path
+            assert got.values.shape[1] == len(group.columns), group.entity_path
+            # sim_time is the tick's loop time: tick * period.
+            np.testing.assert_allclose(got.sim_time_s, got.ticks * PERIOD_S, rtol=0, atol=1e-9,
+                                       err_msg=group.entity_path)
+
+
+def test_one_row_per_controller_tick_and_no_drops(closed_loop: ClosedLoopRun) -> None:
+    rec, summary = closed_loop.recording, closed_loop.summary
+    ticks_run = int(summary["ticks"])
+    skipped = int(summary["timing"]["skipped_ticks"])
+    for schema in (controller_schema(), plant_schema()):
+        dropped = rec.scalars[schema.drop_entity_path].values[:, 0]
+        assert dropped[-1] == 0 and not dropped.any(), f"{schema.source}: telemetry rows dropped: {dropped.max()}"
+    ctrl = controller_schema()
+    for group in ctrl.groups:
+        ticks = rec.scalars[group.entity_path].ticks
+        assert ticks.size == ticks_run, group.entity_path
+        assert ticks[0] == 0 and ticks[-1] < TICKS and np.all(np.diff(ticks) > 0), group.entity_path
+    reason = str(summary["stop_reason"])
+    if reason.startswith("duration"):
+        # Overruns skip ticks (never replayed); every tick that ran is recorded, no more.
+        assert ticks_run == TICKS if skipped == 0 else ticks_run + skipped >= TICKS, (reason, ticks_run, skipped)
+    else:
+        # Ended early on purpose (e.g. every channel failed on a starved host): still one row per tick run.
+        assert ticks_run + skipped < TICKS, (reason, ticks_run, skipped)
+    # The last row's frame counters are the controller's end-of-run counts.
+    frames = rec.scalars["/bus/frames/controller"].values[-1]
+    assert dict(zip(FRAME_CAUSES, frames.tolist(), strict=True)) == {
+        cause: float(summary["frames"].get(cause, 0)) for cause in FRAME_CAUSES}
+
+
+def test_the_loop_kept_its_rate(closed_loop: ClosedLoopRun) -> None:
+    ticks_run = int(closed_loop.summary["ticks"])
+    if ticks_run < 1900:
+        load1 = os.getloadavg()[0]
+        cores = os.cpu_count() or 1
+        if load1 > cores:
+            pytest.xfail(f"host overloaded (load {load1:.1f} on {cores} cores): controller ran {ticks_run} of "
+                         f"{TICKS} ticks, {closed_loop.summary['timing']['overruns']} overruns")
+    assert ticks_run >= 1900, closed_loop.summary["timing"]
+
+
+def test_plant_rows_share_the_controller_tick_labels(closed_loop: ClosedLoopRun) -> None:
+    """Truth and estimate of one tick must land on the same `tick`, or the overlaid plots lie."""
+    rec = closed_loop.recording
+    ctrl_ticks = rec.scalars["/force/controller"].ticks
+    plant_ticks = rec.scalars["/force/plant"].ticks
+    np.testing.assert_array_equal(
+        plant_ticks, ctrl_ticks,
+        err_msg=f"plant rows ({plant_ticks.size}) are labelled differently from the controller's "
+                f"({ctrl_ticks.size}) after an overrun: EmulatorNode.realtime_tick numbers a tick before adding "
+                "the periods skipped *before* it (tt.skipped)")
