@@ -170,21 +170,28 @@ def run_loop(args: argparse.Namespace) -> int:
 def run_codec(args: argparse.Namespace) -> int:
     from hil.wire.codec import FrameCodec
 
-    tx, rx = FrameCodec(), FrameCodec()
     results: dict[str, dict[str, float]] = {}
+    n = 20000
     for name in ("CmdCurrent", "FbForce", "FbPosition", "FbSpoolStatus"):
-        spec = tx.spec(name)
-        values = {s.name: 0.25 * (s.minimum + 3 * s.maximum) / 4 for s in spec.signals}
-        n = 20000
-        enc = timeit.repeat(functools.partial(tx.encode, name, values), number=n, repeat=3)
-        frames = [tx.encode(name, values) for _ in range(n)]
-        dec = timeit.repeat(functools.partial(_decode_all, rx, spec.frame_id, frames), number=1, repeat=3)
-        results[name] = {"encode_us": min(enc) / n * 1e6, "decode_us": min(dec) / n * 1e6,
-                         "signals": len(spec.signals)}
-    print("hil bench codec (best of 3, us per frame, E2E included):")
+        row: dict[str, float] = {}
+        # Both packings side by side in one run (the machine is shared: compare ratios, not runs).
+        for label, compiled in (("", True), ("cantools_", False)):
+            tx, rx = FrameCodec(compiled=compiled), FrameCodec(compiled=compiled)
+            spec = tx.spec(name)
+            values = {s.name: 0.25 * (s.minimum + 3 * s.maximum) / 4 for s in spec.signals}
+            enc = timeit.repeat(functools.partial(tx.encode, name, values), number=n, repeat=3)
+            frames = [tx.encode(name, values) for _ in range(n)]
+            dec = timeit.repeat(functools.partial(_decode_all, rx, spec.frame_id, frames), number=1, repeat=3)
+            row[f"{label}encode_us"] = min(enc) / n * 1e6
+            row[f"{label}decode_us"] = min(dec) / n * 1e6
+            row["signals"] = len(spec.signals)
+        results[name] = row
+    print("hil bench codec (best of 3, us per frame, E2E included; compiled layout vs cantools packing):")
     for name, r in results.items():
-        print(f"  {name:<14} {int(r['signals'])} signals  encode {r['encode_us']:6.2f} us  "
-              f"decode {r['decode_us']:6.2f} us")
+        print(f"  {name:<14} {int(r['signals']):2d} signals  encode {r['encode_us']:6.2f} us "
+              f"(cantools {r['cantools_encode_us']:6.2f}, x{r['cantools_encode_us'] / r['encode_us']:.1f})  "
+              f"decode {r['decode_us']:6.2f} us (cantools {r['cantools_decode_us']:6.2f}, "
+              f"x{r['cantools_decode_us'] / r['decode_us']:.1f})")
     if args.json:
         args.json.write_text(json.dumps({"machine": machine(), "codec": results}, indent=2) + "\n")
     return 0

@@ -148,6 +148,47 @@ class MessageSpec:
         raise UnknownMessageError(f"message {self.name} has no signal {name!r}")
 
 
+@dataclass(frozen=True, slots=True)
+class BitLayout:
+    """Where every signal of one little-endian message sits in its payload (compiled from the DBC).
+
+    Packing is then one Python integer per frame: ``sum((raw & mask) << start)`` and
+    ``int.to_bytes``. It gives exactly cantools' bytes (tested against it for every message)
+    at a fraction of the cost; messages with big-endian or multiplexed signals keep using
+    cantools.
+    """
+
+    length: int
+    fields: tuple[tuple[str, int, int, bool], ...]
+    """``(name, start bit, bit length, signed)`` for every signal, CRC and counter included."""
+
+    @classmethod
+    def of(cls, message: object) -> BitLayout | None:
+        signals = getattr(message, "signals", ())
+        if getattr(message, "is_multiplexed", lambda: False)() or any(
+            sig.byte_order != "little_endian" for sig in signals
+        ):
+            return None
+        return cls(int(getattr(message, "length", 0)),
+                   tuple((sig.name, int(sig.start), int(sig.length), bool(sig.is_signed)) for sig in signals))
+
+    def pack(self, raw: Mapping[str, int]) -> bytearray:
+        value = 0
+        for name, start, length, _signed in self.fields:
+            value |= (raw[name] & ((1 << length) - 1)) << start
+        return bytearray(value.to_bytes(self.length, "little"))
+
+    def unpack(self, data: bytes | bytearray) -> dict[str, int]:
+        value = int.from_bytes(data, "little")
+        out: dict[str, int] = {}
+        for name, start, length, signed in self.fields:
+            raw = (value >> start) & ((1 << length) - 1)
+            if signed and raw >> (length - 1):
+                raw -= 1 << length
+            out[name] = raw
+        return out
+
+
 @dataclass(slots=True)
 class RxResult:
     """What the receive path made of one frame."""
@@ -232,6 +273,8 @@ class FrameCodec:
         Default: the rig's DBC.
     max_delta_counter : int
         Largest accepted alive-counter jump (see :class:`~hil.wire.e2e.CounterChecker`).
+    compiled : bool
+        Pack with the compiled :class:`BitLayout` (default) instead of cantools' encoder.
     """
 
     def __init__(
@@ -239,10 +282,13 @@ class FrameCodec:
         database: Database | str | Path | None = None,
         *,
         max_delta_counter: int = e2e.DEFAULT_MAX_DELTA_COUNTER,
+        compiled: bool = True,
     ) -> None:
         self.database = database if isinstance(database, Database) else load_database(database)
         self.specs = message_specs(self.database)
         self._cantools = {m.name: m for m in self.database.messages}
+        # compiled=False packs every frame with cantools (the benchmark's reference).
+        self._layouts = {m.name: BitLayout.of(m) if compiled else None for m in self.database.messages}
         self._by_id: dict[int, MessageSpec] = {spec.frame_id: spec for spec in self.specs.values()}
         self._tx_counter: dict[str, int] = dict.fromkeys(self.specs, 0)
         self._rx_checker = {name: e2e.CounterChecker(max_delta_counter) for name in self.specs}
@@ -293,7 +339,11 @@ class FrameCodec:
             self._tx_counter[name] = (counter + 1) % e2e.COUNTER_MODULUS
             raw[spec.crc_signal] = 0
             raw[spec.counter_signal] = counter
-        frame = bytearray(self._cantools[name].encode(raw, scaling=False, padding=False, strict=False))
+        layout = self._layouts[name]
+        if layout is not None:
+            frame = layout.pack(raw)
+        else:
+            frame = bytearray(self._cantools[name].encode(raw, scaling=False, padding=False, strict=False))
         if spec.protected:
             assert spec.data_id is not None
             e2e.protect(frame, spec.data_id, counter)
@@ -376,7 +426,9 @@ class FrameCodec:
                 return RxResult(RxStatus.BAD_CRC, spec.name)
             counter = data[1] & 0x0F
         try:
-            decoded = self._cantools[spec.name].decode(bytes(data), decode_choices=False, scaling=False)
+            layout = self._layouts[spec.name]
+            decoded = (layout.unpack(data) if layout is not None else
+                       self._cantools[spec.name].decode(bytes(data), decode_choices=False, scaling=False))
             if not isinstance(decoded, dict):
                 return RxResult(RxStatus.DECODE_ERROR, spec.name, detail="multiplexed/container frame")
             raw = cast("dict[str, int]", decoded)

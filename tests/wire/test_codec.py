@@ -145,3 +145,30 @@ def test_malformed_dbc_is_a_clear_error(tmp_path) -> None:  # type: ignore[no-un
         load_database_uncached(bad)
     with pytest.raises(DatabaseError, match="no such file"):
         load_database_uncached(tmp_path / "missing.dbc")
+
+
+@st.composite
+def message_and_raw(draw: st.DrawFn) -> tuple[str, dict[str, int]]:
+    name = draw(st.sampled_from(MESSAGES))
+    message = CODEC.database.get_message_by_name(name)
+    raw = {}
+    for sig in message.signals:
+        bits = sig.length
+        lo, hi = (-(1 << (bits - 1)), (1 << (bits - 1)) - 1) if sig.is_signed else (0, (1 << bits) - 1)
+        raw[sig.name] = draw(st.integers(min_value=lo, max_value=hi))
+    return name, raw
+
+
+@settings(max_examples=500, deadline=None)
+@given(message_and_raw())
+def test_compiled_bit_layout_equals_cantools_bit_for_bit(case: tuple[str, dict[str, int]]) -> None:
+    """The codec packs with a compiled layout (faster); it must be exactly cantools' packing."""
+    from hil.wire.codec import BitLayout
+
+    name, raw = case
+    message = CODEC.database.get_message_by_name(name)
+    layout = BitLayout.of(message)
+    assert layout is not None
+    packed = layout.pack(raw)
+    assert bytes(packed) == message.encode(raw, scaling=False, padding=False, strict=False)
+    assert layout.unpack(packed) == message.decode(bytes(packed), decode_choices=False, scaling=False)
