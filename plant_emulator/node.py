@@ -106,6 +106,7 @@ class EmulatorConfig:
     idle_exit_s: float | None = None
     supply_low_Pa: float = 5e6
     spin_s: float = 200e-6
+    max_rx_per_tick: int = 64
 
 
 @dataclass
@@ -119,6 +120,7 @@ class EmulatorSummary:
     lockstep_timeouts: int = 0
     first_failsafe_tick: int | None = None
     last_valid_command_tick: int | None = None
+    rx_budget_exhausted: int = 0
 
     def format(self) -> str:
         rejected = {k: v for k, v in self.frames.items() if k not in ("ok", "skipped") and v}
@@ -198,9 +200,14 @@ class EmulatorNode:
 
     # ------------------------------------------------------------------ per tick
     def _drain(self) -> None:
+        """Take the frames that arrived, at most ``max_rx_per_tick`` (a babbling node must not stall us)."""
         recv, decode, accept = self.bus.recv, self.codec.decode_message, self.commands.accept
-        while (msg := recv(0.0)) is not None:
+        for _ in range(self.config.max_rx_per_tick):
+            msg = recv(0.0)
+            if msg is None:
+                return
             accept(decode(msg))
+        self.summary.rx_budget_exhausted += 1
 
     def _send(self, msg: can.Message) -> None:
         try:

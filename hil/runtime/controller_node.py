@@ -86,6 +86,7 @@ class ControllerConfig:
     stop_after_all_failed_s: float | None = 0.5
     scenario_id: int = 0
     spin_s: float = 200e-6
+    max_rx_per_tick: int = 64
     health: HealthSettings = field(default_factory=HealthSettings)
 
 
@@ -100,6 +101,8 @@ class ControllerSummary:
     health_events: list[HealthEvent] = field(default_factory=list)
     lockstep_retries: int = 0
     telemetry_dropped: int = 0
+    rx_budget_exhausted: int = 0
+    """Ticks that hit ``max_rx_per_tick`` (a flooded bus)."""
 
     def format(self) -> str:
         lines = [f"controller stopped after {self.ticks} ticks: {self.stop_reason}", self.timing.format()]
@@ -112,6 +115,8 @@ class ControllerSummary:
             lines.append(f"    ... {len(self.health_events) - 20} more")
         if self.lockstep_retries:
             lines.append(f"  lockstep retries: {self.lockstep_retries}")
+        if self.rx_budget_exhausted:
+            lines.append(f"  ticks with more frames than the receive budget (flooded bus): {self.rx_budget_exhausted}")
         return "\n".join(lines)
 
 
@@ -186,11 +191,17 @@ class ControllerNode:
         self.monitor.readmit(channel)
 
     def _drain(self) -> None:
+        """Take the frames that arrived, at most ``max_rx_per_tick`` (a babbling node must not stall the
+        loop; what is left waits for the next tick, and the health monitor sees any loss)."""
         recv = self.bus.recv
         decode = self.codec.decode_message
         accept = self.feedback.accept
-        while (msg := recv(0.0)) is not None:
+        for _ in range(self.config.max_rx_per_tick):
+            msg = recv(0.0)
+            if msg is None:
+                return
             accept(decode(msg))
+        self.summary.rx_budget_exhausted += 1
 
     def _send(self, msg: can.Message) -> None:
         try:
