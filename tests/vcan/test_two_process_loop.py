@@ -1,0 +1,301 @@
+"""The rig on a real SocketCAN vcan0: controller and plant emulator as two OS processes.
+
+Every test starts ``plant-emulator`` and ``hil controller`` as separate processes that
+talk only over ``vcan0`` (python-can ``socketcan``), and prints the kernel, the interface
+and both process ids so a reader of the log can see that the real path ran.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+#: Python in the software-emulated VM is 5-25x slower than on the host (imports alone take tens of
+#: seconds on a loaded machine): our own timeouts print the processes' output, pytest's is the backstop.
+TIMEOUT_S = 600.0
+pytestmark = [pytest.mark.vcan, pytest.mark.timeout(3 * TIMEOUT_S)]
+
+
+def _env() -> dict[str, str]:
+    return {**os.environ, "PYTHONDONTWRITEBYTECODE": "1", "PYTHONUNBUFFERED": "1"}
+
+
+#: Realtime settings for the VM: 50 Hz (20 ms is the longest period the coupled check accepts, for the
+#: per-channel modal law); failure and fail-safe thresholds sized for the VM's scheduling hiccups.
+VM_REALTIME_EMULATOR = ("--period", "0.02", "--forever", "--failsafe-ticks", "5")
+VM_REALTIME_CONTROLLER = ("--period", "0.02", "--law", "none", "--scenario", "paper", "--spin-us", "0",
+                          "--startup-timeout", "120", "--failed-after", "10")
+
+
+def emulator(channel: str, run_dir: Path, *args: str) -> subprocess.Popen[str]:
+    cmd = [sys.executable, "-m", "plant_emulator", "-i", "socketcan", "-c", channel, "--run-dir", str(run_dir),
+           "--rerun", "none", "--summary-json", str(run_dir / "plant-summary.json"), *args]
+    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=_env())
+
+
+def controller(channel: str, run_dir: Path, *args: str) -> subprocess.Popen[str]:
+    cmd = [sys.executable, "-m", "hil", "controller", "-i", "socketcan", "-c", channel, "--run-dir", str(run_dir),
+           "--rerun", "none", "--summary-json", str(run_dir / "controller-summary.json"), *args]
+    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=_env())
+
+
+def announce(channel: str, **pids: int) -> None:
+    kernel = os.environ.get("HIL_VCAN_KERNEL") or os.uname().release
+    print(f"[vcan tier] kernel {kernel}, interface socketcan/{channel}, "
+          + ", ".join(f"{name} pid {pid}" for name, pid in pids.items()))
+
+
+def finish(proc: subprocess.Popen[str], name: str, timeout: float = TIMEOUT_S) -> str:
+    try:
+        out, _ = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        out, _ = proc.communicate()
+        raise AssertionError(f"{name} did not finish within {timeout:g} s:\n{out}") from None
+    print(f"----- {name} (exit {proc.returncode}) -----\n{out}")
+    return out
+
+
+def read_csv(path: Path) -> dict[str, np.ndarray]:
+    with open(path) as f:
+        rows = [r for r in csv.DictReader(f) if None not in r.values() and "" not in r.values()]
+    return {k: np.array([float(r[k]) for r in rows]) for k in rows[0]}
+
+
+def test_lockstep_over_vcan_equals_the_offline_sim_with_quantisation(vcan_channel: str, tmp_path: Path) -> None:
+    from hil.control.design import build_design
+    from hil.control.registry import make_law, settings_for_law
+    from hil.reference import from_command
+    from hil.scenario import load_scenario
+    from hil.sim import run_closed_loop
+    from hil.wire.inprocess import WireImage
+    from plant_emulator.model import Plant
+    from plant_emulator.sensors import SensorModel
+
+    emu = emulator(vcan_channel, tmp_path, "--lockstep", "--idle-exit", "30")
+    ctrl = controller(vcan_channel, tmp_path, "--lockstep", "--scenario", "paper", "--startup-timeout", "120")
+    announce(vcan_channel, emulator=emu.pid, controller=ctrl.pid)
+    finish(ctrl, "controller")
+    emu.send_signal(signal.SIGTERM)
+    finish(emu, "emulator")
+    assert ctrl.returncode == 0
+    summary = json.loads((tmp_path / "controller-summary.json").read_text())
+    assert summary["ticks"] == 500 and summary["frames"]["bad_crc"] == 0
+
+    sc = load_scenario("paper")
+    wire = WireImage()
+    law = make_law("paper", build_design(sc.params, sc.control_period_s, settings_for_law("paper"), law_name="paper"))
+    sim = run_closed_loop(
+        Plant(sc.params, faults=sc.faults), law, from_command(sc.command, sc.duration_s),
+        duration_s=sc.duration_s, control_period_s=sc.control_period_s,
+        measure=SensorModel(sc.params, sc.sensors, sc.seed, faults=sc.faults).measure,
+        measurement_filter=wire.measurement, command_filter=wire.command,
+    )
+    truth = read_csv(tmp_path / "truth.csv")
+    n = len(truth["t"])
+    assert n == 500
+    np.testing.assert_allclose(truth["theta"], sim.theta[:n], rtol=0, atol=1e-12)
+    for i in range(3):
+        np.testing.assert_allclose(truth[f"F{i + 1}"], sim.force[:n, i], rtol=0, atol=1e-6)
+        np.testing.assert_allclose(truth[f"i{i + 1}"], sim.current[:n, i], rtol=0, atol=1e-12)
+    print(f"[vcan tier] lockstep: {n} ticks equal to hil sim with the codec's quantisation "
+          f"(max |d theta| {np.abs(truth['theta'] - sim.theta[:n]).max():.2e} rad)")
+
+
+def _realtime_in_vm_guard() -> None:
+    """Realtime needs a host that can keep the rate; the software-emulated VM cannot (measured here:
+    the emulator's 20 ms tick takes longer than 20 ms in the VM, Python runs ~50x slower there)."""
+    if os.environ.get("HIL_VCAN_GUEST") == "1" and os.environ.get("HIL_VCAN_REALTIME") != "1":
+        pytest.skip("realtime over vcan0 does not hold even 50 Hz in the software-emulated VM (TCG): run on a "
+                    "native SocketCAN host, or force with HIL_VCAN_REALTIME=1; lockstep tests cover the VM")
+
+
+def wait_rows(path: Path, rows: int, *procs: subprocess.Popen[str]) -> None:
+    deadline = time.monotonic() + TIMEOUT_S
+    while not path.exists() or len(path.read_text().splitlines()) < rows + 1:
+        for p in procs:
+            assert p.poll() is None, f"process {p.args} exited early:\n{p.communicate()[0]}"
+        assert time.monotonic() < deadline, f"{path} did not reach {rows} rows"
+        time.sleep(0.5)
+
+
+def test_realtime_loop_with_a_logger(vcan_channel: str, tmp_path: Path) -> None:
+    """Realtime at 50 Hz (what the software-emulated VM holds: Python runs 10-50x slower there; at
+    20 ms the coupled check accepts the per-channel modal law ``none``, which is what this tier needs
+    to prove the realtime path, the laws are compared elsewhere): the loop closes, a third process
+    logs the bus to a candump file that decodes back to the same values. The nodes get the VM's
+    slowness as configuration (a failure after 10 missing periods, fail-safe after 5), not as
+    special cases in the code."""
+    _realtime_in_vm_guard()
+    import can
+
+    from hil.wire.codec import FrameCodec
+
+    log_path = tmp_path / "bus.log"
+    logger = subprocess.Popen([sys.executable, "-m", "can.logger", "-i", "socketcan", "-c", vcan_channel,
+                               "-f", str(log_path)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    emu = emulator(vcan_channel, tmp_path, *VM_REALTIME_EMULATOR)
+    ctrl = controller(vcan_channel, tmp_path, *VM_REALTIME_CONTROLLER, "--duration", "6",
+                      "--reference", "step:amplitude_rad=0.05,start_s=2.0")
+    announce(vcan_channel, emulator=emu.pid, controller=ctrl.pid, logger=logger.pid)
+    finish(ctrl, "controller")
+    emu.send_signal(signal.SIGTERM)
+    finish(emu, "emulator")
+    logger.send_signal(signal.SIGINT)
+    finish(logger, "logger", 120)
+
+    ctrl_summary = json.loads((tmp_path / "controller-summary.json").read_text())
+    emu_summary = json.loads((tmp_path / "plant-summary.json").read_text())
+    timing = ctrl_summary["timing"]
+    print(f"[vcan tier] realtime 50 Hz: ticks {timing['ticks']}, overruns {timing['overruns']}, "
+          f"wake lateness {timing['wake_lateness_us']}, compute {timing['compute_us']} (us)")
+    truth = read_csv(tmp_path / "truth.csv")
+    assert timing["ticks"] > 100
+    assert abs(truth["theta"][-1] - 0.05) < 0.05 * 0.05, "the rudder follows the 0.05 rad step"
+    assert emu_summary["frames"]["bad_crc"] == 0
+
+    # The candump log decodes back into the forces the emulator sent (quantised to 10 N).
+    codec = FrameCodec()
+    forces = []
+    with can.LogReader(str(log_path)) as reader:
+        for msg in reader:
+            result = codec.decode_message(msg)
+            if result.name == "FbForce" and result.status.accepted and result.values is not None:
+                forces.append([result.values[f"Force{n}"] for n in (1, 2, 3)])
+    assert len(forces) > 100
+    sent = np.column_stack([truth["F1"], truth["F2"], truth["F3"]])
+    sample = np.array(forces)[:: max(1, len(forces) // 50)]
+    for row in sample:
+        assert np.any(np.all(np.abs(sent - row) <= 5.0 + 1e-6, axis=1)), f"logged forces {row} never sent"
+    print(f"[vcan tier] candump log: {len(forces)} FbForce frames decoded back to the emulator's forces")
+
+
+def test_kill_the_controller_then_the_emulator(vcan_channel: str, tmp_path: Path) -> None:
+    """Kill the controller: the emulator goes to damping within its fail-safe time. A new controller
+    takes over; kill the emulator: the controller declares the channels failed and ends cleanly."""
+    _realtime_in_vm_guard()
+    first, second = tmp_path / "first", tmp_path / "second"
+    first.mkdir()
+    second.mkdir()
+    emu = emulator(vcan_channel, tmp_path, *VM_REALTIME_EMULATOR)
+    ctrl = controller(vcan_channel, first, *VM_REALTIME_CONTROLLER, "--duration", "600")
+    announce(vcan_channel, emulator=emu.pid, controller=ctrl.pid)
+    truth_path = tmp_path / "truth.csv"
+    wait_rows(truth_path, 150, emu, ctrl)
+    ctrl.kill()  # SIGKILL: no goodbye frames
+    finish(ctrl, "controller 1 (killed)")
+    rows_at_kill = len(truth_path.read_text().splitlines())
+    wait_rows(truth_path, rows_at_kill + 50, emu)
+    truth = read_csv(truth_path)
+    after = np.nonzero((truth["tick"] >= truth["tick"][rows_at_kill - 10]) & (truth["fail_safe1"] == 1.0))[0]
+    assert after.size, "the emulator never entered fail-safe after the controller was killed"
+    first_fs = after[0]
+    print(f"[vcan tier] controller killed: fail-safe damping at command age {truth['cmd_age'][first_fs]:g} "
+          "periods")
+    assert 5 <= truth["cmd_age"][first_fs] <= 5 + 3, "damping within the fail-safe time (5 periods here)"
+    assert truth["mode1"][-1] == truth["mode2"][-1] == truth["mode3"][-1] == 1.0
+
+    ctrl2 = controller(vcan_channel, second, *VM_REALTIME_CONTROLLER, "--duration", "600")
+    announce(vcan_channel, emulator=emu.pid, controller=ctrl2.pid)
+    rows = len(truth_path.read_text().splitlines())
+    deadline = time.monotonic() + TIMEOUT_S
+    while read_csv(truth_path)["fail_safe1"][-1] == 1.0:  # the new controller's commands end fail-safe
+        assert time.monotonic() < deadline and ctrl2.poll() is None, "controller 2 did not take over"
+        time.sleep(1.0)
+    wait_rows(truth_path, rows + 100, emu, ctrl2)
+    emu.kill()
+    finish(emu, "emulator (killed)")
+    out = finish(ctrl2, "controller 2")
+    assert ctrl2.returncode == 0, out
+    summary = json.loads((second / "controller-summary.json").read_text())
+    assert "every channel failed" in summary["stop_reason"]
+    failed = [e for e in summary["health_events"] if e["to"] == "FAILED"]
+    assert {e["channel"] for e in failed} == {1, 2, 3}
+    # Nothing the emulator wrote before the kill is lost: every complete row parses, in order.
+    truth = read_csv(truth_path)
+    assert len(truth["t"]) >= rows + 99 and np.all(np.diff(truth["tick"]) > 0)
+    print(f"[vcan tier] emulator killed after {len(truth['t'])} rows: controller 2 stopped with "
+          f"'{summary['stop_reason']}'")
+
+
+def test_foreign_frames_are_rejected_by_both_nodes_and_the_loop_keeps_running(
+    vcan_channel: str, tmp_path: Path
+) -> None:
+    """A third process floods the bus with bad CRCs, replayed frames, unknown IDs and wrong lengths;
+    both nodes reject and count them and the (lockstep) loop runs to the end.
+
+    E2E Profile 1 detects faults, it is no security layer: with a 4-bit alive counter about one
+    replay in 15 carries the expected counter and passes (and the next genuine frame is then
+    refused as a wrong sequence). So under this flood the rudder is slowed, not stopped."""
+    intruder_script = tmp_path / "intruder.py"
+    intruder_script.write_text(INTRUDER)
+    emu = emulator(vcan_channel, tmp_path, "--lockstep", "--idle-exit", "30")
+    intruder = subprocess.Popen([sys.executable, str(intruder_script), vcan_channel], env=_env(),
+                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    ctrl = controller(vcan_channel, tmp_path, "--lockstep", "--scenario", "paper", "--startup-timeout", "120")
+    announce(vcan_channel, emulator=emu.pid, controller=ctrl.pid, intruder=intruder.pid)
+    finish(ctrl, "controller")
+    intruder.send_signal(signal.SIGTERM)
+    finish(intruder, "intruder", 120)
+    emu.send_signal(signal.SIGTERM)
+    finish(emu, "emulator")
+    ctrl_summary = json.loads((tmp_path / "controller-summary.json").read_text())
+    emu_summary = json.loads((tmp_path / "plant-summary.json").read_text())
+    assert ctrl_summary["ticks"] == 500, "the loop kept running"
+    for who, frames in (("controller", ctrl_summary["frames"]), ("emulator", emu_summary["frames"])):
+        rejected: dict[str, Any] = {k: v for k, v in frames.items() if k not in ("ok", "skipped") and v}
+        print(f"[vcan tier] {who} rejected: {rejected}")
+        assert frames["bad_crc"] > 0 and frames["unknown_id"] > 0 and frames["bad_length"] > 0
+    assert ctrl_summary["frames"]["repeated"] + ctrl_summary["frames"]["wrong_sequence"] > 0
+    truth = read_csv(tmp_path / "truth.csv")
+    assert np.all(np.isfinite(truth["theta"])) and 0.01 < truth["theta"][-1] < 0.055, "still moving to command"
+    print(f"[vcan tier] under the flood the rudder reached {truth['theta'][-1]:.4f} rad of 0.05 rad in 0.5 s")
+
+
+INTRUDER = '''
+import signal, sys, time
+import can
+from hil.wire.codec import FrameCodec
+
+stop = False
+def handler(*_):
+    global stop
+    stop = True
+signal.signal(signal.SIGTERM, handler)
+bus = can.Bus(interface="socketcan", channel=sys.argv[1])
+codec = FrameCodec()
+replay_fb = codec.encode("FbForce", {"Force1": 0, "Force2": 0, "Force3": 0,
+                                     "FailSafe1": 0, "FailSafe2": 0, "FailSafe3": 0})
+replay_cmd = codec.encode("CmdCurrent", {"ValveCurrent1": 0, "ValveCurrent2": 0, "ValveCurrent3": 0})
+sent = 0
+while not stop:
+    bad = bytearray(replay_fb); bad[4] ^= 0x5A
+    badc = bytearray(replay_cmd); badc[5] ^= 0x33
+    for msg in (
+        can.Message(arbitration_id=0x110, data=bytes(bad), is_extended_id=False),
+        can.Message(arbitration_id=0x100, data=bytes(badc), is_extended_id=False),
+        can.Message(arbitration_id=0x110, data=replay_fb, is_extended_id=False),
+        can.Message(arbitration_id=0x100, data=replay_cmd, is_extended_id=False),
+        can.Message(arbitration_id=0x3AB, data=b"flooding", is_extended_id=False),
+        can.Message(arbitration_id=0x111, data=b"\\x00\\x01", is_extended_id=False),
+        can.Message(arbitration_id=0x100, data=b"\\x00\\x01\\x02", is_extended_id=False),
+    ):
+        try:
+            bus.send(msg, timeout=0.01)
+            sent += 1
+        except can.CanError:
+            pass
+    time.sleep(0.025)  # ~280 bad frames/s: more than the rig's own traffic at 50 Hz, within what the VM can read
+print(f"intruder sent {sent} frames")
+bus.shutdown()
+'''
