@@ -6,7 +6,7 @@ VENV   ?= .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 
-.PHONY: setup demo test test-host test-vcan lint docs bench clean
+.PHONY: setup demo test test-host test-vcan vcan-setup lint docs bench clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -23,7 +23,11 @@ demo: $(STAMP)
 	$(BIN)/hil run --scenario demo
 
 ## The whole suite: lint, types, host tests, then the vcan0 tier.
-test: lint test-host test-vcan
+test: lint vcan-setup test-host test-vcan
+
+## Install the VM path of the vcan tier where allowed (root); elsewhere it says what is missing.
+vcan-setup: $(STAMP)
+	-$(BIN)/python -m hil.vcan setup
 
 lint: $(STAMP)
 	$(BIN)/ruff check hil plant_emulator tests
