@@ -35,6 +35,9 @@ def register(subparsers: Any) -> None:
                            "or no publisher at all (rows fill the buffers and wrap: the tick's own telemetry cost)")
     loop.add_argument("--memory-every", type=float, default=10.0, help="sample RSS every S seconds")
     loop.add_argument("--json", type=Path, default=None, help="also write the results here")
+    loop.add_argument("--fifo", type=int, default=None, metavar="PRIO",
+                      help="run the loop under SCHED_FIFO at this priority (needs root; reported)")
+    loop.add_argument("--cpu", type=int, default=None, help="pin the loop to this CPU (reported)")
     loop.set_defaults(func=run_loop)
     codec = sub.add_parser("codec", help="codec encode/decode cost")
     codec.add_argument("--json", type=Path, default=None)
@@ -111,7 +114,7 @@ def run_loop(args: argparse.Namespace) -> int:
                                 log=lambda s: None)
     rss: list[tuple[float, float]] = [(0.0, process.memory_info().rss / 2**20)]
     sys.setswitchinterval(2e-4)
-    hygiene = apply_hygiene(freeze_gc=True)
+    hygiene = apply_hygiene(freeze_gc=True, fifo_priority=args.fifo, cpu=args.cpu)
     # RSS is sampled from a thread so the loop itself stays untouched.
     import threading
 
@@ -158,8 +161,8 @@ def run_loop(args: argparse.Namespace) -> int:
     print(f"  emulator compute p50 {result['emulator']['compute_us']['p50']:.1f} us, "
           f"p99 {result['emulator']['compute_us']['p99']:.1f} us")
     print(f"  overruns {c['overruns']} of {c['ticks']} ticks ({c['overrun_pct']:.3f}%)")
-    print(f"  telemetry cost in tick p99 {c['telemetry_us']['p99']:.1f} us; rows dropped "
-          f"{result['telemetry_rows_dropped']}")
+    print(f"  telemetry cost in tick p99 {c['telemetry_us']['p99']:.1f} us (gathering the row + push), "
+          f"push alone p99 {c['telemetry_push_us']['p99']:.1f} us; rows dropped {result['telemetry_rows_dropped']}")
     print(f"  RSS {rss[0][1]:.1f} MB at start, {rss[-1][1]:.1f} MB at end, growth after warm-up "
           f"{result['rss_growth_after_warmup_mb']:.2f} MB")
     if args.json:

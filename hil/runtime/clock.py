@@ -9,7 +9,7 @@ is an overrun: the missed deadlines are skipped (counted), never replayed in a b
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -127,6 +127,8 @@ class LoopTiming:
     compute: LatencyHistogram
     io: LatencyHistogram
     telemetry: LatencyHistogram
+    telemetry_push: LatencyHistogram = field(default_factory=LatencyHistogram)
+    """The hand-over alone (``TickBuffer.push``), inside ``telemetry`` (which also gathers the row)."""
     ticks: int = 0
     overruns: int = 0
     skipped_ticks: int = 0
@@ -145,6 +147,7 @@ class LoopTiming:
             "compute_us": self.compute.summary_us(),
             "io_us": self.io.summary_us(),
             "telemetry_us": self.telemetry.summary_us(),
+            "telemetry_push_us": self.telemetry_push.summary_us(),
         }
 
     def format(self) -> str:
@@ -159,4 +162,5 @@ class LoopTiming:
             row("compute", self.compute),
             row("I/O", self.io),
             row("telemetry", self.telemetry),
+            row("  of it: push", self.telemetry_push),
         ])

@@ -304,7 +304,9 @@ class ControllerNode:
         counts = self.codec.counts
         for col, status in cols["frames"]:
             row[col] = counts[status]
+        t0 = time.perf_counter()
         self.telemetry.push(tick, t_s, row)
+        self.summary.timing.telemetry_push.add(time.perf_counter() - t0)
 
     # ------------------------------------------------------------------ loops
     def run(self) -> ControllerSummary:
