@@ -33,18 +33,27 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     parser.add_argument("--csv", type=Path, default=None, help="write the sampled signals here")
     parser.add_argument("--metrics", type=Path, default=None, help="write the metrics JSON here")
     parser.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a controller setting")
+    from hil.telemetry.sinks import add_rerun_argument
+
+    add_rerun_argument(parser)
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     from hil.sim import SimError, run_scenario
 
+    recorder = _Recorder.start(args)
     try:
         scenario = _scenario_at_period(args.scenario, args.period)
-        result, _ = run_scenario(scenario, args.law, duration_s=args.duration, overrides=parse_assignments(args.set))
+        hooks: dict[str, Any] = {"on_tick": recorder.on_tick} if recorder is not None else {}
+        result, _ = run_scenario(scenario, args.law, duration_s=args.duration, overrides=parse_assignments(args.set),
+                                 **hooks)
     except (DesignError, SettingsError, UnknownLawError, SimError) as exc:
         print(f"hil sim: {exc}", file=sys.stderr)
         return 2
+    finally:
+        if recorder is not None:
+            recorder.close()
     metrics = result.metrics()
     if args.csv is not None:
         result.write_csv(args.csv)
@@ -77,3 +86,63 @@ def _scenario_at_period(name: str, period_s: float | None) -> Any:
     from hil.scenario import load_scenario
 
     return dataclasses.replace(load_scenario(name), control_period_s=period_s)
+
+
+class _Recorder:
+    """Rerun recording of an offline run (``--rerun``): the same schemas as the rig's nodes.
+
+    The default save file sits next to ``--csv`` (or ``--metrics``); without either, only
+    an explicit sink (``save:PATH``, ``spawn``, ...) records.
+    """
+
+    def __init__(self, args: argparse.Namespace, default_path: Path | None) -> None:
+        import numpy as np
+
+        from hil.telemetry import TelemetryPublisher, TickBuffer, controller_schema, plant_schema
+
+        self._np = np
+        n_rows = 1 << 20  # offline runs push faster than real time: a buffer that never wraps for ~17 min
+        self.ctrl_schema, self.plant_schema = controller_schema(), plant_schema()
+        self.ctrl = TickBuffer(self.ctrl_schema, capacity=n_rows)
+        self.plant = TickBuffer(self.plant_schema, capacity=n_rows)
+        self.publisher = TelemetryPublisher(
+            [self.ctrl, self.plant], args.rerun, recording_id=args.recording_id, default_save_path=default_path,
+            blueprint_schemas=[self.ctrl_schema, self.plant_schema]).start()
+        self.ctrl_row = np.full(self.ctrl_schema.n_fields, np.nan)
+        self.plant_row = np.full(self.plant_schema.n_fields, np.nan)
+        self.ci = {n: i for i, n in enumerate(self.ctrl_schema.names)}
+        self.pi = {n: i for i, n in enumerate(self.plant_schema.names)}
+
+    @classmethod
+    def start(cls, args: argparse.Namespace) -> _Recorder | None:
+        base = args.csv or args.metrics
+        default = Path(base).with_suffix(".rrd") if base is not None else None
+        spec = args.rerun
+        if spec.disabled or (default is None and spec.resolve(None).is_empty):
+            return None
+        return cls(args, default)
+
+    def on_tick(self, tick: int, row: dict[str, Any]) -> None:
+        c, p, ci, pi = self.ctrl_row, self.plant_row, self.ci, self.pi
+        m, out, st, cur = row["measurement"], row["outputs"], row["state"], row["current_A"]
+        c[ci["rudder_command"]] = row["theta_ref"]
+        c[ci["rudder_measured"]] = m.rudder_angle_rad
+        c[ci["rudder_estimated"]] = float(out.x_hat[:, 0].mean())
+        p[pi["rudder_truth"]] = st.theta_rad
+        for i in range(3):
+            n = i + 1
+            for name, value in (("force", m.force_N[i]), ("position", m.position_m[i]), ("pressure", m.pressure_Pa[i]),
+                                ("spool", m.spool_m[i]), ("current", cur[i]), ("sliding", out.sigma[i]),
+                                ("switching", out.switching_A[i]), ("z", out.z_A[i])):
+                c[ci[f"{name}_{n}"]] = value
+            for name, value in (("force", st.force_N[i]), ("position", st.position_m[i]),
+                                ("pressure", st.load_pressure_Pa[i]), ("spool", st.spool_m[i]), ("current", cur[i])):
+                p[pi[f"{name}_{n}"]] = value
+        c[ci["force_spread"]] = float(self._np.ptp(m.force_N))
+        p[pi["force_spread"]] = float(self._np.ptp(st.force_N))
+        self.ctrl.push(tick, row["t"], c)
+        self.plant.push(tick, row["t"], p)
+
+    def close(self) -> None:
+        stats = self.publisher.close()
+        print(f"hil sim: recording written ({stats.rows_sent} rows, dropped {stats.rows_dropped})")
