@@ -71,7 +71,9 @@ def run_loop(args: argparse.Namespace) -> int:
 
     scenario = load_scenario(args.scenario)
     period = scenario.control_period_s
-    law = make_law(args.law, build_design(scenario.params, period, settings_for_law(args.law), law_name=args.law))
+    # Realtime: the emulator applies each command one period later, so the design is checked with that delay.
+    settings = settings_for_law(args.law, {"transport_delay_ticks": 1})
+    law = make_law(args.law, build_design(scenario.params, period, settings, law_name=args.law))
     # A step every second keeps the loop busy over the whole run.
     amplitude = scenario.command.amplitude_rad or 0.05
 

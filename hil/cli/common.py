@@ -142,7 +142,11 @@ def resolve(args: argparse.Namespace) -> RigSetup:
         from hil.control.registry import UnknownLawError, settings_for_law
         from hil.control.settings import SettingsError
 
-        overrides = {**dict(scenario.controller.settings), **parse_settings(getattr(args, "settings", []) or [])}
+        overrides: dict[str, Any] = {**dict(scenario.controller.settings),
+                                     **parse_settings(getattr(args, "settings", []) or [])}
+        if not getattr(args, "lockstep", False):
+            # A realtime rig applies each command one period later: design (and check) for it.
+            overrides.setdefault("transport_delay_ticks", 1)
         try:
             settings = settings_for_law(law_name, overrides)
         except (SettingsError, UnknownLawError) as exc:

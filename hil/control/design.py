@@ -408,15 +408,23 @@ def closed_loop_blocks(
     return A_p, B_p, U_x, U_c, C_x, C_c
 
 
-def _closed_loop(blocks: tuple[FloatArray, ...], alpha: float) -> FloatArray:
+def _closed_loop(blocks: tuple[FloatArray, ...], alpha: float, delay: int = 0) -> FloatArray:
     A_p, B_p, U_x, U_c, C_x, C_c = blocks
-    top = np.hstack([A_p + alpha * B_p @ U_x, alpha * B_p @ U_c])
-    bottom = np.hstack([C_x, C_c])
-    return np.vstack([top, bottom])
+    if delay == 0:
+        top = np.hstack([A_p + alpha * B_p @ U_x, alpha * B_p @ U_c])
+        bottom = np.hstack([C_x, C_c])
+        return np.vstack([top, bottom])
+    # One period of transport delay: the plant integrates the previous tick's command, kept as state.
+    n_x, n_c, n_u = A_p.shape[0], C_c.shape[0], U_x.shape[0]
+    return np.block([
+        [A_p, np.zeros((n_x, n_c)), alpha * B_p],
+        [C_x, C_c, np.zeros((n_c, n_u))],
+        [U_x, U_c, np.zeros((n_u, n_u))],
+    ])
 
 
-def _spectral_radius(blocks: tuple[FloatArray, ...], alpha: float) -> float:
-    return float(np.max(np.abs(np.linalg.eigvals(_closed_loop(blocks, alpha)))))
+def _spectral_radius(blocks: tuple[FloatArray, ...], alpha: float, delay: int = 0) -> float:
+    return float(np.max(np.abs(np.linalg.eigvals(_closed_loop(blocks, alpha, delay)))))
 
 
 def check_coupled(
@@ -443,12 +451,13 @@ def check_coupled(
         Name of the operating point, kept in the result.
     """
     blocks = closed_loop_blocks(design, law_name, tuple(active), plant_params)
-    eig = np.asarray(np.linalg.eigvals(_closed_loop(blocks, 1.0)), dtype=complex)
+    delay = design.settings.transport_delay_ticks
+    eig = np.asarray(np.linalg.eigvals(_closed_loop(blocks, 1.0, delay)), dtype=complex)
     radius = float(np.max(np.abs(eig)))
     slowest = float(np.log(max(radius, 1e-300)) / design.period_s)
 
     def stable(alpha: float) -> bool:
-        return _spectral_radius(blocks, alpha) < 1.0
+        return _spectral_radius(blocks, alpha, delay) < 1.0
 
     low, high = 1.0, 1.0
     if radius < 1.0:

@@ -32,11 +32,32 @@ LAW_DEFAULTS: dict[str, dict[str, Any]] = {
 }
 
 
+REALTIME_DEFAULTS: dict[str, dict[str, Any]] = {
+    "paper": {"k_deflection": 250.0},
+    "force-eq": {"kp_force": 0.5e-5, "ki_force": 2e-4},
+    "paper+force-eq": {"k_deflection": 250.0, "ki_force": 2e-4},
+}
+"""Defaults when the coupled check includes one period of transport delay (a realtime rig).
+
+Measured: with the zero-delay defaults a realtime loop ran into a 50-75 kN force-fight limit
+cycle (paper, force-eq, paper+force-eq) while the rudder angle stayed on command; the
+delay-aware check refuses those gains, and accepts these (slowest coupled pole about -22 to
+-30 1/s at 1 ms)."""
+
+
 def settings_for_law(name: str, overrides: Mapping[str, Any] | None = None) -> ControllerSettings:
-    """Default settings for law ``name`` with ``overrides`` (strings or values) applied."""
+    """Default settings for law ``name`` with ``overrides`` (strings or values) applied.
+
+    With ``transport_delay_ticks = 1`` among the overrides the realtime defaults
+    (:data:`REALTIME_DEFAULTS`) replace the zero-delay ones; explicit overrides still win.
+    """
     if name not in _FEATURES:
         raise UnknownLawError(f"unknown law {name!r}; known: {', '.join(LAW_NAMES)}")
-    return ControllerSettings().with_overrides({**LAW_DEFAULTS.get(name, {}), **(overrides or {})})
+    overrides = dict(overrides or {})
+    defaults = dict(LAW_DEFAULTS.get(name, {}))
+    if str(overrides.get("transport_delay_ticks", "0")).strip() in ("1", "1.0"):
+        defaults.update(REALTIME_DEFAULTS.get(name, {}))
+    return ControllerSettings().with_overrides({**defaults, **overrides})
 
 
 class UnknownLawError(KeyError):

@@ -106,8 +106,14 @@ class ControllerSettings:
     stability_margin_rad_s: float = 5.0
     period_scaling: bool = True
     observer_max_sT: float = 3.0
+    transport_delay_ticks: int = 0
+    """Periods between computing a command and the actuators applying it, in the coupled check:
+    0 for ``hil sim`` and lockstep, 1 for a realtime rig (the actuators apply a command from their
+    next sample on)."""
 
     def __post_init__(self) -> None:
+        if self.transport_delay_ticks not in (0, 1):
+            raise SettingsError(f"transport_delay_ticks must be 0 or 1, got {self.transport_delay_ticks}")
         if not self.current_limit_A > 0.0:
             raise SettingsError(f"current_limit_A must be > 0, got {self.current_limit_A}")
         for name in ("integrator_pole_rad_s", "spool_pole_rad_s"):
@@ -210,6 +216,11 @@ def _convert(key: str, type_name: str, raw: Any) -> Any:
             raise ValueError(f"not a boolean: {raw!r}")
         if type_name == "float":
             return float(raw)
+        if type_name == "int":
+            value = float(raw)
+            if value != int(value):
+                raise ValueError(f"not an integer: {raw!r}")
+            return int(value)
         if type_name == "str":
             return str(raw)
         if type_name.startswith("tuple[float"):

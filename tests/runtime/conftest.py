@@ -27,11 +27,13 @@ _channels = itertools.count()
 _DESIGNS: dict[str, Any] = {}
 
 
-def law(name: str = "paper", params: RigParameters | None = None) -> Any:
+def law(name: str = "paper", params: RigParameters | None = None, *, realtime: bool = False) -> Any:
+    """A law designed for lockstep / sim (no transport delay) or for a realtime rig (one period)."""
     params = params or RigParameters.paper()
-    key = f"{name}-{id(params) if params is not RigParameters.paper() else 'paper'}"
+    key = f"{name}-{id(params) if params is not RigParameters.paper() else 'paper'}-{realtime}"
     if key not in _DESIGNS:
-        _DESIGNS[key] = build_design(params, 1e-3, settings_for_law(name), law_name=name)
+        settings = settings_for_law(name, {"transport_delay_ticks": int(realtime)})
+        _DESIGNS[key] = build_design(params, 1e-3, settings, law_name=name)
     return make_law(name, _DESIGNS[key])
 
 
@@ -78,7 +80,8 @@ def make_rig(
         truth=TruthWriter(truth), log=lambda s: None,
     )
     controller = ControllerNode(
-        buses[0], law(law_name, params), params, reference or (lambda t: 0.05 if t >= 0.01 else 0.0),
+        buses[0], law(law_name, params, realtime=not lockstep), params,
+        reference or (lambda t: 0.05 if t >= 0.01 else 0.0),
         ControllerConfig(lockstep=lockstep, duration_s=duration_s, spin_s=0.0,
                          health=health or HealthSettings()),
         log=lambda s: None,

@@ -99,6 +99,17 @@ def test_two_processes_exchange_frames_in_order(vcan_channel: str, capsys: pytes
             f" {FRAME_COUNT} frames each way, round trip p50 {statistics.median(round_trips_ms):.2f} ms"
             f" p99 {p99_ms:.2f} ms"
         )
+    # The measurement also feeds `hil results` (docs/results.md): the runner shares runs/ read-write.
+    rwdir = os.environ.get("HIL_VCAN_RWDIR")
+    if rwdir:
+        Path(rwdir, "vcan-bench.json").write_text(json.dumps({
+            "kernel": os.uname().release,
+            "interface": f"socketcan:{vcan_channel}",
+            "frames": FRAME_COUNT,
+            "round_trip_us": {"p50": 1e3 * statistics.median(round_trips_ms), "p99": 1e3 * p99_ms,
+                              "max": 1e3 * round_trips_ms[-1]},
+            "where": "software-emulated VM (hil vcan)" if os.environ.get("HIL_VCAN_GUEST") == "1" else "native",
+        }, indent=2) + "\n")
 
 
 @pytest.mark.vcan
