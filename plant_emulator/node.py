@@ -44,9 +44,10 @@ from hil.runtime.rig_io import (
     SUPPLY_LOW_SIGNALS,
     Commands,
     NodeTx,
+    drain,
     heartbeat_values,
 )
-from hil.wire.codec import FrameCodec, RxStatus
+from hil.wire.codec import FrameCodec
 from plant_emulator.model import ChannelMode, Plant, PlantState
 from plant_emulator.sensors import Measurement, SensorModel
 from plant_emulator.truth import TruthWriter
@@ -200,14 +201,8 @@ class EmulatorNode:
 
     # ------------------------------------------------------------------ per tick
     def _drain(self) -> None:
-        """Take the frames that arrived, at most ``max_rx_per_tick`` (a babbling node must not stall us)."""
-        recv, decode, accept = self.bus.recv, self.codec.decode_message, self.commands.accept
-        for _ in range(self.config.max_rx_per_tick):
-            msg = recv(0.0)
-            if msg is None:
-                return
-            accept(decode(msg))
-        self.summary.rx_budget_exhausted += 1
+        if drain(self.bus, self.codec, self.commands.accept, self.config.max_rx_per_tick):
+            self.summary.rx_budget_exhausted += 1
 
     def _send(self, msg: can.Message) -> None:
         try:
@@ -472,6 +467,3 @@ class EmulatorNode:
                 s.stop_reason = f"duration {cfg.duration_s:g} s reached"
                 break
 
-
-def rejected_total(summary: EmulatorSummary) -> int:
-    return sum(v for k, v in summary.frames.items() if k not in (RxStatus.OK.value, RxStatus.SKIPPED.value))

@@ -28,6 +28,7 @@ from hil.cli.common import (
 )
 from hil.cli.controller import add_controller_arguments, summary_dict
 from hil.telemetry.sinks import add_rerun_argument, new_recording_id
+from hil.vcan import native_vcan_available
 
 
 def register(subparsers: Any) -> None:
@@ -42,18 +43,6 @@ def register(subparsers: Any) -> None:
     add_controller_arguments(parser)
     add_rerun_argument(parser)
     parser.set_defaults(func=run)
-
-
-def native_vcan(channel: str) -> bool:
-    """True when this host can open SocketCAN ``channel``."""
-    try:
-        import can
-
-        bus = can.Bus(interface="socketcan", channel=channel)
-    except Exception:
-        return False
-    bus.shutdown()
-    return True
 
 
 def has_display() -> bool:
@@ -79,7 +68,7 @@ def run(args: argparse.Namespace) -> int:
         return fail("hil run", exc)
     transport = args.transport
     if transport == "auto":
-        transport = "vcan" if native_vcan(args.channel) else "virtual"
+        transport = "vcan" if native_vcan_available(args.channel) else "virtual"
         if transport == "virtual":
             print(f"hil run: no SocketCAN {args.channel} on this host: running both nodes in this process over "
                   "the in-process bus. For two processes on a real vcan0: `sudo modprobe vcan && sudo ip link add "

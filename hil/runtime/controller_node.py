@@ -35,6 +35,7 @@ from hil.runtime.rig_io import (
     Feedback,
     NodeTx,
     current_values,
+    drain,
     heartbeat_values,
     mode_values,
 )
@@ -165,7 +166,6 @@ class ControllerNode:
         self.monitor = ChannelHealthMonitor(params, self.config.health, self.config.control_period_s)
         self.feedback = Feedback()
         self.inputs = LawInputs()
-        self.outputs: LawOutputs | None = None
         self.telemetry = telemetry
         self.events = events
         self.log = log
@@ -191,17 +191,9 @@ class ControllerNode:
         self.monitor.readmit(channel)
 
     def _drain(self) -> None:
-        """Take the frames that arrived, at most ``max_rx_per_tick`` (a babbling node must not stall the
-        loop; what is left waits for the next tick, and the health monitor sees any loss)."""
-        recv = self.bus.recv
-        decode = self.codec.decode_message
-        accept = self.feedback.accept
-        for _ in range(self.config.max_rx_per_tick):
-            msg = recv(0.0)
-            if msg is None:
-                return
-            accept(decode(msg))
-        self.summary.rx_budget_exhausted += 1
+        # What a flood leaves over waits for the next tick; the health monitor sees any loss.
+        if drain(self.bus, self.codec, self.feedback.accept, self.config.max_rx_per_tick):
+            self.summary.rx_budget_exhausted += 1
 
     def _send(self, msg: can.Message) -> None:
         try:
@@ -497,7 +489,3 @@ class ControllerNode:
             timing.io.add(perf() - t3)
             tick += 1
 
-
-def describe_law_settings(law: ControlLaw) -> dict[str, Any]:
-    """A short description of the law for logs and summaries."""
-    return {"law": getattr(law, "name", "?")}

@@ -8,6 +8,7 @@ schedule (from the DBC) of who sends what on which tick.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import can
@@ -165,6 +166,21 @@ class NodeTx:
 
     def message(self, name: str, values: dict[str, float], *, clip: bool = True) -> can.Message:
         return self.codec.encode_message(name, values, clip=clip)
+
+
+def drain(bus: can.BusABC, codec: FrameCodec, accept: Callable[[RxResult], bool], budget: int) -> bool:
+    """Decode and ``accept`` the frames waiting on ``bus``, at most ``budget`` of them.
+
+    Returns True when the budget ran out (a flooded bus): a babbling node must not stall
+    the loop; the frames left over wait for the next tick.
+    """
+    recv, decode = bus.recv, codec.decode_message
+    for _ in range(budget):
+        msg = recv(0.0)
+        if msg is None:
+            return False
+        accept(decode(msg))
+    return True
 
 
 def current_values(current_A: FloatArray) -> dict[str, float]:
