@@ -40,6 +40,7 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
 
 
 def run(args: argparse.Namespace) -> int:
+    from hil.scenario import ScenarioError
     from hil.sim import SimError, run_scenario
 
     recorder = _Recorder.start(args)
@@ -48,7 +49,7 @@ def run(args: argparse.Namespace) -> int:
         hooks: dict[str, Any] = {"on_tick": recorder.on_tick} if recorder is not None else {}
         result, _ = run_scenario(scenario, args.law, duration_s=args.duration, overrides=parse_assignments(args.set),
                                  **hooks)
-    except (DesignError, SettingsError, UnknownLawError, SimError) as exc:
+    except (DesignError, SettingsError, UnknownLawError, SimError, ScenarioError) as exc:
         print(f"hil sim: {exc}", file=sys.stderr)
         return 2
     finally:

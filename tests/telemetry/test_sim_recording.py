@@ -24,3 +24,9 @@ def test_sim_without_a_csv_or_sink_records_nothing(tmp_path: Path, monkeypatch: 
     monkeypatch.chdir(tmp_path)
     assert main(["sim", "--scenario", "paper", "--duration", "0.01"]) == 0
     assert not list(tmp_path.glob("*.rrd"))
+
+
+def test_unknown_scenario_is_one_line_and_exit_2(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["sim", "--scenario", "no-such-scenario"]) == 2
+    err = capsys.readouterr().err
+    assert "no-such-scenario" in err and "known:" in err and "Traceback" not in err
