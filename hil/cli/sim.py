@@ -124,23 +124,27 @@ class _Recorder:
         return cls(args, default)
 
     def on_tick(self, tick: int, row: dict[str, Any]) -> None:
+        np = self._np
         c, p, ci, pi = self.ctrl_row, self.plant_row, self.ci, self.pi
         m, out, st, cur = row["measurement"], row["outputs"], row["state"], row["current_A"]
         c[ci["rudder_command"]] = row["theta_ref"]
         c[ci["rudder_measured"]] = m.rudder_angle_rad
-        c[ci["rudder_estimated"]] = float(out.x_hat[:, 0].mean())
         p[pi["rudder_truth"]] = st.theta_rad
         for i in range(3):
             n = i + 1
             for name, value in (("force", m.force_N[i]), ("position", m.position_m[i]), ("pressure", m.pressure_Pa[i]),
-                                ("spool", m.spool_m[i]), ("current", cur[i]), ("sliding", out.sigma[i]),
-                                ("switching", out.switching_A[i]), ("z", out.z_A[i])):
+                                ("spool", m.spool_m[i]), ("current", cur[i]),
+                                ("current_unsat", out.current_unsaturated_A[i]), ("sliding", out.sigma[i]),
+                                ("switching", out.switching_A[i]), ("z", out.z_A[i]), ("force_eq", out.force_eq_A[i])):
                 c[ci[f"{name}_{n}"]] = value
             for name, value in (("force", st.force_N[i]), ("position", st.position_m[i]),
                                 ("pressure", st.load_pressure_Pa[i]), ("spool", st.spool_m[i]), ("current", cur[i])):
                 p[pi[f"{name}_{n}"]] = value
-        c[ci["force_spread"]] = float(self._np.ptp(m.force_N))
-        p[pi["force_spread"]] = float(self._np.ptp(st.force_N))
+        # The publisher derives the estimate, spreads and error norms from these inputs, as for the rig.
+        c[self.ctrl_schema.input_slice("law_rows")] = np.concatenate(
+            [out.x_hat, out.x_ref[np.newaxis], out.control_error, out.sync_error, out.sliding_error]).ravel()
+        c[self.ctrl_schema.input_slice("state_scale")] = row["law"].design.for_n(3).model.state_scale
+        p[pi["force_spread"]] = float(np.ptp(st.force_N))
         self.ctrl.push(tick, row["t"], c)
         self.plant.push(tick, row["t"], p)
 

@@ -158,24 +158,8 @@ class ControlLaw:
         self._x_ref = self._state_rows[N_CHANNELS]
         # Tick rows: x_hat(k|k) (3), x_M(k) (1), e (3), Delta e (3), E (3). [e; Delta e] is one
         # product of the first four rows; one product of all rows gives every dot of the tick.
-        n = N_CHANNELS
-        self._tick_rows = np.zeros((4 * n + 1, N_STATES))
-        out = self.outputs
-        out.x_hat = self._tick_rows[0:n]
-        out.x_ref = self._tick_rows[n]
-        self._errors = self._tick_rows[n + 1 : 3 * n + 1]
-        out.control_error = self._tick_rows[n + 1 : 2 * n + 1]
-        out.sync_error = self._tick_rows[2 * n + 1 : 3 * n + 1]
-        out.sliding_error = self._tick_rows[3 * n + 1 :]
         # The (3,) float outputs are rows of one buffer, written with one flat assignment.
-        self._out_rows = np.zeros((6, N_CHANNELS))
-        self._out_flat = self._out_rows.reshape(-1)
-        out.current_A = self._out_rows[0]
-        out.current_unsaturated_A = self._out_rows[1]
-        out.sigma = self._out_rows[2]
-        out.switching_A = self._out_rows[3]
-        out.z_A = self._out_rows[4]
-        out.force_eq_A = self._out_rows[5]
+        self._bind(np.zeros((4 * N_CHANNELS + 1, N_STATES)), np.zeros((6, N_CHANNELS)))
         self._zeros9 = [0.0] * (3 * N_CHANNELS)
         # [x_hat(k|k), u(k)] per channel and [x_M(k), u_M(k)]: the rows of the predict product.
         self._predict_rows = np.zeros((N_CHANNELS + 1, N_STATES + 1))
@@ -206,6 +190,50 @@ class ControlLaw:
             errors[N_CHANNELS:, :N_CHANNELS] = np.eye(N_CHANNELS) - np.outer(np.ones(N_CHANNELS), weights)
             self._patterns[pattern] = (weights, weights.tolist(), mask.tolist(), errors)
         self.reset()
+
+    def _bind(self, tick_rows: FloatArray, out_rows: FloatArray) -> None:
+        n, out = N_CHANNELS, self.outputs
+        self._tick_rows = tick_rows
+        out.x_hat = tick_rows[0:n]
+        out.x_ref = tick_rows[n]
+        self._errors = tick_rows[n + 1 : 3 * n + 1]
+        out.control_error = tick_rows[n + 1 : 2 * n + 1]
+        out.sync_error = tick_rows[2 * n + 1 : 3 * n + 1]
+        out.sliding_error = tick_rows[3 * n + 1 :]
+        self._out_rows = out_rows
+        self._out_flat = out_rows.reshape(-1)
+        out.current_A = out_rows[0]
+        out.current_unsaturated_A = out_rows[1]
+        out.sigma = out_rows[2]
+        out.switching_A = out_rows[3]
+        out.z_A = out_rows[4]
+        out.force_eq_A = out_rows[5]
+
+    def bind_output_buffers(self, tick_rows: FloatArray, out_rows: FloatArray) -> None:
+        """Write the outputs into caller-owned memory from now on (e.g. a telemetry row).
+
+        The tick then needs no gathering copy: the row already holds what the law computed.
+
+        Parameters
+        ----------
+        tick_rows : ndarray, shape (13, 6), float64, C-contiguous
+            Receives ``[x_hat (3); x_M; e (3); Delta e (3); E (3)]``.
+        out_rows : ndarray, shape (6, 3), float64, C-contiguous
+            Receives ``[current_A; current_unsaturated_A; sigma; switching_A; z_A; force_eq_A]``.
+
+        Raises
+        ------
+        ValueError
+            If a buffer has the wrong shape or dtype, or is not C-contiguous (a reshape would copy).
+        """
+        for name, buf, shape in (("tick_rows", tick_rows, self._tick_rows.shape),
+                                 ("out_rows", out_rows, self._out_rows.shape)):
+            if buf.shape != shape or buf.dtype != np.float64 or not buf.flags.c_contiguous:
+                raise ValueError(f"{name}: need a C-contiguous float64 array of shape {shape}, got "
+                                 f"{buf.dtype} {buf.shape} (contiguous: {buf.flags.c_contiguous})")
+        tick_rows[:] = self._tick_rows
+        out_rows[:] = self._out_rows
+        self._bind(tick_rows, out_rows)
 
     def _tick_matrices(self, cd: ChannelDesign) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, float, float]:
         """``(M^T, dot columns, [A_d^T; B_d^T], k^T, feed-forward, switch share)`` of one channel design.

@@ -12,8 +12,8 @@ receive path; bad or late feedback is counted and handled by the health monitor.
 
 from __future__ import annotations
 
-import math
 import os
+import struct
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -39,11 +39,12 @@ from hil.runtime.rig_io import (
     heartbeat_values,
     mode_values,
 )
-from hil.wire.codec import FrameCodec, RxStatus
+from hil.wire.codec import FrameCodec
 
 if TYPE_CHECKING:
     from hil.telemetry.buffer import TickBuffer
     from hil.telemetry.events import EventQueue
+    from hil.telemetry.schema import TelemetrySchema
 
 Reference = Callable[[float], float]
 
@@ -91,6 +92,10 @@ class ControllerConfig:
     health: HealthSettings = field(default_factory=HealthSettings)
 
 
+#: Most frames read (and dropped) before tick 0; a bus that never runs dry is caught by the tick's budget.
+STALE_FLUSH_LIMIT = 100_000
+
+
 @dataclass
 class ControllerSummary:
     """End-of-run report."""
@@ -104,6 +109,8 @@ class ControllerSummary:
     telemetry_dropped: int = 0
     rx_budget_exhausted: int = 0
     """Ticks that hit ``max_rx_per_tick`` (a flooded bus)."""
+    stale_at_start: int = 0
+    """Frames queued before the loop started (read and dropped: tick 0 must see fresh feedback)."""
 
     def format(self) -> str:
         lines = [f"controller stopped after {self.ticks} ticks: {self.stop_reason}", self.timing.format()]
@@ -116,6 +123,8 @@ class ControllerSummary:
             lines.append(f"    ... {len(self.health_events) - 20} more")
         if self.lockstep_retries:
             lines.append(f"  lockstep retries: {self.lockstep_retries}")
+        if self.stale_at_start:
+            lines.append(f"  stale frames read before tick 0 (queued during start-up): {self.stale_at_start}")
         if self.rx_budget_exhausted:
             lines.append(f"  ticks with more frames than the receive budget (flooded bus): {self.rx_budget_exhausted}")
         return "\n".join(lines)
@@ -173,14 +182,12 @@ class ControllerNode:
         self._stop = False
         self._modes = np.full(N_CHANNELS, MODE_ACTIVE, dtype=np.int64)
         self._events_seen = 0
-        self._row = np.zeros(telemetry.schema.n_fields) if telemetry is not None else None
-        self._columns = self._telemetry_columns()
+        self._row: np.ndarray | None = None
+        if telemetry is not None:
+            self._bind_telemetry_row(telemetry.schema)
         self._total: int | None = None
         self._all_failed_limit: int | None = None
         self._all_failed_for = 0
-        self._inv_scale = 1.0 / law.design.for_n(N_CHANNELS).model.state_scale
-        self._tmp = np.zeros((N_CHANNELS, self._inv_scale.size))
-        self._norm = np.zeros(N_CHANNELS)
 
     # ------------------------------------------------------------------ control
     def stop(self) -> None:
@@ -232,6 +239,8 @@ class ControllerNode:
 
     def _post_events(self, tick: int, t_s: float) -> None:
         events = self.monitor.events
+        if self._events_seen < len(events) and self._row is not None:
+            np.copyto(self._health_view, self.monitor.states)  # states change only with an event
         while self._events_seen < len(events):
             event = events[self._events_seen]
             self._events_seen += 1
@@ -242,60 +251,40 @@ class ControllerNode:
                 self.events.post(tick, t_s, event.format(), level)
 
     # ------------------------------------------------------------------ telemetry
-    def _telemetry_columns(self) -> dict[str, Any]:
-        """Column indices of the controller schema, looked up once (the tick only assigns)."""
-        if self.telemetry is None:
-            return {}
-        index = {name: i for i, name in enumerate(self.telemetry.schema.names)}
+    def _bind_telemetry_row(self, schema: TelemetrySchema) -> None:
+        """One row the tick works in: the feedback samples and the law's outputs are views of it.
 
-        def per_channel(prefix: str) -> np.ndarray:
-            return np.array([index[f"{prefix}_{n}"] for n in range(1, N_CHANNELS + 1)])
+        So handing a tick to telemetry is a few scalar stores and one copy into the shared ring,
+        not a gather of ~100 values; norms and spreads are derived by the publisher
+        (:class:`hil.telemetry.schema.ControllerDerivation`).
+        """
+        from hil.telemetry.schema import FEEDBACK_SERIES, FRAME_CAUSES, LAW_OUTPUT_SERIES, TICK_SERIES
 
-        cols: dict[str, Any] = {key: per_channel(key) for key in (
-            "force", "position", "pressure", "spool", "current", "error_norm", "sync_error_norm", "sliding",
-            "switching", "z", "health")}
-        for key in ("rudder_command", "rudder_measured", "rudder_estimated", "force_spread", "wake_lateness",
-                    "compute_time", "io_time", "overruns"):
-            cols[key] = index[key]
-        cols["frames"] = [(index[f"frames_{st.value}"], st) for st in RxStatus if f"frames_{st.value}" in index]
-        return cols
+        row = np.full(schema.n_fields, np.nan)
+        samples = row[schema.contiguous(FEEDBACK_SERIES)].reshape(4, N_CHANNELS)
+        self.feedback = Feedback(force_N=samples[0], position_m=samples[1], pressure_Pa=samples[2],
+                                 spool_m=samples[3])
+        law_rows = row[schema.input_slice("law_rows")]
+        self.law.bind_output_buffers(law_rows.reshape(-1, self.law.outputs.x_hat.shape[1]),
+                                     row[schema.contiguous(LAW_OUTPUT_SERIES)].reshape(-1, N_CHANNELS))
+        row[schema.input_slice("state_scale")] = self.law.design.for_n(N_CHANNELS).model.state_scale
+        self._row = row
+        self._health_view = row[schema.contiguous([f"health_{n}" for n in range(1, N_CHANNELS + 1)])]
+        self._health_view[:] = self.monitor.states
+        # The tick's own values (TICK_SERIES) are one block, stored with one pack_into.
+        block = schema.contiguous(TICK_SERIES)
+        self._tick_pack = struct.Struct(f"<{len(TICK_SERIES)}d").pack_into
+        self._tick_block: Any = row.data.cast("B")[block.start * 8 : block.stop * 8]
+        if len(self.codec.counts) != len(FRAME_CAUSES) or any(
+                st.value != cause for st, cause in zip(self.codec.counts, FRAME_CAUSES, strict=True)):
+            raise ValueError("the codec's counts are not in FRAME_CAUSES order: the telemetry row would mislabel them")
 
-    def _push_telemetry(self, tick: int, t_s: float, out: LawOutputs, lateness_s: float,
-                        compute_s: float, io_s: float) -> None:
-        row, cols, fb = self._row, self._columns, self.feedback
+    def _push_telemetry(self, tick: int, t_s: float, lateness_s: float, compute_s: float, io_s: float) -> None:
+        row = self._row
         if row is None or self.telemetry is None:
             return
-        row[cols["rudder_command"]] = self.inputs.theta_ref_rad
-        row[cols["rudder_measured"]] = fb.rudder_angle_rad
-        x_hat = out.x_hat
-        row[cols["rudder_estimated"]] = (x_hat[0, 0] + x_hat[1, 0] + x_hat[2, 0]) / 3.0
-        row[cols["force"]] = fb.force_N
-        row[cols["position"]] = fb.position_m
-        row[cols["pressure"]] = fb.pressure_Pa
-        row[cols["spool"]] = fb.spool_m
-        row[cols["current"]] = out.current_A
-        row[cols["sliding"]] = out.sigma
-        row[cols["switching"]] = out.switching_A
-        row[cols["z"]] = out.z_A
-        row[cols["health"]] = self.monitor.states
-        # Norms of the scaled errors (states mix metres and pascals: unscaled norms mean nothing).
-        tmp, norm = self._tmp, self._norm
-        np.multiply(out.control_error, self._inv_scale, out=tmp)
-        np.einsum("ij,ij->i", tmp, tmp, out=norm)
-        row[cols["error_norm"]] = np.sqrt(norm, out=norm)
-        np.multiply(out.sync_error, self._inv_scale, out=tmp)
-        np.einsum("ij,ij->i", tmp, tmp, out=norm)
-        row[cols["sync_error_norm"]] = np.sqrt(norm, out=norm)
-        f1, f2, f3 = fb.force_N
-        finite = [f for f in (f1, f2, f3) if f == f]
-        row[cols["force_spread"]] = max(finite) - min(finite) if finite else math.nan
-        row[cols["wake_lateness"]] = lateness_s
-        row[cols["compute_time"]] = compute_s
-        row[cols["io_time"]] = io_s
-        row[cols["overruns"]] = self.summary.timing.overruns
-        counts = self.codec.counts
-        for col, status in cols["frames"]:
-            row[col] = counts[status]
+        self._tick_pack(self._tick_block, 0, self.inputs.theta_ref_rad, self.feedback.rudder_angle_rad, lateness_s,
+                        compute_s, io_s, self.summary.timing.overruns, *self.codec.counts.values())
         t0 = time.perf_counter()
         self.telemetry.push(tick, t_s, row)
         self.summary.timing.telemetry_push.add(time.perf_counter() - t0)
@@ -355,6 +344,14 @@ class ControllerNode:
                 )
             if self._stop:
                 return
+        # What queued up while this process started (seconds on a slow host, while the actuators kept
+        # sending) is stale: read it all now, so tick 0 sees this period's feedback and not a backlog
+        # that mixes old samples with new ones. Decoded, so the E2E counters stay in step.
+        flushed = 0
+        while flushed < STALE_FLUSH_LIMIT and (msg := self.bus.recv(0.0)) is not None:
+            self.feedback.accept(self.codec.decode_message(msg))
+            flushed += 1
+        self.summary.stale_at_start = flushed
 
     def _run_realtime(self) -> None:
         try:
@@ -397,7 +394,7 @@ class ControllerNode:
         self._send_commands(tick, out)
         t3 = perf()
         self._post_events(tick, t_s)
-        self._push_telemetry(tick, t_s, out, tt.lateness_s, t2 - t1, (t1 - t0) + (t3 - t2))
+        self._push_telemetry(tick, t_s, tt.lateness_s, t2 - t1, (t1 - t0) + (t3 - t2))
         t4 = perf()
         timing.ticks += 1
         timing.lateness.add(tt.lateness_s)
@@ -474,7 +471,7 @@ class ControllerNode:
             self._send_commands(tick, out)
             self._sim_step(tick, reset=False)
             self._post_events(tick, t_s)
-            self._push_telemetry(tick, t_s, out, 0.0, t2 - t1, 0.0)
+            self._push_telemetry(tick, t_s, 0.0, t2 - t1, 0.0)
             timing.ticks += 1
             timing.compute.add(t2 - t1)
             s.ticks = timing.ticks

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -114,6 +115,11 @@ class TickBuffer:
         self._ticks_mv = shared.memoryview_of("ticks", "q")
         self._times_mv = shared.memoryview_of("times", "d")
         self._wall_mv = shared.memoryview_of("wall", "d")
+        # A row goes in as one memoryview byte copy (~0.3 us; numpy's row assignment ~1 us).
+        self._values_bytes = shared.memoryview_of("values", "B")
+        self._row_bytes = 8 * schema.n_fields
+        self._last_row: FloatArray | None = None
+        self._last_bytes: Any = None
         # Producer-local copy of the write index (the producer is the only writer).
         self._written = int(self._header[_WRITTEN])
 
@@ -145,21 +151,26 @@ class TickBuffer:
             Tick number (monotonic within a run).
         time_s : float
             Loop / simulation time of the tick [s].
-        values : ndarray of float64, shape (n_fields,)
+        values : ndarray of float64, shape (n_fields,), C-contiguous
             The row, SI, columns as in the schema. Copied.
 
         Raises
         ------
         ValueError
-            If ``values`` has the wrong shape.
+            If ``values`` has the wrong shape or dtype, or is not contiguous.
         """
-        if values.shape != self._row_shape:
-            raise ValueError(
-                f"TickBuffer[{self.schema.source}].push: values shape {values.shape}, expected {self._row_shape}"
-            )
+        if values is not self._last_row:  # a tick pushes the same row object every time: check it once
+            if values.shape != self._row_shape or values.dtype != np.float64 or not values.flags.c_contiguous:
+                raise ValueError(
+                    f"TickBuffer[{self.schema.source}].push: values {values.dtype} {values.shape}, expected a "
+                    f"contiguous float64 row of shape {self._row_shape}"
+                )
+            # The exported buffer also keeps numpy from resizing the row in place behind our back.
+            self._last_row, self._last_bytes = values, values.data.cast("B")
         i = self._written
         slot = i % self.capacity
-        self._values[slot] = values
+        n = self._row_bytes
+        self._values_bytes[slot * n : slot * n + n] = self._last_bytes
         self._ticks_mv[slot] = tick
         self._times_mv[slot] = time_s
         self._wall_mv[slot] = time.time()

@@ -211,6 +211,8 @@ class PublisherCore:
         schema = src.buffer.schema
         n = len(rows)
         if n:
+            if schema.derive is not None:
+                schema.derive(schema, rows.values)  # norms, spreads, means: here, not in the tick
             indexes = _time_columns(rows.ticks, rows.times_s, rows.wall_s, self.wall_time)
             for group, scales in zip(schema.groups, src.scales, strict=True):
                 self._send_group(group, scales, rows, indexes)

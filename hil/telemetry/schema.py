@@ -22,9 +22,13 @@ from __future__ import annotations
 
 import math
 import re
+import warnings
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from types import MappingProxyType
+
+import numpy as np
+import numpy.typing as npt
 
 from hil.params import N_CHANNELS
 
@@ -36,8 +40,8 @@ _SOURCE_RE = re.compile(r"^[a-z][a-z0-9_]*$")
 #: in the order the ``/bus/frames/controller`` entity lists them. ``ok`` counts accepted frames.
 FRAME_CAUSES: tuple[str, ...] = (
     "ok",
-    "repeated",
     "skipped",
+    "repeated",
     "wrong_sequence",
     "bad_crc",
     "bad_length",
@@ -46,6 +50,7 @@ FRAME_CAUSES: tuple[str, ...] = (
     "not_data",
     "decode_error",
 )
+"""In :class:`hil.wire.codec.RxStatus` order (tested), so a tick copies the codec's counts in one store."""
 
 #: Channel health states, as pushed in the ``health_<n>`` series.
 HEALTH_STATES: Mapping[int, str] = MappingProxyType({0: "ok", 1: "suspect", 2: "failed", 3: "readmitting"})
@@ -148,7 +153,14 @@ class TelemetrySchema:
         On an empty schema, duplicate names, or series of one entity with different units.
     """
 
-    def __init__(self, source: str, series: Iterable[Series]) -> None:
+    def __init__(
+        self,
+        source: str,
+        series: Iterable[Series],
+        *,
+        inputs: Sequence[tuple[str, int]] = (),
+        derive: Derivation | None = None,
+    ) -> None:
         if not _SOURCE_RE.match(source):
             raise SchemaError(f"schema source {source!r}: must match {_SOURCE_RE.pattern}")
         self.source = source
@@ -176,11 +188,54 @@ class TelemetrySchema:
                     f"schema {source!r}: entity {g.entity_path!r} mixes units {sorted(units)} "
                     f"(series {[s.name for s in g.series]})"
                 )
+        # Raw input blocks follow the series: the tick writes them, the publisher derives from them.
+        self.inputs: tuple[tuple[str, int], ...] = tuple((str(n), int(w)) for n, w in inputs)
+        self._inputs: dict[str, slice] = {}
+        column = len(self.series)
+        for name, width in self.inputs:
+            if not _NAME_RE.match(name) or name in self._index or name in self._inputs:
+                raise SchemaError(f"schema {source!r}: input {name!r} must be a new name matching {_NAME_RE.pattern}")
+            if width < 1:
+                raise SchemaError(f"schema {source!r}: input {name!r} must have width >= 1, got {width}")
+            self._inputs[name] = slice(column, column + width)
+            column += width
+        self._n_columns = column
+        self.derive = derive
+        self.derived: tuple[str, ...] = tuple(derive.outputs) if derive is not None else ()
+        for name in self.derived:
+            if name not in self._index:
+                raise SchemaError(f"schema {source!r}: derived series {name!r} is not a series of the schema")
 
     @property
     def n_fields(self) -> int:
-        """Number of columns of a tick row."""
-        return len(self.series)
+        """Number of columns of a tick row: one per series, then the input blocks."""
+        return self._n_columns
+
+    def input_slice(self, name: str) -> slice:
+        """Columns of input block ``name`` in the tick row.
+
+        Raises
+        ------
+        KeyError
+            If the schema has no such input.
+        """
+        try:
+            return self._inputs[name]
+        except KeyError:
+            raise KeyError(f"schema {self.source!r} has no input {name!r}; inputs: {list(self._inputs)}") from None
+
+    def contiguous(self, names: Sequence[str]) -> slice:
+        """The columns of ``names`` as one slice, so a tick can write them through one view.
+
+        Raises
+        ------
+        SchemaError
+            If the series do not sit next to each other in this order.
+        """
+        cols = self.indices(names)
+        if list(cols) != list(range(cols[0], cols[0] + len(cols))):
+            raise SchemaError(f"schema {self.source!r}: series {list(names)} are not contiguous (columns {cols})")
+        return slice(cols[0], cols[0] + len(cols))
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -215,10 +270,69 @@ class TelemetrySchema:
         return tuple(self.index(n) for n in names)
 
     def __reduce__(self) -> tuple[object, ...]:
-        return (TelemetrySchema, (self.source, self.series))
+        return (_rebuild_schema, (self.source, self.series, self.inputs, self.derive))
 
     def __repr__(self) -> str:
-        return f"TelemetrySchema({self.source!r}, {self.n_fields} series, {len(self.groups)} entities)"
+        return (
+            f"TelemetrySchema({self.source!r}, {len(self.series)} series, {len(self.groups)} entities, "
+            f"{self.n_fields} columns)"
+        )
+
+
+def _rebuild_schema(
+    source: str, series: tuple[Series, ...], inputs: tuple[tuple[str, int], ...], derive: Derivation | None
+) -> TelemetrySchema:
+    return TelemetrySchema(source, series, inputs=inputs, derive=derive)
+
+
+class Derivation:
+    """Series the publisher computes from the tick's raw columns, off the real-time path.
+
+    A tick should only copy what it already has (measurements, the law's output buffers)
+    into its row; norms, spreads and means are computed here, on whole batches of rows, in
+    the publisher process. Subclasses list the series they fill in :attr:`outputs` and
+    implement :meth:`__call__`; they must be picklable (module-level, plain attributes).
+    """
+
+    outputs: tuple[str, ...] = ()
+
+    def __call__(self, schema: TelemetrySchema, values: npt.NDArray[np.float64]) -> None:
+        """Fill the derived columns of ``values`` (shape (n, n_fields)) in place."""
+        raise NotImplementedError
+
+
+class ControllerDerivation(Derivation):
+    """``rudder_estimated``, ``force_spread`` and the law's error norms, from the raw controller row.
+
+    Inputs used: ``law_rows`` (the law's tick rows ``[x_hat (3); x_M; e (3); Delta e (3); E (3)]``
+    by 6 states) and ``state_scale`` (typical magnitude of each state: the norms are of scaled
+    errors, since the states mix metres and pascals).
+    """
+
+    outputs = (
+        "rudder_estimated", "force_spread",
+        *(f"error_norm_{n}" for n in range(1, N_CHANNELS + 1)),
+        *(f"sync_error_norm_{n}" for n in range(1, N_CHANNELS + 1)),
+    )
+
+    def __call__(self, schema: TelemetrySchema, values: npt.NDArray[np.float64]) -> None:
+        n = values.shape[0]
+        if n == 0:
+            return
+        rows = values[:, schema.input_slice("law_rows")].reshape(n, 4 * N_CHANNELS + 1, -1)
+        scale = values[:, schema.input_slice("state_scale")]
+        values[:, schema.index("rudder_estimated")] = rows[:, :N_CHANNELS, 0].mean(axis=1)
+        force = values[:, list(schema.indices([f"force_{c}" for c in range(1, N_CHANNELS + 1)]))]
+        with np.errstate(invalid="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN rows (no force frame) give NaN
+            values[:, schema.index("force_spread")] = np.nanmax(force, axis=1) - np.nanmin(force, axis=1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            inv = 1.0 / scale[:, np.newaxis, :]
+            error = rows[:, N_CHANNELS + 1 : 2 * N_CHANNELS + 1] * inv
+            sync = rows[:, 2 * N_CHANNELS + 1 : 3 * N_CHANNELS + 1] * inv
+        for c in range(N_CHANNELS):
+            values[:, schema.index(f"error_norm_{c + 1}")] = np.sqrt(np.einsum("ij,ij->i", error[:, c], error[:, c]))
+            values[:, schema.index(f"sync_error_norm_{c + 1}")] = np.sqrt(np.einsum("ij,ij->i", sync[:, c], sync[:, c]))
 
 
 def _per_channel(
@@ -238,20 +352,21 @@ def _per_channel(
     ]
 
 
-def _channel_physics(source: str) -> list[Series]:
-    """Forces, spread, positions, pressures, spools and currents seen by ``source``."""
+def _force_spread(source: str) -> Series:
+    return Series(
+        "force_spread",
+        f"/force/spread/{source}",
+        "N",
+        "spread (max-min)",
+        "spread",
+        labels={"source": source, "quantity": "force_spread"},
+    )
+
+
+def _measured(source: str) -> list[Series]:
+    """Forces, piston positions, load pressures and spools seen by ``source``, in that (row) order."""
     out: list[Series] = []
     out += _per_channel("force", f"/force/{source}", "N", 1.0, "forces", "F{n}", source, "force")
-    out.append(
-        Series(
-            "force_spread",
-            f"/force/spread/{source}",
-            "N",
-            "spread (max-min)",
-            "spread",
-            labels={"source": source, "quantity": "force_spread"},
-        )
-    )
     out += _per_channel(
         "position", f"/piston/position/{source}", "mm", 1e3, "positions", "x{n}", source, "piston_position"
     )
@@ -259,8 +374,35 @@ def _channel_physics(source: str) -> list[Series]:
         "pressure", f"/pressure/load/{source}", "bar", 1e-5, "pressures", "p_L{n}", source, "load_pressure"
     )
     out += _per_channel("spool", f"/spool/position/{source}", "um", 1e6, "spools", "x_v{n}", source, "spool")
-    out += _per_channel("current", f"/servo/current/{source}", "mA", 1e3, "currents", "i{n}", source, "current")
     return out
+
+
+def _currents(source: str) -> list[Series]:
+    return _per_channel("current", f"/servo/current/{source}", "mA", 1e3, "currents", "i{n}", source, "current")
+
+
+#: Series of the controller row in the order of the law's output buffer (:class:`hil.control.laws.LawOutputs`
+#: rows ``current_A, current_unsaturated_A, sigma, switching_A, z_A, force_eq_A``): the law writes them in place.
+LAW_OUTPUT_SERIES: tuple[str, ...] = tuple(
+    f"{stem}_{n}"
+    for stem in ("current", "current_unsat", "sliding", "switching", "z", "force_eq")
+    for n in range(1, N_CHANNELS + 1)
+)
+
+#: Series of the controller row in the order of :class:`hil.runtime.rig_io.Feedback`'s sample block.
+FEEDBACK_SERIES: tuple[str, ...] = tuple(
+    f"{stem}_{n}" for stem in ("force", "position", "pressure", "spool") for n in range(1, N_CHANNELS + 1)
+)
+
+#: Series of the controller row the tick itself stores every tick, contiguous and in this order
+#: (one ``struct.pack_into``): command and measured angle, loop timing, overruns, frame counts.
+TICK_SERIES: tuple[str, ...] = (
+    "rudder_command", "rudder_measured", "wake_lateness", "compute_time", "io_time", "overruns",
+    *(f"frames_{cause}" for cause in FRAME_CAUSES),
+)
+
+#: Width of the law's tick rows ``[x_hat (3); x_M; e (3); Delta e (3); E (3)]`` x 6 states.
+LAW_ROWS_WIDTH = (4 * N_CHANNELS + 1) * 6
 
 
 def controller_schema() -> TelemetrySchema:
@@ -268,45 +410,35 @@ def controller_schema() -> TelemetrySchema:
 
     Columns (push SI values; display unit in brackets):
 
-    - ``rudder_command``, ``rudder_measured``, ``rudder_estimated`` [deg]: rudder angle, rad in.
-    - ``force_1..3`` [N], ``force_spread`` [N] (max-min of the three).
-    - ``position_1..3`` [mm], ``pressure_1..3`` [bar], ``spool_1..3`` [um]: as measured or
-      estimated by the controller (m, Pa, m in).
-    - ``current_1..3`` [mA]: servo current commands (A in).
-    - ``error_norm_n`` |e_n|, ``sync_error_norm_n`` |Delta e_n|, ``sliding_n``
-      s_n = B_m^T P E_n, ``switching_n`` (switching term), ``z_n`` (synchronisation
-      input, A): the law's internals per channel (SI of the law's scaled state).
+    - ``rudder_command``, ``rudder_measured`` [deg]: rudder angle, rad in;
+      ``rudder_estimated`` (derived: mean of the observers' rudder angles).
+    - ``force_1..3`` [N], ``position_1..3`` [mm], ``pressure_1..3`` [bar], ``spool_1..3`` [um]:
+      as received this tick (N, m, Pa, m in; NaN when not received); ``force_spread`` [N]
+      (derived: max-min of the received forces).
+    - the law's output buffer, in its order: ``current_1..3`` [mA] (commands, A in),
+      ``current_unsat_1..3`` [mA] (before the current limit), ``sliding_n`` s_n = B_m^T P E_n,
+      ``switching_n`` [A] (switching term), ``z_n`` [A] (synchronisation input),
+      ``force_eq_n`` [A] (force-equalisation term).
+    - ``error_norm_n`` |e_n|, ``sync_error_norm_n`` |Delta e_n| (derived: norms of the scaled
+      errors, from the ``law_rows`` and ``state_scale`` inputs).
     - ``health_1..3``: 0 ok, 1 suspect, 2 failed, 3 readmitting.
     - ``wake_lateness``, ``compute_time``, ``io_time`` [us] (s in); ``overruns``
       (cumulative count).
     - ``frames_<cause>`` for each of :data:`FRAME_CAUSES` (cumulative counts).
-    - ``bus_load`` [%] (fraction 0..1 in).
+
+    Inputs (raw, not shown): ``law_rows`` (the law's tick rows, :data:`LAW_ROWS_WIDTH`) and
+    ``state_scale`` (6, constant). The bus load is the monitor's (``hil monitor``): the
+    controller only sees its own frames.
     """
     src = "controller"
-    series: list[Series] = [
-        Series(
-            f"rudder_{what}",
-            "/rudder/angle/controller",
-            "deg",
-            what,
-            "rudder",
-            scale=RAD_TO_DEG,
-            labels={"source": src, "quantity": "rudder_angle"},
-        )
-        for what in ("command", "measured", "estimated")
-    ]
-    series += _channel_physics(src)
-    law = (
-        ("error_norm", "|e{n}|", "control_error_norm"),
-        ("sync_error_norm", "|Δe{n}|", "sync_error_norm"),
-        ("sliding", "s{n}", "sliding_variable"),
-        ("switching", "sw{n}", "switching_term"),
-        ("z", "z{n}", "sync_input"),
-    )
-    for stem, label, quantity in law:
-        view = "law_errors" if stem.endswith("error_norm") else "law_sliding"
-        series += _per_channel(stem, f"/law/{stem}", "", 1.0, view, label, src, quantity)
-    series += _per_channel("health", "/health/channel", "", 1.0, "health", "health{n}", src, "health")
+
+    def rudder(what: str) -> Series:
+        return Series(f"rudder_{what}", "/rudder/angle/controller", "deg", what, "rudder", scale=RAD_TO_DEG,
+                      labels={"source": src, "quantity": "rudder_angle"})
+
+    # Row order = the tick's memory layout (TICK_SERIES, FEEDBACK_SERIES, LAW_OUTPUT_SERIES blocks);
+    # what a plot shows depends only on entity paths and labels.
+    series: list[Series] = [rudder("command"), rudder("measured")]
     series += [
         Series(
             name,
@@ -324,8 +456,29 @@ def controller_schema() -> TelemetrySchema:
         Series(f"frames_{cause}", "/bus/frames/controller", "", cause, "frames", labels={"source": src, "cause": cause})
         for cause in FRAME_CAUSES
     ]
-    series.append(Series("bus_load", "/bus/load", "%", "bus load", "bus_load", scale=100.0, labels={"source": src}))
-    return TelemetrySchema(src, series)
+    series.append(rudder("estimated"))
+    series += _measured(src)
+    series.append(_force_spread(src))
+    series += _currents(src)
+    series += _per_channel(
+        "current_unsat", f"/servo/current_unsaturated/{src}", "mA", 1e3, "currents", "i{n} unsat", src,
+        "current_unsaturated",
+    )
+    law = (
+        ("sliding", "s{n}", "sliding_variable", ""),
+        ("switching", "sw{n}", "switching_term", "A"),
+        ("z", "z{n}", "sync_input", "A"),
+        ("force_eq", "fe{n}", "force_eq_term", "A"),
+        ("error_norm", "|e{n}|", "control_error_norm", ""),
+        ("sync_error_norm", "|Δe{n}|", "sync_error_norm", ""),
+    )
+    for stem, label, quantity, unit in law:
+        view = "law_errors" if stem.endswith("error_norm") else "law_sliding"
+        series += _per_channel(stem, f"/law/{stem}", unit, 1.0, view, label, src, quantity)
+    series += _per_channel("health", "/health/channel", "", 1.0, "health", "health{n}", src, "health")
+    return TelemetrySchema(
+        src, series, inputs=(("law_rows", LAW_ROWS_WIDTH), ("state_scale", 6)), derive=ControllerDerivation()
+    )
 
 
 def plant_schema() -> TelemetrySchema:
@@ -352,7 +505,9 @@ def plant_schema() -> TelemetrySchema:
             labels={"source": src, "quantity": "rudder_angle"},
         )
     ]
-    series += _channel_physics(src)
+    series += _measured(src)
+    series.append(_force_spread(src))
+    series += _currents(src)
     series += _per_channel("mode", "/plant/channel_mode", "", 1.0, "health", "mode{n}", src, "channel_mode")
     series.append(
         Series("faults_active", "/plant/faults_active", "", "faults active", "health", labels={"source": src})

@@ -75,6 +75,28 @@ def test_push_rejects_wrong_shape() -> None:
         buf.push(0, 0.0, np.zeros(4))
 
 
+def test_push_rejects_rows_it_cannot_copy_as_bytes() -> None:
+    buf = TickBuffer(small_schema(), capacity=8)
+    with pytest.raises(ValueError, match="float64"):
+        buf.push(0, 0.0, np.zeros(3, dtype=np.float32))
+    with pytest.raises(ValueError, match="contiguous"):
+        buf.push(0, 0.0, np.zeros(6)[::2])
+
+
+def test_one_row_object_pushed_every_tick_copies_its_current_values() -> None:
+    """The tick reuses one row (its working memory): each push must copy what it holds then."""
+    buf = TickBuffer(small_schema(), capacity=8)
+    row = np.zeros(3)
+    for k in range(5):
+        row[:] = row_for(k)
+        buf.push(k, k * 1e-3, row)
+    np.testing.assert_array_equal(buf.drain().values, [row_for(k) for k in range(5)])
+    buf.push(5, 5e-3, row_for(5))  # another object in between, then the first again
+    row[:] = row_for(6)
+    buf.push(6, 6e-3, row)
+    np.testing.assert_array_equal(buf.drain().values, [row_for(5), row_for(6)])
+
+
 def test_capacity_must_hold_at_least_two_rows() -> None:
     with pytest.raises(ValueError, match="capacity"):
         TickBuffer(small_schema(), capacity=1)

@@ -110,3 +110,31 @@ def test_plant_rows_share_the_controller_tick_labels(closed_loop: ClosedLoopRun)
         err_msg=f"plant rows ({plant_ticks.size}) are labelled differently from the controller's "
                 f"({ctrl_ticks.size}) after an overrun: EmulatorNode.realtime_tick numbers a tick before adding "
                 "the periods skipped *before* it (tt.skipped)")
+
+
+def test_the_row_holds_the_laws_outputs_and_the_derived_series(closed_loop: ClosedLoopRun) -> None:
+    """The tick hands over its working row (feedback and law outputs are views of it); the publisher
+    derives the estimate, the spread and the error norms. Check each against what it must equal."""
+    rec, schema = closed_loop.recording, controller_schema()
+
+    def values(name: str) -> np.ndarray:
+        return rec.series(schema, name)[1]
+
+    for n in (1, 2, 3):
+        current, unsat = values(f"current_{n}"), values(f"current_unsat_{n}")
+        assert np.any(current != 0.0), f"current_{n} never left 0: the law's buffer is not in the row"
+        clipped = current != unsat
+        assert np.all(np.abs(current) <= np.abs(unsat) + 1e-15)
+        if clipped.any():  # saturated ticks sit exactly on the current limit
+            assert np.ptp(np.abs(current[clipped])) < 1e-12
+        norms = values(f"error_norm_{n}")
+        assert np.all(np.isfinite(norms)) and np.all(norms >= 0.0) and np.any(norms > 0.0)
+    forces = np.column_stack([values(f"force_{n}") for n in (1, 2, 3)])
+    received = np.isfinite(forces).any(axis=1)
+    assert received.mean() > 0.9, "force frames arrive nearly every tick"
+    spread = values("force_spread")
+    np.testing.assert_allclose(spread[received], np.nanmax(forces[received], axis=1)
+                               - np.nanmin(forces[received], axis=1), rtol=0, atol=1e-9)
+    measured, estimated = values("rudder_measured"), values("rudder_estimated")
+    late = np.isfinite(measured) & (np.arange(measured.size) > measured.size // 2)
+    assert np.median(np.abs(estimated[late] - measured[late])) < 1e-3, "the observers track the rudder"

@@ -81,10 +81,16 @@ def test_two_seconds_at_1khz_arrive_complete(tmp_path: Path, mode: PublisherMode
             np.testing.assert_array_equal(got.ticks, np.arange(2000))
             np.testing.assert_allclose(got.sim_time_s, np.arange(2000) * 1e-3, rtol=0, atol=1e-9)
             assert got.values.shape == (2000, len(group.columns))
-        # Every series comes back in SI once its display scale is undone.
+        # Every series comes back in SI once its display scale is undone; the derived ones
+        # (norms, spreads: computed by the publisher) as the schema's derivation gives them.
+        expected = np.array([controller_row(schema, k) for k in range(2000)])
+        if schema.derive is not None:
+            schema.derive(schema, expected)
         for j, series in enumerate(schema.series):
             ticks, si = rec.series(schema, series.name)
-            np.testing.assert_allclose(si, ticks + j / 1000.0, rtol=1e-12, err_msg=series.name)
+            np.testing.assert_allclose(si, expected[ticks, j], rtol=1e-12, err_msg=series.name)
+            if series.name not in schema.derived:
+                np.testing.assert_allclose(si, ticks + j / 1000.0, rtol=1e-12, err_msg=series.name)
         dropped = rec.scalars[schema.drop_entity_path]
         assert dropped.values[-1, 0] == 0.0
     # Units are applied: rudder angle is pushed in rad, shown in degrees.

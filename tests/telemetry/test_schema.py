@@ -38,7 +38,7 @@ def test_controller_schema_declares_everything_the_dashboards_need() -> None:
             f"z_{n}",
             f"health_{n}",
         }
-    required |= {"wake_lateness", "compute_time", "io_time", "overruns", "bus_load"}
+    required |= {"wake_lateness", "compute_time", "io_time", "overruns"}
     required |= {f"frames_{cause}" for cause in FRAME_CAUSES}
     assert required <= names
 
@@ -114,3 +114,52 @@ def test_unknown_view_key_is_rejected() -> None:
 
 def test_blueprint_builds() -> None:
     assert isinstance(build_blueprint(), rrb.Blueprint)
+
+
+def test_the_tick_writes_feedback_and_law_outputs_through_contiguous_views() -> None:
+    from hil.telemetry.schema import FEEDBACK_SERIES, LAW_OUTPUT_SERIES, LAW_ROWS_WIDTH
+
+    schema = controller_schema()
+    assert schema.contiguous(FEEDBACK_SERIES).stop - schema.contiguous(FEEDBACK_SERIES).start == 4 * N_CHANNELS
+    assert schema.contiguous(LAW_OUTPUT_SERIES).stop - schema.contiguous(LAW_OUTPUT_SERIES).start == 6 * N_CHANNELS
+    rows = schema.input_slice("law_rows")
+    assert rows.stop - rows.start == LAW_ROWS_WIDTH and schema.n_fields == len(schema.series) + LAW_ROWS_WIDTH + 6
+    with pytest.raises(SchemaError, match="not contiguous"):
+        schema.contiguous(["force_1", "force_3"])
+    with pytest.raises(KeyError, match="no input"):
+        schema.input_slice("nope")
+
+
+def test_controller_derivation_equals_an_independent_computation() -> None:
+    import pickle
+
+    import numpy as np
+
+    schema = pickle.loads(pickle.dumps(controller_schema()))  # as the publisher process gets it
+    rng = np.random.default_rng(7)
+    values = rng.standard_normal((50, schema.n_fields))
+    values[:, schema.input_slice("state_scale")] = rng.uniform(1e-3, 1e7, 6)
+    f = [schema.index(f"force_{n}") for n in CHANNELS]
+    values[3, f[1]] = np.nan  # one force missing
+    values[4, f] = np.nan  # no force frame this tick
+    schema.derive(schema, values)
+    rows = values[:, schema.input_slice("law_rows")].reshape(50, 13, 6)
+    scale = values[:, schema.input_slice("state_scale")]
+    for k in range(50):
+        assert values[k, schema.index("rudder_estimated")] == pytest.approx(rows[k, 0:3, 0].mean(), rel=1e-12)
+        finite = [values[k, c] for c in f if np.isfinite(values[k, c])]
+        spread = values[k, schema.index("force_spread")]
+        assert (np.isnan(spread) if not finite else spread == pytest.approx(max(finite) - min(finite), rel=1e-12))
+        for c in range(N_CHANNELS):
+            e = np.linalg.norm(rows[k, 4 + c] / scale[k])
+            de = np.linalg.norm(rows[k, 7 + c] / scale[k])
+            assert values[k, schema.index(f"error_norm_{c + 1}")] == pytest.approx(e, rel=1e-12)
+            assert values[k, schema.index(f"sync_error_norm_{c + 1}")] == pytest.approx(de, rel=1e-12)
+
+
+def test_frame_causes_follow_the_codecs_status_order() -> None:
+    """The controller copies the codec's counts into the row in one store: the orders must agree."""
+    from hil.wire.codec import FrameCodec, RxStatus
+
+    assert tuple(s.value for s in RxStatus) == FRAME_CAUSES
+    assert tuple(s.value for s in FrameCodec().counts) == FRAME_CAUSES
