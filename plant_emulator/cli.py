@@ -20,7 +20,7 @@ from hil.cli.common import (
 )
 from hil.telemetry.sinks import add_rerun_argument
 from hil.wire.bus import BusUnavailableError, add_bus_arguments, open_bus
-from plant_emulator.model import Plant
+from plant_emulator.model import ModelError, Plant
 from plant_emulator.node import EmulatorConfig, EmulatorNode
 from plant_emulator.sensors import SensorModel
 from plant_emulator.truth import TruthWriter
@@ -36,6 +36,14 @@ def build_parser() -> argparse.ArgumentParser:
     add_run_dir_argument(parser)
     parser.add_argument("--lockstep", action="store_true", help="advance one period per SimStep frame")
     parser.add_argument("--period", type=float, default=None, help="control period [s] (default: the scenario's)")
+    parser.add_argument(
+        "--substep",
+        type=float,
+        default=1e-4,
+        metavar="S",
+        help="plant integration substep [s] (default 1e-4). Coarser is cheaper but only for small signals: "
+        "at 1e-3, 0.6 %% error on a 50 Hz chirp, 44 %% in saturated spool reversals (docs/model.md)",
+    )
     parser.add_argument("--failsafe-ticks", type=int, default=3, help="periods without valid commands before damping")
     parser.add_argument("--truth", type=Path, default=None, help="truth CSV (default: <run-dir>/truth.csv)")
     parser.add_argument("--no-truth", action="store_true", help="do not write the truth CSV")
@@ -57,13 +65,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     scenario = setup.scenario
     period = setup.control_period_s
     try:
+        plant = Plant(scenario.params, substep_s=args.substep, faults=scenario.faults)
+        plant.n_substeps(period)  # the period must be whole substeps: say so now, not in the loop
+    except ModelError as exc:
+        return fail("plant-emulator", SetupError(f"--substep {args.substep:g}: {exc}"))
+    try:
         bus = open_bus(args, default_interface="virtual", default_channel="rudder-hil")
     except BusUnavailableError as exc:
         return fail("plant-emulator", exc)
     run_dir = make_run_dir(args, f"{scenario.name}-plant")
     truth = None if args.no_truth else TruthWriter(args.truth or run_dir / "truth.csv")
     buffer, publisher = start_telemetry(args, "plant", run_dir, "plant.rrd")
-    plant = Plant(scenario.params, faults=scenario.faults)
     sensors = SensorModel(scenario.params, scenario.sensors, setup.seed, faults=scenario.faults)
     config = EmulatorConfig(
         control_period_s=period,
@@ -83,6 +95,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         log=lambda line: print(line, file=sys.stderr, flush=True),
     )
     install_stop_handlers(node)
+    if args.substep != 1e-4:
+        print(f"plant-emulator: substep {args.substep * 1e6:g} us instead of 100 us: accuracy as in docs/model.md "
+              "(fine for small signals, not for saturated spool reversals)", file=sys.stderr, flush=True)
     print(
         f"plant-emulator: {bus.channel_info}, scenario {scenario.name}, "
         f"{'lockstep' if args.lockstep else 'realtime'} at {1 / period:g} Hz, logs in {run_dir}",

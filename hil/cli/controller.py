@@ -64,6 +64,8 @@ def summary_dict(summary: ControllerSummary) -> dict[str, Any]:
             for e in summary.health_events
         ],
         "lockstep_retries": summary.lockstep_retries,
+        "stale_at_start": summary.stale_at_start,
+        "rx_budget_exhausted": summary.rx_budget_exhausted,
     }
 
 

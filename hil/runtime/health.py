@@ -47,7 +47,7 @@ class HealthSettings:
     """Thresholds of the monitor (ticks are control periods)."""
 
     timeout_ticks: int = 3
-    position_tolerance_m: float = 0.5e-3
+    position_tolerance_m: float = 0.5e-3  # plus the rudder travel in one period, lever * |rate| * T
     force_tolerance_N: float = 60e3
     spool_tolerance_m: float = 0.1e-3
     implausible_count: int = 3
@@ -151,6 +151,11 @@ class ChannelHealthMonitor:
         envelope = self._spool_envelope(tick) if any(x == x for x in spools) else None
         low, high = envelope if envelope is not None else (None, None)
         fail_safe, supply_low = fb.fail_safe.tolist(), fb.supply_low.tolist()
+        # The angle and a channel's position may come from adjacent periods (a drain can fall between
+        # two frames of one sample): allow what the rudder travels in one period.
+        rate = fb.rudder_rate_rad_s
+        position_tolerance = s.position_tolerance_m + (
+            self._lever * abs(rate) * self.control_period_s if rate == rate else 0.0)
         for i in range(N_CHANNELS):
             force, position = forces[i], positions[i]
             state = int(self.states[i])
@@ -161,7 +166,7 @@ class ChannelHealthMonitor:
                 bad = self._implausible[i]
                 if angle_ok:
                     residual = position - self._lever * angle - force / self._stiffness_f[i]
-                    bad[0] = bad[0] + 1 if abs(residual) > s.position_tolerance_m else 0
+                    bad[0] = bad[0] + 1 if abs(residual) > position_tolerance else 0
                 pressure = pressures[i]
                 if pressure == pressure:
                     bad[1] = bad[1] + 1 if abs(force - self._area_f[i] * pressure) > s.force_tolerance_N else 0

@@ -85,6 +85,21 @@ def test_implausible_measurements_fail_after_the_count() -> None:
     assert not healthy[0]
 
 
+def test_a_moving_rudder_allows_one_period_of_travel_between_angle_and_position() -> None:
+    """Angle and position may come from adjacent samples (at 20 ms and 1 rad/s: r * 20 mrad apart)."""
+    period, rate = 0.02, 1.0
+    travel = R * rate * period
+    for offset, expect_ok in ((0.5e-3 + 0.9 * travel, True), (0.5e-3 + 1.1 * travel, False)):
+        m = ChannelHealthMonitor(PARAMS, HealthSettings(startup_grace_ticks=0, implausible_count=3), period)
+        m.start(0)
+        for tick in range(3):
+            fb = consistent()
+            fb.rudder_rate_rad_s = rate
+            fb.position_m[1] += offset
+            healthy = m.update(tick, fb)
+        assert bool(healthy[1]) is expect_ok, (offset, travel)
+
+
 def test_small_position_bias_is_not_a_failure() -> None:
     m = monitor()
     for tick in range(100):

@@ -283,3 +283,18 @@ def test_every_other_fault_is_played_through_the_node(rigs: Any, fault: Any) -> 
     else:
         assert np.ptp(t["M_L"]) > 0 and np.max(np.abs(t["M_L"])) <= 2000.0 + 1e-9
         assert abs(t["theta"][-1] - 0.05) < 0.2 * 0.05, "the loop holds the rudder against the load"
+
+
+def test_realtime_start_reads_the_backlog_so_tick_0_sees_fresh_feedback(rigs: Any) -> None:
+    """A controller that starts slowly (seconds, on a slow host) while the actuators already send
+    finds a backlog queued on its socket; it must read it before tick 0, or its first ticks mix old
+    samples with new ones (seen in the VM: all channels failed as implausible at tick 14)."""
+    rig = rigs(lockstep=False, duration_s=None)
+    rig.emulator.start_realtime()
+    for tick in range(200):  # 200 periods of feedback queued before the controller starts
+        rig.emulator._sample_and_send(tick)
+    rig.controller._wait_for_feedback()
+    s = rig.controller.summary
+    assert s.stale_at_start > 200 * 2, s.stale_at_start  # force and position frames of 200 periods at least
+    assert rig.buses[0].recv(0.0) is None, "the backlog was left for the ticks"
+    assert "stale frames read before tick 0" in s.format()

@@ -31,8 +31,10 @@ def _env() -> dict[str, str]:
 
 
 #: Realtime settings for the VM: 50 Hz (20 ms is the longest period the coupled check accepts, for the
-#: per-channel modal law); failure and fail-safe thresholds sized for the VM's scheduling hiccups.
-VM_REALTIME_EMULATOR = ("--period", "0.02", "--forever", "--failsafe-ticks", "5")
+#: per-channel modal law); the emulator integrates in 1 ms substeps (0.14 % error against the 100 us
+#: default, docs/model.md) since its default 200 substeps per period take ~12 ms alone in the VM;
+#: failure and fail-safe thresholds sized for the VM's scheduling hiccups.
+VM_REALTIME_EMULATOR = ("--period", "0.02", "--substep", "0.001", "--forever", "--failsafe-ticks", "5")
 VM_REALTIME_CONTROLLER = ("--period", "0.02", "--law", "none", "--scenario", "paper", "--spin-us", "0",
                           "--startup-timeout", "120", "--failed-after", "10")
 
@@ -112,14 +114,6 @@ def test_lockstep_over_vcan_equals_the_offline_sim_with_quantisation(vcan_channe
           f"(max |d theta| {np.abs(truth['theta'] - sim.theta[:n]).max():.2e} rad)")
 
 
-def _realtime_in_vm_guard() -> None:
-    """Realtime needs a host that can keep the rate; the software-emulated VM cannot (measured here:
-    the emulator's 20 ms tick takes longer than 20 ms in the VM, Python runs ~50x slower there)."""
-    if os.environ.get("HIL_VCAN_GUEST") == "1" and os.environ.get("HIL_VCAN_REALTIME") != "1":
-        pytest.skip("realtime over vcan0 does not hold even 50 Hz in the software-emulated VM (TCG): run on a "
-                    "native SocketCAN host, or force with HIL_VCAN_REALTIME=1; lockstep tests cover the VM")
-
-
 def wait_rows(path: Path, rows: int, *procs: subprocess.Popen[str]) -> None:
     deadline = time.monotonic() + TIMEOUT_S
     while not path.exists() or len(path.read_text().splitlines()) < rows + 1:
@@ -129,14 +123,28 @@ def wait_rows(path: Path, rows: int, *procs: subprocess.Popen[str]) -> None:
         time.sleep(0.5)
 
 
+def wait_commanded(path: Path, rows: int, *procs: subprocess.Popen[str]) -> None:
+    """Wait until the emulator has run ``rows`` periods on valid commands (out of its start-up fail-safe):
+    in the VM a controller takes tens of seconds to start, while the emulator writes rows from its start."""
+    deadline = time.monotonic() + TIMEOUT_S
+    while True:
+        for p in procs:
+            assert p.poll() is None, f"process {p.args} exited early:\n{p.communicate()[0]}"
+        if path.exists() and len(path.read_text().splitlines()) > 1:
+            truth = read_csv(path)
+            if int(np.count_nonzero(truth["fail_safe1"] == 0.0)) >= rows:
+                return
+        assert time.monotonic() < deadline, f"{path}: the emulator never ran {rows} periods on commands"
+        time.sleep(0.5)
+
+
 def test_realtime_loop_with_a_logger(vcan_channel: str, tmp_path: Path) -> None:
-    """Realtime at 50 Hz (what the software-emulated VM holds: Python runs 10-50x slower there; at
+    """Realtime at 50 Hz (what the software-emulated VM holds: Python runs 15-60x slower there; at
     20 ms the coupled check accepts the per-channel modal law ``none``, which is what this tier needs
     to prove the realtime path, the laws are compared elsewhere): the loop closes, a third process
     logs the bus to a candump file that decodes back to the same values. The nodes get the VM's
     slowness as configuration (a failure after 10 missing periods, fail-safe after 5), not as
     special cases in the code."""
-    _realtime_in_vm_guard()
     import can
 
     from hil.wire.codec import FrameCodec
@@ -183,7 +191,6 @@ def test_realtime_loop_with_a_logger(vcan_channel: str, tmp_path: Path) -> None:
 def test_kill_the_controller_then_the_emulator(vcan_channel: str, tmp_path: Path) -> None:
     """Kill the controller: the emulator goes to damping within its fail-safe time. A new controller
     takes over; kill the emulator: the controller declares the channels failed and ends cleanly."""
-    _realtime_in_vm_guard()
     first, second = tmp_path / "first", tmp_path / "second"
     first.mkdir()
     second.mkdir()
@@ -191,7 +198,7 @@ def test_kill_the_controller_then_the_emulator(vcan_channel: str, tmp_path: Path
     ctrl = controller(vcan_channel, first, *VM_REALTIME_CONTROLLER, "--duration", "600")
     announce(vcan_channel, emulator=emu.pid, controller=ctrl.pid)
     truth_path = tmp_path / "truth.csv"
-    wait_rows(truth_path, 150, emu, ctrl)
+    wait_commanded(truth_path, 100, emu, ctrl)
     ctrl.kill()  # SIGKILL: no goodbye frames
     finish(ctrl, "controller 1 (killed)")
     rows_at_kill = len(truth_path.read_text().splitlines())

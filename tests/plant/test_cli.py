@@ -1,0 +1,24 @@
+"""``plant-emulator`` command line: bad options are one line and exit 2, before any bus is opened."""
+
+from __future__ import annotations
+
+import pytest
+
+from plant_emulator.cli import main
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--substep", "0.0003"], "not a positive whole multiple"),  # 1 ms period is not whole 300 us substeps
+        (["--substep", "0.01"], "substep_s must be in (0, 1e-3]"),
+        (["--substep=-1e-4"], "substep_s must be in (0, 1e-3]"),
+        (["--period", "0.0015", "--substep", "0.001"], "not a positive whole multiple"),
+    ],
+)
+def test_a_bad_substep_is_refused_in_one_line(
+    argv: list[str], message: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(["--scenario", "paper", "--rerun", "none", *argv]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("plant-emulator: --substep") and message in err and "\n" not in err
