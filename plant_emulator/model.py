@@ -436,6 +436,7 @@ class Plant:
     def _set_torque(self, torque_Nm: float) -> None:
         for view in self._inputs:
             view[N_CHANNELS] = torque_Nm
+        self._torque = float(self._inputs[0][N_CHANNELS])  # what the matrices see, for ``state``
 
     @property
     def time_s(self) -> float:
@@ -458,18 +459,20 @@ class Plant:
     @property
     def state(self) -> PlantState:
         """A snapshot of the plant."""
-        z = self._z
+        z = self._z.copy()  # one copy; the arrays below are views of it, owned by this snapshot
+        theta, theta_dot = z[:THETA_DOT + 1].tolist()
+        position = z[POSITION]
         return PlantState(
             time_s=self.time_s,
-            theta_rad=float(z[THETA]),
-            theta_dot_rad_s=float(z[THETA_DOT]),
-            position_m=z[POSITION].copy(),
-            velocity_m_s=z[VELOCITY].copy(),
-            load_pressure_Pa=z[PRESSURE].copy(),
-            spool_m=z[SPOOL].copy(),
-            force_N=self._stiffness * (z[POSITION] - self._lever * z[THETA]),
+            theta_rad=theta,
+            theta_dot_rad_s=theta_dot,
+            position_m=position,
+            velocity_m_s=z[VELOCITY],
+            load_pressure_Pa=z[PRESSURE],
+            spool_m=z[SPOOL],
+            force_N=self._stiffness * (position - self._lever * theta),
             mode=tuple(self._modes),
-            external_torque_Nm=float(self._inputs[0][N_CHANNELS]),
+            external_torque_Nm=self._torque,
             supply_pressure_Pa=np.array(self._supply),
             jammed=self._jammed,
         )
@@ -550,10 +553,14 @@ class Plant:
         duration_s : float
             Whole multiple of ``substep_s`` [s], e.g. one 1 ms control period.
         """
-        values = current_A.tolist() if isinstance(current_A, np.ndarray) else list(current_A)
-        if np.shape(current_A) != (N_CHANNELS,):
-            raise ModelError(f"current_A must have shape ({N_CHANNELS},), got {np.shape(current_A)}")
-        c1, c2, c3 = (float(v) for v in values)
+        if isinstance(current_A, np.ndarray):
+            shape: tuple[int, ...] = current_A.shape
+            values = current_A.tolist()
+        else:
+            shape, values = np.shape(current_A), list(current_A)
+        if shape != (N_CHANNELS,):
+            raise ModelError(f"current_A must have shape ({N_CHANNELS},), got {shape}")
+        c1, c2, c3 = map(float, values)
         if not math.isfinite(c1 + c2 + c3):
             raise ModelError(f"current_A must be finite, got {current_A}")
         n = self.n_substeps(duration_s)

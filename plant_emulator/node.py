@@ -47,7 +47,7 @@ from hil.runtime.rig_io import (
     drain,
     heartbeat_values,
 )
-from hil.wire.codec import FrameCodec
+from hil.wire.codec import FrameCodec, MessageEncoder
 from plant_emulator.model import ChannelMode, Plant, PlantState
 from plant_emulator.sensors import Measurement, SensorModel
 from plant_emulator.truth import TruthWriter
@@ -61,6 +61,23 @@ FAULT_NONE, FAULT_LOCKSTEP_TIMEOUT, FAULT_COMMAND_TIMEOUT = 0, 1, 2
 
 _MODE_OF_RAW = {MODE_ACTIVE: ChannelMode.ACTIVE, MODE_DAMPING: ChannelMode.DAMPING, MODE_OFF: ChannelMode.OFF}
 _RAW_OF_MODE = {v: k for k, v in _MODE_OF_RAW.items()}
+
+_FEEDBACK_ORDER: dict[str, tuple[str, ...]] = {
+    "FbForce": FORCE_SIGNALS + FAILSAFE_SIGNALS,
+    "FbPosition": POSITION_SIGNALS,
+    "FbRudder": ("RudderAngle", "RudderRate"),
+    "FbPressure": PRESSURE_SIGNALS,
+    "FbSpoolStatus": SPOOL_SIGNALS + MODE_SIGNALS + CMD_TIMEOUT_SIGNALS + SUPPLY_LOW_SIGNALS,
+}
+"""The order in which :meth:`EmulatorNode._send_feedback` lists each feedback frame's values."""
+
+
+def _silence(values: list[float], silent: frozenset[int]) -> list[float]:
+    """``values`` (one per channel) with the silent channels' entries NaN (sent as SNA)."""
+    for i in silent:
+        if 0 <= i < N_CHANNELS:
+            values[i] = math.nan
+    return values
 
 
 def _plant_columns(names: tuple[str, ...]) -> dict[str, Any]:
@@ -193,6 +210,9 @@ class EmulatorNode:
         self._fault_code = FAULT_NONE
         self._reset_nonce: int | None = None
         self._stop = False
+        self._feedback_encoders: dict[str, MessageEncoder] = {}
+        self._modes_seen: tuple[ChannelMode, ...] = ()
+        self._raw_seen: list[int] = []
         self._row = np.zeros(telemetry.schema.n_fields) if telemetry is not None else None
         self._cols = _plant_columns(telemetry.schema.names) if telemetry is not None else {}
 
@@ -226,9 +246,11 @@ class EmulatorNode:
             self._last_command_tick = tick
             s.last_valid_command_tick = tick
         missing = tick - self._last_command_tick
-        in_failsafe = bool(self.fail_safe.any())
+        fail_safe: list[bool] = self.fail_safe.tolist()
+        in_failsafe = any(fail_safe)
         if not in_failsafe and missing >= self.config.failsafe_ticks:
             self.fail_safe[:] = True
+            fail_safe = self.fail_safe.tolist()
             self._fault_code = FAULT_COMMAND_TIMEOUT
             s.failsafe_entries += 1
             if s.first_failsafe_tick is None:
@@ -236,59 +258,82 @@ class EmulatorNode:
             self._event(tick, f"no valid command for {missing} periods: all channels to fail-safe damping", error=True)
         elif in_failsafe and fresh:
             self.fail_safe[:] = False
+            fail_safe = self.fail_safe.tolist()
             self._fault_code = FAULT_NONE
             s.failsafe_exits += 1
             self._event(tick, "valid commands again: leaving fail-safe")
+        commanded = self.commands.mode.tolist()
+        modes = self.plant.modes  # read once: set_mode(i) changes channel i only
         for i in range(N_CHANNELS):
-            raw = MODE_DAMPING if self.fail_safe[i] else int(self.commands.mode[i])
+            raw = MODE_DAMPING if fail_safe[i] else int(commanded[i])
             mode = _MODE_OF_RAW.get(raw, ChannelMode.DAMPING)
-            if self.plant.modes[i] is not mode:
+            if modes[i] is not mode:
                 self.plant.set_mode(i, mode)
-        if self.fail_safe.any():
+        if any(fail_safe):
             self.applied_current_A[:] = 0.0
         else:
             np.copyto(self.applied_current_A, self.commands.current_A)
 
+    def _raw_modes(self, modes: tuple[ChannelMode, ...]) -> list[int]:
+        """DBC raw values of ``modes`` (a new list; remembered, since modes seldom change)."""
+        if modes != self._modes_seen:  # compares the members by identity first: cheap
+            self._modes_seen, self._raw_seen = modes, [_RAW_OF_MODE[mode] for mode in modes]
+        return list(self._raw_seen)
+
     def _send_feedback(self, tick: int, m: Measurement, state: PlantState) -> None:
+        due = self.tx.due(tick)
+        if not due:
+            return
         silent = self.plant.silent_channels()
-        nan = math.nan
-        for name in self.tx.due(tick):
+        fail_safe: list[bool] = self.fail_safe.tolist()  # the encoder sends them as 0.0/1.0
+        encoders = self._feedback_encoders
+        for name in due:
+            # Values in _FEEDBACK_ORDER; a silent channel's samples are NaN (SNA on the wire).
             if name == "FbForce":
-                values = {FORCE_SIGNALS[i]: nan if i in silent else float(m.force_N[i]) for i in range(N_CHANNELS)}
-                values |= {FAILSAFE_SIGNALS[i]: float(self.fail_safe[i]) for i in range(N_CHANNELS)}
+                force = m.force_N.tolist()
+                values = (_silence(force, silent) if silent else force) + fail_safe
             elif name == "FbPosition":
-                values = {
-                    POSITION_SIGNALS[i]: nan if i in silent else float(m.position_m[i]) for i in range(N_CHANNELS)
-                }
+                position = m.position_m.tolist()
+                values = _silence(position, silent) if silent else position
             elif name == "FbRudder":
-                values = {"RudderAngle": m.rudder_angle_rad, "RudderRate": m.rudder_rate_rad_s}
+                values = [m.rudder_angle_rad, m.rudder_rate_rad_s]
             elif name == "FbPressure":
-                values = {
-                    PRESSURE_SIGNALS[i]: nan if i in silent else float(m.pressure_Pa[i]) for i in range(N_CHANNELS)
-                }
+                pressure = m.pressure_Pa.tolist()
+                values = _silence(pressure, silent) if silent else pressure
             elif name == "FbSpoolStatus":
-                values = {}
-                for i in range(N_CHANNELS):
-                    values[SPOOL_SIGNALS[i]] = nan if i in silent else float(m.spool_m[i])
-                    values[MODE_SIGNALS[i]] = float(_RAW_OF_MODE[state.mode[i]])
-                    values[CMD_TIMEOUT_SIGNALS[i]] = float(self.fail_safe[i])
-                    values[SUPPLY_LOW_SIGNALS[i]] = float(state.supply_pressure_Pa[i] < self.config.supply_low_Pa)
+                spool = m.spool_m.tolist()
+                low = self.config.supply_low_Pa
+                values = (
+                    (_silence(spool, silent) if silent else spool)
+                    + self._raw_modes(state.mode)
+                    + fail_safe
+                    + [p < low for p in state.supply_pressure_Pa.tolist()]
+                )
             elif name == "HeartbeatAct":
-                node_state = NODE_DEGRADED if (self.fail_safe.any() or self._fault_code) else NODE_RUN
-                values = heartbeat_values("Act", node_state, self._fault_code, self.codec)
+                node_state = NODE_DEGRADED if (any(fail_safe) or self._fault_code) else NODE_RUN
+                self._send(self.tx.message(name, heartbeat_values("Act", node_state, self._fault_code, self.codec)))
+                continue
             else:
                 continue
-            self._send(self.tx.message(name, values))
+            encoder = encoders.get(name)
+            if encoder is None:
+                encoder = encoders[name] = self.tx.encoder(name, order=_FEEDBACK_ORDER[name])
+            self._send(encoder.message(values))
 
-    def _sample_and_send(self, tick: int) -> None:
-        """Read the sensors at t_k and send the feedback frames due at tick k."""
-        state = self.plant.state
+    def _sample_and_send(self, tick: int, state: PlantState | None = None) -> None:
+        """Read the sensors at t_k and send the feedback frames due at tick k (``state``: the plant's now)."""
+        if state is None:
+            state = self.plant.state
         self._send_feedback(tick, self.sensors.measure(state, tick * self.config.control_period_s), state)
 
-    def _record_and_integrate(self, tick: int) -> None:
-        """Truth row and telemetry of t_k, then integrate to t_k+1 with the applied currents."""
-        state = self.plant.state
-        modes = np.array([_RAW_OF_MODE[mo] for mo in state.mode])
+    def _record_and_integrate(self, tick: int, state: PlantState | None = None) -> None:
+        """Truth row and telemetry of t_k, then integrate to t_k+1 with the applied currents.
+
+        ``state``: the plant's state now, when the caller has it already.
+        """
+        if state is None:
+            state = self.plant.state
+        modes = self._raw_modes(state.mode)
         if self.truth is not None:
             self.truth.write(tick, state, self.applied_current_A, modes, self.fail_safe,
                              tick - self._last_command_tick)
@@ -297,7 +342,7 @@ class EmulatorNode:
             self.telemetry.push(tick, tick * self.config.control_period_s, self._row)
         self.plant.step(self.applied_current_A, self.config.control_period_s)
 
-    def _fill_row(self, st: PlantState, modes: np.ndarray) -> None:
+    def _fill_row(self, st: PlantState, modes: list[int]) -> None:
         row, cols = self._row, self._cols
         assert row is not None
         row[cols["rudder_truth"]] = st.theta_rad
@@ -366,8 +411,9 @@ class EmulatorNode:
         self._drain()
         t1 = perf()
         self._apply_commands(tick, self.commands.take_fresh())
-        self._sample_and_send(tick)
-        self._record_and_integrate(tick)
+        state = self.plant.state  # t_k: sampled for the sensors and for the truth row alike
+        self._sample_and_send(tick, state)
+        self._record_and_integrate(tick, state)
         t2 = perf()
         self._ticks_done += 1
         s.timing.ticks += 1

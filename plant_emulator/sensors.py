@@ -160,19 +160,28 @@ class SensorModel:
             self._drift[span] = spec.drift_per_s
             self._std[span] = spec.noise_std
         self._stuck: dict[int, float] = {}
+        # The per-sensor constants as Python floats, computed once with numpy (the same bits).
+        self._bias_list: list[float] = self._bias.tolist()
+        self._drift_list: list[float] = self._drift.tolist()
+        self._variance_list: list[float] = (self._std**2).tolist()
+        self._sigma_list: list[float] = np.sqrt(self._std**2).tolist()
 
     def measure(self, state: PlantState, t_s: float) -> Measurement:
-        """Read every sensor at time ``t_s`` [s]."""
-        true = np.empty(N_SENSORS)
-        true[0:3] = state.force_N
-        true[3:6] = state.position_m
-        true[6:9] = state.load_pressure_Pa
-        true[9:12] = state.spool_m
-        true[12] = state.theta_rad
-        true[13] = state.theta_dot_rad_s
-        noise = self._rng.standard_normal(N_SENSORS)
-        offset = self._bias + self._drift * t_s
-        variance = self._std**2
+        """Read every sensor at time ``t_s`` [s].
+
+        Per sensor ``reading = (true + (bias + drift t)) + sqrt(variance) noise``, in
+        Python floats (the same IEEE operations as the elementwise numpy expression, so the
+        same bits; a handful of numpy calls per reading instead of a few dozen).
+        """
+        true: list[float] = (
+            state.force_N.tolist() + state.position_m.tolist() + state.load_pressure_Pa.tolist()
+            + state.spool_m.tolist()
+        )
+        true += (float(state.theta_rad), float(state.theta_dot_rad_s))
+        noise: list[float] = self._rng.standard_normal(N_SENSORS).tolist()
+        offset = [b + d * t_s for b, d in zip(self._bias_list, self._drift_list, strict=True)]
+        sigma = self._sigma_list
+        variance: list[float] | None = None
         stuck_now: set[int] = set()
         for f in self.faults.sensor_faults(t_s):
             i = _index(f.sensor, f.channel)
@@ -181,10 +190,14 @@ class SensorModel:
             elif isinstance(f, SensorDrift):
                 offset[i] += f.rate_per_s * (t_s - f.start_s)
             elif isinstance(f, SensorNoise):
+                if variance is None:
+                    variance = list(self._variance_list)
                 variance[i] += f.std**2
             elif isinstance(f, SensorStuck):
                 stuck_now.add(i)
-        reading = true + offset + np.sqrt(variance) * noise
+        if variance is not None:
+            sigma = [math.sqrt(v) for v in variance]
+        reading = [x + o + s * n for x, o, s, n in zip(true, offset, sigma, noise, strict=True)]
         for i in list(self._stuck):
             if i not in stuck_now:
                 del self._stuck[i]  # fault over: the sensor reads again
@@ -194,12 +207,12 @@ class SensorModel:
             reading[i] = self._stuck[i]
         return Measurement(
             t_s=float(t_s),
-            force_N=reading[0:3].copy(),
-            position_m=reading[3:6].copy(),
-            pressure_Pa=reading[6:9].copy(),
-            spool_m=reading[9:12].copy(),
-            rudder_angle_rad=float(reading[12]),
-            rudder_rate_rad_s=float(reading[13]),
+            force_N=np.array(reading[0:3]),
+            position_m=np.array(reading[3:6]),
+            pressure_Pa=np.array(reading[6:9]),
+            spool_m=np.array(reading[9:12]),
+            rudder_angle_rad=reading[12],
+            rudder_rate_rad_s=reading[13],
         )
 
 

@@ -1,17 +1,17 @@
 """Truth output: the emulator's full state trajectory, every sample, SI units, as CSV.
 
-Each row is written and flushed at once, so a killed emulator leaves every row it
-wrote intact (at most the row being written is cut short).
+Each row goes to the file at once (one unbuffered ``write``), so a killed emulator leaves
+every row it wrote intact (at most the row being written is cut short).
 """
 
 from __future__ import annotations
 
-import csv
-import io
+from collections.abc import Sequence
 from pathlib import Path
-from typing import TextIO
+from typing import Any, BinaryIO
 
 import numpy as np
+import numpy.typing as npt
 
 from plant_emulator.model import PlantState
 
@@ -50,8 +50,22 @@ TRUTH_COLUMNS: tuple[str, ...] = (
 since the last valid current command (0: one arrived for this tick)."""
 
 
+_FLOAT64 = np.dtype(np.float64)
+
+
+def _floats(values: npt.NDArray[Any] | Sequence[float]) -> list[float]:
+    """``values`` as Python floats (for a float64 array that is one ``tolist``)."""
+    if isinstance(values, np.ndarray) and values.dtype is _FLOAT64:
+        floats: list[float] = values.tolist()
+        return floats
+    return [float(v) for v in values]
+
+
 class TruthWriter:
     """Append-only CSV of the plant's true state.
+
+    Every row goes to the file with one ``write`` system call (nothing is buffered in
+    the process), so a killed emulator loses at most the row being written.
 
     Parameters
     ----------
@@ -62,37 +76,43 @@ class TruthWriter:
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file: TextIO = open(self.path, "w", newline="", buffering=1)  # noqa: SIM115 - closed in close()
-        self._buf = io.StringIO()
-        self._csv = csv.writer(self._buf)
-        self._file.write(",".join(TRUTH_COLUMNS) + "\n")
-        self._file.flush()
+        self._file: BinaryIO = open(self.path, "wb", buffering=0)  # noqa: SIM115 - closed in close()
+        self._put((",".join(TRUTH_COLUMNS) + "\n").encode("ascii"))
         self.rows = 0
+
+    def _put(self, data: bytes) -> None:
+        view = memoryview(data)
+        while view:  # a raw write may take fewer bytes than given
+            written = self._file.write(view)
+            if not written:
+                raise OSError(f"{self.path}: write made no progress")
+            view = view[written:]
 
     def write(
         self,
         tick: int,
         state: PlantState,
-        current_A: np.ndarray,
-        modes: np.ndarray,
-        fail_safe: np.ndarray,
+        current_A: npt.NDArray[np.float64] | Sequence[float],
+        modes: npt.NDArray[Any] | Sequence[int],
+        fail_safe: npt.NDArray[np.bool_] | Sequence[bool],
         command_age: int = 0,
     ) -> None:
         """One row: the state sampled at ``tick`` and the currents applied from it on."""
-        row = [tick, repr(state.time_s), repr(state.theta_rad), repr(state.theta_dot_rad_s)]
-        for arr in (
-            state.position_m,
-            state.velocity_m_s,
-            state.load_pressure_Pa,
-            state.spool_m,
-            state.force_N,
-            current_A,
-        ):
-            row += [repr(float(v)) for v in arr]
-        row += [int(m) for m in modes] + [int(bool(f)) for f in fail_safe]
-        row += [repr(state.external_torque_Nm), command_age]
-        self._file.write(",".join(map(str, row)) + "\n")
-        self._file.flush()
+        floats = [state.time_s, state.theta_rad, state.theta_dot_rad_s]
+        floats += _floats(state.position_m)
+        floats += _floats(state.velocity_m_s)
+        floats += _floats(state.load_pressure_Pa)
+        floats += _floats(state.spool_m)
+        floats += _floats(state.force_N)
+        floats += _floats(current_A)
+        mode_list: Sequence[int] = modes.tolist() if isinstance(modes, np.ndarray) else modes
+        flags: Sequence[bool] = fail_safe.tolist() if isinstance(fail_safe, np.ndarray) else fail_safe
+        line = (
+            f"{tick},{','.join(map(repr, map(float, floats)))},"
+            f"{','.join([str(int(m)) for m in mode_list])},{','.join(['1' if f else '0' for f in flags])},"
+            f"{state.external_torque_Nm!r},{command_age}\n"
+        )
+        self._put(line.encode("ascii"))
         self.rows += 1
 
     def close(self) -> None:

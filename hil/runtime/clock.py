@@ -17,14 +17,15 @@ import numpy as np
 class LatencyHistogram:
     """Streaming histogram of durations with 1 us bins up to ``max_us`` (fixed memory).
 
-    Percentiles are exact to one bin; the maximum is exact.
+    Percentiles are exact to one bin; the maximum is exact. The bins are a Python list:
+    :meth:`add` runs every tick, and a list increment is much cheaper than a numpy one.
     """
 
     __slots__ = ("_bins", "count", "max_s", "max_us", "total_s")
 
     def __init__(self, max_us: int = 50_000) -> None:
         self.max_us = max_us
-        self._bins = np.zeros(max_us + 2, dtype=np.int64)
+        self._bins: list[int] = [0] * (max_us + 2)
         self.count = 0
         self.max_s = 0.0
         self.total_s = 0.0
@@ -42,7 +43,7 @@ class LatencyHistogram:
         if self.count == 0:
             return float("nan")
         rank = max(1, int(np.ceil(q / 100.0 * self.count)))
-        index = int(np.searchsorted(np.cumsum(self._bins), rank))
+        index = int(np.searchsorted(np.cumsum(np.array(self._bins, dtype=np.int64)), rank))
         return min(index, self.max_us + 1) * 1e-6
 
     def summary_us(self) -> dict[str, float]:

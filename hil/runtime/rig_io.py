@@ -8,7 +8,7 @@ schedule (from the DBC) of who sends what on which tick.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 
 import can
@@ -16,8 +16,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from hil.params import N_CHANNELS
-from hil.wire.codec import FrameCodec, RxResult
-from hil.wire.schedule import Schedule
+from hil.wire.codec import FrameCodec, MessageEncoder, RxResult
+from hil.wire.schedule import Schedule, ScheduledMessage
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -156,15 +156,58 @@ class NodeTx:
         Loop period [s].
     """
 
+    MAX_DUE_TABLE = 10_000
+    """Longest schedule cycle (ticks) whose due lists are precomputed."""
+
     def __init__(self, codec: FrameCodec, sender: str, control_period_s: float) -> None:
         self.codec = codec
         self.schedule = Schedule(codec, control_period_s)
         self.entries = self.schedule.for_sender(sender)
+        self._encoders: dict[tuple[str, bool, tuple[str, ...] | None], MessageEncoder] = {}
+        self._due_entries: tuple[ScheduledMessage, ...] | None = None
+        self._due_table: tuple[tuple[str, ...], ...] = ()
+
+    def _build_due_table(self) -> None:
+        entries = self._due_entries = self.entries
+        cycle = math.lcm(*(e.period_ticks for e in entries))
+        self._due_table = (
+            tuple(tuple(e.name for e in entries if e.due(k)) for k in range(cycle))
+            if cycle <= self.MAX_DUE_TABLE
+            else ()
+        )
 
     def due(self, tick: int) -> list[str]:
+        """Names of the messages due on ``tick``, in schedule order."""
+        if self._due_entries is not self.entries:
+            self._build_due_table()  # first call, or entries replaced
+        table = self._due_table
+        if table:  # the schedule repeats every len(table) ticks
+            return list(table[tick % len(table)])
         return [e.name for e in self.entries if e.due(tick)]
 
-    def message(self, name: str, values: dict[str, float], *, clip: bool = True) -> can.Message:
+    def encoder(self, name: str, *, clip: bool = True, order: Sequence[str] | None = None) -> MessageEncoder:
+        """The compiled encoder of ``name`` on this node's codec (made once, then cached).
+
+        See :meth:`hil.wire.codec.FrameCodec.encoder`; values in the DBC's signal order
+        unless ``order`` names them.
+        """
+        key = (name, clip, None if order is None else tuple(order))
+        encoder = self._encoders.get(key)
+        if encoder is None:
+            encoder = self._encoders[key] = self.codec.encoder(name, clip=clip, order=order)
+        return encoder
+
+    def message(self, name: str, values: Mapping[str, float], *, clip: bool = True) -> can.Message:
+        """Frame ``name`` from SI ``values`` by signal name (:meth:`FrameCodec.encode_message`'s bytes)."""
+        encoder = self._encoders.get((name, clip, None)) or self.encoder(name, clip=clip)
+        if len(values) == len(encoder.names):
+            try:
+                ordered = [values[n] for n in encoder.names]
+            except KeyError:
+                pass
+            else:
+                return encoder.message(ordered)
+        # a value missing or one too many: the codec raises its error naming the signals
         return self.codec.encode_message(name, values, clip=clip)
 
 
@@ -184,11 +227,13 @@ def drain(bus: can.BusABC, codec: FrameCodec, accept: Callable[[RxResult], bool]
 
 
 def current_values(current_A: FloatArray) -> dict[str, float]:
-    return {CURRENT_SIGNALS[i]: float(current_A[i]) for i in range(N_CHANNELS)}
+    items = current_A.tolist() if isinstance(current_A, np.ndarray) else current_A  # one numpy call
+    return {CURRENT_SIGNALS[i]: float(items[i]) for i in range(N_CHANNELS)}
 
 
 def mode_values(modes: NDArray[np.int64] | list[int]) -> dict[str, float]:
-    return {MODE_CMD_SIGNALS[i]: float(modes[i]) for i in range(N_CHANNELS)}
+    items = modes.tolist() if isinstance(modes, np.ndarray) else modes
+    return {MODE_CMD_SIGNALS[i]: float(items[i]) for i in range(N_CHANNELS)}
 
 
 def heartbeat_values(prefix: str, state: int, fault_code: int, codec: FrameCodec) -> dict[str, float]:

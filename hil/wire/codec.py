@@ -9,17 +9,20 @@ and adds what the rig needs around it:
   its range (clipping only when asked with ``clip=True``);
 * AUTOSAR E2E Profile 1 protection (CRC-8 + alive counter) on every message that has an
   ``E2EDataID`` attribute;
-* a receive path that *classifies* every frame (:class:`RxStatus`) and never raises.
+* a receive path that *classifies* every frame (:class:`RxStatus`) and never raises;
+* compiled per-message encoders (:meth:`FrameCodec.encoder`) for the nodes' hot paths:
+  values as a sequence, one fused loop per frame, the very same bytes as
+  :meth:`FrameCodec.encode`.
 """
 
 from __future__ import annotations
 
 import enum
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, cast
+from typing import TYPE_CHECKING, Any, cast
 
 from cantools.database.can import Database, Signal
 
@@ -260,6 +263,126 @@ def message_specs(database: Database) -> dict[str, MessageSpec]:
     return specs
 
 
+class MessageEncoder:
+    """One message's transmit path, compiled: SI values as a sequence in, E2E-protected payload out.
+
+    Made by :meth:`FrameCodec.encoder`. The values come in a fixed order (the DBC's signal
+    order, :attr:`MessageSpec.signals`, unless another ``order`` was given) instead of a
+    dict, and one fused loop per frame quantises, range-checks and packs them with
+    constants precomputed per signal. The bytes are exactly those of
+    :meth:`FrameCodec.encode` for the same values: the same quantisation
+    (``round((value - offset) / scale)``), NaN as SNA, the same clipping and the same
+    :class:`EncodeRangeError` (a value outside its range goes through
+    :meth:`SignalSpec.to_raw` itself), and the codec's own alive counter, so frames of one
+    message made by both paths interleave in one counter sequence. A message without a
+    compiled :class:`BitLayout` is encoded by :meth:`FrameCodec.encode`.
+
+    With several bad values and ``clip=False``, the error names the first one in this
+    encoder's order.
+    """
+
+    __slots__ = ("_codec", "_counter_mask", "_counter_start", "_counters", "_fields", "_layout",
+                 "_message_cls", "_n", "_signals", "clip", "names", "spec")
+
+    def __init__(self, codec: FrameCodec, name: str, *, clip: bool = True, order: Sequence[str] | None = None) -> None:
+        spec = codec.spec(name)
+        self.spec = spec
+        self.clip = clip
+        by_name = {s.name: s for s in spec.signals}
+        names = tuple(order) if order is not None else tuple(by_name)
+        if sorted(names) != sorted(by_name):
+            raise ValueError(
+                f"message {name}: order must name each of its signals once "
+                f"({', '.join(by_name)}), got {', '.join(names) or 'none'}"
+            )
+        self.names: tuple[str, ...] = names
+        """Signal of each value, in the order :meth:`encode` takes them."""
+        self._codec = codec
+        self._n = len(names)
+        self._signals = tuple(by_name[n] for n in names)
+        self._counters = codec._tx_counter
+        self._message_cls: Any = None
+        layout = codec._layouts[name]
+        self._layout = layout
+        self._fields: tuple[tuple[float, float, float, float, int, int, int, int, int], ...] = ()
+        self._counter_mask = self._counter_start = 0
+        if layout is None:
+            return
+        bits = {field[0]: (field[1], field[2]) for field in layout.fields}
+        fields = []
+        for index, sig in enumerate(self._signals):
+            start, length = bits[sig.name]
+            half_step = 0.5 * sig.resolution  # the tolerance of SignalSpec.to_raw, the same float
+            fields.append((sig.minimum - half_step, sig.maximum + half_step, sig.offset, sig.scale,
+                           sig.raw_min, sig.raw_max, (1 << length) - 1, start, index))
+        self._fields = tuple(fields)
+        if spec.counter_signal is not None:
+            start, length = bits[spec.counter_signal]
+            self._counter_mask, self._counter_start = (1 << length) - 1, start
+
+    def _length_error(self, values: Sequence[float]) -> EncodeRangeError:
+        return EncodeRangeError(
+            f"message {self.spec.name}: {len(values)} values given for its {self._n} signals "
+            f"({', '.join(self.names)})"
+        )
+
+    def frame(self, values: Sequence[float]) -> bytearray:
+        """The E2E-protected payload of ``values`` (one per signal, in :attr:`names` order), a new bytearray.
+
+        Raises
+        ------
+        EncodeRangeError
+            Not one value per signal, a NaN for a signal without SNA, or a value out of
+            range (unless ``clip``).
+        """
+        if len(values) != self._n:
+            raise self._length_error(values)
+        layout = self._layout
+        if layout is None:
+            return bytearray(self._codec.encode(self.spec.name, dict(zip(self.names, values, strict=True)),
+                                                clip=self.clip))
+        word = 0
+        for value, (lo, hi, offset, scale, raw_min, raw_max, mask, start, index) in zip(
+            map(float, values), self._fields, strict=True
+        ):
+            if lo <= value <= hi:  # in range (False for NaN)
+                raw = round((value - offset) / scale)
+                if raw < raw_min:
+                    raw = raw_min
+                elif raw > raw_max:
+                    raw = raw_max
+            else:  # NaN, or out of range: SignalSpec.to_raw decides (SNA, clip or raise)
+                raw = self._signals[index].to_raw(value, clip=self.clip)
+            word |= (raw & mask) << start
+        spec = self.spec
+        data_id = spec.data_id
+        if data_id is None:
+            return bytearray(word.to_bytes(layout.length, "little"))
+        counters, name = self._counters, spec.name
+        counter = counters[name]
+        counters[name] = (counter + 1) % e2e.COUNTER_MODULUS
+        word |= (counter & self._counter_mask) << self._counter_start  # the CRC field packs as 0
+        frame = bytearray(word.to_bytes(layout.length, "little"))
+        e2e.protect(frame, data_id, counter)
+        return frame
+
+    def encode(self, values: Sequence[float]) -> bytes:
+        """:meth:`frame` as bytes: exactly :meth:`FrameCodec.encode` of the same values."""
+        return bytes(self.frame(values))
+
+    def message(self, values: Sequence[float]) -> can.Message:
+        """:meth:`frame` in a python-can :class:`can.Message` with the DBC's identifier."""
+        cls = self._message_cls
+        if cls is None:
+            import can  # the codec itself works without python-can
+
+            cls = self._message_cls = can.Message
+        spec = self.spec
+        message: can.Message = cls(arbitration_id=spec.frame_id, is_extended_id=spec.is_extended_id,
+                                   data=self.frame(values))
+        return message
+
+
 class FrameCodec:
     """Encode and decode the rig's frames (one instance per node).
 
@@ -359,6 +482,28 @@ class FrameCodec:
             is_extended_id=spec.is_extended_id,
             data=self.encode(name, values, clip=clip),
         )
+
+    def encoder(self, name: str, *, clip: bool = True, order: Sequence[str] | None = None) -> MessageEncoder:
+        """A compiled encoder of message ``name`` (see :class:`MessageEncoder`), sharing this codec's counters.
+
+        Parameters
+        ----------
+        name : str
+            Message name.
+        clip : bool
+            Clip out-of-range values (default) instead of raising :class:`EncodeRangeError`.
+        order : sequence of str, optional
+            Signal names in the order the values will come (each application signal once);
+            default the DBC's order, ``spec(name).signals``.
+
+        Raises
+        ------
+        UnknownMessageError
+            ``name`` is not in the DBC.
+        ValueError
+            ``order`` is not the message's signals.
+        """
+        return MessageEncoder(self, name, clip=clip, order=order)
 
     def quantize(self, name: str, values: Mapping[str, float]) -> dict[str, float]:
         """The values a receiver would decode after ``values`` crossed the wire (clipped, not E2E'd)."""
