@@ -224,7 +224,7 @@ def run_closed_loop(
         ``f(current_A, tick) -> current_A`` applied before the plant.
     on_tick : callable, optional
         ``on_tick(tick, row)`` with ``row`` a dict of this tick's values (telemetry): ``t``,
-        ``theta_ref``, ``state``, ``measurement``, ``outputs``, ``current_A`` and the ``law``.
+        ``theta_ref``, ``state``, ``measurement``, ``outputs``, ``current_A``, the ``law`` and the ``plant``.
     healthy : callable, optional
         ``healthy(tick) -> (3,) bool``; all healthy by default.
     schedule : bool
@@ -295,7 +295,7 @@ def run_closed_loop(
         health[k] = inp.healthy
         if on_tick is not None:
             on_tick(k, {"t": tk, "theta_ref": ref, "state": state, "measurement": m, "outputs": out, "current_A": cmd,
-                        "law": law})
+                        "law": law, "plant": plant})
         if k < n - 1:
             plant.step(cmd, control_period_s)
     return SimResult(

@@ -447,6 +447,10 @@ class Plant:
         """Copy of the state, order :data:`STATE_NAMES`."""
         return self._z.copy()
 
+    def copy_state_into(self, out: FloatArray) -> None:
+        """Copy the state (order :data:`STATE_NAMES`) into ``out``, shape (14,): no allocation (telemetry)."""
+        np.copyto(out, self._z)
+
     def set_state_vector(self, z: FloatArray) -> None:
         """Overwrite the state (order :data:`STATE_NAMES`); time is unchanged."""
         z = np.asarray(z, dtype=float)

@@ -18,6 +18,7 @@ valid commands again.
 from __future__ import annotations
 
 import math
+import struct
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -55,6 +56,7 @@ from plant_emulator.truth import TruthWriter
 if TYPE_CHECKING:
     from hil.telemetry.buffer import TickBuffer
     from hil.telemetry.events import EventQueue
+    from hil.telemetry.schema import TelemetrySchema
 
 FAULT_NONE, FAULT_LOCKSTEP_TIMEOUT, FAULT_COMMAND_TIMEOUT = 0, 1, 2
 """Heartbeat fault codes of the emulator."""
@@ -78,18 +80,6 @@ def _silence(values: list[float], silent: frozenset[int]) -> list[float]:
         if 0 <= i < N_CHANNELS:
             values[i] = math.nan
     return values
-
-
-def _plant_columns(names: tuple[str, ...]) -> dict[str, Any]:
-    """Column indices of the plant schema, looked up once (the tick only assigns)."""
-    index = {name: i for i, name in enumerate(names)}
-    cols: dict[str, Any] = {
-        key: np.array([index[f"{key}_{n}"] for n in range(1, N_CHANNELS + 1)])
-        for key in ("force", "position", "pressure", "spool", "current", "mode")
-    }
-    for key in ("rudder_truth", "force_spread", "faults_active"):
-        cols[key] = index[key]
-    return cols
 
 
 @dataclass(frozen=True)
@@ -213,8 +203,9 @@ class EmulatorNode:
         self._feedback_encoders: dict[str, MessageEncoder] = {}
         self._modes_seen: tuple[ChannelMode, ...] = ()
         self._raw_seen: list[int] = []
-        self._row = np.zeros(telemetry.schema.n_fields) if telemetry is not None else None
-        self._cols = _plant_columns(telemetry.schema.names) if telemetry is not None else {}
+        self._row: np.ndarray | None = None
+        if telemetry is not None:
+            self._bind_telemetry_row(telemetry.schema)
 
     def stop(self) -> None:
         self._stop = True
@@ -338,23 +329,29 @@ class EmulatorNode:
             self.truth.write(tick, state, self.applied_current_A, modes, self.fail_safe,
                              tick - self._last_command_tick)
         if self.telemetry is not None and self._row is not None:
-            self._fill_row(state, modes)
+            self._fill_row(modes)
             self.telemetry.push(tick, tick * self.config.control_period_s, self._row)
         self.plant.step(self.applied_current_A, self.config.control_period_s)
 
-    def _fill_row(self, st: PlantState, modes: list[int]) -> None:
-        row, cols = self._row, self._cols
-        assert row is not None
-        row[cols["rudder_truth"]] = st.theta_rad
-        row[cols["force"]] = st.force_N
-        row[cols["position"]] = st.position_m
-        row[cols["pressure"]] = st.load_pressure_Pa
-        row[cols["spool"]] = st.spool_m
-        row[cols["current"]] = self.applied_current_A
-        row[cols["mode"]] = modes
-        f1, f2, f3 = st.force_N.tolist()
-        row[cols["force_spread"]] = max(f1, f2, f3) - min(f1, f2, f3)
-        row[cols["faults_active"]] = float(len(self.plant.faults.faults))
+    def _bind_telemetry_row(self, schema: TelemetrySchema) -> None:
+        """The row holds the raw state and the tick's scalars; the publisher derives forces and the rest
+        (:class:`hil.telemetry.schema.PlantDerivation`), so a tick stores 21 numbers in two calls."""
+        from hil.telemetry.schema import PLANT_TICK_SERIES
+
+        row = np.full(schema.n_fields, np.nan)
+        row[schema.input_slice("stiffness")] = [c.stiffness for c in self.plant.params.channels]
+        row[schema.input_slice("lever")] = self.plant.params.rudder.lever_arm
+        self._row = row
+        self._state_view = row[schema.input_slice("state")]
+        block = schema.contiguous(PLANT_TICK_SERIES)
+        self._tick_pack = struct.Struct(f"<{len(PLANT_TICK_SERIES)}d").pack_into
+        self._tick_block: Any = row.data.cast("B")[block.start * 8 : block.stop * 8]
+
+    def _fill_row(self, modes: list[int]) -> None:
+        self.plant.copy_state_into(self._state_view)
+        c1, c2, c3 = self.applied_current_A.tolist()
+        m1, m2, m3 = modes
+        self._tick_pack(self._tick_block, 0, c1, c2, c3, m1, m2, m3, len(self.plant.faults.faults))
 
     # ------------------------------------------------------------------ loops
     def run(self) -> EmulatorSummary:

@@ -138,9 +138,10 @@ def run_loop(args: argparse.Namespace) -> int:
         ctrl_bus.shutdown()
         emu_bus.shutdown()
     rss.append((time.perf_counter() - t_start, process.memory_info().rss / 2**20))
+    warm = _warm_handover_us(controller) if buffers[0] is not None else None
     summary: dict[str, Any] = controller.summary.timing.summary()
     # Memory growth after warm-up (the first sample after 10% of the run), to ignore one-time allocations.
-    warm = [m for t, m in rss if t >= 0.1 * args.duration] or [rss[-1][1]]
+    after_warmup = [m for t, m in rss if t >= 0.1 * args.duration] or [rss[-1][1]]
     result = {
         "machine": machine(),
         "duration_s": args.duration,
@@ -152,7 +153,8 @@ def run_loop(args: argparse.Namespace) -> int:
         "telemetry_rows_sent": [s.rows_sent for s in stats],
         "telemetry_rows_dropped": [s.rows_dropped for s in stats],
         "rss_mb": rss,
-        "rss_growth_after_warmup_mb": warm[-1] - warm[0],
+        "rss_growth_after_warmup_mb": after_warmup[-1] - after_warmup[0],
+        "telemetry_handover_warm_us": warm,
     }
     tmp.cleanup()
     c = summary
@@ -163,13 +165,33 @@ def run_loop(args: argparse.Namespace) -> int:
     print(f"  emulator compute p50 {result['emulator']['compute_us']['p50']:.1f} us, "
           f"p99 {result['emulator']['compute_us']['p99']:.1f} us")
     print(f"  overruns {c['overruns']} of {c['ticks']} ticks ({c['overrun_pct']:.3f}%)")
-    print(f"  telemetry cost in tick p99 {c['telemetry_us']['p99']:.1f} us (gathering the row + push), "
-          f"push alone p99 {c['telemetry_push_us']['p99']:.1f} us; rows dropped {result['telemetry_rows_dropped']}")
+    print(f"  telemetry cost in tick p50 {c['telemetry_us']['p50']:.1f} us, p99 {c['telemetry_us']['p99']:.1f} us "
+          f"(events + tick scalars + push of the working row), push alone p99 {c['telemetry_push_us']['p99']:.1f} "
+          f"us; rows dropped {result['telemetry_rows_dropped']}")
+    if warm is not None:
+        print(f"  the same hand-over with warm caches (5000 back-to-back calls after the run): p50 {warm['p50']:.1f} "
+              f"us, p99 {warm['p99']:.1f} us; in the loop the emulator's tick runs in between, in this thread")
     print(f"  RSS {rss[0][1]:.1f} MB at start, {rss[-1][1]:.1f} MB at end, growth after warm-up "
           f"{result['rss_growth_after_warmup_mb']:.2f} MB")
     if args.json:
         args.json.write_text(json.dumps(result, indent=2, default=float) + "\n")
     return 0
+
+
+def _warm_handover_us(controller: Any, n: int = 5000) -> dict[str, float]:
+    """The controller's telemetry hand-over (events + row + push) called back to back: the code's own
+    cost, without the cache misses the co-scheduled emulator causes in the loop. Pushes continue
+    the run's ticks into the (already drained) buffer; nothing reads them."""
+    perf = time.perf_counter
+    samples = []
+    tick0 = controller.summary.ticks + 1
+    for k in range(n):
+        t0 = perf()
+        controller._post_events(tick0 + k, 0.0)
+        controller._push_telemetry(tick0 + k, 0.0, 0.0, 0.0, 0.0)
+        samples.append(perf() - t0)
+    us = sorted(x * 1e6 for x in samples)
+    return {"p50": us[n // 2], "p99": us[int(0.99 * n)], "max": us[-1]}
 
 
 def run_codec(args: argparse.Namespace) -> int:

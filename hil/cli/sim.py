@@ -129,7 +129,6 @@ class _Recorder:
         m, out, st, cur = row["measurement"], row["outputs"], row["state"], row["current_A"]
         c[ci["rudder_command"]] = row["theta_ref"]
         c[ci["rudder_measured"]] = m.rudder_angle_rad
-        p[pi["rudder_truth"]] = st.theta_rad
         for i in range(3):
             n = i + 1
             for name, value in (("force", m.force_N[i]), ("position", m.position_m[i]), ("pressure", m.pressure_Pa[i]),
@@ -137,14 +136,17 @@ class _Recorder:
                                 ("current_unsat", out.current_unsaturated_A[i]), ("sliding", out.sigma[i]),
                                 ("switching", out.switching_A[i]), ("z", out.z_A[i]), ("force_eq", out.force_eq_A[i])):
                 c[ci[f"{name}_{n}"]] = value
-            for name, value in (("force", st.force_N[i]), ("position", st.position_m[i]),
-                                ("pressure", st.load_pressure_Pa[i]), ("spool", st.spool_m[i]), ("current", cur[i])):
-                p[pi[f"{name}_{n}"]] = value
+            p[pi[f"current_{n}"]] = cur[i]
         # The publisher derives the estimate, spreads and error norms from these inputs, as for the rig.
         c[self.ctrl_schema.input_slice("law_rows")] = np.concatenate(
             [out.x_hat, out.x_ref[np.newaxis], out.control_error, out.sync_error, out.sliding_error]).ravel()
         c[self.ctrl_schema.input_slice("state_scale")] = row["law"].design.for_n(3).model.state_scale
-        p[pi["force_spread"]] = float(np.ptp(st.force_N))
+        ps = self.plant_schema
+        p[ps.input_slice("state")] = np.concatenate([[st.theta_rad, st.theta_dot_rad_s], st.position_m,
+                                                     st.velocity_m_s, st.load_pressure_Pa, st.spool_m])
+        params = row["plant"].params  # the plant's own (a Monte Carlo rig is not the design's)
+        p[ps.input_slice("stiffness")] = [c.stiffness for c in params.channels]
+        p[ps.input_slice("lever")] = params.rudder.lever_arm
         self.ctrl.push(tick, row["t"], c)
         self.plant.push(tick, row["t"], p)
 

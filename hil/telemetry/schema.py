@@ -481,20 +481,63 @@ def controller_schema() -> TelemetrySchema:
     )
 
 
+class PlantDerivation(Derivation):
+    """The truth's angle, forces, positions, pressures, spools and spread, from the raw state vector.
+
+    Inputs used: ``state`` (the plant's 14 states, order :data:`plant_emulator.model.STATE_NAMES`:
+    theta, theta_dot, x_1..3, v_1..3, P_1..3, xv_1..3) and ``stiffness`` / ``lever`` (constants).
+    The force is ``K_n (x_n - r theta)``, the same expression as ``Plant.force_N``.
+    """
+
+    outputs = (
+        "rudder_truth", "force_spread",
+        *(f"{stem}_{n}" for stem in ("force", "position", "pressure", "spool") for n in range(1, N_CHANNELS + 1)),
+    )
+
+    def __call__(self, schema: TelemetrySchema, values: npt.NDArray[np.float64]) -> None:
+        if values.shape[0] == 0:
+            return
+        z = values[:, schema.input_slice("state")]
+        stiffness = values[:, schema.input_slice("stiffness")]
+        lever = values[:, schema.input_slice("lever")]
+        theta = z[:, 0:1]
+        force = stiffness * (z[:, 2:5] - lever * theta)
+        values[:, schema.index("rudder_truth")] = theta[:, 0]
+        values[:, list(schema.indices([f"force_{n}" for n in range(1, N_CHANNELS + 1)]))] = force
+        for stem, block in (("position", z[:, 2:5]), ("pressure", z[:, 8:11]), ("spool", z[:, 11:14])):
+            values[:, list(schema.indices([f"{stem}_{n}" for n in range(1, N_CHANNELS + 1)]))] = block
+        values[:, schema.index("force_spread")] = force.max(axis=1) - force.min(axis=1)
+
+
+#: Series of the plant row the emulator stores every tick, contiguous and in this order (one pack).
+PLANT_TICK_SERIES: tuple[str, ...] = (
+    *(f"current_{n}" for n in range(1, N_CHANNELS + 1)),
+    *(f"mode_{n}" for n in range(1, N_CHANNELS + 1)),
+    "faults_active",
+)
+
+
 def plant_schema() -> TelemetrySchema:
     """What the plant emulator logs every step (the truth).
 
     Columns (push SI values; display unit in brackets):
 
-    - ``rudder_truth`` [deg] (rad in).
-    - ``force_1..3``, ``force_spread`` [N]; ``position_1..3`` [mm]; ``pressure_1..3``
-      [bar]; ``spool_1..3`` [um]; ``current_1..3`` [mA]: the emulator's states and the
-      servo currents it applied.
-    - ``mode_1..3``: channel mode as the emulator's enum value (e.g. 0 active, 1 bypass...).
-    - ``faults_active``: number of injected faults currently active.
+    - ``current_1..3`` [mA]: the servo currents applied (A in); ``mode_1..3``: channel mode
+      as the DBC's raw value; ``faults_active``: injected faults active now. The emulator
+      stores these (:data:`PLANT_TICK_SERIES`) and the raw ``state`` vector every tick.
+    - derived by the publisher (:class:`PlantDerivation`): ``rudder_truth`` [deg],
+      ``force_1..3``, ``force_spread`` [N]; ``position_1..3`` [mm]; ``pressure_1..3`` [bar];
+      ``spool_1..3`` [um].
+
+    Inputs (raw, not shown): ``state`` (14), ``stiffness`` (3) and ``lever`` (1, constants).
     """
     src = "plant"
-    series: list[Series] = [
+    series: list[Series] = _currents(src)
+    series += _per_channel("mode", "/plant/channel_mode", "", 1.0, "health", "mode{n}", src, "channel_mode")
+    series.append(
+        Series("faults_active", "/plant/faults_active", "", "faults active", "health", labels={"source": src})
+    )
+    series.append(
         Series(
             "rudder_truth",
             "/rudder/angle/plant",
@@ -504,12 +547,9 @@ def plant_schema() -> TelemetrySchema:
             scale=RAD_TO_DEG,
             labels={"source": src, "quantity": "rudder_angle"},
         )
-    ]
+    )
     series += _measured(src)
     series.append(_force_spread(src))
-    series += _currents(src)
-    series += _per_channel("mode", "/plant/channel_mode", "", 1.0, "health", "mode{n}", src, "channel_mode")
-    series.append(
-        Series("faults_active", "/plant/faults_active", "", "faults active", "health", labels={"source": src})
+    return TelemetrySchema(
+        src, series, inputs=(("state", 14), ("stiffness", N_CHANNELS), ("lever", 1)), derive=PlantDerivation()
     )
-    return TelemetrySchema(src, series)

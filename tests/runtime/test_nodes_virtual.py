@@ -298,3 +298,37 @@ def test_realtime_start_reads_the_backlog_so_tick_0_sees_fresh_feedback(rigs: An
     assert s.stale_at_start > 200 * 2, s.stale_at_start  # force and position frames of 200 periods at least
     assert rig.buses[0].recv(0.0) is None, "the backlog was left for the ticks"
     assert "stale frames read before tick 0" in s.format()
+
+
+def test_emulator_telemetry_row_decodes_to_its_truth_rows(rigs: Any) -> None:
+    """The emulator pushes the raw state and its currents and modes; after the publisher's derivation
+    every plotted series equals the truth CSV of the same tick."""
+    from hil.runtime.clock import TickTiming
+    from hil.runtime.rig_io import current_values, mode_values
+    from hil.telemetry import TickBuffer, plant_schema
+
+    rig = rigs(lockstep=False, duration_s=None)
+    schema = plant_schema()
+    buf = TickBuffer(schema, capacity=256)
+    emu = type(rig.emulator)(rig.buses[1], rig.emulator.plant, rig.emulator.sensors, rig.emulator.config,
+                             truth=rig.emulator.truth, telemetry=buf, log=lambda s: None)
+    codec = FrameCodec()
+    emu.start_realtime()
+    for tick in range(60):
+        currents = np.array([0.010, 0.012, 0.008]) * (tick >= 5)
+        rig.buses[0].send(codec.encode_message("CmdCurrent", current_values(currents)))
+        rig.buses[0].send(codec.encode_message("CmdMode", mode_values([0, 0, 1 if tick >= 40 else 0])))
+        emu.realtime_tick(TickTiming(tick, 0.0, 0.0, 0))
+    emu.finish()
+    rows = buf.drain()
+    values = rows.values.copy()
+    schema.derive(schema, values)
+    truth_rows = truth(rig)
+    assert len(rows) == 60 and np.array_equal(rows.ticks, truth_rows["tick"].astype(int))
+    for stem, column in (("force", "F"), ("position", "x"), ("pressure", "P"), ("spool", "xv"), ("current", "i"),
+                         ("mode", "mode")):
+        for n in (1, 2, 3):
+            np.testing.assert_array_equal(values[:, schema.index(f"{stem}_{n}")], truth_rows[f"{column}{n}"],
+                                          err_msg=f"{stem}_{n}")
+    np.testing.assert_array_equal(values[:, schema.index("rudder_truth")], truth_rows["theta"])
+    assert values[-1, schema.index("mode_3")] == 1.0 and np.ptp(values[:, schema.index("force_1")]) > 0

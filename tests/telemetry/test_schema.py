@@ -163,3 +163,41 @@ def test_frame_causes_follow_the_codecs_status_order() -> None:
 
     assert tuple(s.value for s in RxStatus) == FRAME_CAUSES
     assert tuple(s.value for s in FrameCodec().counts) == FRAME_CAUSES
+
+
+def test_plant_derivation_gives_exactly_the_plants_own_values() -> None:
+    """The emulator pushes the raw state; the publisher's forces must be the plant's, to the bit."""
+    import pickle
+
+    import numpy as np
+
+    from hil.params import RigParameters
+    from hil.telemetry.schema import PLANT_TICK_SERIES
+    from plant_emulator.model import Plant
+
+    params = RigParameters.paper()
+    plant = Plant(params)
+    schema = pickle.loads(pickle.dumps(plant_schema()))
+    assert schema.contiguous(PLANT_TICK_SERIES).stop - schema.contiguous(PLANT_TICK_SERIES).start == 7
+    rows, states = [], []
+    for k in range(40):
+        plant.step(np.array([0.01, 0.012, 0.008]) * np.sin(k / 5.0), 1e-3)
+        row = np.full(schema.n_fields, np.nan)
+        plant.copy_state_into(row[schema.input_slice("state")])
+        row[schema.input_slice("stiffness")] = [c.stiffness for c in params.channels]
+        row[schema.input_slice("lever")] = params.rudder.lever_arm
+        rows.append(row)
+        states.append(plant.state)
+    values = np.array(rows)
+    schema.derive(schema, values)
+    for k, st in enumerate(states):
+        def col(stem: str, v: np.ndarray = values[k]) -> np.ndarray:
+            return v[[schema.index(f"{stem}_{n}") for n in CHANNELS]]
+
+        assert values[k, schema.index("rudder_truth")] == st.theta_rad
+        np.testing.assert_array_equal(col("force"), st.force_N)
+        np.testing.assert_array_equal(col("position"), st.position_m)
+        np.testing.assert_array_equal(col("pressure"), st.load_pressure_Pa)
+        np.testing.assert_array_equal(col("spool"), st.spool_m)
+        assert values[k, schema.index("force_spread")] == st.force_N.max() - st.force_N.min()
+    assert np.ptp(values[:, schema.index("force_1")]) > 0.0
