@@ -47,6 +47,18 @@ def register(subparsers: Any) -> None:
     plant.set_defaults(func=run_plant)
 
 
+def steal_fraction(before: Any, after: Any) -> float | None:
+    """Share of CPU time the hypervisor took between two ``psutil.cpu_times()`` (None if not reported).
+
+    On a shared virtual machine this is what makes a real-time loop miss deadlines that its own
+    work does not explain: a stolen slice of half a period is an overrun.
+    """
+    if not hasattr(before, "steal"):
+        return None
+    total = sum(after) - sum(before)
+    return (after.steal - before.steal) / total if total > 0 else None
+
+
 def machine() -> dict[str, Any]:
     import platform
 
@@ -121,6 +133,7 @@ def run_loop(args: argparse.Namespace) -> int:
     import threading
 
     done = threading.Event()
+    cpu_before = psutil.cpu_times()
     t_start = time.perf_counter()
 
     def sample() -> None:
@@ -138,6 +151,7 @@ def run_loop(args: argparse.Namespace) -> int:
         ctrl_bus.shutdown()
         emu_bus.shutdown()
     rss.append((time.perf_counter() - t_start, process.memory_info().rss / 2**20))
+    steal = steal_fraction(cpu_before, psutil.cpu_times())
     warm = _warm_handover_us(controller) if buffers[0] is not None else None
     summary: dict[str, Any] = controller.summary.timing.summary()
     # Memory growth after warm-up (the first sample after 10% of the run), to ignore one-time allocations.
@@ -155,12 +169,16 @@ def run_loop(args: argparse.Namespace) -> int:
         "rss_mb": rss,
         "rss_growth_after_warmup_mb": after_warmup[-1] - after_warmup[0],
         "telemetry_handover_warm_us": warm,
+        "cpu_steal_fraction": steal,
     }
     tmp.cleanup()
     c = summary
     print(f"hil bench loop: {args.duration:g} s at {1 / period:g} Hz, law {args.law}, in-process bus, "
           f"telemetry {'off' if args.no_telemetry else f'on (save sinks, publisher {args.telemetry_mode})'}")
     print(f"  machine: {result['machine']}")
+    if steal is not None:
+        print(f"  CPU time stolen by the hypervisor during the run: {100 * steal:.1f} % (deadlines missed because of "
+              "it are the host's, not the loop's; compare runs at similar steal)")
     print(controller.summary.timing.format())
     print(f"  emulator compute p50 {result['emulator']['compute_us']['p50']:.1f} us, "
           f"p99 {result['emulator']['compute_us']['p99']:.1f} us")

@@ -12,6 +12,7 @@ receive path; bad or late feedback is counted and handled by the health monitor.
 
 from __future__ import annotations
 
+import math
 import os
 import struct
 import time
@@ -279,15 +280,17 @@ class ControllerNode:
                 st.value != cause for st, cause in zip(self.codec.counts, FRAME_CAUSES, strict=True)):
             raise ValueError("the codec's counts are not in FRAME_CAUSES order: the telemetry row would mislabel them")
 
-    def _push_telemetry(self, tick: int, t_s: float, lateness_s: float, compute_s: float, io_s: float) -> None:
+    def _push_telemetry(self, tick: int, t_s: float, lateness_s: float, compute_s: float, io_s: float) -> float:
+        """Hand the tick to telemetry; returns when the push began (perf_counter s), so the caller
+        can time the push without a histogram update inside the measured span."""
         row = self._row
         if row is None or self.telemetry is None:
-            return
+            return math.nan
         self._tick_pack(self._tick_block, 0, self.inputs.theta_ref_rad, self.feedback.rudder_angle_rad, lateness_s,
                         compute_s, io_s, self.summary.timing.overruns, *self.codec.counts.values())
         t0 = time.perf_counter()
         self.telemetry.push(tick, t_s, row)
-        self.summary.timing.telemetry_push.add(time.perf_counter() - t0)
+        return t0
 
     # ------------------------------------------------------------------ loops
     def run(self) -> ControllerSummary:
@@ -394,8 +397,10 @@ class ControllerNode:
         self._send_commands(tick, out)
         t3 = perf()
         self._post_events(tick, t_s)
-        self._push_telemetry(tick, t_s, tt.lateness_s, t2 - t1, (t1 - t0) + (t3 - t2))
+        push_start = self._push_telemetry(tick, t_s, tt.lateness_s, t2 - t1, (t1 - t0) + (t3 - t2))
         t4 = perf()
+        if push_start == push_start:
+            timing.telemetry_push.add(t4 - push_start)
         timing.ticks += 1
         timing.lateness.add(tt.lateness_s)
         timing.compute.add(t2 - t1)
