@@ -157,11 +157,13 @@ class LoopTiming:
             return f"  {name:<14} p50 {s['p50']:8.1f} us  p99 {s['p99']:8.1f} us  max {s['max']:8.1f} us"
 
         pct = 100.0 * self.overruns / self.ticks if self.ticks else 0.0
-        return "\n".join([
+        rows = [
             f"  ticks {self.ticks}, overruns {self.overruns} ({pct:.3f}%), skipped ticks {self.skipped_ticks}",
             row("wake lateness", self.lateness),
             row("compute", self.compute),
             row("I/O", self.io),
-            row("telemetry", self.telemetry),
-            row("  of it: push", self.telemetry_push),
-        ])
+        ]
+        # A node that hands no telemetry over (the emulator's rows are part of its compute) prints no NaN rows.
+        rows += [row(name, h) for name, h in (("telemetry", self.telemetry), ("  of it: push", self.telemetry_push))
+                 if h.count]
+        return "\n".join(rows)
