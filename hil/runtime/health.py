@@ -47,7 +47,7 @@ class HealthSettings:
     """Thresholds of the monitor (ticks are control periods)."""
 
     timeout_ticks: int = 3
-    position_tolerance_m: float = 0.5e-3  # plus the rudder travel in one period, lever * |rate| * T
+    position_tolerance_m: float = 0.5e-3  # plus the rudder travel between the samples' receive times
     force_tolerance_N: float = 60e3
     spool_tolerance_m: float = 0.1e-3
     implausible_count: int = 3
@@ -151,11 +151,14 @@ class ChannelHealthMonitor:
         envelope = self._spool_envelope(tick) if any(x == x for x in spools) else None
         low, high = envelope if envelope is not None else (None, None)
         fail_safe, supply_low = fb.fail_safe.tolist(), fb.supply_low.tolist()
-        # The angle and a channel's position may come from adjacent periods (a drain can fall between
-        # two frames of one sample): allow what the rudder travels in one period.
+        # The angle and the positions/forces may come from different samples (a late tick reads several
+        # periods of frames; a drain can fall inside one burst): allow what the rudder travels between
+        # their receive times (one period when the bus gives no times).
         rate = fb.rudder_rate_rad_s
-        position_tolerance = s.position_tolerance_m + (
-            self._lever * abs(rate) * self.control_period_s if rate == rate else 0.0)
+        skew = max(abs(fb.position_time_s - fb.rudder_time_s), abs(fb.force_time_s - fb.rudder_time_s))
+        if skew != skew:
+            skew = self.control_period_s
+        position_tolerance = s.position_tolerance_m + (self._lever * abs(rate) * skew if rate == rate else 0.0)
         for i in range(N_CHANNELS):
             force, position = forces[i], positions[i]
             state = int(self.states[i])

@@ -54,6 +54,12 @@ class Feedback:
     spool_m: FloatArray = field(default_factory=_nan3)
     rudder_angle_rad: float = math.nan
     rudder_rate_rad_s: float = math.nan
+    force_time_s: float = math.nan
+    """Receive time of this tick's FbForce frame [s] (bus clock; NaN: none)."""
+    position_time_s: float = math.nan
+    """Receive time of this tick's FbPosition frame [s]."""
+    rudder_time_s: float = math.nan
+    """Receive time of this tick's FbRudder frame [s]."""
     fail_safe: BoolArray = field(default_factory=lambda: np.zeros(N_CHANNELS, dtype=bool))
     mode: NDArray[np.int64] = field(default_factory=lambda: np.zeros(N_CHANNELS, dtype=np.int64))
     supply_low: BoolArray = field(default_factory=lambda: np.zeros(N_CHANNELS, dtype=bool))
@@ -70,6 +76,7 @@ class Feedback:
         self.spool_m.fill(np.nan)
         self.rudder_angle_rad = math.nan
         self.rudder_rate_rad_s = math.nan
+        self.force_time_s = self.position_time_s = self.rudder_time_s = math.nan
         self.actuator_heartbeat = None
         self.sim_ack_tick = None
         self.sim_ack_values = None
@@ -84,12 +91,15 @@ class Feedback:
             for i in range(N_CHANNELS):
                 self.force_N[i] = values[FORCE_SIGNALS[i]]
                 self.fail_safe[i] = values[FAILSAFE_SIGNALS[i]] >= 0.5
+            self.force_time_s = result.timestamp_s
         elif name == "FbPosition":
             for i in range(N_CHANNELS):
                 self.position_m[i] = values[POSITION_SIGNALS[i]]
+            self.position_time_s = result.timestamp_s
         elif name == "FbRudder":
             self.rudder_angle_rad = values["RudderAngle"]
             self.rudder_rate_rad_s = values["RudderRate"]
+            self.rudder_time_s = result.timestamp_s
         elif name == "FbPressure":
             for i in range(N_CHANNELS):
                 self.pressure_Pa[i] = values[PRESSURE_SIGNALS[i]]

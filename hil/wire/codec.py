@@ -202,6 +202,8 @@ class RxResult:
     lost: int = 0
     counter: int | None = None
     detail: str = ""
+    timestamp_s: float = math.nan
+    """When the bus received the frame [s] (python-can ``Message.timestamp``; NaN from :meth:`FrameCodec.decode`)."""
 
 
 def _attribute(message: object, name: str) -> object | None:
@@ -535,14 +537,16 @@ class FrameCodec:
         return result
 
     def decode_message(self, message: can.Message) -> RxResult:
-        """:meth:`decode` for a python-can :class:`can.Message`. Never raises."""
-        return self.decode(
+        """:meth:`decode` for a python-can :class:`can.Message`, with its receive time. Never raises."""
+        result = self.decode(
             message.arbitration_id,
             message.data,
             is_extended_id=message.is_extended_id,
             is_remote_frame=message.is_remote_frame,
             is_error_frame=message.is_error_frame,
         )
+        result.timestamp_s = message.timestamp
+        return result
 
     def _classify(
         self,

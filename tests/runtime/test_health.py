@@ -100,6 +100,25 @@ def test_a_moving_rudder_allows_one_period_of_travel_between_angle_and_position(
         assert bool(healthy[1]) is expect_ok, (offset, travel)
 
 
+def test_the_allowance_follows_the_measured_skew_between_the_samples() -> None:
+    """With receive times the travel allowance is the rudder's motion between the frames' arrivals:
+    frames of one burst (skew 0) get none, frames three periods apart get three periods of travel."""
+    period, rate = 0.02, 1.0
+    travel = R * rate * period
+    for skew_periods, offset, expect_ok in ((0, 0.5e-3 + 0.5 * travel, False), (3, 0.5e-3 + 2.5 * travel, True),
+                                            (3, 0.5e-3 + 3.5 * travel, False)):
+        m = ChannelHealthMonitor(PARAMS, HealthSettings(startup_grace_ticks=0, implausible_count=3), period)
+        m.start(0)
+        for tick in range(3):
+            fb = consistent()
+            fb.rudder_rate_rad_s = rate
+            fb.rudder_time_s = 100.0 + tick * period
+            fb.force_time_s = fb.position_time_s = fb.rudder_time_s + skew_periods * period
+            fb.position_m[1] += offset
+            healthy = m.update(tick, fb)
+        assert bool(healthy[1]) is expect_ok, (skew_periods, offset / travel)
+
+
 def test_small_position_bias_is_not_a_failure() -> None:
     m = monitor()
     for tick in range(100):

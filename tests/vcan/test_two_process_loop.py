@@ -14,6 +14,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -39,16 +40,39 @@ VM_REALTIME_CONTROLLER = ("--period", "0.02", "--law", "none", "--scenario", "pa
                           "--startup-timeout", "120", "--failed-after", "10")
 
 
+_SPAWNED: list[subprocess.Popen[str]] = []
+
+
+def spawn(cmd: list[str]) -> subprocess.Popen[str]:
+    """Start a process of the test; whatever still runs when the test ends is killed then."""
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=_env())
+    _SPAWNED.append(proc)
+    return proc
+
+
+@pytest.fixture(autouse=True)
+def _no_process_outlives_its_test() -> Iterator[None]:
+    """A failed test must not leave an emulator sending on vcan0 into the next test (seen: a realtime
+    emulator left by a failed kill test made the next test's channels implausible)."""
+    yield
+    while _SPAWNED:
+        proc = _SPAWNED.pop()
+        if proc.poll() is None:
+            print(f"[vcan tier] killing leftover process {proc.pid}: {' '.join(proc.args[:4])} ...")
+            proc.kill()
+            proc.communicate()
+
+
 def emulator(channel: str, run_dir: Path, *args: str) -> subprocess.Popen[str]:
     cmd = [sys.executable, "-m", "plant_emulator", "-i", "socketcan", "-c", channel, "--run-dir", str(run_dir),
            "--rerun", "none", "--summary-json", str(run_dir / "plant-summary.json"), *args]
-    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=_env())
+    return spawn(cmd)
 
 
 def controller(channel: str, run_dir: Path, *args: str) -> subprocess.Popen[str]:
     cmd = [sys.executable, "-m", "hil", "controller", "-i", "socketcan", "-c", channel, "--run-dir", str(run_dir),
            "--rerun", "none", "--summary-json", str(run_dir / "controller-summary.json"), *args]
-    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=_env())
+    return spawn(cmd)
 
 
 def announce(channel: str, **pids: int) -> None:
@@ -150,8 +174,7 @@ def test_realtime_loop_with_a_logger(vcan_channel: str, tmp_path: Path) -> None:
     from hil.wire.codec import FrameCodec
 
     log_path = tmp_path / "bus.log"
-    logger = subprocess.Popen([sys.executable, "-m", "can.logger", "-i", "socketcan", "-c", vcan_channel,
-                               "-f", str(log_path)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    logger = spawn([sys.executable, "-m", "can.logger", "-i", "socketcan", "-c", vcan_channel, "-f", str(log_path)])
     emu = emulator(vcan_channel, tmp_path, *VM_REALTIME_EMULATOR)
     ctrl = controller(vcan_channel, tmp_path, *VM_REALTIME_CONTROLLER, "--duration", "6",
                       "--reference", "step:amplitude_rad=0.05,start_s=2.0")
@@ -247,8 +270,7 @@ def test_foreign_frames_are_rejected_by_both_nodes_and_the_loop_keeps_running(
     intruder_script = tmp_path / "intruder.py"
     intruder_script.write_text(INTRUDER)
     emu = emulator(vcan_channel, tmp_path, "--lockstep", "--idle-exit", "30")
-    intruder = subprocess.Popen([sys.executable, str(intruder_script), vcan_channel], env=_env(),
-                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    intruder = spawn([sys.executable, str(intruder_script), vcan_channel])
     ctrl = controller(vcan_channel, tmp_path, "--lockstep", "--scenario", "paper", "--startup-timeout", "120")
     announce(vcan_channel, emulator=emu.pid, controller=ctrl.pid, intruder=intruder.pid)
     finish(ctrl, "controller")

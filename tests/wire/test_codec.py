@@ -172,3 +172,14 @@ def test_compiled_bit_layout_equals_cantools_bit_for_bit(case: tuple[str, dict[s
     packed = layout.pack(raw)
     assert bytes(packed) == message.encode(raw, scaling=False, padding=False, strict=False)
     assert layout.unpack(packed) == message.decode(bytes(packed), decode_choices=False, scaling=False)
+
+
+def test_decode_message_keeps_the_receive_time_and_decode_has_none() -> None:
+    import can
+
+    tx, rx = FrameCodec(), FrameCodec()
+    msg = tx.encode_message("FbRudder", {"RudderAngle": 0.01, "RudderRate": 0.0})
+    msg.timestamp = 1234.5678
+    assert rx.decode_message(msg).timestamp_s == 1234.5678
+    assert math.isnan(FrameCodec().decode(msg.arbitration_id, msg.data).timestamp_s)
+    assert isinstance(msg, can.Message)
