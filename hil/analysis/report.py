@@ -209,6 +209,35 @@ def vcan_section(path: Path = VCAN_JSON) -> str:
     return text
 
 
+LONG_RUN_JSON = Path("runs/bench-loop-600s.json")
+
+
+def long_run_section(path: Path = LONG_RUN_JSON) -> str:
+    """The long ``hil bench loop --memory-every`` run from ``path`` if present (it takes minutes, so it is
+    run on its own: ``hil bench loop --duration 600 --memory-every 10 --json runs/bench-loop-600s.json``)."""
+    if not path.exists():
+        return f"Long run: not measured (no `{path}`).\n"
+    try:
+        data = json.loads(path.read_text())
+        c = data["controller"]
+        rss = data["rss_mb"]
+        rows = [
+            ["duration (s)", data["duration_s"]],
+            ["ticks", c["ticks"]],
+            ["overruns", f"{c['overruns']} ({c['overrun_pct']:.3f} %)"],
+            ["RSS at start / end (MB)", f"{rss[0][1]:.1f} / {rss[-1][1]:.1f}"],
+            ["RSS growth after warm-up (MB)", f"{data['rss_growth_after_warmup_mb']:.2f}"],
+            ["telemetry rows dropped", data.get("telemetry_rows_dropped")],
+            ["CPU steal during the run", "not reported" if data.get("cpu_steal_fraction") is None
+             else f"{100 * data['cpu_steal_fraction']:.1f} %"],
+        ]
+    except (ValueError, KeyError, TypeError, IndexError) as exc:
+        return f"Long run: `{path}` could not be read ({exc}).\n"
+    when = _dt.datetime.fromtimestamp(path.stat().st_mtime, _dt.UTC).strftime("%Y-%m-%d %H:%M UTC")
+    return f"From `{path}` (written {when}, machine {data.get('machine')}):\n\n" + markdown_table(
+        ["", "value"], rows)
+
+
 # --------------------------------------------------------------------------- report
 
 
@@ -455,6 +484,8 @@ def generate(config: ReportConfig, log: Callable[[str], None] = print) -> Path:
         bench_section(benches) if benches else "Benchmarks not run (`--no-bench`).\n",
         "### vcan0\n",
         vcan_section(),
+        "### Long run: memory and drops over 10 minutes\n",
+        long_run_section(),
     ]
     out.write_text("\n".join(sections))
     write_json(

@@ -6,7 +6,7 @@ import json
 import math
 from pathlib import Path
 
-from hil.analysis.report import flatten, machine_info, sensitivity_section, vcan_section
+from hil.analysis.report import flatten, long_run_section, machine_info, sensitivity_section, vcan_section
 from hil.analysis.sensitivity import SweepPoint, SweepResult, SweepSpec, sweep
 from hil.analysis.tables import fmt, markdown_table, write_json
 
@@ -41,6 +41,20 @@ def test_vcan_section_reads_file_or_says_not_measured(tmp_path: Path) -> None:
     assert "| p99 | 2600 |" in text and "6.1.0" in text
     path.write_text("{broken")
     assert "not measured in this run" in vcan_section(path)
+
+
+def test_long_run_section_reads_the_bench_json_or_says_not_measured(tmp_path: Path) -> None:
+    path = tmp_path / "bench-loop-600s.json"
+    assert "not measured" in long_run_section(path)
+    path.write_text(json.dumps({
+        "duration_s": 600, "controller": {"ticks": 599000, "overruns": 120, "overrun_pct": 0.02},
+        "rss_mb": [[0.0, 140.0], [600.0, 140.5]], "rss_growth_after_warmup_mb": 0.25,
+        "telemetry_rows_dropped": [{"controller": 0}], "cpu_steal_fraction": 0.031, "machine": {"cpus": 2}}))
+    text = long_run_section(path)
+    assert "| ticks | 599000 |" in text and "| RSS growth after warm-up (MB) | 0.25 |" in text
+    assert "| CPU steal during the run | 3.1 % |" in text and "120 (0.020 %)" in text
+    path.write_text('{"duration_s": 1}')
+    assert "could not be read" in long_run_section(path)
 
 
 def test_sweep_keeps_refused_points() -> None:
