@@ -6,6 +6,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 from hil.cli.common import (
     SetupError,
@@ -56,6 +57,20 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def plant_and_sensors(setup: Any, substep_s: float = 1e-4) -> tuple[Plant, SensorModel]:
+    """The scenario's plant (with its faults) and sensor model; ``plant-emulator`` and ``hil run`` share it.
+
+    Raises
+    ------
+    ModelError
+        If the substep is out of range or the control period is not a whole number of substeps.
+    """
+    scenario = setup.scenario
+    plant = Plant(scenario.params, substep_s=substep_s, faults=scenario.faults)
+    plant.n_substeps(setup.control_period_s)  # the period must be whole substeps: say so now, not in the loop
+    return plant, SensorModel(scenario.params, scenario.sensors, setup.seed, faults=scenario.faults)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
@@ -65,8 +80,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     scenario = setup.scenario
     period = setup.control_period_s
     try:
-        plant = Plant(scenario.params, substep_s=args.substep, faults=scenario.faults)
-        plant.n_substeps(period)  # the period must be whole substeps: say so now, not in the loop
+        plant, sensors = plant_and_sensors(setup, args.substep)
     except ModelError as exc:
         return fail("plant-emulator", SetupError(f"--substep {args.substep:g}: {exc}"))
     try:
@@ -76,7 +90,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     run_dir = make_run_dir(args, f"{scenario.name}-plant")
     truth = None if args.no_truth else TruthWriter(args.truth or run_dir / "truth.csv")
     buffer, publisher = start_telemetry(args, "plant", run_dir, "plant.rrd")
-    sensors = SensorModel(scenario.params, scenario.sensors, setup.seed, faults=scenario.faults)
     config = EmulatorConfig(
         control_period_s=period,
         lockstep=args.lockstep,
@@ -109,7 +122,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         stats = publisher.close()
         bus.shutdown()
     print(summary.format(), flush=True)
-    print(f"  telemetry: {stats.format() if hasattr(stats, 'format') else stats}", flush=True)
+    print("  telemetry: off (--rerun none)" if args.rerun.disabled
+          else f"  telemetry: rows sent {stats.rows_sent}, dropped {stats.rows_dropped}", flush=True)
     if args.summary_json:
         write_json(
             args.summary_json,

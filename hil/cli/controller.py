@@ -69,6 +69,16 @@ def summary_dict(summary: ControllerSummary) -> dict[str, Any]:
     }
 
 
+def controller_config(args: argparse.Namespace, setup: Any) -> ControllerConfig:
+    """The node's configuration from the options of :func:`add_controller_arguments` (``hil controller``
+    and ``hil run`` share them)."""
+    return ControllerConfig(
+        control_period_s=setup.control_period_s, lockstep=bool(getattr(args, "lockstep", False)),
+        duration_s=setup.duration_s, spin_s=args.spin_us * 1e-6, startup_timeout_s=args.startup_timeout,
+        health=HealthSettings(timeout_ticks=args.failed_after, auto_readmit=args.auto_readmit),
+    )
+
+
 def run(args: argparse.Namespace) -> int:
     try:
         setup = resolve(args)
@@ -83,12 +93,7 @@ def run(args: argparse.Namespace) -> int:
         return fail("hil controller", exc)
     run_dir = make_run_dir(args, f"{scenario.name}-controller")
     buffer, publisher = start_telemetry(args, "controller", run_dir, "controller.rrd")
-    config = ControllerConfig(
-        control_period_s=period, lockstep=args.lockstep, duration_s=setup.duration_s,
-        spin_s=args.spin_us * 1e-6, startup_timeout_s=args.startup_timeout,
-        health=HealthSettings(timeout_ticks=args.failed_after, auto_readmit=args.auto_readmit),
-    )
-    node = ControllerNode(bus, law, scenario.params, setup.reference, config, telemetry=buffer,
+    node = ControllerNode(bus, law, scenario.params, setup.reference, controller_config(args, setup), telemetry=buffer,
                           events=publisher.events, log=lambda line: print(line, file=sys.stderr, flush=True))
     install_stop_handlers(node)
     sys.setswitchinterval(2e-4)  # the publisher thread must not hold the GIL across a tick
@@ -104,7 +109,8 @@ def run(args: argparse.Namespace) -> int:
         stats = publisher.close()
         bus.shutdown()
     print(summary.format(), flush=True)
-    print(f"  telemetry: rows sent {stats.rows_sent}, dropped {stats.rows_dropped}", flush=True)
+    print("  telemetry: off (--rerun none)" if args.rerun.disabled
+          else f"  telemetry: rows sent {stats.rows_sent}, dropped {stats.rows_dropped}", flush=True)
     if args.summary_json:
         write_json(args.summary_json, summary_dict(summary))
     return 0

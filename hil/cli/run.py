@@ -9,6 +9,7 @@ Both log into one Rerun recording (shared recording id).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import shutil
 import subprocess
@@ -26,7 +27,7 @@ from hil.cli.common import (
     resolve,
     write_json,
 )
-from hil.cli.controller import add_controller_arguments, summary_dict
+from hil.cli.controller import add_controller_arguments, controller_config, summary_dict
 from hil.telemetry.sinks import add_rerun_argument, new_recording_id
 from hil.vcan import native_vcan_available
 
@@ -145,13 +146,11 @@ def _run_in_process(args: argparse.Namespace, setup: Any, run_dir: Path) -> int:
     import can
 
     from hil.cli.common import start_telemetry
-    from hil.runtime.controller_node import ControllerConfig, ControllerNode
-    from hil.runtime.health import HealthSettings
+    from hil.runtime.controller_node import ControllerNode
     from hil.runtime.hygiene import apply_hygiene, release_gc
     from hil.runtime.together import run_together
-    from plant_emulator.model import Plant
+    from plant_emulator.cli import plant_and_sensors
     from plant_emulator.node import EmulatorConfig, EmulatorNode
-    from plant_emulator.sensors import SensorModel
     from plant_emulator.truth import TruthWriter
 
     scenario = setup.scenario
@@ -169,16 +168,17 @@ def _run_in_process(args: argparse.Namespace, setup: Any, run_dir: Path) -> int:
     ctrl_pub.start()
     plant_pub.start()
     log = lambda line: print(line, file=sys.stderr, flush=True)  # noqa: E731
-    emulator = EmulatorNode(
-        emu_bus, Plant(scenario.params, faults=scenario.faults),
-        SensorModel(scenario.params, scenario.sensors, setup.seed, faults=scenario.faults),
-        EmulatorConfig(control_period_s=period), truth=TruthWriter(run_dir / "truth.csv"),
-        telemetry=plant_buf, events=plant_pub.events, log=log)
-    controller = ControllerNode(
-        ctrl_bus, law, scenario.params, setup.reference,
-        ControllerConfig(control_period_s=period, duration_s=setup.duration_s, spin_s=args.spin_us * 1e-6,
-                         health=HealthSettings(timeout_ticks=args.failed_after, auto_readmit=args.auto_readmit)),
-        telemetry=ctrl_buf, events=ctrl_pub.events, log=log)
+    plant, sensors = plant_and_sensors(setup)
+    emulator = EmulatorNode(emu_bus, plant, sensors, EmulatorConfig(control_period_s=period),
+                            truth=TruthWriter(run_dir / "truth.csv"), telemetry=plant_buf, events=plant_pub.events,
+                            log=log)
+    if args.lockstep:
+        print("hil run: --lockstep needs two processes on SocketCAN; in one process the nodes run realtime "
+              "(`hil sim` is the deterministic offline loop)", flush=True)
+    # One process, one co-scheduled clock: always realtime.
+    config = dataclasses.replace(controller_config(args, setup), lockstep=False)
+    controller = ControllerNode(ctrl_bus, law, scenario.params, setup.reference, config,
+                                telemetry=ctrl_buf, events=ctrl_pub.events, log=log)
     install_stop_handlers(controller, emulator)
     sys.setswitchinterval(2e-4)
     hygiene = apply_hygiene(freeze_gc=not args.no_gc_freeze, fifo_priority=args.fifo, cpu=args.cpu,
