@@ -232,7 +232,10 @@ def test_kill_the_controller_then_the_emulator(vcan_channel: str, tmp_path: Path
     first_fs = after[0]
     print(f"[vcan tier] controller killed: fail-safe damping at command age {truth['cmd_age'][first_fs]:g} "
           "periods")
-    assert 5 <= truth["cmd_age"][first_fs] <= 5 + 3, "damping within the fail-safe time (5 periods here)"
+    # Exactly 5 periods, unless the emulator skipped ticks just then (an overrun in the VM): its check
+    # runs on every tick it processes, so a jump over skipped ticks can only add those ticks.
+    skipped = int(truth["tick"][first_fs] - truth["tick"][first_fs - 1] - 1)
+    assert 5 <= truth["cmd_age"][first_fs] <= 5 + skipped, "damping within the fail-safe time (5 periods here)"
     assert truth["mode1"][-1] == truth["mode2"][-1] == truth["mode3"][-1] == 1.0
 
     ctrl2 = controller(vcan_channel, second, *VM_REALTIME_CONTROLLER, "--duration", "600")
