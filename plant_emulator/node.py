@@ -18,11 +18,10 @@ valid commands again.
 from __future__ import annotations
 
 import math
-import struct
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import can
 import numpy as np
@@ -200,7 +199,9 @@ class EmulatorNode:
         self._fault_code = FAULT_NONE
         self._reset_nonce: int | None = None
         self._stop = False
-        self._feedback_encoders: dict[str, MessageEncoder] = {}
+        # One compiled encoder per feedback frame, values in _FEEDBACK_ORDER.
+        self._feedback_encoders: dict[str, MessageEncoder] = {
+            name: self.tx.encoder(name, order=order) for name, order in _FEEDBACK_ORDER.items()}
         self._modes_seen: tuple[ChannelMode, ...] = ()
         self._raw_seen: list[int] = []
         self._row: np.ndarray | None = None
@@ -212,7 +213,8 @@ class EmulatorNode:
 
     # ------------------------------------------------------------------ per tick
     def _drain(self) -> None:
-        if drain(self.bus, self.codec, self.commands.accept, self.config.max_rx_per_tick):
+        budget = self.config.max_rx_per_tick
+        if drain(self.bus, self.codec, self.commands.accept, budget) == budget:
             self.summary.rx_budget_exhausted += 1
 
     def _send(self, msg: can.Message) -> None:
@@ -306,10 +308,7 @@ class EmulatorNode:
                 continue
             else:
                 continue
-            encoder = encoders.get(name)
-            if encoder is None:
-                encoder = encoders[name] = self.tx.encoder(name, order=_FEEDBACK_ORDER[name])
-            self._send(encoder.message(values))
+            self._send(encoders[name].message(values))
 
     def _sample_and_send(self, tick: int, state: PlantState | None = None) -> None:
         """Read the sensors at t_k and send the feedback frames due at tick k (``state``: the plant's now)."""
@@ -343,15 +342,13 @@ class EmulatorNode:
         row[schema.input_slice("lever")] = self.plant.params.rudder.lever_arm
         self._row = row
         self._state_view = row[schema.input_slice("state")]
-        block = schema.contiguous(PLANT_TICK_SERIES)
-        self._tick_pack = struct.Struct(f"<{len(PLANT_TICK_SERIES)}d").pack_into
-        self._tick_block: Any = row.data.cast("B")[block.start * 8 : block.stop * 8]
+        self._tick_pack = schema.packer(PLANT_TICK_SERIES, row)
 
     def _fill_row(self, modes: list[int]) -> None:
         self.plant.copy_state_into(self._state_view)
         c1, c2, c3 = self.applied_current_A.tolist()
         m1, m2, m3 = modes
-        self._tick_pack(self._tick_block, 0, c1, c2, c3, m1, m2, m3, len(self.plant.faults.faults))
+        self._tick_pack(c1, c2, c3, m1, m2, m3, len(self.plant.faults.faults))
 
     # ------------------------------------------------------------------ loops
     def run(self) -> EmulatorSummary:

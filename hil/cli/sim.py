@@ -101,7 +101,6 @@ class _Recorder:
 
         from hil.telemetry import TelemetryPublisher, TickBuffer, controller_schema, plant_schema
 
-        self._np = np
         n_rows = 1 << 20  # offline runs push faster than real time: a buffer that never wraps for ~17 min
         self.ctrl_schema, self.plant_schema = controller_schema(), plant_schema()
         self.ctrl = TickBuffer(self.ctrl_schema, capacity=n_rows)
@@ -124,9 +123,8 @@ class _Recorder:
         return cls(args, default)
 
     def on_tick(self, tick: int, row: dict[str, Any]) -> None:
-        np = self._np
         c, p, ci, pi = self.ctrl_row, self.plant_row, self.ci, self.pi
-        m, out, st, cur = row["measurement"], row["outputs"], row["state"], row["current_A"]
+        m, out, cur = row["measurement"], row["outputs"], row["current_A"]
         c[ci["rudder_command"]] = row["theta_ref"]
         c[ci["rudder_measured"]] = m.rudder_angle_rad
         for i in range(3):
@@ -138,13 +136,12 @@ class _Recorder:
                 c[ci[f"{name}_{n}"]] = value
             p[pi[f"current_{n}"]] = cur[i]
         # The publisher derives the estimate, spreads and error norms from these inputs, as for the rig.
-        c[self.ctrl_schema.input_slice("law_rows")] = np.concatenate(
-            [out.x_hat, out.x_ref[np.newaxis], out.control_error, out.sync_error, out.sliding_error]).ravel()
-        c[self.ctrl_schema.input_slice("state_scale")] = row["law"].design.for_n(3).model.state_scale
+        law, plant = row["law"], row["plant"]
+        c[self.ctrl_schema.input_slice("law_rows")] = law.tick_rows.ravel()
+        c[self.ctrl_schema.input_slice("state_scale")] = law.design.for_n(3).model.state_scale
         ps = self.plant_schema
-        p[ps.input_slice("state")] = np.concatenate([[st.theta_rad, st.theta_dot_rad_s], st.position_m,
-                                                     st.velocity_m_s, st.load_pressure_Pa, st.spool_m])
-        params = row["plant"].params  # the plant's own (a Monte Carlo rig is not the design's)
+        plant.copy_state_into(p[ps.input_slice("state")])  # not stepped yet: the state of this tick
+        params = plant.params  # the plant's own (a Monte Carlo rig is not the design's)
         p[ps.input_slice("stiffness")] = [c.stiffness for c in params.channels]
         p[ps.input_slice("lever")] = params.rudder.lever_arm
         self.ctrl.push(tick, row["t"], c)

@@ -209,6 +209,11 @@ class ControlLaw:
         out.z_A = out_rows[4]
         out.force_eq_A = out_rows[5]
 
+    @property
+    def tick_rows(self) -> FloatArray:
+        """This tick's rows ``[x_hat (3); x_M; e (3); Delta e (3); E (3)]``, shape (13, 6) (a view)."""
+        return self._tick_rows
+
     def bind_output_buffers(self, tick_rows: FloatArray, out_rows: FloatArray) -> None:
         """Write the outputs into caller-owned memory from now on (e.g. a telemetry row).
 

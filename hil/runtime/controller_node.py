@@ -14,11 +14,10 @@ from __future__ import annotations
 
 import math
 import os
-import struct
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import can
 import numpy as np
@@ -200,7 +199,8 @@ class ControllerNode:
 
     def _drain(self) -> None:
         # What a flood leaves over waits for the next tick; the health monitor sees any loss.
-        if drain(self.bus, self.codec, self.feedback.accept, self.config.max_rx_per_tick):
+        budget = self.config.max_rx_per_tick
+        if drain(self.bus, self.codec, self.feedback.accept, budget) == budget:
             self.summary.rx_budget_exhausted += 1
 
     def _send(self, msg: can.Message) -> None:
@@ -266,16 +266,13 @@ class ControllerNode:
         self.feedback = Feedback(force_N=samples[0], position_m=samples[1], pressure_Pa=samples[2],
                                  spool_m=samples[3])
         law_rows = row[schema.input_slice("law_rows")]
-        self.law.bind_output_buffers(law_rows.reshape(-1, self.law.outputs.x_hat.shape[1]),
+        self.law.bind_output_buffers(law_rows.reshape(self.law.tick_rows.shape),
                                      row[schema.contiguous(LAW_OUTPUT_SERIES)].reshape(-1, N_CHANNELS))
         row[schema.input_slice("state_scale")] = self.law.design.for_n(N_CHANNELS).model.state_scale
         self._row = row
         self._health_view = row[schema.contiguous([f"health_{n}" for n in range(1, N_CHANNELS + 1)])]
         self._health_view[:] = self.monitor.states
-        # The tick's own values (TICK_SERIES) are one block, stored with one pack_into.
-        block = schema.contiguous(TICK_SERIES)
-        self._tick_pack = struct.Struct(f"<{len(TICK_SERIES)}d").pack_into
-        self._tick_block: Any = row.data.cast("B")[block.start * 8 : block.stop * 8]
+        self._tick_pack = schema.packer(TICK_SERIES, row)  # the tick's own values, one store
         if len(self.codec.counts) != len(FRAME_CAUSES) or any(
                 st.value != cause for st, cause in zip(self.codec.counts, FRAME_CAUSES, strict=True)):
             raise ValueError("the codec's counts are not in FRAME_CAUSES order: the telemetry row would mislabel them")
@@ -286,7 +283,7 @@ class ControllerNode:
         row = self._row
         if row is None or self.telemetry is None:
             return math.nan
-        self._tick_pack(self._tick_block, 0, self.inputs.theta_ref_rad, self.feedback.rudder_angle_rad, lateness_s,
+        self._tick_pack(self.inputs.theta_ref_rad, self.feedback.rudder_angle_rad, lateness_s,
                         compute_s, io_s, self.summary.timing.overruns, *self.codec.counts.values())
         t0 = time.perf_counter()
         self.telemetry.push(tick, t_s, row)
@@ -350,11 +347,7 @@ class ControllerNode:
         # What queued up while this process started (seconds on a slow host, while the actuators kept
         # sending) is stale: read it all now, so tick 0 sees this period's feedback and not a backlog
         # that mixes old samples with new ones. Decoded, so the E2E counters stay in step.
-        flushed = 0
-        while flushed < STALE_FLUSH_LIMIT and (msg := self.bus.recv(0.0)) is not None:
-            self.feedback.accept(self.codec.decode_message(msg))
-            flushed += 1
-        self.summary.stale_at_start = flushed
+        self.summary.stale_at_start = drain(self.bus, self.codec, self.feedback.accept, STALE_FLUSH_LIMIT)
 
     def _run_realtime(self) -> None:
         try:

@@ -209,7 +209,7 @@ class NodeTx:
 
     def message(self, name: str, values: Mapping[str, float], *, clip: bool = True) -> can.Message:
         """Frame ``name`` from SI ``values`` by signal name (:meth:`FrameCodec.encode_message`'s bytes)."""
-        encoder = self._encoders.get((name, clip, None)) or self.encoder(name, clip=clip)
+        encoder = self.encoder(name, clip=clip)
         if len(values) == len(encoder.names):
             try:
                 ordered = [values[n] for n in encoder.names]
@@ -221,19 +221,19 @@ class NodeTx:
         return self.codec.encode_message(name, values, clip=clip)
 
 
-def drain(bus: can.BusABC, codec: FrameCodec, accept: Callable[[RxResult], bool], budget: int) -> bool:
+def drain(bus: can.BusABC, codec: FrameCodec, accept: Callable[[RxResult], bool], budget: int) -> int:
     """Decode and ``accept`` the frames waiting on ``bus``, at most ``budget`` of them.
 
-    Returns True when the budget ran out (a flooded bus): a babbling node must not stall
-    the loop; the frames left over wait for the next tick.
+    Returns how many were read: ``budget`` means it ran out (a flooded bus): a babbling node
+    must not stall the loop; the frames left over wait for the next tick.
     """
     recv, decode = bus.recv, codec.decode_message
-    for _ in range(budget):
+    for read in range(budget):
         msg = recv(0.0)
         if msg is None:
-            return False
+            return read
         accept(decode(msg))
-    return True
+    return budget
 
 
 def current_values(current_A: FloatArray) -> dict[str, float]:

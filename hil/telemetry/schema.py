@@ -20,10 +20,12 @@ This module does not import Rerun.
 
 from __future__ import annotations
 
+import functools
 import math
 import re
+import struct
 import warnings
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from types import MappingProxyType
 
@@ -236,6 +238,26 @@ class TelemetrySchema:
         if list(cols) != list(range(cols[0], cols[0] + len(cols))):
             raise SchemaError(f"schema {self.source!r}: series {list(names)} are not contiguous (columns {cols})")
         return slice(cols[0], cols[0] + len(cols))
+
+    def packer(self, names: Sequence[str], row: npt.NDArray[np.float64]) -> Callable[..., None]:
+        """A function that stores one value per series of ``names`` into ``row`` with one ``struct.pack_into``.
+
+        For a tick's own scalars: ``pack(a, b, c)`` costs about what one numpy item store does.
+        ``row`` is a C-contiguous float64 row of this schema (the node's working row).
+
+        Raises
+        ------
+        SchemaError
+            If the series are not contiguous (see :meth:`contiguous`).
+        ValueError
+            If ``row`` is not a contiguous float64 row of ``n_fields``.
+        """
+        block = self.contiguous(names)
+        if row.shape != (self.n_fields,) or row.dtype != np.float64 or not row.flags.c_contiguous:
+            raise ValueError(f"schema {self.source!r}: packer needs a contiguous float64 row of {self.n_fields}")
+        target = row.data.cast("B")[block.start * 8 : block.stop * 8]
+        # A partial, not a closure: no Python frame of its own on the tick's path.
+        return functools.partial(struct.Struct(f"<{len(names)}d").pack_into, target, 0)
 
     @property
     def names(self) -> tuple[str, ...]:

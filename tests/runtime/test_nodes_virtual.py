@@ -332,3 +332,26 @@ def test_emulator_telemetry_row_decodes_to_its_truth_rows(rigs: Any) -> None:
                                           err_msg=f"{stem}_{n}")
     np.testing.assert_array_equal(values[:, schema.index("rudder_truth")], truth_rows["theta"])
     assert values[-1, schema.index("mode_3")] == 1.0 and np.ptp(values[:, schema.index("force_1")]) > 0
+
+
+def test_drain_reads_at_most_its_budget_and_says_how_many(rigs: Any) -> None:
+    from hil.runtime.clock import TickTiming
+    from hil.runtime.rig_io import drain, heartbeat_values
+
+    rig = rigs(lockstep=False, duration_s=None)
+    codec, rx = FrameCodec(), FrameCodec()
+    for _ in range(10):
+        rig.buses[0].send(codec.encode_message("HeartbeatCtrl", heartbeat_values("Ctrl", 0, 0, codec)))
+    accepted: list[Any] = []
+    assert drain(rig.buses[1], rx, lambda r: accepted.append(r) or True, 4) == 4
+    assert drain(rig.buses[1], rx, lambda r: accepted.append(r) or True, 100) == 6
+    assert drain(rig.buses[1], rx, lambda r: True, 100) == 0
+    assert len(accepted) == 10 and all(r.status.accepted for r in accepted)
+    # A node whose tick meets more frames than its budget counts that tick.
+    for _ in range(rig.emulator.config.max_rx_per_tick + 5):
+        rig.buses[0].send(codec.encode_message("HeartbeatCtrl", heartbeat_values("Ctrl", 0, 0, codec)))
+    rig.emulator.start_realtime()
+    rig.emulator.realtime_tick(TickTiming(0, 0.0, 0.0, 0))
+    assert rig.emulator.summary.rx_budget_exhausted == 1
+    rig.emulator.realtime_tick(TickTiming(1, 0.0, 0.0, 0))
+    assert rig.emulator.summary.rx_budget_exhausted == 1

@@ -201,3 +201,19 @@ def test_plant_derivation_gives_exactly_the_plants_own_values() -> None:
         np.testing.assert_array_equal(col("spool"), st.spool_m)
         assert values[k, schema.index("force_spread")] == st.force_N.max() - st.force_N.min()
     assert np.ptp(values[:, schema.index("force_1")]) > 0.0
+
+
+def test_packer_stores_a_contiguous_block_of_the_row_and_refuses_anything_else() -> None:
+    import numpy as np
+
+    from hil.telemetry.schema import PLANT_TICK_SERIES
+
+    schema = plant_schema()
+    row = np.zeros(schema.n_fields)
+    schema.packer(PLANT_TICK_SERIES, row)(1.0, 2.0, 3.0, 0, 1, 2, 4)
+    np.testing.assert_array_equal(row[schema.contiguous(PLANT_TICK_SERIES)], [1, 2, 3, 0, 1, 2, 4])
+    assert np.count_nonzero(row) == 6
+    with pytest.raises(SchemaError, match="not contiguous"):
+        schema.packer(["current_1", "mode_1"], row)
+    with pytest.raises(ValueError, match="contiguous float64 row"):
+        schema.packer(PLANT_TICK_SERIES, np.zeros(schema.n_fields, dtype=np.float32))
