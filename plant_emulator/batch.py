@@ -180,16 +180,11 @@ class BatchPlant:
 
     def state(self, rig: int) -> PlantState:
         """Snapshot of one rig, as :attr:`plant_emulator.model.Plant.state`."""
-        z = self._z()[:, rig]
-        return PlantState(
+        return PlantState.from_vector(
+            self._z()[:, rig].copy(),
             time_s=self.time_s,
-            theta_rad=float(z[THETA]),
-            theta_dot_rad_s=float(z[THETA_DOT]),
-            position_m=z[POSITION].copy(),
-            velocity_m_s=z[VELOCITY].copy(),
-            load_pressure_Pa=z[PRESSURE].copy(),
-            spool_m=z[SPOOL].copy(),
-            force_N=self._stiffness[:, rig] * (z[POSITION] - self._lever[rig] * z[THETA]),
+            stiffness_N_m=self._stiffness[:, rig],
+            lever_m=float(self._lever[rig]),
             mode=tuple(self._modes[rig]),
             external_torque_Nm=float(self._torque[rig]),
             supply_pressure_Pa=self._supply[:, rig].copy(),

@@ -127,6 +127,38 @@ class PlantState:
     supply_pressure_Pa: FloatArray
     jammed: tuple[bool, ...]
 
+    @classmethod
+    def from_vector(
+        cls,
+        z: FloatArray,
+        *,
+        time_s: float,
+        stiffness_N_m: FloatArray,
+        lever_m: float,
+        mode: tuple[ChannelMode, ...],
+        external_torque_Nm: float,
+        supply_pressure_Pa: FloatArray,
+        jammed: tuple[bool, ...],
+    ) -> PlantState:
+        """The snapshot of state vector ``z`` (order :data:`STATE_NAMES`; the snapshot's arrays are views
+        of ``z``, so pass a copy the snapshot may own), forces ``K (x - r theta)`` computed from it."""
+        theta, theta_dot = z[: THETA_DOT + 1].tolist()
+        position = z[POSITION]
+        return cls(
+            time_s=time_s,
+            theta_rad=theta,
+            theta_dot_rad_s=theta_dot,
+            position_m=position,
+            velocity_m_s=z[VELOCITY],
+            load_pressure_Pa=z[PRESSURE],
+            spool_m=z[SPOOL],
+            force_N=stiffness_N_m * (position - lever_m * theta),
+            mode=mode,
+            external_torque_Nm=external_torque_Nm,
+            supply_pressure_Pa=supply_pressure_Pa,
+            jammed=jammed,
+        )
+
 
 # Continuous-time model ---------------------------------------------------------------------
 
@@ -463,18 +495,11 @@ class Plant:
     @property
     def state(self) -> PlantState:
         """A snapshot of the plant."""
-        z = self._z.copy()  # one copy; the arrays below are views of it, owned by this snapshot
-        theta, theta_dot = z[:THETA_DOT + 1].tolist()
-        position = z[POSITION]
-        return PlantState(
+        return PlantState.from_vector(
+            self._z.copy(),  # one copy, owned by the snapshot
             time_s=self.time_s,
-            theta_rad=theta,
-            theta_dot_rad_s=theta_dot,
-            position_m=position,
-            velocity_m_s=z[VELOCITY],
-            load_pressure_Pa=z[PRESSURE],
-            spool_m=z[SPOOL],
-            force_N=self._stiffness * (position - self._lever * theta),
+            stiffness_N_m=self._stiffness,
+            lever_m=self._lever,
             mode=tuple(self._modes),
             external_torque_Nm=self._torque,
             supply_pressure_Pa=np.array(self._supply),
