@@ -34,10 +34,14 @@ def _env() -> dict[str, str]:
 #: Realtime settings for the VM: 50 Hz (20 ms is the longest period the coupled check accepts, for the
 #: per-channel modal law); the emulator integrates in 1 ms substeps (0.14 % error against the 100 us
 #: default, docs/model.md) since its default 200 substeps per period take ~12 ms alone in the VM;
-#: failure and fail-safe thresholds sized for the VM's scheduling hiccups.
-VM_REALTIME_EMULATOR = ("--period", "0.02", "--substep", "0.001", "--forever", "--failsafe-ticks", "5")
+#: failure and fail-safe thresholds sized for the VM's stalls: on a busy host a node there went 160 ms
+#: without a tick, so the controller fails a channel after 1 s without feedback, the emulator damps after
+#: 0.3 s without commands (tested below to the period).
+VM_FAILSAFE_TICKS = 15
+VM_REALTIME_EMULATOR = ("--period", "0.02", "--substep", "0.001", "--forever",
+                        "--failsafe-ticks", str(VM_FAILSAFE_TICKS))
 VM_REALTIME_CONTROLLER = ("--period", "0.02", "--law", "none", "--scenario", "paper", "--spin-us", "0",
-                          "--startup-timeout", "120", "--failed-after", "10")
+                          "--startup-timeout", "120", "--failed-after", "50")
 
 
 _SPAWNED: list[subprocess.Popen[str]] = []
@@ -167,7 +171,7 @@ def test_realtime_loop_with_a_logger(vcan_channel: str, tmp_path: Path) -> None:
     20 ms the coupled check accepts the per-channel modal law ``none``, which is what this tier needs
     to prove the realtime path, the laws are compared elsewhere): the loop closes, a third process
     logs the bus to a candump file that decodes back to the same values. The nodes get the VM's
-    slowness as configuration (a failure after 10 missing periods, fail-safe after 5), not as
+    slowness as configuration (a failure after 50 missing periods, fail-safe after 15), not as
     special cases in the code."""
     import can
 
@@ -232,10 +236,11 @@ def test_kill_the_controller_then_the_emulator(vcan_channel: str, tmp_path: Path
     first_fs = after[0]
     print(f"[vcan tier] controller killed: fail-safe damping at command age {truth['cmd_age'][first_fs]:g} "
           "periods")
-    # Exactly 5 periods, unless the emulator skipped ticks just then (an overrun in the VM): its check
-    # runs on every tick it processes, so a jump over skipped ticks can only add those ticks.
+    # Exactly the fail-safe time, unless the emulator skipped ticks just then (an overrun in the VM): its
+    # check runs on every tick it processes, so a jump over skipped ticks can only add those ticks.
     skipped = int(truth["tick"][first_fs] - truth["tick"][first_fs - 1] - 1)
-    assert 5 <= truth["cmd_age"][first_fs] <= 5 + skipped, "damping within the fail-safe time (5 periods here)"
+    n = VM_FAILSAFE_TICKS
+    assert n <= truth["cmd_age"][first_fs] <= n + skipped, f"damping within the fail-safe time ({n} periods here)"
     assert truth["mode1"][-1] == truth["mode2"][-1] == truth["mode3"][-1] == 1.0
 
     ctrl2 = controller(vcan_channel, second, *VM_REALTIME_CONTROLLER, "--duration", "600")
