@@ -96,6 +96,10 @@ class ControllerConfig:
 STALE_FLUSH_LIMIT = 100_000
 
 
+#: Health events the printed summary lists (all of them are in the summary JSON).
+MAX_EVENTS_LISTED = 20
+
+
 @dataclass
 class ControllerSummary:
     """End-of-run report."""
@@ -111,20 +115,31 @@ class ControllerSummary:
     """Ticks that hit ``max_rx_per_tick`` (a flooded bus)."""
     stale_at_start: int = 0
     """Frames queued before the loop started (read and dropped: tick 0 must see fresh feedback)."""
+    kinematic_checks_skipped: int = 0
+    """Ticks whose angle and position frames came from different periods (not compared for plausibility)."""
 
     def format(self) -> str:
         lines = [f"controller stopped after {self.ticks} ticks: {self.stop_reason}", self.timing.format()]
         rejected = {k: v for k, v in self.frames.items() if k not in ("ok", "skipped") and v}
         lines.append(f"  frames: ok {self.frames.get('ok', 0)}, skipped {self.frames.get('skipped', 0)}, "
                      f"rejected {sum(rejected.values())} {rejected if rejected else ''}".rstrip())
-        lines.append(f"  health events: {len(self.health_events)}")
-        lines += [f"    {e.format()}" for e in self.health_events[:20]]
-        if len(self.health_events) > 20:
-            lines.append(f"    ... {len(self.health_events) - 20} more")
+        # A stalled host makes channels flap OK <-> SUSPECT (feedback missing for a tick): count those,
+        # list the rest, so a failure is never hidden behind them.
+        listed = [e for e in self.health_events
+                  if e.new is HealthState.FAILED or HealthState.SUSPECT not in (e.old, e.new)]
+        flaps = len(self.health_events) - len(listed)
+        lines.append(f"  health events: {len(self.health_events)}"
+                     + (f" ({flaps} OK/SUSPECT flaps not listed)" if flaps else ""))
+        lines += [f"    {e.format()}" for e in listed[:MAX_EVENTS_LISTED]]
+        if len(listed) > MAX_EVENTS_LISTED:
+            lines.append(f"    ... {len(listed) - MAX_EVENTS_LISTED} more")
         if self.lockstep_retries:
             lines.append(f"  lockstep retries: {self.lockstep_retries}")
         if self.stale_at_start:
             lines.append(f"  stale frames read before tick 0 (queued during start-up): {self.stale_at_start}")
+        if self.kinematic_checks_skipped:
+            lines.append(f"  position/angle checks skipped (frames of different periods): "
+                         f"{self.kinematic_checks_skipped} of {self.ticks} ticks")
         if self.rx_budget_exhausted:
             lines.append(f"  ticks with more frames than the receive budget (flooded bus): {self.rx_budget_exhausted}")
         return "\n".join(lines)
@@ -309,6 +324,7 @@ class ControllerNode:
         s.frames = {status.value: n for status, n in self.codec.counts.items()} | {
             k: v for k, v in s.frames.items() if k == "tx_error"}
         s.health_events = list(self.monitor.events)
+        s.kinematic_checks_skipped = self.monitor.kinematic_checks_skipped
         if not s.stop_reason:
             s.stop_reason = "stopped"
         # Leave the actuators in a safe state: damping on every channel.

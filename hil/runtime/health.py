@@ -5,13 +5,21 @@ feedback (force and piston position) did not arrive valid (lost, bad CRC, stale
 counter, SNA), when its actuator reports fail-safe damping, or when its measurements
 contradict each other ``implausible_count`` checks in a row:
 
-* kinematics: ``x_n = r theta + F_n / K`` (piston, rudder RVDT and load cell agree);
+* kinematics: ``x_n = r theta + F_n / K`` (piston, rudder RVDT and load cell agree), checked
+  only on samples of one period: the frames compared arrived within half a period of each
+  other. A late tick reads frames of several periods, and during a step neither the angle
+  nor the force of one period says what they were in another; those ticks are counted in
+  ``kinematic_checks_skipped``, not judged;
 * load path: ``F_n ~ A P_n`` (load cell and pressure agree, up to friction and inertia);
 * servo valve: the measured spool stays within the range ``k i`` of the commanded current
   swept over the last four valve time constants (a jammed or broken valve does not).
 
 The actuator's own status also fails a channel at once: fail-safe damping (its commands
-were lost) or low supply pressure.
+were lost) or low supply pressure. At start the actuators are in fail-safe until our first
+commands reach them: a channel that has not yet reported leaving it is given
+``startup_grace_ticks`` ticks *with fresh feedback* to do so (ticks skipped by a stalled
+controller, or spent waiting for a stalled actuator, do not count), then fails as
+"stays in fail-safe". Once it has left fail-safe, a fail-safe report fails it at once.
 
 A failed channel is commanded to damping and leaves the synchronisation mean. It is
 re-admitted only after its feedback has been valid for ``recovery_ticks`` and it has
@@ -55,7 +63,10 @@ class HealthSettings:
     readmit_ticks: int = 50
     auto_readmit: bool = False
     startup_grace_ticks: int = 20
-    """Fail-safe flags are ignored this long after start (the actuators leave fail-safe on our first commands)."""
+    """Ticks with fresh feedback a channel may still report its start-up fail-safe (it leaves it on our
+    first commands); counted per channel until it first reports leaving it."""
+    same_sample_fraction: float = 0.5
+    """Frames received within this fraction of a period of each other hold one period's sample."""
 
     def __post_init__(self) -> None:
         for name in ("timeout_ticks", "implausible_count", "recovery_ticks", "readmit_ticks"):
@@ -63,6 +74,10 @@ class HealthSettings:
                 raise ValueError(f"HealthSettings.{name} must be >= 1, got {getattr(self, name)}")
         if not (self.position_tolerance_m > 0 and self.force_tolerance_N > 0 and self.spool_tolerance_m > 0):
             raise ValueError("HealthSettings tolerances must be > 0")
+        if int(self.startup_grace_ticks) < 0:
+            raise ValueError(f"HealthSettings.startup_grace_ticks must be >= 0, got {self.startup_grace_ticks}")
+        if not 0 < self.same_sample_fraction < 1:
+            raise ValueError(f"HealthSettings.same_sample_fraction must be in (0, 1), got {self.same_sample_fraction}")
 
 
 @dataclass(frozen=True, slots=True)
@@ -93,8 +108,14 @@ class ChannelHealthMonitor:
         self._last_valid = [0] * N_CHANNELS
         self._good_streak = [0] * N_CHANNELS
         self._implausible = [[0, 0, 0] for _ in range(N_CHANNELS)]  # kinematics, load path, valve
+        self._evidence = [["", "", ""] for _ in range(N_CHANNELS)]  # the last failed check's numbers, for the event
         self._since_readmit = [0] * N_CHANNELS
         self._readmit_requested = [False] * N_CHANNELS
+        self._left_fail_safe = [False] * N_CHANNELS  # seen out of the start-up fail-safe once
+        self._fail_safe_ticks = [0] * N_CHANNELS  # ticks with fresh feedback still in start-up fail-safe
+        self.kinematic_checks_skipped = 0
+        """Ticks whose angle, position and force frames came from different periods (not compared)."""
+        self._same_sample_s = self.settings.same_sample_fraction * self.control_period_s
         self.events: list[HealthEvent] = []
         self._area_f = [c.area for c in self.params.channels]
         self._stiffness_f = [c.stiffness for c in self.params.channels]
@@ -107,8 +128,11 @@ class ChannelHealthMonitor:
         self._cmd_current = np.zeros((size, N_CHANNELS))
 
     def start(self, tick: int = 0) -> None:
-        """(Re)start supervision at ``tick``: every channel counts as seen then."""
+        """(Re)start supervision at ``tick``: every channel counts as seen then, and in its start-up
+        fail-safe until it reports otherwise."""
         self._last_valid = [tick] * N_CHANNELS
+        self._left_fail_safe = [False] * N_CHANNELS
+        self._fail_safe_ticks = [0] * N_CHANNELS
 
     def readmit(self, channel: int) -> None:
         """Operator re-enable of ``channel`` (1-based): re-admitted once its feedback is good."""
@@ -152,12 +176,19 @@ class ChannelHealthMonitor:
         low, high = envelope if envelope is not None else (None, None)
         fail_safe, supply_low = fb.fail_safe.tolist(), fb.supply_low.tolist()
         # The angle and the positions/forces may come from different samples (a late tick reads several
-        # periods of frames; a drain can fall inside one burst): allow what the rudder travels between
-        # their receive times (one period when the bus gives no times).
+        # periods of frames; a drain can fall inside one burst). Within one period's sample, allow what the
+        # rudder travels between the receive times (one period when the bus gives no times); samples of
+        # different periods are not compared at all.
         rate = fb.rudder_rate_rad_s
         skew = max(abs(fb.position_time_s - fb.rudder_time_s), abs(fb.force_time_s - fb.rudder_time_s))
         if skew != skew:
             skew = self.control_period_s
+            one_sample = True
+        else:
+            one_sample = skew <= self._same_sample_s
+        compare_kinematics = angle_ok and one_sample
+        if angle_ok and not one_sample and any(x == x for x in positions):
+            self.kinematic_checks_skipped += 1
         position_tolerance = s.position_tolerance_m + (self._lever * abs(rate) * skew if rate == rate else 0.0)
         for i in range(N_CHANNELS):
             force, position = forces[i], positions[i]
@@ -167,17 +198,33 @@ class ChannelHealthMonitor:
                 self._good_streak[i] += 1
                 # Each check keeps its own count of consecutive failures (they run at different rates).
                 bad = self._implausible[i]
-                if angle_ok:
+                if compare_kinematics:
                     residual = position - self._lever * angle - force / self._stiffness_f[i]
-                    bad[0] = bad[0] + 1 if abs(residual) > position_tolerance else 0
+                    if abs(residual) > position_tolerance:
+                        bad[0] += 1
+                        self._evidence[i][0] = f"|x - r theta - F/K| = {abs(residual) * 1e3:.3g} mm > " \
+                                               f"{position_tolerance * 1e3:.3g} mm"
+                    else:
+                        bad[0] = 0
                 pressure = pressures[i]
                 if pressure == pressure:
-                    bad[1] = bad[1] + 1 if abs(force - self._area_f[i] * pressure) > s.force_tolerance_N else 0
+                    mismatch = abs(force - self._area_f[i] * pressure)
+                    if mismatch > s.force_tolerance_N:
+                        bad[1] += 1
+                        self._evidence[i][1] = f"|F - A P| = {mismatch * 1e-3:.3g} kN > " \
+                                               f"{s.force_tolerance_N * 1e-3:.3g} kN"
+                    else:
+                        bad[1] = 0
                 spool = spools[i]
                 if low is not None and high is not None and spool == spool:
                     outside = spool < low[i] - s.spool_tolerance_m or spool > high[i] + s.spool_tolerance_m
                     # A failed channel is commanded 0 A and centred by damping: its valve is not judged.
-                    bad[2] = bad[2] + 1 if outside and state != _FAILED else 0
+                    if outside and state != _FAILED:
+                        bad[2] += 1
+                        self._evidence[i][2] = f"spool {spool * 1e3:.3g} mm outside " \
+                                               f"[{low[i] * 1e3:.3g}, {high[i] * 1e3:.3g}] mm"
+                    else:
+                        bad[2] = 0
                 if bad[0] or bad[1] or bad[2]:
                     self._good_streak[i] = 0
             else:
@@ -185,8 +232,17 @@ class ChannelHealthMonitor:
             missing = tick - self._last_valid[i]
             if state != _FAILED:
                 worst = max(self._implausible[i])
-                if fail_safe[i] and tick >= s.startup_grace_ticks:
+                if force == force and not self._left_fail_safe[i]:  # a fresh FbForce carries the flags
+                    if fail_safe[i]:
+                        self._fail_safe_ticks[i] += 1  # still in the start-up fail-safe
+                    else:
+                        self._left_fail_safe[i] = True
+                if fail_safe[i] and self._left_fail_safe[i]:
                     self._set(tick, i, HealthState.FAILED, "actuator reports fail-safe damping")
+                elif fail_safe[i] and self._fail_safe_ticks[i] > s.startup_grace_ticks:
+                    ticks = self._fail_safe_ticks[i]
+                    self._set(tick, i, HealthState.FAILED,
+                              f"actuator stays in fail-safe damping ({ticks} ticks of feedback since start)")
                 elif supply_low[i]:
                     self._set(tick, i, HealthState.FAILED, "actuator reports low supply pressure")
                 elif missing >= s.timeout_ticks:
@@ -194,7 +250,8 @@ class ChannelHealthMonitor:
                 elif worst >= s.implausible_count:
                     which = ("position/angle/force disagree", "force and pressure disagree",
                              "spool does not follow the current")[self._implausible[i].index(worst)]
-                    self._set(tick, i, HealthState.FAILED, f"implausible: {which}")
+                    evidence = self._evidence[i][self._implausible[i].index(worst)]
+                    self._set(tick, i, HealthState.FAILED, f"implausible: {which} ({evidence})")
                 elif state == _READMITTING:
                     self._since_readmit[i] += 1
                     if self._since_readmit[i] >= s.readmit_ticks:

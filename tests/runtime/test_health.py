@@ -61,13 +61,40 @@ def test_missing_feedback_fails_the_channel_after_exactly_timeout_ticks(timeout:
     assert [(e.channel, e.tick) for e in failed] == [(2, last_valid + timeout)]
 
 
-def test_fail_safe_flag_fails_at_once_but_not_during_startup_grace() -> None:
-    m = ChannelHealthMonitor(PARAMS, HealthSettings(startup_grace_ticks=5))
+def test_start_up_fail_safe_is_allowed_for_the_grace_in_ticks_with_feedback() -> None:
+    """Actuators start in fail-safe and leave it on our first commands: a channel may report it for
+    ``startup_grace_ticks`` ticks of fresh feedback, however far the tick count jumped meanwhile (a
+    controller stalled at start skips ticks; a stalled actuator sends nothing); then it fails."""
+    grace = 5
+    m = ChannelHealthMonitor(PARAMS, HealthSettings(startup_grace_ticks=grace, timeout_ticks=10**6))
     m.start(0)
-    fb = consistent()
-    fb.fail_safe[0] = True
-    assert m.update(0, fb).all(), "grace period: actuators leave fail-safe on our first commands"
-    assert not m.update(5, fb)[0]
+    flagged = consistent()
+    flagged.fail_safe[0] = True
+    tick = 0
+    for k in range(grace):
+        tick = 40 * k  # far past the grace in ticks: only ticks with feedback count
+        assert m.update(tick, flagged).all(), k
+    silent = consistent()
+    silent.force_N[:] = math.nan  # no FbForce this tick: its flags are only the last ones kept
+    silent.fail_safe[0] = True
+    for _ in range(20):
+        tick += 1
+        assert m.update(tick, silent).all()
+    assert not m.update(tick + 1, flagged)[0], f"reported fail-safe in {grace + 1} ticks of feedback"
+    failed = [e for e in m.events if e.new is HealthState.FAILED]
+    assert [e.channel for e in failed] == [1] and "stays in fail-safe" in failed[0].reason
+    assert m.update(tick + 2, consistent())[1:].all()
+
+
+def test_a_fail_safe_report_after_leaving_it_fails_the_channel_at_once() -> None:
+    m = ChannelHealthMonitor(PARAMS, HealthSettings(startup_grace_ticks=20))
+    m.start(0)
+    flagged = consistent()
+    flagged.fail_safe[2] = True
+    assert m.update(0, flagged).all()
+    assert m.update(1, consistent()).all(), "left the start-up fail-safe"
+    assert not m.update(2, flagged)[2]
+    assert m.events[-1].reason == "actuator reports fail-safe damping"
 
 
 def test_implausible_measurements_fail_after_the_count() -> None:
@@ -77,12 +104,15 @@ def test_implausible_measurements_fail_after_the_count() -> None:
         fb.position_m[2] += 2e-3  # LVDT disagrees with RVDT + load cell by 2 mm
         healthy = m.update(tick, fb)
     assert not healthy[2] and healthy[:2].all()
+    assert m.events[-1].reason == ("implausible: position/angle/force disagree "
+                                   "(|x - r theta - F/K| = 2 mm > 0.5 mm)"), "the event carries the numbers"
     m2 = monitor(implausible_count=3)
     for tick in range(3):
         fb = consistent()
         fb.pressure_Pa[0] += 100e3 / A  # pressure says 100 kN more than the load cell
         healthy = m2.update(tick, fb)
     assert not healthy[0]
+    assert m2.events[-1].reason == "implausible: force and pressure disagree (|F - A P| = 100 kN > 60 kN)"
 
 
 def test_a_moving_rudder_allows_one_period_of_travel_between_angle_and_position() -> None:
@@ -100,13 +130,13 @@ def test_a_moving_rudder_allows_one_period_of_travel_between_angle_and_position(
         assert bool(healthy[1]) is expect_ok, (offset, travel)
 
 
-def test_the_allowance_follows_the_measured_skew_between_the_samples() -> None:
+def test_the_allowance_follows_the_measured_skew_within_one_sample() -> None:
     """With receive times the travel allowance is the rudder's motion between the frames' arrivals:
-    frames of one burst (skew 0) get none, frames three periods apart get three periods of travel."""
+    frames of one burst (skew 0) get none, frames a fifth of a period apart get that travel."""
     period, rate = 0.02, 1.0
     travel = R * rate * period
-    for skew_periods, offset, expect_ok in ((0, 0.5e-3 + 0.5 * travel, False), (3, 0.5e-3 + 2.5 * travel, True),
-                                            (3, 0.5e-3 + 3.5 * travel, False)):
+    for skew_periods, offset, expect_ok in ((0, 0.5e-3 + 0.1 * travel, False), (0.2, 0.5e-3 + 0.15 * travel, True),
+                                            (0.2, 0.5e-3 + 0.25 * travel, False)):
         m = ChannelHealthMonitor(PARAMS, HealthSettings(startup_grace_ticks=0, implausible_count=3), period)
         m.start(0)
         for tick in range(3):
@@ -117,6 +147,30 @@ def test_the_allowance_follows_the_measured_skew_between_the_samples() -> None:
             fb.position_m[1] += offset
             healthy = m.update(tick, fb)
         assert bool(healthy[1]) is expect_ok, (skew_periods, offset / travel)
+        assert m.kinematic_checks_skipped == 0
+
+
+@pytest.mark.parametrize("skew_periods", [0.6, 1.0, 3.0])
+def test_samples_of_different_periods_are_not_compared_but_counted(skew_periods: float) -> None:
+    """A late tick reads frames of several periods; during a step neither angle nor force of one period
+    says what they were in another (seen in the VM: every channel "implausible" at start-up)."""
+    period = 0.02
+    m = ChannelHealthMonitor(PARAMS, HealthSettings(startup_grace_ticks=0, implausible_count=3), period)
+    m.start(0)
+    for tick in range(10):
+        fb = consistent()
+        fb.rudder_rate_rad_s = 1.0
+        fb.rudder_time_s = 100.0 + tick * period
+        fb.force_time_s = fb.position_time_s = fb.rudder_time_s + skew_periods * period
+        fb.position_m[1] += 20e-3  # would be implausible if these were one sample
+        assert m.update(tick, fb).all()
+    assert m.kinematic_checks_skipped == 10
+    fb = consistent()
+    fb.rudder_time_s = fb.force_time_s = fb.position_time_s = 200.0
+    fb.position_m[1] += 20e-3
+    for tick in range(10, 13):
+        healthy = m.update(tick, fb)
+    assert not healthy[1], "one sample again: compared, and failed after the count"
 
 
 def test_small_position_bias_is_not_a_failure() -> None:
