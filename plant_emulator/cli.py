@@ -22,7 +22,7 @@ from hil.cli.common import (
 from hil.telemetry.sinks import add_rerun_argument
 from hil.wire.bus import BusUnavailableError, add_bus_arguments, open_bus
 from plant_emulator.model import ModelError, Plant
-from plant_emulator.node import EmulatorConfig, EmulatorNode
+from plant_emulator.node import EmulatorConfig, EmulatorNode, EmulatorSummary
 from plant_emulator.sensors import SensorModel
 from plant_emulator.truth import TruthWriter
 
@@ -69,6 +69,22 @@ def plant_and_sensors(setup: Any, substep_s: float = 1e-4) -> tuple[Plant, Senso
     plant = Plant(scenario.params, substep_s=substep_s, faults=scenario.faults)
     plant.n_substeps(setup.control_period_s)  # the period must be whole substeps: say so now, not in the loop
     return plant, SensorModel(scenario.params, scenario.sensors, setup.seed, faults=scenario.faults)
+
+
+def summary_dict(summary: EmulatorSummary) -> dict[str, Any]:
+    """The emulator's end-of-run summary as JSON (``--summary-json``; ``hil run`` writes the same)."""
+    return {
+        "ticks": summary.ticks,
+        "stop_reason": summary.stop_reason,
+        "frames": summary.frames,
+        "failsafe_entries": summary.failsafe_entries,
+        "first_failsafe_tick": summary.first_failsafe_tick,
+        "last_valid_command_tick": summary.last_valid_command_tick,
+        "timing": summary.timing.summary(),
+        "lockstep_timeouts": summary.lockstep_timeouts,
+        "replayed_ticks": summary.replayed_ticks,
+        "held_ticks": summary.held_ticks,
+    }
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -125,19 +141,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     print("  telemetry: off (--rerun none)" if args.rerun.disabled
           else f"  telemetry: rows sent {stats.rows_sent}, dropped {stats.rows_dropped}", flush=True)
     if args.summary_json:
-        write_json(
-            args.summary_json,
-            {
-                "ticks": summary.ticks,
-                "stop_reason": summary.stop_reason,
-                "frames": summary.frames,
-                "failsafe_entries": summary.failsafe_entries,
-                "first_failsafe_tick": summary.first_failsafe_tick,
-                "last_valid_command_tick": summary.last_valid_command_tick,
-                "timing": summary.timing.summary(),
-                "lockstep_timeouts": summary.lockstep_timeouts,
-            },
-        )
+        write_json(args.summary_json, summary_dict(summary))
     return 0
 
 

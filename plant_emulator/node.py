@@ -4,7 +4,13 @@ Every tick it takes the latest valid command frames, checks them (E2E through th
 codec), applies the currents and modes, samples the sensors, sends the feedback frames
 the DBC schedules for that tick, and integrates the plant over one control period.
 
-* **realtime**: its own fixed-rate clock, holding the last valid command, like hardware;
+* **realtime**: its own fixed-rate clock, holding the last valid command, like hardware.
+  Real actuator electronics never stall, an emulator on a loaded host does: the periods an
+  overrun skipped are *replayed* (as many as half the stall's time allows), each with the commands whose
+  receive times fall before its deadline, its fail-safe supervision and its truth row, but
+  without sensor frames (they would arrive late). So a stall of the emulator costs the
+  controller feedback, as a bus drop-out would, and never feeds the plant a command held
+  far longer than it was valid;
 * **lockstep**: one period per ``SimStep(k)`` from the controller, answered by the
   feedback of tick k+1 and ``SimAck(k+1)``. A step that does not come within the
   timeout is reported (log line and heartbeat fault code), never a silent hang.
@@ -103,6 +109,14 @@ class EmulatorConfig:
         ``SupplyLowN`` is set below this supply pressure.
     spin_s : float
         Spin before each deadline [s].
+    max_rx_per_tick : int
+        Frames read per tick at most (a flooded bus must not stall the loop).
+    max_replay_ticks : int
+        Periods an overrun skipped that are replayed with their commands at most; the rest (a process
+        stopped for seconds, or a host too slow to replay in time) passes in one step with the held
+        command, counted.
+    replay_time_fraction : float
+        The replay may take this fraction of the stall's wall time (below 1, so that it converges).
     """
 
     control_period_s: float = 1e-3
@@ -114,6 +128,14 @@ class EmulatorConfig:
     supply_low_Pa: float = 5e6
     spin_s: float = 200e-6
     max_rx_per_tick: int = 64
+    max_replay_ticks: int = 1000
+    replay_time_fraction: float = 0.5
+
+    def __post_init__(self) -> None:
+        if not 0 < self.replay_time_fraction < 1:
+            raise ValueError(f"replay_time_fraction must be in (0, 1), got {self.replay_time_fraction}")
+        if self.max_replay_ticks < 0:
+            raise ValueError(f"max_replay_ticks must be >= 0, got {self.max_replay_ticks}")
 
 
 @dataclass
@@ -128,6 +150,11 @@ class EmulatorSummary:
     first_failsafe_tick: int | None = None
     last_valid_command_tick: int | None = None
     rx_budget_exhausted: int = 0
+    replayed_ticks: int = 0
+    """Periods skipped by an overrun and replayed with the commands of their time (no sensor frames)."""
+    held_ticks: int = 0
+    """Skipped periods not replayed (beyond ``max_replay_ticks`` or the replay's time budget): passed in
+    one step with the held command."""
 
     def format(self) -> str:
         rejected = {k: v for k, v in self.frames.items() if k not in ("ok", "skipped") and v}
@@ -145,6 +172,10 @@ class EmulatorSummary:
                     else ""
                 ),
                 f"  lockstep timeouts {self.lockstep_timeouts}" if self.lockstep_timeouts else "",
+                f"  periods replayed after overruns {self.replayed_ticks} (no sensor frames sent for them)"
+                if self.replayed_ticks else "",
+                f"  periods passed with the held command (not replayed in time) {self.held_ticks}"
+                if self.held_ticks else "",
             ]
         ).rstrip()
 
@@ -199,6 +230,7 @@ class EmulatorNode:
         self._fault_code = FAULT_NONE
         self._reset_nonce: int | None = None
         self._stop = False
+        self._next_frame: can.Message | None = None  # read during a replay, due in a later period
         # One compiled encoder per feedback frame, values in _FEEDBACK_ORDER.
         self._feedback_encoders: dict[str, MessageEncoder] = {
             name: self.tx.encoder(name, order=order) for name, order in _FEEDBACK_ORDER.items()}
@@ -214,8 +246,60 @@ class EmulatorNode:
     # ------------------------------------------------------------------ per tick
     def _drain(self) -> None:
         budget = self.config.max_rx_per_tick
+        if self._next_frame is not None:
+            self.commands.accept(self.codec.decode_message(self._next_frame))
+            self._next_frame = None
+            budget -= 1
         if drain(self.bus, self.codec, self.commands.accept, budget) == budget:
             self.summary.rx_budget_exhausted += 1
+
+    def _drain_received_before(self, bus_time_s: float) -> None:
+        """Take the frames the bus received before ``bus_time_s`` (its clock); keep the first later one."""
+        accept, decode, recv = self.commands.accept, self.codec.decode_message, self.bus.recv
+        for _ in range(self.config.max_rx_per_tick):
+            msg = self._next_frame if self._next_frame is not None else recv(0.0)
+            if msg is None:
+                return
+            if msg.timestamp >= bus_time_s:
+                self._next_frame = msg
+                return
+            self._next_frame = None
+            accept(decode(msg))
+        self.summary.rx_budget_exhausted += 1
+
+    def _replay_skipped(self, tt: TickTiming) -> None:
+        """The periods an overrun skipped, as an emulator on time would have run them (see the module
+        docstring): commands received before each one's deadline, supervision, truth row, integration.
+
+        The replay may take half the stall's length (``replay_time_fraction``): on a host so slow that
+        a period costs more than half a period to replay, the rest passes in one step with the held
+        command (``held_ticks``): a replay adds at most half the stall it makes up for, and the node gets
+        back on time.
+        """
+        cfg, s, period, perf = self.config, self.summary, self.config.control_period_s, time.perf_counter
+        skipped = tt.skipped
+        limit = min(skipped, cfg.max_replay_ticks)
+        # Bus receive times are wall-clock (python-can: time.time() or the kernel's stamp), deadlines
+        # perf_counter: map one onto the other now, which also follows a step of the wall clock.
+        bus_minus_perf = time.time() - perf()
+        first = tt.deadline_s - skipped * period  # deadline of the first skipped period
+        budget_end = perf() + cfg.replay_time_fraction * skipped * period
+        replayed = 0
+        while replayed < limit and perf() < budget_end:
+            if self._total is not None and self._ticks_done >= self._total:
+                return
+            tick = self._ticks_done
+            self._drain_received_before(bus_minus_perf + first + replayed * period)
+            self._apply_commands(tick, self.commands.take_fresh())
+            self._record_and_integrate(tick)
+            self._ticks_done += 1
+            replayed += 1
+        s.replayed_ticks += replayed
+        held = skipped - replayed
+        if held:
+            self.plant.step(self.applied_current_A, period * held)
+            self._ticks_done += held
+            s.held_ticks += held
 
     def _send(self, msg: can.Message) -> None:
         try:
@@ -393,10 +477,9 @@ class EmulatorNode:
         """One period of the actuator electronics. Returns False when the run should end."""
         cfg, s, perf = self.config, self.summary, time.perf_counter
         if tt.skipped:
-            # Periods missed before this tick (an overrun) still pass for the plant, with the held
-            # command and without sensor frames: plant time stays wall time and ticks stay aligned.
-            self.plant.step(self.applied_current_A, cfg.control_period_s * tt.skipped)
-            self._ticks_done += tt.skipped
+            # Periods missed before this tick (an overrun) still pass for the plant, replayed with the
+            # commands of their time: plant time stays wall time and ticks stay aligned.
+            self._replay_skipped(tt)
         if self._total is not None and self._ticks_done >= self._total:
             s.stop_reason = f"duration {cfg.duration_s:g} s reached"
             return False

@@ -150,6 +150,7 @@ def _run_in_process(args: argparse.Namespace, setup: Any, run_dir: Path) -> int:
     from hil.runtime.hygiene import apply_hygiene, release_gc
     from hil.runtime.together import run_together
     from plant_emulator.cli import plant_and_sensors
+    from plant_emulator.cli import summary_dict as plant_summary_dict
     from plant_emulator.node import EmulatorConfig, EmulatorNode
     from plant_emulator.truth import TruthWriter
 
@@ -197,4 +198,5 @@ def _run_in_process(args: argparse.Namespace, setup: Any, run_dir: Path) -> int:
     print(emulator.summary.format())
     print(f"  telemetry: rows sent {[s.rows_sent for s in stats]}, dropped {[s.rows_dropped for s in stats]}")
     write_json(run_dir / "controller-summary.json", summary_dict(controller.summary))
+    write_json(run_dir / "plant-summary.json", plant_summary_dict(emulator.summary))
     return 0

@@ -101,15 +101,18 @@ def test_the_loop_kept_its_rate(closed_loop: ClosedLoopRun) -> None:
 
 
 def test_plant_rows_share_the_controller_tick_labels(closed_loop: ClosedLoopRun) -> None:
-    """Truth and estimate of one tick must land on the same `tick`, or the overlaid plots lie."""
+    """Truth and estimate of one tick must land on the same `tick`, or the overlaid plots lie. The
+    plant also has a row for each period an overrun made both skip (the emulator replays those)."""
     rec = closed_loop.recording
     ctrl_ticks = rec.scalars["/force/controller"].ticks
     plant_ticks = rec.scalars["/force/plant"].ticks
-    np.testing.assert_array_equal(
-        plant_ticks, ctrl_ticks,
-        err_msg=f"plant rows ({plant_ticks.size}) are labelled differently from the controller's "
-                f"({ctrl_ticks.size}) after an overrun: EmulatorNode.realtime_tick numbers a tick before adding "
-                "the periods skipped *before* it (tt.skipped)")
+    plant = json.loads((closed_loop.run_dir / "plant-summary.json").read_text())
+    assert np.all(np.diff(plant_ticks) > 0)
+    missing = np.setdiff1d(ctrl_ticks, plant_ticks)
+    assert missing.size == 0, (
+        f"controller ticks {missing[:5]} have no plant row: after an overrun EmulatorNode.realtime_tick "
+        "numbers a tick before adding the periods skipped *before* it (tt.skipped)")
+    assert plant_ticks.size == ctrl_ticks.size + plant["replayed_ticks"], "plant rows: ticks run + replayed"
 
 
 def test_the_row_holds_the_laws_outputs_and_the_derived_series(closed_loop: ClosedLoopRun) -> None:

@@ -1,0 +1,165 @@
+"""An emulator overrun replays the skipped periods with the commands of their time.
+
+Real actuator electronics never stall; an emulator on a loaded host does. Seen in the VM tier:
+the emulator went 340 ms without a tick while holding the first command of a step (0.22 A), the
+plant integrated that whole gap on it and the rudder flew to 0.45 rad, far outside every
+sensor's range. Replayed, each missed period gets the command that had arrived by its deadline.
+
+The bus here is a scripted python-can bus: frames carry the receive times the test gives them,
+so the schedule is exact however loaded the machine is.
+"""
+
+from __future__ import annotations
+
+import csv
+import time
+from collections import deque
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import can
+import numpy as np
+import pytest
+
+from hil.params import RigParameters
+from hil.runtime.clock import TickTiming
+from hil.wire.codec import FrameCodec
+from plant_emulator.model import Plant
+from plant_emulator.node import EmulatorConfig, EmulatorNode
+from plant_emulator.sensors import SensorConfig, SensorModel
+from plant_emulator.truth import TruthWriter
+
+PERIOD = 1e-3
+T0 = 1000.0  # tick 0's deadline, perf_counter clock [s]
+
+
+class ScriptedBus(can.BusABC):
+    """Receives the frames queued by the test, with the receive times it gave them; drops what is sent."""
+
+    def __init__(self) -> None:
+        super().__init__(channel="scripted")
+        self.queue: deque[can.Message] = deque()
+
+    def receive(self, msg: can.Message, perf_time_s: float) -> None:
+        """Queue ``msg`` as received at ``perf_time_s`` (perf_counter clock; stamped in wall-clock time)."""
+        msg.timestamp = time.time() - time.perf_counter() + perf_time_s
+        self.queue.append(msg)
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        return (self.queue.popleft() if self.queue else None), False
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        pass
+
+
+_BUSES: list[ScriptedBus] = []
+
+
+@pytest.fixture(autouse=True)
+def _shut_the_buses() -> Iterator[None]:
+    yield
+    while _BUSES:
+        _BUSES.pop().shutdown()
+
+
+def rows(path: Path) -> list[dict[str, float]]:
+    with open(path) as f:
+        return [{k: float(v) for k, v in r.items()} for r in csv.DictReader(f)]
+
+
+def make_node(tmp_path: Path, name: str, **config: Any) -> tuple[EmulatorNode, ScriptedBus, Path]:
+    bus = ScriptedBus()
+    _BUSES.append(bus)
+    params = RigParameters.paper()
+    path = tmp_path / f"{name}.csv"
+    node = EmulatorNode(bus, Plant(params), SensorModel(params, SensorConfig.ideal(), 0),
+                        EmulatorConfig(control_period_s=PERIOD, **config), truth=TruthWriter(path), log=lambda _: None)
+    node.start_realtime()
+    return node, bus, path
+
+
+def command(codec: FrameCodec, current_A: float) -> can.Message:
+    return codec.encode_message("CmdCurrent", {f"ValveCurrent{n}": current_A for n in (1, 2, 3)})
+
+
+def tick(node: EmulatorNode, k: int, skipped: int = 0) -> None:
+    assert node.realtime_tick(TickTiming(k, T0 + k * PERIOD, 0.0, skipped))
+
+
+def test_skipped_periods_get_the_commands_received_before_their_deadlines(tmp_path: Path) -> None:
+    node, bus, path = make_node(tmp_path, "replay", failsafe_ticks=3)
+    codec = FrameCodec()
+    bus.receive(command(codec, 0.01), T0 - 0.5 * PERIOD)
+    tick(node, 0)
+    # The emulator stalls until tick 6. One command arrives in each of the periods before ticks 2,
+    # 3 and 4 (two before tick 3: the later one counts), then none: the controller stalled too.
+    bus.receive(command(codec, 0.02), T0 + 1.5 * PERIOD)
+    bus.receive(command(codec, 0.025), T0 + 2.2 * PERIOD)
+    bus.receive(command(codec, 0.03), T0 + 2.7 * PERIOD)
+    bus.receive(command(codec, 0.04), T0 + 3.9 * PERIOD)
+    tick(node, 6, skipped=5)
+    truth = rows(path)  # written row by row, unbuffered
+    assert [int(r["tick"]) for r in truth] == list(range(7)), "every period has its truth row"
+    # Tick 1 (deadline T0 + P) had no new command: tick 0's held; ticks 2-4 each the latest before them.
+    assert [r["i1"] for r in truth[:5]] == pytest.approx([0.01, 0.01, 0.02, 0.03, 0.04], abs=1e-5)
+    assert [int(r["cmd_age"]) for r in truth] == [0, 1, 0, 0, 0, 1, 2]
+    assert [int(r["fail_safe1"]) for r in truth] == [0] * 7
+    assert node.summary.replayed_ticks == 5 and node.summary.held_ticks == 0
+    tick(node, 7)
+    assert int(rows(path)[-1]["fail_safe1"]) == 1, "3 periods after the last command: fail-safe, on time"
+
+
+def test_a_frame_due_later_waits_for_its_period(tmp_path: Path) -> None:
+    """The replay reads one frame past its period's deadline: that frame is kept, not lost."""
+    node, bus, path = make_node(tmp_path, "later", failsafe_ticks=100)
+    codec = FrameCodec()
+    bus.receive(command(codec, 0.01), T0 - 0.5 * PERIOD)
+    tick(node, 0)
+    bus.receive(command(codec, 0.05), T0 + 2.5 * PERIOD)  # after tick 2's deadline: it is tick 3's
+    tick(node, 3, skipped=2)
+    assert [r["i1"] for r in rows(path)] == pytest.approx([0.01, 0.01, 0.01, 0.05], abs=1e-5)
+    node.finish()
+    assert node.summary.frames["ok"] == 2
+
+
+def test_the_replayed_plant_matches_an_emulator_that_was_on_time(tmp_path: Path) -> None:
+    """The same commands once with every tick on time and once with ticks 1-4 skipped: same states."""
+    codec_a, codec_b = FrameCodec(), FrameCodec()
+    on_time, bus_a, path_a = make_node(tmp_path, "on-time")
+    stalled, bus_b, path_b = make_node(tmp_path, "stalled")
+    currents = [0.05, -0.02, 0.03, 0.0, 0.01, 0.02]
+    for k, current in enumerate(currents):
+        bus_a.receive(command(codec_a, current), T0 + (k - 0.5) * PERIOD)
+        bus_b.receive(command(codec_b, current), T0 + (k - 0.5) * PERIOD)
+        tick(on_time, k)
+        if k == 0:
+            tick(stalled, 0)
+    tick(stalled, 5, skipped=4)
+    a, b = rows(path_a), rows(path_b)
+    assert len(a) == len(b) == 6
+    for key in ("theta", "x1", "F1", "F2", "i1", "i2", "cmd_age"):
+        np.testing.assert_allclose([r[key] for r in b], [r[key] for r in a], rtol=0, atol=1e-12, err_msg=key)
+
+
+def test_beyond_the_replay_limit_the_rest_passes_with_the_held_command(tmp_path: Path) -> None:
+    node, bus, path = make_node(tmp_path, "held", max_replay_ticks=2, failsafe_ticks=100)
+    codec = FrameCodec()
+    bus.receive(command(codec, 0.01), T0 - 0.5 * PERIOD)
+    tick(node, 0)
+    tick(node, 60, skipped=59)  # 59 ms: far more time than 2 periods take to replay
+    assert [int(r["tick"]) for r in rows(path)] == [0, 1, 2, 60], "2 periods replayed, 57 held in one step"
+    assert node.summary.replayed_ticks == 2 and node.summary.held_ticks == 57
+
+
+def test_a_replay_takes_at_most_half_the_stall(tmp_path: Path) -> None:
+    """A host too slow to replay a period in half a period replays part and holds the rest: each
+    overrun is then at most half the one before, so the node gets back on time."""
+    node, _, path = make_node(tmp_path, "slow", replay_time_fraction=1e-6)  # 5 ns for 5 periods: never enough
+    started = time.perf_counter()
+    tick(node, 0)
+    tick(node, 6, skipped=5)
+    s = node.summary
+    assert s.replayed_ticks + s.held_ticks == 5 and s.held_ticks >= 4, (s.replayed_ticks, s.held_ticks)
+    assert len(rows(path)) == 2 + s.replayed_ticks
+    assert time.perf_counter() - started < 1.0
