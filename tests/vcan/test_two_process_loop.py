@@ -236,8 +236,8 @@ def test_kill_the_controller_then_the_emulator(vcan_channel: str, tmp_path: Path
     first_fs = after[0]
     print(f"[vcan tier] controller killed: fail-safe damping at command age {truth['cmd_age'][first_fs]:g} "
           "periods")
-    # Exactly the fail-safe time, unless the emulator skipped ticks just then (an overrun in the VM): its
-    # check runs on every tick it processes, so a jump over skipped ticks can only add those ticks.
+    # Exactly the fail-safe time: the emulator replays the periods an overrun made it skip, supervision
+    # included, so its truth has every period (beyond its replay limit only, periods pass in one step).
     skipped = int(truth["tick"][first_fs] - truth["tick"][first_fs - 1] - 1)
     n = VM_FAILSAFE_TICKS
     assert n <= truth["cmd_age"][first_fs] <= n + skipped, f"damping within the fail-safe time ({n} periods here)"
@@ -248,7 +248,8 @@ def test_kill_the_controller_then_the_emulator(vcan_channel: str, tmp_path: Path
     rows = len(truth_path.read_text().splitlines())
     deadline = time.monotonic() + TIMEOUT_S
     while read_csv(truth_path)["fail_safe1"][-1] == 1.0:  # the new controller's commands end fail-safe
-        assert time.monotonic() < deadline and ctrl2.poll() is None, "controller 2 did not take over"
+        assert ctrl2.poll() is None, f"controller 2 exited before it took over:\n{ctrl2.communicate()[0]}"
+        assert time.monotonic() < deadline, "controller 2 did not take over"
         time.sleep(1.0)
     wait_rows(truth_path, rows + 100, emu, ctrl2)
     emu.kill()
