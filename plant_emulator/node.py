@@ -285,9 +285,8 @@ class EmulatorNode:
         first = tt.deadline_s - skipped * period  # deadline of the first skipped period
         budget_end = perf() + cfg.replay_time_fraction * skipped * period
         replayed = 0
-        while replayed < limit and perf() < budget_end:
-            if self._total is not None and self._ticks_done >= self._total:
-                return
+        total = self._total
+        while replayed < limit and perf() < budget_end and (total is None or self._ticks_done < total):
             tick = self._ticks_done
             self._drain_received_before(bus_minus_perf + first + replayed * period)
             self._apply_commands(tick, self.commands.take_fresh())
@@ -296,7 +295,7 @@ class EmulatorNode:
             replayed += 1
         s.replayed_ticks += replayed
         held = skipped - replayed
-        if held:
+        if held and (total is None or self._ticks_done < total):
             self.plant.step(self.applied_current_A, period * held)
             self._ticks_done += held
             s.held_ticks += held
