@@ -166,7 +166,7 @@ def test_a_replay_takes_at_most_half_the_stall(tmp_path: Path) -> None:
 
 
 def test_a_replay_stops_at_the_run_length(tmp_path: Path) -> None:
-    node, bus, path = make_node(tmp_path, "duration", duration_s=3 * PERIOD, failsafe_ticks=100)
+    node, _, path = make_node(tmp_path, "duration", duration_s=3 * PERIOD, failsafe_ticks=100)
     tick(node, 0)
     assert not node.realtime_tick(TickTiming(6, T0 + 6 * PERIOD, 0.0, 5)), "the run is over after tick 2"
     assert [int(r["tick"]) for r in rows(path)] == [0, 1, 2]
