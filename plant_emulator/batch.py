@@ -19,6 +19,7 @@ from hil.params import N_CHANNELS, RigParameters
 
 from .faults import FaultSet
 from .model import (
+    MAX_SUBSTEP_S,
     N_STATES,
     POSITION,
     PP_INPUT,
@@ -69,8 +70,8 @@ class BatchPlant:
     ):
         if len(params_list) < 1:
             raise ModelError("BatchPlant needs at least one rig")
-        if not (isinstance(substep_s, (int, float)) and 0.0 < substep_s <= 1e-3):
-            raise ModelError(f"substep_s must be in (0, 1e-3] s, got {substep_s!r}")
+        if not (isinstance(substep_s, (int, float)) and 0.0 < substep_s <= MAX_SUBSTEP_S):
+            raise ModelError(f"substep_s must be in (0, {MAX_SUBSTEP_S:g}] s, got {substep_s!r}")
         self.params_list: tuple[RigParameters, ...] = tuple(params_list)
         self.n_rigs = len(self.params_list)
         self.substep_s = float(substep_s)

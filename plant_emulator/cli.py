@@ -42,8 +42,9 @@ def build_parser() -> argparse.ArgumentParser:
         type=float,
         default=1e-4,
         metavar="S",
-        help="plant integration substep [s] (default 1e-4). Coarser is cheaper but only for small signals: "
-        "at 1e-3, 0.6 %% error on a 50 Hz chirp, 44 %% in saturated spool reversals (docs/model.md)",
+        help="plant integration substep [s] (default 1e-4, at most 5e-3). Coarser is cheaper but only for "
+        "small signals: at 1e-3, 0.6 %% error on a 50 Hz chirp, 44 %% in saturated spool reversals "
+        "(docs/model.md)",
     )
     parser.add_argument("--failsafe-ticks", type=int, default=3, help="periods without valid commands before damping")
     parser.add_argument("--truth", type=Path, default=None, help="truth CSV (default: <run-dir>/truth.csv)")

@@ -59,6 +59,10 @@ STATE_NAMES: tuple[str, ...] = (
     *(f"xv_{n}" for n in range(1, 4)),
 )
 #: Typical magnitude of each state, used to scale the matrices before ``expm``.
+#: Coarsest substep accepted [s]: small-signal errors stay near 1e-3 there (docs/model.md); a saturated
+#: orifice is wrong long before (use 100 us for that).
+MAX_SUBSTEP_S = 5e-3
+
 STATE_SCALES = np.array([0.1, 1.0] + [0.05] * 3 + [0.5] * 3 + [1e7] * 3 + [1e-3] * 3)
 
 
@@ -412,8 +416,8 @@ class Plant:
     """
 
     def __init__(self, params: RigParameters, *, substep_s: float = 1e-4, faults: FaultSet | None = None):
-        if not (isinstance(substep_s, (int, float)) and 0.0 < substep_s <= 1e-3):
-            raise ModelError(f"substep_s must be in (0, 1e-3] s, got {substep_s!r}")
+        if not (isinstance(substep_s, (int, float)) and 0.0 < substep_s <= MAX_SUBSTEP_S):
+            raise ModelError(f"substep_s must be in (0, {MAX_SUBSTEP_S:g}] s, got {substep_s!r}")
         self.params = params
         self.substep_s = float(substep_s)
         self.faults = faults if faults is not None else FaultSet()

@@ -11,8 +11,8 @@ from plant_emulator.cli import main
     ("argv", "message"),
     [
         (["--substep", "0.0003"], "not a positive whole multiple"),  # 1 ms period is not whole 300 us substeps
-        (["--substep", "0.01"], "substep_s must be in (0, 1e-3]"),
-        (["--substep=-1e-4"], "substep_s must be in (0, 1e-3]"),
+        (["--substep", "0.01"], "substep_s must be in (0, 0.005]"),
+        (["--substep=-1e-4"], "substep_s must be in (0, 0.005]"),
         (["--period", "0.0015", "--substep", "0.001"], "not a positive whole multiple"),
     ],
 )

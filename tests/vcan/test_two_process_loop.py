@@ -32,13 +32,13 @@ def _env() -> dict[str, str]:
 
 
 #: Realtime settings for the VM: 50 Hz (20 ms is the longest period the coupled check accepts, for the
-#: per-channel modal law); the emulator integrates in 1 ms substeps (0.14 % error against the 100 us
-#: default, docs/model.md) since its default 200 substeps per period take ~12 ms alone in the VM;
+#: per-channel modal law); the emulator integrates in 5 ms substeps (about 1e-3 error on this small
+#: step, docs/model.md): its tick took 14-23 ms (p50) of the 20 ms period in the VM with 1 ms substeps;
 #: failure and fail-safe thresholds sized for the VM's stalls: on a busy host a node there went 160 ms
 #: without a tick, so the controller fails a channel after 1 s without feedback, the emulator damps after
 #: 0.3 s without commands (tested below to the period).
 VM_FAILSAFE_TICKS = 15
-VM_REALTIME_EMULATOR = ("--period", "0.02", "--substep", "0.001", "--forever",
+VM_REALTIME_EMULATOR = ("--period", "0.02", "--substep", "0.005", "--forever",
                         "--failsafe-ticks", str(VM_FAILSAFE_TICKS))
 VM_REALTIME_CONTROLLER = ("--period", "0.02", "--law", "none", "--scenario", "paper", "--spin-us", "0",
                           "--startup-timeout", "120", "--failed-after", "50")
