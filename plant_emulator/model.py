@@ -58,11 +58,11 @@ STATE_NAMES: tuple[str, ...] = (
     *(f"P_{n}" for n in range(1, 4)),
     *(f"xv_{n}" for n in range(1, 4)),
 )
-#: Typical magnitude of each state, used to scale the matrices before ``expm``.
 #: Coarsest substep accepted [s]: small-signal errors stay near 1e-3 there (docs/model.md); a saturated
 #: orifice is wrong long before (use 100 us for that).
 MAX_SUBSTEP_S = 5e-3
 
+#: Typical magnitude of each state, used to scale the matrices before ``expm``.
 STATE_SCALES = np.array([0.1, 1.0] + [0.05] * 3 + [0.5] * 3 + [1e7] * 3 + [1e-3] * 3)
 
 

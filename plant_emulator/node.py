@@ -50,7 +50,6 @@ from hil.runtime.rig_io import (
     SUPPLY_LOW_SIGNALS,
     Commands,
     NodeTx,
-    drain,
     heartbeat_values,
 )
 from hil.wire.codec import FrameCodec, MessageEncoder
@@ -244,23 +243,18 @@ class EmulatorNode:
         self._stop = True
 
     # ------------------------------------------------------------------ per tick
-    def _drain(self) -> None:
-        budget = self.config.max_rx_per_tick
-        if self._next_frame is not None:
-            self.commands.accept(self.codec.decode_message(self._next_frame))
-            self._next_frame = None
-            budget -= 1
-        if drain(self.bus, self.codec, self.commands.accept, budget) == budget:
-            self.summary.rx_budget_exhausted += 1
+    def _drain(self, received_before_s: float = math.inf) -> None:
+        """Take the waiting frames, at most ``max_rx_per_tick`` (a flood waits for the next tick, counted).
 
-    def _drain_received_before(self, bus_time_s: float) -> None:
-        """Take the frames the bus received before ``bus_time_s`` (its clock); keep the first later one."""
+        With ``received_before_s`` (bus clock) only those the bus received before it: the first later
+        one is kept for the next call (a replayed period must not see its successors' commands).
+        """
         accept, decode, recv = self.commands.accept, self.codec.decode_message, self.bus.recv
         for _ in range(self.config.max_rx_per_tick):
             msg = self._next_frame if self._next_frame is not None else recv(0.0)
             if msg is None:
                 return
-            if msg.timestamp >= bus_time_s:
+            if msg.timestamp >= received_before_s:
                 self._next_frame = msg
                 return
             self._next_frame = None
@@ -288,7 +282,7 @@ class EmulatorNode:
         total = self._total
         while replayed < limit and perf() < budget_end and (total is None or self._ticks_done < total):
             tick = self._ticks_done
-            self._drain_received_before(bus_minus_perf + first + replayed * period)
+            self._drain(bus_minus_perf + first + replayed * period)
             self._apply_commands(tick, self.commands.take_fresh())
             self._record_and_integrate(tick)
             self._ticks_done += 1

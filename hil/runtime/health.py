@@ -248,10 +248,10 @@ class ChannelHealthMonitor:
                 elif missing >= s.timeout_ticks:
                     self._set(tick, i, HealthState.FAILED, f"no valid feedback for {missing} ticks")
                 elif worst >= s.implausible_count:
+                    check = self._implausible[i].index(worst)
                     which = ("position/angle/force disagree", "force and pressure disagree",
-                             "spool does not follow the current")[self._implausible[i].index(worst)]
-                    evidence = self._evidence[i][self._implausible[i].index(worst)]
-                    self._set(tick, i, HealthState.FAILED, f"implausible: {which} ({evidence})")
+                             "spool does not follow the current")[check]
+                    self._set(tick, i, HealthState.FAILED, f"implausible: {which} ({self._evidence[i][check]})")
                 elif state == _READMITTING:
                     self._since_readmit[i] += 1
                     if self._since_readmit[i] >= s.readmit_ticks:
