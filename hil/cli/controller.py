@@ -66,6 +66,7 @@ def summary_dict(summary: ControllerSummary) -> dict[str, Any]:
         "lockstep_retries": summary.lockstep_retries,
         "stale_at_start": summary.stale_at_start,
         "kinematic_checks_skipped": summary.kinematic_checks_skipped,
+        "angle_disagreements": summary.angle_disagreements,
         "rx_budget_exhausted": summary.rx_budget_exhausted,
     }
 

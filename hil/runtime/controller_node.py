@@ -116,7 +116,10 @@ class ControllerSummary:
     stale_at_start: int = 0
     """Frames queued before the loop started (read and dropped: tick 0 must see fresh feedback)."""
     kinematic_checks_skipped: int = 0
-    """Ticks whose angle and position frames came from different periods (not compared for plausibility)."""
+    """Ticks with fewer than two channels to compare whose angle and position frames came from different
+    periods (not compared for plausibility)."""
+    angle_disagreements: int = 0
+    """Ticks whose rudder angle disagreed with every channel alike (a frame of another sample, or the RVDT)."""
 
     def format(self) -> str:
         lines = [f"controller stopped after {self.ticks} ticks: {self.stop_reason}", self.timing.format()]
@@ -140,6 +143,9 @@ class ControllerSummary:
         if self.kinematic_checks_skipped:
             lines.append(f"  position/angle checks skipped (frames of different periods): "
                          f"{self.kinematic_checks_skipped} of {self.ticks} ticks")
+        if self.angle_disagreements:
+            lines.append(f"  rudder angle off every channel alike (a frame of another sample, or the RVDT): "
+                         f"{self.angle_disagreements} of {self.ticks} ticks")
         if self.rx_budget_exhausted:
             lines.append(f"  ticks with more frames than the receive budget (flooded bus): {self.rx_budget_exhausted}")
         return "\n".join(lines)
@@ -325,6 +331,7 @@ class ControllerNode:
             k: v for k, v in s.frames.items() if k == "tx_error"}
         s.health_events = list(self.monitor.events)
         s.kinematic_checks_skipped = self.monitor.kinematic_checks_skipped
+        s.angle_disagreements = self.monitor.angle_disagreements
         if not s.stop_reason:
             s.stop_reason = "stopped"
         # Leave the actuators in a safe state: damping on every channel.

@@ -5,11 +5,18 @@ feedback (force and piston position) did not arrive valid (lost, bad CRC, stale
 counter, SNA), when its actuator reports fail-safe damping, or when its measurements
 contradict each other ``implausible_count`` checks in a row:
 
-* kinematics: ``x_n = r theta + F_n / K`` (piston, rudder RVDT and load cell agree), checked
-  only on samples of one period: the frames compared arrived within half a period of each
-  other. A late tick reads frames of several periods, and during a step neither the angle
-  nor the force of one period says what they were in another; those ticks are counted in
-  ``kinematic_checks_skipped``, not judged;
+* kinematics: ``x_n = r theta + F_n / K`` (piston, rudder RVDT and load cell agree), judged
+  *across the channels*, as triplex redundancy management votes: each channel's residual
+  ``x_n - r theta - F_n / K`` against the mid value of the residuals of the channels in use
+  (of two, the one nearer the RVDT). Each feedback frame carries all three channels, so an
+  angle of another sample (a late tick, a stalled sender, FbRudder sent every 4th period at
+  1 kHz) shifts every residual alike and cancels, while a sensor of one channel does not.
+  A mid value itself beyond tolerance means the angle disagrees with every channel (its frame
+  is of another sample, or the RVDT is wrong): counted in ``angle_disagreements``, no channel
+  is failed for it. With fewer than two channels to compare, the residual is judged against
+  zero, allowing the rudder's travel between the frames' receive times, and only on frames of
+  one period (received within half a period of each other); other ticks are counted in
+  ``kinematic_checks_skipped``;
 * load path: ``F_n ~ A P_n`` (load cell and pressure agree, up to friction and inertia);
 * servo valve: the measured spool stays within the range ``k i`` of the commanded current
   swept over the last four valve time constants (a jammed or broken valve does not).
@@ -48,6 +55,11 @@ class HealthState(enum.IntEnum):
 
 
 _OK, _SUSPECT, _FAILED, _READMITTING = (int(s) for s in HealthState)  # plain ints for the tick
+
+
+def _mm(length_m: float) -> str:
+    """A length for an event, in mm at the sensors' 1 um resolution (no -0, no 1e-16)."""
+    return f"{round(length_m * 1e3, 3) + 0.0:.3g}"
 
 
 @dataclass(frozen=True)
@@ -114,7 +126,10 @@ class ChannelHealthMonitor:
         self._left_fail_safe = [False] * N_CHANNELS  # seen out of the start-up fail-safe once
         self._fail_safe_ticks = [0] * N_CHANNELS  # ticks with fresh feedback still in start-up fail-safe
         self.kinematic_checks_skipped = 0
-        """Ticks whose angle, position and force frames came from different periods (not compared)."""
+        """Ticks with fewer than two channels to compare whose angle, position and force frames came from
+        different periods (not compared)."""
+        self.angle_disagreements = 0
+        """Ticks whose rudder angle disagreed with every channel's position and force alike (one sample)."""
         self._same_sample_s = self.settings.same_sample_fraction * self.control_period_s
         self.events: list[HealthEvent] = []
         self._area_f = [c.area for c in self.params.channels]
@@ -164,32 +179,51 @@ class ChannelHealthMonitor:
         spool = self._cmd_current[recent] * self._valve_gain
         return spool.min(axis=0), spool.max(axis=0)
 
+    def _kinematic_residuals(self, fb: Feedback, forces: list[float],
+                             positions: list[float]) -> tuple[list[float], float | None, float]:
+        """This tick's kinematic residuals ``x_n - r theta - F_n / K`` [m] (NaN: not judged), the channels'
+        value each is judged against [m] (None: zero, no channels to compare) and the tolerance [m]
+        (see the module docstring)."""
+        nan = math.nan
+        angle = fb.rudder_angle_rad
+        if angle != angle:
+            return [nan] * N_CHANNELS, None, 0.0
+        residuals = [positions[i] - self._lever * angle - forces[i] / self._stiffness_f[i]
+                     if forces[i] == forces[i] and positions[i] == positions[i] else nan for i in range(N_CHANNELS)]
+        voters = [r for i, r in enumerate(residuals) if r == r and self.states[i] != _FAILED]
+        # The angle and the positions/forces may come from different samples (a late tick reads several
+        # periods of frames; a drain can fall inside one burst). Within one period's sample the rudder
+        # travels at most its rate times the frames' receive skew (one period when the bus gives no times).
+        rate = fb.rudder_rate_rad_s
+        skew = max(abs(fb.position_time_s - fb.rudder_time_s), abs(fb.force_time_s - fb.rudder_time_s))
+        one_sample = skew != skew or skew <= self._same_sample_s
+        if skew != skew:
+            skew = self.control_period_s
+        travel = self._lever * abs(rate) * skew if rate == rate else 0.0
+        travel_tolerance = self.settings.position_tolerance_m + travel
+        if len(voters) >= 2:
+            # The mid value of three; of two, the one nearer the RVDT (which of two disagreeing channels is wrong
+            # the pair cannot say; the angle can, when it is of their sample).
+            reference = sorted(voters)[1] if len(voters) >= 3 else min(voters, key=abs)
+            if one_sample and abs(reference) > travel_tolerance:
+                self.angle_disagreements += 1
+            return residuals, reference, self.settings.position_tolerance_m
+        if not one_sample:
+            if any(r == r for r in residuals):
+                self.kinematic_checks_skipped += 1
+            return [nan] * N_CHANNELS, None, 0.0
+        return residuals, None, travel_tolerance
+
     def update(self, tick: int, fb: Feedback) -> NDArray[np.bool_]:
         """Advance to ``tick`` with the feedback received during it; returns the healthy mask."""
         s = self.settings
-        angle = fb.rudder_angle_rad
-        angle_ok = angle == angle  # not NaN
         forces, positions = fb.force_N.tolist(), fb.position_m.tolist()
         pressures, spools = fb.pressure_Pa.tolist(), fb.spool_m.tolist()
         # The spool arrives every 10th tick: only then is the command envelope worth computing.
         envelope = self._spool_envelope(tick) if any(x == x for x in spools) else None
         low, high = envelope if envelope is not None else (None, None)
         fail_safe, supply_low = fb.fail_safe.tolist(), fb.supply_low.tolist()
-        # The angle and the positions/forces may come from different samples (a late tick reads several
-        # periods of frames; a drain can fall inside one burst). Within one period's sample, allow what the
-        # rudder travels between the receive times (one period when the bus gives no times); samples of
-        # different periods are not compared at all.
-        rate = fb.rudder_rate_rad_s
-        skew = max(abs(fb.position_time_s - fb.rudder_time_s), abs(fb.force_time_s - fb.rudder_time_s))
-        if skew != skew:
-            skew = self.control_period_s
-            one_sample = True
-        else:
-            one_sample = skew <= self._same_sample_s
-        compare_kinematics = angle_ok and one_sample
-        if angle_ok and not one_sample and any(x == x for x in positions):
-            self.kinematic_checks_skipped += 1
-        position_tolerance = s.position_tolerance_m + (self._lever * abs(rate) * skew if rate == rate else 0.0)
+        residuals, reference, position_tolerance = self._kinematic_residuals(fb, forces, positions)
         for i in range(N_CHANNELS):
             force, position = forces[i], positions[i]
             state = int(self.states[i])
@@ -198,12 +232,16 @@ class ChannelHealthMonitor:
                 self._good_streak[i] += 1
                 # Each check keeps its own count of consecutive failures (they run at different rates).
                 bad = self._implausible[i]
-                if compare_kinematics:
-                    residual = position - self._lever * angle - force / self._stiffness_f[i]
-                    if abs(residual) > position_tolerance:
+                residual = residuals[i]
+                if residual == residual:  # judged this tick
+                    off = abs(residual - (reference or 0.0))
+                    if off > position_tolerance:
                         bad[0] += 1
-                        self._evidence[i][0] = f"|x - r theta - F/K| = {abs(residual) * 1e3:.3g} mm > " \
-                                               f"{position_tolerance * 1e3:.3g} mm"
+                        self._evidence[i][0] = (
+                            f"|x - r theta - F/K| = {abs(residual) * 1e3:.3g} mm > {position_tolerance * 1e3:.3g} mm"
+                            if reference is None else
+                            f"x - r theta - F/K = {_mm(residual)} mm, {_mm(off)} mm from the channels' "
+                            f"{_mm(reference)} mm > {_mm(position_tolerance)} mm")
                     else:
                         bad[0] = 0
                 pressure = pressures[i]

@@ -104,8 +104,8 @@ def test_implausible_measurements_fail_after_the_count() -> None:
         fb.position_m[2] += 2e-3  # LVDT disagrees with RVDT + load cell by 2 mm
         healthy = m.update(tick, fb)
     assert not healthy[2] and healthy[:2].all()
-    assert m.events[-1].reason == ("implausible: position/angle/force disagree "
-                                   "(|x - r theta - F/K| = 2 mm > 0.5 mm)"), "the event carries the numbers"
+    assert m.events[-1].reason == ("implausible: position/angle/force disagree (x - r theta - F/K = 2 mm, "
+                                   "2 mm from the channels' 0 mm > 0.5 mm)"), "the event carries the numbers"
     m2 = monitor(implausible_count=3)
     for tick in range(3):
         fb = consistent()
@@ -115,22 +115,84 @@ def test_implausible_measurements_fail_after_the_count() -> None:
     assert m2.events[-1].reason == "implausible: force and pressure disagree (|F - A P| = 100 kN > 60 kN)"
 
 
-def test_a_moving_rudder_allows_one_period_of_travel_between_angle_and_position() -> None:
-    """Angle and position may come from adjacent samples (at 20 ms and 1 rad/s: r * 20 mrad apart)."""
+def fail_channel(m: ChannelHealthMonitor, channel: int, ticks: range) -> None:
+    """Channel ``channel`` (0-based) silent for ``ticks``: failed on timeout."""
+    for tick in ticks:
+        fb = consistent()
+        fb.force_N[channel] = math.nan
+        m.update(tick, fb)
+    assert m.states[channel] == HealthState.FAILED
+
+
+@pytest.mark.parametrize("offset_mm", [8.07, 20.0, 193.0])
+def test_an_angle_of_another_sample_fails_no_channel_but_is_counted(offset_mm: float) -> None:
+    """Every frame carries all three channels, so an angle of another sample shifts every residual alike
+    (seen in the VM: all three channels "implausible" at 8.07/8.07/8.08 mm): the channels agree with each
+    other, the angle is what disagrees. Counted, and no channel failed for it."""
+    m = monitor(implausible_count=3)
+    for tick in range(10):
+        fb = consistent()
+        fb.position_m[:] += offset_mm * 1e-3
+        assert m.update(tick, fb).all()
+    assert m.events == [] and m.angle_disagreements == 10 and m.kinematic_checks_skipped == 0
+
+
+@pytest.mark.parametrize("rate", [0.0, 1.0, 5.0])
+def test_one_channel_off_the_others_fails_whatever_the_rudder_does(rate: float) -> None:
+    """The rudder's travel between samples is common to the channels: it excuses no single channel."""
+    period = 0.02
+    m = ChannelHealthMonitor(PARAMS, HealthSettings(startup_grace_ticks=0, implausible_count=3), period)
+    m.start(0)
+    for tick in range(3):
+        fb = consistent()
+        fb.rudder_rate_rad_s = rate
+        fb.position_m[:] += 2 * R * rate * period  # the angle is two periods older than the positions
+        fb.position_m[1] += 0.6e-3
+        healthy = m.update(tick, fb)
+    assert not healthy[1] and healthy[0] and healthy[2]
+    assert m.angle_disagreements == (3 if rate else 0), "beyond one period's travel (no receive times)"
+
+
+def test_of_two_channels_the_one_nearer_the_angle_is_trusted() -> None:
+    """Channel 1 failed (silent); of the two left, the one that also disagrees with the RVDT fails, and an
+    angle of another sample (both alike) fails neither."""
+    m = monitor(implausible_count=3, timeout_ticks=3)
+    fail_channel(m, 0, range(0, 4))
+    for tick in range(4, 14):
+        fb = consistent()
+        fb.force_N[0] = math.nan
+        fb.position_m[1:] += 10e-3
+        assert m.update(tick, fb)[1:].all()
+    assert m.angle_disagreements == 10
+    for tick in range(14, 17):
+        fb = consistent()
+        fb.force_N[0] = math.nan
+        fb.position_m[2] += 2e-3
+        healthy = m.update(tick, fb)
+    assert healthy[1] and not healthy[2]
+    assert "2 mm from the channels' 0 mm" in m.events[-1].reason
+
+
+def test_with_one_channel_left_a_moving_rudder_allows_one_period_of_travel() -> None:
+    """No channel to compare with: the residual is judged against zero, allowing the rudder's travel
+    between adjacent samples (at 20 ms and 1 rad/s: r * 20 mrad)."""
     period, rate = 0.02, 1.0
     travel = R * rate * period
     for offset, expect_ok in ((0.5e-3 + 0.9 * travel, True), (0.5e-3 + 1.1 * travel, False)):
         m = ChannelHealthMonitor(PARAMS, HealthSettings(startup_grace_ticks=0, implausible_count=3), period)
         m.start(0)
-        for tick in range(3):
+        fail_channel(m, 0, range(0, 4))
+        fail_channel(m, 2, range(4, 8))
+        for tick in range(8, 11):
             fb = consistent()
+            fb.force_N[[0, 2]] = math.nan
             fb.rudder_rate_rad_s = rate
             fb.position_m[1] += offset
             healthy = m.update(tick, fb)
         assert bool(healthy[1]) is expect_ok, (offset, travel)
 
 
-def test_the_allowance_follows_the_measured_skew_within_one_sample() -> None:
+def test_with_one_channel_left_the_allowance_follows_the_measured_skew() -> None:
     """With receive times the travel allowance is the rudder's motion between the frames' arrivals:
     frames of one burst (skew 0) get none, frames a fifth of a period apart get that travel."""
     period, rate = 0.02, 1.0
@@ -139,8 +201,11 @@ def test_the_allowance_follows_the_measured_skew_within_one_sample() -> None:
                                             (0.2, 0.5e-3 + 0.25 * travel, False)):
         m = ChannelHealthMonitor(PARAMS, HealthSettings(startup_grace_ticks=0, implausible_count=3), period)
         m.start(0)
-        for tick in range(3):
+        fail_channel(m, 0, range(0, 4))
+        fail_channel(m, 2, range(4, 8))
+        for tick in range(8, 11):
             fb = consistent()
+            fb.force_N[[0, 2]] = math.nan
             fb.rudder_rate_rad_s = rate
             fb.rudder_time_s = 100.0 + tick * period
             fb.force_time_s = fb.position_time_s = fb.rudder_time_s + skew_periods * period
@@ -151,24 +216,29 @@ def test_the_allowance_follows_the_measured_skew_within_one_sample() -> None:
 
 
 @pytest.mark.parametrize("skew_periods", [0.6, 1.0, 3.0])
-def test_samples_of_different_periods_are_not_compared_but_counted(skew_periods: float) -> None:
+def test_with_one_channel_left_samples_of_different_periods_are_not_compared_but_counted(
+        skew_periods: float) -> None:
     """A late tick reads frames of several periods; during a step neither angle nor force of one period
-    says what they were in another (seen in the VM: every channel "implausible" at start-up)."""
+    says what they were in another. With channels to compare this cancels; with one left it is skipped."""
     period = 0.02
     m = ChannelHealthMonitor(PARAMS, HealthSettings(startup_grace_ticks=0, implausible_count=3), period)
     m.start(0)
-    for tick in range(10):
+    fail_channel(m, 0, range(0, 4))
+    fail_channel(m, 2, range(4, 8))
+    for tick in range(8, 18):
         fb = consistent()
+        fb.force_N[[0, 2]] = math.nan
         fb.rudder_rate_rad_s = 1.0
         fb.rudder_time_s = 100.0 + tick * period
         fb.force_time_s = fb.position_time_s = fb.rudder_time_s + skew_periods * period
         fb.position_m[1] += 20e-3  # would be implausible if these were one sample
-        assert m.update(tick, fb).all()
+        assert m.update(tick, fb)[1]
     assert m.kinematic_checks_skipped == 10
     fb = consistent()
+    fb.force_N[[0, 2]] = math.nan
     fb.rudder_time_s = fb.force_time_s = fb.position_time_s = 200.0
     fb.position_m[1] += 20e-3
-    for tick in range(10, 13):
+    for tick in range(18, 21):
         healthy = m.update(tick, fb)
     assert not healthy[1], "one sample again: compared, and failed after the count"
 

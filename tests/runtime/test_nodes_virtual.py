@@ -128,6 +128,22 @@ def test_faults_over_the_bus(rigs: Any, fault: Any, channel: int) -> None:
         assert t[f"mode{channel}"][-1] == 1, "the failed channel was commanded to damping"
 
 
+def test_a_biased_rudder_sensor_fails_no_channel_and_is_counted(rigs: Any) -> None:
+    """An RVDT 5 mrad off (2.7 mm at the horn, beyond the 0.5 mm tolerance) disagrees with every channel
+    alike: the channels agree with each other, so none is failed (before the cross-channel vote, all three
+    were, and the surface was lost); the controller counts the ticks and says so."""
+    rig = rigs(duration_s=0.3, faults=FaultSet.of(SensorBias(sensor="rudder_angle", channel=None, bias=5e-3)))
+    rig.run_lockstep()
+    s = rig.controller.summary
+    assert [e for e in s.health_events if e.new is HealthState.FAILED] == []
+    # FbRudder comes each 4th period at 1 kHz; only frames of one sample (by receive time) are counted, and a
+    # loaded host's lockstep exchange spreads some.
+    assert s.angle_disagreements >= s.ticks // 8, "most FbRudder frames counted"
+    assert "rudder angle off every channel alike" in s.format()
+    t = truth(rig)
+    assert abs(t["theta"][-1] - (0.05 - 5e-3)) < 0.1 * 0.05, "the loop follows the angle it is given"
+
+
 def test_foreign_frames_are_rejected_and_counted_and_the_loop_keeps_running(rigs: Any) -> None:
     rig = rigs(duration_s=0.3)
     intruder = rig.extra_bus()
