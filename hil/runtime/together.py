@@ -10,13 +10,21 @@ Over SocketCAN the two nodes are separate processes and keep their own clocks.
 
 from __future__ import annotations
 
+import dataclasses
+
 from hil.runtime.clock import FixedRateClock
 from hil.runtime.controller_node import ControllerNode
 from plant_emulator.node import EmulatorNode
 
 
 def run_together(controller: ControllerNode, emulator: EmulatorNode, *, spin_s: float = 200e-6) -> None:
-    """Run both nodes' realtime ticks from one clock until the controller's run ends."""
+    """Run both nodes' realtime ticks from one clock until the controller's run ends.
+
+    On one clock a stall is the host's and both nodes share it: the controller skipped those ticks
+    holding its command, so the emulator holds it too (no replay of the skipped periods, which would
+    find no commands in them and go to fail-safe as actuators behind a stalled controller must).
+    """
+    emulator.config = dataclasses.replace(emulator.config, max_replay_ticks=0)
     clock = FixedRateClock(controller.config.control_period_s, spin_s=spin_s)
     emulator.start_realtime()
     controller.start_realtime()

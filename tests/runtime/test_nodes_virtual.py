@@ -63,6 +63,27 @@ def test_realtime_together_follows_the_command(rigs: Any) -> None:
     assert np.isfinite(timing["compute_us"]["p99"])
 
 
+def test_in_one_process_a_host_stall_holds_the_command_and_fails_nothing(rigs: Any) -> None:
+    """One clock for both nodes: a 30 ms stall (in the controller's tick, 30 periods) is the host's, and
+    the controller held its command over it. The emulator holds it too instead of replaying 30 periods
+    without commands (which went to fail-safe and failed every channel on a loaded CI host)."""
+    stalled = []
+
+    def reference(t_s: float) -> float:
+        if t_s >= 0.3 and not stalled:
+            stalled.append(t_s)
+            time.sleep(0.030)
+        return 0.05 if t_s >= 0.01 else 0.0
+
+    rig = rigs(lockstep=False, duration_s=0.6, reference=reference)
+    run_together(rig.controller, rig.emulator, spin_s=0.0)
+    s, e = rig.controller.summary, rig.emulator.summary
+    assert stalled and s.timing.skipped_ticks >= 25, s.format()
+    assert e.failsafe_entries == 0 and e.replayed_ticks == 0 and e.held_ticks >= 25
+    assert not any(ev.new is HealthState.FAILED for ev in s.health_events), s.format()
+    assert abs(truth(rig)["theta"][-1] - 0.05) < 0.05 * 0.05
+
+
 def test_emulator_goes_to_damping_when_commands_stop_and_recovers_on_valid_ones(rigs: Any) -> None:
     rig = rigs(lockstep=True)
     codec = FrameCodec()
