@@ -23,6 +23,7 @@ valid commands again.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Callable
@@ -457,8 +458,14 @@ class EmulatorNode:
         self.summary.timing.overruns = clock.overruns
         self.summary.timing.skipped_ticks = clock.skipped_ticks
 
-    def start_realtime(self) -> None:
-        """Prepare the realtime loop; used by :meth:`run` and by co-scheduled runners."""
+    def start_realtime(self, *, replay_overruns: bool = True) -> None:
+        """Prepare the realtime loop; used by :meth:`run` and by co-scheduled runners.
+
+        ``replay_overruns=False`` passes the periods an overrun skipped on the held command instead of
+        replaying them: for a runner whose one clock also stalled the controller (``hil.runtime.together``).
+        """
+        if not replay_overruns:
+            self.config = dataclasses.replace(self.config, max_replay_ticks=0)
         cfg = self.config
         self._total = None if cfg.duration_s is None else round(cfg.duration_s / cfg.control_period_s)
         self._ticks_done = 0

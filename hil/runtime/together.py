@@ -10,8 +10,6 @@ Over SocketCAN the two nodes are separate processes and keep their own clocks.
 
 from __future__ import annotations
 
-import dataclasses
-
 from hil.runtime.clock import FixedRateClock
 from hil.runtime.controller_node import ControllerNode
 from plant_emulator.node import EmulatorNode
@@ -24,9 +22,8 @@ def run_together(controller: ControllerNode, emulator: EmulatorNode, *, spin_s: 
     holding its command, so the emulator holds it too (no replay of the skipped periods, which would
     find no commands in them and go to fail-safe as actuators behind a stalled controller must).
     """
-    emulator.config = dataclasses.replace(emulator.config, max_replay_ticks=0)
     clock = FixedRateClock(controller.config.control_period_s, spin_s=spin_s)
-    emulator.start_realtime()
+    emulator.start_realtime(replay_overruns=False)
     controller.start_realtime()
     clock.start()
     try:

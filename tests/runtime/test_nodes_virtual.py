@@ -214,8 +214,8 @@ def test_controller_ends_cleanly_when_the_actuators_fall_silent(rigs: Any) -> No
         def __init__(self, node: Any, ticks: int) -> None:
             self.node, self.ticks = node, ticks
 
-        def start_realtime(self) -> None:
-            self.node.start_realtime()
+        def start_realtime(self, **kw: Any) -> None:
+            self.node.start_realtime(**kw)
 
         last_tick = -1
 
