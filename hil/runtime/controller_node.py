@@ -116,8 +116,8 @@ class ControllerSummary:
     stale_at_start: int = 0
     """Frames queued before the loop started (read and dropped: tick 0 must see fresh feedback)."""
     kinematic_checks_skipped: int = 0
-    """Ticks with fewer than two channels to compare whose angle and position frames came from different
-    periods (not compared for plausibility)."""
+    """Ticks whose position and force frames (or, with fewer than two channels to compare, angle frame) came
+    from different periods (not judged for plausibility)."""
     angle_disagreements: int = 0
     """Ticks whose rudder angle disagreed with every channel alike (a frame of another sample, or the RVDT)."""
 

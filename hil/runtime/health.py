@@ -13,10 +13,11 @@ contradict each other ``implausible_count`` checks in a row:
   1 kHz) shifts every residual alike and cancels, while a sensor of one channel does not.
   A mid value itself beyond tolerance means the angle disagrees with every channel (its frame
   is of another sample, or the RVDT is wrong): counted in ``angle_disagreements``, no channel
-  is failed for it. With fewer than two channels to compare, the residual is judged against
-  zero, allowing the rudder's travel between the frames' receive times, and only on frames of
-  one period (received within half a period of each other); other ticks are counted in
-  ``kinematic_checks_skipped``;
+  is failed for it. The positions and forces must still be of one period (FbPosition and
+  FbForce received within half a period of each other: the force spread moves between
+  periods). With fewer than two channels to compare, the residual is judged against zero,
+  allowing the rudder's travel between the frames' receive times, and only when the angle
+  too is of their period. Ticks not judged are counted in ``kinematic_checks_skipped``;
 * load path: ``F_n ~ A P_n`` (load cell and pressure agree, up to friction and inertia);
 * servo valve: the measured spool stays within the range ``k i`` of the commanded current
   swept over the last four valve time constants (a jammed or broken valve does not).
@@ -126,8 +127,8 @@ class ChannelHealthMonitor:
         self._left_fail_safe = [False] * N_CHANNELS  # seen out of the start-up fail-safe once
         self._fail_safe_ticks = [0] * N_CHANNELS  # ticks with fresh feedback still in start-up fail-safe
         self.kinematic_checks_skipped = 0
-        """Ticks with fewer than two channels to compare whose angle, position and force frames came from
-        different periods (not compared)."""
+        """Ticks whose position and force frames (or, with fewer than two channels to compare, angle frame)
+        came from different periods: not judged."""
         self.angle_disagreements = 0
         """Ticks whose rudder angle disagreed with every channel's position and force alike (one sample)."""
         self._same_sample_s = self.settings.same_sample_fraction * self.control_period_s
@@ -202,6 +203,10 @@ class ChannelHealthMonitor:
         travel = self._lever * abs(rate) * skew if rate == rate else 0.0
         travel_tolerance = self.settings.position_tolerance_m + travel
         if len(voters) >= 2:
+            pf_skew = abs(fb.position_time_s - fb.force_time_s)
+            if pf_skew > self._same_sample_s:  # positions of one period, forces of another: spreads differ too
+                self.kinematic_checks_skipped += 1
+                return [nan] * N_CHANNELS, None, 0.0
             # The mid value of three; of two, the one nearer the RVDT (which of two disagreeing channels is wrong
             # the pair cannot say; the angle can, when it is of their sample).
             reference = sorted(voters)[1] if len(voters) >= 3 else min(voters, key=abs)

@@ -153,6 +153,23 @@ def test_one_channel_off_the_others_fails_whatever_the_rudder_does(rate: float) 
     assert m.angle_disagreements == (3 if rate else 0), "beyond one period's travel (no receive times)"
 
 
+@pytest.mark.parametrize(("skew_periods", "judged"), [(0.1, True), (0.6, False), (2.0, False)])
+def test_positions_and_forces_of_different_periods_are_not_judged(skew_periods: float, judged: bool) -> None:
+    """Forces of one period against positions of another: the force spread moved in between (seen in an
+    overloaded VM: a 0.5 mm spread in a violent transient), so the tick is counted, not judged."""
+    period = 0.02
+    m = ChannelHealthMonitor(PARAMS, HealthSettings(startup_grace_ticks=0, implausible_count=3), period)
+    m.start(0)
+    for tick in range(3):
+        fb = consistent()
+        fb.rudder_time_s = fb.position_time_s = 100.0 + tick * period
+        fb.force_time_s = fb.position_time_s + skew_periods * period
+        fb.position_m[2] += 2e-3
+        healthy = m.update(tick, fb)
+    assert bool(healthy[2]) is not judged
+    assert m.kinematic_checks_skipped == (0 if judged else 3)
+
+
 def test_of_two_channels_the_one_nearer_the_angle_is_trusted() -> None:
     """Channel 1 failed (silent); of the two left, the one that also disagrees with the RVDT fails, and an
     angle of another sample (both alike) fails neither."""
