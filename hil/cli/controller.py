@@ -67,6 +67,7 @@ def summary_dict(summary: ControllerSummary) -> dict[str, Any]:
         "stale_at_start": summary.stale_at_start,
         "kinematic_checks_skipped": summary.kinematic_checks_skipped,
         "angle_disagreements": summary.angle_disagreements,
+        "load_checks_skipped": summary.load_checks_skipped,
         "rx_budget_exhausted": summary.rx_budget_exhausted,
     }
 

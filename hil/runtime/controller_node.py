@@ -118,6 +118,8 @@ class ControllerSummary:
     kinematic_checks_skipped: int = 0
     """Ticks whose position and force frames (or, with fewer than two channels to compare, angle frame) came
     from different periods (not judged for plausibility)."""
+    load_checks_skipped: int = 0
+    """Ticks whose force and pressure frames came from different periods (not judged for plausibility)."""
     angle_disagreements: int = 0
     """Ticks whose rudder angle disagreed with every channel alike (a frame of another sample, or the RVDT)."""
 
@@ -143,6 +145,9 @@ class ControllerSummary:
         if self.kinematic_checks_skipped:
             lines.append(f"  position/angle checks skipped (frames of different periods): "
                          f"{self.kinematic_checks_skipped} of {self.ticks} ticks")
+        if self.load_checks_skipped:
+            lines.append(f"  force/pressure checks skipped (frames of different periods): "
+                         f"{self.load_checks_skipped} of {self.ticks} ticks")
         if self.angle_disagreements:
             lines.append(f"  rudder angle off every channel alike (a frame of another sample, or the RVDT): "
                          f"{self.angle_disagreements} of {self.ticks} ticks")
@@ -332,6 +337,7 @@ class ControllerNode:
         s.health_events = list(self.monitor.events)
         s.kinematic_checks_skipped = self.monitor.kinematic_checks_skipped
         s.angle_disagreements = self.monitor.angle_disagreements
+        s.load_checks_skipped = self.monitor.load_checks_skipped
         if not s.stop_reason:
             s.stop_reason = "stopped"
         # Leave the actuators in a safe state: damping on every channel.

@@ -18,7 +18,9 @@ contradict each other ``implausible_count`` checks in a row:
   periods). With fewer than two channels to compare, the residual is judged against zero,
   allowing the rudder's travel between the frames' receive times, and only when the angle
   too is of their period. Ticks not judged are counted in ``kinematic_checks_skipped``;
-* load path: ``F_n ~ A P_n`` (load cell and pressure agree, up to friction and inertia);
+* load path: ``F_n ~ A P_n`` (load cell and pressure agree, up to friction and inertia), on
+  FbForce and FbPressure of one period (received within half a period of each other; other
+  ticks are counted in ``load_checks_skipped``);
 * servo valve: the measured spool stays within the range ``k i`` of the commanded current
   swept over the last four valve time constants (a jammed or broken valve does not).
 
@@ -131,6 +133,8 @@ class ChannelHealthMonitor:
         came from different periods: not judged."""
         self.angle_disagreements = 0
         """Ticks whose rudder angle disagreed with every channel's position and force alike (one sample)."""
+        self.load_checks_skipped = 0
+        """Ticks whose force and pressure frames came from different periods: not judged."""
         self._same_sample_s = self.settings.same_sample_fraction * self.control_period_s
         self.events: list[HealthEvent] = []
         self._area_f = [c.area for c in self.params.channels]
@@ -229,6 +233,10 @@ class ChannelHealthMonitor:
         low, high = envelope if envelope is not None else (None, None)
         fail_safe, supply_low = fb.fail_safe.tolist(), fb.supply_low.tolist()
         residuals, reference, position_tolerance = self._kinematic_residuals(fb, forces, positions)
+        load_skew = abs(fb.pressure_time_s - fb.force_time_s)
+        judge_load = not load_skew > self._same_sample_s  # NaN (no receive times): judged
+        if not judge_load and any(p == p for p in pressures):
+            self.load_checks_skipped += 1
         for i in range(N_CHANNELS):
             force, position = forces[i], positions[i]
             state = int(self.states[i])
@@ -250,7 +258,7 @@ class ChannelHealthMonitor:
                     else:
                         bad[0] = 0
                 pressure = pressures[i]
-                if pressure == pressure:
+                if pressure == pressure and judge_load:
                     mismatch = abs(force - self._area_f[i] * pressure)
                     if mismatch > s.force_tolerance_N:
                         bad[1] += 1

@@ -60,6 +60,8 @@ class Feedback:
     """Receive time of this tick's FbPosition frame [s]."""
     rudder_time_s: float = math.nan
     """Receive time of this tick's FbRudder frame [s]."""
+    pressure_time_s: float = math.nan
+    """Receive time of this tick's FbPressure frame [s]."""
     fail_safe: BoolArray = field(default_factory=lambda: np.zeros(N_CHANNELS, dtype=bool))
     mode: NDArray[np.int64] = field(default_factory=lambda: np.zeros(N_CHANNELS, dtype=np.int64))
     supply_low: BoolArray = field(default_factory=lambda: np.zeros(N_CHANNELS, dtype=bool))
@@ -76,7 +78,7 @@ class Feedback:
         self.spool_m.fill(np.nan)
         self.rudder_angle_rad = math.nan
         self.rudder_rate_rad_s = math.nan
-        self.force_time_s = self.position_time_s = self.rudder_time_s = math.nan
+        self.force_time_s = self.position_time_s = self.rudder_time_s = self.pressure_time_s = math.nan
         self.actuator_heartbeat = None
         self.sim_ack_tick = None
         self.sim_ack_values = None
@@ -103,6 +105,7 @@ class Feedback:
         elif name == "FbPressure":
             for i in range(N_CHANNELS):
                 self.pressure_Pa[i] = values[PRESSURE_SIGNALS[i]]
+            self.pressure_time_s = result.timestamp_s
         elif name == "FbSpoolStatus":
             for i in range(N_CHANNELS):
                 self.spool_m[i] = values[SPOOL_SIGNALS[i]]

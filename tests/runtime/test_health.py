@@ -170,6 +170,23 @@ def test_positions_and_forces_of_different_periods_are_not_judged(skew_periods: 
     assert m.kinematic_checks_skipped == (0 if judged else 3)
 
 
+@pytest.mark.parametrize(("skew_periods", "judged"), [(0.1, True), (0.6, False)])
+def test_forces_and_pressures_of_different_periods_are_not_judged(skew_periods: float, judged: bool) -> None:
+    """Seen in an overloaded VM: |F - A P| = 93 and 115 kN on two channels at once, from frames of two periods
+    in a violent transient."""
+    period = 0.02
+    m = ChannelHealthMonitor(PARAMS, HealthSettings(startup_grace_ticks=0, implausible_count=3), period)
+    m.start(0)
+    for tick in range(3):
+        fb = consistent()
+        fb.force_time_s = fb.position_time_s = fb.rudder_time_s = 100.0 + tick * period
+        fb.pressure_time_s = fb.force_time_s + skew_periods * period
+        fb.pressure_Pa[0] += 100e3 / A
+        healthy = m.update(tick, fb)
+    assert bool(healthy[0]) is not judged
+    assert m.load_checks_skipped == (0 if judged else 3)
+
+
 def test_of_two_channels_the_one_nearer_the_angle_is_trusted() -> None:
     """Channel 1 failed (silent); of the two left, the one that also disagrees with the RVDT fails, and an
     angle of another sample (both alike) fails neither."""
