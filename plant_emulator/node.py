@@ -54,6 +54,7 @@ from hil.runtime.rig_io import (
     heartbeat_values,
 )
 from hil.wire.codec import FrameCodec, MessageEncoder
+from hil.wire.raw_socketcan import frame_io
 from plant_emulator.model import ChannelMode, Plant, PlantState
 from plant_emulator.sensors import Measurement, SensorModel
 from plant_emulator.truth import TruthWriter
@@ -211,6 +212,7 @@ class EmulatorNode:
         log: Callable[[str], None] = print,
     ) -> None:
         self.bus = bus
+        self.io = frame_io(bus)  # the tick's sends and reads (SocketCAN: its raw socket)
         self.plant = plant
         self.sensors = sensors
         self.config = config or EmulatorConfig()
@@ -250,9 +252,9 @@ class EmulatorNode:
         With ``received_before_s`` (bus clock) only those the bus received before it: the first later
         one is kept for the next call (a replayed period must not see its successors' commands).
         """
-        accept, decode, recv = self.commands.accept, self.codec.decode_message, self.bus.recv
+        accept, decode, poll = self.commands.accept, self.codec.decode_message, self.io.poll
         for _ in range(self.config.max_rx_per_tick):
-            msg = self._next_frame if self._next_frame is not None else recv(0.0)
+            msg = self._next_frame if self._next_frame is not None else poll()
             if msg is None:
                 return
             if msg.timestamp >= received_before_s:
@@ -297,7 +299,7 @@ class EmulatorNode:
 
     def _send(self, msg: can.Message) -> None:
         try:
-            self.bus.send(msg)
+            self.io.send(msg)
         except can.CanError:
             self.summary.frames["tx_error"] = self.summary.frames.get("tx_error", 0) + 1
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import functools
 import json
+import math
 import os
 import sys
 import tempfile
@@ -42,6 +43,12 @@ def register(subparsers: Any) -> None:
     codec = sub.add_parser("codec", help="codec encode/decode cost")
     codec.add_argument("--json", type=Path, default=None)
     codec.set_defaults(func=run_codec)
+    sock = sub.add_parser("socketcan", help="frame send/receive cost on SocketCAN: python-can's bus against its raw "
+                                            "socket (needs vcan0: run it in 'hil vcan run')")
+    sock.add_argument("-c", "--channel", default="vcan0")
+    sock.add_argument("-n", "--frames", type=int, default=500, help="frames per measurement (default 500)")
+    sock.add_argument("--json", type=Path, default=None)
+    sock.set_defaults(func=run_socketcan)
     plant = sub.add_parser("plant", help="plant real-time factor, batch throughput, speed against solve_ivp")
     plant.add_argument("rest", nargs=argparse.REMAINDER, help="passed to plant_emulator.bench")
     plant.set_defaults(func=run_plant)
@@ -239,6 +246,62 @@ def run_codec(args: argparse.Namespace) -> int:
               f"x{r['cantools_decode_us'] / r['decode_us']:.1f})")
     if args.json:
         args.json.write_text(json.dumps({"machine": machine(), "codec": results}, indent=2) + "\n")
+    return 0
+
+
+def run_socketcan(args: argparse.Namespace) -> int:
+    """Both frame paths side by side on one SocketCAN channel, alternating rounds (the machine is shared)."""
+    import can
+
+    from hil.wire.codec import FrameCodec
+    from hil.wire.raw_socketcan import BusIO, FrameIO, RawSocketcanIO
+
+    try:
+        tx_bus = can.Bus(interface="socketcan", channel=args.channel)
+        rx_bus = can.Bus(interface="socketcan", channel=args.channel)
+    except (OSError, can.CanError) as exc:
+        print(f"hil bench socketcan: cannot open socketcan channel {args.channel!r}: {exc} "
+              "(no SocketCAN here? run it inside the VM: hil vcan run -- python -m hil bench socketcan)")
+        return 2
+    codec = FrameCodec()
+    msg = codec.encode_message("FbForce", {"Force1": 1e3, "Force2": 2e3, "Force3": 3e3,
+                                           "FailSafe1": 0, "FailSafe2": 0, "FailSafe3": 0})
+    n = args.frames
+    paths: dict[str, tuple[FrameIO, FrameIO]] = {
+             "python-can": (BusIO(tx_bus), BusIO(rx_bus)),
+             "raw socket": (RawSocketcanIO(tx_bus), RawSocketcanIO(rx_bus))}
+    best: dict[str, dict[str, float]] = {name: {"send_us": math.inf, "recv_us": math.inf} for name in paths}
+    batch = 50  # frames in flight at once: a socket's receive buffer holds a few hundred
+    try:
+        for _ in range(3):
+            for name, (tx, rx) in paths.items():
+                send_s = recv_s = 0.0
+                for _ in range(max(1, n // batch)):
+                    t0 = time.perf_counter()
+                    for _ in range(batch):
+                        tx.send(msg)
+                    t1 = time.perf_counter()
+                    got, give_up = 0, t1 + 1.0
+                    while got < batch and time.perf_counter() < give_up:
+                        got += rx.poll() is not None
+                    t2 = time.perf_counter()
+                    if got != batch:
+                        print(f"hil bench socketcan: {name}: sent {batch} frames, received {got}")
+                        return 1
+                    send_s, recv_s = send_s + t1 - t0, recv_s + t2 - t1
+                frames = max(1, n // batch) * batch
+                best[name]["send_us"] = min(best[name]["send_us"], send_s / frames * 1e6)
+                best[name]["recv_us"] = min(best[name]["recv_us"], recv_s / frames * 1e6)
+    finally:
+        tx_bus.shutdown()
+        rx_bus.shutdown()
+    base = best["python-can"]
+    print(f"hil bench socketcan on {args.channel} (best of 3 rounds of {n} frames, us per frame):")
+    for name, r in best.items():
+        print(f"  {name:<11} send {r['send_us']:8.2f} (x{base['send_us'] / r['send_us']:.1f})   "
+              f"receive {r['recv_us']:8.2f} (x{base['recv_us'] / r['recv_us']:.1f})")
+    if args.json:
+        args.json.write_text(json.dumps({"machine": machine(), "socketcan": best}, indent=2) + "\n")
     return 0
 
 

@@ -40,6 +40,7 @@ from hil.runtime.rig_io import (
     mode_values,
 )
 from hil.wire.codec import FrameCodec
+from hil.wire.raw_socketcan import frame_io
 
 if TYPE_CHECKING:
     from hil.telemetry.buffer import TickBuffer
@@ -192,6 +193,7 @@ class ControllerNode:
         log: Callable[[str], None] = print,
     ) -> None:
         self.bus = bus
+        self.io = frame_io(bus)  # the tick's sends and reads (SocketCAN: its raw socket)
         self.law = law
         self.params = params
         self.reference = reference
@@ -226,12 +228,12 @@ class ControllerNode:
     def _drain(self) -> None:
         # What a flood leaves over waits for the next tick; the health monitor sees any loss.
         budget = self.config.max_rx_per_tick
-        if drain(self.bus, self.codec, self.feedback.accept, budget) == budget:
+        if drain(self.io.poll, self.codec, self.feedback.accept, budget) == budget:
             self.summary.rx_budget_exhausted += 1
 
     def _send(self, msg: can.Message) -> None:
         try:
-            self.bus.send(msg)
+            self.io.send(msg)
         except can.CanError as exc:  # a full TX queue must not kill the loop; it is counted
             self.summary.frames["tx_error"] = self.summary.frames.get("tx_error", 0) + 1
             if self.summary.frames["tx_error"] in (1, 10, 100, 1000):
@@ -376,7 +378,7 @@ class ControllerNode:
         # What queued up while this process started (seconds on a slow host, while the actuators kept
         # sending) is stale: read it all now, so tick 0 sees this period's feedback and not a backlog
         # that mixes old samples with new ones. Decoded, so the E2E counters stay in step.
-        self.summary.stale_at_start = drain(self.bus, self.codec, self.feedback.accept, STALE_FLUSH_LIMIT)
+        self.summary.stale_at_start = drain(self.io.poll, self.codec, self.feedback.accept, STALE_FLUSH_LIMIT)
 
     def _run_realtime(self) -> None:
         try:

@@ -224,15 +224,17 @@ class NodeTx:
         return self.codec.encode_message(name, values, clip=clip)
 
 
-def drain(bus: can.BusABC, codec: FrameCodec, accept: Callable[[RxResult], bool], budget: int) -> int:
-    """Decode and ``accept`` the frames waiting on ``bus``, at most ``budget`` of them.
+def drain(poll: Callable[[], can.Message | None], codec: FrameCodec, accept: Callable[[RxResult], bool],
+          budget: int) -> int:
+    """Decode and ``accept`` the frames waiting (``poll()``, e.g. a :class:`FrameIO`'s: None when none
+    waits), at most ``budget`` of them.
 
     Returns how many were read: ``budget`` means it ran out (a flooded bus): a babbling node
     must not stall the loop; the frames left over wait for the next tick.
     """
-    recv, decode = bus.recv, codec.decode_message
+    decode = codec.decode_message
     for read in range(budget):
-        msg = recv(0.0)
+        msg = poll()
         if msg is None:
             return read
         accept(decode(msg))

@@ -15,6 +15,7 @@ from hil.runtime.health import HealthSettings, HealthState
 from hil.runtime.together import run_together
 from hil.wire import e2e
 from hil.wire.codec import FrameCodec
+from hil.wire.raw_socketcan import frame_io
 from plant_emulator.faults import (
     ConstantLoad,
     FaultSet,
@@ -380,9 +381,9 @@ def test_drain_reads_at_most_its_budget_and_says_how_many(rigs: Any) -> None:
     for _ in range(10):
         rig.buses[0].send(codec.encode_message("HeartbeatCtrl", heartbeat_values("Ctrl", 0, 0, codec)))
     accepted: list[Any] = []
-    assert drain(rig.buses[1], rx, lambda r: accepted.append(r) or True, 4) == 4
-    assert drain(rig.buses[1], rx, lambda r: accepted.append(r) or True, 100) == 6
-    assert drain(rig.buses[1], rx, lambda r: True, 100) == 0
+    assert drain(frame_io(rig.buses[1]).poll, rx, lambda r: accepted.append(r) or True, 4) == 4
+    assert drain(frame_io(rig.buses[1]).poll, rx, lambda r: accepted.append(r) or True, 100) == 6
+    assert drain(frame_io(rig.buses[1]).poll, rx, lambda r: True, 100) == 0
     assert len(accepted) == 10 and all(r.status.accepted for r in accepted)
     # A node whose tick meets more frames than its budget counts that tick.
     for _ in range(rig.emulator.config.max_rx_per_tick + 5):

@@ -13,6 +13,7 @@ import socket
 import statistics
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -113,6 +114,38 @@ def test_two_processes_exchange_frames_in_order(vcan_channel: str, capsys: pytes
 
 
 @pytest.mark.vcan
+@pytest.mark.vcan
+def test_the_raw_frame_path_equals_python_cans_on_vcan(vcan_channel: str) -> None:
+    """The loops' raw socket I/O against python-can on the same vcan0: frames it sends arrive as
+    python-can's would, and a frame both read carries the same fields and the same kernel timestamp."""
+    import can
+
+    from hil.wire.raw_socketcan import RawSocketcanIO, frame_io
+
+    buses = [can.Bus(interface="socketcan", channel=vcan_channel) for _ in range(3)]
+    try:
+        raw_tx, plain_rx, raw_rx = buses
+        tx, rx = frame_io(raw_tx), frame_io(raw_rx)
+        assert isinstance(tx, RawSocketcanIO) and isinstance(rx, RawSocketcanIO)
+        sent = [can.Message(arbitration_id=0x110 + k, data=bytes([k] * (k % 9)), is_extended_id=False)
+                for k in range(40)] + [can.Message(arbitration_id=0x1ABCDE, data=b"xy", is_extended_id=True)]
+        for msg in sent:
+            tx.send(msg)
+        for msg in sent:
+            theirs = plain_rx.recv(5.0)
+            ours, give_up = rx.poll(), time.monotonic() + 5.0
+            while ours is None and time.monotonic() < give_up:  # delivered to one socket, not yet the other
+                ours = rx.poll()
+            assert theirs is not None and ours is not None
+            assert theirs.equals(msg, timestamp_delta=None, check_channel=False)
+            assert ours.equals(theirs, timestamp_delta=0.0), (ours, theirs)
+            assert ours.is_rx == theirs.is_rx
+        assert rx.poll() is None
+    finally:
+        for bus in buses:
+            bus.shutdown()
+
+
 def test_rwdir_is_writable(vcan_channel: str) -> None:
     rwdir = os.environ.get("HIL_VCAN_RWDIR")
     if not rwdir:
