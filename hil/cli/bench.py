@@ -292,6 +292,7 @@ def run_socketcan(args: argparse.Namespace) -> int:
                 frames = max(1, n // batch) * batch
                 best[name]["send_us"] = min(best[name]["send_us"], send_s / frames * 1e6)
                 best[name]["recv_us"] = min(best[name]["recv_us"], recv_s / frames * 1e6)
+        ticks = _emulator_tick_ms(tx_bus, rx_bus, paths)
     finally:
         tx_bus.shutdown()
         rx_bus.shutdown()
@@ -300,9 +301,40 @@ def run_socketcan(args: argparse.Namespace) -> int:
     for name, r in best.items():
         print(f"  {name:<11} send {r['send_us']:8.2f} (x{base['send_us'] / r['send_us']:.1f})   "
               f"receive {r['recv_us']:8.2f} (x{base['recv_us'] / r['recv_us']:.1f})")
+    print("  emulator realtime tick (20 ms period, 5 ms substeps, a reader draining the bus; best of 4 "
+          "alternating rounds of 40 ticks): " + ", ".join(f"{name} {ms:.2f} ms" for name, ms in ticks.items()))
     if args.json:
-        args.json.write_text(json.dumps({"machine": machine(), "socketcan": best}, indent=2) + "\n")
+        args.json.write_text(json.dumps({"machine": machine(), "socketcan": best, "emulator_tick_ms": ticks},
+                                        indent=2) + "\n")
     return 0
+
+
+def _emulator_tick_ms(bus: Any, reader: Any, paths: dict[str, Any]) -> dict[str, float]:
+    """The emulator node's whole tick with each frame path (the tier's VM configuration)."""
+    from hil.runtime.clock import TickTiming
+    from hil.scenario import load_scenario
+    from plant_emulator.model import Plant
+    from plant_emulator.node import EmulatorConfig, EmulatorNode
+    from plant_emulator.sensors import SensorModel
+
+    sc = load_scenario("paper")
+    node = EmulatorNode(bus, Plant(sc.params, substep_s=5e-3, faults=sc.faults),
+                        SensorModel(sc.params, sc.sensors, 1, faults=sc.faults),
+                        EmulatorConfig(control_period_s=0.02), log=lambda s: None)
+    node.start_realtime()
+    tick = 0
+    best = {name: math.inf for name in paths}
+    for _ in range(4):
+        for name, (io, _) in paths.items():
+            node.io = io
+            t0 = time.perf_counter()
+            for _ in range(40):
+                node.realtime_tick(TickTiming(tick, 0.0, 0.0, 0))
+                tick += 1
+                while reader.recv(0.0) is not None:
+                    pass
+            best[name] = min(best[name], (time.perf_counter() - t0) / 40 * 1e3)
+    return best
 
 
 def _decode_all(codec: Any, frame_id: int, frames: list[bytes]) -> None:

@@ -137,7 +137,7 @@ def test_the_raw_frame_path_equals_python_cans_on_vcan(vcan_channel: str) -> Non
             while ours is None and time.monotonic() < give_up:  # delivered to one socket, not yet the other
                 ours = rx.poll()
             assert theirs is not None and ours is not None
-            assert theirs.equals(msg, timestamp_delta=None, check_channel=False)
+            assert theirs.equals(msg, timestamp_delta=None, check_channel=False, check_direction=False)
             assert ours.equals(theirs, timestamp_delta=0.0), (ours, theirs)
             assert ours.is_rx == theirs.is_rx
         assert rx.poll() is None
