@@ -25,11 +25,25 @@ from hil.telemetry.sinks import add_rerun_argument
 from hil.wire.bus import BusUnavailableError, add_bus_arguments, open_bus
 
 
+def _ticks(text: str) -> int:
+    """A count of ticks >= 1 (argparse type: a bad value is a usage error, not a traceback)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number of ticks, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1 tick, got {value}")
+    return value
+
+
 def add_controller_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--lockstep", action="store_true", help="advance on the emulator's SimAck (deterministic)")
     parser.add_argument("--period", type=float, default=None, help="control period [s] (default: the scenario's)")
-    parser.add_argument("--failed-after", type=int, default=3, metavar="TICKS",
+    parser.add_argument("--failed-after", type=_ticks, default=3, metavar="TICKS",
                         help="declare a channel failed after this many ticks without valid feedback")
+    parser.add_argument("--implausible-after", type=_ticks, default=3, metavar="CHECKS",
+                        help="declare a channel failed after this many plausibility checks in a row failed "
+                             "(position/angle/force, force/pressure, spool/current)")
     parser.add_argument("--startup-timeout", type=float, default=30.0, metavar="S",
                         help="wait this long for the actuators' first feedback (lockstep: reset answer)")
     parser.add_argument("--auto-readmit", action="store_true",
@@ -78,7 +92,8 @@ def controller_config(args: argparse.Namespace, setup: Any) -> ControllerConfig:
     return ControllerConfig(
         control_period_s=setup.control_period_s, lockstep=bool(getattr(args, "lockstep", False)),
         duration_s=setup.duration_s, spin_s=args.spin_us * 1e-6, startup_timeout_s=args.startup_timeout,
-        health=HealthSettings(timeout_ticks=args.failed_after, auto_readmit=args.auto_readmit),
+        health=HealthSettings(timeout_ticks=args.failed_after, implausible_count=args.implausible_after,
+                              auto_readmit=args.auto_readmit),
     )
 
 

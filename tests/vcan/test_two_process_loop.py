@@ -36,12 +36,15 @@ def _env() -> dict[str, str]:
 #: step, docs/model.md): its tick took 14-23 ms (p50) of the 20 ms period in the VM with 1 ms substeps;
 #: failure and fail-safe thresholds sized for the VM's stalls: on a busy host a node there went 160 ms
 #: without a tick, so the controller fails a channel after 1 s without feedback, the emulator damps after
-#: 0.3 s without commands (tested below to the period).
+#: 0.3 s without commands (tested below to the period). Plausibility fails a channel after 25 checks in a
+#: row (0.5 s): a loop at the longest period it is stable at, missing periods in a loaded VM, rings hard
+#: enough for attachment forces and pressures of one sample to disagree by 170 kN and 0.6 mm (CI run of
+#: 2026-12-14, second controller of the kill test); the sensors were right, the loop was late.
 VM_FAILSAFE_TICKS = 15
 VM_REALTIME_EMULATOR = ("--period", "0.02", "--substep", "0.005", "--forever",
                         "--failsafe-ticks", str(VM_FAILSAFE_TICKS))
 VM_REALTIME_CONTROLLER = ("--period", "0.02", "--law", "none", "--scenario", "paper", "--spin-us", "0",
-                          "--startup-timeout", "120", "--failed-after", "50")
+                          "--startup-timeout", "120", "--failed-after", "50", "--implausible-after", "25")
 
 
 _SPAWNED: list[subprocess.Popen[str]] = []
