@@ -114,7 +114,6 @@ def test_two_processes_exchange_frames_in_order(vcan_channel: str, capsys: pytes
 
 
 @pytest.mark.vcan
-@pytest.mark.vcan
 def test_the_raw_frame_path_equals_python_cans_on_vcan(vcan_channel: str) -> None:
     """The loops' raw socket I/O against python-can on the same vcan0: frames it sends arrive as
     python-can's would, and a frame both read carries the same fields and the same kernel timestamp."""
@@ -146,6 +145,7 @@ def test_the_raw_frame_path_equals_python_cans_on_vcan(vcan_channel: str) -> Non
             bus.shutdown()
 
 
+@pytest.mark.vcan
 def test_rwdir_is_writable(vcan_channel: str) -> None:
     rwdir = os.environ.get("HIL_VCAN_RWDIR")
     if not rwdir:
