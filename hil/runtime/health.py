@@ -184,6 +184,10 @@ class ChannelHealthMonitor:
         spool = self._cmd_current[recent] * self._valve_gain
         return spool.min(axis=0), spool.max(axis=0)
 
+    def _one_period(self, received_s: float, other_received_s: float) -> bool:
+        """Two frames received at these times [s] hold one period's sample (NaN, no receive times: assumed)."""
+        return not abs(received_s - other_received_s) > self._same_sample_s
+
     def _kinematic_residuals(self, fb: Feedback, forces: list[float],
                              positions: list[float]) -> tuple[list[float], float | None, float]:
         """This tick's kinematic residuals ``x_n - r theta - F_n / K`` [m] (NaN: not judged), the channels'
@@ -200,15 +204,16 @@ class ChannelHealthMonitor:
         # periods of frames; a drain can fall inside one burst). Within one period's sample the rudder
         # travels at most its rate times the frames' receive skew (one period when the bus gives no times).
         rate = fb.rudder_rate_rad_s
+        one_sample = (self._one_period(fb.position_time_s, fb.rudder_time_s)
+                      and self._one_period(fb.force_time_s, fb.rudder_time_s))
         skew = max(abs(fb.position_time_s - fb.rudder_time_s), abs(fb.force_time_s - fb.rudder_time_s))
-        one_sample = skew != skew or skew <= self._same_sample_s
         if skew != skew:
             skew = self.control_period_s
         travel = self._lever * abs(rate) * skew if rate == rate else 0.0
         travel_tolerance = self.settings.position_tolerance_m + travel
         if len(voters) >= 2:
-            pf_skew = abs(fb.position_time_s - fb.force_time_s)
-            if pf_skew > self._same_sample_s:  # positions of one period, forces of another: spreads differ too
+            # Positions of one period, forces of another: the force spread moved in between.
+            if not self._one_period(fb.position_time_s, fb.force_time_s):
                 self.kinematic_checks_skipped += 1
                 return [nan] * N_CHANNELS, None, 0.0
             # The mid value of three; of two, the one nearer the RVDT (which of two disagreeing channels is wrong
@@ -233,8 +238,7 @@ class ChannelHealthMonitor:
         low, high = envelope if envelope is not None else (None, None)
         fail_safe, supply_low = fb.fail_safe.tolist(), fb.supply_low.tolist()
         residuals, reference, position_tolerance = self._kinematic_residuals(fb, forces, positions)
-        load_skew = abs(fb.pressure_time_s - fb.force_time_s)
-        judge_load = not load_skew > self._same_sample_s  # NaN (no receive times): judged
+        judge_load = self._one_period(fb.pressure_time_s, fb.force_time_s)
         if not judge_load and any(p == p for p in pressures):
             self.load_checks_skipped += 1
         for i in range(N_CHANNELS):
@@ -251,7 +255,7 @@ class ChannelHealthMonitor:
                     if off > position_tolerance:
                         bad[0] += 1
                         self._evidence[i][0] = (
-                            f"|x - r theta - F/K| = {abs(residual) * 1e3:.3g} mm > {position_tolerance * 1e3:.3g} mm"
+                            f"|x - r theta - F/K| = {_mm(abs(residual))} mm > {_mm(position_tolerance)} mm"
                             if reference is None else
                             f"x - r theta - F/K = {_mm(residual)} mm, {_mm(off)} mm from the channels' "
                             f"{_mm(reference)} mm > {_mm(position_tolerance)} mm")
