@@ -124,6 +124,15 @@ def fail_channel(m: ChannelHealthMonitor, channel: int, ticks: range) -> None:
     assert m.states[channel] == HealthState.FAILED
 
 
+def one_channel_left(period: float) -> ChannelHealthMonitor:
+    """A monitor at ``period`` whose channels 1 and 3 failed (silent): channel 2 has none to compare with."""
+    m = ChannelHealthMonitor(PARAMS, HealthSettings(startup_grace_ticks=0, implausible_count=3), period)
+    m.start(0)
+    fail_channel(m, 0, range(0, 4))
+    fail_channel(m, 2, range(4, 8))
+    return m
+
+
 @pytest.mark.parametrize("offset_mm", [8.07, 20.0, 193.0])
 def test_an_angle_of_another_sample_fails_no_channel_but_is_counted(offset_mm: float) -> None:
     """Every frame carries all three channels, so an angle of another sample shifts every residual alike
@@ -213,10 +222,7 @@ def test_with_one_channel_left_a_moving_rudder_allows_one_period_of_travel() -> 
     period, rate = 0.02, 1.0
     travel = R * rate * period
     for offset, expect_ok in ((0.5e-3 + 0.9 * travel, True), (0.5e-3 + 1.1 * travel, False)):
-        m = ChannelHealthMonitor(PARAMS, HealthSettings(startup_grace_ticks=0, implausible_count=3), period)
-        m.start(0)
-        fail_channel(m, 0, range(0, 4))
-        fail_channel(m, 2, range(4, 8))
+        m = one_channel_left(period)
         for tick in range(8, 11):
             fb = consistent()
             fb.force_N[[0, 2]] = math.nan
@@ -233,10 +239,7 @@ def test_with_one_channel_left_the_allowance_follows_the_measured_skew() -> None
     travel = R * rate * period
     for skew_periods, offset, expect_ok in ((0, 0.5e-3 + 0.1 * travel, False), (0.2, 0.5e-3 + 0.15 * travel, True),
                                             (0.2, 0.5e-3 + 0.25 * travel, False)):
-        m = ChannelHealthMonitor(PARAMS, HealthSettings(startup_grace_ticks=0, implausible_count=3), period)
-        m.start(0)
-        fail_channel(m, 0, range(0, 4))
-        fail_channel(m, 2, range(4, 8))
+        m = one_channel_left(period)
         for tick in range(8, 11):
             fb = consistent()
             fb.force_N[[0, 2]] = math.nan
@@ -255,10 +258,7 @@ def test_with_one_channel_left_samples_of_different_periods_are_not_compared_but
     """A late tick reads frames of several periods; during a step neither angle nor force of one period
     says what they were in another. With channels to compare this cancels; with one left it is skipped."""
     period = 0.02
-    m = ChannelHealthMonitor(PARAMS, HealthSettings(startup_grace_ticks=0, implausible_count=3), period)
-    m.start(0)
-    fail_channel(m, 0, range(0, 4))
-    fail_channel(m, 2, range(4, 8))
+    m = one_channel_left(period)
     for tick in range(8, 18):
         fb = consistent()
         fb.force_N[[0, 2]] = math.nan
