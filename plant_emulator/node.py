@@ -154,8 +154,8 @@ class EmulatorSummary:
     replayed_ticks: int = 0
     """Periods skipped by an overrun and replayed with the commands of their time (no sensor frames)."""
     held_ticks: int = 0
-    """Skipped periods not replayed (beyond ``max_replay_ticks`` or the replay's time budget): passed in
-    one step with the held command."""
+    """Skipped periods not replayed (beyond ``max_replay_ticks``, which is 0 on one clock with the controller,
+    or the replay's time budget): passed in one step with the held command."""
 
     def format(self) -> str:
         rejected = {k: v for k, v in self.frames.items() if k not in ("ok", "skipped") and v}
@@ -175,7 +175,7 @@ class EmulatorSummary:
                 f"  lockstep timeouts {self.lockstep_timeouts}" if self.lockstep_timeouts else "",
                 f"  periods replayed after overruns {self.replayed_ticks} (no sensor frames sent for them)"
                 if self.replayed_ticks else "",
-                f"  periods passed with the held command (not replayed in time) {self.held_ticks}"
+                f"  periods passed with the held command (not replayed) {self.held_ticks}"
                 if self.held_ticks else "",
             ]
         ).rstrip()

@@ -92,11 +92,13 @@ class RawSocketcanIO:
             raise can.CanOperationError(f"Error receiving: {exc.strerror}", exc.errno) from exc
         can_id, length, _, len8_dlc = _FRAME.unpack_from(frame.ljust(CAN_MTU, b"\0"))[:4]
         fd = len(frame) == CANFD_MTU
-        timestamp = time.time()
+        timestamp = None
         for level, kind, data in ancillary:
             if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS:
                 seconds, nanoseconds = _TIMESPEC.unpack_from(data)
                 timestamp = seconds + nanoseconds * 1e-9
+        if timestamp is None:  # no kernel stamp (not asked for on this socket): the receive time
+            timestamp = time.time()
         extended = bool(can_id & CAN_EFF_FLAG)
         dlc = len8_dlc if not fd and length == 8 and 8 < len8_dlc <= 15 else length
         return can.Message(
