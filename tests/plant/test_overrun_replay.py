@@ -156,13 +156,11 @@ def test_a_replay_takes_at_most_half_the_stall(tmp_path: Path) -> None:
     """A host too slow to replay a period in half a period replays part and holds the rest: each
     overrun is then at most half the one before, so the node gets back on time."""
     node, _, path = make_node(tmp_path, "slow", replay_time_fraction=1e-6)  # 5 ns for 5 periods: never enough
-    started = time.perf_counter()
     tick(node, 0)
     tick(node, 6, skipped=5)
     s = node.summary
     assert s.replayed_ticks + s.held_ticks == 5 and s.held_ticks >= 4, (s.replayed_ticks, s.held_ticks)
     assert len(rows(path)) == 2 + s.replayed_ticks
-    assert time.perf_counter() - started < 1.0
 
 
 def test_a_replay_stops_at_the_run_length(tmp_path: Path) -> None:

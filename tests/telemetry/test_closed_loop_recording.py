@@ -89,15 +89,19 @@ def test_one_row_per_controller_tick_and_no_drops(closed_loop: ClosedLoopRun) ->
         cause: float(summary["frames"].get(cause, 0)) for cause in FRAME_CAUSES}
 
 
-def test_the_loop_kept_its_rate(closed_loop: ClosedLoopRun) -> None:
-    ticks_run = int(closed_loop.summary["ticks"])
-    if ticks_run < 1900:
-        load1 = os.getloadavg()[0]
-        cores = os.cpu_count() or 1
-        if load1 > cores:
-            pytest.xfail(f"host overloaded (load {load1:.1f} on {cores} cores): controller ran {ticks_run} of "
-                         f"{TICKS} ticks, {closed_loop.summary['timing']['overruns']} overruns")
-    assert ticks_run >= 1900, closed_loop.summary["timing"]
+def test_the_loop_ran_to_the_end_and_followed_the_step(closed_loop: ClosedLoopRun) -> None:
+    """Behaviour, not rate: every period of the run is accounted for (run or skipped by an overrun,
+    never lost), no channel was failed, and the rudder follows the 0.05 rad step. Skipped periods
+    hold the command on one clock (no fail-safe), so a busy host must pass this too; how many
+    ticks overran is the benchmark's business (``hil bench loop``), not this test's."""
+    summary = closed_loop.summary
+    assert str(summary["stop_reason"]).startswith("duration"), summary["stop_reason"]
+    ticks_run, skipped = int(summary["ticks"]), int(summary["timing"]["skipped_ticks"])
+    assert ticks_run + skipped == TICKS, (ticks_run, skipped)
+    failed = [e for e in summary["health_events"] if e["to"] == "FAILED"]
+    assert not failed, failed
+    theta = closed_loop.recording.series(plant_schema(), "rudder_truth")[1]
+    assert abs(theta[-1] - 0.05) < 0.05 * 0.05, f"rudder at {theta[-1]:.4f} rad, command 0.05 rad"
 
 
 def test_plant_rows_share_the_controller_tick_labels(closed_loop: ClosedLoopRun) -> None:
