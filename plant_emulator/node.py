@@ -34,8 +34,8 @@ import can
 import numpy as np
 
 from hil.params import N_CHANNELS
-from hil.runtime.clock import FixedRateClock, LoopTiming, TickTiming
-from hil.runtime.rig_io import (
+from hil.rig.clock import FixedRateClock, LoopTiming, TickTiming
+from hil.rig.frames import (
     CMD_TIMEOUT_SIGNALS,
     FAILSAFE_SIGNALS,
     FORCE_SIGNALS,

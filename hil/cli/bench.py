@@ -311,7 +311,7 @@ def run_socketcan(args: argparse.Namespace) -> int:
 
 def _emulator_tick_ms(bus: Any, reader: Any, paths: dict[str, Any]) -> dict[str, float]:
     """The emulator node's whole tick with each frame path (the tier's VM configuration)."""
-    from hil.runtime.clock import TickTiming
+    from hil.rig.clock import TickTiming
     from hil.scenario import load_scenario
     from plant_emulator.model import Plant
     from plant_emulator.node import EmulatorConfig, EmulatorNode

@@ -1,6 +1,6 @@
 """The controller as a CAN node: feedback frames in, law, current commands out, at a fixed rate.
 
-Realtime mode runs on the wall clock (:class:`~hil.runtime.clock.FixedRateClock`).
+Realtime mode runs on the wall clock (:class:`~hil.rig.clock.FixedRateClock`).
 Lockstep mode advances one tick per ``SimAck`` of the emulator, so a run is
 deterministic whatever the host's speed: the controller sends its commands for tick k
 and ``SimStep(k)``; the emulator integrates one period and answers with the feedback
@@ -24,9 +24,8 @@ import numpy as np
 
 from hil.control.laws import ControlLaw, LawInputs, LawOutputs
 from hil.params import N_CHANNELS, RigParameters
-from hil.runtime.clock import FixedRateClock, LoopTiming, TickTiming
-from hil.runtime.health import ChannelHealthMonitor, HealthEvent, HealthSettings, HealthState
-from hil.runtime.rig_io import (
+from hil.rig.clock import FixedRateClock, LoopTiming, TickTiming
+from hil.rig.frames import (
     MODE_ACTIVE,
     MODE_DAMPING,
     NODE_DEGRADED,
@@ -39,6 +38,7 @@ from hil.runtime.rig_io import (
     heartbeat_values,
     mode_values,
 )
+from hil.runtime.health import ChannelHealthMonitor, HealthEvent, HealthSettings, HealthState
 from hil.wire.codec import FrameCodec
 from hil.wire.raw_socketcan import frame_io
 

@@ -47,7 +47,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from hil.params import N_CHANNELS, RigParameters
-from hil.runtime.rig_io import Feedback
+from hil.rig.frames import Feedback
 
 
 class HealthState(enum.IntEnum):

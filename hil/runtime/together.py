@@ -10,7 +10,7 @@ Over SocketCAN the two nodes are separate processes and keep their own clocks.
 
 from __future__ import annotations
 
-from hil.runtime.clock import FixedRateClock
+from hil.rig.clock import FixedRateClock
 from hil.runtime.controller_node import ControllerNode
 from plant_emulator.node import EmulatorNode
 

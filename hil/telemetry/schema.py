@@ -411,7 +411,7 @@ LAW_OUTPUT_SERIES: tuple[str, ...] = tuple(
     for n in range(1, N_CHANNELS + 1)
 )
 
-#: Series of the controller row in the order of :class:`hil.runtime.rig_io.Feedback`'s sample block.
+#: Series of the controller row in the order of :class:`hil.rig.frames.Feedback`'s sample block.
 FEEDBACK_SERIES: tuple[str, ...] = tuple(
     f"{stem}_{n}" for stem in ("force", "position", "pressure", "spool") for n in range(1, N_CHANNELS + 1)
 )

@@ -23,7 +23,7 @@ import numpy as np
 import pytest
 
 from hil.params import RigParameters
-from hil.runtime.clock import TickTiming
+from hil.rig.clock import TickTiming
 from hil.wire.codec import FrameCodec
 from plant_emulator.model import Plant
 from plant_emulator.node import EmulatorConfig, EmulatorNode

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from hil.params import N_CHANNELS, RigParameters
-from hil.runtime.rig_io import (
+from hil.rig.frames import (
     CMD_TIMEOUT_SIGNALS,
     FAILSAFE_SIGNALS,
     FORCE_SIGNALS,

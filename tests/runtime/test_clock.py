@@ -7,7 +7,7 @@ import time
 import numpy as np
 import pytest
 
-from hil.runtime.clock import FixedRateClock, LatencyHistogram
+from hil.rig.clock import FixedRateClock, LatencyHistogram
 
 
 def test_histogram_percentiles_match_numpy_to_one_bin() -> None:

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from hil.params import RigParameters
+from hil.rig.frames import Feedback
 from hil.runtime.health import ChannelHealthMonitor, HealthSettings, HealthState
-from hil.runtime.rig_io import Feedback
 
 PARAMS = RigParameters.paper()
 R = PARAMS.rudder.lever_arm

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from hil.runtime.rig_io import (
+from hil.rig.frames import (
     CURRENT_SIGNALS,
     MODE_CMD_SIGNALS,
     NodeTx,

@@ -341,8 +341,8 @@ def test_realtime_start_reads_the_backlog_so_tick_0_sees_fresh_feedback(rigs: An
 def test_emulator_telemetry_row_decodes_to_its_truth_rows(rigs: Any) -> None:
     """The emulator pushes the raw state and its currents and modes; after the publisher's derivation
     every plotted series equals the truth CSV of the same tick."""
-    from hil.runtime.clock import TickTiming
-    from hil.runtime.rig_io import current_values, mode_values
+    from hil.rig.clock import TickTiming
+    from hil.rig.frames import current_values, mode_values
     from hil.telemetry import TickBuffer, plant_schema
 
     rig = rigs(lockstep=False, duration_s=None)
@@ -373,8 +373,8 @@ def test_emulator_telemetry_row_decodes_to_its_truth_rows(rigs: Any) -> None:
 
 
 def test_drain_reads_at_most_its_budget_and_says_how_many(rigs: Any) -> None:
-    from hil.runtime.clock import TickTiming
-    from hil.runtime.rig_io import drain, heartbeat_values
+    from hil.rig.clock import TickTiming
+    from hil.rig.frames import drain, heartbeat_values
 
     rig = rigs(lockstep=False, duration_s=None)
     codec, rx = FrameCodec(), FrameCodec()
