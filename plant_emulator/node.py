@@ -210,9 +210,12 @@ class EmulatorNode:
         events: EventQueue | None = None,
         codec: FrameCodec | None = None,
         log: Callable[[str], None] = print,
+        replay_clock: Callable[[], float] = time.perf_counter,
     ) -> None:
         self.bus = bus
         self.io = frame_io(bus)  # the tick's sends and reads (SocketCAN: its raw socket)
+        self.replay_clock = replay_clock
+        """What the replay's time budget is measured on [s] (tests give a scripted clock)."""
         self.plant = plant
         self.sensors = sensors
         self.config = config or EmulatorConfig()
@@ -280,10 +283,11 @@ class EmulatorNode:
         # perf_counter: map one onto the other now, which also follows a step of the wall clock.
         bus_minus_perf = time.time() - perf()
         first = tt.deadline_s - skipped * period  # deadline of the first skipped period
-        budget_end = perf() + cfg.replay_time_fraction * skipped * period
+        now = self.replay_clock
+        budget_end = now() + cfg.replay_time_fraction * skipped * period
         replayed = 0
         total = self._total
-        while replayed < limit and perf() < budget_end and (total is None or self._ticks_done < total):
+        while replayed < limit and now() < budget_end and (total is None or self._ticks_done < total):
             tick = self._ticks_done
             self._drain(bus_minus_perf + first + replayed * period)
             self._apply_commands(tick, self.commands.take_fresh())

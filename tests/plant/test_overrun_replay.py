@@ -14,7 +14,7 @@ from __future__ import annotations
 import csv
 import time
 from collections import deque
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -68,13 +68,20 @@ def rows(path: Path) -> list[dict[str, float]]:
         return [{k: float(v) for k, v in r.items()} for r in csv.DictReader(f)]
 
 
-def make_node(tmp_path: Path, name: str, **config: Any) -> tuple[EmulatorNode, ScriptedBus, Path]:
+def frozen_clock() -> float:
+    """A replay clock that never advances: the replay is never out of time, however loaded the host."""
+    return 0.0
+
+
+def make_node(tmp_path: Path, name: str, replay_clock: Callable[[], float] = frozen_clock,
+              **config: Any) -> tuple[EmulatorNode, ScriptedBus, Path]:
     bus = ScriptedBus()
     _BUSES.append(bus)
     params = RigParameters.paper()
     path = tmp_path / f"{name}.csv"
     node = EmulatorNode(bus, Plant(params), SensorModel(params, SensorConfig.ideal(), 0),
-                        EmulatorConfig(control_period_s=PERIOD, **config), truth=TruthWriter(path), log=lambda _: None)
+                        EmulatorConfig(control_period_s=PERIOD, **config), truth=TruthWriter(path), log=lambda _: None,
+                        replay_clock=replay_clock)
     node.start_realtime()
     return node, bus, path
 
@@ -155,11 +162,14 @@ def test_beyond_the_replay_limit_the_rest_passes_with_the_held_command(tmp_path:
 def test_a_replay_takes_at_most_half_the_stall(tmp_path: Path) -> None:
     """A host too slow to replay a period in half a period replays part and holds the rest: each
     overrun is then at most half the one before, so the node gets back on time."""
-    node, _, path = make_node(tmp_path, "slow", replay_time_fraction=1e-6)  # 5 ns for 5 periods: never enough
+    reads = iter(range(1_000))
+    # Each read of the replay clock is one period later: replaying a period costs a whole period.
+    node, _, path = make_node(tmp_path, "slow", replay_clock=lambda: next(reads) * PERIOD, replay_time_fraction=0.5)
     tick(node, 0)
     tick(node, 6, skipped=5)
     s = node.summary
-    assert s.replayed_ticks + s.held_ticks == 5 and s.held_ticks >= 4, (s.replayed_ticks, s.held_ticks)
+    # Half of the 5-period stall is 2.5 periods of replay: 2 periods fit, 3 pass on the held command.
+    assert (s.replayed_ticks, s.held_ticks) == (2, 3)
     assert len(rows(path)) == 2 + s.replayed_ticks
 
 
