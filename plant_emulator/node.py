@@ -2,7 +2,8 @@
 
 Every tick it takes the latest valid command frames, checks them (E2E through the
 codec), applies the currents and modes, samples the sensors, sends the feedback frames
-the DBC schedules for that tick, and integrates the plant over one control period.
+the DBC schedules for that tick, and integrates the plant over one control period. One
+tick body (:meth:`EmulatorNode.tick`) on the skeleton's pluggable clock (:mod:`hil.rig.node`):
 
 * **realtime**: its own fixed-rate clock, holding the last valid command, like hardware.
   Real actuator electronics never stall, an emulator on a loaded host does: the periods an
@@ -27,14 +28,14 @@ import dataclasses
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import can
 import numpy as np
 
 from hil.params import N_CHANNELS
-from hil.rig.clock import FixedRateClock, LoopTiming, TickTiming
+from hil.rig.clock import TickTiming
 from hil.rig.frames import (
     CMD_TIMEOUT_SIGNALS,
     FAILSAFE_SIGNALS,
@@ -50,11 +51,10 @@ from hil.rig.frames import (
     SPOOL_SIGNALS,
     SUPPLY_LOW_SIGNALS,
     Commands,
-    NodeTx,
     heartbeat_values,
 )
+from hil.rig.node import LockstepFollower, NodeClock, NodeSummary, RealtimeClock, RigNode
 from hil.wire.codec import FrameCodec, MessageEncoder
-from hil.wire.raw_socketcan import frame_io
 from plant_emulator.model import ChannelMode, Plant, PlantState
 from plant_emulator.sensors import Measurement, SensorModel
 from plant_emulator.truth import TruthWriter
@@ -140,17 +140,14 @@ class EmulatorConfig:
 
 
 @dataclass
-class EmulatorSummary:
-    ticks: int = 0
-    stop_reason: str = ""
-    timing: LoopTiming = field(default_factory=LoopTiming.new)
-    frames: dict[str, int] = field(default_factory=dict)
+class EmulatorSummary(NodeSummary):
+    """End-of-run report."""
+
     failsafe_entries: int = 0
     failsafe_exits: int = 0
     lockstep_timeouts: int = 0
     first_failsafe_tick: int | None = None
     last_valid_command_tick: int | None = None
-    rx_budget_exhausted: int = 0
     replayed_ticks: int = 0
     """Periods skipped by an overrun and replayed with the commands of their time (no sensor frames)."""
     held_ticks: int = 0
@@ -181,7 +178,7 @@ class EmulatorSummary:
         ).rstrip()
 
 
-class EmulatorNode:
+class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
     """Plant + sensors on a bus, answering like the real actuator electronics.
 
     Parameters
@@ -212,29 +209,20 @@ class EmulatorNode:
         log: Callable[[str], None] = print,
         replay_clock: Callable[[], float] = time.perf_counter,
     ) -> None:
-        self.bus = bus
-        self.io = frame_io(bus)  # the tick's sends and reads (SocketCAN: its raw socket)
+        super().__init__(bus, config or EmulatorConfig(), EmulatorSummary(), sender="ACT", codec=codec, log=log)
         self.replay_clock = replay_clock
         """What the replay's time budget is measured on [s] (tests give a scripted clock)."""
         self.plant = plant
         self.sensors = sensors
-        self.config = config or EmulatorConfig()
-        self.codec = codec or FrameCodec()
-        self.tx = NodeTx(self.codec, "ACT", self.config.control_period_s)
         self.commands = Commands()
         self.truth = truth
         self.telemetry = telemetry
         self.events = events
-        self.log = log
-        self.summary = EmulatorSummary()
         self.fail_safe = np.zeros(N_CHANNELS, dtype=bool)
         self.applied_current_A = np.zeros(N_CHANNELS)
         self._last_command_tick = 0
-        self._total: int | None = None
         self._ticks_done = 0
         self._fault_code = FAULT_NONE
-        self._reset_nonce: int | None = None
-        self._stop = False
         self._next_frame: can.Message | None = None  # read during a replay, due in a later period
         # One compiled encoder per feedback frame, values in _FEEDBACK_ORDER.
         self._feedback_encoders: dict[str, MessageEncoder] = {
@@ -244,9 +232,6 @@ class EmulatorNode:
         self._row: np.ndarray | None = None
         if telemetry is not None:
             self._bind_telemetry_row(telemetry.schema)
-
-    def stop(self) -> None:
-        self._stop = True
 
     # ------------------------------------------------------------------ per tick
     def _drain(self, received_before_s: float = math.inf) -> None:
@@ -300,12 +285,6 @@ class EmulatorNode:
             self.plant.step(self.applied_current_A, period * held)
             self._ticks_done += held
             s.held_ticks += held
-
-    def _send(self, msg: can.Message) -> None:
-        try:
-            self.io.send(msg)
-        except can.CanError:
-            self.summary.frames["tx_error"] = self.summary.frames.get("tx_error", 0) + 1
 
     def _event(self, tick: int, text: str, error: bool = False) -> None:
         self.log(f"plant emulator: tick {tick}: {text}")
@@ -434,165 +413,92 @@ class EmulatorNode:
         m1, m2, m3 = modes
         self._tick_pack(c1, c2, c3, m1, m2, m3, len(self.plant.faults.faults))
 
-    # ------------------------------------------------------------------ loops
-    def run(self) -> EmulatorSummary:
-        try:
-            if self.config.lockstep:
-                self._run_lockstep()
-            else:
-                self._run_realtime()
-        finally:
-            self.finish()
-        return self.summary
+    # ------------------------------------------------------------------ the run
+    def make_clock(self) -> NodeClock:
+        cfg = self.config
+        if cfg.lockstep:
+            return LockstepFollower(self, commands=lambda: self.commands, reset=self._lockstep_reset,
+                                    on_timeout=self._lockstep_timeout, idle_exit_s=cfg.idle_exit_s)
+        return RealtimeClock(cfg.control_period_s, spin_s=cfg.spin_s)
 
-    def finish(self) -> None:
-        """Complete the summary and close the truth file."""
-        self.summary.frames = {st.value: n for st, n in self.codec.counts.items()} | {
-            k: v for k, v in self.summary.frames.items() if k == "tx_error"
-        }
-        if not self.summary.stop_reason:
-            self.summary.stop_reason = "stopped"
-        if self.truth is not None:
-            self.truth.close()
-
-    def _run_realtime(self) -> None:
-        clock = FixedRateClock(self.config.control_period_s, spin_s=self.config.spin_s)
-        self.start_realtime()
-        clock.start()
-        while not self._stop and self.realtime_tick(clock.wait_next()):
-            pass
-        self.summary.timing.overruns = clock.overruns
-        self.summary.timing.skipped_ticks = clock.skipped_ticks
+    def prepare(self) -> None:
+        """Tick 0 next; like the hardware, in damping until the first valid command arrives."""
+        cfg = self.config
+        self._total = self._ticks_total()
+        self._ticks_done = 0
+        self.fail_safe[:] = True
+        self._last_command_tick = -cfg.failsafe_ticks
 
     def start_realtime(self, *, replay_overruns: bool = True) -> None:
-        """Prepare the realtime loop; used by :meth:`run` and by co-scheduled runners.
+        """Prepare the realtime tick, for a runner that brings its own clock.
 
         ``replay_overruns=False`` passes the periods an overrun skipped on the held command instead of
         replaying them: for a runner whose one clock also stalled the controller (``hil.runtime.together``).
         """
         if not replay_overruns:
             self.config = dataclasses.replace(self.config, max_replay_ticks=0)
-        cfg = self.config
-        self._total = None if cfg.duration_s is None else round(cfg.duration_s / cfg.control_period_s)
-        self._ticks_done = 0
-        # Like the hardware: damping until the first valid command arrives.
-        self.fail_safe[:] = True
-        self._last_command_tick = -cfg.failsafe_ticks
+        self._reads_frames, self._hand_over = True, None
+        self.prepare()
 
-    def realtime_tick(self, tt: TickTiming) -> bool:
-        """One period of the actuator electronics. Returns False when the run should end."""
-        cfg, s, perf = self.config, self.summary, time.perf_counter
+    def _lockstep_reset(self) -> None:
+        """A lockstep reset: plant, commands and supervision to tick 0, then tick 0's feedback."""
+        self.plant.reset()
+        self.fail_safe[:] = False
+        self.commands = Commands()
+        self._last_command_tick = 0
+        self._ticks_done = 0
+        self._sample_and_send(0)
+
+    def _lockstep_timeout(self, waited_s: float) -> None:
+        """No SimStep for ``waited_s``: say so in the log and on the bus (a heartbeat with the fault code)."""
+        self.summary.lockstep_timeouts += 1
+        self._fault_code = FAULT_LOCKSTEP_TIMEOUT
+        self.log(f"plant emulator: lockstep: no SimStep for {waited_s:g} s at tick {self.summary.ticks} "
+                 "(controller stopped or not started?)")
+        heartbeat = heartbeat_values("Act", NODE_DEGRADED, self._fault_code, self.codec)
+        self._send(self.tx.message("HeartbeatAct", heartbeat))
+
+    def tick(self, tt: TickTiming) -> bool:
+        """One period of the actuator electronics. Returns False when the run should end.
+
+        Realtime, the tick reads its frames and, like hardware, samples and sends its sensors at
+        the tick (so the loop has one period of transport delay); periods an overrun skipped are
+        replayed first. Lockstep, the clock has read the frames up to ``SimStep(k)``, and the step's
+        answer is the feedback of tick k+1, then ``SimAck(k+1)`` (the clock's hand-over).
+        """
+        s, perf = self.summary, time.perf_counter
         if tt.skipped:
             # Periods missed before this tick (an overrun) still pass for the plant, replayed with the
             # commands of their time: plant time stays wall time and ticks stay aligned.
             self._replay_skipped(tt)
-        if self._total is not None and self._ticks_done >= self._total:
-            s.stop_reason = f"duration {cfg.duration_s:g} s reached"
+        if self.reached_duration(self._ticks_done):
+            s.stop_reason = self._duration_reached()
             return False
         tick = self._ticks_done
         t0 = perf()
-        self._drain()
+        if self._reads_frames:
+            self._drain()
         t1 = perf()
         self._apply_commands(tick, self.commands.take_fresh())
         state = self.plant.state  # t_k: sampled for the sensors and for the truth row alike
-        self._sample_and_send(tick, state)
+        hand_over = self._hand_over
+        if hand_over is None:
+            self._sample_and_send(tick, state)
         self._record_and_integrate(tick, state)
-        t2 = perf()
         self._ticks_done += 1
-        s.timing.ticks += 1
-        s.timing.lateness.add(tt.lateness_s)
-        s.timing.io.add(t1 - t0)
-        s.timing.compute.add(t2 - t1)
+        if hand_over is not None:
+            self._sample_and_send(tick + 1)  # CAN keeps the order: the feedback, then SimAck(k+1)
+            hand_over(tick)
+        t2 = perf()
+        self._account(tt.lateness_s, (t1 - t0) + tt.waited_s, t2 - t1)
         s.ticks = self._ticks_done
         return True
 
-    def _await_step(self) -> bool:
-        """Lockstep: wait for a SimStep; True when one arrived (commands drained on the way)."""
-        cfg, s = self.config, self.summary
-        waited = 0.0
-        self.commands.sim_step_tick = None
-        started = self.summary.ticks > 0 or self._reset_nonce is not None
-        while not self._stop:
-            msg = self.bus.recv(cfg.lockstep_timeout_s)
-            if msg is not None:
-                self.commands.accept(self.codec.decode_message(msg))
-                if self.commands.sim_step_tick is not None:
-                    return True
-                continue
-            waited += cfg.lockstep_timeout_s
-            s.lockstep_timeouts += 1
-            self._fault_code = FAULT_LOCKSTEP_TIMEOUT
-            self.log(
-                f"plant emulator: lockstep: no SimStep for {waited:g} s at tick {s.ticks} "
-                "(controller stopped or not started?)"
-            )
-            # Say it on the bus too: a heartbeat with the fault code.
-            self._send(
-                self.tx.message("HeartbeatAct", heartbeat_values("Act", NODE_DEGRADED, self._fault_code, self.codec))
-            )
-            # Idle exit only once a controller has been stepping us: at start-up we wait for it.
-            if started and cfg.idle_exit_s is not None and waited >= cfg.idle_exit_s:
-                s.stop_reason = f"no SimStep for {waited:g} s"
-                return False
-        return False
+    realtime_tick = tick
+    """The tick, for a runner that brings its own realtime clock."""
 
-    def _ack(self, tick: int, *, reset_done: bool, command_missing: bool) -> None:
-        self._send(
-            self.tx.message(
-                "SimAck",
-                {
-                    "SimAckTick": float(tick),
-                    "SimAckScenarioId": float(self.commands.sim_values["SimScenarioId"])
-                    if self.commands.sim_values
-                    else 0.0,
-                    "SimCmdMissing": float(command_missing),
-                    "SimResetDone": float(reset_done),
-                },
-            )
-        )
-
-    def _run_lockstep(self) -> None:
-        cfg, s = self.config, self.summary
-        total = None if cfg.duration_s is None else round(cfg.duration_s / cfg.control_period_s)
-        tick: int | None = None
-        perf = time.perf_counter
-        while not self._stop:
-            if not self._await_step():
-                break
-            values = self.commands.sim_values or {}
-            step_tick = int(self.commands.sim_step_tick or 0)
-            if values.get("SimStop", 0.0) >= 0.5:
-                s.stop_reason = "SimStop received"
-                break
-            if values.get("SimReset", 0.0) >= 0.5:
-                if step_tick == self._reset_nonce and tick == 0:
-                    continue  # a repeat of the reset just done (queued while we were starting)
-                self._reset_nonce = step_tick
-                self.plant.reset()
-                self.fail_safe[:] = False
-                self.commands = Commands()
-                self._last_command_tick = 0
-                tick = 0
-                # Feedback of tick 0 without integrating: the controller computes u_0 from it.
-                self._sample_and_send(0)
-                self.codec.reset_receiver()
-                self._ack(step_tick, reset_done=True, command_missing=False)
-                continue
-            if tick is None or step_tick != tick:
-                self.log(f"plant emulator: lockstep: SimStep({step_tick}) while at tick {tick}; ignored")
-                continue
-            t0 = perf()
-            fresh = self.commands.take_fresh()
-            self._apply_commands(tick, fresh)
-            self._record_and_integrate(tick)
-            tick += 1
-            s.ticks = tick
-            s.timing.ticks += 1
-            # Feedback of the new tick, then the acknowledgement (CAN keeps the order).
-            self._sample_and_send(tick)
-            self._ack(tick, reset_done=False, command_missing=not fresh)
-            s.timing.compute.add(perf() - t0)
-            if total is not None and tick >= total:
-                s.stop_reason = f"duration {cfg.duration_s:g} s reached"
-                break
-
+    def finish(self) -> None:
+        """Complete the summary and close the truth file."""
+        super().finish()
+        if self.truth is not None:
+            self.truth.close()

@@ -66,6 +66,8 @@ class TickTiming:
     deadline_s: float
     lateness_s: float
     skipped: int
+    waited_s: float = 0.0
+    """Lockstep: how long the clock waited for the peer's step or answer [s] (0 in realtime)."""
 
 
 class FixedRateClock:

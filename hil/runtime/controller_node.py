@@ -1,10 +1,10 @@
 """The controller as a CAN node: feedback frames in, law, current commands out, at a fixed rate.
 
-Realtime mode runs on the wall clock (:class:`~hil.rig.clock.FixedRateClock`).
-Lockstep mode advances one tick per ``SimAck`` of the emulator, so a run is
-deterministic whatever the host's speed: the controller sends its commands for tick k
-and ``SimStep(k)``; the emulator integrates one period and answers with the feedback
-of tick k+1 and ``SimAck(k+1)``.
+One tick body (:meth:`ControllerNode.tick`) on the skeleton's pluggable clock
+(:mod:`hil.rig.node`). Realtime runs on the wall clock; lockstep advances one tick per
+``SimAck`` of the emulator, so a run is deterministic whatever the host's speed: the
+controller sends its commands for tick k and ``SimStep(k)``; the emulator integrates one
+period and answers with the feedback of tick k+1 and ``SimAck(k+1)``.
 
 The node never dies on a frame: every frame goes through the codec's classifying
 receive path; bad or late feedback is counted and handled by the health monitor.
@@ -13,7 +13,6 @@ receive path; bad or late feedback is counted and handled by the health monitor.
 from __future__ import annotations
 
 import math
-import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -24,7 +23,7 @@ import numpy as np
 
 from hil.control.laws import ControlLaw, LawInputs, LawOutputs
 from hil.params import N_CHANNELS, RigParameters
-from hil.rig.clock import FixedRateClock, LoopTiming, TickTiming
+from hil.rig.clock import TickTiming
 from hil.rig.frames import (
     MODE_ACTIVE,
     MODE_DAMPING,
@@ -32,15 +31,22 @@ from hil.rig.frames import (
     NODE_RUN,
     NODE_STOPPING,
     Feedback,
-    NodeTx,
     current_values,
     drain,
     heartbeat_values,
     mode_values,
 )
+from hil.rig.node import (
+    LockstepLeader,
+    LockstepTimeoutError,
+    NodeClock,
+    NodeSummary,
+    RealtimeClock,
+    RigNode,
+    StartupTimeoutError,
+)
 from hil.runtime.health import ChannelHealthMonitor, HealthEvent, HealthSettings, HealthState
 from hil.wire.codec import FrameCodec
-from hil.wire.raw_socketcan import frame_io
 
 if TYPE_CHECKING:
     from hil.telemetry.buffer import TickBuffer
@@ -49,9 +55,7 @@ if TYPE_CHECKING:
 
 Reference = Callable[[float], float]
 
-
-class LockstepTimeoutError(TimeoutError):
-    """The emulator did not answer a lockstep step in time."""
+__all__ = ["ControllerConfig", "ControllerNode", "ControllerSummary", "LockstepTimeoutError", "StartupTimeoutError"]
 
 
 @dataclass(frozen=True)
@@ -102,18 +106,12 @@ MAX_EVENTS_LISTED = 20
 
 
 @dataclass
-class ControllerSummary:
+class ControllerSummary(NodeSummary):
     """End-of-run report."""
 
-    ticks: int = 0
-    stop_reason: str = ""
-    timing: LoopTiming = field(default_factory=LoopTiming.new)
-    frames: dict[str, int] = field(default_factory=dict)
     health_events: list[HealthEvent] = field(default_factory=list)
     lockstep_retries: int = 0
     telemetry_dropped: int = 0
-    rx_budget_exhausted: int = 0
-    """Ticks that hit ``max_rx_per_tick`` (a flooded bus)."""
     stale_at_start: int = 0
     """Frames queued before the loop started (read and dropped: tick 0 must see fresh feedback)."""
     kinematic_checks_skipped: int = 0
@@ -157,7 +155,7 @@ class ControllerSummary:
         return "\n".join(lines)
 
 
-class ControllerNode:
+class ControllerNode(RigNode[ControllerConfig, ControllerSummary]):
     """One controller on one bus.
 
     Parameters
@@ -179,6 +177,8 @@ class ControllerNode:
         Where progress lines go (never called inside a tick).
     """
 
+    name = "controller"
+
     def __init__(
         self,
         bus: can.BusABC,
@@ -192,36 +192,25 @@ class ControllerNode:
         codec: FrameCodec | None = None,
         log: Callable[[str], None] = print,
     ) -> None:
-        self.bus = bus
-        self.io = frame_io(bus)  # the tick's sends and reads (SocketCAN: its raw socket)
+        config = config or ControllerConfig()
+        super().__init__(bus, config, ControllerSummary(), sender="CTRL", codec=codec, log=log)
         self.law = law
         self.params = params
         self.reference = reference
-        self.config = config or ControllerConfig()
-        self.codec = codec or FrameCodec()
-        self.tx = NodeTx(self.codec, "CTRL", self.config.control_period_s)
-        self.monitor = ChannelHealthMonitor(params, self.config.health, self.config.control_period_s)
+        self.monitor = ChannelHealthMonitor(params, config.health, config.control_period_s)
         self.feedback = Feedback()
         self.inputs = LawInputs()
         self.telemetry = telemetry
         self.events = events
-        self.log = log
-        self.summary = ControllerSummary()
-        self._stop = False
         self._modes = np.full(N_CHANNELS, MODE_ACTIVE, dtype=np.int64)
         self._events_seen = 0
         self._row: np.ndarray | None = None
         if telemetry is not None:
             self._bind_telemetry_row(telemetry.schema)
-        self._total: int | None = None
         self._all_failed_limit: int | None = None
         self._all_failed_for = 0
 
     # ------------------------------------------------------------------ control
-    def stop(self) -> None:
-        """Ask the loop to end after the current tick (safe from a signal handler)."""
-        self._stop = True
-
     def readmit(self, channel: int) -> None:
         self.monitor.readmit(channel)
 
@@ -230,14 +219,6 @@ class ControllerNode:
         budget = self.config.max_rx_per_tick
         if drain(self.io.poll, self.codec, self.feedback.accept, budget) == budget:
             self.summary.rx_budget_exhausted += 1
-
-    def _send(self, msg: can.Message) -> None:
-        try:
-            self.io.send(msg)
-        except can.CanError as exc:  # a full TX queue must not kill the loop; it is counted
-            self.summary.frames["tx_error"] = self.summary.frames.get("tx_error", 0) + 1
-            if self.summary.frames["tx_error"] in (1, 10, 100, 1000):
-                self.log(f"controller: send failed ({exc}); {self.summary.frames['tx_error']} so far")
 
     def _compute(self, tick: int, t_s: float) -> LawOutputs:
         fb, inp = self.feedback, self.inputs
@@ -317,42 +298,28 @@ class ControllerNode:
         self.telemetry.push(tick, t_s, row)
         return t0
 
-    # ------------------------------------------------------------------ loops
-    def run(self) -> ControllerSummary:
-        """Run until the duration is reached, :meth:`stop` is called or the rig is lost."""
-        try:
-            if self.config.lockstep:
-                self._run_lockstep()
-            else:
-                self._run_realtime()
-        except LockstepTimeoutError as exc:
-            self.summary.stop_reason = str(exc)
-        finally:
-            self.finish()
-        return self.summary
+    # ------------------------------------------------------------------ the run
+    def make_clock(self) -> NodeClock:
+        cfg = self.config
+        if cfg.lockstep:
+            return LockstepLeader(self, self.feedback, scenario_id=cfg.scenario_id,
+                                  startup_timeout_s=cfg.startup_timeout_s)
+        return RealtimeClock(cfg.control_period_s, spin_s=cfg.spin_s, start_up=self._wait_for_feedback)
 
-    def finish(self) -> None:
-        """Complete the summary and leave the actuators in damping."""
-        s = self.summary
-        s.frames = {status.value: n for status, n in self.codec.counts.items()} | {
-            k: v for k, v in s.frames.items() if k == "tx_error"}
-        s.health_events = list(self.monitor.events)
-        s.kinematic_checks_skipped = self.monitor.kinematic_checks_skipped
-        s.angle_disagreements = self.monitor.angle_disagreements
-        s.load_checks_skipped = self.monitor.load_checks_skipped
-        if not s.stop_reason:
-            s.stop_reason = "stopped"
-        # Leave the actuators in a safe state: damping on every channel.
-        try:
-            heartbeat = self.tx.message("HeartbeatCtrl", heartbeat_values("Ctrl", NODE_STOPPING, 0, self.codec))
-            self.bus.send(heartbeat)
-            self.bus.send(self.tx.message("CmdMode", mode_values([MODE_DAMPING] * N_CHANNELS)))
-        except can.CanError:
-            pass
+    def prepare(self) -> None:
+        """Tick 0 next: supervision starts, run length and the all-failed limit from the config."""
+        self.monitor.start(0)
+        self._total = self._ticks_total()
+        # Lockstep plays a scenario to its end, as `hil sim` does (their results are compared); only a
+        # realtime rig whose every channel has failed is lost.
+        self._all_failed_limit = None if self.config.lockstep else self._all_failed_ticks()
+        self._all_failed_for = 0
 
-    def _ticks_total(self) -> int | None:
-        d = self.config.duration_s
-        return None if d is None else round(d / self.config.control_period_s)
+    def start_realtime(self) -> None:
+        """Prepare the realtime tick (tick 0 next), for a runner that brings its own clock
+        (:func:`hil.runtime.together.run_together`)."""
+        self._reads_frames, self._hand_over = True, None
+        self.prepare()
 
     def _all_failed_ticks(self) -> int | None:
         s = self.config.stop_after_all_failed_s
@@ -369,7 +336,7 @@ class ControllerNode:
                 seen |= np.isfinite(self.feedback.force_N) & np.isfinite(self.feedback.position_m)
             if time.monotonic() > deadline:
                 missing = [i + 1 for i in range(N_CHANNELS) if not seen[i]]
-                raise LockstepTimeoutError(
+                raise StartupTimeoutError(
                     f"no feedback from channel(s) {missing} within {self.config.startup_timeout_s:g} s: "
                     "is the plant emulator (or the actuator electronics) running on this bus?"
                 )
@@ -380,56 +347,40 @@ class ControllerNode:
         # that mixes old samples with new ones. Decoded, so the E2E counters stay in step.
         self.summary.stale_at_start = drain(self.io.poll, self.codec, self.feedback.accept, STALE_FLUSH_LIMIT)
 
-    def _run_realtime(self) -> None:
-        try:
-            self._wait_for_feedback()
-        except LockstepTimeoutError as exc:
-            self.summary.stop_reason = str(exc)
-            return
-        clock = FixedRateClock(self.config.control_period_s, spin_s=self.config.spin_s)
-        self.start_realtime()
-        clock.start()
-        while not self._stop and self.realtime_tick(clock.wait_next()):
-            pass
-        self.finish_realtime(clock)
+    def tick(self, tt: TickTiming) -> bool:
+        """The controller's one tick: feedback in, health, law, commands out, telemetry.
 
-    def start_realtime(self) -> None:
-        """Prepare the realtime loop (tick 0 next); used by :meth:`run` and by co-scheduled runners."""
-        self.monitor.start(0)
-        self._total = self._ticks_total()
-        self._all_failed_limit = self._all_failed_ticks()
-        self._all_failed_for = 0
-
-    def reached_duration(self, tick: int) -> bool:
-        """True once ``tick`` is past the configured run length."""
-        return self._total is not None and tick >= self._total
-
-    def realtime_tick(self, tt: TickTiming) -> bool:
-        """One realtime tick: drain feedback, law, send. Returns False when the run should end."""
-        cfg, s, timing, perf = self.config, self.summary, self.summary.timing, time.perf_counter
+        Realtime, the tick reads its frames; lockstep, the clock has read them up to ``SimAck(k)``
+        and takes the period over (``SimStep(k)``) once the commands are sent. Returns False when
+        the run should end.
+        """
+        cfg, s, perf = self.config, self.summary, time.perf_counter
         tick = tt.tick
         if self.reached_duration(tick):
-            s.stop_reason = f"duration {cfg.duration_s:g} s reached"
+            s.stop_reason = self._duration_reached()
             return False
         t_s = tick * cfg.control_period_s
         t0 = perf()
-        self.feedback.clear()
-        self._drain()
+        if self._reads_frames:
+            self.feedback.clear()
+            self._drain()
         t1 = perf()
         out = self._compute(tick, t_s)
         t2 = perf()
         self._send_commands(tick, out)
+        hand_over = self._hand_over
+        if hand_over is not None:
+            hand_over(tick)
         t3 = perf()
+        io_s = (t1 - t0) + (t3 - t2) + tt.waited_s
         self._post_events(tick, t_s)
-        push_start = self._push_telemetry(tick, t_s, tt.lateness_s, t2 - t1, (t1 - t0) + (t3 - t2))
+        push_start = self._push_telemetry(tick, t_s, tt.lateness_s, t2 - t1, io_s)
         t4 = perf()
+        timing = s.timing
         if push_start == push_start:
             timing.telemetry_push.add(t4 - push_start)
-        timing.ticks += 1
-        timing.lateness.add(tt.lateness_s)
-        timing.compute.add(t2 - t1)
-        timing.io.add((t1 - t0) + (t3 - t2))
         timing.telemetry.add(t4 - t3)
+        self._account(tt.lateness_s, io_s, t2 - t1)
         s.ticks = timing.ticks
         self._all_failed_for = self._all_failed_for + 1 if not self.monitor.healthy.any() else 0
         if self._all_failed_limit is not None and self._all_failed_for >= self._all_failed_limit:
@@ -437,81 +388,22 @@ class ControllerNode:
             return False
         return True
 
-    def finish_realtime(self, clock: FixedRateClock) -> None:
-        self.summary.timing.overruns = clock.overruns
-        self.summary.timing.skipped_ticks = clock.skipped_ticks
-        if self._stop and not self.summary.stop_reason:
-            self.summary.stop_reason = "stopped on request"
+    realtime_tick = tick
+    """The tick, for a runner that brings its own realtime clock."""
 
-    def _sim_step(self, tick: int, *, reset: bool) -> None:
-        """``SimStep(tick)``; a reset carries this run's nonce in the tick field instead."""
-        self._send(self.tx.message("SimStep", {
-            "SimStepTick": float(tick), "SimScenarioId": float(self.config.scenario_id),
-            "SimReset": 1.0 if reset else 0.0, "SimStop": 0.0}))
+    def finish(self) -> None:
+        """Leave the actuators in damping, then complete the summary.
 
-    def _await_ack(self, tick: int, timeout_s: float) -> bool:
-        """Collect frames until ``SimAck(tick)``; False on timeout."""
-        deadline = time.monotonic() + timeout_s
-        fb = self.feedback
-        while True:
-            remaining = deadline - time.monotonic()
-            if remaining <= 0:
-                return False
-            msg = self.bus.recv(min(remaining, 0.1))
-            if msg is None:
-                if self._stop:
-                    return False
-                continue
-            fb.accept(self.codec.decode_message(msg))
-            if fb.sim_ack_tick == tick:
-                return True
-
-    def _run_lockstep(self) -> None:
-        cfg, s = self.config, self.summary
-        # Reset handshake: repeat SimStep(reset, nonce) until the emulator answers (start order does not
-        # matter). The emulator resets once per nonce, so resets queued while it was starting are harmless.
-        deadline = time.monotonic() + cfg.startup_timeout_s
-        nonce = 1 + (os.getpid() * 7919 + int(time.time() * 1e3)) % 0x7FFFFFFE
-        self.feedback.clear()
-        while True:
-            self._sim_step(nonce, reset=True)
-            if self._await_ack(nonce, 0.5):
-                break
-            s.lockstep_retries += 1
-            if self._stop:
-                s.stop_reason = "stopped before the emulator answered"
-                return
-            if time.monotonic() > deadline:
-                raise LockstepTimeoutError(
-                    f"lockstep: the emulator did not acknowledge a reset within {cfg.startup_timeout_s:g} s")
-        self.codec.reset_receiver()
-        total = self._ticks_total()
-        timing = s.timing
-        perf = time.perf_counter
-        tick = 0
-        while not self._stop:
-            if total is not None and tick >= total:
-                s.stop_reason = f"duration {cfg.duration_s:g} s reached"
-                break
-            t_s = tick * cfg.control_period_s
-            t1 = perf()
-            out = self._compute(tick, t_s)
-            t2 = perf()
-            self._send_commands(tick, out)
-            self._sim_step(tick, reset=False)
-            self._post_events(tick, t_s)
-            self._push_telemetry(tick, t_s, 0.0, t2 - t1, 0.0)
-            timing.ticks += 1
-            timing.compute.add(t2 - t1)
-            s.ticks = timing.ticks
-            t3 = perf()
-            self.feedback.clear()
-            if not self._await_ack(tick + 1, cfg.lockstep_timeout_s):
-                if self._stop:
-                    break
-                raise LockstepTimeoutError(
-                    f"lockstep: no SimAck for tick {tick + 1} within {cfg.lockstep_timeout_s:g} s "
-                    "(emulator stopped?)")
-            timing.io.add(perf() - t3)
-            tick += 1
-
+        Damping is commanded first, in its own send: a failed heartbeat must never leave the
+        actuators active. Both failures are counted (``tx_error``).
+        """
+        self._send(self.tx.message("CmdMode", mode_values([MODE_DAMPING] * N_CHANNELS)))
+        self._send(self.tx.message("HeartbeatCtrl", heartbeat_values("Ctrl", NODE_STOPPING, 0, self.codec)))
+        super().finish()
+        s = self.summary
+        s.health_events = list(self.monitor.events)
+        s.kinematic_checks_skipped = self.monitor.kinematic_checks_skipped
+        s.angle_disagreements = self.monitor.angle_disagreements
+        s.load_checks_skipped = self.monitor.load_checks_skipped
+        if isinstance(self.clock, LockstepLeader):
+            s.lockstep_retries = self.clock.retries

@@ -6,11 +6,15 @@ from one fixed-rate clock: first the emulator (commands in, sensors out, integra
 the controller (feedback in, law, commands out). The controller's command of tick k is
 applied by the emulator from tick k+1: one period of transport delay, as on a real rig.
 Over SocketCAN the two nodes are separate processes and keep their own clocks.
+
+Both nodes' tick bodies are the ones they run on their own clocks (:mod:`hil.rig.node`);
+only the clock is shared.
 """
 
 from __future__ import annotations
 
-from hil.rig.clock import FixedRateClock
+from hil import jit
+from hil.rig.node import RealtimeClock
 from hil.runtime.controller_node import ControllerNode
 from plant_emulator.node import EmulatorNode
 
@@ -22,13 +26,15 @@ def run_together(controller: ControllerNode, emulator: EmulatorNode, *, spin_s: 
     holding its command, so the emulator holds it too (no replay of the skipped periods, which would
     find no commands in them and go to fail-safe as actuators behind a stalled controller must).
     """
-    clock = FixedRateClock(controller.config.control_period_s, spin_s=spin_s)
+    clock = RealtimeClock(controller.config.control_period_s, spin_s=spin_s)
+    jit.warm_up()  # both nodes' kernels, before the clock starts: the first tick never compiles
     emulator.start_realtime(replay_overruns=False)
     controller.start_realtime()
-    clock.start()
+    clock.begin()
+    wait_next = clock.wait_next
     try:
-        while not controller._stop:
-            tt = clock.wait_next()
+        while not controller.stop_requested:
+            tt = wait_next()
             if controller.reached_duration(tt.tick):
                 controller.realtime_tick(tt)  # records the stop reason
                 break
@@ -38,7 +44,7 @@ def run_together(controller: ControllerNode, emulator: EmulatorNode, *, spin_s: 
             if not controller.realtime_tick(tt):
                 break
     finally:
-        controller.finish_realtime(clock)
+        controller.end_ticks(clock)
         controller.finish()
         emulator.finish()
         emulator.summary.timing.overruns = clock.overruns
