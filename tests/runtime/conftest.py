@@ -24,13 +24,18 @@ from plant_emulator.sensors import SensorConfig, SensorModel
 from plant_emulator.truth import TruthWriter
 
 _channels = itertools.count()
-_DESIGNS: dict[str, Any] = {}
+_DESIGNS: dict[tuple[str, RigParameters, bool], Any] = {}
 
 
 def law(name: str = "paper", params: RigParameters | None = None, *, realtime: bool = False) -> Any:
-    """A law designed for lockstep / sim (no transport delay) or for a realtime rig (one period)."""
+    """A law designed for lockstep / sim (no transport delay) or for a realtime rig (one period).
+
+    Designs are cached by the parameters' value (a frozen dataclass): every call makes a new
+    ``RigParameters.paper()``, so an identity key never hit, and an ``id`` may be reused by other
+    parameters once the first are freed.
+    """
     params = params or RigParameters.paper()
-    key = f"{name}-{id(params) if params is not RigParameters.paper() else 'paper'}-{realtime}"
+    key = (name, params, realtime)
     if key not in _DESIGNS:
         settings = settings_for_law(name, {"transport_delay_ticks": int(realtime)})
         _DESIGNS[key] = build_design(params, 1e-3, settings, law_name=name)

@@ -112,7 +112,8 @@ def test_emulator_goes_to_damping_when_commands_stop_and_recovers_on_valid_ones(
     for k in range(5, 8):
         step(k, command=False)
     assert emu.fail_safe.all(), "3 periods without valid commands: fail-safe damping"
-    assert emu.summary.first_failsafe_tick == 8 - 0 or emu.summary.first_failsafe_tick is not None
+    # The last valid command came with step 4: tick 7 is the third period without one.
+    assert (emu.summary.last_valid_command_tick, emu.summary.first_failsafe_tick) == (4, 7)
     assert [m.name for m in emu.plant.modes] == ["DAMPING"] * 3
     # Frames with a bad CRC are not valid commands: still fail-safe.
     bad = bytearray(codec.encode("CmdCurrent", {f"ValveCurrent{n}": 0.01 for n in (1, 2, 3)}))
