@@ -195,6 +195,8 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
     events : EventQueue, optional
     """
 
+    name = "plant emulator"
+
     def __init__(
         self,
         bus: can.BusABC,
@@ -485,11 +487,11 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
         if hand_over is None:
             self._sample_and_send(tick, state)
         self._record_and_integrate(tick, state)
-        self._ticks_done += 1
         if hand_over is not None:
             self._sample_and_send(tick + 1)  # CAN keeps the order: the feedback, then SimAck(k+1)
             hand_over(tick)
         t2 = perf()
+        self._ticks_done += 1
         self._account(tt.lateness_s, (t1 - t0) + tt.waited_s, t2 - t1)
         s.ticks = self._ticks_done
         return True

@@ -138,7 +138,7 @@ def test_the_follower_answers_the_steps_ignores_others_and_stops_on_simstop(rigs
     assert reset_ack is not None and reset_ack["SimAckTick"] == 91 and reset_ack["SimResetDone"] == 1
     stepper.send(5)  # not the tick the emulator is at
     assert stepper.ack(0.3) is None, "a step for another tick is not answered"
-    assert any("SimStep(5) while at tick 0; ignored" in line for line in lines), lines
+    assert "plant emulator: lockstep: SimStep(5) while at tick 0; ignored" in lines, lines
     stepper.send(0)
     ack = stepper.ack()
     assert ack is not None and ack["SimAckTick"] == 1 and ack["SimAckScenarioId"] == 7
