@@ -31,11 +31,22 @@ from typing import Any, ClassVar, Generic, Protocol, TypeVar
 
 import can
 
-from hil import jit
 from hil.rig.clock import FixedRateClock, LoopTiming, TickTiming
 from hil.rig.frames import Commands, Feedback, NodeTx
 from hil.wire.codec import FrameCodec
 from hil.wire.raw_socketcan import frame_io
+
+
+def warm_up_kernels() -> dict[str, float]:
+    """:func:`hil.jit.warm_up`: compile (or load from the cache) every kernel imported so far.
+
+    Imported here, when a run starts, not with this module: numba takes half a second to import,
+    which ``--help`` and a node's construction need not pay (a module that defines kernels
+    imports it anyway).
+    """
+    from hil import jit
+
+    return jit.warm_up()
 
 
 class StartupTimeoutError(TimeoutError):
@@ -179,7 +190,7 @@ class RigNode(Generic[C, S]):
 
         Called before the clock starts and before any peer waits on this node (see :mod:`hil.jit`).
         """
-        return jit.warm_up()
+        return warm_up_kernels()
 
     def run(self) -> S:
         """Run until the duration is reached, :meth:`stop` is called or the peer is lost; then :meth:`finish`."""

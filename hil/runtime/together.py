@@ -13,8 +13,7 @@ only the clock is shared.
 
 from __future__ import annotations
 
-from hil import jit
-from hil.rig.node import RealtimeClock
+from hil.rig.node import RealtimeClock, warm_up_kernels
 from hil.runtime.controller_node import ControllerNode
 from plant_emulator.node import EmulatorNode
 
@@ -27,7 +26,7 @@ def run_together(controller: ControllerNode, emulator: EmulatorNode, *, spin_s: 
     find no commands in them and go to fail-safe as actuators behind a stalled controller must).
     """
     clock = RealtimeClock(controller.config.control_period_s, spin_s=spin_s)
-    jit.warm_up()  # both nodes' kernels, before the clock starts: the first tick never compiles
+    warm_up_kernels()  # both nodes' kernels, before the clock starts: the first tick never compiles
     emulator.start_realtime(replay_overruns=False)
     controller.start_realtime()
     clock.begin()

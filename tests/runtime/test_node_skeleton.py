@@ -181,3 +181,15 @@ def test_a_node_warms_its_kernels_up_before_its_first_tick(rigs: Any, monkeypatc
     rig.run_lockstep()
     assert rig.controller.summary.ticks == 20
     assert ticks_at_warm_up == [(0, 0), (0, 0)], "each node warmed up once, before any tick of either"
+
+
+def test_co_scheduled_nodes_warm_up_once_before_the_shared_clock(rigs: Any, monkeypatch: pytest.MonkeyPatch) -> None:
+    from hil.runtime.together import run_together
+
+    rig = rigs(lockstep=False, duration_s=0.05)
+    ticks_at_warm_up: list[tuple[int, int]] = []
+    monkeypatch.setitem(jit._WARM_UPS, "tests.runtime.test_node_skeleton",
+                        lambda: ticks_at_warm_up.append((rig.controller.summary.ticks, rig.emulator.summary.ticks)))
+    run_together(rig.controller, rig.emulator, spin_s=0.0)
+    assert rig.controller.summary.ticks > 0
+    assert ticks_at_warm_up == [(0, 0)]
