@@ -282,8 +282,8 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
             self._ticks_done += 1
             replayed += 1
         s.replayed_ticks += replayed
-        held = skipped - replayed
-        if held and (total is None or self._ticks_done < total):
+        held = skipped - replayed if total is None else min(skipped - replayed, total - self._ticks_done)
+        if held > 0:
             self.plant.step(self.applied_current_A, period * held)
             self._ticks_done += held
             s.held_ticks += held
@@ -427,6 +427,7 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
         """Tick 0 next; like the hardware, in damping until the first valid command arrives."""
         cfg = self.config
         self._total = self._ticks_total()
+        self._skipped_past_end = 0
         self._ticks_done = 0
         self.fail_safe[:] = True
         self._last_command_tick = -cfg.failsafe_ticks
@@ -474,8 +475,8 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
             # commands of their time: plant time stays wall time and ticks stay aligned.
             self._replay_skipped(tt)
         if self.reached_duration(self._ticks_done):
-            s.stop_reason = self._duration_reached()
-            return False
+            s.ticks = self._ticks_done  # with the periods replayed or held just now
+            return self._run_length_reached(tt)
         tick = self._ticks_done
         t0 = perf()
         if self._reads_frames:

@@ -153,6 +153,7 @@ class RigNode(Generic[C, S]):
         self.clock: NodeClock | None = None
         self._stop = False
         self._total: int | None = None
+        self._skipped_past_end = 0  # periods the last overrun skipped beyond the run's length
         # Set from the clock (use_clock); realtime until told otherwise, for co-scheduled runners.
         self._reads_frames = True
         self._hand_over: Callable[[int], None] | None = None
@@ -223,7 +224,7 @@ class RigNode(Generic[C, S]):
     def end_ticks(self, clock: NodeClock) -> None:
         """The loop has ended: take the clock's overrun counts; say so if it ended on a stop request."""
         self.summary.timing.overruns = clock.overruns
-        self.summary.timing.skipped_ticks = clock.skipped_ticks
+        self.summary.timing.skipped_ticks = clock.skipped_ticks - self._skipped_past_end
         if self._stop and not self.summary.stop_reason:
             self.summary.stop_reason = "stopped on request"
 
@@ -246,6 +247,14 @@ class RigNode(Generic[C, S]):
 
     def _duration_reached(self) -> str:
         return f"duration {self.config.duration_s:g} s reached"
+
+    def _run_length_reached(self, tt: TickTiming) -> bool:
+        """``tt`` is past the run's length: say so, and leave the periods its overrun skipped beyond
+        the end out of the run's skipped ticks (so ticks run + skipped = the run's periods). Returns False."""
+        self.summary.stop_reason = self._duration_reached()
+        if self._total is not None:
+            self._skipped_past_end = min(tt.skipped, max(0, tt.tick - self._total))
+        return False
 
     def _send(self, msg: can.Message) -> None:
         try:

@@ -310,6 +310,7 @@ class ControllerNode(RigNode[ControllerConfig, ControllerSummary]):
         """Tick 0 next: supervision starts, run length and the all-failed limit from the config."""
         self.monitor.start(0)
         self._total = self._ticks_total()
+        self._skipped_past_end = 0
         # Lockstep plays a scenario to its end, as `hil sim` does (their results are compared); only a
         # realtime rig whose every channel has failed is lost.
         self._all_failed_limit = None if self.config.lockstep else self._all_failed_ticks()
@@ -357,8 +358,7 @@ class ControllerNode(RigNode[ControllerConfig, ControllerSummary]):
         cfg, s, perf = self.config, self.summary, time.perf_counter
         tick = tt.tick
         if self.reached_duration(tick):
-            s.stop_reason = self._duration_reached()
-            return False
+            return self._run_length_reached(tt)
         t_s = tick * cfg.control_period_s
         t0 = perf()
         if self._reads_frames:

@@ -47,4 +47,5 @@ def run_together(controller: ControllerNode, emulator: EmulatorNode, *, spin_s: 
         controller.finish()
         emulator.finish()
         emulator.summary.timing.overruns = clock.overruns
-        emulator.summary.timing.skipped_ticks = clock.skipped_ticks
+        # The run's skipped periods, as the controller counts them (none past the run's end).
+        emulator.summary.timing.skipped_ticks = controller.summary.timing.skipped_ticks

@@ -179,3 +179,14 @@ def test_a_replay_stops_at_the_run_length(tmp_path: Path) -> None:
     assert not node.realtime_tick(TickTiming(6, T0 + 6 * PERIOD, 0.0, 5)), "the run is over after tick 2"
     assert [int(r["tick"]) for r in rows(path)] == [0, 1, 2]
     assert node.summary.replayed_ticks == 2 and node.summary.held_ticks == 0
+
+
+def test_periods_held_past_the_run_length_are_not_played(tmp_path: Path) -> None:
+    """Without replay the skipped periods pass on the held command, but none beyond the run's end."""
+    node, _, path = make_node(tmp_path, "held-end", duration_s=3 * PERIOD, failsafe_ticks=100, max_replay_ticks=0)
+    tick(node, 0)
+    plant_time_s = node.plant.time_s
+    assert not node.realtime_tick(TickTiming(6, T0 + 6 * PERIOD, 0.0, 5)), "the run is over after tick 2"
+    assert node.summary.held_ticks == 2 and node.summary.ticks == 3
+    assert node.plant.time_s - plant_time_s == pytest.approx(2 * PERIOD, abs=1e-12), "held to the end, not past it"
+    assert [int(r["tick"]) for r in rows(path)] == [0]

@@ -12,6 +12,7 @@ import pytest
 
 from hil import jit
 from hil.params import RigParameters
+from hil.rig.clock import TickTiming
 from hil.rig.frames import MODE_DAMPING, NODE_STOPPING
 from hil.rig.node import LockstepTimeoutError, StartupTimeoutError
 from hil.runtime.controller_node import ControllerConfig, ControllerNode
@@ -193,3 +194,54 @@ def test_co_scheduled_nodes_warm_up_once_before_the_shared_clock(rigs: Any, monk
     run_together(rig.controller, rig.emulator, spin_s=0.0)
     assert rig.controller.summary.ticks > 0
     assert ticks_at_warm_up == [(0, 0)]
+
+
+class ScriptedClock:
+    """A realtime clock whose ticks the test gives (a host's stalls, exactly where the test wants them)."""
+
+    reads_frames = True
+    hand_over = None
+
+    def __init__(self, ticks: list[TickTiming]) -> None:
+        self.ticks = iter(ticks)
+        self.overruns = sum(1 for t in ticks if t.skipped)
+        self.skipped_ticks = sum(t.skipped for t in ticks)
+
+    def start(self) -> None:
+        pass
+
+    def begin(self) -> None:
+        pass
+
+    def wait_next(self) -> TickTiming | None:
+        return next(self.ticks, None)
+
+
+def test_an_overrun_past_the_end_counts_only_the_runs_periods(rigs: Any) -> None:
+    """The last overrun jumps from tick 95 to tick 105 of a 100-tick run: of its 9 skipped periods only
+    96-99 are the run's, so ticks run + ticks skipped = the run's periods (before, 5 too many)."""
+    rig = rigs(lockstep=False, duration_s=0.1)
+    node = rig.controller
+    node.run_ticks(ScriptedClock([TickTiming(k, k * 1e-3, 0.0, 0) for k in range(96)]
+                                 + [TickTiming(105, 0.105, 0.0, 9)]))
+    s = node.summary
+    assert s.stop_reason == "duration 0.1 s reached"
+    assert (s.ticks, s.timing.overruns, s.timing.skipped_ticks) == (96, 1, 4)
+
+
+def test_co_scheduled_nodes_count_the_runs_periods_whatever_the_host_skips(rigs: Any) -> None:
+    """However a busy host makes the shared clock skip (here a stall in the last ticks, likely past the
+    end), every period of the run is run or skipped, and both nodes count the same skipped periods."""
+    from hil.runtime.together import run_together
+
+    def reference(t_s: float) -> float:
+        if 0.095 <= t_s < 0.096:
+            time.sleep(0.012)
+        return 0.0
+
+    rig = rigs(lockstep=False, duration_s=0.1, reference=reference)
+    run_together(rig.controller, rig.emulator, spin_s=0.0)
+    s = rig.controller.summary
+    assert s.stop_reason == "duration 0.1 s reached", s.format()
+    assert s.ticks + s.timing.skipped_ticks == 100, s.format()
+    assert rig.emulator.summary.timing.skipped_ticks == s.timing.skipped_ticks
