@@ -10,10 +10,12 @@ name (see :mod:`hil.control.registry`):
 
 The runtime and :mod:`hil.sim` call ``step(inputs)`` once per control tick, with
 the measurements sampled at that tick (NaN = not received this tick), and apply
-the returned currents over the next period. ``step()`` allocates little: all
-arrays are preallocated, no scipy. The tick is written out for three channels
-(``N_CHANNELS == 3``): a few fused numpy products for the (3, 6) algebra, plain floats
-for the per-channel scalars (the forms of :mod:`hil.control.sync_law`, inlined).
+the returned currents over the next period. ``step()`` is one call of the compiled
+kernel :func:`hil.control.kernels.law_step` over the law's preallocated arrays (state,
+design stacked per number of active channels and per healthy pattern, output buffers).
+``step_reference()`` is the same tick in readable numpy and floats (the forms of
+:mod:`hil.control.sync_law`, inlined, for three channels): the specification the tests
+hold the kernel to. Both read and write the same state, so they can be mixed tick by tick.
 """
 
 from __future__ import annotations
@@ -24,6 +26,33 @@ import numpy as np
 from numpy.typing import NDArray
 
 from hil.control.design import ChannelDesign, ControllerDesign
+from hil.control.kernels import (
+    CONST_H,
+    CONST_KI,
+    CONST_KP,
+    CONST_LEVER,
+    CONST_LIMIT,
+    CONST_PERIOD,
+    CONST_PHI,
+    CONST_PREFILTER,
+    DESIGN_SIZE,
+    N_SAMPLES,
+    N_STATE,
+    N_SWITCHES,
+    ST_COMMAND,
+    ST_INTEGRAL,
+    SW_EXPLICIT,
+    SW_FORCE_EQ,
+    SW_HEALTHY,
+    SW_INTEGRATING,
+    SW_PROBE,
+    SW_SATURATED,
+    SW_STARTED,
+    SW_SYNC,
+    SW_WAS,
+    design_views,
+    law_step,
+)
 from hil.control.model import IDX_P, IDX_SPOOL, IDX_THETA, IDX_THETA_DOT, IDX_X, N_STATES
 from hil.params import N_CHANNELS
 
@@ -127,7 +156,8 @@ class ControlLaw:
     Notes
     -----
     State (explicit numpy arrays): observer predictions ``x_hat(k|k-1)`` (3, 6), the
-    reference-model state (6,), the force integrals (3,) [N s]. A channel that is not
+    reference-model state (6,), the force integrals (3,) [N s], the channels healthy last
+    tick and the "started" flag (4,) bool, the prefiltered command (1,) [rad]. A channel that is not
     healthy is commanded 0 A and re-initialised from its measurements every tick, so
     its re-admission is bumpless (estimate = measurement, integral = 0).
     """
@@ -143,9 +173,18 @@ class ControlLaw:
         self.period_s = design.period_s
         self.current_limit_A = design.settings.current_limit_A
         self.h_A = design.h_A
-        self.inputs = LawInputs()
-        self.outputs = LawOutputs()
-        #: True while :func:`hil.control.design.closed_loop_blocks` probes the linear part.
+        # The kernel's few flat buffers (each array a compiled call receives costs a type check);
+        # the named arrays below are views into them. Switches: see hil.control.kernels.
+        self._switches = np.zeros(N_SWITCHES, dtype=bool)
+        self._samples = np.full((N_SAMPLES, N_CHANNELS), np.nan)
+        self._state = np.zeros(N_STATE)
+        self.inputs = LawInputs(force_N=self._samples[0], position_m=self._samples[1],
+                                pressure_Pa=self._samples[2], spool_m=self._samples[3],
+                                healthy=self._switches[SW_HEALTHY : SW_HEALTHY + N_CHANNELS])
+        self.inputs.healthy[:] = True
+        self._input_views = (self.inputs.force_N, self.inputs.position_m, self.inputs.pressure_Pa,
+                             self.inputs.spool_m, self.inputs.healthy)
+        self.outputs = LawOutputs(saturated=self._switches[SW_SATURATED : SW_SATURATED + N_CHANNELS])
         self.linear_probe = False
         self._stiffness = np.array([c.stiffness for c in design.params.channels])
         self._area = np.array([c.area for c in design.params.channels])
@@ -153,7 +192,7 @@ class ControlLaw:
         self._stiffness_list: list[float] = self._stiffness.tolist()
         # Buffers are grouped by the products the tick does on them; the named arrays are views.
         # State rows: x_hat(k|k-1) (3) and x_M(k) (1), written by one predict product.
-        self._state_rows = np.zeros((N_CHANNELS + 1, N_STATES))
+        self._state_rows = self._state[: (N_CHANNELS + 1) * N_STATES].reshape(N_CHANNELS + 1, N_STATES)
         self._x_pred = self._state_rows[:N_CHANNELS]
         self._x_ref = self._state_rows[N_CHANNELS]
         # Tick rows: x_hat(k|k) (3), x_M(k) (1), e (3), Delta e (3), E (3). [e; Delta e] is one
@@ -166,10 +205,10 @@ class ControlLaw:
         self._dot_rows = np.zeros((4 * N_CHANNELS + 1, 4))
         self._innov = np.zeros((N_CHANNELS, 2))
         self._innov_flat = self._innov.reshape(-1)
-        self._force_integral = np.zeros(N_CHANNELS)
-        self._was: list[bool] = [False] * N_CHANNELS
-        self._started = False
-        self._theta_cmd = 0.0
+        self._force_integral = self._state[ST_INTEGRAL : ST_INTEGRAL + N_CHANNELS]
+        # [healthy last tick (3), started]; the prefiltered command [rad]: views, so the kernel updates them.
+        self._flags = self._switches[SW_WAS : SW_STARTED + 1]
+        self._command = self._state[ST_COMMAND : ST_COMMAND + 1]
         tau = design.settings.reference_tau_s
         self._prefilter_gain = 1.0 - float(np.exp(-self.period_s / tau)) if tau > 0.0 else 1.0
         self._matrices = {n: self._tick_matrices(cd) for n, cd in design.by_n_active.items()}
@@ -189,7 +228,48 @@ class ControlLaw:
             errors[:N_CHANNELS, N_CHANNELS] = -1.0
             errors[N_CHANNELS:, :N_CHANNELS] = np.eye(N_CHANNELS) - np.outer(np.ones(N_CHANNELS), weights)
             self._patterns[pattern] = (weights, weights.tolist(), mask.tolist(), errors)
+        self._stack_for_kernel()
         self.reset()
+
+    def _stack_for_kernel(self) -> None:
+        """The design as the kernel's flat buffer: stacked by n_active (index 0 unused) and by pattern."""
+        self._design = np.zeros(DESIGN_SIZE)
+        blocks = design_views(self._design)
+        for n, (M_T, columns, predict, sync_k_T, feedforward, switch_share) in self._matrices.items():
+            blocks["observer_gain_T"][n] = M_T
+            blocks["columns"][n] = columns
+            blocks["predict"][n] = predict
+            blocks["sync_k_T"][n] = sync_k_T
+            blocks["per_n"][n] = (feedforward, switch_share)
+        for pattern, (weights, _, mask, errors) in self._patterns.items():
+            index = sum(1 << n for n, on in enumerate(pattern) if on)
+            blocks["weights"][index] = weights
+            blocks["masks"][index] = mask
+            blocks["errors"][index] = errors
+        blocks["stiffness"][:] = self._stiffness
+        blocks["area"][:] = self._area
+        consts = blocks["consts"]
+        consts[CONST_LEVER] = self._lever
+        consts[CONST_PREFILTER] = self._prefilter_gain
+        consts[CONST_H] = self.h_A
+        consts[CONST_PHI] = self._boundary_layer
+        consts[CONST_KP] = self._kp_force
+        consts[CONST_KI] = self._ki_force
+        consts[CONST_LIMIT] = self.current_limit_A
+        consts[CONST_PERIOD] = self.period_s
+        self._switches[SW_SYNC] = self.sync
+        self._switches[SW_FORCE_EQ] = self.force_eq
+        self._switches[SW_INTEGRATING] = self._integrating
+        self._switches[SW_EXPLICIT] = self._explicit
+
+    @property
+    def linear_probe(self) -> bool:
+        """True while :func:`hil.control.design.closed_loop_blocks` probes the linear part."""
+        return bool(self._switches[SW_PROBE])
+
+    @linear_probe.setter
+    def linear_probe(self, value: bool) -> None:
+        self._switches[SW_PROBE] = value
 
     def _bind(self, tick_rows: FloatArray, out_rows: FloatArray) -> None:
         n, out = N_CHANNELS, self.outputs
@@ -259,9 +339,8 @@ class ControlLaw:
         """Forget all state; the next ``step()`` initialises from its measurements."""
         self._state_rows[:] = 0.0
         self._force_integral[:] = 0.0
-        self._was = [False] * N_CHANNELS
-        self._started = False
-        self._theta_cmd = 0.0
+        self._flags[:] = False
+        self._command[0] = 0.0
 
     def state_vector(self) -> FloatArray:
         """The law's dynamic state as one vector ``[x_pred (18), x_ref (6), force_integral (3)?]``.
@@ -289,9 +368,9 @@ class ControlLaw:
         self._x_ref[:] = state[n : n + N_STATES]
         if self._integrating:
             self._force_integral[:] = state[n + N_STATES :]
-        self._was = [bool(v) for v in healthy]
-        self._started = True
-        self._theta_cmd = 0.0
+        self._flags[:N_CHANNELS] = healthy
+        self._flags[N_CHANNELS] = True
+        self._command[0] = 0.0
 
     def _initialise_channel(self, n: int, inp: LawInputs) -> None:
         """Estimate channel ``n``'s state from its measurements (missing ones: 0 / derived)."""
@@ -313,12 +392,14 @@ class ControlLaw:
 
     # ------------------------------------------------------------------ tick
     def step(self, inp: LawInputs) -> LawOutputs:
-        """Compute this tick's currents from this tick's measurements.
+        """Compute this tick's currents from this tick's measurements (the compiled kernel).
 
         Parameters
         ----------
         inp : LawInputs
-            Measurements sampled at this tick (NaN where not received).
+            Measurements sampled at this tick (NaN where not received). Filling
+            ``self.inputs`` in place costs nothing more; any other ``LawInputs`` is first
+            copied into ``self.inputs``.
 
         Returns
         -------
@@ -327,33 +408,62 @@ class ControlLaw:
 
         Notes
         -----
+        One call of :func:`hil.control.kernels.law_step`, which writes the bound output
+        buffers in place; :meth:`step_reference` is the same tick in readable numpy.
+        """
+        out = self.outputs
+        views = self._input_views
+        if not (inp is self.inputs and inp.force_N is views[0] and inp.position_m is views[1]
+                and inp.pressure_Pa is views[2] and inp.spool_m is views[3] and inp.healthy is views[4]):
+            self._load_inputs(inp)
+        out.n_active = law_step(float(inp.theta_ref_rad), float(inp.rudder_rate_rad_s), self._samples,
+                                self._switches, self._state, self._design, self._tick_rows, self._out_rows)
+        return out
+
+    def _load_inputs(self, inp: LawInputs) -> None:
+        """Copy ``inp`` into the kernel's input buffers, which ``self.inputs`` views (re-seated if replaced)."""
+        samples = (inp.force_N, inp.position_m, inp.pressure_Pa, inp.spool_m)
+        healthy = inp.healthy
+        own = self.inputs
+        own.force_N, own.position_m, own.pressure_Pa, own.spool_m, own.healthy = self._input_views
+        own.theta_ref_rad = inp.theta_ref_rad
+        own.rudder_angle_rad = inp.rudder_angle_rad
+        own.rudder_rate_rad_s = inp.rudder_rate_rad_s
+        for row, values in zip(self._samples, samples, strict=True):
+            row[:] = values
+        own.healthy[:] = healthy
+
+    def step_reference(self, inp: LawInputs) -> LawOutputs:
+        """:meth:`step` in readable numpy and floats: the specification of the kernel.
+
         Numpy does the (3, 6) and (6, 6) products, a few fused ones; the per-channel
         scalars (switching, ``z``, force equalisation, limits, anti-windup) are plain
-        floats: on three channels Python arithmetic is cheaper than a numpy call.
+        floats. Same state, same outputs (to rounding) as :meth:`step`.
         """
         out = self.outputs
         healthy: list[bool] = inp.healthy.tolist()
-        was = self._was
-        if not (self._started and healthy == was and all(healthy)):
+        flags: list[bool] = self._flags.tolist()
+        was, started = flags[:N_CHANNELS], flags[N_CHANNELS]
+        if not (started and healthy == was and all(healthy)):
             for n in range(N_CHANNELS):
-                if not (healthy[n] and was[n] and self._started):
+                if not (healthy[n] and was[n] and started):
                     self._initialise_channel(n, inp)
         n_active = healthy.count(True)
         out.n_active = n_active
         if n_active == 0:
             out.current_A[:] = 0.0
             out.current_unsaturated_A[:] = 0.0
-            self._was = healthy
+            self._flags[:N_CHANNELS] = healthy
             return out
         M_T, columns, predict, sync_k_T, feedforward, switch_share = self._matrices[n_active]
         weights, (w0, w1, w2), (m0, m1, m2), errors = self._patterns[tuple(healthy)]
         pred = self._x_pred
         x_ref = self._x_ref
-        if not self._started:
+        if not started:
             # Reference model starts where the rudder is (mean of the healthy estimates).
             np.dot(weights, pred, out=x_ref)
-            self._theta_cmd = float(x_ref[IDX_THETA])
-            self._started = True
+            self._command[0] = x_ref[IDX_THETA]
+            self._flags[N_CHANNELS] = True
 
         # Observer correction with this tick's x_n and F_n (skip a channel's missing sample).
         lever = self._lever
@@ -391,8 +501,10 @@ class ControlLaw:
         (_, _, r0, _), (_, _, r1, _), (_, _, r2, _), (_, sg0, _, _), (_, sg1, _, _), (_, sg2, _, _) = rest
 
         # Prefiltered command (exact first-order ZOH); gain 1 = no filter.
-        self._theta_cmd += self._prefilter_gain * (inp.theta_ref_rad - self._theta_cmd)
-        g = feedforward * self._theta_cmd
+        theta_cmd = float(self._command[0])
+        theta_cmd += self._prefilter_gain * (inp.theta_ref_rad - theta_cmd)
+        self._command[0] = theta_cmd
+        g = feedforward * theta_cmd
         if self.sync:
             h = self.h_A
             phi = self._boundary_layer
@@ -471,5 +583,5 @@ class ControlLaw:
         ext[:, :N_STATES] = rows[: N_CHANNELS + 1]
         ext[:, N_STATES] = (a0, a1, a2, u_ref)
         np.dot(ext, predict, out=self._state_rows)
-        self._was = healthy
+        self._flags[:N_CHANNELS] = healthy
         return out

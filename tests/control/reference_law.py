@@ -1,8 +1,9 @@
 """Slow reference implementation of the control law: ``hil.control.laws`` before the fast tick.
 
 Kept verbatim (one numpy call per operation, loops over channels) so that
-``test_fast_tick.py`` can check that the restructured ``ControlLaw.step`` gives the
-same currents and estimates. Not used by the package.
+``test_fast_tick.py`` can check that ``ControlLaw.step`` (now the compiled kernel of
+:mod:`hil.control.kernels`) gives the same currents and estimates. The package keeps its
+own readable tick, ``ControlLaw.step_reference``. Not used by the package.
 """
 
 from __future__ import annotations

@@ -1,7 +1,8 @@
-"""The restructured ``ControlLaw.step`` gives the results of the slow reference implementation.
+"""``ControlLaw.step`` (the compiled kernel) gives the results of the slow reference implementation.
 
 ``reference_law.ReferenceControlLaw`` is the law as it was before the tick was fused
-(one numpy call per operation). Both run on the same inputs, tick by tick, and in the
+(one numpy call per operation); ``test_law_kernel.py`` holds the kernel to the fused numpy
+tick ``ControlLaw.step_reference`` as well. Both run on the same inputs, tick by tick, and in the
 offline closed loop; currents, estimates and trajectories must agree to 1e-12 relative
 (only the summation order of a few products differs); quantities behind the stiff
 attachment in the closed loop to the rounding floor of the reference itself.
