@@ -2,7 +2,9 @@
 
 * ``loop``  — the 1 kHz controller against the emulator over the in-process bus:
   ticks, overruns, wake lateness, compute / I/O / telemetry time, dropped telemetry,
-  resident memory at start and end;
+  resident memory at start and end; beside it the host's floor (a bare loop on the same
+  clock and deadlines, alternated with the rig in rounds) and the compiled law step
+  against its readable reference, in the same run;
 * ``codec`` — encode/decode cost per frame;
 * ``plant`` — the plant model's real-time factor, batch throughput and speed against solve_ivp.
 """
@@ -11,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import functools
+import gc
 import json
 import math
 import os
@@ -21,13 +24,19 @@ import timeit
 from pathlib import Path
 from typing import Any
 
+from hil.rig.clock import FixedRateClock, LoopTiming
+
 
 def register(subparsers: Any) -> None:
     parser = subparsers.add_parser("bench", help="benchmarks: loop timing, codec cost, plant speed")
     sub = parser.add_subparsers(dest="bench_command", metavar="WHAT")
     sub.required = True
     loop = sub.add_parser("loop", help="1 kHz loop against the emulator over the in-process bus")
-    loop.add_argument("--duration", type=float, default=10.0, help="seconds (default 10)")
+    loop.add_argument("--duration", type=float, default=10.0,
+                      help="seconds of rig (default 10); the bare-loop floor runs as long again, in alternated rounds")
+    loop.add_argument("--round", type=float, default=2.0, dest="round_s",
+                      help="seconds per round: rig and bare loop alternate in rounds this long (default 2)")
+    loop.add_argument("--no-floor", action="store_true", help="rig only, in one round (no bare-loop floor)")
     loop.add_argument("--law", default="paper")
     loop.add_argument("--scenario", default="paper")
     loop.add_argument("--no-telemetry", action="store_true", help="run without the Rerun publisher")
@@ -125,14 +134,26 @@ def run_loop(args: argparse.Namespace) -> int:
                                                  recording_id=rid, mode=args.telemetry_mode))
         for publisher in publishers:  # both publisher processes boot in parallel, then start
             publisher.start()
-    emulator = EmulatorNode(emu_bus, Plant(scenario.params, faults=scenario.faults),
-                            SensorModel(scenario.params, scenario.sensors, scenario.seed, faults=scenario.faults),
-                            EmulatorConfig(control_period_s=period), telemetry=buffers[1],
-                            events=publishers[1].events if publishers else None, log=lambda s: None)
-    controller = ControllerNode(ctrl_bus, law, scenario.params, reference,
-                                ControllerConfig(control_period_s=period, duration_s=args.duration),
-                                telemetry=buffers[0], events=publishers[0].events if publishers else None,
-                                log=lambda s: None)
+
+    def rig_round(duration_s: float) -> tuple[Any, Any]:
+        """Fresh nodes (and law state) on the same design, buses and telemetry buffers, for one round."""
+        law.reset()
+        emulator = EmulatorNode(emu_bus, Plant(scenario.params, faults=scenario.faults),
+                                SensorModel(scenario.params, scenario.sensors, scenario.seed, faults=scenario.faults),
+                                EmulatorConfig(control_period_s=period), telemetry=buffers[1],
+                                events=publishers[1].events if publishers else None, log=lambda s: None)
+        controller = ControllerNode(ctrl_bus, law, scenario.params, reference,
+                                    ControllerConfig(control_period_s=period, duration_s=duration_s),
+                                    telemetry=buffers[0], events=publishers[0].events if publishers else None,
+                                    log=lambda s: None)
+        run_together(controller, emulator, spin_s=SPIN_S)
+        return controller, emulator
+
+    import hil.jit
+
+    compile_s = hil.jit.warm_up()  # every kernel imported so far, before any clock starts
+    rounds = [args.duration] if args.no_floor else round_lengths(args.duration, args.round_s)
+    rig_ctrl, rig_emu, floor = LoopTiming.new(), LoopTiming.new(), LoopTiming.new()
     rss: list[tuple[float, float]] = [(0.0, process.memory_info().rss / 2**20)]
     sys.setswitchinterval(2e-4)
     hygiene = apply_hygiene(freeze_gc=True, fifo_priority=args.fifo, cpu=args.cpu)
@@ -150,7 +171,14 @@ def run_loop(args: argparse.Namespace) -> int:
     sampler = threading.Thread(target=sample, daemon=True)
     sampler.start()
     try:
-        run_together(controller, emulator)
+        for round_s in rounds:
+            controller, emulator = rig_round(round_s)
+            merge_timing(rig_ctrl, controller.summary.timing)
+            merge_timing(rig_emu, emulator.summary.timing)
+            gc.collect()  # the round's nodes, outside any timed loop (the collector is off inside)
+            gc.freeze()
+            if not args.no_floor:
+                merge_timing(floor, bare_loop(period, round_s))
     finally:
         done.set()
         release_gc()
@@ -160,7 +188,8 @@ def run_loop(args: argparse.Namespace) -> int:
     rss.append((time.perf_counter() - t_start, process.memory_info().rss / 2**20))
     steal = steal_fraction(cpu_before, psutil.cpu_times())
     warm = _warm_handover_us(controller) if buffers[0] is not None else None
-    summary: dict[str, Any] = controller.summary.timing.summary()
+    summary: dict[str, Any] = rig_ctrl.summary()
+    law_step = law_step_cost(law)
     # Memory growth after warm-up (the first sample after 10% of the run), to ignore one-time allocations.
     after_warmup = [m for t, m in rss if t >= 0.1 * args.duration] or [rss[-1][1]]
     result = {
@@ -168,8 +197,14 @@ def run_loop(args: argparse.Namespace) -> int:
         "duration_s": args.duration,
         "law": args.law,
         "hygiene": hygiene.format(),
+        "rounds": len(rounds),
+        "round_s": rounds[0],
         "controller": summary,
-        "emulator": emulator.summary.timing.summary(),
+        "emulator": rig_emu.summary(),
+        "floor": None if args.no_floor else floor.summary(),
+        "floor_ratio": None if args.no_floor else floor_ratios(rig_ctrl, floor),
+        "law_step_us": law_step,
+        "jit_warm_up_s": compile_s,
         "telemetry_mode": None if args.no_telemetry else args.telemetry_mode,
         "telemetry_rows_sent": [s.rows_sent for s in stats],
         "telemetry_rows_dropped": [s.rows_dropped for s in stats],
@@ -186,10 +221,24 @@ def run_loop(args: argparse.Namespace) -> int:
     if steal is not None:
         print(f"  CPU time stolen by the hypervisor during the run: {100 * steal:.1f} % (deadlines missed because of "
               "it are the host's, not the loop's; compare runs at similar steal)")
-    print(controller.summary.timing.format())
+    print(f"  kernels compiled or loaded before the clock: "
+          f"{', '.join(f'{k} {v:.2f} s' for k, v in compile_s.items()) or 'none'}")
+    print(f"  rig: {len(rounds)} round(s) of {rounds[0]:g} s" + ("" if args.no_floor else ", each followed by the "
+          "bare loop (same clock, same deadlines, no work) as long: the host's floor"))
+    print(rig_ctrl.format())
     print(f"  emulator compute p50 {result['emulator']['compute_us']['p50']:.1f} us, "
           f"p99 {result['emulator']['compute_us']['p99']:.1f} us")
     print(f"  overruns {c['overruns']} of {c['ticks']} ticks ({c['overrun_pct']:.3f}%)")
+    if result["floor"] is not None:
+        f, r = result["floor"], result["floor_ratio"]
+        print(f"  floor (bare loop): overruns {f['overruns']} of {f['ticks']} ticks ({f['overrun_pct']:.3f}%), "
+              f"wake lateness p99 {f['wake_lateness_us']['p99']:.1f} us")
+        print(f"  rig / floor: overrun rate {c['overrun_pct']:.3f}% / {f['overrun_pct']:.3f}% = "
+              f"{_ratio_text(r['overrun_rate'])}, wake lateness p99 {c['wake_lateness_us']['p99']:.1f} / "
+              f"{f['wake_lateness_us']['p99']:.1f} us = {_ratio_text(r['wake_lateness_p99'])}; "
+              f"rig <= 1.2 x floor + 0.01 pp: {'yes' if r['within_floor'] else 'no'}")
+    print(f"  law step ({args.law}), back to back, alternated: compiled {law_step['kernel']:.2f} us, "
+          f"reference {law_step['reference']:.2f} us per call (x{law_step['ratio']:.1f})")
     print(f"  telemetry cost in tick p50 {c['telemetry_us']['p50']:.1f} us, p99 {c['telemetry_us']['p99']:.1f} us "
           f"(events + tick scalars + push of the working row), push alone p99 {c['telemetry_push_us']['p99']:.1f} "
           f"us; rows dropped {result['telemetry_rows_dropped']}")
@@ -201,6 +250,110 @@ def run_loop(args: argparse.Namespace) -> int:
     if args.json:
         args.json.write_text(json.dumps(result, indent=2, default=float) + "\n")
     return 0
+
+
+SPIN_S = 200e-6
+"""Spin before each deadline [s], for the rig's clock and the floor's alike."""
+
+
+def round_lengths(duration_s: float, round_s: float) -> list[float]:
+    """``duration_s`` cut into rounds of ``round_s`` (the last one shorter if need be).
+
+    Raises
+    ------
+    ValueError
+        If either is not > 0.
+    """
+    if not (duration_s > 0 and round_s > 0):
+        raise ValueError(f"duration and round must be > 0 s, got {duration_s} and {round_s}")
+    full = int(duration_s // round_s)
+    rest = duration_s - full * round_s
+    lengths = [round_s] * full
+    if rest > 1e-9 * round_s:
+        lengths.append(rest)
+    return lengths
+
+
+def bare_loop(period_s: float, duration_s: float, *, spin_s: float = SPIN_S) -> LoopTiming:
+    """The host's floor: a loop on the rig's clock and deadlines that does no work.
+
+    Ticks, overruns and wake lateness are counted exactly as the rig's (``FixedRateClock``:
+    a deadline woken more than one period late is an overrun, the missed ones are skipped).
+    """
+    clock = FixedRateClock(period_s, spin_s=spin_s)
+    timing = LoopTiming.new()
+    last = round(duration_s / period_s)
+    clock.start()
+    while True:
+        tt = clock.wait_next()
+        if tt.tick >= last:
+            break
+        timing.ticks += 1
+        timing.lateness.add(tt.lateness_s)
+    timing.overruns = clock.overruns
+    timing.skipped_ticks = clock.skipped_ticks
+    return timing
+
+
+def merge_timing(into: LoopTiming, part: LoopTiming) -> None:
+    """Add one round's timing to the run's (counts summed, histograms merged bin by bin)."""
+    into.ticks += part.ticks
+    into.overruns += part.overruns
+    into.skipped_ticks += part.skipped_ticks
+    for name in ("lateness", "compute", "io", "telemetry", "telemetry_push"):
+        a, b = getattr(into, name), getattr(part, name)
+        if a.max_us != b.max_us:
+            raise ValueError(f"{name}: histograms of different ranges ({a.max_us} and {b.max_us} us)")
+        # LatencyHistogram has no merge of its own; its bins are one list of counts per 1 us.
+        a._bins = [x + y for x, y in zip(a._bins, b._bins, strict=True)]
+        a.count += b.count
+        a.total_s += b.total_s
+        a.max_s = max(a.max_s, b.max_s)
+
+
+def floor_ratios(rig: LoopTiming, floor: LoopTiming) -> dict[str, Any]:
+    """The rig against the host's floor: overrun-rate and wake-lateness-p99 ratios, and the floor criterion.
+
+    ``within_floor``: the rig's overrun rate is at most 1.2 x the floor's plus 0.01 percentage
+    points. A ratio over a floor of 0 is None (infinite, or undefined when both are 0).
+    """
+    rig_pct = 100.0 * rig.overruns / rig.ticks if rig.ticks else 0.0
+    floor_pct = 100.0 * floor.overruns / floor.ticks if floor.ticks else 0.0
+    rig_p99 = rig.lateness.percentile_s(99)
+    floor_p99 = floor.lateness.percentile_s(99)
+    return {
+        "overrun_rate": rig_pct / floor_pct if floor_pct > 0 else None,
+        "wake_lateness_p99": rig_p99 / floor_p99 if floor_p99 > 0 else None,
+        "within_floor": rig_pct <= 1.2 * floor_pct + 0.01,
+    }
+
+
+def _ratio_text(ratio: float | None) -> str:
+    return "n/a (floor 0)" if ratio is None else f"{ratio:.2f}x"
+
+
+def law_step_cost(law: Any, calls: int = 2000, rounds: int = 5) -> dict[str, float]:
+    """Compiled ``step`` against ``step_reference`` on the same law, blocks alternated; best block [us/call].
+
+    The law sees a held all-healthy tick (its state is reset before and after).
+    """
+    law.reset()
+    inp = law.inputs
+    inp.theta_ref_rad = 0.05
+    inp.position_m[:] = 1e-4
+    inp.force_N[:] = 100.0
+    inp.pressure_Pa[:] = math.nan
+    inp.spool_m[:] = math.nan
+    inp.healthy[:] = True
+    best = {"kernel": math.inf, "reference": math.inf}
+    for _ in range(rounds):
+        for name, step in (("kernel", law.step), ("reference", law.step_reference)):
+            t0 = time.perf_counter()
+            for _ in range(calls):
+                step(inp)
+            best[name] = min(best[name], (time.perf_counter() - t0) / calls * 1e6)
+    law.reset()
+    return {**best, "ratio": best["reference"] / best["kernel"]}
 
 
 def _warm_handover_us(controller: Any, n: int = 5000) -> dict[str, float]:
