@@ -341,6 +341,35 @@ def law_step(
     return n_active
 
 
+@kernel
+def law_step_from(
+    theta_ref_rad: float,
+    rudder_rate_rad_s: float,
+    force_N: FloatArray,
+    position_m: FloatArray,
+    pressure_Pa: FloatArray,
+    spool_m: FloatArray,
+    healthy: BoolArray,
+    samples: FloatArray,
+    switches: BoolArray,
+    state: FloatArray,
+    design: FloatArray,
+    tick_rows: FloatArray,
+    out_rows: FloatArray,
+) -> int:
+    """:func:`law_step` on measurements held outside ``samples`` / ``switches``: copies them in first.
+
+    For callers that keep their own input arrays; one compiled call instead of five numpy copies.
+    """
+    for n in range(3):
+        samples[0, n] = force_N[n]
+        samples[1, n] = position_m[n]
+        samples[2, n] = pressure_Pa[n]
+        samples[3, n] = spool_m[n]
+        switches[SW_HEALTHY + n] = healthy[n]
+    return law_step(theta_ref_rad, rudder_rate_rad_s, samples, switches, state, design, tick_rows, out_rows)
+
+
 WarmUpArguments = tuple[float, float, FloatArray, BoolArray, FloatArray, FloatArray, FloatArray, FloatArray]
 
 
@@ -366,4 +395,7 @@ def warm_up_arguments() -> WarmUpArguments:
 
 @register_warm_up(__name__)
 def _warm_up() -> None:
-    law_step(*warm_up_arguments())
+    theta, rate, samples, switches, state, design, tick_rows, out_rows = warm_up_arguments()
+    law_step(theta, rate, samples, switches, state, design, tick_rows, out_rows)
+    law_step_from(theta, rate, samples[0].copy(), samples[1].copy(), samples[2].copy(), samples[3].copy(),
+                  switches[SW_HEALTHY : SW_HEALTHY + 3].copy(), samples, switches, state, design, tick_rows, out_rows)

@@ -52,6 +52,7 @@ from hil.control.kernels import (
     SW_WAS,
     design_views,
     law_step,
+    law_step_from,
 )
 from hil.control.model import IDX_P, IDX_SPOOL, IDX_THETA, IDX_THETA_DOT, IDX_X, N_STATES
 from hil.params import N_CHANNELS
@@ -398,8 +399,9 @@ class ControlLaw:
         ----------
         inp : LawInputs
             Measurements sampled at this tick (NaN where not received). Filling
-            ``self.inputs`` in place costs nothing more; any other ``LawInputs`` is first
-            copied into ``self.inputs``.
+            ``self.inputs`` in place costs nothing more; any other ``LawInputs`` (float64
+            arrays, ``healthy`` bool, as :class:`LawInputs` makes them: other dtypes would
+            compile a new kernel) is copied into ``self.inputs`` by the kernel call.
 
         Returns
         -------
@@ -413,25 +415,30 @@ class ControlLaw:
         """
         out = self.outputs
         views = self._input_views
-        if not (inp is self.inputs and inp.force_N is views[0] and inp.position_m is views[1]
+        if (inp is self.inputs and inp.force_N is views[0] and inp.position_m is views[1]
                 and inp.pressure_Pa is views[2] and inp.spool_m is views[3] and inp.healthy is views[4]):
-            self._load_inputs(inp)
-        out.n_active = law_step(float(inp.theta_ref_rad), float(inp.rudder_rate_rad_s), self._samples,
-                                self._switches, self._state, self._design, self._tick_rows, self._out_rows)
+            out.n_active = law_step(float(inp.theta_ref_rad), float(inp.rudder_rate_rad_s), self._samples,
+                                    self._switches, self._state, self._design, self._tick_rows, self._out_rows)
+        else:
+            arrays = (inp.force_N, inp.position_m, inp.pressure_Pa, inp.spool_m, inp.healthy)
+            self._reseat_inputs(inp)
+            out.n_active = law_step_from(float(inp.theta_ref_rad), float(inp.rudder_rate_rad_s), *arrays,
+                                         self._samples, self._switches, self._state, self._design,
+                                         self._tick_rows, self._out_rows)
         return out
 
-    def _load_inputs(self, inp: LawInputs) -> None:
-        """Copy ``inp`` into the kernel's input buffers, which ``self.inputs`` views (re-seated if replaced)."""
-        samples = (inp.force_N, inp.position_m, inp.pressure_Pa, inp.spool_m)
-        healthy = inp.healthy
+    def _reseat_inputs(self, inp: LawInputs) -> None:
+        """Make ``self.inputs`` view the kernel's buffers again and carry ``inp``'s scalars over.
+
+        ``law_step_from`` then copies ``inp``'s arrays, read before this (``inp`` may be
+        ``self.inputs`` with an array replaced rather than filled in place), into those buffers.
+        """
         own = self.inputs
+        if inp is not own:
+            own.theta_ref_rad = inp.theta_ref_rad
+            own.rudder_angle_rad = inp.rudder_angle_rad
+            own.rudder_rate_rad_s = inp.rudder_rate_rad_s
         own.force_N, own.position_m, own.pressure_Pa, own.spool_m, own.healthy = self._input_views
-        own.theta_ref_rad = inp.theta_ref_rad
-        own.rudder_angle_rad = inp.rudder_angle_rad
-        own.rudder_rate_rad_s = inp.rudder_rate_rad_s
-        for row, values in zip(self._samples, samples, strict=True):
-            row[:] = values
-        own.healthy[:] = healthy
 
     def step_reference(self, inp: LawInputs) -> LawOutputs:
         """:meth:`step` in readable numpy and floats: the specification of the kernel.

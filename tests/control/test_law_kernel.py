@@ -245,8 +245,11 @@ def test_the_kernel_writes_into_bound_telemetry_buffers() -> None:
 def test_after_warm_up_a_law_step_compiles_nothing_new() -> None:
     took = hil.jit.warm_up()
     assert kernels.__name__ in took
-    compiled = list(kernels.law_step.signatures)
-    assert compiled
+    compiled = list(kernels.law_step.signatures), list(kernels.law_step_from.signatures)
+    assert all(compiled)
+    from hil.control.laws import LawInputs
+
+    callers_own = LawInputs()  # as the controller node keeps its own
     for law in LAW_NAMES:
         sync, force_eq = _FEATURES[law]
         law_obj = ControlLaw(_design(law, "default"), law, sync=sync, force_eq=force_eq)
@@ -260,7 +263,11 @@ def test_after_warm_up_a_law_step_compiles_nothing_new() -> None:
         law_obj.linear_probe = True
         law_obj.step(inp)
         assert np.isfinite(law_obj.outputs.current_A).all()
-    assert list(kernels.law_step.signatures) == compiled
+        callers_own.position_m[:] = 1e-4
+        callers_own.force_N[:] = 100.0
+        law_obj.step(callers_own)
+        assert np.isfinite(law_obj.outputs.current_A).all()
+    assert (list(kernels.law_step.signatures), list(kernels.law_step_from.signatures)) == compiled
 
 
 def test_inputs_not_in_the_laws_buffers_are_copied_in_first() -> None:
