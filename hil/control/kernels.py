@@ -2,10 +2,11 @@
 
 :func:`law_step` is :meth:`hil.control.laws.ControlLaw.step_reference` (the readable
 numpy/float specification, held to this kernel by ``tests/control/test_law_kernel.py``)
-written as loops over three channels for numba. It allocates nothing: the law's state,
-its design (stacked per number of active channels and per pattern of healthy channels)
-and its output buffers are arrays owned by :class:`~hil.control.laws.ControlLaw`, and the
-kernel writes into them. Nothing here imports ``can`` or any runtime module.
+written as loops over three channels for numba. It allocates nothing: the law's state (with
+a scratch area for the per-channel temporaries), its design (stacked per number of active
+channels and per pattern of healthy channels) and its output buffers are arrays owned by
+:class:`~hil.control.laws.ControlLaw`, and the kernel writes into them. Nothing here
+imports ``can`` or any runtime module.
 
 Layouts
 -------
@@ -18,9 +19,11 @@ check (about 0.2 us here): the law's arrays are views into a few flat buffers.
     ``[healthy (3); healthy last tick (3); started; linear probe; sync; force_eq;
     integrating; explicit reading; saturated (3)]`` (the ``SW_*`` indices); the kernel
     writes "last tick", "started" and "saturated".
-``state`` (28,)
+``state`` (58,)
     ``[x_hat(k|k-1) of the three channels (3 x 6); x_M(k) (6); force integrals (3) [N s];
-    prefiltered command theta_cmd [rad]]``; the first 24 are the (4, 6) ``state_rows``.
+    prefiltered command theta_cmd [rad]]``; the first 24 are the (4, 6) ``state_rows``; then
+    (10, 3) of per-tick scratch (not state: the kernel's per-channel temporaries, so that it
+    allocates nothing).
 ``design`` (flat), the blocks of :data:`DESIGN_LAYOUT` in order:
     ``consts`` ``[lever arm r [m/rad], prefilter gain, h [A], boundary layer phi, kp [A/N],
     ki [A/(N s)], current limit [A], period T [s]]`` (the ``CONST_*`` indices); ``stiffness``
@@ -60,8 +63,9 @@ SW_HEALTHY, SW_WAS, SW_STARTED, SW_PROBE = 0, 3, 6, 7
 SW_SYNC, SW_FORCE_EQ, SW_INTEGRATING, SW_EXPLICIT, SW_SATURATED = 8, 9, 10, 11, 12
 N_SWITCHES = 15
 
-ST_ROWS, ST_INTEGRAL, ST_COMMAND = 0, 4 * N_STATES, 4 * N_STATES + 3
-N_STATE = 4 * N_STATES + 4
+ST_ROWS, ST_INTEGRAL, ST_COMMAND, ST_SCRATCH = 0, 4 * N_STATES, 4 * N_STATES + 3, 4 * N_STATES + 4
+N_SCRATCH_ROWS = 10
+N_STATE = ST_SCRATCH + 3 * N_SCRATCH_ROWS
 
 DESIGN_LAYOUT: tuple[tuple[str, tuple[int, ...]], ...] = (
     ("consts", (N_CONSTS,)),
@@ -143,6 +147,7 @@ def law_step(
     linear_probe = switches[SW_PROBE]
     state_rows = state[ST_ROWS : ST_ROWS + 4 * N_STATES].reshape((4, N_STATES))
     force_integral = state[ST_INTEGRAL : ST_INTEGRAL + 3]
+    scratch = state[ST_SCRATCH : ST_SCRATCH + 3 * N_SCRATCH_ROWS].reshape((N_SCRATCH_ROWS, 3))
     consts = design[_O_CONSTS : _O_CONSTS + N_CONSTS]
     stiffness = design[_O_STIFFNESS : _O_STIFFNESS + 3]
     area = design[_O_AREA : _O_AREA + 3]
@@ -222,10 +227,10 @@ def law_step(
     # The dot products the law uses: K x_hat_n, c . x_hat_n, K x_M, r . Delta e_n, w . E_n.
     size = 4 * N_STATES
     cols = design[_O_COLUMNS + size * n_active : _O_COLUMNS + size * (n_active + 1)].reshape((N_STATES, 4))
-    kx = np.empty(3)  # small fixed-size scratch; numba keeps it off the heap when it can
-    deflection = np.empty(3)
-    r_dot = np.empty(3)
-    sigma = np.empty(3)
+    kx = scratch[0]
+    deflection = scratch[1]
+    r_dot = scratch[2]
+    sigma = scratch[3]
     kref = 0.0
     for n in range(3):
         a = 0.0
@@ -249,11 +254,11 @@ def law_step(
     feedforward = design[_O_PER_N + 2 * n_active]
     switch_share = design[_O_PER_N + 2 * n_active + 1]
     g = feedforward * state[ST_COMMAND]
-    u = np.empty(3)
+    u = scratch[4]
     if switches[SW_SYNC]:
         h = consts[CONST_H]
         phi = consts[CONST_PHI]
-        s3 = np.empty(3)
+        s3 = scratch[5]
         for n in range(3):
             if linear_probe and phi <= 0.0:
                 s3[n] = 0.0  # the pure sign has no linear part
@@ -278,10 +283,11 @@ def law_step(
             out_rows[3, n] = 0.0
             out_rows[4, n] = 0.0
 
-    spread = np.zeros(3)
+    spread = scratch[6]
+    spread[:] = 0.0
     if switches[SW_FORCE_EQ]:
         # A force sample that did not arrive is replaced by the estimate K (x - r theta).
-        F3 = np.empty(3)
+        F3 = scratch[7]
         for n in range(3):
             f = force_N[n]
             F3[n] = f if f == f else stiffness[n] * deflection[n]
@@ -298,7 +304,7 @@ def law_step(
             out_rows[5, n] = 0.0
 
     limit = consts[CONST_LIMIT]
-    applied = np.empty(3)
+    applied = scratch[8]
     for n in range(3):
         u[n] *= mask[n]
         applied[n] = _clamp(u[n], limit)
@@ -311,7 +317,7 @@ def law_step(
         # integral term would push it further into the current limit.
         T = consts[CONST_PERIOD]
         ki = consts[CONST_KI]
-        q = np.empty(3)
+        q = scratch[9]
         for n in range(3):
             q[n] = force_integral[n]
             if healthy[n] and not (u[n] != applied[n] and (-ki * spread[n]) * u[n] > 0.0):
