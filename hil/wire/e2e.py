@@ -1,12 +1,19 @@
-"""End-to-end protection in the style of AUTOSAR E2E Profile 1.
+"""End-to-end protection: AUTOSAR E2E Profile 1, as the maintained ``autosar-e2e`` package computes it.
 
 Layout on every protected frame (declared in the DBC, checked by the codec):
-byte 0 is the CRC-8 SAE J1850 (polynomial 0x1D, init 0xFF, xor-out 0xFF) over the
-16-bit data ID (both bytes, ``E2E_P01_DATAID_BOTH``) and bytes 1..n-1; the low nibble
-of byte 1 is the alive counter, 0..14 (15 is invalid in Profile 1).
 
-The CRC arithmetic comes from the maintained ``autosar-e2e`` package (a C extension);
-this module adds the receiver's counter state machine.
+* byte 0: the Profile 1 CRC, :func:`p01_crc`. It is a CRC-8 with the SAE J1850 polynomial
+  0x1D (not reflected) but an effective **start value 0x00 and no final XOR**, computed
+  over the 16-bit data ID, low byte first, then high byte (``E2E_P01_DATAID_BOTH``), then
+  bytes 1..n-1 of the frame (byte 0, the CRC itself, is left out). That is not plain
+  CRC-8/SAE-J1850 (start 0xFF, final XOR 0xFF, :func:`crc8_sae_j1850`): Profile 1 chains
+  ``Crc_CalculateCRC8`` calls with start value 0xFF, which the library turns into a
+  register start of 0x00, and XORs the result with 0xFF once more, which undoes the final
+  XOR. On ``b"123456789"`` the wire's CRC-8 (:func:`crc8_p01`) gives 0x37, plain J1850 0x4B.
+* byte 1, bits 0-3: the alive counter, 0..14 (15 is invalid in Profile 1).
+
+The CRC arithmetic comes from ``autosar-e2e`` (a C extension); this module adds the
+receiver's counter state machine.
 """
 
 from __future__ import annotations
@@ -24,8 +31,29 @@ DEFAULT_MAX_DELTA_COUNTER = 3
 
 
 def crc8_sae_j1850(data: bytes) -> int:
-    """CRC-8 SAE J1850 (poly 0x1D, init 0xFF, xor-out 0xFF); check value of b"123456789" is 0x4B."""
+    """Plain CRC-8/SAE-J1850 (poly 0x1D, init 0xFF, xor-out 0xFF); check value of b"123456789" is 0x4B.
+
+    Not the CRC on the wire: that is :func:`crc8_p01` (start 0x00, no final XOR), see the module text.
+    """
     return int(e2e.crc.calculate_crc8(bytes(data)))
+
+
+def crc8_p01(data: bytes) -> int:
+    """The CRC-8 of E2E Profile 1: poly 0x1D, start 0x00, no final XOR; check value of b"123456789" is 0x37.
+
+    Computed the way Profile 1 calls the library: a chained call (``first_call=False``)
+    with start value 0xFF starts the register at 0x00, and XOR-ing the result with 0xFF
+    undoes the library's final XOR.
+    """
+    return int(e2e.crc.calculate_crc8(bytes(data), start_value=0xFF, first_call=False)) ^ 0xFF
+
+
+def p01_crc(frame: bytes | bytearray, data_id: int) -> int:
+    """The byte-0 CRC that Profile 1 (``DATAID_BOTH``) gives ``frame`` for ``data_id`` (byte 0 ignored).
+
+    :func:`crc8_p01` over the data ID's low byte, its high byte, then ``frame[1:]``.
+    """
+    return crc8_p01(bytes((data_id & 0xFF, (data_id >> 8) & 0xFF)) + bytes(frame[1:]))
 
 
 def protect(frame: bytearray, data_id: int, counter: int) -> None:

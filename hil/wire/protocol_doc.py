@@ -34,9 +34,26 @@ Every frame with an `E2EDataID` carries:
 
 | byte / bits | content |
 |---|---|
-| byte 0 | CRC-8 SAE J1850 (poly 0x1D, init 0xFF, xor-out 0xFF) over the data ID \
-(low byte, then high byte) and bytes 1..n-1 |
+| byte 0 | CRC-8, polynomial 0x1D (the SAE J1850 polynomial, not reflected), **start value 0x00, no final \
+XOR**, over the data ID's low byte, then its high byte, then bytes 1..n-1 |
 | byte 1, bits 0-3 | alive counter 0..14, +1 per frame, wraps 14 -> 0 (15 is invalid) |
+
+This is the CRC of AUTOSAR E2E Profile 1 (data ID mode `DATAID_BOTH`) as the `autosar-e2e`
+package computes it, **not** plain CRC-8/SAE-J1850 (start 0xFF, final XOR 0xFF): Profile 1
+chains the J1850 routine with start value 0xFF (a register start of 0x00) and XORs its result
+with 0xFF again. Check values over the ASCII bytes `123456789`: 0x37 for the wire's CRC-8
+(the catalogue's CRC-8/GSM-A parameters), 0x4B for plain SAE J1850. A C version:
+
+```c
+uint8_t crc = 0x00;                          /* start value 0x00 */
+const uint8_t head[2] = {data_id & 0xFF, data_id >> 8};
+for (int i = 0; i < 2 + n - 1; i++) {        /* data ID low, high, then frame bytes 1..n-1 */
+    crc ^= i < 2 ? head[i] : frame[i - 1];
+    for (int b = 0; b < 8; b++)
+        crc = (crc & 0x80) ? (uint8_t)((crc << 1) ^ 0x1D) : (uint8_t)(crc << 1);
+}
+frame[0] = crc;                              /* no final XOR */
+```
 
 The receiver classifies every frame: `ok`, `skipped` (counter jumped by 2..3: data used,
 losses counted), `repeated` (same counter: rejected), `wrong_sequence` (jump > 3:
