@@ -417,6 +417,8 @@ class FrameCodec:
         self._by_id: dict[int, MessageSpec] = {spec.frame_id: spec for spec in self.specs.values()}
         self._tx_counter: dict[str, int] = dict.fromkeys(self.specs, 0)
         self._rx_checker = {name: e2e.CounterChecker(max_delta_counter) for name in self.specs}
+        self.max_delta_counter = max_delta_counter
+        """Largest accepted alive-counter jump of every receiver of this codec."""
         self.counts: dict[RxStatus, int] = dict.fromkeys(RxStatus, 0)
 
     # ------------------------------------------------------------------ lookup
