@@ -55,6 +55,11 @@ for (int i = 0; i < 2 + n - 1; i++) {        /* data ID low, high, then frame by
 frame[0] = crc;                              /* no final XOR */
 ```
 
+`tests/c_client/driver.c` is a C client written from this page: it decodes and encodes the
+frames with the C source `cantools generate_c_source --use-round dbc/rudder_hil.dbc` makes
+(`--use-round`: quantise by rounding, as the rig does; cantools' default truncates) and checks
+E2E with the CRC above; a host test compiles it and holds it to the Python codec.
+
 The receiver classifies every frame: `ok`, `skipped` (counter jumped by 2..3: data used,
 losses counted), `repeated` (same counter: rejected), `wrong_sequence` (jump > 3:
 rejected, resynchronise), `bad_crc`, `bad_length`, `unknown_id`, `id_type_mismatch`
