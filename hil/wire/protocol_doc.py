@@ -45,14 +45,17 @@ with 0xFF again. Check values over the ASCII bytes `123456789`: 0x37 for the wir
 (the catalogue's CRC-8/GSM-A parameters), 0x4B for plain SAE J1850. A C version:
 
 ```c
-uint8_t crc = 0x00;                          /* start value 0x00 */
-const uint8_t head[2] = {data_id & 0xFF, data_id >> 8};
-for (int i = 0; i < 2 + n - 1; i++) {        /* data ID low, high, then frame bytes 1..n-1 */
-    crc ^= i < 2 ? head[i] : frame[i - 1];
-    for (int b = 0; b < 8; b++)
-        crc = (crc & 0x80) ? (uint8_t)((crc << 1) ^ 0x1D) : (uint8_t)(crc << 1);
+uint8_t p01_crc(const uint8_t *frame, size_t n, uint16_t data_id)
+{
+    uint8_t crc = 0x00;                                   /* start value 0x00 */
+    const uint8_t head[2] = {(uint8_t)(data_id & 0xFF), (uint8_t)(data_id >> 8)};
+    for (size_t i = 0; i < 2 + n - 1; i++) {              /* data ID low, high, then bytes 1..n-1 */
+        crc ^= i < 2 ? head[i] : frame[i - 1];
+        for (int b = 0; b < 8; b++)
+            crc = (crc & 0x80) ? (uint8_t)((crc << 1) ^ 0x1D) : (uint8_t)(crc << 1);
+    }
+    return crc;                                           /* no final XOR: byte 0 of the frame */
 }
-frame[0] = crc;                              /* no final XOR */
 ```
 
 `tests/c_client/driver.c` is a C client written from this page: it decodes and encodes the

@@ -5,9 +5,9 @@ C source is generated at test time into ``tmp_path`` (never committed), compiled
 hand-written driver beside this file, and then
 
 * decodes a candump log written by the rig's log writer from the rig's codec, with frames
-  broken, lost and replayed on the way: every frame's classification (E2E computed in C from
-  docs/protocol.md's words) and every value equal to what the Python codec makes of the same
-  file, NaN for SNA included;
+  broken, lost and replayed on the way: every frame's classification (E2E in C, its CRC the
+  C code printed in docs/protocol.md, taken from the page) and every value equal to what the
+  Python codec makes of the same file, NaN for SNA included;
 * encodes CmdCurrent frames that the rig's codec accepts, byte for byte the codec's own.
 
 No C compiler: the test fails under ``CI=true`` and skips with the reason elsewhere.
@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -31,6 +32,7 @@ from hil.wire.codec import FrameCodec, MessageSpec, RxStatus
 from hil.wire.database import dbc_path
 
 DRIVER_SOURCE = Path(__file__).with_name("driver.c")
+PROTOCOL_DOC = Path(__file__).resolve().parents[2] / "docs" / "protocol.md"
 
 
 def c_compiler() -> str:
@@ -52,6 +54,7 @@ def driver(tmp_path_factory: pytest.TempPathFactory) -> Path:
     # --use-round: quantise by rounding, as the codec does (cantools' default truncates).
     subprocess.run([sys.executable, "-m", "cantools", "generate_c_source", "--use-round", "-o", str(build),
                     str(dbc_path())], check=True, capture_output=True, text=True)
+    (build / "p01_crc.h").write_text(crc_from_the_docs())
     program = build / "driver"
     compiled = subprocess.run(
         [compiler, "-std=c11", "-Wall", "-Wextra", "-O1", "-I", str(build), "-o", str(program),
@@ -59,6 +62,14 @@ def driver(tmp_path_factory: pytest.TempPathFactory) -> Path:
         capture_output=True, text=True)
     assert compiled.returncode == 0, compiled.stderr
     return program
+
+
+def crc_from_the_docs() -> str:
+    """The C code block of docs/protocol.md (the Profile 1 CRC an ECU developer would copy)."""
+    text = PROTOCOL_DOC.read_text()
+    blocks = re.findall(r"```c\n(.*?)```", text, flags=re.DOTALL)
+    assert len(blocks) == 1, "docs/protocol.md should print exactly one C block: the E2E CRC"
+    return "#include <stddef.h>\n#include <stdint.h>\n\n" + blocks[0]
 
 
 def data_id_args(codec: FrameCodec) -> list[str]:
