@@ -17,6 +17,8 @@ readable specification; the tests hold these kernels to it (and to cantools) bit
   ``unpack`` for Python callers; a compiled tick may call the two kernels directly with
   :attr:`FrameKernel.int_layout`, :attr:`FrameKernel.float_layout` and
   :attr:`FrameKernel.state`.
+* :class:`KernelReceiver`: a node's whole receive side (dispatch by identifier, the
+  identifier checks, counts), classifying every frame as :meth:`FrameCodec.decode` does.
 
 The Profile 1 CRC here is written from docs/protocol.md: CRC-8, polynomial 0x1D, start
 value 0x00, no final XOR, over the data ID's low byte, its high byte, then bytes 1..n-1.
@@ -29,8 +31,8 @@ carry an ``E2EDataID``. Anything else is refused with a :class:`ValueError` when
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-from typing import Any
+from collections.abc import Mapping, Sequence
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import numpy.typing as npt
@@ -38,6 +40,9 @@ import numpy.typing as npt
 from hil import jit
 from hil.wire import e2e
 from hil.wire.codec import EncodeRangeError, FrameCodec, MessageSpec, RxStatus
+
+if TYPE_CHECKING:
+    import can
 
 # Columns of the integer layout, one row per application signal.
 I_START, I_LENGTH, I_SIGNED, I_HAS_SNA, I_SNA_RAW, I_RAW_MIN, I_RAW_MAX = range(7)
@@ -406,6 +411,82 @@ def frame_kernels(codec: FrameCodec, *, clip: bool = True) -> dict[str, FrameKer
             continue  # left to the codec
     return kernels
 
+
+
+UNKNOWN_ID = RX_STATUSES.index(RxStatus.UNKNOWN_ID)
+ID_TYPE_MISMATCH = RX_STATUSES.index(RxStatus.ID_TYPE_MISMATCH)
+NOT_DATA = RX_STATUSES.index(RxStatus.NOT_DATA)
+
+
+class KernelReceiver:
+    """A node's receive side over the kernels: dispatch by identifier, classify, count.
+
+    The same classification as :meth:`FrameCodec.decode` for every frame (not data,
+    unknown identifier, standard/extended mismatch, then :meth:`FrameKernel.unpack`), and the
+    same counts, in :data:`RX_STATUSES` order (the order of ``FrameCodec.counts``).
+
+    Parameters
+    ----------
+    codec : FrameCodec
+        Source of the layouts; every message of its DBC must compile (see :class:`FrameKernel`).
+    orders : mapping of str to sequence of str, optional
+        Signal order of the values of some messages (default the DBC's).
+    max_delta_counter : int, optional
+        Largest accepted alive-counter jump; default the codec's.
+
+    Raises
+    ------
+    ValueError
+        A message of the DBC cannot be compiled, or an order is not its message's signals.
+    """
+
+    __slots__ = ("by_id", "counts", "values")
+
+    def __init__(self, codec: FrameCodec, *, orders: Mapping[str, Sequence[str]] | None = None,
+                 max_delta_counter: int | None = None) -> None:
+        orders = orders or {}
+        self.by_id: dict[int, FrameKernel] = {
+            spec.frame_id: FrameKernel(codec, name, order=orders.get(name), max_delta_counter=max_delta_counter)
+            for name, spec in codec.specs.items()}
+        """The kernel of each frame identifier."""
+        self.values: dict[int, npt.NDArray[np.float64]] = {
+            frame_id: np.full(len(kernel.names), np.nan) for frame_id, kernel in self.by_id.items()}
+        """SI values of the last accepted frame of each identifier, in its kernel's ``names`` order."""
+        self.counts = np.zeros(len(RX_STATUSES), dtype=np.int64)
+        """Frames classified, by status code (``counts[code]``, :data:`RX_STATUSES` order)."""
+
+    def receive(self, arbitration_id: int, data: Any, *, is_extended_id: bool = False,
+                is_remote_frame: bool = False, is_error_frame: bool = False) -> int:
+        """Classify one frame, count it, and for an accepted one write :attr:`values` of its identifier.
+
+        Returns
+        -------
+        int
+            Status code, ``RX_STATUSES[code]`` the :class:`RxStatus`. Never raises for any frame.
+        """
+        if is_error_frame or is_remote_frame:
+            code = NOT_DATA
+        else:
+            kernel = self.by_id.get(arbitration_id)
+            if kernel is None:
+                code = UNKNOWN_ID
+            elif kernel.spec.is_extended_id != bool(is_extended_id):
+                code = ID_TYPE_MISMATCH
+            else:
+                code = kernel.unpack(data, self.values[arbitration_id])
+        self.counts[code] += 1
+        return code
+
+    def receive_message(self, message: can.Message) -> int:
+        """:meth:`receive` for a python-can :class:`can.Message`."""
+        return self.receive(message.arbitration_id, message.data, is_extended_id=message.is_extended_id,
+                            is_remote_frame=message.is_remote_frame, is_error_frame=message.is_error_frame)
+
+    def reset_receiver(self, name: str | None = None) -> None:
+        """Forget alive counters (all messages, or message ``name``): the next frame is 'initial'."""
+        for kernel in self.by_id.values():
+            if name is None or kernel.spec.name == name:
+                kernel.reset_receiver()
 
 @jit.register_warm_up(__name__)
 def _warm_up() -> None:

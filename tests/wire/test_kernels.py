@@ -245,3 +245,66 @@ def test_warm_up_compiles_the_buffer_types_the_nodes_pass() -> None:
     unpacked = {str(sig[-2]) for sig in kernels.unpack_frame.signatures}
     assert any("bytearray" in s for s in packed) and any("array(uint8" in s for s in packed)
     assert any("bytes" in s for s in unpacked) and any("bytearray" in s for s in unpacked)
+
+
+# One frame on a busy, hostile bus: any identifier of the DBC or not, either identifier
+# type, remote/error flags, and a valid, stale, corrupted, re-lengthed or forged payload.
+BUS_FRAMES = st.tuples(
+    st.sampled_from([*(CODEC.spec(n).frame_id for n in MESSAGES), 0x3FF, 0x1FFFFFFF]),
+    st.sampled_from(["fresh", "fresh", "fresh", "stale", "flip", "length", "forge"]),
+    st.integers(0, 63),
+    st.booleans(),  # extended identifier
+    st.sampled_from(["data", "data", "data", "data", "remote", "error"]),
+    st.binary(min_size=0, max_size=8),
+)
+
+
+@settings(max_examples=150, deadline=None)
+@given(frames=st.lists(BUS_FRAMES, min_size=1, max_size=60), seed=st.integers(0, 2**32 - 1))
+def test_receiver_classifies_and_counts_every_frame_as_the_codec(frames: list[tuple[Any, ...]], seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    sender, codec = FrameCodec(), FrameCodec()
+    receiver = kernels.KernelReceiver(CODEC)
+    last: dict[int, bytes] = {}
+    for frame_id, kind, bit, extended, flag, junk in frames:
+        spec = CODEC.spec_by_id(frame_id)
+        data = junk
+        if spec is not None:
+            if kind != "forge":
+                values = {s.name: float(rng.uniform(s.minimum, s.maximum)) for s in spec.signals}
+                fresh = sender.encode(spec.name, values)
+                data = last.get(frame_id, fresh) if kind == "stale" else fresh
+                last[frame_id] = fresh
+            if kind == "flip":
+                mutable = bytearray(data)
+                mutable[bit // 8 % len(mutable)] ^= 1 << (bit % 8)
+                data = bytes(mutable)
+            elif kind == "length":
+                data = (data + bytes(8))[: bit % 10]
+            extended = extended and rng.random() < 0.2  # mostly the right identifier type
+        expected = codec.decode(frame_id, data, is_extended_id=extended, is_remote_frame=flag == "remote",
+                                is_error_frame=flag == "error")
+        code = receiver.receive(frame_id, data, is_extended_id=extended, is_remote_frame=flag == "remote",
+                                is_error_frame=flag == "error")
+        assert RX_STATUSES[code] is expected.status, (frame_id, kind, data.hex())
+        if expected.values is not None:
+            names = receiver.by_id[frame_id].names
+            assert bits(receiver.values[frame_id]) == bits([expected.values[n] for n in names])
+    assert [int(n) for n in receiver.counts] == [codec.counts[status] for status in RX_STATUSES]
+
+
+def test_receiver_takes_python_can_messages_and_resets_one_message() -> None:
+    import can
+
+    sender = FrameCodec()
+    receiver = kernels.KernelReceiver(CODEC, orders={"FbRudder": ("RudderRate", "RudderAngle")})
+    frame = sender.encoder("FbRudder").message([0.1, -2.0])
+    assert RX_STATUSES[receiver.receive_message(frame)] is RxStatus.OK
+    assert bits(receiver.values[frame.arbitration_id]) == bits([-2.0, 0.1])
+    assert RX_STATUSES[receiver.receive_message(frame)] is RxStatus.REPEATED
+    receiver.reset_receiver("FbForce")
+    assert RX_STATUSES[receiver.receive_message(frame)] is RxStatus.REPEATED, "another message's reset"
+    receiver.reset_receiver("FbRudder")
+    assert RX_STATUSES[receiver.receive_message(frame)] is RxStatus.OK, "after a reset the frame is initial"
+    remote = can.Message(arbitration_id=frame.arbitration_id, is_remote_frame=True, is_extended_id=False)
+    assert RX_STATUSES[receiver.receive_message(remote)] is RxStatus.NOT_DATA
