@@ -5,9 +5,9 @@ microseconds per frame of
 
 * transmit: :meth:`MessageEncoder.frame` (values as a list) against :meth:`FrameKernel.pack`
   (values as a float64 array, into a preallocated bytearray);
-* receive: :meth:`FrameCodec.decode_message` (a python-can message, dispatch by identifier
-  included) against a dict lookup by identifier plus :meth:`FrameKernel.unpack` of the
-  message's ``data`` into a preallocated array;
+* receive: :meth:`FrameCodec.decode_message` against :meth:`KernelReceiver.receive_message`
+  (both: a python-can message in, the identifier checks, the classification and its count,
+  the values of an accepted frame out);
 * both kernels called from compiled code over a batch of frames (``in-jit``): the cost a
   compiled tick pays, without numba's dispatch from Python (about 0.15 us an argument).
 
@@ -28,7 +28,7 @@ import numpy as np
 
 from hil import jit
 from hil.wire.codec import FrameCodec
-from hil.wire.kernels import OK, PACK_OK, FrameKernel, pack_frame, unpack_frame
+from hil.wire.kernels import OK, PACK_OK, FrameKernel, KernelReceiver, pack_frame, unpack_frame
 
 MESSAGES = ("CmdCurrent", "FbForce", "FbPosition", "FbSpoolStatus")
 """The three 1 kHz frames and the one with the most signals."""
@@ -72,8 +72,8 @@ def _paths(name: str, frames: int, rng: np.random.Generator) -> dict[str, Callab
                 for data in payloads]
     payload_matrix = np.array([list(data) for data in payloads], dtype=np.uint8)
     rx_codec = FrameCodec()
+    receiver = KernelReceiver(rx_codec)
     unpacker = FrameKernel(rx_codec, name)
-    kernels = {spec.frame_id: unpacker}
     out_values = np.zeros(len(spec.signals))
 
     def encode() -> None:
@@ -96,12 +96,10 @@ def _paths(name: str, frames: int, rng: np.random.Generator) -> dict[str, Callab
             decode_message(msg)
 
     def unpack() -> None:
-        unpacker.reset_receiver()
-        get = kernels.get
+        receiver.reset_receiver()
+        receive_message = receiver.receive_message
         for msg in messages:
-            kernel = get(msg.arbitration_id)
-            if kernel is not None:
-                kernel.unpack(msg.data, out_values)
+            receive_message(msg)
 
     def unpack_compiled() -> None:
         unpacker.reset_receiver()
@@ -119,8 +117,9 @@ def run(frames: int = 2000, rounds: int = 7, messages: Sequence[str] = MESSAGES)
     dict
         ``{message: {"encoder_us", "kernel_pack_us", "compiled_pack_us", "decode_message_us",
         "kernel_unpack_us", "compiled_unpack_us"}, "_meta": {...}}``: medians of the rounds;
-        ``"_min <message>"`` holds the fastest round of each path. ``kernel_*``: the
-        :class:`FrameKernel` methods called from Python, one numba dispatch per frame;
+        ``"_min <message>"`` holds the fastest round of each path. ``kernel_*``:
+        :meth:`FrameKernel.pack` and :meth:`KernelReceiver.receive_message` called from
+        Python, one numba dispatch per frame;
         ``compiled_*``: the kernels called from compiled code, as a compiled tick would.
     """
     import psutil
@@ -172,8 +171,9 @@ def format_table(results: dict[str, dict[str, float]], *, best: bool = False) ->
     meta = results.get("_meta", {})
     statistic = "fastest" if best else "median"
     lines.append(f"us per frame, {statistic} of {meta.get('rounds', 0):.0f} alternating rounds of "
-                 f"{meta.get('frames', 0):.0f} frames each; k.*: FrameKernel from Python (one numba dispatch "
-                 f"a frame); in-jit: the same kernels called from compiled code")
+                 f"{meta.get('frames', 0):.0f} frames each; k.pack: FrameKernel.pack, k.unpack: "
+                 f"KernelReceiver.receive_message (one numba dispatch a frame); in-jit: the kernels "
+                 f"called from compiled code")
     lines.append(f"warm-up (compile or cache load) {meta.get('warm_up_s', 0):.2f} s; "
                  f"CPU steal during the run {meta.get('steal_percent', 0):.1f} %")
     return "\n".join(lines)
