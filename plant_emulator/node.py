@@ -37,24 +37,20 @@ import numpy as np
 from hil.params import N_CHANNELS
 from hil.rig.clock import TickTiming
 from hil.rig.frames import (
-    CMD_TIMEOUT_SIGNALS,
-    FAILSAFE_SIGNALS,
-    FORCE_SIGNALS,
+    FEEDBACK_ORDER,
     MODE_ACTIVE,
     MODE_DAMPING,
     MODE_OFF,
-    MODE_SIGNALS,
     NODE_DEGRADED,
     NODE_RUN,
-    POSITION_SIGNALS,
-    PRESSURE_SIGNALS,
-    SPOOL_SIGNALS,
-    SUPPLY_LOW_SIGNALS,
     Commands,
+    FloatArray,
     heartbeat_values,
+    kernel_message,
 )
 from hil.rig.node import LockstepFollower, NodeClock, NodeSummary, RealtimeClock, RigNode
-from hil.wire.codec import FrameCodec, MessageEncoder
+from hil.wire.codec import FrameCodec
+from hil.wire.kernels import FrameKernel
 from plant_emulator.model import ChannelMode, Plant, PlantState
 from plant_emulator.sensors import Measurement, SensorModel
 from plant_emulator.truth import TruthWriter
@@ -70,14 +66,6 @@ FAULT_NONE, FAULT_LOCKSTEP_TIMEOUT, FAULT_COMMAND_TIMEOUT = 0, 1, 2
 _MODE_OF_RAW = {MODE_ACTIVE: ChannelMode.ACTIVE, MODE_DAMPING: ChannelMode.DAMPING, MODE_OFF: ChannelMode.OFF}
 _RAW_OF_MODE = {v: k for k, v in _MODE_OF_RAW.items()}
 
-_FEEDBACK_ORDER: dict[str, tuple[str, ...]] = {
-    "FbForce": FORCE_SIGNALS + FAILSAFE_SIGNALS,
-    "FbPosition": POSITION_SIGNALS,
-    "FbRudder": ("RudderAngle", "RudderRate"),
-    "FbPressure": PRESSURE_SIGNALS,
-    "FbSpoolStatus": SPOOL_SIGNALS + MODE_SIGNALS + CMD_TIMEOUT_SIGNALS + SUPPLY_LOW_SIGNALS,
-}
-"""The order in which :meth:`EmulatorNode._send_feedback` lists each feedback frame's values."""
 
 
 def _silence(values: list[float], silent: frozenset[int]) -> list[float]:
@@ -226,9 +214,9 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
         self._ticks_done = 0
         self._fault_code = FAULT_NONE
         self._next_frame: can.Message | None = None  # read during a replay, due in a later period
-        # One compiled encoder per feedback frame, values in _FEEDBACK_ORDER.
-        self._feedback_encoders: dict[str, MessageEncoder] = {
-            name: self.tx.encoder(name, order=order) for name, order in _FEEDBACK_ORDER.items()}
+        # One compiled transmit path per feedback frame and a buffer for its values, in FEEDBACK_ORDER.
+        self._feedback_tx: dict[str, tuple[FrameKernel, FloatArray]] = {
+            name: (self.tx.kernel(name), np.zeros(len(order))) for name, order in FEEDBACK_ORDER.items()}
         self._modes_seen: tuple[ChannelMode, ...] = ()
         self._raw_seen: list[int] = []
         self._row: np.ndarray | None = None
@@ -242,7 +230,7 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
         With ``received_before_s`` (bus clock) only those the bus received before it: the first later
         one is kept for the next call (a replayed period must not see its successors' commands).
         """
-        accept, decode, poll = self.commands.accept, self.codec.decode_message, self.io.poll
+        accept, take, poll = self.commands.accept, self.rx.take, self.io.poll
         for _ in range(self.config.max_rx_per_tick):
             msg = self._next_frame if self._next_frame is not None else poll()
             if msg is None:
@@ -251,7 +239,9 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
                 self._next_frame = msg
                 return
             self._next_frame = None
-            accept(decode(msg))
+            frame = take(msg)
+            if frame is not None:
+                accept(frame, msg.timestamp)
         self.summary.rx_budget_exhausted += 1
 
     def _replay_skipped(self, tt: TickTiming) -> None:
@@ -344,9 +334,9 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
             return
         silent = self.plant.silent_channels()
         fail_safe: list[bool] = self.fail_safe.tolist()  # the encoder sends them as 0.0/1.0
-        encoders = self._feedback_encoders
+        feedback_tx = self._feedback_tx
         for name in due:
-            # Values in _FEEDBACK_ORDER; a silent channel's samples are NaN (SNA on the wire).
+            # Values in FEEDBACK_ORDER; a silent channel's samples are NaN (SNA on the wire).
             if name == "FbForce":
                 force = m.force_N.tolist()
                 values = (_silence(force, silent) if silent else force) + fail_safe
@@ -373,7 +363,9 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
                 continue
             else:
                 continue
-            self._send(encoders[name].message(values))
+            kernel, buffer = feedback_tx[name]
+            buffer[:] = values
+            self._send(kernel_message(kernel, buffer))
 
     def _sample_and_send(self, tick: int, state: PlantState | None = None) -> None:
         """Read the sensors at t_k and send the feedback frames due at tick k (``state``: the plant's now)."""

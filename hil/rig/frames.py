@@ -16,7 +16,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from hil.params import N_CHANNELS
-from hil.wire.codec import FrameCodec, MessageEncoder, RxResult
+from hil.wire.codec import FrameCodec, MessageEncoder, RxStatus
+from hil.wire.kernels import RX_STATUSES, SKIPPED, FrameKernel, KernelReceiver
 from hil.wire.schedule import Schedule, ScheduledMessage
 
 FloatArray = NDArray[np.float64]
@@ -38,6 +39,56 @@ MODE_ACTIVE, MODE_DAMPING, MODE_OFF = 0, 1, 2
 """Raw channel-mode values of the DBC's value table."""
 
 NODE_INIT, NODE_RUN, NODE_DEGRADED, NODE_FAULT, NODE_STOPPING = 0, 1, 2, 3, 4
+
+
+FEEDBACK_ORDER: dict[str, tuple[str, ...]] = {
+    "FbForce": FORCE_SIGNALS + FAILSAFE_SIGNALS,
+    "FbPosition": POSITION_SIGNALS,
+    "FbRudder": ("RudderAngle", "RudderRate"),
+    "FbPressure": PRESSURE_SIGNALS,
+    "FbSpoolStatus": SPOOL_SIGNALS + MODE_SIGNALS + CMD_TIMEOUT_SIGNALS + SUPPLY_LOW_SIGNALS,
+}
+"""The order of each feedback frame's values as the emulator packs them and the controller reads them."""
+
+COMMAND_ORDER: dict[str, tuple[str, ...]] = {"CmdCurrent": CURRENT_SIGNALS, "CmdMode": MODE_CMD_SIGNALS}
+"""The order of each command frame's values, likewise."""
+
+RxFrame = tuple[str, FloatArray, tuple[str, ...]]
+"""An accepted frame: message name, its SI values (in :data:`FEEDBACK_ORDER` / :data:`COMMAND_ORDER`, else the
+DBC's order; a buffer the next frame of the same identifier overwrites) and the signal of each value."""
+
+
+class RxPath:
+    """A node's receive path: every frame classified (E2E, length, identifier) by the compiled kernels
+    (:class:`~hil.wire.kernels.KernelReceiver`, held bit for bit to :meth:`FrameCodec.decode` by the wire's
+    tests) and counted in the codec's :attr:`~hil.wire.codec.FrameCodec.counts`, the node's one set of counts.
+
+    The codec's own receive counters are not used: a node reads every frame through this path.
+    """
+
+    __slots__ = ("_counts", "_frames", "_receive", "receiver")
+
+    def __init__(self, codec: FrameCodec) -> None:
+        self.receiver = KernelReceiver(codec, orders={**FEEDBACK_ORDER, **COMMAND_ORDER})
+        self._receive = self.receiver.receive_message
+        self._counts = codec.counts
+        if tuple(self._counts) != RX_STATUSES:
+            raise ValueError("the codec's counts are not in the kernels' status order")
+        self._frames: dict[int, RxFrame] = {
+            frame_id: (kernel.spec.name, self.receiver.values[frame_id], kernel.names)
+            for frame_id, kernel in self.receiver.by_id.items()}
+
+    def take(self, msg: can.Message) -> RxFrame | None:
+        """Classify and count ``msg``; its name and values when accepted (ok or skipped), else None. Never raises."""
+        code = self._receive(msg)
+        self._counts[RX_STATUSES[code]] += 1
+        if code > SKIPPED:  # RX_STATUSES: OK, SKIPPED, then the rejections
+            return None
+        return self._frames[msg.arbitration_id]
+
+    def reset_receiver(self) -> None:
+        """Forget every alive counter: the next frame of each message is 'initial' (E2E)."""
+        self.receiver.reset_receiver()
 
 
 def _nan3() -> FloatArray:
@@ -83,40 +134,36 @@ class Feedback:
         self.sim_ack_tick = None
         self.sim_ack_values = None
 
-    def accept(self, result: RxResult) -> bool:
-        """Store an accepted frame's values. Returns False for frames that carry no feedback."""
-        values = result.values
-        if values is None or not result.status.accepted:
-            return False
-        name = result.name
-        if name == "FbForce":
-            for i in range(N_CHANNELS):
-                self.force_N[i] = values[FORCE_SIGNALS[i]]
-                self.fail_safe[i] = values[FAILSAFE_SIGNALS[i]] >= 0.5
-            self.force_time_s = result.timestamp_s
+    def accept(self, frame: RxFrame, timestamp_s: float) -> bool:
+        """Store an accepted frame's values (from :meth:`RxPath.take`; ``timestamp_s``: its receive time).
+
+        Returns False for frames that carry no feedback.
+        """
+        name, values, names = frame
+        if name == "FbForce":  # values in FEEDBACK_ORDER: forces, then fail-safe flags
+            self.force_N[:] = values[:N_CHANNELS]
+            np.greater_equal(values[N_CHANNELS:], 0.5, out=self.fail_safe)
+            self.force_time_s = timestamp_s
         elif name == "FbPosition":
-            for i in range(N_CHANNELS):
-                self.position_m[i] = values[POSITION_SIGNALS[i]]
-            self.position_time_s = result.timestamp_s
+            self.position_m[:] = values
+            self.position_time_s = timestamp_s
         elif name == "FbRudder":
-            self.rudder_angle_rad = values["RudderAngle"]
-            self.rudder_rate_rad_s = values["RudderRate"]
-            self.rudder_time_s = result.timestamp_s
+            self.rudder_angle_rad, self.rudder_rate_rad_s = values.tolist()
+            self.rudder_time_s = timestamp_s
         elif name == "FbPressure":
-            for i in range(N_CHANNELS):
-                self.pressure_Pa[i] = values[PRESSURE_SIGNALS[i]]
-            self.pressure_time_s = result.timestamp_s
-        elif name == "FbSpoolStatus":
-            for i in range(N_CHANNELS):
-                self.spool_m[i] = values[SPOOL_SIGNALS[i]]
-                self.mode[i] = int(values[MODE_SIGNALS[i]])
-                self.supply_low[i] = values[SUPPLY_LOW_SIGNALS[i]] >= 0.5
-                self.command_timeout[i] = values[CMD_TIMEOUT_SIGNALS[i]] >= 0.5
+            self.pressure_Pa[:] = values
+            self.pressure_time_s = timestamp_s
+        elif name == "FbSpoolStatus":  # spools, modes, command timeouts, supply low
+            n = N_CHANNELS
+            self.spool_m[:] = values[:n]
+            self.mode[:] = values[n : 2 * n]
+            np.greater_equal(values[2 * n : 3 * n], 0.5, out=self.command_timeout)
+            np.greater_equal(values[3 * n :], 0.5, out=self.supply_low)
         elif name == "HeartbeatAct":
-            self.actuator_heartbeat = values
+            self.actuator_heartbeat = dict(zip(names, values.tolist(), strict=True))
         elif name == "SimAck":
-            self.sim_ack_tick = int(values["SimAckTick"])
-            self.sim_ack_values = values
+            self.sim_ack_values = dict(zip(names, values.tolist(), strict=True))
+            self.sim_ack_tick = int(self.sim_ack_values["SimAckTick"])
         else:
             return False
         return True
@@ -133,20 +180,17 @@ class Commands:
     sim_step_tick: int | None = None
     sim_values: dict[str, float] | None = None
 
-    def accept(self, result: RxResult) -> bool:
-        values = result.values
-        if values is None or not result.status.accepted:
-            return False
-        if result.name == "CmdCurrent":
-            for i in range(N_CHANNELS):
-                self.current_A[i] = values[CURRENT_SIGNALS[i]]
+    def accept(self, frame: RxFrame, timestamp_s: float) -> bool:
+        """Store an accepted command frame (from :meth:`RxPath.take`). False for other frames."""
+        name, values, names = frame
+        if name == "CmdCurrent":  # values in COMMAND_ORDER
+            self.current_A[:] = values
             self.current_fresh = True
-        elif result.name == "CmdMode":
-            for i in range(N_CHANNELS):
-                self.mode[i] = int(values[MODE_CMD_SIGNALS[i]])
-        elif result.name == "SimStep":
-            self.sim_step_tick = int(values["SimStepTick"])
-            self.sim_values = values
+        elif name == "CmdMode":
+            self.mode[:] = values
+        elif name == "SimStep":
+            self.sim_values = dict(zip(names, values.tolist(), strict=True))
+            self.sim_step_tick = int(self.sim_values["SimStepTick"])
         else:
             return False
         return True
@@ -177,6 +221,7 @@ class NodeTx:
         self.schedule = Schedule(codec, control_period_s)
         self.entries = self.schedule.for_sender(sender)
         self._encoders: dict[tuple[str, bool, tuple[str, ...] | None], MessageEncoder] = {}
+        self._kernels: dict[str, FrameKernel] = {}
         self._due_entries: tuple[ScheduledMessage, ...] | None = None
         self._due_table: tuple[tuple[str, ...], ...] = ()
 
@@ -210,6 +255,16 @@ class NodeTx:
             encoder = self._encoders[key] = self.codec.encoder(name, clip=clip, order=order)
         return encoder
 
+    def kernel(self, name: str) -> FrameKernel:
+        """The compiled transmit path of ``name`` (values in :data:`FEEDBACK_ORDER` / :data:`COMMAND_ORDER`,
+        else the DBC's order; clipped to the signals' ranges). It keeps the message's alive counter: a message
+        sent through it must never be sent through :meth:`message` too."""
+        kernel = self._kernels.get(name)
+        if kernel is None:
+            order = FEEDBACK_ORDER.get(name) or COMMAND_ORDER.get(name)
+            kernel = self._kernels[name] = FrameKernel(self.codec, name, order=order)
+        return kernel
+
     def message(self, name: str, values: Mapping[str, float], *, clip: bool = True) -> can.Message:
         """Frame ``name`` from SI ``values`` by signal name (:meth:`FrameCodec.encode_message`'s bytes)."""
         encoder = self.encoder(name, clip=clip)
@@ -224,21 +279,29 @@ class NodeTx:
         return self.codec.encode_message(name, values, clip=clip)
 
 
-def drain(poll: Callable[[], can.Message | None], codec: FrameCodec, accept: Callable[[RxResult], bool],
+def drain(poll: Callable[[], can.Message | None], rx: RxPath, accept: Callable[[RxFrame, float], bool],
           budget: int) -> int:
-    """Decode and ``accept`` the frames waiting (``poll()``, e.g. a :class:`FrameIO`'s: None when none
-    waits), at most ``budget`` of them.
+    """Classify, count and ``accept`` the frames waiting (``poll()``, e.g. a :class:`FrameIO`'s: None when
+    none waits), at most ``budget`` of them; ``accept(frame, receive_time_s)`` gets the accepted ones.
 
     Returns how many were read: ``budget`` means it ran out (a flooded bus): a babbling node
     must not stall the loop; the frames left over wait for the next tick.
     """
-    decode = codec.decode_message
+    take = rx.take
     for read in range(budget):
         msg = poll()
         if msg is None:
             return read
-        accept(decode(msg))
+        frame = take(msg)
+        if frame is not None:
+            accept(frame, msg.timestamp)
     return budget
+
+
+def kernel_message(kernel: FrameKernel, values: FloatArray) -> can.Message:
+    """The frame of ``values`` (SI, in the kernel's order) packed by ``kernel``, in a python-can Message."""
+    spec = kernel.spec
+    return can.Message(arbitration_id=spec.frame_id, is_extended_id=spec.is_extended_id, data=kernel.frame(values))
 
 
 def current_values(current_A: FloatArray) -> dict[str, float]:
@@ -253,7 +316,6 @@ def mode_values(modes: NDArray[np.int64] | list[int]) -> dict[str, float]:
 
 def heartbeat_values(prefix: str, state: int, fault_code: int, codec: FrameCodec) -> dict[str, float]:
     """Heartbeat signals of node ``prefix`` (``"Ctrl"`` or ``"Act"``); counters wrap mod 1024."""
-    from hil.wire.codec import RxStatus
 
     c = codec.counts
     return {

@@ -32,7 +32,7 @@ from typing import Any, ClassVar, Generic, Protocol, TypeVar
 import can
 
 from hil.rig.clock import FixedRateClock, LoopTiming, TickTiming
-from hil.rig.frames import Commands, Feedback, NodeTx
+from hil.rig.frames import Commands, Feedback, NodeTx, RxPath
 from hil.wire.codec import FrameCodec
 from hil.wire.raw_socketcan import frame_io
 
@@ -148,6 +148,7 @@ class RigNode(Generic[C, S]):
         self.config = config
         self.codec = codec or FrameCodec()
         self.tx = NodeTx(self.codec, sender, config.control_period_s)
+        self.rx = RxPath(self.codec)  # every frame the node reads: compiled E2E checks, counted in codec.counts
         self.summary = summary
         self.log = log
         self.clock: NodeClock | None = None
@@ -359,7 +360,7 @@ class LockstepLeader:
     def _await_ack(self, tick: int, timeout_s: float) -> bool:
         """Collect frames until ``SimAck(tick)``; False on timeout or stop."""
         node, fb = self.node, self.feedback
-        recv, decode = node.bus.recv, node.codec.decode_message
+        recv, take = node.bus.recv, node.rx.take
         deadline = time.monotonic() + timeout_s
         while True:
             remaining = deadline - time.monotonic()
@@ -370,7 +371,9 @@ class LockstepLeader:
                 if node.stop_requested:
                     return False
                 continue
-            fb.accept(decode(msg))
+            frame = take(msg)
+            if frame is not None:
+                fb.accept(frame, msg.timestamp)
             if fb.sim_ack_tick == tick:
                 return True
 
@@ -390,7 +393,7 @@ class LockstepLeader:
             if time.monotonic() > deadline:
                 raise StartupTimeoutError(
                     f"lockstep: the emulator did not acknowledge a reset within {self.startup_timeout_s:g} s")
-        node.codec.reset_receiver()
+        node.rx.reset_receiver()
 
     def begin(self) -> None:
         self._tick = -1
@@ -477,7 +480,7 @@ class LockstepFollower:
             s.stop_reason = node._duration_reached()  # no step beyond the run length is waited for
             return None
         timeout_s = node.config.lockstep_timeout_s
-        recv, decode = node.bus.recv, node.codec.decode_message
+        recv, take = node.bus.recv, node.rx.take
         started = time.perf_counter()
         commands = self.commands()
         waited = 0.0
@@ -493,7 +496,9 @@ class LockstepFollower:
                     s.stop_reason = f"no SimStep for {waited:g} s"
                     return None
                 continue
-            commands.accept(decode(msg))
+            frame = take(msg)
+            if frame is not None:
+                commands.accept(frame, msg.timestamp)
             if commands.sim_step_tick is None:
                 continue
             step_tick, values = commands.sim_step_tick, commands.sim_values or {}
@@ -510,7 +515,7 @@ class LockstepFollower:
                 self.reset()  # tick 0's feedback without integrating: the controller computes u_0 from it
                 commands = self.commands()
                 commands.sim_step_tick = None
-                node.codec.reset_receiver()
+                node.rx.reset_receiver()
                 self._tick = 0
                 self._ack(step_tick, reset_done=True, command_missing=False)
                 has_run, waited = True, 0.0

@@ -31,9 +31,9 @@ from hil.rig.frames import (
     NODE_RUN,
     NODE_STOPPING,
     Feedback,
-    current_values,
     drain,
     heartbeat_values,
+    kernel_message,
     mode_values,
 )
 from hil.rig.node import (
@@ -194,6 +194,7 @@ class ControllerNode(RigNode[ControllerConfig, ControllerSummary]):
     ) -> None:
         config = config or ControllerConfig()
         super().__init__(bus, config, ControllerSummary(), sender="CTRL", codec=codec, log=log)
+        self._current_kernel = self.tx.kernel("CmdCurrent")  # the tick's one every-period frame, compiled
         self.law = law
         self.params = params
         self.reference = reference
@@ -217,7 +218,7 @@ class ControllerNode(RigNode[ControllerConfig, ControllerSummary]):
     def _drain(self) -> None:
         # What a flood leaves over waits for the next tick; the health monitor sees any loss.
         budget = self.config.max_rx_per_tick
-        if drain(self.io.poll, self.codec, self.feedback.accept, budget) == budget:
+        if drain(self.io.poll, self.rx, self.feedback.accept, budget) == budget:
             self.summary.rx_budget_exhausted += 1
 
     def _compute(self, tick: int, t_s: float) -> LawOutputs:
@@ -234,7 +235,7 @@ class ControllerNode(RigNode[ControllerConfig, ControllerSummary]):
         return self.law.step(inp)
 
     def _send_commands(self, tick: int, out: LawOutputs) -> None:
-        self._send(self.tx.message("CmdCurrent", current_values(out.current_A)))
+        self._send(kernel_message(self._current_kernel, out.current_A))
         self.monitor.note_command(tick, out.current_A)
         desired = np.where(self.monitor.healthy, MODE_ACTIVE, MODE_DAMPING)
         changed = not np.array_equal(desired, self._modes)
@@ -332,8 +333,9 @@ class ControllerNode(RigNode[ControllerConfig, ControllerSummary]):
         seen = np.zeros(N_CHANNELS, dtype=bool)
         while not seen.all():
             msg = self.bus.recv(0.05)
-            if msg is not None:
-                self.feedback.accept(self.codec.decode_message(msg))
+            frame = None if msg is None else self.rx.take(msg)
+            if msg is not None and frame is not None:
+                self.feedback.accept(frame, msg.timestamp)
                 seen |= np.isfinite(self.feedback.force_N) & np.isfinite(self.feedback.position_m)
             if time.monotonic() > deadline:
                 missing = [i + 1 for i in range(N_CHANNELS) if not seen[i]]
@@ -346,7 +348,7 @@ class ControllerNode(RigNode[ControllerConfig, ControllerSummary]):
         # What queued up while this process started (seconds on a slow host, while the actuators kept
         # sending) is stale: read it all now, so tick 0 sees this period's feedback and not a backlog
         # that mixes old samples with new ones. Decoded, so the E2E counters stay in step.
-        self.summary.stale_at_start = drain(self.io.poll, self.codec, self.feedback.accept, STALE_FLUSH_LIMIT)
+        self.summary.stale_at_start = drain(self.io.poll, self.rx, self.feedback.accept, STALE_FLUSH_LIMIT)
 
     def tick(self, tt: TickTiming) -> bool:
         """The controller's one tick: feedback in, health, law, commands out, telemetry.

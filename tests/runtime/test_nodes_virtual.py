@@ -14,7 +14,7 @@ import pytest
 from hil.runtime.health import HealthSettings, HealthState
 from hil.runtime.together import run_together
 from hil.wire import e2e
-from hil.wire.codec import FrameCodec
+from hil.wire.codec import FrameCodec, RxStatus
 from hil.wire.raw_socketcan import frame_io
 from plant_emulator.faults import (
     ConstantLoad,
@@ -375,17 +375,19 @@ def test_emulator_telemetry_row_decodes_to_its_truth_rows(rigs: Any) -> None:
 
 def test_drain_reads_at_most_its_budget_and_says_how_many(rigs: Any) -> None:
     from hil.rig.clock import TickTiming
-    from hil.rig.frames import drain, heartbeat_values
+    from hil.rig.frames import RxPath, drain, heartbeat_values
 
     rig = rigs(lockstep=False, duration_s=None)
-    codec, rx = FrameCodec(), FrameCodec()
+    codec, receiver = FrameCodec(), FrameCodec()
+    rx = RxPath(receiver)
     for _ in range(10):
         rig.buses[0].send(codec.encode_message("HeartbeatCtrl", heartbeat_values("Ctrl", 0, 0, codec)))
     accepted: list[Any] = []
-    assert drain(frame_io(rig.buses[1]).poll, rx, lambda r: accepted.append(r) or True, 4) == 4
-    assert drain(frame_io(rig.buses[1]).poll, rx, lambda r: accepted.append(r) or True, 100) == 6
-    assert drain(frame_io(rig.buses[1]).poll, rx, lambda r: True, 100) == 0
-    assert len(accepted) == 10 and all(r.status.accepted for r in accepted)
+    assert drain(frame_io(rig.buses[1]).poll, rx, lambda f, t: accepted.append(f[0]) or True, 4) == 4
+    assert drain(frame_io(rig.buses[1]).poll, rx, lambda f, t: accepted.append(f[0]) or True, 100) == 6
+    assert drain(frame_io(rig.buses[1]).poll, rx, lambda f, t: True, 100) == 0
+    assert accepted == ["HeartbeatCtrl"] * 10, "every frame accepted and handed over"
+    assert receiver.counts[RxStatus.OK] == 10, "and counted in the codec's counts"
     # A node whose tick meets more frames than its budget counts that tick.
     for _ in range(rig.emulator.config.max_rx_per_tick + 5):
         rig.buses[0].send(codec.encode_message("HeartbeatCtrl", heartbeat_values("Ctrl", 0, 0, codec)))
