@@ -48,16 +48,7 @@ See docs/dashboards.md for the views and how to open or watch a recording.
 from hil.telemetry.blueprint import VIEWS, build_blueprint
 from hil.telemetry.buffer import Drained, TickBuffer
 from hil.telemetry.events import Event, EventLevel, EventQueue
-from hil.telemetry.publisher import (
-    APPLICATION_ID,
-    SIM_TIME_TIMELINE,
-    TICK_TIMELINE,
-    WALL_TIME_TIMELINE,
-    PublisherStats,
-    TelemetryPublisher,
-    TelemetryWorkerError,
-    flush_on_sigterm,
-)
+from hil.telemetry.publisher import TelemetryPublisher, TelemetryWorkerError, flush_on_sigterm
 from hil.telemetry.readback import RecordedScalars, RecordedText, Recording, load_recording
 from hil.telemetry.schema import (
     FRAME_CAUSES,
@@ -76,6 +67,7 @@ from hil.telemetry.sinks import (
     parse_rerun_spec,
     validate_recording_id,
 )
+from hil.telemetry.stream import APPLICATION_ID, SIM_TIME_TIMELINE, TICK_TIMELINE, WALL_TIME_TIMELINE, PublisherStats
 
 __all__ = [
     "APPLICATION_ID",

@@ -30,14 +30,14 @@ import rerun as rr
 from hil.telemetry.blueprint import build_blueprint
 from hil.telemetry.buffer import Drained, TickBuffer
 from hil.telemetry.events import Event, EventLevel, EventQueue
-from hil.telemetry.publisher import (
+from hil.telemetry.schema import EntityGroup, TelemetrySchema
+from hil.telemetry.sinks import DEFAULT_VIEWER_URL, SERVE_GRPC_PORT, RerunSinkSpec
+from hil.telemetry.stream import (
     SIM_TIME_TIMELINE,
     TICK_TIMELINE,
     WALL_TIME_TIMELINE,
     PublisherStats,
 )
-from hil.telemetry.schema import EntityGroup, TelemetrySchema
-from hil.telemetry.sinks import DEFAULT_VIEWER_URL, SERVE_GRPC_PORT, RerunSinkSpec
 
 _log = logging.getLogger(__name__)
 _SCALARS = rr.Scalars.descriptor_scalars()

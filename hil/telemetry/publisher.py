@@ -24,7 +24,6 @@ import sys
 import threading
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field
 from multiprocessing.connection import Connection
 from pathlib import Path
 from types import FrameType
@@ -34,14 +33,10 @@ from hil.telemetry.buffer import TickBuffer
 from hil.telemetry.events import EventQueue
 from hil.telemetry.schema import TelemetrySchema
 from hil.telemetry.sinks import RerunSinkSpec, new_recording_id
+from hil.telemetry.stream import APPLICATION_ID, PublisherStats
 
 if TYPE_CHECKING:
     from hil.telemetry.core import PublisherCore
-
-APPLICATION_ID = "rudder-hil"
-TICK_TIMELINE = "tick"
-SIM_TIME_TIMELINE = "sim_time"
-WALL_TIME_TIMELINE = "wall_time"
 
 #: Longest wait for the publisher process to start (import Rerun, open its sinks) [s].
 WORKER_START_TIMEOUT_S = 120.0
@@ -53,41 +48,6 @@ PublisherMode = Literal["process", "thread"]
 
 class TelemetryWorkerError(RuntimeError):
     """The publisher process failed to start, died, or did not answer."""
-
-
-@dataclass
-class PublisherStats:
-    """Counts kept by a :class:`TelemetryPublisher` (read them after :meth:`~TelemetryPublisher.close`).
-
-    Attributes
-    ----------
-    rows_sent : dict of str to int
-        Tick rows sent, per source.
-    rows_dropped : dict of str to int
-        Tick rows lost to a full buffer, per source.
-    events_sent : int
-        Events sent as text-log rows (including the publisher's own drop warnings).
-    events_dropped : int
-        Events lost to a full event queue.
-    cycles : int
-        Drain-and-send cycles run.
-    send_time_s : float
-        Wall time spent inside drain-and-send cycles [s].
-    errors : int
-        Cycles that raised (logged, then the publisher carries on), plus a failed start,
-        flush or shutdown of the publisher process.
-    publisher_pid : int
-        Process that ran the Rerun calls (differs from the caller's in process mode).
-    """
-
-    rows_sent: dict[str, int] = field(default_factory=dict)
-    rows_dropped: dict[str, int] = field(default_factory=dict)
-    events_sent: int = 0
-    events_dropped: int = 0
-    cycles: int = 0
-    send_time_s: float = 0.0
-    errors: int = 0
-    publisher_pid: int = 0
 
 
 class TelemetryPublisher:
