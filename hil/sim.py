@@ -25,9 +25,9 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from hil.control.design import ControllerDesign, build_design
+from hil.control.design import ControllerDesign
 from hil.control.laws import ControlLaw
-from hil.control.registry import make_law, settings_for_law
+from hil.control.registry import design_law, make_law, settings_for_law
 from hil.metrics import compute_metrics
 from hil.params import N_CHANNELS, RigParameters
 from hil.reference import Reference, Step, from_command
@@ -418,7 +418,9 @@ def run_scenario(
     law = law_name or setup.default_law
     if design is None:
         settings = settings_for_law(law, {**setup.law_settings, **(overrides or {})})
-        design = build_design(setup.params, setup.control_period_s, settings, law_name=law)
+        design, control_law = design_law(law, setup.params, setup.control_period_s, settings)
+    else:
+        control_law = make_law(law, design)
     faults = setup.faults if setup.faults is not None else FaultSet()
     if extra_faults:
         faults = faults.with_fault(*extra_faults)
@@ -427,7 +429,7 @@ def run_scenario(
     hooks.setdefault("measure", make_measure(setup, faults))
     result = run_closed_loop(
         plant,
-        make_law(law, design),
+        control_law,
         setup.reference,
         duration_s=duration_s if duration_s is not None else setup.duration_s,
         control_period_s=setup.control_period_s,

@@ -8,14 +8,15 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from hil.cli.common import (
+from hil.node_cli import (
+    ScenarioSetup,
     SetupError,
     add_run_dir_argument,
     add_scenario_arguments,
     fail,
     install_stop_handlers,
     make_run_dir,
-    resolve,
+    resolve_scenario,
     start_telemetry,
     write_json,
 )
@@ -33,7 +34,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Emulate the actuator electronics of three EHAs and the rudder on a CAN bus.",
     )
     add_bus_arguments(parser)
-    add_scenario_arguments(parser, law=False)
+    add_scenario_arguments(parser)
     add_run_dir_argument(parser)
     parser.add_argument("--lockstep", action="store_true", help="advance one period per SimStep frame")
     parser.add_argument("--period", type=float, default=None, help="control period [s] (default: the scenario's)")
@@ -58,7 +59,7 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def plant_and_sensors(setup: Any, substep_s: float = 1e-4) -> tuple[Plant, SensorModel]:
+def plant_and_sensors(setup: ScenarioSetup, substep_s: float = 1e-4) -> tuple[Plant, SensorModel]:
     """The scenario's plant (with its faults) and sensor model; ``plant-emulator`` and ``hil run`` share it.
 
     Raises
@@ -91,7 +92,7 @@ def summary_dict(summary: EmulatorSummary) -> dict[str, Any]:
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        setup = resolve(args)
+        setup = resolve_scenario(args)
     except SetupError as exc:
         return fail("plant-emulator", exc)
     scenario = setup.scenario

@@ -25,8 +25,8 @@ from typing import Any
 import numpy as np
 
 from hil.analysis.tables import markdown_table, write_json
-from hil.control.design import ControllerDesign, DesignError, build_design
-from hil.control.registry import LAW_NAMES, make_law, settings_for_law
+from hil.control.design import ControllerDesign, DesignError
+from hil.control.registry import LAW_NAMES, design_law, make_law, settings_for_law
 from hil.control.settings import SettingsError
 from hil.params import N_CHANNELS
 from hil.sim import SimError, SimResult, SimSetup, make_measure, resolve_scenario, run_closed_loop
@@ -59,7 +59,7 @@ def design_for(setup: SimSetup, law: str, overrides: Mapping[str, Any] | None = 
     settings = settings_for_law(law, {**setup.law_settings, **(overrides or {})})
     key = (setup.params, setup.control_period_s, settings, law)
     if key not in _DESIGNS:
-        _DESIGNS[key] = build_design(setup.params, setup.control_period_s, settings, law_name=law)
+        _DESIGNS[key] = design_law(law, setup.params, setup.control_period_s, settings).design
     return _DESIGNS[key]
 
 

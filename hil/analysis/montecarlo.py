@@ -26,8 +26,8 @@ from numpy.typing import NDArray
 
 from hil.analysis.compare import _pyplot
 from hil.analysis.tables import markdown_table, write_json
-from hil.control.design import ControllerDesign, DesignError, build_design
-from hil.control.registry import LAW_NAMES, make_law, settings_for_law
+from hil.control.design import ControllerDesign, DesignError
+from hil.control.registry import LAW_NAMES, design_law, make_law, settings_for_law
 from hil.metrics import compute_metrics
 from hil.params import N_CHANNELS, ChannelParameters, RigParameters, RudderParameters
 from hil.reference import Reference, Step
@@ -303,7 +303,7 @@ def monte_carlo(
     out = []
     for law in laws:
         try:
-            design = build_design(nominal, control_period_s, settings_for_law(law), law_name=law)
+            design = design_law(law, nominal, control_period_s, settings_for_law(law)).design
         except DesignError as exc:
             out.append(LawSpread(law, n_rigs, 0, np.array([]), np.array([]), np.array([]), refused=str(exc)))
             continue

@@ -77,8 +77,7 @@ def run_loop(args: argparse.Namespace) -> int:
     import can
     import psutil
 
-    from hil.control.design import build_design
-    from hil.control.registry import make_law, settings_for_law
+    from hil.control.registry import design_law, settings_for_law
     from hil.reference import from_command
     from hil.runtime.controller_node import ControllerConfig, ControllerNode
     from hil.runtime.hygiene import apply_hygiene, release_gc
@@ -92,7 +91,7 @@ def run_loop(args: argparse.Namespace) -> int:
     period = scenario.control_period_s
     # Realtime: the emulator applies each command one period later, so the design is checked with that delay.
     settings = settings_for_law(args.law, {"transport_delay_ticks": 1})
-    law = make_law(args.law, build_design(scenario.params, period, settings, law_name=args.law))
+    law = design_law(args.law, scenario.params, period, settings).law
     # A step every second keeps the loop busy over the whole run.
     amplitude = scenario.command.amplitude_rad or 0.05
 

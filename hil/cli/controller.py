@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from hil.cli.common import (
+    RigSetup,
     SetupError,
     add_run_dir_argument,
     add_scenario_arguments,
@@ -55,6 +56,9 @@ def add_controller_arguments(parser: argparse.ArgumentParser) -> None:
     rt.add_argument("--mlockall", action="store_true", help="lock the process's memory")
     rt.add_argument("--spin-us", type=float, default=200.0, help="spin this long before each deadline [us]")
     parser.add_argument("--summary-json", type=Path, default=None, help="write the end-of-run summary here")
+    parser.add_argument("--design", type=Path, default=None, metavar="FILE",
+                        help="run the checked design saved by `hil design --save FILE` (no scipy, no design at "
+                             "start); refused unless made for this law, settings, period and rig")
 
 
 def register(subparsers: Any) -> None:
@@ -86,7 +90,7 @@ def summary_dict(summary: ControllerSummary) -> dict[str, Any]:
     }
 
 
-def controller_config(args: argparse.Namespace, setup: Any) -> ControllerConfig:
+def controller_config(args: argparse.Namespace, setup: RigSetup) -> ControllerConfig:
     """The node's configuration from the options of :func:`add_controller_arguments` (``hil controller``
     and ``hil run`` share them)."""
     return ControllerConfig(
@@ -100,7 +104,7 @@ def controller_config(args: argparse.Namespace, setup: Any) -> ControllerConfig:
 def run(args: argparse.Namespace) -> int:
     try:
         setup = resolve(args)
-        law = setup.law()
+        law = setup.designed_law(args.design).law
     except SetupError as exc:
         return fail("hil controller", exc)
     scenario = setup.scenario

@@ -4,14 +4,15 @@ from __future__ import annotations
 
 import argparse
 import sys
-from typing import TextIO
+from pathlib import Path
+from typing import TYPE_CHECKING, TextIO
 
 import numpy as np
 
-from hil.control.design import ControllerDesign, DesignError, build_design
-from hil.control.model import STATE_NAMES, STATE_UNITS
-from hil.control.registry import LAW_NAMES, UnknownLawError, settings_for_law
-from hil.control.settings import SettingsError, parse_assignments
+from hil.cli.common import LAW_NAMES
+
+if TYPE_CHECKING:
+    from hil.control.design import ControllerDesign
 
 
 def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -25,6 +26,9 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     parser.add_argument("--law", default="paper", choices=LAW_NAMES, help="law whose coupled loop is checked")
     parser.add_argument("--period", type=float, default=None, help="control period [s] (default: the scenario's)")
     parser.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a controller setting")
+    parser.add_argument("--save", type=Path, default=None, metavar="FILE",
+                        help="also save the checked design (npz + JSON metadata) for `hil controller --design FILE`; "
+                             "a realtime controller designs with --set transport_delay_ticks=1")
     parser.set_defaults(func=run)
 
 
@@ -34,6 +38,8 @@ def _fmt_poles(poles: np.ndarray) -> str:
 
 def print_design(design: ControllerDesign, out: TextIO | None = None) -> None:
     """Write the design report to ``out`` (stdout by default)."""
+    from hil.control.model import STATE_NAMES, STATE_UNITS
+
     stream = out if out is not None else sys.stdout
     w = stream.write
     st = design.settings
@@ -82,6 +88,10 @@ def print_design(design: ControllerDesign, out: TextIO | None = None) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from hil.control.design import DesignError
+    from hil.control.design_file import save_design
+    from hil.control.registry import UnknownLawError, design_law, settings_for_law
+    from hil.control.settings import SettingsError, parse_assignments
     from hil.sim import SimError, resolve_scenario
 
     try:
@@ -89,9 +99,17 @@ def run(args: argparse.Namespace) -> int:
         overrides = {**setup.law_settings, **parse_assignments(args.set)}
         settings = settings_for_law(args.law, overrides)
         period = args.period if args.period is not None else setup.control_period_s
-        design = build_design(setup.params, period, settings, law_name=args.law)
+        design = design_law(args.law, setup.params, period, settings).design
     except (DesignError, SettingsError, UnknownLawError, SimError) as exc:
         print(f"hil design: design refused: {exc}", file=sys.stderr)
         return 2
     print_design(design)
+    if args.save is not None:
+        try:
+            save_design(args.save, design)
+        except OSError as exc:
+            print(f"hil design: --save {args.save}: {exc}", file=sys.stderr)
+            return 2
+        print(f"saved the checked design of law {args.law} to {args.save} (run it with `hil controller --design "
+              f"{args.save}` and the same scenario, law, period and settings)")
     return 0

@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from hil.cli.common import (
+    RigSetup,
     SetupError,
     add_run_dir_argument,
     add_scenario_arguments,
@@ -128,6 +129,8 @@ def _run_two_processes(args: argparse.Namespace, name: str, run_dir: Path) -> in
         controller_cmd += ["--law", args.law]
     for item in args.settings:
         controller_cmd += ["--set", item]
+    if args.design is not None:
+        controller_cmd += ["--design", str(args.design)]
     emulator = subprocess.Popen(emulator_cmd)
     print(f"hil run: plant emulator pid {emulator.pid}, controller starting on {args.channel}", flush=True)
     try:
@@ -142,7 +145,7 @@ def _run_two_processes(args: argparse.Namespace, name: str, run_dir: Path) -> in
     return code
 
 
-def _run_in_process(args: argparse.Namespace, setup: Any, run_dir: Path) -> int:
+def _run_in_process(args: argparse.Namespace, setup: RigSetup, run_dir: Path) -> int:
     import can
 
     from hil.cli.common import start_telemetry
@@ -157,7 +160,7 @@ def _run_in_process(args: argparse.Namespace, setup: Any, run_dir: Path) -> int:
     scenario = setup.scenario
     period = setup.control_period_s
     try:
-        law = setup.law()
+        law = setup.designed_law(args.design).law
     except SetupError as exc:
         return fail("hil run", exc)
     channel = f"hil-run-{os.getpid()}"

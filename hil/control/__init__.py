@@ -8,16 +8,20 @@ Modules, one concept each:
 ``lyapunov``   Lyapunov matrix ``P`` of (13)
 ``sync_law``   the exact algebraic solution of law (24) for ``z_n`` (both readings of (14))
 ``settings``   ``ControllerSettings``: every gain and pole, with ``key=value`` overrides
-``design``     ``ControllerDesign`` (built once) and the coupled closed-loop check
+``design``     ``ControllerDesign``: the gains, built once (scipy only inside ``build_design``)
 ``laws``       the law objects (``reset()`` / ``step(inputs) -> outputs``)
-``registry``   laws by name: ``none``, ``force-eq``, ``paper``, ``paper+force-eq``, ...
+``check``      the coupled closed-loop check of a law (from a factory ``design -> law``)
+``registry``   laws by name (``none``, ``force-eq``, ``paper``, ``paper+force-eq``) and
+               ``design_law``: the checked design and its law, together
+``design_file`` a checked design saved to ``.npz`` and loaded without scipy
 """
 
 from __future__ import annotations
 
-from hil.control.design import ControllerDesign, DesignError, build_design, check_coupled
+from hil.control.check import check_coupled, check_design
+from hil.control.design import ControllerDesign, DesignError, build_design
 from hil.control.laws import ControlLaw, LawInputs, LawOutputs
-from hil.control.registry import LAW_NAMES, make_law
+from hil.control.registry import LAW_NAMES, DesignedLaw, design_law, make_law
 from hil.control.settings import ControllerSettings, SettingsError
 
 __all__ = [
@@ -26,10 +30,13 @@ __all__ = [
     "ControllerDesign",
     "ControllerSettings",
     "DesignError",
+    "DesignedLaw",
     "LawInputs",
     "LawOutputs",
     "SettingsError",
     "build_design",
     "check_coupled",
+    "check_design",
+    "design_law",
     "make_law",
 ]

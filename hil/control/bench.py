@@ -22,7 +22,7 @@ def bench(ticks: int = 20_000) -> dict[str, tuple[float, float, float]]:
     rng = np.random.default_rng(0)
     results = {}
     for name in LAW_NAMES:
-        law = make_law(name, build_design(params, 1e-3, settings_for_law(name), check=False))
+        law = make_law(name, build_design(params, 1e-3, settings_for_law(name)))
         inp = law.inputs
         samples = np.empty(ticks)
         for k in range(ticks):

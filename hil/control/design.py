@@ -1,4 +1,4 @@
-"""Controller design, built once, and the coupled closed-loop check.
+"""Controller design: the gains, computed once from the rig parameters.
 
 :func:`build_design` turns ``RigParameters`` + control period + settings into a
 :class:`ControllerDesign`: for every number of active channels ``N = 1, 2, 3``
@@ -6,35 +6,23 @@ the per-channel model (7) (rudder share ``J_r/N``, ``b_r/N``, nominal = mean
 channel), its exact ZOH, the modal gain ``K``, the feed-forward, the observer,
 the Lyapunov matrix ``P`` of (13), the switching direction ``B_m^T P`` and ``h``.
 
-:func:`check_coupled` builds the linear part of the *implemented* closed loop
-(coupled plant with each channel's own ``K_Qx`` + three observers + reference
-model + law integrators) by probing the law's ``step()`` with small state
-vectors, and returns its eigenvalues; :func:`build_design` refuses
-(:class:`DesignError`) any design whose coupled loop is unstable or lacks the
-required margin, for every subset of healthy channels.
+A design from :func:`build_design` is not checked yet: :mod:`hil.control.check`
+closes the coupled loop of a law on it, and :func:`hil.control.registry.design_law`
+returns the checked design together with the law it was checked for.
+
+This module imports scipy (pole placement, Lyapunov) only inside :func:`build_design`:
+its types load without it, so a saved design (:mod:`hil.control.design_file`) runs a
+controller that never imports scipy.
 """
 
 from __future__ import annotations
 
-import dataclasses
-import itertools
 from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
 
-from hil.control.lyapunov import LyapunovError, solve_lyapunov
-from hil.control.modal import PolePlacementError, default_modal_poles, place_scaled
-from hil.control.model import (
-    IDX_THETA,
-    N_STATES,
-    ChannelModel,
-    channel_matrices,
-    channel_model,
-    coupled_model,
-    zoh,
-)
-from hil.control.observer import observer_gain
+from hil.control.model import IDX_THETA, N_STATES, ChannelModel, channel_matrices, channel_model, zoh
 from hil.control.settings import ControllerSettings
 from hil.params import N_CHANNELS, RigParameters
 
@@ -124,7 +112,7 @@ class CoupledCheck:
     period_s : float
         Control period [s].
     operating_point : str
-        Which plant linearisation (see :func:`operating_points`).
+        Which plant linearisation (see :func:`hil.control.check.operating_points`).
     gain_margin_low, gain_margin_high : float
         Range of a common actuator gain factor ``alpha`` (plant input ``alpha u``)
         keeping the coupled loop stable, searched over [0.05, 20].
@@ -163,9 +151,11 @@ class ControllerDesign:
     h_A : float
         Switching gain used by the law [A].
     coupled : tuple of CoupledCheck
-        Filled by :func:`build_design` (empty when built with ``check=False``).
-    law_name : str
-        The law the coupled check was run for.
+        The coupled checks this design passed (empty: not checked, as :func:`build_design`
+        returns it).
+    law_name : str or None
+        The law the coupled check was run for (None: not checked). A checked design runs
+        only that law (:func:`hil.control.registry.make_law`).
     """
 
     params: RigParameters
@@ -174,7 +164,7 @@ class ControllerDesign:
     by_n_active: dict[int, ChannelDesign]
     h_A: float
     coupled: tuple[CoupledCheck, ...] = field(default=())
-    law_name: str = "paper"
+    law_name: str | None = None
 
     def for_n(self, n_active: int) -> ChannelDesign:
         """The per-channel design for ``n_active`` healthy channels (1..3)."""
@@ -184,6 +174,11 @@ class ControllerDesign:
 def _channel_design(
     params: RigParameters, period_s: float, settings: ControllerSettings, n_active: int
 ) -> ChannelDesign:
+    # scipy is imported here, not at the top: a saved design loads without it (see the module docstring).
+    from hil.control.lyapunov import LyapunovError, solve_lyapunov
+    from hil.control.modal import PolePlacementError, default_modal_poles, place_scaled
+    from hil.control.observer import observer_gain
+
     nominal = params.nominal_channel()
     model = channel_model(nominal, params.rudder, n_active, settings.current_limit_A)
     A, B = model.A, model.B
@@ -261,229 +256,27 @@ def build_design(
     params: RigParameters,
     period_s: float,
     settings: ControllerSettings | None = None,
-    *,
-    law_name: str = "paper",
-    check: bool = True,
 ) -> ControllerDesign:
-    """Design the controller and (by default) check the coupled loop of ``law_name``.
+    """Design the controller (not checked: see :func:`hil.control.registry.design_law`).
 
     Parameters
     ----------
     params : RigParameters
-        Rig parameters; the design model is the mean channel, the coupled check
-        uses every channel's own parameters.
+        Rig parameters; the design model is the mean channel.
     period_s : float
         Control period [s].
     settings : ControllerSettings, optional
         Gains and poles (defaults if omitted), adapted to ``period_s`` by
         :meth:`ControllerSettings.for_period` (unchanged at 1 ms).
-    law_name : str
-        Law whose linear part is checked (see :mod:`hil.control.registry`).
-    check : bool
-        Run the coupled check and refuse unstable designs.
 
     Raises
     ------
     DesignError
-        Uncontrollable/unobservable model, non-Hurwitz ``A_M``, non-positive-definite
-        ``P``, or a coupled closed loop that is unstable or lacks the margin.
+        Uncontrollable/unobservable model, non-Hurwitz ``A_M`` or non-positive-definite ``P``.
     """
     settings = (settings or ControllerSettings()).for_period(period_s)
     if not period_s > 0.0:
         raise DesignError(f"control period must be > 0 s, got {period_s}")
     by_n = {n: _channel_design(params, period_s, settings, n) for n in range(1, N_CHANNELS + 1)}
     h = by_n[N_CHANNELS].h_bound_A if settings.h_from_bound else settings.h
-    design = ControllerDesign(
-        params=params, period_s=period_s, settings=settings, by_n_active=by_n, h_A=h, law_name=law_name
-    )
-    if not check:
-        return design
-    checks = []
-    for point, plant_params in operating_points(params).items():
-        for m in range(N_CHANNELS, 0, -1):
-            for active in itertools.combinations(range(N_CHANNELS), m):
-                result = check_coupled(design, law_name, active, plant_params=plant_params, label=point)
-                checks.append(result)
-                if not result.slowest_rad_s <= -settings.stability_margin_rad_s:
-                    raise DesignError(
-                        f"coupled closed loop of law {law_name!r} with healthy channels "
-                        f"{[a + 1 for a in active]} at the {point} operating point is "
-                        f"{'unstable' if result.slowest_rad_s >= 0 else 'too slow'}: "
-                        f"slowest pole log|z|/T = {result.slowest_rad_s:.1f} 1/s "
-                        f"(required <= {-settings.stability_margin_rad_s:.1f})"
-                    )
-    return ControllerDesign(
-        params=params,
-        period_s=period_s,
-        settings=settings,
-        by_n_active=by_n,
-        h_A=h,
-        coupled=tuple(checks),
-        law_name=law_name,
-    )
-
-
-def operating_points(params: RigParameters) -> dict[str, RigParameters]:
-    """Plant linearisations the coupled check covers.
-
-    ``"nominal"``: each channel's ``K_QP`` as given; ``"valve-null"``: ``K_QP = 0``,
-    the slope of the square-root orifice law at zero spool, where the plant has the
-    least damping (the loop ends there after every move).
-    """
-    null = RigParameters(channels=tuple(dataclasses.replace(c, kqp=0.0) for c in params.channels), rudder=params.rudder)
-    return {"nominal": params, "valve-null": null}
-
-
-def closed_loop_blocks(
-    design: ControllerDesign,
-    law_name: str,
-    active: tuple[int, ...],
-    plant_params: RigParameters | None = None,
-) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
-    """Linear maps of the implemented loop, found by probing the law's ``step()``.
-
-    Returns ``(A_p, B_p, U_x, U_c, C_x, C_c)``: plant ``x' = A_p x + B_p u``; law
-    current ``u = U_x x + U_c c``; law state ``c' = C_x x + C_c c`` (``c`` = the
-    law's state vector, see ``ControlLaw.state_vector``). Amplitudes are small so
-    saturations and the boundary layer stay linear; a pure ``sign`` switching term
-    (``boundary_layer = 0``) has no linear part and is left out.
-    """
-    from hil.control.registry import make_law  # laws depend on this module
-
-    params = plant_params if plant_params is not None else design.params
-    cm = coupled_model(params, active)
-    A_p, B_p = zoh(cm.A, cm.B, design.period_s)
-    Cm = cm.measurement_matrix(params)
-    law = make_law(law_name, design)
-    law.linear_probe = True
-    healthy = np.zeros(N_CHANNELS, dtype=bool)
-    healthy[list(active)] = True
-    n_x = A_p.shape[0]
-    c0 = law.state_vector()
-    n_c = c0.shape[0]
-    # Probe scale: a tiny fraction of each state's envelope.
-    x_scale = np.zeros(n_x)
-    s = design.for_n(len(active)).model.state_scale
-    x_scale[0:2] = s[0:2]
-    for k in range(len(active)):
-        x_scale[2 + 4 * k : 6 + 4 * k] = s[2:6]
-    c_scale = law.state_scale()
-    eps = 1e-6
-    U_x = np.zeros((len(active), n_x))
-    U_c = np.zeros((len(active), n_c))
-    C_x = np.zeros((n_c, n_x))
-    C_c = np.zeros((n_c, n_c))
-    inputs = law.inputs
-    for j in range(n_x + n_c):
-        x = np.zeros(n_x)
-        c = np.zeros(n_c)
-        if j < n_x:
-            x[j] = eps * x_scale[j]
-            unit = x[j]
-        else:
-            c[j - n_x] = eps * c_scale[j - n_x]
-            unit = c[j - n_x]
-        law.set_state_vector(c, healthy)
-        y = Cm @ x
-        inputs.theta_ref_rad = 0.0
-        inputs.position_m[:] = 0.0
-        inputs.force_N[:] = 0.0
-        for k, n in enumerate(active):
-            inputs.position_m[n] = y[2 * k]
-            inputs.force_N[n] = y[2 * k + 1]
-        inputs.rudder_angle_rad = np.nan
-        inputs.rudder_rate_rad_s = np.nan
-        inputs.pressure_Pa[:] = np.nan
-        inputs.spool_m[:] = np.nan
-        inputs.healthy[:] = healthy
-        out = law.step(inputs)
-        u = out.current_A[list(active)] / unit
-        c_next = law.state_vector() / unit
-        if j < n_x:
-            U_x[:, j] = u
-            C_x[:, j] = c_next
-        else:
-            U_c[:, j - n_x] = u
-            C_c[:, j - n_x] = c_next
-    return A_p, B_p, U_x, U_c, C_x, C_c
-
-
-def _closed_loop(blocks: tuple[FloatArray, ...], alpha: float, delay: int = 0) -> FloatArray:
-    A_p, B_p, U_x, U_c, C_x, C_c = blocks
-    if delay == 0:
-        top = np.hstack([A_p + alpha * B_p @ U_x, alpha * B_p @ U_c])
-        bottom = np.hstack([C_x, C_c])
-        return np.vstack([top, bottom])
-    # One period of transport delay: the plant integrates the previous tick's command, kept as state.
-    n_x, n_c, n_u = A_p.shape[0], C_c.shape[0], U_x.shape[0]
-    return np.block([
-        [A_p, np.zeros((n_x, n_c)), alpha * B_p],
-        [C_x, C_c, np.zeros((n_c, n_u))],
-        [U_x, U_c, np.zeros((n_u, n_u))],
-    ])
-
-
-def _spectral_radius(blocks: tuple[FloatArray, ...], alpha: float, delay: int = 0) -> float:
-    return float(np.max(np.abs(np.linalg.eigvals(_closed_loop(blocks, alpha, delay)))))
-
-
-def check_coupled(
-    design: ControllerDesign,
-    law_name: str,
-    active: tuple[int, ...] = (0, 1, 2),
-    *,
-    plant_params: RigParameters | None = None,
-    label: str = "nominal",
-) -> CoupledCheck:
-    """Eigenvalues and margins of the coupled closed loop for the healthy channels ``active``.
-
-    Parameters
-    ----------
-    design : ControllerDesign
-        The design (built with or without ``check``).
-    law_name : str
-        Law whose linear part is analysed.
-    active : tuple of int
-        Healthy channels (0-based); the others are detached from the rudder.
-    plant_params : RigParameters, optional
-        Plant linearisation to close the loop on (default: the design's parameters).
-    label : str
-        Name of the operating point, kept in the result.
-    """
-    blocks = closed_loop_blocks(design, law_name, tuple(active), plant_params)
-    delay = design.settings.transport_delay_ticks
-    eig = np.asarray(np.linalg.eigvals(_closed_loop(blocks, 1.0, delay)), dtype=complex)
-    radius = float(np.max(np.abs(eig)))
-    slowest = float(np.log(max(radius, 1e-300)) / design.period_s)
-
-    def stable(alpha: float) -> bool:
-        return _spectral_radius(blocks, alpha, delay) < 1.0
-
-    low, high = 1.0, 1.0
-    if radius < 1.0:
-        low = _edge(stable, 1.0, 0.05)
-        high = _edge(stable, 1.0, 20.0)
-    return CoupledCheck(
-        active=tuple(active),
-        eigenvalues_z=eig,
-        slowest_rad_s=slowest,
-        gain_margin_low=low,
-        gain_margin_high=high,
-        period_s=design.period_s,
-        operating_point=label,
-    )
-
-
-def _edge(stable: object, inside: float, outside: float, iterations: int = 12) -> float:
-    """Bisect (geometrically) for the stability edge between ``inside`` and ``outside``."""
-    assert callable(stable)
-    if stable(outside):
-        return outside
-    a, b = inside, outside
-    for _ in range(iterations):
-        mid = float(np.sqrt(a * b))
-        if stable(mid):
-            a = mid
-        else:
-            b = mid
-    return a
+    return ControllerDesign(params=params, period_s=period_s, settings=settings, by_n_active=by_n, h_A=h)

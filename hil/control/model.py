@@ -21,7 +21,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
 from numpy.typing import NDArray
 
 from hil.params import ChannelParameters, RigParameters, RudderParameters
@@ -192,6 +191,8 @@ def zoh(A: FloatArray, B: FloatArray, period_s: float) -> tuple[FloatArray, Floa
     M = np.zeros((n + m, n + m))
     M[:n, :n] = A
     M[:n, n:] = B
+    import scipy.linalg  # here, not at the top: a saved design's law loads this module without scipy
+
     E = scipy.linalg.expm(M * period_s)
     return E[:n, :n].copy(), E[:n, n:].copy()
 

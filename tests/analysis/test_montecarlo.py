@@ -16,8 +16,7 @@ from hil.analysis.montecarlo import (
     rig_stable,
     run_batch,
 )
-from hil.control.design import build_design
-from hil.control.registry import settings_for_law
+from hil.control.registry import design_law, settings_for_law
 from hil.params import ChannelParameters, RigParameters, RudderParameters
 from hil.reference import Step
 from hil.sim import run_scenario
@@ -39,7 +38,7 @@ def test_draws_stay_within_tolerances_and_repeat() -> None:
 
 
 def test_batch_loop_matches_single_rig_loop() -> None:
-    design = build_design(RigParameters.paper(), 1e-3, settings_for_law("paper"), law_name="paper")
+    design = design_law("paper", RigParameters.paper(), 1e-3, settings_for_law("paper")).design
     single, _ = run_scenario("paper", "paper", duration_s=0.03, design=design)
     other = RigParameters.paper().with_channel(0, kqx=2.5)
     batch = run_batch(

@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 
 from hil.cli import main
-from hil.control.design import DesignError, build_design, check_coupled
-from hil.control.registry import LAW_NAMES, settings_for_law
+from hil.control.check import check_coupled
+from hil.control.design import DesignError, build_design
+from hil.control.registry import LAW_NAMES, design_law, law_factory, settings_for_law
 from hil.control.settings import ControllerSettings, SettingsError
 from hil.params import RigParameters
 
@@ -16,7 +17,7 @@ PARAMS = RigParameters.paper()
 
 @pytest.mark.parametrize("law", LAW_NAMES)
 def test_default_design_is_stable_when_coupled(law: str) -> None:
-    design = build_design(PARAMS, 1e-3, settings_for_law(law), law_name=law)
+    design = design_law(law, PARAMS, 1e-3, settings_for_law(law)).design
     # 2 operating points x 7 subsets of healthy channels.
     assert len(design.coupled) == 14
     for c in design.coupled:
@@ -26,8 +27,8 @@ def test_default_design_is_stable_when_coupled(law: str) -> None:
 
 
 def test_coupled_loop_has_plant_observer_and_reference_states() -> None:
-    design = build_design(PARAMS, 1e-3, check=False)
-    c = check_coupled(design, "none")
+    design = build_design(PARAMS, 1e-3)
+    c = check_coupled(design, law_factory("none"))
     assert c.eigenvalues_z.shape == (14 + 18 + 6,)
 
 
@@ -35,14 +36,14 @@ def test_unstable_coupled_design_is_refused() -> None:
     # A per-channel-stable design whose coupled loop is unstable: a high force-eq gain.
     settings = ControllerSettings(kp_force=2e-4, ki_force=0.0)
     with pytest.raises(DesignError, match="unstable"):
-        build_design(PARAMS, 1e-3, settings, law_name="force-eq")
+        design_law("force-eq", PARAMS, 1e-3, settings)
 
 
 def test_moving_hydraulic_poles_is_checked_not_assumed() -> None:
     # NOTES.md: a strongly synchronising per-channel design can be unstable coupled.
     settings = ControllerSettings(k_deflection=5000.0)
     with pytest.raises(DesignError, match="coupled closed loop"):
-        build_design(PARAMS, 1e-3, settings, law_name="paper")
+        design_law("paper", PARAMS, 1e-3, settings)
 
 
 def test_invalid_settings_are_refused() -> None:
@@ -64,7 +65,7 @@ def test_hil_design_prints_and_refuses(capsys: pytest.CaptureFixture[str]) -> No
 
 
 def test_h_from_bound_and_per_law_defaults() -> None:
-    design = build_design(PARAMS, 1e-3, ControllerSettings(h_from_bound=True), check=False)
+    design = build_design(PARAMS, 1e-3, ControllerSettings(h_from_bound=True))
     assert design.h_A == pytest.approx(design.for_n(3).h_bound_A)
     assert design.h_A > design.settings.current_limit_A  # the bound is far too conservative here
     combo = settings_for_law("paper+force-eq", {"ki_force": "2e-4"})

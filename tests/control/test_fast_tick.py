@@ -69,7 +69,7 @@ VARIANTS: dict[str, dict[str, Any]] = {
 @pytest.mark.parametrize("variant", sorted(VARIANTS))
 @pytest.mark.parametrize("law", LAW_NAMES)
 def test_tick_matches_reference_with_faults_missing_samples_and_limits(law: str, variant: str) -> None:
-    design = build_design(PARAMS, 1e-3, settings_for_law(law, VARIANTS[variant]), check=False)
+    design = build_design(PARAMS, 1e-3, settings_for_law(law, VARIANTS[variant]))
     reference, fast = _pair(law, design)
     state = design.for_n(3).model.state_scale  # envelope of each state: the size rounding is relative to
     limit = design.settings.current_limit_A
@@ -134,7 +134,7 @@ def _run(law_obj: Any, setup: Any, duration_s: float, healthy: Any) -> SimResult
 @pytest.mark.parametrize("law", LAW_NAMES)
 def test_sim_trajectories_match_reference(law: str) -> None:
     setup = resolve_scenario("paper")
-    design = build_design(setup.params, setup.control_period_s, settings_for_law(law), check=False)
+    design = build_design(setup.params, setup.control_period_s, settings_for_law(law))
     reference, fast = _pair(law, design)
 
     def healthy(k: int) -> np.ndarray:

@@ -11,7 +11,7 @@ from hil.control.registry import LAW_NAMES, UnknownLawError, make_law
 from hil.params import RigParameters
 
 PARAMS = RigParameters.paper()
-DESIGN = build_design(PARAMS, 1e-3, check=False)
+DESIGN = build_design(PARAMS, 1e-3)
 K_STIFF = PARAMS.channels[0].stiffness
 R = PARAMS.rudder.lever_arm
 

@@ -12,7 +12,7 @@ from hil.control.model import IDX_THETA, channel_model
 from hil.params import RigParameters
 
 PARAMS = RigParameters.paper()
-DESIGN = build_design(PARAMS, 1e-3, check=False)
+DESIGN = build_design(PARAMS, 1e-3)
 
 
 @pytest.mark.parametrize("n_active", [1, 2, 3])

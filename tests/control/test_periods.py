@@ -11,7 +11,7 @@ import pytest
 
 from hil.cli import main
 from hil.control.design import DesignError, build_design
-from hil.control.registry import LAW_NAMES, settings_for_law
+from hil.control.registry import LAW_NAMES, design_law, settings_for_law
 from hil.control.settings import REFERENCE_PERIOD_S, ControllerSettings, SettingsError
 from hil.params import RigParameters
 
@@ -21,7 +21,7 @@ PARAMS = RigParameters.paper()
 @pytest.mark.parametrize("period_s", [2e-3, 5e-3])
 @pytest.mark.parametrize("law", LAW_NAMES)
 def test_default_design_passes_the_coupled_check_at_slower_periods(law: str, period_s: float) -> None:
-    design = build_design(PARAMS, period_s, settings_for_law(law), law_name=law)
+    design = design_law(law, PARAMS, period_s, settings_for_law(law)).design
     assert len(design.coupled) == 14
     for c in design.coupled:
         assert np.max(np.abs(c.eigenvalues_z)) < 1.0
@@ -32,7 +32,7 @@ def test_default_design_passes_the_coupled_check_at_slower_periods(law: str, per
 def test_one_millisecond_settings_are_left_alone() -> None:
     settings = settings_for_law("paper+force-eq")
     assert settings.for_period(REFERENCE_PERIOD_S) is settings
-    assert build_design(PARAMS, 1e-3, settings, check=False).settings is settings
+    assert build_design(PARAMS, 1e-3, settings).settings is settings
 
 
 def test_rule_slows_the_observer_and_scales_the_gains() -> None:
@@ -59,9 +59,9 @@ def test_rule_slows_the_observer_and_scales_the_gains() -> None:
 def test_without_the_rule_slower_periods_are_refused() -> None:
     literal = {"period_scaling": "false"}
     with pytest.raises(DesignError, match="observer poles not placed"):
-        build_design(PARAMS, 5e-3, settings_for_law("none", literal), law_name="none")
+        design_law("none", PARAMS, 5e-3, settings_for_law("none", literal))
     with pytest.raises(DesignError, match="unstable"):
-        build_design(PARAMS, 2e-3, settings_for_law("paper", literal), law_name="paper")
+        design_law("paper", PARAMS, 2e-3, settings_for_law("paper", literal))
 
 
 @pytest.mark.parametrize("law", LAW_NAMES)

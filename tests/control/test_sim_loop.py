@@ -25,7 +25,7 @@ def _plant() -> Any:
     return plant
 
 
-DESIGN = build_design(RigParameters.paper(), 1e-3, check=False)
+DESIGN = build_design(RigParameters.paper(), 1e-3)
 
 
 def test_row_j_is_state_at_tj_and_current_over_the_next_period() -> None:

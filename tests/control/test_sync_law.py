@@ -50,7 +50,7 @@ def _design(k_s: float, reading: str):  # type: ignore[no-untyped-def]
     key = (k_s, reading)
     if key not in _DESIGNS:
         settings_ = ControllerSettings(k_s=k_s, k_per_state=(), k_deflection=0.0, reading=reading)
-        _DESIGNS[key] = build_design(PARAMS, 1e-3, settings_, check=False)
+        _DESIGNS[key] = build_design(PARAMS, 1e-3, settings_)
     return _DESIGNS[key]
 
 
@@ -83,7 +83,7 @@ def test_scalar_k_closed_forms_equal_algebraic_solution(seed: int, k_s: float, h
 def test_diagonal_k_exact_form_with_a_channel_out(reading: str) -> None:
     k_diag = (1.0, 2.0, 500.0, 3.0, 7.0, 4.0)
     settings_ = ControllerSettings(k_per_state=k_diag, k_deflection=0.0, reading=reading)
-    design = build_design(PARAMS, 1e-3, settings_, check=False)
+    design = build_design(PARAMS, 1e-3, settings_)
     d = design.for_n(2)
     rng = np.random.default_rng(7)
     x = rng.normal(size=(3, 6)) * d.model.state_scale
@@ -101,7 +101,7 @@ def test_deflection_sync_matrix_exact_form(reading: str) -> None:
     settings_ = ControllerSettings(k_s=2.0, k_deflection=300.0, reading=reading)
     k = np.asarray(settings_.sync_matrix(PARAMS.rudder.lever_arm))
     assert k[2, 0] == pytest.approx(-300.0 * PARAMS.rudder.lever_arm) and k[2, 2] == pytest.approx(302.0)
-    d = build_design(PARAMS, 1e-3, settings_, check=False).for_n(3)
+    d = build_design(PARAMS, 1e-3, settings_).for_n(3)
     rng = np.random.default_rng(11)
     x = rng.normal(size=(3, 6)) * d.model.state_scale
     s = np.array([1.0, -1.0, 0.2])

@@ -8,8 +8,8 @@ from __future__ import annotations
 
 import pytest
 
-from hil.control.design import DesignError, build_design
-from hil.control.registry import settings_for_law
+from hil.control.design import DesignError
+from hil.control.registry import design_law, settings_for_law
 from hil.params import RigParameters
 
 PARAMS = RigParameters.paper()
@@ -18,12 +18,12 @@ PARAMS = RigParameters.paper()
 def test_zero_delay_paper_gains_are_refused_when_the_delay_is_modelled() -> None:
     settings = settings_for_law("paper", {"transport_delay_ticks": 1, "k_deflection": 500})
     with pytest.raises(DesignError, match="unstable"):
-        build_design(PARAMS, 1e-3, settings, law_name="paper")
+        design_law("paper", PARAMS, 1e-3, settings)
 
 
 @pytest.mark.parametrize("law", ["none", "paper", "force-eq", "paper+force-eq"])
 def test_realtime_defaults_pass_with_the_delay(law: str) -> None:
-    design = build_design(PARAMS, 1e-3, settings_for_law(law, {"transport_delay_ticks": 1}), law_name=law)
+    design = design_law(law, PARAMS, 1e-3, settings_for_law(law, {"transport_delay_ticks": 1})).design
     assert design.settings.transport_delay_ticks == 1
     assert all(c.slowest_rad_s < -5.0 for c in design.coupled)
 

@@ -12,8 +12,7 @@ from typing import Any
 import can
 import pytest
 
-from hil.control.design import build_design
-from hil.control.registry import make_law, settings_for_law
+from hil.control.registry import design_law, make_law, settings_for_law
 from hil.params import RigParameters
 from hil.runtime.controller_node import ControllerConfig, ControllerNode
 from hil.runtime.health import HealthSettings
@@ -33,7 +32,7 @@ def law(name: str = "paper", params: RigParameters | None = None, *, realtime: b
     key = f"{name}-{id(params) if params is not RigParameters.paper() else 'paper'}-{realtime}"
     if key not in _DESIGNS:
         settings = settings_for_law(name, {"transport_delay_ticks": int(realtime)})
-        _DESIGNS[key] = build_design(params, 1e-3, settings, law_name=name)
+        _DESIGNS[key] = design_law(name, params, 1e-3, settings).design
     return make_law(name, _DESIGNS[key])
 
 

@@ -106,8 +106,7 @@ def read_csv(path: Path) -> dict[str, np.ndarray]:
 
 
 def test_lockstep_over_vcan_equals_the_offline_sim_with_quantisation(vcan_channel: str, tmp_path: Path) -> None:
-    from hil.control.design import build_design
-    from hil.control.registry import make_law, settings_for_law
+    from hil.control.registry import design_law, settings_for_law
     from hil.reference import from_command
     from hil.scenario import load_scenario
     from hil.sim import run_closed_loop
@@ -127,7 +126,7 @@ def test_lockstep_over_vcan_equals_the_offline_sim_with_quantisation(vcan_channe
 
     sc = load_scenario("paper")
     wire = WireImage()
-    law = make_law("paper", build_design(sc.params, sc.control_period_s, settings_for_law("paper"), law_name="paper"))
+    law = design_law("paper", sc.params, sc.control_period_s, settings_for_law("paper")).law
     sim = run_closed_loop(
         Plant(sc.params, faults=sc.faults), law, from_command(sc.command, sc.duration_s),
         duration_s=sc.duration_s, control_period_s=sc.control_period_s,
