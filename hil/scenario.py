@@ -60,8 +60,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
-from hil.params import N_CHANNELS, ChannelParameters, RigParameters, RudderParameters
-from plant_emulator.faults import (
+from hil.faults import (
     RUDDER_SENSORS,
     SENSOR_NAMES,
     ConstantLoad,
@@ -70,8 +69,10 @@ from plant_emulator.faults import (
     FaultSet,
     LoadTorque,
     SensorBias,
+    SensorConfig,
     SensorDrift,
     SensorNoise,
+    SensorSpec,
     SensorStuck,
     SilentChannel,
     SineLoad,
@@ -80,7 +81,7 @@ from plant_emulator.faults import (
     ValveJam,
     ValveNullBias,
 )
-from plant_emulator.sensors import SensorConfig, SensorSpec
+from hil.params import N_CHANNELS, ChannelParameters, RigParameters, RudderParameters
 
 COMMAND_KINDS: tuple[str, ...] = ("step", "ramp", "sine", "chirp", "csv")
 FAULT_KINDS: tuple[str, ...] = (

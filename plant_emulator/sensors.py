@@ -2,8 +2,8 @@
 
 Per channel: attachment force, piston position, load pressure, spool position;
 on the rudder: angle and rate.  Each sensor adds ``bias + drift t + noise``
-(baseline from :class:`SensorConfig`) plus whatever sensor faults of a
-:class:`~plant_emulator.faults.FaultSet` are active; a stuck sensor repeats the
+(baseline from :class:`hil.faults.SensorConfig`) plus whatever sensor faults of a
+:class:`~hil.faults.FaultSet` are active; a stuck sensor repeats the
 value it gave when it stuck.  Noise comes from a seeded ``numpy`` generator
 (one draw of 14 normals per call, whatever the settings, so a run is
 reproducible from its seed).  No quantisation here: the CAN codec quantises.
@@ -12,14 +12,12 @@ reproducible from its seed).  No quantisation here: the CAN codec quantises.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
 
-from hil.params import N_CHANNELS, RigParameters
-
-from .faults import (
+from hil.faults import (
     CHANNEL_SENSORS,
     RUDDER_SENSORS,
     SENSOR_NAMES,
@@ -29,6 +27,11 @@ from .faults import (
     SensorNoise,
     SensorStuck,
 )
+from hil.faults import SensorConfig as SensorConfig  # the scenario's sensor settings, re-exported
+from hil.faults import SensorConfigError as SensorConfigError
+from hil.faults import SensorSpec as SensorSpec
+from hil.params import N_CHANNELS, RigParameters
+
 from .model import PlantState
 
 FloatArray = npt.NDArray[np.float64]
@@ -36,69 +39,6 @@ FloatArray = npt.NDArray[np.float64]
 # Index of each sensor in the flat 14-vector [force(3), position(3), pressure(3), spool(3), angle, rate].
 _OFFSET = {"force": 0, "position": 3, "pressure": 6, "spool": 9, "rudder_angle": 12, "rudder_rate": 13}
 N_SENSORS = 4 * N_CHANNELS + 2
-
-
-class SensorConfigError(ValueError):
-    """An invalid sensor setting (names the sensor and the field)."""
-
-
-@dataclass(frozen=True)
-class SensorSpec:
-    """Baseline imperfection of one kind of sensor (all channels alike).
-
-    Attributes
-    ----------
-    bias : float
-        Constant offset [sensor unit].
-    drift_per_s : float
-        Offset growth rate [sensor unit / s] from t = 0.
-    noise_std : float
-        White Gaussian noise standard deviation [sensor unit], >= 0.
-    """
-
-    bias: float = 0.0
-    drift_per_s: float = 0.0
-    noise_std: float = 0.0
-
-    def __post_init__(self) -> None:
-        for f in fields(self):
-            value = getattr(self, f.name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-                raise SensorConfigError(f"SensorSpec.{f.name} must be a finite number, got {value!r}")
-        if self.noise_std < 0.0:
-            raise SensorConfigError(f"SensorSpec.noise_std must be >= 0, got {self.noise_std}")
-
-
-@dataclass(frozen=True)
-class SensorConfig:
-    """Baseline settings of every sensor kind (units: N, m, Pa, m, rad, rad/s).
-
-    Attributes
-    ----------
-    force, position, pressure, spool : SensorSpec
-        Per-channel sensors (same spec on the three channels).
-    rudder_angle, rudder_rate : SensorSpec
-        Rudder sensors.
-    """
-
-    force: SensorSpec = field(default_factory=SensorSpec)
-    position: SensorSpec = field(default_factory=SensorSpec)
-    pressure: SensorSpec = field(default_factory=SensorSpec)
-    spool: SensorSpec = field(default_factory=SensorSpec)
-    rudder_angle: SensorSpec = field(default_factory=SensorSpec)
-    rudder_rate: SensorSpec = field(default_factory=SensorSpec)
-
-    def spec(self, sensor: str) -> SensorSpec:
-        """The spec of ``sensor`` (one of :data:`plant_emulator.faults.SENSOR_NAMES`)."""
-        if sensor not in SENSOR_NAMES:
-            raise SensorConfigError(f"unknown sensor {sensor!r}; known: {', '.join(SENSOR_NAMES)}")
-        spec: SensorSpec = getattr(self, sensor)
-        return spec
-
-    @classmethod
-    def ideal(cls) -> SensorConfig:
-        """Perfect sensors."""
-        return cls()
 
 
 @dataclass(frozen=True)
