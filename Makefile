@@ -32,6 +32,7 @@ vcan-setup: $(STAMP)
 lint: $(STAMP)
 	$(BIN)/ruff check hil plant_emulator tests
 	$(BIN)/mypy
+	$(BIN)/lint-imports --no-cache
 
 test-host: $(STAMP)
 	$(BIN)/python -m pytest -m "not vcan"

@@ -10,9 +10,13 @@ Over SocketCAN the two nodes are separate processes and keep their own clocks.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 from hil.rig.clock import FixedRateClock
 from hil.runtime.controller_node import ControllerNode
-from plant_emulator.node import EmulatorNode
+
+if TYPE_CHECKING:  # the runtime does not import the plant: the caller passes the emulator in
+    from plant_emulator.node import EmulatorNode
 
 
 def run_together(controller: ControllerNode, emulator: EmulatorNode, *, spin_s: float = 200e-6) -> None:
