@@ -28,6 +28,7 @@ CONTRACTS = (
     "The rig interface layer is below both nodes",
     "The wire, the parameters and telemetry are below the rig and the nodes",
     "Nothing below the CLI imports it",
+    "The package graph is the picture's bands",
 )
 
 
@@ -80,10 +81,12 @@ def test_a_forbidden_import_breaks_its_contract(tmp_path: Path) -> None:
     _append(root, "hil.rig.clock", "from hil.runtime import hygiene as _hygiene")
     _append(root, "hil.params", "from hil.rig import clock as _clock")
     _append(root, "hil.sim", "from hil.cli import results as _results")
+    _append(root, "hil.scenario", "from hil.wire import e2e as _e2e")  # a sideways import: the bands only
     result = _lint_imports(root)
     assert result.returncode != 0
     assert _verdicts(result.stdout) == dict.fromkeys(CONTRACTS, "BROKEN"), result.stdout
     assert "hil.control.sync_law -> can" in result.stdout
+    assert "hil.scenario is not allowed to import hil.wire" in result.stdout
 
 
 def test_a_type_checking_import_breaks_nothing(tmp_path: Path) -> None:
@@ -226,3 +229,10 @@ def test_a_controller_run_that_designs_loads_scipy_but_not_the_plant(tmp_path: P
     modules = _controller_run(tmp_path)
     assert "scipy" in modules  # the design at start: what --design saves
     assert [m for m in modules if m.startswith("plant_emulator")] == []
+
+
+def test_the_cli_law_names_mirror_the_registry() -> None:
+    from hil.cli.common import LAW_NAMES as CLI_LAW_NAMES
+    from hil.control.registry import LAW_NAMES
+
+    assert CLI_LAW_NAMES == LAW_NAMES
