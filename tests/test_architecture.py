@@ -183,7 +183,18 @@ def _modules_after(*argv: str, cwd: Path) -> tuple[int, list[str]]:
 
 
 def _heavy(modules: list[str]) -> list[str]:
-    return [m for m in modules if m.split(".")[0] in ("plant_emulator", "scipy")]
+    """The plant's modules and scipy's public subpackages (``scipy.linalg``, ``scipy.signal``: the design).
+
+    scipy's package root and its private helpers are not counted: numba imports them (10 ms).
+    """
+    def counts(module: str) -> bool:
+        top, _, rest = module.partition(".")
+        if top == "plant_emulator":
+            return True
+        sub = rest.split(".")[0]
+        return top == "scipy" and bool(sub) and not sub.startswith("_") and sub != "version"
+
+    return [m for m in modules if counts(m)]
 
 
 def test_hil_controller_help_loads_neither_the_plant_nor_scipy(tmp_path: Path) -> None:
@@ -192,6 +203,7 @@ def test_hil_controller_help_loads_neither_the_plant_nor_scipy(tmp_path: Path) -
     assert "hil.cli.controller" in modules
     assert _heavy(modules) == []
     assert "hil.cli.sim" not in modules and "hil.analysis.compare" not in modules
+    assert "hil.runtime.controller_node" not in modules  # the node and its law load in run()
 
 
 @pytest.fixture(scope="module")
@@ -227,7 +239,7 @@ def test_a_controller_run_from_a_design_file_loads_neither_the_plant_nor_scipy(
 
 def test_a_controller_run_that_designs_loads_scipy_but_not_the_plant(tmp_path: Path) -> None:
     modules = _controller_run(tmp_path)
-    assert "scipy" in modules  # the design at start: what --design saves
+    assert "scipy.signal" in modules and "scipy.linalg" in modules  # the design at start: what --design saves
     assert [m for m in modules if m.startswith("plant_emulator")] == []
 
 

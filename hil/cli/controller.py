@@ -1,11 +1,15 @@
-"""``hil controller``: the controller node on a CAN bus (python-can CLI conventions)."""
+"""``hil controller``: the controller node on a CAN bus (python-can CLI conventions).
+
+The node, the law and real-time hygiene are imported in :func:`run`: ``hil controller --help``
+builds its parser without them.
+"""
 
 from __future__ import annotations
 
 import argparse
 import sys
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from hil.cli.common import (
     RigSetup,
@@ -19,11 +23,11 @@ from hil.cli.common import (
     start_telemetry,
     write_json,
 )
-from hil.runtime.controller_node import ControllerConfig, ControllerNode, ControllerSummary
-from hil.runtime.health import HealthSettings
-from hil.runtime.hygiene import apply_hygiene, release_gc
 from hil.telemetry.sinks import add_rerun_argument
 from hil.wire.bus import BusUnavailableError, add_bus_arguments, open_bus
+
+if TYPE_CHECKING:
+    from hil.runtime.controller_node import ControllerConfig, ControllerSummary
 
 
 def _ticks(text: str) -> int:
@@ -93,6 +97,9 @@ def summary_dict(summary: ControllerSummary) -> dict[str, Any]:
 def controller_config(args: argparse.Namespace, setup: RigSetup) -> ControllerConfig:
     """The node's configuration from the options of :func:`add_controller_arguments` (``hil controller``
     and ``hil run`` share them)."""
+    from hil.runtime.controller_node import ControllerConfig
+    from hil.runtime.health import HealthSettings
+
     return ControllerConfig(
         control_period_s=setup.control_period_s, lockstep=bool(getattr(args, "lockstep", False)),
         duration_s=setup.duration_s, spin_s=args.spin_us * 1e-6, startup_timeout_s=args.startup_timeout,
@@ -102,6 +109,9 @@ def controller_config(args: argparse.Namespace, setup: RigSetup) -> ControllerCo
 
 
 def run(args: argparse.Namespace) -> int:
+    from hil.runtime.controller_node import ControllerNode
+    from hil.runtime.hygiene import apply_hygiene, release_gc
+
     try:
         setup = resolve(args)
         law = setup.designed_law(args.design).law
