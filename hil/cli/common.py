@@ -75,8 +75,8 @@ def parse_settings(items: list[str]) -> dict[str, str]:
 class RigSetup(ScenarioSetup):
     """A scenario resolved for running the controller: the law and its settings too."""
 
-    law_name: str = "paper"
-    settings: ControllerSettings | None = None
+    law_name: str
+    settings: ControllerSettings
 
     def designed_law(self, design_file: Path | None = None) -> DesignedLaw:
         """The checked design and its law: designed now (scipy), or loaded from ``design_file`` (numpy only).
@@ -88,19 +88,13 @@ class RigSetup(ScenarioSetup):
         """
         from hil.control.design import DesignError
         from hil.control.design_file import DesignFileError
-        from hil.control.registry import UnknownLawError
+        from hil.control.registry import UnknownLawError, design_law, saved_law
 
-        settings = self.settings
-        if settings is None:
-            raise SetupError("no controller settings: this command line has no --law")
+        params, period = self.scenario.params, self.control_period_s
         try:
             if design_file is not None:
-                from hil.control.registry import saved_law
-
-                return saved_law(design_file, self.law_name, self.scenario.params, self.control_period_s, settings)
-            from hil.control.registry import design_law
-
-            return design_law(self.law_name, self.scenario.params, self.control_period_s, settings)
+                return saved_law(design_file, self.law_name, params, period, self.settings)
+            return design_law(self.law_name, params, period, self.settings)
         except DesignFileError as exc:
             raise SetupError(f"--design {exc}") from exc
         except DesignError as exc:
@@ -133,4 +127,4 @@ def resolve(args: argparse.Namespace) -> RigSetup:
     except (SettingsError, UnknownLawError) as exc:
         raise SetupError(str(exc)) from exc
     return RigSetup(base.scenario, base.duration_s, base.reference, base.seed, base.control_period_s,
-                    law_name=law_name, settings=settings)
+                    law_name, settings)
