@@ -17,7 +17,12 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from hil.faults import (
+from hil.faults import SensorConfig as SensorConfig  # the scenario's sensor settings, re-exported
+from hil.faults import SensorConfigError as SensorConfigError
+from hil.faults import SensorSpec as SensorSpec
+from hil.params import N_CHANNELS, RigParameters
+
+from .faults import (
     CHANNEL_SENSORS,
     RUDDER_SENSORS,
     SENSOR_NAMES,
@@ -27,11 +32,6 @@ from hil.faults import (
     SensorNoise,
     SensorStuck,
 )
-from hil.faults import SensorConfig as SensorConfig  # the scenario's sensor settings, re-exported
-from hil.faults import SensorConfigError as SensorConfigError
-from hil.faults import SensorSpec as SensorSpec
-from hil.params import N_CHANNELS, RigParameters
-
 from .model import PlantState
 
 FloatArray = npt.NDArray[np.float64]
