@@ -183,16 +183,23 @@ def _modules_after(*argv: str, cwd: Path) -> tuple[int, list[str]]:
 
 
 def _heavy(modules: list[str]) -> list[str]:
-    """The plant's modules and scipy's public subpackages (``scipy.linalg``, ``scipy.signal``: the design).
+    """The plant's modules, the design's own modules, and scipy's public subpackages.
 
-    scipy's package root and its private helpers are not counted: numba imports them (10 ms).
+    Not counted: scipy's package root and private helpers, which ``import numba`` loads (10 ms),
+    and, once numba is loaded, ``scipy.linalg``: numba's CPU target looks up BLAS there
+    (``numba.np.linalg.ensure_blas``) at the first compiled call, whatever the kernel does.
+    ``scipy.signal`` and the pole placement, observer and Lyapunov modules are the design's.
     """
+    numba_loaded = "numba" in modules
+
     def counts(module: str) -> bool:
         top, _, rest = module.partition(".")
-        if top == "plant_emulator":
+        if top == "plant_emulator" or module in ("hil.control.modal", "hil.control.observer", "hil.control.lyapunov"):
             return True
         sub = rest.split(".")[0]
-        return top == "scipy" and bool(sub) and not sub.startswith("_") and sub != "version"
+        if top != "scipy" or not sub or sub.startswith("_") or sub == "version":
+            return False
+        return not (numba_loaded and sub == "linalg")
 
     return [m for m in modules if counts(m)]
 
