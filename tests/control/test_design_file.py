@@ -255,15 +255,26 @@ def test_hil_controller_refuses_a_design_file_that_does_not_match_in_one_line(
     assert re.search(match, err), err
 
 
-def test_hil_controller_refuses_a_truncated_design_file(
-    cli_saved: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+@pytest.mark.parametrize(
+    ("make", "match"),
+    [
+        (_truncated, "not a readable design file"),
+        (_other_version, "format version"),
+        (_missing_member, "malformed design"),
+        (_metadata_not_json, "metadata is not JSON"),
+    ],
+    ids=["truncated", "version", "member", "metadata"],
+)
+def test_hil_controller_refuses_a_broken_design_file_in_one_line(
+    cli_saved: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str], make: Callable[[Path, Path], Path],
+    match: str,
 ) -> None:
-    broken = _truncated(cli_saved, tmp_path / "cut.npz")
+    broken = make(cli_saved, tmp_path / "broken.npz")
     code = main(["controller", "-i", "virtual", "-c", "design-file-test", "--rerun", "none",
                  "--run-dir", str(tmp_path), "--design", str(broken)])
     err = capsys.readouterr().err
-    assert code == 2 and len(err.strip().splitlines()) == 1
-    assert "not a readable design file" in err
+    assert code == 2 and len(err.strip().splitlines()) == 1, err
+    assert err.startswith(f"hil controller: --design {broken}: ") and match in err, err
 
 
 def test_settings_record_keeps_complex_poles_exactly() -> None:
