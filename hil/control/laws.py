@@ -265,7 +265,7 @@ class ControlLaw:
 
     @property
     def linear_probe(self) -> bool:
-        """True while :func:`hil.control.design.closed_loop_blocks` probes the linear part."""
+        """True while :func:`hil.control.check.closed_loop_blocks` probes the linear part."""
         return bool(self._switches[SW_PROBE])
 
     @linear_probe.setter

@@ -136,7 +136,7 @@ class ReferenceControlLaw:
         self.h_A = design.h_A
         self.inputs = LawInputs()
         self.outputs = LawOutputs()
-        #: True while :func:`hil.control.design.closed_loop_blocks` probes the linear part.
+        #: True while :func:`hil.control.check.closed_loop_blocks` probes the linear part.
         self.linear_probe = False
         self._stiffness = np.array([c.stiffness for c in design.params.channels])
         self._area = np.array([c.area for c in design.params.channels])

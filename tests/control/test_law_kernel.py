@@ -45,7 +45,7 @@ _DESIGNS: dict[tuple[str, str], ControllerDesign] = {}
 def _design(law: str, variant: str) -> ControllerDesign:
     key = (law, variant)
     if key not in _DESIGNS:
-        _DESIGNS[key] = build_design(PARAMS, 1e-3, settings_for_law(law, VARIANTS[variant]), check=False)
+        _DESIGNS[key] = build_design(PARAMS, 1e-3, settings_for_law(law, VARIANTS[variant]))
     return _DESIGNS[key]
 
 
