@@ -2,11 +2,12 @@
 
 The state of all rigs lives in one ``(42, n_rigs)`` array (rigs along the last,
 contiguous axis): the ping-pong buffer of :func:`plant_emulator.model.pingpong_matrices`
-for every rig side by side.  One substep is one matrix product per group of
-rigs that share parameters and channel configuration (a single BLAS call when
-all rigs are alike) plus eight element-wise operations for the orifice
-correction, whatever the number of rigs.  Rigs that differ in parameters
-(Monte-Carlo spreads) fall back to a stacked ``einsum`` (slower per rig).
+for every rig side by side.  A step is one call of the compiled kernel
+:func:`plant_emulator.kernels.batch_substeps`: rigs that share parameters and channel
+configuration are stepped together, one matrix product per substep for a big group; rigs
+that differ (Monte-Carlo spreads) one by one, with the bits of the same rig stepped alone
+by :class:`~plant_emulator.model.Plant`.  The numpy loop this replaced is
+:class:`plant_emulator.reference.ReferenceBatchPlant`.
 """
 
 from __future__ import annotations
@@ -18,16 +19,14 @@ import numpy as np
 from hil.params import N_CHANNELS, RigParameters
 
 from .faults import FaultSet
+from .kernels import batch_substeps
 from .model import (
     MAX_SUBSTEP_S,
     N_STATES,
     POSITION,
     PP_INPUT,
-    PP_READ,
     PP_ROWS,
     PP_SIZE,
-    PP_SLOT_A,
-    PP_SLOT_B,
     PP_Z,
     PRESSURE,
     SPOOL,
@@ -44,9 +43,6 @@ from .model import (
     pingpong_matrices,
     rest_state,
 )
-
-#: Above this many distinct (parameters, configuration) groups, use one stacked product.
-MAX_GROUPS = 4
 
 
 class BatchPlant:
@@ -82,8 +78,8 @@ class BatchPlant:
                 raise ModelError(f"faults must have one entry per rig ({self.n_rigs}), got {len(faults)}")
             self.faults = [f or FaultSet() for f in faults]
         chans = [p.channels for p in self.params_list]
-        self._nominal_supply = np.array([[c.supply_pressure for c in ch] for ch in chans]).T
-        self._sqrt_nominal = np.sqrt(self._nominal_supply)
+        self._nominal_supply = np.ascontiguousarray(np.array([[c.supply_pressure for c in ch] for ch in chans]).T)
+        self._sqrt_nominal = np.ascontiguousarray(np.sqrt(self._nominal_supply))
         self._stiffness = np.array([[c.stiffness for c in ch] for ch in chans]).T
         self._lever = np.array([p.rudder.lever_arm for p in self.params_list])
         self.reset()
@@ -220,25 +216,26 @@ class BatchPlant:
         else:
             self._restart |= np.array([a != b for a, b in zip(old, configs, strict=True)])
         self._configs = configs
+        self._build_groups(configs)
+
+    def _build_groups(self, configs: list[RigConfig]) -> None:
+        """Group the rigs that share (parameters, configuration): one pair of substep matrices per group."""
         keys: dict[tuple[RigParameters, RigConfig], list[int]] = {}
         for k, (p, c) in enumerate(zip(self.params_list, configs, strict=True)):
             keys.setdefault((p, c), []).append(k)
-        mats = {key: pingpong_matrices(discretise(key[0], key[1], self.substep_s)) for key in keys}
-        if len(keys) <= MAX_GROUPS:
-            groups = []
-            for key, idx in keys.items():
-                rigs = None if len(idx) == self.n_rigs else np.array(idx)
-                groups.append((rigs, mats[key][0], mats[key][1]))
-            self._groups: list[tuple[np.ndarray | None, FloatArray, FloatArray]] | None = groups
-            self._stacked: tuple[FloatArray, FloatArray] | None = None
-        else:
-            self._groups = None
-            m0 = np.empty((N_STATES, PP_ROWS[0].stop - PP_ROWS[0].start, self.n_rigs))
-            m1 = np.empty_like(m0)
-            for key, idx in keys.items():
-                m0[:, :, idx] = mats[key][0][:, :, None]
-                m1[:, :, idx] = mats[key][1][:, :, None]
-            self._stacked = (m0, m1)
+        n_groups = len(keys)
+        shape = (n_groups, N_STATES, PP_ROWS[0].stop - PP_ROWS[0].start)
+        m_a, m_b = np.empty(shape), np.empty(shape)
+        order: list[int] = []
+        start = [0]
+        for g, (key, idx) in enumerate(keys.items()):
+            m_a[g], m_b[g] = pingpong_matrices(discretise(key[0], key[1], self.substep_s))
+            order.extend(idx)
+            start.append(len(order))
+        transposed = (np.ascontiguousarray(m.transpose(0, 2, 1)) for m in (m_a, m_b))
+        self._mats = (m_a, m_b, *transposed)
+        self._order = np.array(order, dtype=np.int64)
+        self._group_start = np.array(start, dtype=np.int64)
 
     def _apply_faults(self) -> None:
         t = self.time_s
@@ -267,21 +264,6 @@ class BatchPlant:
             self._rebuild_matrices()
 
     # -- stepping ------------------------------------------------------------------------
-    def _correction(self, row: int, out: FloatArray, work: FloatArray) -> None:
-        """Orifice correction ``g = xv (sqrt(max(0, Ps - sgn(xv) P)) - sqrt(Ps_nom))`` from row ``row``.
-
-        ``Q - KQx xv = K_v g``; ``K_v`` (0 for an isolated valve) is in the matrices.
-        """
-        read = self._buf[PP_READ[row]]
-        P, xv = read[:N_CHANNELS], read[N_CHANNELS:]
-        np.sign(xv, out=work)
-        work *= P
-        np.subtract(self._supply, work, out=work)
-        np.maximum(work, 0.0, out=work)
-        np.sqrt(work, out=work)
-        work -= self._sqrt_nominal
-        np.multiply(work, xv, out=out)
-
     def step(self, current_A: FloatArray, duration_s: float) -> None:
         """Advance every rig ``duration_s`` with its currents held.
 
@@ -307,30 +289,12 @@ class BatchPlant:
         for inp in PP_INPUT:
             buf[inp.start : inp.start + N_CHANNELS] = cur_A.T + self._null_bias
             buf[inp.start + N_CHANNELS] = self._torque
-        slots = (buf[PP_SLOT_A], buf[PP_SLOT_B])
-        rows = (buf[PP_ROWS[0]], buf[PP_ROWS[1]])
-        zs = (buf[PP_Z[0]], buf[PP_Z[1]])
-        work = np.empty((N_CHANNELS, self.n_rigs))
-        cur = self._cur
-        if self._restart.any():
-            # no previous correction: start these rigs with a zero slope (exponential Euler)
-            self._correction(cur, slots[cur], work)
-            slots[1 - cur][:, self._restart] = slots[cur][:, self._restart]
-            self._restart[:] = False
-        groups, stacked = self._groups, self._stacked
-        for _ in range(n):
-            nxt = 1 - cur
-            self._correction(cur, slots[cur], work)
-            if groups is not None:
-                for rigs, m0, m1 in groups:
-                    m = m0 if cur == 0 else m1
-                    if rigs is None:
-                        np.matmul(m, rows[cur], out=zs[nxt])
-                    else:
-                        zs[nxt][:, rigs] = m @ rows[cur][:, rigs]
-            else:
-                assert stacked is not None
-                zs[nxt][...] = np.einsum("ijn,jn->in", stacked[cur], rows[cur])
-            cur = nxt
-        self._cur = cur
+        self._advance(int(n))
         self._substeps += int(n)
+
+    def _advance(self, n: int) -> None:
+        """``n`` substeps of every rig (compiled; :mod:`plant_emulator.reference` is the spec)."""
+        m_a, m_b, mt_a, mt_b = self._mats
+        self._cur = batch_substeps(self._buf, self._cur, n, m_a, m_b, mt_a, mt_b, self._order, self._group_start,
+                                   self._supply, self._sqrt_nominal, self._restart)
+        self._restart[:] = False

@@ -39,6 +39,7 @@ from scipy.linalg import expm
 from hil.params import N_CHANNELS, RigParameters
 
 from .faults import FaultSet
+from .kernels import plant_substeps
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -423,6 +424,9 @@ class Plant:
         self.faults = faults if faults is not None else FaultSet()
         chans = params.channels
         self._sqrt_nominal = tuple(math.sqrt(c.supply_pressure) for c in chans)
+        self._sqrt_nominal_arr = np.array(self._sqrt_nominal)
+        self._u = np.zeros(N_CHANNELS + 1)  # [i_1, i_2, i_3 (null bias included) [A], M_L [N m]], held over a step
+        self._supply_arr = np.zeros(N_CHANNELS)
         self._last_duration, self._last_n = -1.0, 0
         self._nominal_supply = np.array([c.supply_pressure for c in chans])
         self._nominal_list = [float(c.supply_pressure) for c in chans]
@@ -458,7 +462,7 @@ class Plant:
         self._cur = 0
         self._null_bias = (0.0, 0.0, 0.0)
         self._fault_effects = bool(self.faults.faults)
-        self._supply = [float(p) for p in inputs.supply_pressure_Pa]
+        self._set_supply([float(p) for p in inputs.supply_pressure_Pa])
         self._jammed = tuple(inputs.jammed)
         self._history_valid = False
         self._config: RigConfig = ()
@@ -472,7 +476,12 @@ class Plant:
     def _set_torque(self, torque_Nm: float) -> None:
         for view in self._inputs:
             view[N_CHANNELS] = torque_Nm
+        self._u[N_CHANNELS] = torque_Nm
         self._torque = float(self._inputs[0][N_CHANNELS])  # what the matrices see, for ``state``
+
+    def _set_supply(self, supply_Pa: list[float]) -> None:
+        self._supply = supply_Pa
+        self._supply_arr[:] = supply_Pa
 
     @property
     def time_s(self) -> float:
@@ -542,6 +551,7 @@ class Plant:
             self._config = config
             disc = discretise(self.params, config, self.substep_s)
             self._step_a, self._step_b = pingpong_matrices(disc)
+            self._mt_a, self._mt_b = np.ascontiguousarray(self._step_a.T), np.ascontiguousarray(self._step_b.T)
             self._history_valid = False  # the correction jumps when a channel connects
 
     def _apply_faults(self) -> None:
@@ -549,7 +559,7 @@ class Plant:
             if self._fault_effects:  # a fault set was just removed: back to healthy
                 self._fault_effects = False
                 self._null_bias = (0.0, 0.0, 0.0)
-                self._supply = list(self._nominal_list)
+                self._set_supply(list(self._nominal_list))
                 self._set_torque(0.0)
                 if any(self._jammed):
                     self._jammed = (False,) * N_CHANNELS
@@ -558,7 +568,9 @@ class Plant:
         self._fault_effects = True
         inputs = self.faults.plant_inputs(self.time_s, self._nominal_supply)
         self._null_bias = tuple(inputs.null_bias_A.tolist())
-        self._supply = inputs.supply_pressure_Pa.tolist()
+        supply = inputs.supply_pressure_Pa.tolist()
+        if supply != self._supply:
+            self._set_supply(supply)
         self._set_torque(inputs.load_torque_Nm)
         if inputs.jammed != self._jammed:
             self._jammed = inputs.jammed
@@ -599,52 +611,14 @@ class Plant:
         n = self.n_substeps(duration_s)
         self._apply_faults()
         b1, b2, b3 = self._null_bias
-        currents = (c1 + b1, c2 + b2, c3 + b3)
-        for view in self._inputs:
-            view[:N_CHANNELS] = currents
-        ps1, ps2, ps3 = self._supply
-        sq1, sq2, sq3 = self._sqrt_nominal
-        sqrt = math.sqrt
-        dot = np.dot
-        step_a, step_b = self._step_a, self._step_b
-        read0, read1 = self._reads
-        slot_a, slot_b = self._slot_a, self._slot_b
-        z0, z1 = self._z_views
-        row0, row1 = self._rows
-        cur = self._cur
-        if not self._history_valid:
-            # no previous correction yet: start with a zero slope (exponential Euler)
-            p1, p2, p3, x1, x2, x3 = (read0 if cur == 0 else read1).tolist()
-            h1 = ps1 - p1 if x1 >= 0.0 else ps1 + p1
-            h2 = ps2 - p2 if x2 >= 0.0 else ps2 + p2
-            h3 = ps3 - p3 if x3 >= 0.0 else ps3 + p3
-            g = (
-                x1 * (sqrt(h1) - sq1) if h1 > 0.0 else -x1 * sq1,
-                x2 * (sqrt(h2) - sq2) if h2 > 0.0 else -x2 * sq2,
-                x3 * (sqrt(h3) - sq3) if h3 > 0.0 else -x3 * sq3,
-            )
-            slot_a[:] = g
-            slot_b[:] = g
-            self._history_valid = True
-        for _ in range(n):
-            # orifice correction g_n = xv (sqrt(max(0, Ps - sgn(xv) P)) - sqrt(Ps_nom)),
-            # Q_n - KQx_n xv_n = K_v,n g_n (K_v is in the matrices)
-            p1, p2, p3, x1, x2, x3 = (read0 if cur == 0 else read1).tolist()
-            h1 = ps1 - p1 if x1 >= 0.0 else ps1 + p1
-            h2 = ps2 - p2 if x2 >= 0.0 else ps2 + p2
-            h3 = ps3 - p3 if x3 >= 0.0 else ps3 + p3
-            g = (
-                x1 * (sqrt(h1) - sq1) if h1 > 0.0 else -x1 * sq1,
-                x2 * (sqrt(h2) - sq2) if h2 > 0.0 else -x2 * sq2,
-                x3 * (sqrt(h3) - sq3) if h3 > 0.0 else -x3 * sq3,
-            )
-            if cur == 0:
-                slot_a[:] = g
-                dot(step_a, row0, out=z1)
-                cur = 1
-            else:
-                slot_b[:] = g
-                dot(step_b, row1, out=z0)
-                cur = 0
-        self._cur = cur
+        u = self._u
+        u[0], u[1], u[2] = c1 + b1, c2 + b2, c3 + b3
+        restart = not self._history_valid
+        self._history_valid = True
+        self._advance(n, restart)
         self._substeps += n
+
+    def _advance(self, n: int, restart: bool) -> None:
+        """``n`` substeps with the inputs of ``self._u`` (compiled; :mod:`plant_emulator.reference` is the spec)."""
+        self._cur = plant_substeps(self._buf, self._cur, n, self._mt_a, self._mt_b, self._u, self._supply_arr,
+                                   self._sqrt_nominal_arr, restart)

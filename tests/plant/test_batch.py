@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 
 from hil.params import RigParameters
-from plant_emulator.batch import MAX_GROUPS, BatchPlant
+from plant_emulator.batch import BatchPlant
 from plant_emulator.faults import ConstantLoad, FaultSet, SupplyPressureLoss, ValveJam, ValveNullBias
 from plant_emulator.model import ChannelMode, ModelError, Plant
+from plant_emulator.reference import MAX_GROUPS
 
 
 def _compare(params_list: list[RigParameters], faults: list[FaultSet | None], periods: int = 150) -> None:

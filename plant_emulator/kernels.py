@@ -1,0 +1,244 @@
+"""Compiled substep loops of the plant: one rig (:class:`~plant_emulator.model.Plant`) and many
+(:class:`~plant_emulator.batch.BatchPlant`).
+
+These kernels are the fast copy of :mod:`plant_emulator.reference` (the numpy loops they
+replaced, kept as the specification): the same ping-pong buffer, the same matrices, the same
+orifice correction.  One substep is::
+
+    g_n  = xv_n (sqrt(Ps_n - sgn(xv_n) P_n) - sqrt(Ps_nom,n))   or  -xv_n sqrt(Ps_nom,n) if the head <= 0
+    z+   = M [z, u, g_newest, g_previous]                       (14 x 24 matrix-vector product)
+
+Arithmetic order (why the two kernels agree bit for bit): every output ``z+_i`` is
+``((0 + M_i0 r_0) + M_i1 r_1) + ... + M_i23 r_23``, a product then a sum (numba contracts no
+multiply-add into a fused one without ``fastmath``), in the same order in both kernels, so
+a rig stepped in a batch gives the very bits of the same rig stepped alone.  The numpy
+reference sums in BLAS's order, so kernels and reference agree to rounding (see
+``docs/model.md`` for the tolerance the tests hold them to).
+
+Layout for speed: the one-rig kernel takes the matrices transposed, ``(24, 14)``, so the
+inner loop runs over the 14 outputs (contiguous, vectorised) with no reduction; the batch
+kernel steps :data:`BLOCK` rigs side by side (rigs along the contiguous axis, one SIMD lane
+per rig), all substeps of a step call on one block while it sits in L1.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import numpy.typing as npt
+
+from hil.jit import kernel, register_warm_up
+
+FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.int64]
+
+#: Smallest group of rigs sharing one matrix that the batch kernel steps with one matrix product
+#: per substep (smaller groups go rig by rig: a dgemm call costs more than a few matrix-vector loops).
+GEMM_MIN_RIGS = 8
+
+# Ping-pong buffer offsets (see plant_emulator.model.pingpong_matrices): the row a substep
+# reads, the z it writes, where it reads P and xv, and the correction slot it writes.
+_ROW = (0, 18)
+_OUT = (28, 0)
+_READ = (8, 36)
+_SLOT = (18, 21)
+_INPUT = (14, 24)
+_NZ = 14
+_NROW = 24
+
+
+@kernel
+def orifice_correction(p_Pa: float, xv_m: float, supply_Pa: float, sqrt_nominal: float) -> float:
+    """``g = xv (sqrt(max(0, Ps - sgn(xv) P)) - sqrt(Ps_nom))`` [m Pa^0.5] (``Q - KQx xv = K_v g``)."""
+    head = supply_Pa - p_Pa if xv_m >= 0.0 else supply_Pa + p_Pa
+    if head > 0.0:
+        return xv_m * (math.sqrt(head) - sqrt_nominal)
+    return -xv_m * sqrt_nominal
+
+
+@kernel
+def rig_substeps(
+    buf: FloatArray,
+    cur: int,
+    n: int,
+    mt_a: FloatArray,
+    mt_b: FloatArray,
+    supply_Pa: FloatArray,
+    sqrt_nominal: FloatArray,
+    restart: bool,
+) -> int:
+    """Advance one rig ``n`` substeps in its ping-pong buffer (inputs already in it); returns the new row.
+
+    Parameters
+    ----------
+    buf : ndarray, shape (42,)
+        The ping-pong buffer of :class:`~plant_emulator.model.Plant` (modified in place).
+    cur : int
+        Row holding the current state (0 or 1).
+    n : int
+        Substeps.
+    mt_a, mt_b : ndarray, shape (24, 14)
+        Transposes of the two ping-pong substep matrices.
+    supply_Pa, sqrt_nominal : ndarray, shape (3,)
+        Supply pressure [Pa] and ``sqrt`` of the nominal supply [Pa^0.5] per channel.
+    restart : bool
+        No previous correction (start, or a channel reconnected): start with a zero slope.
+    """
+    if restart:
+        rd = _READ[cur]
+        for c in range(3):
+            g = orifice_correction(buf[rd + c], buf[rd + 3 + c], supply_Pa[c], sqrt_nominal[c])
+            buf[_SLOT[0] + c] = g
+            buf[_SLOT[1] + c] = g
+    acc = np.empty(_NZ)
+    for _ in range(n):
+        rd, slot, ro, wo = _READ[cur], _SLOT[cur], _ROW[cur], _OUT[cur]
+        mt = mt_a if cur == 0 else mt_b
+        for c in range(3):
+            buf[slot + c] = orifice_correction(buf[rd + c], buf[rd + 3 + c], supply_Pa[c], sqrt_nominal[c])
+        for i in range(_NZ):
+            acc[i] = 0.0
+        for j in range(_NROW):
+            r = buf[ro + j]
+            for i in range(_NZ):
+                acc[i] += mt[j, i] * r
+        for i in range(_NZ):
+            buf[wo + i] = acc[i]
+        cur = 1 - cur
+    return cur
+
+
+@kernel
+def plant_substeps(
+    buf: FloatArray,
+    cur: int,
+    n: int,
+    mt_a: FloatArray,
+    mt_b: FloatArray,
+    inputs: FloatArray,
+    supply_Pa: FloatArray,
+    sqrt_nominal: FloatArray,
+    restart: bool,
+) -> int:
+    """:func:`rig_substeps` after writing ``inputs`` = ``[i_1, i_2, i_3 (null bias included) [A], M_L [N m]]``
+    into both rows of ``buf`` (one call per step of :class:`~plant_emulator.model.Plant`)."""
+    for row in range(2):
+        for k in range(4):
+            buf[_INPUT[row] + k] = inputs[k]
+    return rig_substeps(buf, cur, n, mt_a, mt_b, supply_Pa, sqrt_nominal, restart)
+
+
+@kernel
+def batch_substeps(
+    buf: FloatArray,
+    cur: int,
+    n: int,
+    m_a: FloatArray,
+    m_b: FloatArray,
+    mt_a: FloatArray,
+    mt_b: FloatArray,
+    order: IntArray,
+    group_start: IntArray,
+    supply_Pa: FloatArray,
+    sqrt_nominal: FloatArray,
+    restart: npt.NDArray[np.bool_],
+) -> int:
+    """Advance every rig of a batch ``n`` substeps (inputs already written); returns the new row.
+
+    A group of at least :data:`GEMM_MIN_RIGS` rigs sharing one matrix is gathered into one
+    contiguous ping-pong buffer and stepped with one matrix product per substep (BLAS
+    ``dgemm``, 14 x 24 times 24 x rigs); a smaller group rig by rig with :func:`rig_substeps`
+    (the bits of :class:`~plant_emulator.model.Plant`).
+
+    Parameters
+    ----------
+    buf : ndarray, shape (42, n_rigs)
+        Ping-pong buffers of all rigs, rigs along the last axis.
+    cur : int
+        Row holding the current state (0 or 1), common to all rigs.
+    n : int
+        Substeps.
+    m_a, m_b : ndarray, shape (n_groups, 14, 24)
+        The two ping-pong substep matrices of each group of rigs sharing parameters and configuration.
+    mt_a, mt_b : ndarray, shape (n_groups, 24, 14)
+        Their transposes.
+    order : ndarray of int64, shape (n_rigs,)
+        Rig indices sorted by group.
+    group_start : ndarray of int64, shape (n_groups + 1,)
+        Group ``g`` is ``order[group_start[g]:group_start[g + 1]]``.
+    supply_Pa, sqrt_nominal : ndarray, shape (3, n_rigs)
+        Supply pressure [Pa] and ``sqrt`` of the nominal supply [Pa^0.5].
+    restart : ndarray of bool, shape (n_rigs,)
+        Rigs without a previous correction (start with a zero slope).
+    """
+    n_rigs = buf.shape[1]
+    col = np.empty(42)
+    sup = np.empty(3)
+    sqn = np.empty(3)
+    for g in range(group_start.shape[0] - 1):
+        lo, hi = group_start[g], group_start[g + 1]
+        ng = hi - lo
+        if ng < GEMM_MIN_RIGS:
+            for q in range(lo, hi):
+                k = order[q]
+                for r in range(42):
+                    col[r] = buf[r, k]
+                for c in range(3):
+                    sup[c] = supply_Pa[c, k]
+                    sqn[c] = sqrt_nominal[c, k]
+                rig_substeps(col, cur, n, mt_a[g], mt_b[g], sup, sqn, restart[k])
+                for r in range(42):
+                    buf[r, k] = col[r]
+            continue
+        sub = np.empty((42, ng))
+        gsup = np.empty((3, ng))
+        gsqn = np.empty((3, ng))
+        for lane in range(ng):
+            k = order[lo + lane]
+            for r in range(42):
+                sub[r, lane] = buf[r, k]
+            for c in range(3):
+                gsup[c, lane] = supply_Pa[c, k]
+                gsqn[c, lane] = sqrt_nominal[c, k]
+            if restart[k]:
+                rd = _READ[cur]
+                for c in range(3):
+                    gk = orifice_correction(sub[rd + c, lane], sub[rd + 3 + c, lane], gsup[c, lane], gsqn[c, lane])
+                    sub[_SLOT[0] + c, lane] = gk
+                    sub[_SLOT[1] + c, lane] = gk
+        row = cur
+        for _ in range(n):
+            rd, slot = _READ[row], _SLOT[row]
+            for c in range(3):
+                for lane in range(ng):
+                    sub[slot + c, lane] = orifice_correction(sub[rd + c, lane], sub[rd + 3 + c, lane], gsup[c, lane],
+                                                             gsqn[c, lane])
+            if row == 0:
+                np.dot(m_a[g], sub[0:24], sub[28:42])
+            else:
+                np.dot(m_b[g], sub[18:42], sub[0:14])
+            row = 1 - row
+        for lane in range(ng):
+            k = order[lo + lane]
+            for r in range(42):
+                buf[r, k] = sub[r, lane]
+    assert n_rigs == order.shape[0]
+    return cur if n % 2 == 0 else 1 - cur
+
+
+@register_warm_up(__name__)
+def warm_up() -> None:
+    """Compile (or load from the cache) the kernels on the argument types the plants pass."""
+    buf = np.zeros(42)
+    mt = np.zeros((24, 14))
+    three = np.full(3, 1e7)
+    for restart in (True, False):
+        plant_substeps(buf, 0, 2, mt, mt, np.zeros(4), three, np.sqrt(three), restart)
+    n_rigs = GEMM_MIN_RIGS + 1
+    bbuf = np.zeros((42, n_rigs))
+    m = np.zeros((2, 14, 24))
+    mts = np.zeros((2, 24, 14))
+    sup = np.full((3, n_rigs), 1e7)
+    batch_substeps(bbuf, 0, 2, m, m, mts, mts, np.arange(n_rigs, dtype=np.int64),
+                   np.array([0, 1, n_rigs], dtype=np.int64), sup, np.sqrt(sup), np.ones(n_rigs, dtype=np.bool_))

@@ -1,0 +1,205 @@
+"""The plant's substep loops in plain numpy: the readable specification of :mod:`plant_emulator.kernels`.
+
+These are the loops :class:`~plant_emulator.model.Plant` and
+:class:`~plant_emulator.batch.BatchPlant` ran before they were compiled, unchanged, on the
+same ping-pong buffer (see :func:`plant_emulator.model.pingpong_matrices`).  The tests hold
+the kernels to them; the benchmark times them side by side.  :class:`ReferencePlant` and
+:class:`ReferenceBatchPlant` are the two plants stepped by these loops (same public API).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+from hil.params import N_CHANNELS, RigParameters
+
+from .batch import BatchPlant
+from .model import (
+    N_STATES,
+    PP_READ,
+    PP_ROWS,
+    PP_SLOT_A,
+    PP_SLOT_B,
+    PP_Z,
+    FloatArray,
+    Plant,
+    RigConfig,
+    discretise,
+    pingpong_matrices,
+)
+
+#: Above this many distinct (parameters, configuration) groups the reference uses one stacked product.
+MAX_GROUPS = 4
+
+Groups = list[tuple[np.ndarray | None, FloatArray, FloatArray]]
+
+
+def plant_substeps(
+    buf: FloatArray,
+    cur: int,
+    n: int,
+    step_a: FloatArray,
+    step_b: FloatArray,
+    supply_Pa: Sequence[float],
+    sqrt_nominal: Sequence[float],
+    restart: bool,
+) -> int:
+    """Advance one rig ``n`` substeps in its ping-pong buffer (inputs already written); returns the new row.
+
+    The orifice correction ``g_n = xv (sqrt(max(0, Ps - sgn(xv) P)) - sqrt(Ps_nom))`` in Python
+    floats, then one ``numpy.dot`` of the 14 x 24 substep matrix per substep.
+    """
+    read0, read1 = buf[PP_READ[0]], buf[PP_READ[1]]
+    slot_a, slot_b = buf[PP_SLOT_A], buf[PP_SLOT_B]
+    z0, z1 = buf[PP_Z[0]], buf[PP_Z[1]]
+    row0, row1 = buf[PP_ROWS[0]], buf[PP_ROWS[1]]
+    ps1, ps2, ps3 = supply_Pa
+    sq1, sq2, sq3 = sqrt_nominal
+    sqrt = math.sqrt
+    dot = np.dot
+    if restart:
+        # no previous correction yet: start with a zero slope (exponential Euler)
+        p1, p2, p3, x1, x2, x3 = (read0 if cur == 0 else read1).tolist()
+        h1 = ps1 - p1 if x1 >= 0.0 else ps1 + p1
+        h2 = ps2 - p2 if x2 >= 0.0 else ps2 + p2
+        h3 = ps3 - p3 if x3 >= 0.0 else ps3 + p3
+        g = (
+            x1 * (sqrt(h1) - sq1) if h1 > 0.0 else -x1 * sq1,
+            x2 * (sqrt(h2) - sq2) if h2 > 0.0 else -x2 * sq2,
+            x3 * (sqrt(h3) - sq3) if h3 > 0.0 else -x3 * sq3,
+        )
+        slot_a[:] = g
+        slot_b[:] = g
+    for _ in range(n):
+        # orifice correction g_n = xv (sqrt(max(0, Ps - sgn(xv) P)) - sqrt(Ps_nom)),
+        # Q_n - KQx_n xv_n = K_v,n g_n (K_v is in the matrices)
+        p1, p2, p3, x1, x2, x3 = (read0 if cur == 0 else read1).tolist()
+        h1 = ps1 - p1 if x1 >= 0.0 else ps1 + p1
+        h2 = ps2 - p2 if x2 >= 0.0 else ps2 + p2
+        h3 = ps3 - p3 if x3 >= 0.0 else ps3 + p3
+        g = (
+            x1 * (sqrt(h1) - sq1) if h1 > 0.0 else -x1 * sq1,
+            x2 * (sqrt(h2) - sq2) if h2 > 0.0 else -x2 * sq2,
+            x3 * (sqrt(h3) - sq3) if h3 > 0.0 else -x3 * sq3,
+        )
+        if cur == 0:
+            slot_a[:] = g
+            dot(step_a, row0, out=z1)
+            cur = 1
+        else:
+            slot_b[:] = g
+            dot(step_b, row1, out=z0)
+            cur = 0
+    return cur
+
+
+def batch_groups(
+    params_list: Sequence[RigParameters], configs: Sequence[RigConfig], substep_s: float
+) -> tuple[Groups | None, tuple[FloatArray, FloatArray] | None]:
+    """The reference's matrices: one per group of rigs sharing (parameters, configuration), or a stack.
+
+    Returns ``(groups, None)`` with ``(rig indices or None for all, m0, m1)`` per group when there
+    are at most :data:`MAX_GROUPS` groups, else ``(None, (m0, m1))`` with per-rig matrices of
+    shape (14, 24, n_rigs).
+    """
+    n_rigs = len(params_list)
+    keys: dict[tuple[RigParameters, RigConfig], list[int]] = {}
+    for k, (p, c) in enumerate(zip(params_list, configs, strict=True)):
+        keys.setdefault((p, c), []).append(k)
+    mats = {key: pingpong_matrices(discretise(key[0], key[1], substep_s)) for key in keys}
+    if len(keys) <= MAX_GROUPS:
+        groups: Groups = []
+        for key, idx in keys.items():
+            rigs = None if len(idx) == n_rigs else np.array(idx)
+            groups.append((rigs, mats[key][0], mats[key][1]))
+        return groups, None
+    m0 = np.empty((N_STATES, PP_ROWS[0].stop - PP_ROWS[0].start, n_rigs))
+    m1 = np.empty_like(m0)
+    for key, idx in keys.items():
+        m0[:, :, idx] = mats[key][0][:, :, None]
+        m1[:, :, idx] = mats[key][1][:, :, None]
+    return None, (m0, m1)
+
+
+def batch_correction(buf: FloatArray, row: int, supply_Pa: FloatArray, sqrt_nominal: FloatArray,
+                     out: FloatArray, work: FloatArray) -> None:
+    """Orifice correction ``g = xv (sqrt(max(0, Ps - sgn(xv) P)) - sqrt(Ps_nom))`` of every rig, from row ``row``."""
+    read = buf[PP_READ[row]]
+    P, xv = read[:N_CHANNELS], read[N_CHANNELS:]
+    np.sign(xv, out=work)
+    work *= P
+    np.subtract(supply_Pa, work, out=work)
+    np.maximum(work, 0.0, out=work)
+    np.sqrt(work, out=work)
+    work -= sqrt_nominal
+    np.multiply(work, xv, out=out)
+
+
+def batch_substeps(
+    buf: FloatArray,
+    cur: int,
+    n: int,
+    groups: Groups | None,
+    stacked: tuple[FloatArray, FloatArray] | None,
+    supply_Pa: FloatArray,
+    sqrt_nominal: FloatArray,
+    restart: np.ndarray,
+) -> int:
+    """Advance every rig of a batch ``n`` substeps (inputs already written); returns the new row.
+
+    One ``matmul`` per group per substep (``einsum`` over per-rig matrices for a stack) and eight
+    element-wise numpy operations for the orifice correction.  ``restart`` is cleared.
+    """
+    slots = (buf[PP_SLOT_A], buf[PP_SLOT_B])
+    rows = (buf[PP_ROWS[0]], buf[PP_ROWS[1]])
+    zs = (buf[PP_Z[0]], buf[PP_Z[1]])
+    work = np.empty((N_CHANNELS, buf.shape[1]))
+    if restart.any():
+        # no previous correction: start these rigs with a zero slope (exponential Euler)
+        batch_correction(buf, cur, supply_Pa, sqrt_nominal, slots[cur], work)
+        slots[1 - cur][:, restart] = slots[cur][:, restart]
+        restart[:] = False
+    for _ in range(n):
+        nxt = 1 - cur
+        batch_correction(buf, cur, supply_Pa, sqrt_nominal, slots[cur], work)
+        if groups is not None:
+            for rigs, m0, m1 in groups:
+                m = m0 if cur == 0 else m1
+                if rigs is None:
+                    np.matmul(m, rows[cur], out=zs[nxt])
+                else:
+                    zs[nxt][:, rigs] = m @ rows[cur][:, rigs]
+        else:
+            assert stacked is not None
+            zs[nxt][...] = np.einsum("ijn,jn->in", stacked[cur], rows[cur])
+        cur = nxt
+    return cur
+
+
+class ReferencePlant(Plant):
+    """:class:`~plant_emulator.model.Plant` stepped by the numpy loop :func:`plant_substeps`."""
+
+    def _advance(self, n: int, restart: bool) -> None:
+        self._buf[14:17] = self._u[:3]  # the kernel writes the inputs itself
+        self._buf[24:27] = self._u[:3]
+        self._cur = plant_substeps(self._buf, self._cur, n, self._step_a, self._step_b, self._supply,
+                                   self._sqrt_nominal, restart)
+
+
+class ReferenceBatchPlant(BatchPlant):
+    """:class:`~plant_emulator.batch.BatchPlant` stepped by the numpy loop :func:`batch_substeps`."""
+
+    def _advance(self, n: int) -> None:
+        assert self._configs is not None
+        if self._reference_key != self._configs:
+            self._reference_key = list(self._configs)
+            self._reference_mats = batch_groups(self.params_list, self._configs, self.substep_s)
+        groups, stacked = self._reference_mats
+        self._cur = batch_substeps(self._buf, self._cur, n, groups, stacked, self._supply, self._sqrt_nominal,
+                                   self._restart)
+
+    _reference_key: list[RigConfig] | None = None
+    _reference_mats: tuple[Groups | None, tuple[FloatArray, FloatArray] | None] = (None, None)
