@@ -8,17 +8,19 @@ orifice correction.  One substep is::
     g_n  = xv_n (sqrt(Ps_n - sgn(xv_n) P_n) - sqrt(Ps_nom,n))   or  -xv_n sqrt(Ps_nom,n) if the head <= 0
     z+   = M [z, u, g_newest, g_previous]                       (14 x 24 matrix-vector product)
 
-Arithmetic order (why the two kernels agree bit for bit): every output ``z+_i`` is
-``((0 + M_i0 r_0) + M_i1 r_1) + ... + M_i23 r_23``, a product then a sum (numba contracts no
-multiply-add into a fused one without ``fastmath``), in the same order in both kernels, so
-a rig stepped in a batch gives the very bits of the same rig stepped alone.  The numpy
-reference sums in BLAS's order, so kernels and reference agree to rounding (see
-``docs/model.md`` for the tolerance the tests hold them to).
+that is 3 square roots and 336 multiply-adds (672 FLOPs, the count the benchmark uses).
 
-Layout for speed: the one-rig kernel takes the matrices transposed, ``(24, 14)``, so the
-inner loop runs over the 14 outputs (contiguous, vectorised) with no reduction; the batch
-kernel steps :data:`BLOCK` rigs side by side (rigs along the contiguous axis, one SIMD lane
-per rig), all substeps of a step call on one block while it sits in L1.
+Arithmetic order: the one-rig kernel computes every output ``z+_i`` as
+``((0 + M_i0 r_0) + M_i1 r_1) + ... + M_i23 r_23``, a product then a sum (numba fuses no
+multiply-add without ``fastmath``), so it gives the bits of its own Python source.  A batch
+steps a group of at least :data:`GEMM_MIN_RIGS` rigs that share a matrix with one BLAS
+``dgemm`` per substep (a different summation order: rounding-level differences), a smaller
+group rig by rig with the one-rig kernel (the bits of :class:`~plant_emulator.model.Plant`).
+The numpy reference sums in BLAS's order; ``tests/plant/test_kernels.py`` holds the kernels
+to it (tolerance in ``docs/model.md``).
+
+Why the one-rig loop runs over the 14 outputs in the inner loop (matrices passed transposed,
+``(24, 14)``): no reduction in the inner loop, 14 independent sums.
 """
 
 from __future__ import annotations
@@ -45,6 +47,12 @@ _READ = (8, 36)
 _SLOT = (18, 21)
 _INPUT = (14, 24)
 _NZ = 14
+#: Offsets in the ``io`` array of :func:`plant_step`.
+IO_NULL_BIAS = 0
+IO_TORQUE = 3
+IO_SUPPLY = 4
+IO_SQRT_NOMINAL = 7
+IO_SIZE = 10
 _NROW = 24
 
 
@@ -110,23 +118,49 @@ def rig_substeps(
 
 
 @kernel
-def plant_substeps(
+def plant_step(
     buf: FloatArray,
     cur: int,
     n: int,
-    mt_a: FloatArray,
-    mt_b: FloatArray,
-    inputs: FloatArray,
-    supply_Pa: FloatArray,
-    sqrt_nominal: FloatArray,
+    mats_t: FloatArray,
+    io: FloatArray,
     restart: bool,
+    c1: float,
+    c2: float,
+    c3: float,
 ) -> int:
-    """:func:`rig_substeps` after writing ``inputs`` = ``[i_1, i_2, i_3 (null bias included) [A], M_L [N m]]``
-    into both rows of ``buf`` (one call per step of :class:`~plant_emulator.model.Plant`)."""
+    """One step of :class:`~plant_emulator.model.Plant`: write the inputs, then :func:`rig_substeps`.
+
+    Parameters
+    ----------
+    buf : ndarray, shape (42,)
+        The ping-pong buffer (modified in place).
+    cur : int
+        Row holding the current state (0 or 1).
+    n : int
+        Substeps.
+    mats_t : ndarray, shape (2, 24, 14)
+        Transposes of the two ping-pong substep matrices.
+    io : ndarray, shape (IO_SIZE,)
+        Null bias [A] (3), load torque [N m], supply pressure [Pa] (3), ``sqrt`` of the nominal
+        supply [Pa^0.5] (3), at offsets ``IO_*``.
+    restart : bool
+        No previous correction: start with a zero slope.
+    c1, c2, c3 : float
+        Servo-valve currents [A], held over the step.
+
+    Returns
+    -------
+    int
+        The row holding the new state.
+    """
+    currents = (c1 + io[IO_NULL_BIAS], c2 + io[IO_NULL_BIAS + 1], c3 + io[IO_NULL_BIAS + 2])
     for row in range(2):
-        for k in range(4):
-            buf[_INPUT[row] + k] = inputs[k]
-    return rig_substeps(buf, cur, n, mt_a, mt_b, supply_Pa, sqrt_nominal, restart)
+        for k in range(3):
+            buf[_INPUT[row] + k] = currents[k]
+        buf[_INPUT[row] + 3] = io[IO_TORQUE]
+    return rig_substeps(buf, cur, n, mats_t[0], mats_t[1], io[IO_SUPPLY : IO_SUPPLY + 3],
+                        io[IO_SQRT_NOMINAL : IO_SQRT_NOMINAL + 3], restart)
 
 
 @kernel
@@ -230,11 +264,10 @@ def batch_substeps(
 @register_warm_up(__name__)
 def warm_up() -> None:
     """Compile (or load from the cache) the kernels on the argument types the plants pass."""
-    buf = np.zeros(42)
-    mt = np.zeros((24, 14))
-    three = np.full(3, 1e7)
+    io = np.zeros(IO_SIZE)
+    io[IO_SUPPLY : IO_SUPPLY + 3] = 1e7
     for restart in (True, False):
-        plant_substeps(buf, 0, 2, mt, mt, np.zeros(4), three, np.sqrt(three), restart)
+        plant_step(np.zeros(42), 0, 2, np.zeros((2, 24, 14)), io, restart, 0.0, 0.0, 0.0)
     n_rigs = GEMM_MIN_RIGS + 1
     bbuf = np.zeros((42, n_rigs))
     m = np.zeros((2, 14, 24))

@@ -39,7 +39,7 @@ from scipy.linalg import expm
 from hil.params import N_CHANNELS, RigParameters
 
 from .faults import FaultSet
-from .kernels import plant_substeps
+from .kernels import IO_NULL_BIAS, IO_SIZE, IO_SQRT_NOMINAL, IO_SUPPLY, IO_TORQUE, plant_step
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -424,9 +424,10 @@ class Plant:
         self.faults = faults if faults is not None else FaultSet()
         chans = params.channels
         self._sqrt_nominal = tuple(math.sqrt(c.supply_pressure) for c in chans)
-        self._sqrt_nominal_arr = np.array(self._sqrt_nominal)
-        self._u = np.zeros(N_CHANNELS + 1)  # [i_1, i_2, i_3 (null bias included) [A], M_L [N m]], held over a step
-        self._supply_arr = np.zeros(N_CHANNELS)
+        # What the kernel reads besides the currents (layout IO_* of plant_emulator.kernels), one array
+        # so that a step passes few arguments (each costs dispatch time).
+        self._io = np.zeros(IO_SIZE)
+        self._io[IO_SQRT_NOMINAL : IO_SQRT_NOMINAL + N_CHANNELS] = self._sqrt_nominal
         self._last_duration, self._last_n = -1.0, 0
         self._nominal_supply = np.array([c.supply_pressure for c in chans])
         self._nominal_list = [float(c.supply_pressure) for c in chans]
@@ -460,7 +461,7 @@ class Plant:
             view[:] = z0
         self._set_torque(inputs.load_torque_Nm)
         self._cur = 0
-        self._null_bias = (0.0, 0.0, 0.0)
+        self._set_null_bias((0.0, 0.0, 0.0))
         self._fault_effects = bool(self.faults.faults)
         self._set_supply([float(p) for p in inputs.supply_pressure_Pa])
         self._jammed = tuple(inputs.jammed)
@@ -476,12 +477,16 @@ class Plant:
     def _set_torque(self, torque_Nm: float) -> None:
         for view in self._inputs:
             view[N_CHANNELS] = torque_Nm
-        self._u[N_CHANNELS] = torque_Nm
+        self._io[IO_TORQUE] = torque_Nm
         self._torque = float(self._inputs[0][N_CHANNELS])  # what the matrices see, for ``state``
 
     def _set_supply(self, supply_Pa: list[float]) -> None:
         self._supply = supply_Pa
-        self._supply_arr[:] = supply_Pa
+        self._io[IO_SUPPLY : IO_SUPPLY + N_CHANNELS] = supply_Pa
+
+    def _set_null_bias(self, null_bias_A: tuple[float, ...]) -> None:
+        self._null_bias = null_bias_A
+        self._io[IO_NULL_BIAS : IO_NULL_BIAS + N_CHANNELS] = null_bias_A
 
     @property
     def time_s(self) -> float:
@@ -551,14 +556,14 @@ class Plant:
             self._config = config
             disc = discretise(self.params, config, self.substep_s)
             self._step_a, self._step_b = pingpong_matrices(disc)
-            self._mt_a, self._mt_b = np.ascontiguousarray(self._step_a.T), np.ascontiguousarray(self._step_b.T)
+            self._mats_t = np.ascontiguousarray(np.stack([self._step_a.T, self._step_b.T]))
             self._history_valid = False  # the correction jumps when a channel connects
 
     def _apply_faults(self) -> None:
         if not self.faults.faults:
             if self._fault_effects:  # a fault set was just removed: back to healthy
                 self._fault_effects = False
-                self._null_bias = (0.0, 0.0, 0.0)
+                self._set_null_bias((0.0, 0.0, 0.0))
                 self._set_supply(list(self._nominal_list))
                 self._set_torque(0.0)
                 if any(self._jammed):
@@ -567,7 +572,9 @@ class Plant:
             return
         self._fault_effects = True
         inputs = self.faults.plant_inputs(self.time_s, self._nominal_supply)
-        self._null_bias = tuple(inputs.null_bias_A.tolist())
+        null_bias = tuple(inputs.null_bias_A.tolist())
+        if null_bias != self._null_bias:
+            self._set_null_bias(null_bias)
         supply = inputs.supply_pressure_Pa.tolist()
         if supply != self._supply:
             self._set_supply(supply)
@@ -610,15 +617,12 @@ class Plant:
             raise ModelError(f"current_A must be finite, got {current_A}")
         n = self.n_substeps(duration_s)
         self._apply_faults()
-        b1, b2, b3 = self._null_bias
-        u = self._u
-        u[0], u[1], u[2] = c1 + b1, c2 + b2, c3 + b3
         restart = not self._history_valid
         self._history_valid = True
-        self._advance(n, restart)
+        self._advance(n, restart, c1, c2, c3)
         self._substeps += n
 
-    def _advance(self, n: int, restart: bool) -> None:
-        """``n`` substeps with the inputs of ``self._u`` (compiled; :mod:`plant_emulator.reference` is the spec)."""
-        self._cur = plant_substeps(self._buf, self._cur, n, self._mt_a, self._mt_b, self._u, self._supply_arr,
-                                   self._sqrt_nominal_arr, restart)
+    def _advance(self, n: int, restart: bool, c1: float, c2: float, c3: float) -> None:
+        """``n`` substeps with currents ``c1..c3`` [A] held (compiled: :func:`plant_emulator.kernels.plant_step`;
+        :class:`plant_emulator.reference.ReferencePlant` is the specification)."""
+        self._cur = plant_step(self._buf, self._cur, n, self._mats_t, self._io, restart, c1, c2, c3)

@@ -182,9 +182,11 @@ def batch_substeps(
 class ReferencePlant(Plant):
     """:class:`~plant_emulator.model.Plant` stepped by the numpy loop :func:`plant_substeps`."""
 
-    def _advance(self, n: int, restart: bool) -> None:
-        self._buf[14:17] = self._u[:3]  # the kernel writes the inputs itself
-        self._buf[24:27] = self._u[:3]
+    def _advance(self, n: int, restart: bool, c1: float, c2: float, c3: float) -> None:
+        b1, b2, b3 = self._null_bias
+        currents = (c1 + b1, c2 + b2, c3 + b3)
+        for view in self._inputs:
+            view[:N_CHANNELS] = currents
         self._cur = plant_substeps(self._buf, self._cur, n, self._step_a, self._step_b, self._supply,
                                    self._sqrt_nominal, restart)
 
