@@ -50,6 +50,9 @@ def register(subparsers: Any) -> None:
     sock.add_argument("--json", type=Path, default=None)
     sock.set_defaults(func=run_socketcan)
     plant = sub.add_parser("plant", help="plant real-time factor, batch throughput, speed against solve_ivp")
+    for flag in _PLANT_FLAGS:  # the options of plant_emulator.bench (not imported here: it loads numba)
+        plant.add_argument(flag, default=None, help="see python -m plant_emulator.bench --help")
+    plant.add_argument("--no-startup", action="store_true", help="skip the cold/warm start measurements")
     plant.add_argument("rest", nargs=argparse.REMAINDER, help="passed to plant_emulator.bench")
     plant.set_defaults(func=run_plant)
 
@@ -343,10 +346,20 @@ def _decode_all(codec: Any, frame_id: int, frames: list[bytes]) -> None:
         codec.decode(frame_id, data)
 
 
+_PLANT_FLAGS = ("--json", "--seconds", "--rigs", "--mismatched-rigs", "--batch-seconds", "--repeats",
+                "--sweep-seconds")
+
+
 def run_plant(args: argparse.Namespace) -> int:
     from plant_emulator import bench
 
     rest = [a for a in args.rest if a != "--"]
+    for flag in _PLANT_FLAGS:
+        value = getattr(args, flag[2:].replace("-", "_"))
+        if value is not None:
+            rest += [flag, str(value)]
+    if args.no_startup:
+        rest.append("--no-startup")
     return int(bench.main(rest) or 0)
 
 
