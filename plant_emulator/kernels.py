@@ -261,6 +261,63 @@ def batch_substeps(
     return cur if n % 2 == 0 else 1 - cur
 
 
+#: Kinds of sensor fault passed to :func:`sensor_readings`.
+FAULT_OFFSET = 0
+FAULT_VARIANCE = 1
+#: Rows of the ``spec`` array of :func:`sensor_readings`.
+SPEC_BIAS, SPEC_DRIFT, SPEC_VARIANCE, SPEC_SIGMA = 0, 1, 2, 3
+
+
+@kernel
+def sensor_readings(
+    force_N: FloatArray,
+    position_m: FloatArray,
+    pressure_Pa: FloatArray,
+    spool_m: FloatArray,
+    theta_rad: float,
+    theta_dot_rad_s: float,
+    t_s: float,
+    spec: FloatArray,
+    noise: FloatArray,
+    fault_ids: IntArray,
+    fault_value: FloatArray,
+    n_faults: int,
+    out: FloatArray,
+) -> None:
+    """The 14 sensor readings ``true + offset + sigma noise`` into ``out`` (order of ``plant_emulator.sensors``).
+
+    ``offset = bias + drift t`` plus, in order, each ``FAULT_OFFSET`` fault's value; with any
+    ``FAULT_VARIANCE`` fault every ``sigma`` is ``sqrt(variance + the faults' variances)``
+    (the same operations, in the same order, as :func:`plant_emulator.reference.measure`).
+
+    ``spec`` rows (``SPEC_*``): bias, drift per second, variance, ``sqrt(variance)`` of each sensor;
+    ``fault_ids`` rows: kind (``FAULT_*``), sensor index of each of the first ``n_faults`` faults.
+    """
+    n = out.shape[0]
+    offset = np.empty(n)
+    for i in range(n):
+        offset[i] = spec[SPEC_BIAS, i] + spec[SPEC_DRIFT, i] * t_s
+    noisy = False
+    var = spec[SPEC_VARIANCE].copy()
+    for f in range(n_faults):
+        i = fault_ids[1, f]
+        if fault_ids[0, f] == FAULT_OFFSET:
+            offset[i] += fault_value[f]
+        else:
+            var[i] += fault_value[f]
+            noisy = True
+    for c in range(3):
+        out[c] = force_N[c]
+        out[3 + c] = position_m[c]
+        out[6 + c] = pressure_Pa[c]
+        out[9 + c] = spool_m[c]
+    out[12] = theta_rad
+    out[13] = theta_dot_rad_s
+    for i in range(n):
+        s = math.sqrt(var[i]) if noisy else spec[SPEC_SIGMA, i]
+        out[i] = out[i] + offset[i] + s * noise[i]
+
+
 @register_warm_up(__name__)
 def warm_up() -> None:
     """Compile (or load from the cache) the kernels on the argument types the plants pass."""
@@ -275,3 +332,7 @@ def warm_up() -> None:
     sup = np.full((3, n_rigs), 1e7)
     batch_substeps(bbuf, 0, 2, m, m, mts, mts, np.arange(n_rigs, dtype=np.int64),
                    np.array([0, 1, n_rigs], dtype=np.int64), sup, np.sqrt(sup), np.ones(n_rigs, dtype=np.bool_))
+    three, fourteen = np.zeros(3), np.zeros(14)
+    kinds = np.array([FAULT_OFFSET, FAULT_VARIANCE], dtype=np.int64)
+    sensor_readings(three, three, three, three, 0.0, 0.0, 0.0, np.zeros((4, 14)), fourteen,
+                    np.stack([kinds, np.zeros(2, dtype=np.int64)]), np.zeros(2), 2, np.empty(14))

@@ -1,4 +1,5 @@
-"""The plant's substep loops in plain numpy: the readable specification of :mod:`plant_emulator.kernels`.
+"""The plant's substep loops and sensor model in plain numpy: the readable specification of
+:mod:`plant_emulator.kernels`.
 
 These are the loops :class:`~plant_emulator.model.Plant` and
 :class:`~plant_emulator.batch.BatchPlant` ran before they were compiled, unchanged, on the
@@ -17,6 +18,7 @@ import numpy as np
 from hil.params import N_CHANNELS, RigParameters
 
 from .batch import BatchPlant
+from .faults import SensorBias, SensorDrift, SensorNoise, SensorStuck
 from .model import (
     N_STATES,
     PP_READ,
@@ -30,6 +32,8 @@ from .model import (
     discretise,
     pingpong_matrices,
 )
+from .model import PlantState as PlantState
+from .sensors import N_SENSORS, Measurement, SensorModel, _index
 
 #: Above this many distinct (parameters, configuration) groups the reference uses one stacked product.
 MAX_GROUPS = 4
@@ -205,3 +209,40 @@ class ReferenceBatchPlant(BatchPlant):
 
     _reference_key: list[RigConfig] | None = None
     _reference_mats: tuple[Groups | None, tuple[FloatArray, FloatArray] | None] = (None, None)
+
+
+def measure(model: SensorModel, state: PlantState, t_s: float) -> Measurement:
+    """:meth:`SensorModel.measure <plant_emulator.sensors.SensorModel.measure>` in numpy: the specification
+    of :func:`plant_emulator.kernels.sensor_readings` (same draws from ``model``'s generator, same stuck
+    bookkeeping in ``model``)."""
+    true = np.empty(N_SENSORS)
+    true[0:3] = state.force_N
+    true[3:6] = state.position_m
+    true[6:9] = state.load_pressure_Pa
+    true[9:12] = state.spool_m
+    true[12] = state.theta_rad
+    true[13] = state.theta_dot_rad_s
+    noise = model._rng.standard_normal(N_SENSORS)
+    offset = model._bias + model._drift * t_s
+    variance = model._std**2
+    stuck_now: set[int] = set()
+    for f in model.faults.sensor_faults(t_s):
+        i = _index(f.sensor, f.channel)
+        if isinstance(f, SensorBias):
+            offset[i] += f.bias
+        elif isinstance(f, SensorDrift):
+            offset[i] += f.rate_per_s * (t_s - f.start_s)
+        elif isinstance(f, SensorNoise):
+            variance[i] += f.std**2
+        elif isinstance(f, SensorStuck):
+            stuck_now.add(i)
+    reading = true + offset + np.sqrt(variance) * noise
+    for i in list(model._stuck):
+        if i not in stuck_now:
+            del model._stuck[i]
+    for i in stuck_now:
+        if i not in model._stuck:
+            model._stuck[i] = float(reading[i])
+        reading[i] = model._stuck[i]
+    return Measurement(float(t_s), reading[0:3].copy(), reading[3:6].copy(), reading[6:9].copy(),
+                       reading[9:12].copy(), float(reading[12]), float(reading[13]))

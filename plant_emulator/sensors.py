@@ -26,9 +26,9 @@ from .faults import (
     FaultSet,
     SensorBias,
     SensorDrift,
-    SensorNoise,
     SensorStuck,
 )
+from .kernels import FAULT_OFFSET, FAULT_VARIANCE, sensor_readings
 from .model import PlantState
 
 FloatArray = npt.NDArray[np.float64]
@@ -160,59 +160,62 @@ class SensorModel:
             self._drift[span] = spec.drift_per_s
             self._std[span] = spec.noise_std
         self._stuck: dict[int, float] = {}
-        # The per-sensor constants as Python floats, computed once with numpy (the same bits).
-        self._bias_list: list[float] = self._bias.tolist()
-        self._drift_list: list[float] = self._drift.tolist()
-        self._variance_list: list[float] = (self._std**2).tolist()
-        self._sigma_list: list[float] = np.sqrt(self._std**2).tolist()
+        # rows bias, drift, variance, sigma (SPEC_* of plant_emulator.kernels), one kernel argument
+        self._spec = np.stack([self._bias, self._drift, self._std**2, np.sqrt(self._std**2)])
+        # active sensor faults of one reading, in order, for the kernel: (kind, sensor index), value
+        self._fault_ids = np.zeros((2, 8), dtype=np.int64)
+        self._fault_value = np.zeros(8)
 
     def measure(self, state: PlantState, t_s: float) -> Measurement:
         """Read every sensor at time ``t_s`` [s].
 
-        Per sensor ``reading = (true + (bias + drift t)) + sqrt(variance) noise``, in
-        Python floats (the same IEEE operations as the elementwise numpy expression, so the
-        same bits; a handful of numpy calls per reading instead of a few dozen).
+        Per sensor ``reading = (true + ((bias + drift t) + fault offsets in order)) + sqrt(variance) noise``,
+        computed by :func:`plant_emulator.kernels.sensor_readings` (the same IEEE operations in
+        the same order as the numpy reference :func:`plant_emulator.reference.measure`, so the same
+        bits); a stuck sensor then repeats the value it gave when it stuck.
         """
-        true: list[float] = (
-            state.force_N.tolist() + state.position_m.tolist() + state.load_pressure_Pa.tolist()
-            + state.spool_m.tolist()
-        )
-        true += (float(state.theta_rad), float(state.theta_dot_rad_s))
-        noise: list[float] = self._rng.standard_normal(N_SENSORS).tolist()
-        offset = [b + d * t_s for b, d in zip(self._bias_list, self._drift_list, strict=True)]
-        sigma = self._sigma_list
-        variance: list[float] | None = None
+        t_s = float(t_s)
+        noise = self._rng.standard_normal(N_SENSORS)
         stuck_now: set[int] = set()
-        for f in self.faults.sensor_faults(t_s):
+        n_faults = 0
+        active = self.faults.sensor_faults(t_s) if self.faults.faults else ()
+        if len(active) > len(self._fault_value):
+            self._fault_ids = np.zeros((2, 2 * len(active)), dtype=np.int64)
+            self._fault_value = np.zeros(2 * len(active))
+        ids, values = self._fault_ids, self._fault_value
+        for f in active:
             i = _index(f.sensor, f.channel)
-            if isinstance(f, SensorBias):
-                offset[i] += f.bias
-            elif isinstance(f, SensorDrift):
-                offset[i] += f.rate_per_s * (t_s - f.start_s)
-            elif isinstance(f, SensorNoise):
-                if variance is None:
-                    variance = list(self._variance_list)
-                variance[i] += f.std**2
-            elif isinstance(f, SensorStuck):
+            if isinstance(f, SensorStuck):
                 stuck_now.add(i)
-        if variance is not None:
-            sigma = [math.sqrt(v) for v in variance]
-        reading = [x + o + s * n for x, o, s, n in zip(true, offset, sigma, noise, strict=True)]
-        for i in list(self._stuck):
-            if i not in stuck_now:
-                del self._stuck[i]  # fault over: the sensor reads again
-        for i in stuck_now:
-            if i not in self._stuck:
-                self._stuck[i] = float(reading[i])
-            reading[i] = self._stuck[i]
+                continue
+            if isinstance(f, SensorBias):
+                kind, value = FAULT_OFFSET, f.bias
+            elif isinstance(f, SensorDrift):
+                kind, value = FAULT_OFFSET, f.rate_per_s * (t_s - f.start_s)
+            else:  # SensorNoise
+                kind, value = FAULT_VARIANCE, f.std**2
+            ids[0, n_faults], ids[1, n_faults], values[n_faults] = kind, i, value
+            n_faults += 1
+        reading = np.empty(N_SENSORS)
+        sensor_readings(state.force_N, state.position_m, state.load_pressure_Pa, state.spool_m,
+                        float(state.theta_rad), float(state.theta_dot_rad_s), t_s, self._spec, noise, ids, values,
+                        n_faults, reading)
+        if self._stuck or stuck_now:
+            for i in list(self._stuck):
+                if i not in stuck_now:
+                    del self._stuck[i]  # fault over: the sensor reads again
+            for i in stuck_now:
+                if i not in self._stuck:
+                    self._stuck[i] = float(reading[i])
+                reading[i] = self._stuck[i]
         return Measurement(
-            t_s=float(t_s),
-            force_N=np.array(reading[0:3]),
-            position_m=np.array(reading[3:6]),
-            pressure_Pa=np.array(reading[6:9]),
-            spool_m=np.array(reading[9:12]),
-            rudder_angle_rad=reading[12],
-            rudder_rate_rad_s=reading[13],
+            t_s=t_s,
+            force_N=reading[0:3],
+            position_m=reading[3:6],
+            pressure_Pa=reading[6:9],
+            spool_m=reading[9:12],
+            rudder_angle_rad=float(reading[12]),
+            rudder_rate_rad_s=float(reading[13]),
         )
 
 

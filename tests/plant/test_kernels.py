@@ -25,9 +25,15 @@ from hil.params import N_CHANNELS, RigParameters
 from plant_emulator import kernels
 from plant_emulator.batch import BatchPlant
 from plant_emulator.faults import (
+    CHANNEL_SENSORS,
+    RUDDER_SENSORS,
     ConstantLoad,
     Fault,
     FaultSet,
+    SensorBias,
+    SensorDrift,
+    SensorNoise,
+    SensorStuck,
     SineLoad,
     SupplyPressureLoss,
     ValveJam,
@@ -35,6 +41,8 @@ from plant_emulator.faults import (
 )
 from plant_emulator.model import PRESSURE, SPOOL, STATE_SCALES, ChannelMode, Plant
 from plant_emulator.reference import ReferenceBatchPlant, ReferencePlant
+from plant_emulator.reference import measure as reference_measure
+from plant_emulator.sensors import Measurement, SensorConfig, SensorModel, SensorSpec
 
 #: Agreement of kernel and reference, relative to max(|value|, STATE_SCALES) per component.
 TOLERANCE = 1e-12
@@ -198,6 +206,38 @@ def test_small_groups_in_a_batch_give_the_bits_of_single_rigs() -> None:
         assert got[r].tobytes() == plant.state_vector().tobytes(), r
 
 
+targets = st.one_of(st.tuples(st.sampled_from(CHANNEL_SENSORS), channels),
+                    st.tuples(st.sampled_from(RUDDER_SENSORS), st.none()))
+windows = st.tuples(st.floats(0.0, 0.03), st.none() | st.floats(0.031, 0.06))
+sensor_faults = st.one_of(
+    st.builds(lambda t, b, w: SensorBias(*t, b, start_s=w[0], end_s=w[1]), targets, st.floats(-1e3, 1e3), windows),
+    st.builds(lambda t, r, w: SensorDrift(*t, r, start_s=w[0], end_s=w[1]), targets, st.floats(-10.0, 10.0), windows),
+    st.builds(lambda t, d, w: SensorNoise(*t, d, start_s=w[0], end_s=w[1]), targets, st.floats(0.0, 100.0), windows),
+    st.builds(lambda t, w: SensorStuck(*t, start_s=w[0], end_s=w[1]), targets, windows),
+)
+specs = st.builds(SensorSpec, st.floats(-10.0, 10.0), st.floats(-1.0, 1.0), st.floats(0.0, 5.0))
+
+
+@SETTINGS
+@given(st.lists(sensor_faults, max_size=10), st.builds(SensorConfig, specs, specs, specs, specs, specs, specs),
+       st.integers(0, 2**32 - 1))
+def test_sensor_kernel_gives_the_bits_of_the_reference(
+    fault_list: list[Fault], config: SensorConfig, seed: int
+) -> None:
+    params = RigParameters.paper()
+    fs = FaultSet.of(*fault_list)
+    plant = Plant(params)
+    fast, ref = SensorModel(params, config, seed, faults=fs), SensorModel(params, config, seed, faults=fs)
+    for k in range(70):
+        state = plant.state
+        got, want = fast.measure(state, plant.time_s), reference_measure(ref, state, plant.time_s)
+        for name in Measurement.__dataclass_fields__:
+            g, w = getattr(got, name), getattr(want, name)
+            assert type(g) is type(w), name
+            assert np.asarray(g).tobytes() == np.asarray(w).tobytes(), (k, name)
+        plant.step(np.array([0.02, -0.01, 0.015]) * np.sin(0.2 * k), 1e-3)
+
+
 _WARM_THEN_STEP = textwrap.dedent(
     """
     import json
@@ -206,12 +246,15 @@ _WARM_THEN_STEP = textwrap.dedent(
     from hil.params import RigParameters
     from plant_emulator import kernels
     from plant_emulator.batch import BatchPlant
-    from plant_emulator.faults import FaultSet, SupplyPressureLoss, ValveJam, ValveNullBias
+    from plant_emulator.faults import FaultSet, SensorBias, SensorNoise, SensorStuck, SupplyPressureLoss, ValveJam
+    from plant_emulator.faults import ValveNullBias
     from plant_emulator.model import ChannelMode, Plant
+    from plant_emulator.sensors import SensorConfig, SensorModel, SensorSpec
 
     took = hil.jit.warm_up()
     dispatchers = {"plant_step": kernels.plant_step, "batch_substeps": kernels.batch_substeps,
-                   "rig_substeps": kernels.rig_substeps, "orifice_correction": kernels.orifice_correction}
+                   "rig_substeps": kernels.rig_substeps, "orifice_correction": kernels.orifice_correction,
+                   "sensor_readings": kernels.sensor_readings}
     before = {name: [str(s) for s in d.signatures] for name, d in dispatchers.items()}
     faults = FaultSet.of(ValveJam(0, start_s=0.002), ValveNullBias(1, 0.01), SupplyPressureLoss(2, 1e6, 0.001))
     plant = Plant(RigParameters.paper(), faults=faults)
@@ -226,6 +269,11 @@ _WARM_THEN_STEP = textwrap.dedent(
     batch.step(np.zeros((len(rigs), 3), dtype=np.float32), 1e-3)
     batch.set_mode(0, 2, ChannelMode.DAMPING)
     batch.step(np.full((len(rigs), 3), 0.01), 3e-3)
+    sensor_faults = FaultSet.of(SensorBias("force", 1, 3.0), SensorNoise("spool", 0, 1e-6),
+                                SensorStuck("rudder_rate", None))
+    sensors = SensorModel(plant.params, SensorConfig(force=SensorSpec(noise_std=2.0)), 1, faults=sensor_faults)
+    sensors.measure(plant.state, plant.time_s)
+    sensors.measure(batch.state(3), 0)  # an int time
     after = {name: [str(s) for s in d.signatures] for name, d in dispatchers.items()}
     print(json.dumps({"took": took, "before": before, "after": after}))
     """
@@ -238,7 +286,7 @@ def test_warm_up_compiles_everything_a_plant_step_needs() -> None:
                          timeout=600)
     result = json.loads(out.stdout.strip().splitlines()[-1])
     assert "plant_emulator.kernels" in result["took"]
-    assert all(result["before"][name] for name in ("plant_step", "batch_substeps")), result["before"]
+    assert all(result["before"][name] for name in ("plant_step", "batch_substeps", "sensor_readings")), result["before"]
     assert result["after"] == result["before"]
 
 
