@@ -223,6 +223,17 @@ def _time_batch(n_rigs: int, seconds: float, repeats: int) -> list[float]:
     return [_batch_round(batch, round(seconds / 1e-3)) for _ in range(repeats)]
 
 
+def _gemm_round(n_rigs: int, steps: int) -> float:
+    """Rig-seconds per wall second of the substeps' matrix products alone (numpy matmul, 14 x 24 by
+    24 x n_rigs, 10 per 1 ms step): the bound of any batch that steps rigs alike with one product a substep."""
+    rng = np.random.default_rng(1)
+    m, rows, out = rng.standard_normal((N_STATES, 24)), rng.standard_normal((24, n_rigs)), np.empty((N_STATES, n_rigs))
+    t0 = time.perf_counter()
+    for _ in range(10 * steps):
+        np.matmul(m, rows, out=out)
+    return n_rigs * steps * 1e-3 / (time.perf_counter() - t0)
+
+
 def mismatched_rigs(n_rigs: int) -> list[RigParameters]:
     """``n_rigs`` rigs that all differ (a Monte-Carlo spread of flow gain and stiffness): no two share a matrix."""
     rng = np.random.default_rng(7)
@@ -259,7 +270,7 @@ def side_by_side(seconds: float, n_rigs: int, batch_seconds: float, repeats: int
     for b in (batch, batch_ref, mixed, mixed_ref):
         _batch_round(b, 2)
     runs: dict[str, list[float]] = {k: [] for k in ("single", "single_ref", "batch", "batch_ref", "mixed",
-                                                    "mixed_ref", "peak")}
+                                                    "mixed_ref", "gemm", "peak")}
     all0, steal0 = _cpu_ticks()
     for _ in range(repeats):
         runs["single"].append(_single_round(single, currents))
@@ -268,6 +279,7 @@ def side_by_side(seconds: float, n_rigs: int, batch_seconds: float, repeats: int
         runs["batch_ref"].append(_batch_round(batch_ref, steps))
         runs["mixed"].append(_batch_round(mixed, steps))
         runs["mixed_ref"].append(_batch_round(mixed_ref, steps))
+        runs["gemm"].append(_gemm_round(n_rigs, steps))
         runs["peak"].append(matmul_gflops())
     all1, steal1 = _cpu_ticks()
 
@@ -282,7 +294,8 @@ def side_by_side(seconds: float, n_rigs: int, batch_seconds: float, repeats: int
         "best": {k: max(v) for k, v in runs.items()},
         "median": {k: float(np.median(v)) for k, v in runs.items()},
         "speedup": {"single": ratio("single", "single_ref"), "batch": ratio("batch", "batch_ref"),
-                    "mixed": ratio("mixed", "mixed_ref")},
+                    "mixed": ratio("mixed", "mixed_ref"), "batch_of_gemm_alone": ratio("batch", "gemm"),
+                    "bound_gemm_over_reference": ratio("gemm", "batch_ref")},
         "gflops": gflops,
         "peak_gflops": peak,
         "fraction_of_peak": {k: v / peak for k, v in gflops.items()},
@@ -421,6 +434,9 @@ def main(argv: Sequence[str] | None = None) -> int:
           f"{sbs['gflops']['batch']:.1f} GFLOP/s = {100 * frac['batch']:.0f} % of peak "
           f"(floor {100 * FLOORS['batch_fraction_of_peak']:.0f} %; {GEMM_BYTES_PER_RIG_SUBSTEP / FLOPS_PER_SUBSTEP:.2f}"
           f" bytes per FLOP through the dgemm)")
+    print(f"  the same matrix products alone (numpy matmul 14 x 24 by 24 x {args.rigs}): {best['gemm']:.0f} rig-s/s = "
+          f"{100 * frac['gemm']:.0f} % of peak; the batch runs at {100 * speed['batch_of_gemm_alone']:.0f} % of that, "
+          f"and no batch that keeps them can beat the reference by more than {speed['bound_gemm_over_reference']:.1f}x")
     print(f"batch of {args.mismatched_rigs} rigs all different: {best['mixed']:.0f} rig-s/s best; reference "
           f"{best['mixed_ref']:.0f}: {speed['mixed']:.1f}x faster; {sbs['gflops']['mixed']:.1f} GFLOP/s = "
           f"{100 * frac['mixed']:.0f} % of peak (scalar code, {OWN_MATRIX_BYTES_PER_RIG} B of matrices per rig)")
@@ -463,6 +479,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             "batch_rig_seconds_per_second_runs": sbs["runs"]["batch"],
             "batch_reference_rig_seconds_per_second": best["batch_ref"],
             "batch_speedup": speed["batch"],
+            "batch_gemm_alone_rig_seconds_per_second": best["gemm"],
+            "batch_fraction_of_gemm_alone": speed["batch_of_gemm_alone"],
+            "batch_speedup_bound_gemm_over_reference": speed["bound_gemm_over_reference"],
             "mismatched_batch_rigs": args.mismatched_rigs,
             "mismatched_batch_rig_seconds_per_second": best["mixed"],
             "mismatched_batch_reference_rig_seconds_per_second": best["mixed_ref"],
