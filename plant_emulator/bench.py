@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import time
 from collections.abc import Sequence
@@ -174,15 +175,19 @@ def _cpu_ticks() -> tuple[int, int]:
     return sum(fields[:8]), fields[7] if len(fields) > 7 else 0
 
 
-def matmul_gflops(size: int = 800) -> float:
-    """GFLOP/s of one ``size x size`` float64 numpy matmul (all BLAS threads): the machine's arithmetic peak."""
+def matmul_gflops(size: int = 512, repeats: int = 5) -> float:
+    """GFLOP/s of a ``size x size`` float64 numpy matmul (all BLAS threads), best of ``repeats``: the
+    machine's arithmetic peak (short products, so that a busy machine's preemption misses some)."""
     rng = np.random.default_rng(0)
     a, b = rng.standard_normal((size, size)), rng.standard_normal((size, size))
     out = np.empty((size, size))
     np.matmul(a, b, out=out)
-    t0 = time.perf_counter()
-    np.matmul(a, b, out=out)
-    return 2.0 * size**3 / (time.perf_counter() - t0) / 1e9
+    best = math.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        np.matmul(a, b, out=out)
+        best = min(best, time.perf_counter() - t0)
+    return 2.0 * size**3 / best / 1e9
 
 
 def _periods(seconds: float) -> FloatArray:

@@ -225,16 +225,21 @@ def batch_substeps(
                 for r in range(42):
                     buf[r, k] = col[r]
             continue
-        sub = np.empty((42, ng))
-        gsup = np.empty((3, ng))
-        gsqn = np.empty((3, ng))
+        in_place = ng == n_rigs  # one group of every rig, in order: step the buffer itself, no gather
+        if in_place:
+            sub, gsup, gsqn = buf, supply_Pa, sqrt_nominal
+        else:
+            sub = np.empty((42, ng))
+            gsup = np.empty((3, ng))
+            gsqn = np.empty((3, ng))
         for lane in range(ng):
             k = order[lo + lane]
-            for r in range(42):
-                sub[r, lane] = buf[r, k]
-            for c in range(3):
-                gsup[c, lane] = supply_Pa[c, k]
-                gsqn[c, lane] = sqrt_nominal[c, k]
+            if not in_place:
+                for r in range(42):
+                    sub[r, lane] = buf[r, k]
+                for c in range(3):
+                    gsup[c, lane] = supply_Pa[c, k]
+                    gsqn[c, lane] = sqrt_nominal[c, k]
             if restart[k]:
                 rd = _READ[cur]
                 for c in range(3):
@@ -253,11 +258,11 @@ def batch_substeps(
             else:
                 np.dot(m_b[g], sub[18:42], sub[0:14])
             row = 1 - row
-        for lane in range(ng):
-            k = order[lo + lane]
-            for r in range(42):
-                buf[r, k] = sub[r, lane]
-    assert n_rigs == order.shape[0]
+        if not in_place:
+            for lane in range(ng):
+                k = order[lo + lane]
+                for r in range(42):
+                    buf[r, k] = sub[r, lane]
     return cur if n % 2 == 0 else 1 - cur
 
 
