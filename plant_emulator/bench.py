@@ -175,19 +175,45 @@ def _cpu_ticks() -> tuple[int, int]:
     return sum(fields[:8]), fields[7] if len(fields) > 7 else 0
 
 
-def matmul_gflops(size: int = 512, repeats: int = 5) -> float:
-    """GFLOP/s of a ``size x size`` float64 numpy matmul (all BLAS threads), best of ``repeats``: the
-    machine's arithmetic peak (short products, so that a busy machine's preemption misses some)."""
+class _Clock:
+    """Wall time and this process's CPU time (all threads) of a block: ``with _Clock() as c: ...``."""
+
+    def __enter__(self) -> _Clock:
+        self._wall, self._cpu = time.perf_counter(), time.process_time()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.wall_s = time.perf_counter() - self._wall
+        self.cpu_s = max(time.process_time() - self._cpu, 1e-9)
+
+
+def matmul_gflops(size: int = 512, repeats: int = 5) -> tuple[float, float]:
+    """GFLOP per wall second and per CPU second of a ``size x size`` float64 numpy matmul (all BLAS
+    threads), best of ``repeats``: the machine's arithmetic peak (short products, so that a busy
+    machine's preemption misses some).  Per CPU second it is the peak of one core."""
     rng = np.random.default_rng(0)
     a, b = rng.standard_normal((size, size)), rng.standard_normal((size, size))
     out = np.empty((size, size))
     np.matmul(a, b, out=out)
-    best = math.inf
+    wall, cpu = math.inf, math.inf
     for _ in range(repeats):
-        t0 = time.perf_counter()
-        np.matmul(a, b, out=out)
-        best = min(best, time.perf_counter() - t0)
-    return 2.0 * size**3 / best / 1e9
+        with _Clock() as c:
+            np.matmul(a, b, out=out)
+        wall, cpu = min(wall, c.wall_s), min(cpu, c.cpu_s)
+    return 2.0 * size**3 / wall / 1e9, 2.0 * size**3 / cpu / 1e9
+
+
+def one_core_peak_gflops(rounds: int = 3) -> float:
+    """GFLOP/s of the float64 matmul on one BLAS thread (a child process with ``OPENBLAS_NUM_THREADS=1``):
+    the arithmetic peak of one core, for what is measured per CPU second."""
+    import subprocess
+    import sys
+
+    code = "from plant_emulator.bench import matmul_gflops; print(max(matmul_gflops()[0] for _ in range(ROUNDS)))"
+    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
+    out = subprocess.run([sys.executable, "-c", code.replace("ROUNDS", str(rounds))], env=env, capture_output=True,
+                         text=True, check=True, timeout=300)
+    return float(out.stdout.strip().splitlines()[-1])
 
 
 def _periods(seconds: float) -> FloatArray:
@@ -196,21 +222,22 @@ def _periods(seconds: float) -> FloatArray:
     return result
 
 
-def _single_round(plant: Plant, currents: FloatArray) -> float:
-    """Real-time factor of stepping ``plant`` one 1 ms period per row of ``currents`` (as the emulator does)."""
-    t0 = time.perf_counter()
-    for current in currents:
-        plant.step(current, 1e-3)
-    return len(currents) * 1e-3 / (time.perf_counter() - t0)
+def _single_round(plant: Plant, currents: FloatArray) -> tuple[float, float]:
+    """Real-time factor (simulated s per wall s, per CPU s) of stepping ``plant`` one 1 ms period per row of
+    ``currents`` (as the emulator does)."""
+    with _Clock() as c:
+        for current in currents:
+            plant.step(current, 1e-3)
+    return len(currents) * 1e-3 / c.wall_s, len(currents) * 1e-3 / c.cpu_s
 
 
-def _batch_round(batch: BatchPlant, steps: int) -> float:
-    """Rig-seconds per wall second of ``steps`` 1 ms periods of ``batch``."""
+def _batch_round(batch: BatchPlant, steps: int) -> tuple[float, float]:
+    """Rig-seconds per wall second and per CPU second of ``steps`` 1 ms periods of ``batch``."""
     current = np.full((batch.n_rigs, N_CHANNELS), 0.01)
-    t0 = time.perf_counter()
-    for _ in range(steps):
-        batch.step(current, 1e-3)
-    return batch.n_rigs * steps * 1e-3 / (time.perf_counter() - t0)
+    with _Clock() as c:
+        for _ in range(steps):
+            batch.step(current, 1e-3)
+    return batch.n_rigs * steps * 1e-3 / c.wall_s, batch.n_rigs * steps * 1e-3 / c.cpu_s
 
 
 def _time_single(seconds: float, repeats: int) -> list[float]:
@@ -218,25 +245,25 @@ def _time_single(seconds: float, repeats: int) -> list[float]:
     plant = Plant(RigParameters.paper())
     currents = _periods(seconds)
     _single_round(plant, currents[:50])
-    return [_single_round(plant, currents) for _ in range(repeats)]
+    return [_single_round(plant, currents)[0] for _ in range(repeats)]
 
 
 def _time_batch(n_rigs: int, seconds: float, repeats: int) -> list[float]:
     """Rig-seconds per wall second of ``repeats`` runs of ``seconds`` each of the compiled batch."""
     batch = BatchPlant([RigParameters.paper()] * n_rigs)
     _batch_round(batch, 1)
-    return [_batch_round(batch, round(seconds / 1e-3)) for _ in range(repeats)]
+    return [_batch_round(batch, round(seconds / 1e-3))[0] for _ in range(repeats)]
 
 
-def _gemm_round(n_rigs: int, steps: int) -> float:
+def _gemm_round(n_rigs: int, steps: int) -> tuple[float, float]:
     """Rig-seconds per wall second of the substeps' matrix products alone (numpy matmul, 14 x 24 by
     24 x n_rigs, 10 per 1 ms step): the bound of any batch that steps rigs alike with one product a substep."""
     rng = np.random.default_rng(1)
     m, rows, out = rng.standard_normal((N_STATES, 24)), rng.standard_normal((24, n_rigs)), np.empty((N_STATES, n_rigs))
-    t0 = time.perf_counter()
-    for _ in range(10 * steps):
-        np.matmul(m, rows, out=out)
-    return n_rigs * steps * 1e-3 / (time.perf_counter() - t0)
+    with _Clock() as c:
+        for _ in range(10 * steps):
+            np.matmul(m, rows, out=out)
+    return n_rigs * steps * 1e-3 / c.wall_s, n_rigs * steps * 1e-3 / c.cpu_s
 
 
 def mismatched_rigs(n_rigs: int) -> list[RigParameters]:
@@ -274,28 +301,43 @@ def side_by_side(seconds: float, n_rigs: int, batch_seconds: float, repeats: int
         _single_round(plant, currents[:50])
     for b in (batch, batch_ref, mixed, mixed_ref):
         _batch_round(b, 2)
-    runs: dict[str, list[float]] = {k: [] for k in ("single", "single_ref", "batch", "batch_ref", "mixed",
-                                                    "mixed_ref", "gemm", "peak")}
+    names = ("single", "single_ref", "batch", "batch_ref", "mixed", "mixed_ref", "gemm", "peak")
+    runs: dict[str, list[float]] = {k: [] for k in names}
+    runs_cpu: dict[str, list[float]] = {k: [] for k in names}
     all0, steal0 = _cpu_ticks()
     for _ in range(repeats):
-        runs["single"].append(_single_round(single, currents))
-        runs["single_ref"].append(_single_round(single_ref, currents))
-        runs["batch"].append(_batch_round(batch, steps))
-        runs["batch_ref"].append(_batch_round(batch_ref, steps))
-        runs["mixed"].append(_batch_round(mixed, steps))
-        runs["mixed_ref"].append(_batch_round(mixed_ref, steps))
-        runs["gemm"].append(_gemm_round(n_rigs, steps))
-        runs["peak"].append(matmul_gflops())
+        for name, (wall, cpu) in (
+            ("single", _single_round(single, currents)),
+            ("single_ref", _single_round(single_ref, currents)),
+            ("batch", _batch_round(batch, steps)),
+            ("batch_ref", _batch_round(batch_ref, steps)),
+            ("mixed", _batch_round(mixed, steps)),
+            ("mixed_ref", _batch_round(mixed_ref, steps)),
+            ("gemm", _gemm_round(n_rigs, steps)),
+            ("peak", matmul_gflops()),
+        ):
+            runs[name].append(wall)
+            runs_cpu[name].append(cpu)
     all1, steal1 = _cpu_ticks()
 
-    def ratio(a: str, b: str) -> float:
-        return float(np.median(np.array(runs[a]) / np.array(runs[b])))
+    def ratio(a: str, b: str, r: dict[str, list[float]] = runs) -> float:
+        return float(np.median(np.array(r[a]) / np.array(r[b])))
 
     peak = max(runs["peak"])
     flops_per_rig_second = FLOPS_PER_SUBSTEP / single.substep_s  # FLOPs of one simulated second of one rig
     gflops = {k: max(runs[k]) * flops_per_rig_second / 1e9 for k in runs if k != "peak"}
+    peak_cpu = max(max(runs_cpu["peak"]), one_core_peak_gflops())
+    gflops_cpu = {k: max(runs_cpu[k]) * flops_per_rig_second / 1e9 for k in runs if k != "peak"}
     return {
         "runs": runs,
+        "runs_per_cpu_second": runs_cpu,
+        "best_per_cpu_second": {k: max(v) for k, v in runs_cpu.items()},
+        "speedup_per_cpu_second": {"single": ratio("single", "single_ref", runs_cpu),
+                                   "batch": ratio("batch", "batch_ref", runs_cpu),
+                                   "mixed": ratio("mixed", "mixed_ref", runs_cpu)},
+        "gflops_per_cpu_second": gflops_cpu,
+        "peak_gflops_per_cpu_second": peak_cpu,
+        "fraction_of_peak_per_cpu_second": {k: v / peak_cpu for k, v in gflops_cpu.items()},
         "best": {k: max(v) for k, v in runs.items()},
         "median": {k: float(np.median(v)) for k, v in runs.items()},
         "speedup": {"single": ratio("single", "single_ref"), "batch": ratio("batch", "batch_ref"),
@@ -445,6 +487,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"batch of {args.mismatched_rigs} rigs all different: {best['mixed']:.0f} rig-s/s best; reference "
           f"{best['mixed_ref']:.0f}: {speed['mixed']:.1f}x faster; {sbs['gflops']['mixed']:.1f} GFLOP/s = "
           f"{100 * frac['mixed']:.0f} % of peak (scalar code, {OWN_MATRIX_BYTES_PER_RIG} B of matrices per rig)")
+    bc, sc, fc = sbs["best_per_cpu_second"], sbs["speedup_per_cpu_second"], sbs["fraction_of_peak_per_cpu_second"]
+    print(f"per CPU second (this process, all threads; what other tenants do not change): one-core peak "
+          f"{sbs['peak_gflops_per_cpu_second']:.1f} GFLOP/s; one rig {bc['single']:.0f}x ({sc['single']:.1f}x the "
+          f"reference, {100 * fc['single']:.0f} % of peak); batch {bc['batch']:.0f} rig-s ({sc['batch']:.1f}x, "
+          f"{100 * fc['batch']:.0f} %; products alone {100 * fc['gemm']:.0f} %); all different {bc['mixed']:.0f} "
+          f"rig-s ({sc['mixed']:.1f}x, {100 * fc['mixed']:.0f} %)")
     start: dict[str, Any] | None = None
     if not args.no_startup:
         start = startup()
@@ -502,6 +550,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             "floors": FLOORS,
             "floors_met": met,
             "runs": sbs["runs"],
+            "per_cpu_second": {k: sbs[k] for k in ("runs_per_cpu_second", "best_per_cpu_second",
+                                                   "speedup_per_cpu_second", "gflops_per_cpu_second",
+                                                   "peak_gflops_per_cpu_second", "fraction_of_peak_per_cpu_second")},
             "startup": start,
             "accuracy": acc,
             "steal_fraction": steal,
