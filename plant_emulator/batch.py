@@ -19,7 +19,7 @@ import numpy as np
 from hil.params import N_CHANNELS, RigParameters
 
 from .faults import FaultSet
-from .kernels import batch_substeps
+from .kernels import batch_substeps, ensure_compiled
 from .model import (
     MAX_SUBSTEP_S,
     N_STATES,
@@ -64,6 +64,7 @@ class BatchPlant:
         substep_s: float = 1e-4,
         faults: FaultSet | Sequence[FaultSet | None] | None = None,
     ):
+        ensure_compiled()  # now, not in the first step
         if len(params_list) < 1:
             raise ModelError("BatchPlant needs at least one rig")
         if not (isinstance(substep_s, (int, float)) and 0.0 < substep_s <= MAX_SUBSTEP_S):

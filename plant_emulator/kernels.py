@@ -323,9 +323,24 @@ def sensor_readings(
         out[i] = out[i] + offset[i] + s * noise[i]
 
 
+_compiled = False
+
+
+def ensure_compiled() -> None:
+    """Compile (or load) the kernels once per process, if :func:`hil.jit.warm_up` has not yet.
+
+    ``Plant``, ``BatchPlant`` and ``SensorModel`` call it when they are made, so that a loop that
+    builds its plant before starting its clock never compiles (or loads a cache, 0.3-0.5 s) in its
+    first tick, even where nobody called ``hil.jit.warm_up()``.
+    """
+    if not _compiled:
+        warm_up()
+
+
 @register_warm_up(__name__)
 def warm_up() -> None:
     """Compile (or load from the cache) the kernels on the argument types the plants pass."""
+    global _compiled
     io = np.zeros(IO_SIZE)
     io[IO_SUPPLY : IO_SUPPLY + 3] = 1e7
     for restart in (True, False):
@@ -341,3 +356,4 @@ def warm_up() -> None:
     kinds = np.array([FAULT_OFFSET, FAULT_VARIANCE], dtype=np.int64)
     sensor_readings(three, three, three, three, 0.0, 0.0, 0.0, np.zeros((4, 14)), fourteen,
                     np.stack([kinds, np.zeros(2, dtype=np.int64)]), np.zeros(2), 2, np.empty(14))
+    _compiled = True

@@ -39,7 +39,7 @@ from scipy.linalg import expm
 from hil.params import N_CHANNELS, RigParameters
 
 from .faults import FaultSet
-from .kernels import IO_NULL_BIAS, IO_SIZE, IO_SQRT_NOMINAL, IO_SUPPLY, IO_TORQUE, plant_step
+from .kernels import IO_NULL_BIAS, IO_SIZE, IO_SQRT_NOMINAL, IO_SUPPLY, IO_TORQUE, ensure_compiled, plant_step
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -419,6 +419,7 @@ class Plant:
     def __init__(self, params: RigParameters, *, substep_s: float = 1e-4, faults: FaultSet | None = None):
         if not (isinstance(substep_s, (int, float)) and 0.0 < substep_s <= MAX_SUBSTEP_S):
             raise ModelError(f"substep_s must be in (0, {MAX_SUBSTEP_S:g}] s, got {substep_s!r}")
+        ensure_compiled()  # now, not in the first step of a loop whose clock has started
         self.params = params
         self.substep_s = float(substep_s)
         self.faults = faults if faults is not None else FaultSet()

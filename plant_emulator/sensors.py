@@ -28,7 +28,7 @@ from .faults import (
     SensorDrift,
     SensorStuck,
 )
-from .kernels import FAULT_OFFSET, FAULT_VARIANCE, sensor_readings
+from .kernels import FAULT_OFFSET, FAULT_VARIANCE, ensure_compiled, sensor_readings
 from .model import PlantState
 
 FloatArray = npt.NDArray[np.float64]
@@ -145,6 +145,7 @@ class SensorModel:
     """
 
     def __init__(self, params: RigParameters, config: SensorConfig, seed: int, *, faults: FaultSet | None = None):
+        ensure_compiled()  # now, not in the first reading
         self.params = params
         self.config = config
         self.faults = faults if faults is not None else FaultSet()

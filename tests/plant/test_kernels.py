@@ -251,7 +251,11 @@ _WARM_THEN_STEP = textwrap.dedent(
     from plant_emulator.model import ChannelMode, Plant
     from plant_emulator.sensors import SensorConfig, SensorModel, SensorSpec
 
-    took = hil.jit.warm_up()
+    import sys
+    took = hil.jit.warm_up() if sys.argv[1] == "warm_up" else {}
+    params = RigParameters.paper()
+    if sys.argv[1] == "construct":  # no warm_up(): making a plant compiles what its steps need
+        Plant(params)
     dispatchers = {"plant_step": kernels.plant_step, "batch_substeps": kernels.batch_substeps,
                    "rig_substeps": kernels.rig_substeps, "orifice_correction": kernels.orifice_correction,
                    "sensor_readings": kernels.sensor_readings}
@@ -280,12 +284,13 @@ _WARM_THEN_STEP = textwrap.dedent(
 )
 
 
-def test_warm_up_compiles_everything_a_plant_step_needs() -> None:
+@pytest.mark.parametrize("how", ["warm_up", "construct"])
+def test_warm_up_compiles_everything_a_plant_step_needs(how: str) -> None:
     # a fresh interpreter: nothing compiled by other tests can hide a missing warm-up signature
-    out = subprocess.run([sys.executable, "-c", _WARM_THEN_STEP], capture_output=True, text=True, check=True,
+    out = subprocess.run([sys.executable, "-c", _WARM_THEN_STEP, how], capture_output=True, text=True, check=True,
                          timeout=600)
     result = json.loads(out.stdout.strip().splitlines()[-1])
-    assert "plant_emulator.kernels" in result["took"]
+    assert ("plant_emulator.kernels" in result["took"]) == (how == "warm_up")
     assert all(result["before"][name] for name in ("plant_step", "batch_substeps", "sensor_readings")), result["before"]
     assert result["after"] == result["before"]
 
