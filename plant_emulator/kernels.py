@@ -36,8 +36,9 @@ FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
 
 #: Smallest group of rigs sharing one matrix that the batch kernel steps with one matrix product
-#: per substep (smaller groups go rig by rig: a dgemm call costs more than a few matrix-vector loops).
-GEMM_MIN_RIGS = 8
+#: per substep; smaller groups go rig by rig. Measured per rig-substep (CPU time): rig by rig 83 ns,
+#: the dgemm alone 49 ns for 4 rigs, 23 for 8, 12 for 64.
+GEMM_MIN_RIGS = 4
 
 # Ping-pong buffer offsets (see plant_emulator.model.pingpong_matrices): the row a substep
 # reads, the z it writes, where it reads P and xv, and the correction slot it writes.
