@@ -11,7 +11,6 @@ reproducible from its seed).  No quantisation here: the CAN codec quantises.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
