@@ -39,6 +39,7 @@ from scipy.linalg import expm
 from hil.params import N_CHANNELS, RigParameters
 
 from .faults import FaultSet
+from .kernels import IO_NULL_BIAS, IO_SIZE, IO_SQRT_NOMINAL, IO_SUPPLY, IO_TORQUE, ensure_compiled, plant_step
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -418,11 +419,16 @@ class Plant:
     def __init__(self, params: RigParameters, *, substep_s: float = 1e-4, faults: FaultSet | None = None):
         if not (isinstance(substep_s, (int, float)) and 0.0 < substep_s <= MAX_SUBSTEP_S):
             raise ModelError(f"substep_s must be in (0, {MAX_SUBSTEP_S:g}] s, got {substep_s!r}")
+        ensure_compiled()  # now, not in the first step of a loop whose clock has started
         self.params = params
         self.substep_s = float(substep_s)
         self.faults = faults if faults is not None else FaultSet()
         chans = params.channels
         self._sqrt_nominal = tuple(math.sqrt(c.supply_pressure) for c in chans)
+        # What the kernel reads besides the currents (layout IO_* of plant_emulator.kernels), one array
+        # so that a step passes few arguments (each costs dispatch time).
+        self._io = np.zeros(IO_SIZE)
+        self._io[IO_SQRT_NOMINAL : IO_SQRT_NOMINAL + N_CHANNELS] = self._sqrt_nominal
         self._last_duration, self._last_n = -1.0, 0
         self._nominal_supply = np.array([c.supply_pressure for c in chans])
         self._nominal_list = [float(c.supply_pressure) for c in chans]
@@ -456,9 +462,9 @@ class Plant:
             view[:] = z0
         self._set_torque(inputs.load_torque_Nm)
         self._cur = 0
-        self._null_bias = (0.0, 0.0, 0.0)
+        self._set_null_bias((0.0, 0.0, 0.0))
         self._fault_effects = bool(self.faults.faults)
-        self._supply = [float(p) for p in inputs.supply_pressure_Pa]
+        self._set_supply([float(p) for p in inputs.supply_pressure_Pa])
         self._jammed = tuple(inputs.jammed)
         self._history_valid = False
         self._config: RigConfig = ()
@@ -472,7 +478,16 @@ class Plant:
     def _set_torque(self, torque_Nm: float) -> None:
         for view in self._inputs:
             view[N_CHANNELS] = torque_Nm
+        self._io[IO_TORQUE] = torque_Nm
         self._torque = float(self._inputs[0][N_CHANNELS])  # what the matrices see, for ``state``
+
+    def _set_supply(self, supply_Pa: list[float]) -> None:
+        self._supply = supply_Pa
+        self._io[IO_SUPPLY : IO_SUPPLY + N_CHANNELS] = supply_Pa
+
+    def _set_null_bias(self, null_bias_A: tuple[float, ...]) -> None:
+        self._null_bias = null_bias_A
+        self._io[IO_NULL_BIAS : IO_NULL_BIAS + N_CHANNELS] = null_bias_A
 
     @property
     def time_s(self) -> float:
@@ -542,14 +557,15 @@ class Plant:
             self._config = config
             disc = discretise(self.params, config, self.substep_s)
             self._step_a, self._step_b = pingpong_matrices(disc)
+            self._mats_t = np.ascontiguousarray(np.stack([self._step_a.T, self._step_b.T]))
             self._history_valid = False  # the correction jumps when a channel connects
 
     def _apply_faults(self) -> None:
         if not self.faults.faults:
             if self._fault_effects:  # a fault set was just removed: back to healthy
                 self._fault_effects = False
-                self._null_bias = (0.0, 0.0, 0.0)
-                self._supply = list(self._nominal_list)
+                self._set_null_bias((0.0, 0.0, 0.0))
+                self._set_supply(list(self._nominal_list))
                 self._set_torque(0.0)
                 if any(self._jammed):
                     self._jammed = (False,) * N_CHANNELS
@@ -557,8 +573,12 @@ class Plant:
             return
         self._fault_effects = True
         inputs = self.faults.plant_inputs(self.time_s, self._nominal_supply)
-        self._null_bias = tuple(inputs.null_bias_A.tolist())
-        self._supply = inputs.supply_pressure_Pa.tolist()
+        null_bias = tuple(inputs.null_bias_A.tolist())
+        if null_bias != self._null_bias:
+            self._set_null_bias(null_bias)
+        supply = inputs.supply_pressure_Pa.tolist()
+        if supply != self._supply:
+            self._set_supply(supply)
         self._set_torque(inputs.load_torque_Nm)
         if inputs.jammed != self._jammed:
             self._jammed = inputs.jammed
@@ -598,53 +618,12 @@ class Plant:
             raise ModelError(f"current_A must be finite, got {current_A}")
         n = self.n_substeps(duration_s)
         self._apply_faults()
-        b1, b2, b3 = self._null_bias
-        currents = (c1 + b1, c2 + b2, c3 + b3)
-        for view in self._inputs:
-            view[:N_CHANNELS] = currents
-        ps1, ps2, ps3 = self._supply
-        sq1, sq2, sq3 = self._sqrt_nominal
-        sqrt = math.sqrt
-        dot = np.dot
-        step_a, step_b = self._step_a, self._step_b
-        read0, read1 = self._reads
-        slot_a, slot_b = self._slot_a, self._slot_b
-        z0, z1 = self._z_views
-        row0, row1 = self._rows
-        cur = self._cur
-        if not self._history_valid:
-            # no previous correction yet: start with a zero slope (exponential Euler)
-            p1, p2, p3, x1, x2, x3 = (read0 if cur == 0 else read1).tolist()
-            h1 = ps1 - p1 if x1 >= 0.0 else ps1 + p1
-            h2 = ps2 - p2 if x2 >= 0.0 else ps2 + p2
-            h3 = ps3 - p3 if x3 >= 0.0 else ps3 + p3
-            g = (
-                x1 * (sqrt(h1) - sq1) if h1 > 0.0 else -x1 * sq1,
-                x2 * (sqrt(h2) - sq2) if h2 > 0.0 else -x2 * sq2,
-                x3 * (sqrt(h3) - sq3) if h3 > 0.0 else -x3 * sq3,
-            )
-            slot_a[:] = g
-            slot_b[:] = g
-            self._history_valid = True
-        for _ in range(n):
-            # orifice correction g_n = xv (sqrt(max(0, Ps - sgn(xv) P)) - sqrt(Ps_nom)),
-            # Q_n - KQx_n xv_n = K_v,n g_n (K_v is in the matrices)
-            p1, p2, p3, x1, x2, x3 = (read0 if cur == 0 else read1).tolist()
-            h1 = ps1 - p1 if x1 >= 0.0 else ps1 + p1
-            h2 = ps2 - p2 if x2 >= 0.0 else ps2 + p2
-            h3 = ps3 - p3 if x3 >= 0.0 else ps3 + p3
-            g = (
-                x1 * (sqrt(h1) - sq1) if h1 > 0.0 else -x1 * sq1,
-                x2 * (sqrt(h2) - sq2) if h2 > 0.0 else -x2 * sq2,
-                x3 * (sqrt(h3) - sq3) if h3 > 0.0 else -x3 * sq3,
-            )
-            if cur == 0:
-                slot_a[:] = g
-                dot(step_a, row0, out=z1)
-                cur = 1
-            else:
-                slot_b[:] = g
-                dot(step_b, row1, out=z0)
-                cur = 0
-        self._cur = cur
+        restart = not self._history_valid
+        self._history_valid = True
+        self._advance(n, restart, c1, c2, c3)
         self._substeps += n
+
+    def _advance(self, n: int, restart: bool, c1: float, c2: float, c3: float) -> None:
+        """``n`` substeps with currents ``c1..c3`` [A] held (compiled: :func:`plant_emulator.kernels.plant_step`;
+        :class:`plant_emulator.reference.ReferencePlant` is the specification)."""
+        self._cur = plant_step(self._buf, self._cur, n, self._mats_t, self._io, restart, c1, c2, c3)

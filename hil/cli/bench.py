@@ -59,6 +59,9 @@ def register(subparsers: Any) -> None:
     sock.add_argument("--json", type=Path, default=None)
     sock.set_defaults(func=run_socketcan)
     plant = sub.add_parser("plant", help="plant real-time factor, batch throughput, speed against solve_ivp")
+    for flag in _PLANT_FLAGS:  # the options of plant_emulator.bench (not imported here: it loads numba)
+        plant.add_argument(flag, default=None, help="see python -m plant_emulator.bench --help")
+    plant.add_argument("--no-startup", action="store_true", help="skip the cold/warm start measurements")
     plant.add_argument("rest", nargs=argparse.REMAINDER, help="passed to plant_emulator.bench")
     plant.set_defaults(func=run_plant)
 
@@ -86,8 +89,7 @@ def run_loop(args: argparse.Namespace) -> int:
     import can
     import psutil
 
-    from hil.control.design import build_design
-    from hil.control.registry import make_law, settings_for_law
+    from hil.control.registry import design_law, settings_for_law
     from hil.reference import from_command
     from hil.runtime.controller_node import ControllerConfig, ControllerNode
     from hil.runtime.hygiene import apply_hygiene, release_gc
@@ -101,7 +103,7 @@ def run_loop(args: argparse.Namespace) -> int:
     period = scenario.control_period_s
     # Realtime: the emulator applies each command one period later, so the design is checked with that delay.
     settings = settings_for_law(args.law, {"transport_delay_ticks": 1})
-    law = make_law(args.law, build_design(scenario.params, period, settings, law_name=args.law))
+    law = design_law(args.law, scenario.params, period, settings).law
     # A step every second keeps the loop busy over the whole run.
     amplitude = scenario.command.amplitude_rad or 0.05
 
@@ -496,10 +498,20 @@ def _decode_all(codec: Any, frame_id: int, frames: list[bytes]) -> None:
         codec.decode(frame_id, data)
 
 
+_PLANT_FLAGS = ("--json", "--seconds", "--rigs", "--mismatched-rigs", "--batch-seconds", "--repeats",
+                "--sweep-seconds")
+
+
 def run_plant(args: argparse.Namespace) -> int:
     from plant_emulator import bench
 
     rest = [a for a in args.rest if a != "--"]
+    for flag in _PLANT_FLAGS:
+        value = getattr(args, flag[2:].replace("-", "_"))
+        if value is not None:
+            rest += [flag, str(value)]
+    if args.no_startup:
+        rest.append("--no-startup")
     return int(bench.main(rest) or 0)
 
 

@@ -1,13 +1,18 @@
-"""``hil controller``: the controller node on a CAN bus (python-can CLI conventions)."""
+"""``hil controller``: the controller node on a CAN bus (python-can CLI conventions).
+
+The node, the law and real-time hygiene are imported in :func:`run`: ``hil controller --help``
+builds its parser without them.
+"""
 
 from __future__ import annotations
 
 import argparse
 import sys
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from hil.cli.common import (
+    RigSetup,
     SetupError,
     add_run_dir_argument,
     add_scenario_arguments,
@@ -18,11 +23,11 @@ from hil.cli.common import (
     start_telemetry,
     write_json,
 )
-from hil.runtime.controller_node import ControllerConfig, ControllerNode, ControllerSummary
-from hil.runtime.health import HealthSettings
-from hil.runtime.hygiene import apply_hygiene, release_gc
 from hil.telemetry.sinks import add_rerun_argument
 from hil.wire.bus import BusUnavailableError, add_bus_arguments, open_bus
+
+if TYPE_CHECKING:
+    from hil.runtime.controller_node import ControllerConfig, ControllerSummary
 
 
 def _ticks(text: str) -> int:
@@ -55,6 +60,9 @@ def add_controller_arguments(parser: argparse.ArgumentParser) -> None:
     rt.add_argument("--mlockall", action="store_true", help="lock the process's memory")
     rt.add_argument("--spin-us", type=float, default=200.0, help="spin this long before each deadline [us]")
     parser.add_argument("--summary-json", type=Path, default=None, help="write the end-of-run summary here")
+    parser.add_argument("--design", type=Path, default=None, metavar="FILE",
+                        help="run the checked design saved by `hil design --save FILE` (no scipy, no design at "
+                             "start); refused unless made for this law, settings, period and rig")
 
 
 def register(subparsers: Any) -> None:
@@ -86,9 +94,12 @@ def summary_dict(summary: ControllerSummary) -> dict[str, Any]:
     }
 
 
-def controller_config(args: argparse.Namespace, setup: Any) -> ControllerConfig:
+def controller_config(args: argparse.Namespace, setup: RigSetup) -> ControllerConfig:
     """The node's configuration from the options of :func:`add_controller_arguments` (``hil controller``
     and ``hil run`` share them)."""
+    from hil.runtime.controller_node import ControllerConfig
+    from hil.runtime.health import HealthSettings
+
     return ControllerConfig(
         control_period_s=setup.control_period_s, lockstep=bool(getattr(args, "lockstep", False)),
         duration_s=setup.duration_s, spin_s=args.spin_us * 1e-6, startup_timeout_s=args.startup_timeout,
@@ -98,9 +109,12 @@ def controller_config(args: argparse.Namespace, setup: Any) -> ControllerConfig:
 
 
 def run(args: argparse.Namespace) -> int:
+    from hil.runtime.controller_node import ControllerNode
+    from hil.runtime.hygiene import apply_hygiene, release_gc
+
     try:
         setup = resolve(args)
-        law = setup.law()
+        law = setup.designed_law(args.design).law
     except SetupError as exc:
         return fail("hil controller", exc)
     scenario = setup.scenario

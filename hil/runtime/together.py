@@ -13,9 +13,13 @@ only the clock is shared.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 from hil.rig.node import RealtimeClock, warm_up_kernels
 from hil.runtime.controller_node import ControllerNode
-from plant_emulator.node import EmulatorNode
+
+if TYPE_CHECKING:  # the runtime does not import the plant: the caller passes the emulator in
+    from plant_emulator.node import EmulatorNode
 
 
 def run_together(controller: ControllerNode, emulator: EmulatorNode, *, spin_s: float = 200e-6) -> None:
