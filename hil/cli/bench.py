@@ -37,6 +37,9 @@ def register(subparsers: Any) -> None:
     loop.add_argument("--round", type=float, default=2.0, dest="round_s",
                       help="seconds per round: rig and bare loop alternate in rounds this long (default 2)")
     loop.add_argument("--no-floor", action="store_true", help="rig only, in one round (no bare-loop floor)")
+    loop.add_argument("--bus", choices=("loopback", "virtual"), default="loopback",
+                      help="in-process bus: the rig's loopback (default, as hil run) or python-can's virtual "
+                           "(which copies every frame)")
     loop.add_argument("--law", default="paper")
     loop.add_argument("--scenario", default="paper")
     loop.add_argument("--no-telemetry", action="store_true", help="run without the Rerun publisher")
@@ -113,7 +116,14 @@ def run_loop(args: argparse.Namespace) -> int:
     _ = from_command  # the scenario's command is replaced by the square wave above
     process = psutil.Process()
     channel = f"bench-{os.getpid()}"
-    ctrl_bus, emu_bus = can.Bus(interface="virtual", channel=channel), can.Bus(interface="virtual", channel=channel)
+    ctrl_bus: can.BusABC
+    emu_bus: can.BusABC
+    if args.bus == "loopback":
+        from hil.wire.loopback import LoopbackBus
+
+        ctrl_bus, emu_bus = LoopbackBus(channel), LoopbackBus(channel)
+    else:
+        ctrl_bus, emu_bus = can.Bus(interface="virtual", channel=channel), can.Bus(interface="virtual", channel=channel)
     publishers: list[Any] = []
     buffers: list[Any] = [None, None]
     tmp = tempfile.TemporaryDirectory(prefix="hil-bench-")

@@ -146,12 +146,11 @@ def _run_two_processes(args: argparse.Namespace, name: str, run_dir: Path) -> in
 
 
 def _run_in_process(args: argparse.Namespace, setup: RigSetup, run_dir: Path) -> int:
-    import can
-
     from hil.cli.common import start_telemetry
     from hil.runtime.controller_node import ControllerNode
     from hil.runtime.hygiene import apply_hygiene, release_gc
     from hil.runtime.together import run_together
+    from hil.wire.loopback import LoopbackBus
     from plant_emulator.cli import plant_and_sensors
     from plant_emulator.cli import summary_dict as plant_summary_dict
     from plant_emulator.node import EmulatorConfig, EmulatorNode
@@ -164,8 +163,8 @@ def _run_in_process(args: argparse.Namespace, setup: RigSetup, run_dir: Path) ->
     except SetupError as exc:
         return fail("hil run", exc)
     channel = f"hil-run-{os.getpid()}"
-    ctrl_bus = can.Bus(interface="virtual", channel=channel)
-    emu_bus = can.Bus(interface="virtual", channel=channel)
+    # The rig's in-process bus: python-can's interface, without python-can virtual's copy of every frame.
+    ctrl_bus, emu_bus = LoopbackBus(channel), LoopbackBus(channel)
     # Both publisher processes boot in parallel; start() waits until each is up.
     ctrl_buf, ctrl_pub = start_telemetry(args, "controller", run_dir, "controller.rrd", start=False)
     plant_buf, plant_pub = start_telemetry(args, "plant", run_dir, "plant.rrd", start=False)

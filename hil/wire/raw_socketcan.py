@@ -118,7 +118,12 @@ class RawSocketcanIO:
 
 
 def frame_io(bus: can.BusABC) -> FrameIO:
-    """:class:`RawSocketcanIO` for a python-can SocketCAN bus without filters, else :class:`BusIO`."""
+    """:class:`RawSocketcanIO` for a python-can SocketCAN bus without filters, the queue of a
+    :class:`~hil.wire.loopback.LoopbackBus` without filters, else :class:`BusIO`."""
+    from hil.wire.loopback import LoopbackBus, LoopbackIO
+
+    if isinstance(bus, LoopbackBus) and not bus.filters:
+        return LoopbackIO(bus)
     if type(bus).__name__ == "SocketcanBus" and isinstance(getattr(bus, "socket", None), socket.socket) \
             and not bus.filters:
         return RawSocketcanIO(bus)
