@@ -45,6 +45,7 @@ class LoopbackBus(can.BusABC):
         self.queue: deque[can.Message] = deque()
         """Frames received and not read yet (appended by the senders, popped by :meth:`recv` or a FrameIO)."""
         self._arrived = threading.Event()
+        self._waiting = False  # a blocking recv is (about to be) waiting: only then is the event set
         with self._lock:
             self._peers = self._channels.setdefault(channel, [])
             self._peers.append(self)
@@ -56,7 +57,8 @@ class LoopbackBus(can.BusABC):
         for peer in self._peers:
             if peer is not self or self.receive_own_messages:
                 peer.queue.append(msg)
-                peer._arrived.set()
+                if peer._waiting:  # Event.set takes a lock: not for a node that polls
+                    peer._arrived.set()
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         queue, arrived = self.queue, self._arrived
@@ -67,10 +69,16 @@ class LoopbackBus(can.BusABC):
             remaining = None if deadline is None else deadline - time.monotonic()
             if remaining is not None and remaining <= 0:
                 return None, False
+            # Waiting is announced, then the event cleared, then the queue checked again: a sender that
+            # appended before it saw the announcement is found by that check, one after it sets the event.
+            self._waiting = True
             arrived.clear()
-            if queue:  # appended between the check and the clear: no wake-up is lost
+            if queue:
+                self._waiting = False
                 continue
-            if not arrived.wait(remaining):
+            woken = arrived.wait(remaining)
+            self._waiting = False
+            if not woken:
                 return None, False
 
     def shutdown(self) -> None:

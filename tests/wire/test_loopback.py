@@ -86,3 +86,26 @@ def test_frame_io_reads_the_queue_directly_unless_filters_apply(pair: tuple[Loop
     # python-can's zero-timeout recv gives up at a filtered-out frame: read until the queue is empty.
     got = [filtered.poll() for _ in range(3)]
     assert [m.arbitration_id for m in got if m is not None] == [0x104] and not b.queue
+
+
+def test_no_frame_is_lost_between_a_sender_thread_and_a_blocking_receiver(
+        pair: tuple[LoopbackBus, LoopbackBus]) -> None:
+    """The wake-up is taken only while a receiver waits: every frame still arrives, in order."""
+    a, b = pair
+    n = 2000
+
+    def send_all() -> None:
+        for k in range(n):
+            a.send(can.Message(arbitration_id=k % 0x7FF, is_extended_id=False, data=k.to_bytes(4, "little")))
+            if k % 7 == 0:
+                time.sleep(0)  # let the receiver block now and then
+
+    sender = threading.Thread(target=send_all)
+    sender.start()
+    got = []
+    while len(got) < n:
+        msg = b.recv(5.0)
+        assert msg is not None, f"a blocking recv missed its wake-up after {len(got)} frames"
+        got.append(int.from_bytes(msg.data, "little"))
+    sender.join()
+    assert got == list(range(n))
