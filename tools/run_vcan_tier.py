@@ -1,28 +1,44 @@
-"""Run the vcan0 test tier the best way this host allows (called by ``make test``).
+"""Run the vcan0 test tier the best way this host allows (called by ``make test`` / ``make test-vcan``).
 
 * a host with SocketCAN: the tier runs natively on ``vcan0`` (created if needed, as root);
-* a host without it (like our CI machines): the VM path is installed if missing (root),
-  then the tier runs inside the VM against a real ``vcan0``;
-* neither possible: one line saying why, and exit 0 on a developer machine, but exit 1
-  under ``CI=true`` (a tier that should run but cannot is a failure, never a skip).
+* a host without it (like our CI machines): the tier runs inside the VM against a real ``vcan0``,
+  if the VM path is installed; installing it changes the machine, so that is ``make vcan-setup``'s
+  job, never this script's;
+* neither possible: one line saying what is missing and how to get it, and exit 0 on a developer
+  machine, but exit 1 under ``CI=true`` (a tier that should run but cannot is a failure, never a skip).
 
-Extra arguments are passed to pytest.
+Before the VM boots, on the host (where it is 40-60x faster than in the emulated guest):
+the project's bytecode is compiled (the guest's filesystem is read-only, it would compile every
+module at every start), numba's cache is built for the portable CPU into the read-write folder
+(``hil.vcan.numba_cache``), and the controllers' designs are saved there once ``hil design``
+can save them (``HIL_VCAN_DESIGN_DIR``). Every part's time is printed.
+
+Extra arguments are passed to pytest (default ``--durations=0``).
 """
 
 from __future__ import annotations
 
+import compileall
 import os
+import subprocess
 import sys
 import time
+from pathlib import Path
 
-from hil.vcan import (
-    VcanSetupError,
-    VcanUnavailableError,
-    native_socketcan_available,
-    run_in_vcan,
-    setup_vm_path,
-    vm_available,
-)
+from hil.vcan import VcanUnavailableError, native_socketcan_available, run_in_vcan, vm_available
+from hil.vcan.numba_cache import NumbaCacheError, build_cache, cache_env
+from hil.vcan.runner import default_rwdir, project_root
+
+#: The tier's limit, VM boot included [s].
+TIER_TIMEOUT_S = 1500.0
+#: Sources whose bytecode the guest reads.
+COMPILED_PACKAGES = ("hil", "plant_emulator", "tests")
+#: The controllers' designs the tier's tests run, by the name the tests ask for: ``hil design`` arguments.
+#: Used once ``hil design --save FILE`` exists (the tests then pass ``hil controller --design FILE``).
+TIER_DESIGNS: dict[str, tuple[str, ...]] = {
+    "paper-lockstep": ("--scenario", "paper", "--law", "paper"),
+    "none-50hz": ("--scenario", "paper", "--law", "none", "--period", "0.02", "--set", "transport_delay_ticks=1"),
+}
 
 
 def in_ci() -> bool:
@@ -37,22 +53,90 @@ def unavailable(reason: str) -> int:
     return 0
 
 
+def part(name: str, seconds: float, detail: str = "") -> None:
+    print(f"[time] {name:<22} {seconds:7.1f} s{'  ' + detail if detail else ''}", flush=True)
+
+
+def compile_bytecode(root: Path) -> int:
+    """Write the project's ``__pycache__`` on the host; return how many packages compiled cleanly."""
+    ok = 0
+    for package in COMPILED_PACKAGES:
+        if (root / package).is_dir():
+            ok += bool(compileall.compile_dir(root / package, quiet=1, workers=0))
+    return ok
+
+
+def save_designs(folder: Path) -> list[str]:
+    """Save the tier's controller designs into ``folder``, if ``hil design`` can (``--save``).
+
+    Returns the names saved; none while ``hil design`` has no ``--save``.
+    """
+    hil = [sys.executable, "-m", "hil"]
+    helptext = subprocess.run([*hil, "design", "--help"], capture_output=True, text=True, check=False).stdout
+    if "--save" not in helptext:
+        return []
+    folder.mkdir(parents=True, exist_ok=True)
+    saved = []
+    for name, args in TIER_DESIGNS.items():
+        proc = subprocess.run([*hil, "design", *args, "--save", str(folder / f"{name}.npz")],
+                              capture_output=True, text=True, check=False)
+        if proc.returncode != 0:
+            raise RuntimeError(f"hil design {' '.join(args)} --save failed: {proc.stderr.strip()[-400:]}")
+        saved.append(name)
+    return saved
+
+
 def main(argv: list[str]) -> int:
-    if not native_socketcan_available() and not vm_available():
-        try:
-            setup_vm_path(log=lambda line: print(f"vcan setup: {line}", flush=True))
-        except VcanSetupError as exc:
-            return unavailable(str(exc).splitlines()[0] if str(exc) else "the VM path cannot be installed")
-    pytest = [sys.executable, "-m", "pytest", "-p", "no:cacheprovider", "-m", "vcan", "-rA", "-s", "tests/vcan",
-              *argv]
     started = time.monotonic()
+    native = native_socketcan_available()
+    if not native and not vm_available():
+        return unavailable("no SocketCAN here and the VM path is not installed; "
+                           "get it with `make vcan-setup` (root, installs qemu and a kernel) or run `make check`")
+    root = project_root()
+    rwdir = default_rwdir(root)
+    rwdir.mkdir(parents=True, exist_ok=True)
+    env: dict[str, str] = {}
+
+    t = time.monotonic()
+    compiled = compile_bytecode(root)
+    part("host: bytecode", time.monotonic() - t, f"{compiled}/{len(COMPILED_PACKAGES)} packages compiled")
+
+    t = time.monotonic()
+    cache = rwdir / "numba-cache"
     try:
-        result = run_in_vcan(pytest, stream=sys.stdout, status_stream=sys.stderr, timeout_s=1500)
+        build = build_cache(cache)
+    except (NumbaCacheError, subprocess.TimeoutExpired) as exc:
+        print(f"vcan tier: {exc}", file=sys.stderr)
+        return 1
+    env.update(cache_env(cache))
+    part("host: numba cache", time.monotonic() - t,
+         f"{len(build.modules)} kernel modules ({', '.join(build.modules) or 'none yet'}) into {cache}")
+
+    t = time.monotonic()
+    try:
+        designs = save_designs(rwdir / "designs")
+    except RuntimeError as exc:
+        print(f"vcan tier: {exc}", file=sys.stderr)
+        return 1
+    if designs:
+        env["HIL_VCAN_DESIGN_DIR"] = str(rwdir / "designs")
+    part("host: designs", time.monotonic() - t,
+         ", ".join(designs) if designs else "none (hil design has no --save yet: the controllers design in the VM)")
+
+    # No hypothesis plugin: the tier does not use it, and loading it cost some 25 s of the VM's start-up.
+    pytest = [sys.executable, "-m", "pytest", "-p", "no:cacheprovider", "-p", "no:hypothesispytest",
+              "-m", "vcan", "-rA", "-s", "tests/vcan",
+              *(argv or ["--durations=0"])]
+    try:
+        result = run_in_vcan(pytest, rwdirs=[rwdir], env=env, stream=sys.stdout, status_stream=sys.stderr,
+                             timeout_s=TIER_TIMEOUT_S)
     except VcanUnavailableError as exc:
         return unavailable(str(exc))
     where = "in the VM" if result.used_vm else "natively"
-    print(f"vcan tier ran {where} on kernel {result.kernel}: exit {result.returncode} "
-          f"after {time.monotonic() - started:.0f} s", flush=True)
+    if result.used_vm:
+        part("VM boot", result.boot_s)
+    part("vcan tier", result.total_s - result.boot_s, f"pytest {where}, exit {result.returncode}")
+    part("vcan tier, all parts", time.monotonic() - started, f"kernel {result.kernel}")
     return int(result.returncode)
 
 

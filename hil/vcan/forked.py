@@ -42,8 +42,8 @@ def preload(modules: Sequence[str], *, warm_up: bool = True) -> dict[str, float]
     modules : sequence of str
         Dotted module names, imported in order.
     warm_up : bool
-        Then call :func:`hil.jit.warm_up`, so the compiled kernels of those modules are in memory
-        (a child inherits them instead of loading numba's cache).
+        Then call :func:`hil.jit.warm_up` if those modules imported :mod:`hil.jit`, so their compiled
+        kernels are in memory (a child inherits them instead of loading numba's cache).
 
     Returns
     -------
@@ -55,11 +55,10 @@ def preload(modules: Sequence[str], *, warm_up: bool = True) -> dict[str, float]
         started = time.perf_counter()
         importlib.import_module(name)
         took[name] = time.perf_counter() - started
-    if warm_up:
+    # Only where a preloaded module defines kernels: importing numba alone took 74 s in the VM.
+    if warm_up and "hil.jit" in sys.modules:
         started = time.perf_counter()
-        from hil.jit import warm_up as warm_up_kernels
-
-        warm_up_kernels()
+        sys.modules["hil.jit"].warm_up()
         took["hil.jit.warm_up"] = time.perf_counter() - started
     return took
 

@@ -49,6 +49,39 @@ def pytest_runtest_setup(item: pytest.Item) -> None:
     pytest.skip(reason)
 
 
+#: What the tier's node processes (and its in-test offline sim) import; with the ``hil`` CLI's
+#: subcommands (``hil.cli.main`` builds them all) they are loaded once, see ``preloaded``.
+NODE_MODULES: tuple[str, ...] = (
+    "hil.cli",
+    "hil.control.design",
+    "hil.control.registry",
+    "hil.sim",
+    "hil.wire.codec",
+    "hil.wire.inprocess",
+    "plant_emulator.cli",
+    "plant_emulator.model",
+    "plant_emulator.sensors",
+    "can.interfaces.socketcan",
+    "can.logger",
+)
+
+
+@pytest.fixture(scope="session")
+def preloaded() -> dict[str, float]:
+    """Import the nodes' modules in this process once and warm the compiled kernels (numba's cache,
+    built on the host for the VM), so the tier forks its node processes from it
+    (``hil.vcan.forked``) instead of starting a fresh interpreter for each: seconds each import took."""
+    import hil.cli
+    from hil.vcan.forked import preload
+
+    modules = [*NODE_MODULES, *(f"hil.cli.{name}" for name in hil.cli.SUBCOMMANDS)]
+    took = preload(modules)
+    slowest = sorted(took.items(), key=lambda item: -item[1])[:3]
+    print(f"\n[vcan tier] preloaded {len(modules)} modules in {sum(took.values()):.1f} s (slowest: "
+          + ", ".join(f"{name} {seconds:.1f} s" for name, seconds in slowest) + ")")
+    return took
+
+
 @pytest.fixture
 def vcan_channel() -> str:
     """The real SocketCAN interface of the tier (``"vcan0"``), up and bindable."""

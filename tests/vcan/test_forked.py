@@ -151,3 +151,19 @@ def test_a_child_that_runs_past_its_wait_raises_timeout_expired_and_can_be_kille
 def test_fork_python_rejects_what_it_cannot_run(args: list[str]) -> None:
     with pytest.raises(ValueError, match="expected"):
         fork_python(args)
+
+
+def test_preload_warms_the_kernels_of_the_modules_it_imported(probe_package: Path,
+                                                               monkeypatch: pytest.MonkeyPatch) -> None:
+    import hil.jit
+
+    monkeypatch.setattr(hil.jit, "_WARM_UPS", {})  # this test's registry only; restored afterwards
+    (probe_package / "forkprobe_pkg" / "kernels.py").write_text(
+        "from hil.jit import register_warm_up\n\n\n"
+        "@register_warm_up(__name__)\ndef _warm():\n    WARMED.append(__name__)\n\n\nWARMED = []\n"
+    )
+    took = preload(["forkprobe_pkg.kernels"])
+    warmed = sys.modules["forkprobe_pkg.kernels"].WARMED
+    assert warmed == ["forkprobe_pkg.kernels"]
+    assert list(took) == ["forkprobe_pkg.kernels", "hil.jit.warm_up"]
+    assert list(preload(["forkprobe_pkg.kernels"], warm_up=False)) == ["forkprobe_pkg.kernels"]

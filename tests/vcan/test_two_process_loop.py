@@ -3,6 +3,13 @@
 Every test starts ``plant-emulator`` and ``hil controller`` as separate processes that
 talk only over ``vcan0`` (python-can ``socketcan``), and prints the kernel, the interface
 and both process ids so a reader of the log can see that the real path ran.
+
+The processes are forked from this pytest process once it has imported the nodes' modules
+(``hil.vcan.forked``, fixture ``preloaded`` in ``conftest.py``): in the software-emulated VM a
+fresh interpreter took 30 to 100 s to import them, a fork takes milliseconds. Each node still
+runs its command line's ``__main__`` in its own OS process with its own sockets and signals;
+the interpreter's start-up itself is what the smoke test's peers (fresh interpreters) and the
+host suite cover.
 """
 
 from __future__ import annotations
@@ -12,7 +19,6 @@ import json
 import os
 import signal
 import subprocess
-import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -20,6 +26,8 @@ from typing import Any
 
 import numpy as np
 import pytest
+
+from hil.vcan.forked import ForkedProcess, fork_python
 
 #: Python in the software-emulated VM is 5-25x slower than on the host (imports alone take tens of
 #: seconds on a loaded machine): our own timeouts print the processes' output, pytest's is the backstop.
@@ -47,18 +55,19 @@ VM_REALTIME_CONTROLLER = ("--period", "0.02", "--law", "none", "--scenario", "pa
                           "--startup-timeout", "120", "--failed-after", "50", "--implausible-after", "25")
 
 
-_SPAWNED: list[subprocess.Popen[str]] = []
+_SPAWNED: list[ForkedProcess] = []
 
 
-def spawn(cmd: list[str]) -> subprocess.Popen[str]:
-    """Start a process of the test; whatever still runs when the test ends is killed then."""
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=_env())
+def spawn(args: list[str]) -> ForkedProcess:
+    """Start ``python ARGS`` as a process of the test (forked from the preloaded interpreter, stdout and
+    stderr into one pipe); whatever still runs when the test ends is killed then."""
+    proc = fork_python(args, env=_env())
     _SPAWNED.append(proc)
     return proc
 
 
 @pytest.fixture(autouse=True)
-def _no_process_outlives_its_test() -> Iterator[None]:
+def _no_process_outlives_its_test(preloaded: dict[str, float]) -> Iterator[None]:
     """A failed test must not leave an emulator sending on vcan0 into the next test (seen: a realtime
     emulator left by a failed kill test made the next test's channels implausible)."""
     yield
@@ -70,15 +79,24 @@ def _no_process_outlives_its_test() -> Iterator[None]:
             proc.communicate()
 
 
-def emulator(channel: str, run_dir: Path, *args: str) -> subprocess.Popen[str]:
-    cmd = [sys.executable, "-m", "plant_emulator", "-i", "socketcan", "-c", channel, "--run-dir", str(run_dir),
+def emulator(channel: str, run_dir: Path, *args: str) -> ForkedProcess:
+    cmd = ["-m", "plant_emulator", "-i", "socketcan", "-c", channel, "--run-dir", str(run_dir),
            "--rerun", "none", "--summary-json", str(run_dir / "plant-summary.json"), *args]
     return spawn(cmd)
 
 
-def controller(channel: str, run_dir: Path, *args: str) -> subprocess.Popen[str]:
-    cmd = [sys.executable, "-m", "hil", "controller", "-i", "socketcan", "-c", channel, "--run-dir", str(run_dir),
-           "--rerun", "none", "--summary-json", str(run_dir / "controller-summary.json"), *args]
+def design_args(name: str) -> list[str]:
+    """``--design FILE`` for the tier's design ``name`` when the host saved it before the boot
+    (``tools/run_vcan_tier.py``, ``TIER_DESIGNS``: a design computed there instead of in the VM)."""
+    folder = os.environ.get("HIL_VCAN_DESIGN_DIR")
+    path = Path(folder, f"{name}.npz") if folder else None
+    return ["--design", str(path)] if path is not None and path.is_file() else []
+
+
+def controller(channel: str, run_dir: Path, *args: str, design: str) -> ForkedProcess:
+    cmd = ["-m", "hil", "controller", "-i", "socketcan", "-c", channel, "--run-dir", str(run_dir),
+           "--rerun", "none", "--summary-json", str(run_dir / "controller-summary.json"), *args,
+           *design_args(design)]
     return spawn(cmd)
 
 
@@ -88,7 +106,7 @@ def announce(channel: str, **pids: int) -> None:
           + ", ".join(f"{name} pid {pid}" for name, pid in pids.items()))
 
 
-def finish(proc: subprocess.Popen[str], name: str, timeout: float = TIMEOUT_S) -> str:
+def finish(proc: ForkedProcess, name: str, timeout: float = TIMEOUT_S) -> str:
     try:
         out, _ = proc.communicate(timeout=timeout)
     except subprocess.TimeoutExpired:
@@ -115,15 +133,10 @@ def test_lockstep_over_vcan_equals_the_offline_sim_with_quantisation(vcan_channe
     from plant_emulator.sensors import SensorModel
 
     emu = emulator(vcan_channel, tmp_path, "--lockstep", "--idle-exit", "30")
-    ctrl = controller(vcan_channel, tmp_path, "--lockstep", "--scenario", "paper", "--startup-timeout", "120")
+    ctrl = controller(vcan_channel, tmp_path, "--lockstep", "--scenario", "paper", "--startup-timeout", "120",
+                      design="paper-lockstep")
     announce(vcan_channel, emulator=emu.pid, controller=ctrl.pid)
-    finish(ctrl, "controller")
-    emu.send_signal(signal.SIGTERM)
-    finish(emu, "emulator")
-    assert ctrl.returncode == 0
-    summary = json.loads((tmp_path / "controller-summary.json").read_text())
-    assert summary["ticks"] == 500 and summary["frames"]["bad_crc"] == 0
-
+    # The offline sim while the two nodes run (this process would only wait for them; the VM has two CPUs).
     sc = load_scenario("paper")
     wire = WireImage()
     law = design_law("paper", sc.params, sc.control_period_s, settings_for_law("paper")).law
@@ -133,6 +146,13 @@ def test_lockstep_over_vcan_equals_the_offline_sim_with_quantisation(vcan_channe
         measure=SensorModel(sc.params, sc.sensors, sc.seed, faults=sc.faults).measure,
         measurement_filter=wire.measurement, command_filter=wire.command,
     )
+    finish(ctrl, "controller")
+    emu.send_signal(signal.SIGTERM)
+    finish(emu, "emulator")
+    assert ctrl.returncode == 0
+    summary = json.loads((tmp_path / "controller-summary.json").read_text())
+    assert summary["ticks"] == 500 and summary["frames"]["bad_crc"] == 0
+
     truth = read_csv(tmp_path / "truth.csv")
     n = len(truth["t"])
     assert n == 500
@@ -144,7 +164,7 @@ def test_lockstep_over_vcan_equals_the_offline_sim_with_quantisation(vcan_channe
           f"(max |d theta| {np.abs(truth['theta'] - sim.theta[:n]).max():.2e} rad)")
 
 
-def wait_rows(path: Path, rows: int, *procs: subprocess.Popen[str]) -> None:
+def wait_rows(path: Path, rows: int, *procs: ForkedProcess) -> None:
     deadline = time.monotonic() + TIMEOUT_S
     while not path.exists() or len(path.read_text().splitlines()) < rows + 1:
         for p in procs:
@@ -153,17 +173,45 @@ def wait_rows(path: Path, rows: int, *procs: subprocess.Popen[str]) -> None:
         time.sleep(0.5)
 
 
-def wait_commanded(path: Path, rows: int, *procs: subprocess.Popen[str]) -> None:
+class TruthTail:
+    """The emulator's truth CSV as it grows, read from where the last look ended: parsing the whole file
+    every half second, as the waits once did, kept one of the VM's two CPUs from the nodes."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.columns: list[str] = []
+        self.offset = 0
+        self.commanded = 0  # complete rows with channel 1 out of fail-safe
+        self.last: dict[str, float] = {}
+
+    def update(self) -> None:
+        if not self.path.exists():
+            return
+        with self.path.open("rb") as f:
+            f.seek(self.offset)
+            data = f.read()
+        end = data.rfind(b"\n") + 1  # complete lines only: a row is written by one write, but may be mid-way
+        self.offset += end
+        for line in data[:end].decode().splitlines():
+            fields = line.split(",")
+            if not self.columns:
+                self.columns = fields
+            elif len(fields) == len(self.columns) and "" not in fields:  # the rows read_csv keeps
+                self.last = dict(zip(self.columns, map(float, fields), strict=True))
+                self.commanded += self.last["fail_safe1"] == 0.0
+
+
+def wait_commanded(path: Path, rows: int, *procs: ForkedProcess) -> None:
     """Wait until the emulator has run ``rows`` periods on valid commands (out of its start-up fail-safe):
     in the VM a controller takes tens of seconds to start, while the emulator writes rows from its start."""
     deadline = time.monotonic() + TIMEOUT_S
+    tail = TruthTail(path)
     while True:
         for p in procs:
             assert p.poll() is None, f"process {p.args} exited early:\n{p.communicate()[0]}"
-        if path.exists() and len(path.read_text().splitlines()) > 1:
-            truth = read_csv(path)
-            if int(np.count_nonzero(truth["fail_safe1"] == 0.0)) >= rows:
-                return
+        tail.update()
+        if tail.commanded >= rows:
+            return
         assert time.monotonic() < deadline, f"{path}: the emulator never ran {rows} periods on commands"
         time.sleep(0.5)
 
@@ -180,10 +228,10 @@ def test_realtime_loop_with_a_logger(vcan_channel: str, tmp_path: Path) -> None:
     from hil.wire.codec import FrameCodec
 
     log_path = tmp_path / "bus.log"
-    logger = spawn([sys.executable, "-m", "can.logger", "-i", "socketcan", "-c", vcan_channel, "-f", str(log_path)])
+    logger = spawn(["-m", "can.logger", "-i", "socketcan", "-c", vcan_channel, "-f", str(log_path)])
     emu = emulator(vcan_channel, tmp_path, *VM_REALTIME_EMULATOR)
     ctrl = controller(vcan_channel, tmp_path, *VM_REALTIME_CONTROLLER, "--duration", "6",
-                      "--reference", "step:amplitude_rad=0.05,start_s=2.0")
+                      "--reference", "step:amplitude_rad=0.05,start_s=2.0", design="none-50hz")
     announce(vcan_channel, emulator=emu.pid, controller=ctrl.pid, logger=logger.pid)
     finish(ctrl, "controller")
     emu.send_signal(signal.SIGTERM)
@@ -224,7 +272,7 @@ def test_kill_the_controller_then_the_emulator(vcan_channel: str, tmp_path: Path
     first.mkdir()
     second.mkdir()
     emu = emulator(vcan_channel, tmp_path, *VM_REALTIME_EMULATOR)
-    ctrl = controller(vcan_channel, first, *VM_REALTIME_CONTROLLER, "--duration", "600")
+    ctrl = controller(vcan_channel, first, *VM_REALTIME_CONTROLLER, "--duration", "600", design="none-50hz")
     announce(vcan_channel, emulator=emu.pid, controller=ctrl.pid)
     truth_path = tmp_path / "truth.csv"
     wait_commanded(truth_path, 100, emu, ctrl)
@@ -245,14 +293,17 @@ def test_kill_the_controller_then_the_emulator(vcan_channel: str, tmp_path: Path
     assert n <= truth["cmd_age"][first_fs] <= n + skipped, f"damping within the fail-safe time ({n} periods here)"
     assert truth["mode1"][-1] == truth["mode2"][-1] == truth["mode3"][-1] == 1.0
 
-    ctrl2 = controller(vcan_channel, second, *VM_REALTIME_CONTROLLER, "--duration", "600")
+    ctrl2 = controller(vcan_channel, second, *VM_REALTIME_CONTROLLER, "--duration", "600", design="none-50hz")
     announce(vcan_channel, emulator=emu.pid, controller=ctrl2.pid)
     rows = len(truth_path.read_text().splitlines())
     deadline = time.monotonic() + TIMEOUT_S
-    while read_csv(truth_path)["fail_safe1"][-1] == 1.0:  # the new controller's commands end fail-safe
+    tail = TruthTail(truth_path)
+    tail.update()
+    while tail.last["fail_safe1"] == 1.0:  # the new controller's commands end fail-safe
         assert ctrl2.poll() is None, f"controller 2 exited before it took over:\n{ctrl2.communicate()[0]}"
         assert time.monotonic() < deadline, "controller 2 did not take over"
         time.sleep(1.0)
+        tail.update()
     wait_rows(truth_path, rows + 100, emu, ctrl2)
     emu.kill()
     finish(emu, "emulator (killed)")
@@ -281,8 +332,9 @@ def test_foreign_frames_are_rejected_by_both_nodes_and_the_loop_keeps_running(
     intruder_script = tmp_path / "intruder.py"
     intruder_script.write_text(INTRUDER)
     emu = emulator(vcan_channel, tmp_path, "--lockstep", "--idle-exit", "30")
-    intruder = spawn([sys.executable, str(intruder_script), vcan_channel])
-    ctrl = controller(vcan_channel, tmp_path, "--lockstep", "--scenario", "paper", "--startup-timeout", "120")
+    intruder = spawn([str(intruder_script), vcan_channel])
+    ctrl = controller(vcan_channel, tmp_path, "--lockstep", "--scenario", "paper", "--startup-timeout", "120",
+                      design="paper-lockstep")
     announce(vcan_channel, emulator=emu.pid, controller=ctrl.pid, intruder=intruder.pid)
     finish(ctrl, "controller")
     intruder.send_signal(signal.SIGTERM)
