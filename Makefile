@@ -1,12 +1,13 @@
-# The two commands of the README's Quickstart: `make demo` and `make test`.
+# The two commands of the README's Quickstart: `make demo` and `make check`.
 # Both create the virtual environment and install the project on first use.
+# `make test` changes nothing outside the repository; `make vcan-setup` (root) is the step that does.
 
 PYTHON ?= python3
 VENV   ?= .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 
-.PHONY: setup demo test test-host test-vcan vcan-setup lint docs bench clean
+.PHONY: setup demo check test test-host test-vcan vcan-setup lint docs bench clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -22,10 +23,17 @@ setup: $(STAMP)
 demo: $(STAMP)
 	$(BIN)/hil run --scenario demo
 
-## The whole suite: lint, types, host tests, then the vcan0 tier.
-test: lint vcan-setup test-host test-vcan
+## A fresh machine to a passed suite: install the vcan0 tier's VM path (root), then the whole suite.
+## Two steps in this order (not prerequisites, which `make -j` would run side by side).
+check: $(STAMP)
+	@$(MAKE) --no-print-directory vcan-setup
+	@$(MAKE) --no-print-directory test
 
-## Install the VM path of the vcan tier where allowed (root); elsewhere it says what is missing.
+## The whole suite: lint, types, host tests, then the vcan0 tier. It installs nothing: where the
+## tier's VM path is missing, test-vcan says so in one line (fails under CI=true, else skips).
+test: lint test-host test-vcan
+
+## Install the VM path of the vcan tier where allowed (root): apt packages, a kernel, /lib/modules.
 vcan-setup: $(STAMP)
 	-$(BIN)/python -m hil.vcan setup
 
@@ -38,7 +46,7 @@ test-host: $(STAMP)
 	$(BIN)/python -m pytest -m "not vcan"
 
 ## Two real processes on a real SocketCAN vcan0: natively where the kernel has it, else in a small VM.
-## Under CI=true a tier that cannot run is a failure; elsewhere it says why and skips.
+## Under CI=true a tier that cannot run is a failure; elsewhere it says why and skips. Prints each part's time.
 test-vcan: $(STAMP)
 	$(BIN)/python tools/run_vcan_tier.py
 
