@@ -29,9 +29,12 @@ check: $(STAMP)
 	@$(MAKE) --no-print-directory vcan-setup
 	@$(MAKE) --no-print-directory test
 
-## The whole suite: lint, types, host tests, then the vcan0 tier. It installs nothing: where the
-## tier's VM path is missing, test-vcan says so in one line (fails under CI=true, else skips).
-test: lint test-host test-vcan
+## The whole suite: lint and types, then the host tests beside the vcan0 tier (two jobs: the tier's
+## VM spends minutes on emulated CPUs and needs nothing from the host suite; each job's output is
+## printed whole when it ends). It installs nothing: where the tier's VM path is missing,
+## test-vcan says so in one line (fails under CI=true, else skips).
+test: lint
+	@$(MAKE) --no-print-directory -j2 --output-sync=target test-vcan test-host
 
 ## Install the VM path of the vcan tier where allowed (root): apt packages, a kernel, /lib/modules.
 vcan-setup: $(STAMP)

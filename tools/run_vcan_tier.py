@@ -25,7 +25,7 @@ import sys
 import time
 from pathlib import Path
 
-from hil.vcan import VcanUnavailableError, native_socketcan_available, run_in_vcan, vm_available
+from hil.vcan import VcanUnavailableError, native_socketcan_available, run_in_vcan, vm_available, vm_status
 from hil.vcan.numba_cache import NumbaCacheError, build_cache, cache_env
 from hil.vcan.runner import default_rwdir, project_root
 
@@ -90,8 +90,9 @@ def main(argv: list[str]) -> int:
     started = time.monotonic()
     native = native_socketcan_available()
     if not native and not vm_available():
-        return unavailable("no SocketCAN here and the VM path is not installed; "
-                           "get it with `make vcan-setup` (root, installs qemu and a kernel) or run `make check`")
+        missing = "; ".join(vm_status().missing)
+        return unavailable(f"no SocketCAN here and the VM path is not installed (missing: {missing}); "
+                           "get it with `make vcan-setup` (root: apt packages, a kernel) or run `make check`")
     root = project_root()
     rwdir = default_rwdir(root)
     rwdir.mkdir(parents=True, exist_ok=True)

@@ -196,7 +196,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=[],
         metavar="NAME[=VALUE]",
         help="forward host variable NAME (or set NAME=VALUE) into the VM; PATH, VIRTUAL_ENV, CI, "
-        "PYTHONPATH and HIL_* are always forwarded",
+        "PYTHONPATH, NUMBA_CPU_NAME, NUMBA_CACHE_DIR and HIL_* are always forwarded",
     )
     run.add_argument("--channel", default="vcan0", help="interface name (default vcan0)")
     run.add_argument("--force-vm", action="store_true", help="use the VM even on a SocketCAN host")

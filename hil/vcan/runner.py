@@ -592,7 +592,7 @@ def run_in_vcan(
         Extra variables to set for the command.
     pass_env : sequence of str
         Further host variable names to forward into the VM (PATH, VIRTUAL_ENV, CI,
-        PYTHONPATH and HIL_* always are).
+        PYTHONPATH, NUMBA_CPU_NAME, NUMBA_CACHE_DIR and HIL_* always are).
     channel : str
         Interface name, default ``"vcan0"``.
     cpus : int

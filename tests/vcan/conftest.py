@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import functools
 import os
+import threading
+import time
 
 import pytest
 
@@ -66,18 +68,54 @@ NODE_MODULES: tuple[str, ...] = (
 )
 
 
-@pytest.fixture(scope="session")
-def preloaded() -> dict[str, float]:
-    """Import the nodes' modules in this process once and warm the compiled kernels (numba's cache,
-    built on the host for the VM), so the tier forks its node processes from it
-    (``hil.vcan.forked``) instead of starting a fresh interpreter for each: seconds each import took."""
+def _preload() -> dict[str, float]:
     import hil.cli
     from hil.vcan.forked import preload
 
-    modules = [*NODE_MODULES, *(f"hil.cli.{name}" for name in hil.cli.SUBCOMMANDS)]
-    took = preload(modules)
+    return preload([*NODE_MODULES, *(f"hil.cli.{name}" for name in hil.cli.SUBCOMMANDS)])
+
+
+class _Preloading(threading.Thread):
+    """The preload, begun as soon as the session knows it needs it (a minute and more in the VM, while
+    the smoke tests' fresh interpreters run); nothing forks before ``preloaded`` has joined it."""
+
+    def __init__(self) -> None:
+        super().__init__(name="vcan-preload", daemon=True)
+        self.took: dict[str, float] = {}
+        self.error: BaseException | None = None
+
+    def run(self) -> None:
+        try:
+            self.took = _preload()
+        except BaseException as exc:  # handed to the fixture, which raises it in the test that needs it
+            self.error = exc
+
+
+_PRELOADING: list[_Preloading] = []
+
+
+def pytest_collection_finish(session: pytest.Session) -> None:
+    if _vcan_ready() and any("preloaded" in getattr(item, "fixturenames", ()) for item in session.items):
+        _PRELOADING.append(_Preloading())
+        _PRELOADING[0].start()
+
+
+@pytest.fixture(scope="session")
+def preloaded() -> dict[str, float]:
+    """The nodes' modules imported in this process once, the compiled kernels warmed (numba's cache,
+    built on the host for the VM), so the tier forks its node processes from it (``hil.vcan.forked``)
+    instead of starting a fresh interpreter for each: seconds each import took."""
+    started = time.monotonic()
+    if not _PRELOADING:  # a session that selected no test needing it at collection
+        _PRELOADING.append(_Preloading())
+        _PRELOADING[0].start()
+    _PRELOADING[0].join()
+    if _PRELOADING[0].error is not None:
+        raise _PRELOADING[0].error
+    took = _PRELOADING[0].took
     slowest = sorted(took.items(), key=lambda item: -item[1])[:3]
-    print(f"\n[vcan tier] preloaded {len(modules)} modules in {sum(took.values()):.1f} s (slowest: "
+    print(f"\n[vcan tier] preloaded {len(took)} modules in {sum(took.values()):.1f} s, "
+          f"{time.monotonic() - started:.1f} s of it waited for here (slowest: "
           + ", ".join(f"{name} {seconds:.1f} s" for name, seconds in slowest) + ")")
     return took
 
