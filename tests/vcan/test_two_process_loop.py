@@ -19,6 +19,7 @@ import json
 import os
 import signal
 import subprocess
+import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -55,13 +56,24 @@ VM_REALTIME_CONTROLLER = ("--period", "0.02", "--law", "none", "--scenario", "pa
                           "--startup-timeout", "120", "--failed-after", "50", "--implausible-after", "25")
 
 
-_SPAWNED: list[ForkedProcess] = []
+#: A process of a test: forked (the default) or a fresh interpreter; both have what the tests use.
+Proc = ForkedProcess | subprocess.Popen[str]
+_SPAWNED: list[Proc] = []
+
+#: ``HIL_VCAN_FRESH_INTERPRETERS=1``: start every process as a fresh interpreter instead (minutes slower
+#: in the VM; tells whether a failure has anything to do with the fork).
+FRESH_INTERPRETERS = os.environ.get("HIL_VCAN_FRESH_INTERPRETERS") == "1"
 
 
-def spawn(args: list[str]) -> ForkedProcess:
+def spawn(args: list[str]) -> Proc:
     """Start ``python ARGS`` as a process of the test (forked from the preloaded interpreter, stdout and
     stderr into one pipe); whatever still runs when the test ends is killed then."""
-    proc = fork_python(args, env=_env())
+    proc: Proc
+    if FRESH_INTERPRETERS:
+        proc = subprocess.Popen([sys.executable, *args], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                stdin=subprocess.DEVNULL, text=True, env=_env())
+    else:
+        proc = fork_python(args, env=_env())
     _SPAWNED.append(proc)
     return proc
 
@@ -79,7 +91,7 @@ def _no_process_outlives_its_test(preloaded: dict[str, float]) -> Iterator[None]
             proc.communicate()
 
 
-def emulator(channel: str, run_dir: Path, *args: str) -> ForkedProcess:
+def emulator(channel: str, run_dir: Path, *args: str) -> Proc:
     cmd = ["-m", "plant_emulator", "-i", "socketcan", "-c", channel, "--run-dir", str(run_dir),
            "--rerun", "none", "--summary-json", str(run_dir / "plant-summary.json"), *args]
     return spawn(cmd)
@@ -93,7 +105,7 @@ def design_args(name: str) -> list[str]:
     return ["--design", str(path)] if path is not None and path.is_file() else []
 
 
-def controller(channel: str, run_dir: Path, *args: str, design: str) -> ForkedProcess:
+def controller(channel: str, run_dir: Path, *args: str, design: str) -> Proc:
     cmd = ["-m", "hil", "controller", "-i", "socketcan", "-c", channel, "--run-dir", str(run_dir),
            "--rerun", "none", "--summary-json", str(run_dir / "controller-summary.json"), *args,
            *design_args(design)]
@@ -106,7 +118,7 @@ def announce(channel: str, **pids: int) -> None:
           + ", ".join(f"{name} pid {pid}" for name, pid in pids.items()))
 
 
-def finish(proc: ForkedProcess, name: str, timeout: float = TIMEOUT_S) -> str:
+def finish(proc: Proc, name: str, timeout: float = TIMEOUT_S) -> str:
     try:
         out, _ = proc.communicate(timeout=timeout)
     except subprocess.TimeoutExpired:
@@ -164,7 +176,7 @@ def test_lockstep_over_vcan_equals_the_offline_sim_with_quantisation(vcan_channe
           f"(max |d theta| {np.abs(truth['theta'] - sim.theta[:n]).max():.2e} rad)")
 
 
-def wait_rows(path: Path, rows: int, *procs: ForkedProcess) -> None:
+def wait_rows(path: Path, rows: int, *procs: Proc) -> None:
     deadline = time.monotonic() + TIMEOUT_S
     while not path.exists() or len(path.read_text().splitlines()) < rows + 1:
         for p in procs:
@@ -201,7 +213,7 @@ class TruthTail:
                 self.commanded += self.last["fail_safe1"] == 0.0
 
 
-def wait_commanded(path: Path, rows: int, *procs: ForkedProcess) -> None:
+def wait_commanded(path: Path, rows: int, *procs: Proc) -> None:
     """Wait until the emulator has run ``rows`` periods on valid commands (out of its start-up fail-safe):
     in the VM a controller takes tens of seconds to start, while the emulator writes rows from its start."""
     deadline = time.monotonic() + TIMEOUT_S
