@@ -29,12 +29,13 @@ check: $(STAMP)
 	@$(MAKE) --no-print-directory vcan-setup
 	@$(MAKE) --no-print-directory test
 
-## The whole suite: lint and types, then the host tests beside the vcan0 tier (two jobs: the tier's
-## VM spends minutes on emulated CPUs and needs nothing from the host suite; each job's output is
-## printed whole when it ends). It installs nothing: where the tier's VM path is missing,
-## test-vcan says so in one line (fails under CI=true, else skips).
+## The whole suite: lint and types, the host tests, then the vcan0 tier. One after the other: the
+## tier's realtime test runs a 50 Hz loop on the VM's two emulated CPUs, and the host suite beside it
+## was the load that failed it (two of five fresh-clone runs). It installs nothing: where the tier's
+## VM path is missing, test-vcan says so in one line (fails under CI=true, else skips).
 test: lint
-	@$(MAKE) --no-print-directory -j2 --output-sync=target test-vcan test-host
+	@$(MAKE) --no-print-directory test-host
+	@$(MAKE) --no-print-directory test-vcan
 
 ## Install the VM path of the vcan tier where allowed (root): apt packages, a kernel, /lib/modules.
 vcan-setup: $(STAMP)
