@@ -31,7 +31,7 @@ Layout (all keys optional unless noted; SI units, the unit is in the key name)::
     amplitude_rad = 0.05
 
     [controller]                        # law (str) + scalar settings, validated by the controller
-    law = "adaptive_sync"
+    law = "paper"
     k_s = 10.0
 
     [[fault]]                           # channel numbers are 1-based in files

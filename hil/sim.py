@@ -1,132 +1,152 @@
-"""Offline closed loop: the same laws and plant code in one process, no CAN.
+"""Offline closed loop: the same laws, plant and health monitor in one process, no CAN.
 
 Timing is that of a CAN node loop: at tick ``k`` the plant state is sampled
-(sensors), the law computes currents from those measurements, the plant
-integrates one control period with those currents held. Signals not due on
-tick ``k`` under the feedback schedule (the wire's periods: force and position
-every tick, rudder and pressure every 4, spool every 10 at 1 kHz) reach the law
-as NaN, exactly as on the bus.
+(sensors), the controller's :class:`~hil.rig.frames.Feedback` is filled with the
+signals due on tick ``k`` under the DBC's feedback schedule (force and position
+every tick, rudder and pressure every 4, spool every 10 at 1 kHz; the others NaN,
+exactly as on the bus; a silenced channel's samples NaN, as the emulator sends
+them), each received at the sample time. The rig's
+:class:`~hil.runtime.health.ChannelHealthMonitor` judges that feedback, the law
+computes currents from it, failed channels are commanded to damping (as the
+controller's ``CmdMode`` does), and the plant integrates one control period with
+those currents held.
 
 Hooks let the wire layer be applied in process: ``measurement_filter(m, k)``
 (quantisation/availability of the codec), ``command_filter(i, k)`` (current
-command codec) and ``on_tick(k, row)`` for telemetry.
+command codec) and ``on_tick(record)`` for telemetry.
 """
 
 from __future__ import annotations
 
 import csv
-import dataclasses
 import math
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from hil.control.design import ControllerDesign
-from hil.control.laws import ControlLaw
+from hil.control.laws import ControlLaw, LawOutputs
 from hil.control.registry import design_law, make_law, settings_for_law
+from hil.faults import Fault, FaultSet, SensorBias
 from hil.metrics import compute_metrics
 from hil.params import N_CHANNELS, RigParameters
-from hil.reference import Reference, Step, from_command
+from hil.reference import Reference, from_command
+from hil.rig.frames import MODE_ACTIVE, MODE_DAMPING, MODE_OFF, Feedback
+from hil.runtime.health import ChannelHealthMonitor, HealthEvent, HealthSettings, HealthState
+from hil.scenario import Scenario, load_scenario
+from plant_emulator.model import ChannelMode, Plant, PlantState
+from plant_emulator.node import EmulatorConfig
+from plant_emulator.sensors import Measurement, SensorModel
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 
-DEFAULT_FEEDBACK_PERIOD_TICKS: dict[str, int] = {
-    "force": 1,
-    "position": 1,
-    "rudder": 4,
-    "pressure": 4,
-    "spool": 10,
-}
-"""Feedback periods in control ticks at 1 kHz, used when the DBC schedule is unavailable."""
+MeasureFn = Callable[[PlantState, float], Measurement]
+"""``measure(state, t_s) -> Measurement``: a sensor model."""
+MeasurementFilter = Callable[[Measurement, int], Measurement]
+"""``f(measurement, tick) -> measurement`` (e.g. the CAN codec's quantisation)."""
+CommandFilter = Callable[[FloatArray, int], FloatArray]
+"""``f(current_A, tick) -> current_A`` applied before the plant."""
+HealthyOverride = Callable[[int], BoolArray]
+"""``healthy(tick) -> (3,) bool``: channels taken out of the law's use on top of the monitor (tests)."""
+
+_RAW_MODE = {ChannelMode.ACTIVE: MODE_ACTIVE, ChannelMode.DAMPING: MODE_DAMPING, ChannelMode.OFF: MODE_OFF}
+"""The DBC's raw value of each plant channel mode (what ``FbSpoolStatus.ChannelModeN`` carries)."""
 
 
 class SimError(RuntimeError):
-    """The closed loop could not be run (bad scenario, diverging plant, ...)."""
+    """The closed loop could not be run (bad scenario, diverging plant, no DBC schedule, ...)."""
 
 
-class MeasurementLike(Protocol):
-    """What a sensor model returns (see ``plant_emulator.sensors.Measurement``)."""
-
-    @property
-    def force_N(self) -> FloatArray: ...
-    @property
-    def position_m(self) -> FloatArray: ...
-    @property
-    def pressure_Pa(self) -> FloatArray: ...
-    @property
-    def spool_m(self) -> FloatArray: ...
-    @property
-    def rudder_angle_rad(self) -> float: ...
-    @property
-    def rudder_rate_rad_s(self) -> float: ...
-
-
-@dataclass(frozen=True)
-class IdealMeasurement:
-    """Noise-free measurement (fallback when no sensor model is given), SI."""
-
-    force_N: FloatArray
-    position_m: FloatArray
-    pressure_Pa: FloatArray
-    spool_m: FloatArray
-    rudder_angle_rad: float
-    rudder_rate_rad_s: float
-
-
-def ideal_measure(faults: Any = None) -> Callable[[Any, float], IdealMeasurement]:
+def ideal_measure(faults: FaultSet | None = None) -> MeasureFn:
     """Measurement function returning the plant state, plus any active ``SensorBias`` faults.
 
     Parameters
     ----------
-    faults : plant_emulator.faults.FaultSet, optional
+    faults : FaultSet, optional
         Only its ``SensorBias`` entries are applied (the full sensor model lives in
         ``plant_emulator.sensors``).
     """
-    biases: list[Any] = []
-    if faults is not None:
-        from plant_emulator.faults import SensorBias
+    biases = [f for f in faults if isinstance(f, SensorBias)] if faults is not None else []
+    channel_fields = {"force": 0, "position": 1, "pressure": 2, "spool": 3}
 
-        biases = [f for f in faults if isinstance(f, SensorBias)]
-    fields = {"force": "force_N", "position": "position_m", "pressure": "pressure_Pa", "spool": "spool_m"}
-
-    def measure(state: Any, t_s: float) -> IdealMeasurement:
-        values: dict[str, Any] = {
-            "force_N": np.array(state.force_N, dtype=float),
-            "position_m": np.array(state.position_m, dtype=float),
-            "pressure_Pa": np.array(state.load_pressure_Pa, dtype=float),
-            "spool_m": np.array(state.spool_m, dtype=float),
-            "rudder_angle_rad": float(state.theta_rad),
-            "rudder_rate_rad_s": float(state.theta_dot_rad_s),
-        }
+    def measure(state: PlantState, t_s: float) -> Measurement:
+        arrays = [np.array(state.force_N, dtype=float), np.array(state.position_m, dtype=float),
+                  np.array(state.load_pressure_Pa, dtype=float), np.array(state.spool_m, dtype=float)]
+        angle, rate = float(state.theta_rad), float(state.theta_dot_rad_s)
         for f in biases:
             if not f.is_active(t_s):
                 continue
             if f.sensor == "rudder_angle":
-                values["rudder_angle_rad"] += f.bias
+                angle += f.bias
             elif f.sensor == "rudder_rate":
-                values["rudder_rate_rad_s"] += f.bias
+                rate += f.bias
             else:
-                values[fields[f.sensor]][f.channel] += f.bias
-        return IdealMeasurement(**values)
+                arrays[channel_fields[f.sensor]][f.channel] += f.bias
+        return Measurement(t_s, *arrays, angle, rate)
 
     return measure
 
 
 def feedback_schedule(control_period_s: float) -> tuple[dict[str, int], dict[str, int]]:
-    """``(period_ticks, phase_ticks)`` per feedback group, from the DBC when available."""
-    try:
-        from hil.wire.schedule import feedback_period_ticks, feedback_phase_ticks
+    """``(period_ticks, phase_ticks)`` per feedback group, from the DBC's cycle times.
 
+    Raises
+    ------
+    SimError
+        If the DBC cannot be read or has no schedule for a feedback group (the offline loop
+        has no second copy of the schedule to fall back on).
+    """
+    from hil.wire.database import DatabaseError
+    from hil.wire.schedule import feedback_period_ticks, feedback_phase_ticks
+
+    try:
         return feedback_period_ticks(control_period_s), feedback_phase_ticks(control_period_s)
-    except Exception:  # the wire layer is optional here: fall back to the documented numbers
-        scale = max(1e-3 / control_period_s, 1.0)
-        periods = {k: max(1, round(v * scale)) for k, v in DEFAULT_FEEDBACK_PERIOD_TICKS.items()}
-        return periods, dict.fromkeys(periods, 0)
+    except (DatabaseError, KeyError, ValueError, OSError) as exc:
+        raise SimError(f"no feedback schedule from the DBC at a {control_period_s} s control period: {exc}") from exc
+
+
+@dataclass(frozen=True)
+class TickRecord:
+    """One tick of the offline loop, for ``on_tick`` (telemetry).
+
+    Attributes
+    ----------
+    tick : int
+    t_s : float
+        Sample time [s].
+    theta_ref_rad : float
+        Command [rad].
+    state : PlantState
+        The plant's state at ``t_s`` (not stepped yet).
+    measurement : Measurement
+        The sensors' reading (after ``measurement_filter``), due or not.
+    feedback : Feedback
+        What the controller received this tick (NaN: not due / silent).
+    health_states : ndarray (3,) of int
+        :class:`~hil.runtime.health.HealthState` per channel after this tick's update.
+    outputs : LawOutputs
+    current_A : ndarray (3,)
+        The current applied over the next period [A].
+    law : ControlLaw
+    plant : Plant
+    """
+
+    tick: int
+    t_s: float
+    theta_ref_rad: float
+    state: PlantState
+    measurement: Measurement
+    feedback: Feedback
+    health_states: NDArray[np.int64]
+    outputs: LawOutputs
+    current_A: FloatArray
+    law: ControlLaw
+    plant: Plant
 
 
 @dataclass
@@ -144,7 +164,9 @@ class SimResult:
     force, position, pressure, spool, current : ndarray (N, 3)
         Force [N], piston position [m], load pressure [Pa], spool [m], applied current [A].
     healthy : ndarray (N, 3) of bool
-        Channels the law commanded.
+        Channels the law commanded (the health monitor's verdict of each tick).
+    health_events : list of HealthEvent
+        The monitor's state changes, in tick order (none on a healthy run).
     """
 
     law: str
@@ -160,11 +182,27 @@ class SimResult:
     spool: FloatArray
     current: FloatArray
     healthy: BoolArray
+    health_events: list[HealthEvent] = field(default_factory=list)
+
+    @property
+    def failed_channels(self) -> list[int]:
+        """1-based channels the health monitor failed during the run (in the order they failed)."""
+        failed: list[int] = []
+        for e in self.health_events:
+            if e.new is HealthState.FAILED and e.channel not in failed:
+                failed.append(e.channel)
+        return failed
+
+    def health_notes(self) -> list[str]:
+        """One line per health event, with its time: ``"t = 0.103 s: tick 103: channel 2 OK -> FAILED (...)"``."""
+        return [f"t = {self.t[0] + e.tick * self.period_s:.3f} s: {e.format()}" for e in self.health_events]
 
     def metrics(self) -> dict[str, Any]:
-        """Metrics of :func:`hil.metrics.compute_metrics`, plus ``law`` and ``scenario``."""
+        """Metrics of :func:`hil.metrics.compute_metrics`, plus ``law``, ``scenario``, the channels the
+        health monitor failed (``failed_channels``, 1-based) and its events (``health_events``)."""
         m = compute_metrics(self.t, self.theta_ref, self.theta, self.force, self.current, self.healthy)
-        return {"law": self.law, "scenario": self.scenario, **m}
+        return {"law": self.law, "scenario": self.scenario, **m, "failed_channels": self.failed_channels,
+                "health_events": self.health_notes()}
 
     def write_csv(self, path: str | Path) -> None:
         """Write ``t, theta_ref, theta, theta_dot, F1..3, i1..3, x1..3, p1..3, xv1..3, healthy1..3`` (SI)."""
@@ -190,26 +228,29 @@ class SimResult:
 
 
 def run_closed_loop(
-    plant: Any,
+    plant: Plant,
     law: ControlLaw,
     reference: Reference,
     *,
     duration_s: float,
     control_period_s: float,
-    measure: Callable[[Any, float], Any] | None = None,
-    measurement_filter: Callable[[Any, int], Any] | None = None,
-    command_filter: Callable[[FloatArray, int], FloatArray] | None = None,
-    on_tick: Callable[[int, Mapping[str, Any]], None] | None = None,
-    healthy: Callable[[int], BoolArray] | None = None,
+    measure: MeasureFn | None = None,
+    measurement_filter: MeasurementFilter | None = None,
+    command_filter: CommandFilter | None = None,
+    on_tick: Callable[[TickRecord], None] | None = None,
+    health: HealthSettings | None = None,
+    healthy: HealthyOverride | None = None,
     schedule: bool = True,
+    supply_low_Pa: float = EmulatorConfig.supply_low_Pa,
     scenario_name: str = "",
 ) -> SimResult:
-    """Run ``law`` against ``plant`` for ``duration_s`` with the node loop's timing.
+    """Run ``law`` against ``plant`` for ``duration_s`` with the node loop's timing and health monitor.
 
     Parameters
     ----------
-    plant : plant_emulator.model.Plant
-        Reset by the caller; ``plant.state`` is sampled, ``plant.step(i, T)`` advances.
+    plant : Plant
+        Reset by the caller; ``plant.state`` is sampled, ``plant.step(i, T)`` advances; its faults
+        (``plant.faults``) also silence channels' feedback.
     law : ControlLaw
         Reset here before the first tick.
     reference : callable
@@ -217,32 +258,42 @@ def run_closed_loop(
     duration_s, control_period_s : float
         Run length and control period [s].
     measure : callable, optional
-        ``measure(state, t) -> Measurement``; noise-free state by default.
+        ``measure(state, t) -> Measurement``; noise-free state (plus sensor biases) by default.
     measurement_filter : callable, optional
         ``f(measurement, tick) -> measurement`` (e.g. the CAN codec's quantisation).
     command_filter : callable, optional
         ``f(current_A, tick) -> current_A`` applied before the plant.
     on_tick : callable, optional
-        ``on_tick(tick, row)`` with ``row`` a dict of this tick's values (telemetry): ``t``,
-        ``theta_ref``, ``state``, ``measurement``, ``outputs``, ``current_A``, the ``law`` and the ``plant``.
+        ``on_tick(record)`` with this tick's :class:`TickRecord` (telemetry).
+    health : HealthSettings, optional
+        Thresholds of the health monitor (the controller's defaults by default).
     healthy : callable, optional
-        ``healthy(tick) -> (3,) bool``; all healthy by default.
+        ``healthy(tick) -> (3,) bool``: channels also taken out of the law's use this tick (on top of
+        the monitor's verdict; not commanded to damping).
     schedule : bool
-        Blank (NaN) the signals not due this tick under the feedback schedule.
+        Blank (NaN) the signals not due this tick under the DBC's feedback schedule.
+    supply_low_Pa : float
+        ``FbSpoolStatus.SupplyLowN`` is reported below this supply pressure [Pa] (the emulator's threshold).
     scenario_name : str
         Recorded in the result.
 
     Raises
     ------
     SimError
-        If the plant state becomes non-finite.
+        If the plant state becomes non-finite, or the DBC gives no feedback schedule.
     """
     n_ticks = round(duration_s / control_period_s)
     if n_ticks < 1:
         raise SimError(f"duration {duration_s} s is shorter than one control period {control_period_s} s")
-    measure = measure or ideal_measure(getattr(plant, "faults", None))
-    periods, phases = feedback_schedule(control_period_s)
-    all_healthy = np.ones(N_CHANNELS, dtype=bool)
+    measure = measure or ideal_measure(plant.faults)
+    if schedule:
+        periods, phases = feedback_schedule(control_period_s)
+    else:
+        periods = dict.fromkeys(("force", "position", "rudder", "pressure", "spool"), 1)
+        phases = dict.fromkeys(periods, 0)
+    monitor = ChannelHealthMonitor(plant.params, health or HealthSettings(), control_period_s)
+    monitor.start(0)
+    fb = Feedback()
     n = n_ticks + 1
     t = np.zeros(n)
     theta_ref = np.zeros(n)
@@ -253,13 +304,21 @@ def run_closed_loop(
     pressure = np.zeros((n, N_CHANNELS))
     spool = np.zeros((n, N_CHANNELS))
     current = np.zeros((n, N_CHANNELS))
-    health = np.zeros((n, N_CHANNELS), dtype=bool)
+    health_mask = np.zeros((n, N_CHANNELS), dtype=bool)
     law.reset()
     inp = law.inputs
     t0 = float(plant.time_s)
 
     def due(group: str, k: int) -> bool:
-        return not schedule or k % periods[group] == phases[group] % periods[group]
+        return k % periods[group] == phases[group] % periods[group]
+
+    def heard(values: FloatArray, silent: frozenset[int]) -> FloatArray:
+        """``values`` with the silent channels' entries NaN (the emulator sends them as SNA)."""
+        if not silent:
+            return values
+        out = np.array(values, dtype=float)
+        out[sorted(silent)] = math.nan
+        return out
 
     for k in range(n):
         tk = t0 + k * control_period_s
@@ -269,20 +328,50 @@ def run_closed_loop(
         m = measure(state, tk)
         if measurement_filter is not None:
             m = measurement_filter(m, k)
+        silent = plant.silent_channels()
+        # The controller node's Feedback as its receive path fills it: the due frames, received at the sample time.
+        fb.clear()
+        if due("force", k):
+            fb.force_N[:] = heard(m.force_N, silent)
+            fb.force_time_s = tk
+        if due("position", k):
+            fb.position_m[:] = heard(m.position_m, silent)
+            fb.position_time_s = tk
+        if due("pressure", k):
+            fb.pressure_Pa[:] = heard(m.pressure_Pa, silent)
+            fb.pressure_time_s = tk
+        if due("spool", k):
+            fb.spool_m[:] = heard(m.spool_m, silent)
+            fb.mode[:] = [_RAW_MODE[mode] for mode in state.mode]
+            np.less(state.supply_pressure_Pa, supply_low_Pa, out=fb.supply_low)
+        if due("rudder", k):
+            fb.rudder_angle_rad = float(m.rudder_angle_rad)
+            fb.rudder_rate_rad_s = float(m.rudder_rate_rad_s)
+            fb.rudder_time_s = tk
+        monitored = monitor.update(k, fb)
         ref = float(reference(tk))
         inp.theta_ref_rad = ref
-        inp.force_N[:] = m.force_N if due("force", k) else np.nan
-        inp.position_m[:] = m.position_m if due("position", k) else np.nan
-        inp.pressure_Pa[:] = m.pressure_Pa if due("pressure", k) else np.nan
-        inp.spool_m[:] = m.spool_m if due("spool", k) else np.nan
-        rudder_due = due("rudder", k)
-        inp.rudder_angle_rad = float(m.rudder_angle_rad) if rudder_due else math.nan
-        inp.rudder_rate_rad_s = float(m.rudder_rate_rad_s) if rudder_due else math.nan
-        inp.healthy[:] = healthy(k) if healthy is not None else all_healthy
+        np.copyto(inp.force_N, fb.force_N)
+        np.copyto(inp.position_m, fb.position_m)
+        np.copyto(inp.pressure_Pa, fb.pressure_Pa)
+        np.copyto(inp.spool_m, fb.spool_m)
+        inp.rudder_angle_rad = fb.rudder_angle_rad
+        inp.rudder_rate_rad_s = fb.rudder_rate_rad_s
+        if healthy is not None:
+            np.logical_and(monitored, healthy(k), out=inp.healthy)
+        else:
+            np.copyto(inp.healthy, monitored)
         out = law.step(inp)
         cmd = out.current_A.copy()
         if command_filter is not None:
             cmd = np.asarray(command_filter(cmd, k), dtype=float)
+        monitor.note_command(k, cmd)
+        # The controller commands a failed channel to damping (CmdMode); the actuator applies it this period.
+        modes = plant.modes
+        for i in range(N_CHANNELS):
+            wanted = ChannelMode.ACTIVE if monitored[i] else ChannelMode.DAMPING
+            if modes[i] is not wanted:
+                plant.set_mode(i, wanted)
         t[k] = tk
         theta_ref[k] = ref
         theta[k] = state.theta_rad
@@ -292,10 +381,9 @@ def run_closed_loop(
         pressure[k] = state.load_pressure_Pa
         spool[k] = state.spool_m
         current[k] = cmd
-        health[k] = inp.healthy
+        health_mask[k] = inp.healthy
         if on_tick is not None:
-            on_tick(k, {"t": tk, "theta_ref": ref, "state": state, "measurement": m, "outputs": out, "current_A": cmd,
-                        "law": law, "plant": plant})
+            on_tick(TickRecord(k, tk, ref, state, m, fb, monitor.states.copy(), out, cmd, law, plant))
         if k < n - 1:
             plant.step(cmd, control_period_s)
     return SimResult(
@@ -311,7 +399,8 @@ def run_closed_loop(
         pressure=pressure,
         spool=spool,
         current=current,
-        healthy=health,
+        healthy=health_mask,
+        health_events=list(monitor.events),
     )
 
 
@@ -319,76 +408,70 @@ def run_closed_loop(
 class SimSetup:
     """Everything :func:`run_scenario` resolved from a scenario (for reports and reuse)."""
 
-    name: str
-    params: RigParameters
-    control_period_s: float
-    duration_s: float
+    scenario: Scenario
     reference: Reference
-    faults: Any
-    sensors: Any
-    seed: int
-    law_settings: dict[str, Any]
-    default_law: str
+
+    @property
+    def name(self) -> str:
+        return self.scenario.name
+
+    @property
+    def params(self) -> RigParameters:
+        return self.scenario.params
+
+    @property
+    def control_period_s(self) -> float:
+        return float(self.scenario.control_period_s)
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.scenario.duration_s)
+
+    @property
+    def faults(self) -> FaultSet:
+        return self.scenario.faults
+
+    @property
+    def law_settings(self) -> dict[str, float | str | bool]:
+        return dict(self.scenario.controller.settings)
+
+    @property
+    def default_law(self) -> str:
+        return self.scenario.controller.law or "paper"
 
 
-def resolve_scenario(scenario: str | Path | Any) -> SimSetup:
-    """Load a scenario (packaged name, TOML path or ``hil.scenario.Scenario``) into a :class:`SimSetup`.
+def resolve_scenario(scenario: str | Path | Scenario) -> SimSetup:
+    """Load a scenario (packaged name, TOML path or a loaded :class:`~hil.scenario.Scenario`).
 
-    Without ``hil.scenario`` only ``"paper"`` is known (KQx 2.7/2.8/2.9, 0.05 rad step,
-    1 kHz, 0.5 s).
+    Raises
+    ------
+    hil.scenario.ScenarioError
+        The scenario cannot be found or read.
     """
-    sc: Any = scenario
-    if isinstance(scenario, (str, Path)):
-        try:
-            from hil.scenario import load_scenario
-        except ImportError:
-            if str(scenario) != "paper":
-                raise SimError(
-                    f"scenario {scenario!s}: hil.scenario is not available, only 'paper' is built in"
-                ) from None
-            return SimSetup("paper", RigParameters.paper(), 1e-3, 0.5, Step(0.05, 0.0), None, None, 0, {}, "paper")
-        sc = load_scenario(str(scenario))
-    controller = getattr(sc, "controller", None)
-    settings = dict(getattr(controller, "settings", {}) or {})
-    law = getattr(controller, "law", None) or "paper"
-    return SimSetup(
-        name=sc.name,
-        params=sc.params,
-        control_period_s=float(sc.control_period_s),
-        duration_s=float(sc.duration_s),
-        reference=from_command(sc.command, float(sc.duration_s)),
-        faults=getattr(sc, "faults", None),
-        sensors=getattr(sc, "sensors", None),
-        seed=int(getattr(sc, "seed", 0) or 0),
-        law_settings=settings,
-        default_law=str(law),
-    )
+    sc = load_scenario(str(scenario)) if isinstance(scenario, (str, Path)) else scenario
+    return SimSetup(sc, from_command(sc.command, float(sc.duration_s)))
 
 
-def make_measure(setup: SimSetup, faults: Any) -> Callable[[Any, float], Any]:
-    """The sensor model of the scenario (``plant_emulator.sensors``) or the ideal fallback."""
-    if setup.sensors is not None:
-        try:
-            from plant_emulator.sensors import SensorModel
-        except ImportError:
-            return ideal_measure(faults)
-        model = SensorModel(setup.params, setup.sensors, setup.seed, faults=faults)
-        measure: Callable[[Any, float], Any] = model.measure
-        return measure
-    return ideal_measure(faults)
+def make_measure(setup: SimSetup, faults: FaultSet) -> MeasureFn:
+    """The scenario's sensor model (``plant_emulator.sensors``) with ``faults``' sensor faults."""
+    model = SensorModel(setup.params, setup.scenario.sensors, setup.scenario.seed, faults=faults)
+    return model.measure
 
 
 def run_scenario(
-    scenario: str | Path | Any,
+    scenario: str | Path | Scenario,
     law_name: str | None = None,
     *,
     duration_s: float | None = None,
-    overrides: Mapping[str, Any] | None = None,
-    extra_faults: tuple[Any, ...] = (),
+    overrides: Mapping[str, str | float | bool] | None = None,
+    extra_faults: tuple[Fault, ...] = (),
     design: ControllerDesign | None = None,
-    **hooks: Any,
+    measurement_filter: MeasurementFilter | None = None,
+    command_filter: CommandFilter | None = None,
+    on_tick: Callable[[TickRecord], None] | None = None,
+    health: HealthSettings | None = None,
 ) -> tuple[SimResult, ControllerDesign]:
-    """Build plant, sensors, design and law from a scenario and run the closed loop.
+    """Build plant, sensors, design and law from a scenario and run :func:`run_closed_loop`.
 
     Parameters
     ----------
@@ -404,16 +487,17 @@ def run_scenario(
         Faults added to the scenario's (e.g. a ``SensorBias``).
     design : ControllerDesign, optional
         Reuse a design (its settings win over ``overrides``).
-    **hooks
-        Passed to :func:`run_closed_loop` (``measurement_filter``, ``command_filter``, ``on_tick``, ...).
+    measurement_filter, command_filter, on_tick, health
+        Passed to :func:`run_closed_loop`.
 
     Returns
     -------
     (SimResult, ControllerDesign)
-    """
-    from plant_emulator.faults import FaultSet
-    from plant_emulator.model import Plant
 
+    Raises
+    ------
+    SimError, hil.scenario.ScenarioError, hil.control.design.DesignError, hil.control.settings.SettingsError
+    """
     setup = resolve_scenario(scenario)
     law = law_name or setup.default_law
     if design is None:
@@ -421,24 +505,20 @@ def run_scenario(
         design, control_law = design_law(law, setup.params, setup.control_period_s, settings)
     else:
         control_law = make_law(law, design)
-    faults = setup.faults if setup.faults is not None else FaultSet()
-    if extra_faults:
-        faults = faults.with_fault(*extra_faults)
+    faults = setup.faults.with_fault(*extra_faults) if extra_faults else setup.faults
     plant = Plant(setup.params, faults=faults)
     plant.reset()
-    hooks.setdefault("measure", make_measure(setup, faults))
     result = run_closed_loop(
         plant,
         control_law,
         setup.reference,
         duration_s=duration_s if duration_s is not None else setup.duration_s,
         control_period_s=setup.control_period_s,
+        measure=make_measure(setup, faults),
+        measurement_filter=measurement_filter,
+        command_filter=command_filter,
+        on_tick=on_tick,
+        health=health,
         scenario_name=setup.name,
-        **hooks,
     )
     return result, design
-
-
-def _replace_measurement(m: Any, **changes: Any) -> Any:
-    """``dataclasses.replace`` for measurement objects (helper for filters)."""
-    return dataclasses.replace(m, **changes)
