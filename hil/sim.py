@@ -87,7 +87,7 @@ def ideal_measure(faults: FaultSet | None = None) -> MeasureFn:
                 rate += f.bias
             else:
                 arrays[channel_fields[f.sensor]][f.channel] += f.bias
-        return Measurement(t_s, *arrays, angle, rate)
+        return Measurement(t_s, arrays[0], arrays[1], arrays[2], arrays[3], angle, rate)
 
     return measure
 

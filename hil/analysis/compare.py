@@ -2,16 +2,11 @@
 
 Each law gets its own design (``settings_for_law`` with the scenario's and the
 caller's overrides) and is run on the scenario's plant with the scenario's sensor
-model through :func:`hil.sim.run_closed_loop`.  A design the coupled check refuses
-(:class:`hil.control.design.DesignError`) is reported as refused, with the reason.
-
-Offline there is no bus, so a ``silent_channel`` fault is played as it would reach the
-controller: the silent channel's feedback is NaN from the fault's start, the channel is
-declared failed after ``HealthSettings.timeout_ticks`` missing ticks (the runtime
-monitor's rule), leaves the law's means, and its actuator is switched to DAMPING (what
-the controller commands).  Valve jams and pressure losses are not detected offline (the
-runtime monitor's plausibility checks need the CAN feedback path): the law keeps using
-the channel.
+model through the offline loop :func:`hil.sim.run_scenario`, the rig's health monitor
+included: a fault the monitor detects (silent channel, valve jam, pressure loss, ...)
+fails the channel as on the rig, and the run's notes say which and when.  A design the
+coupled check refuses (:class:`hil.control.design.DesignError`) is reported as refused,
+with the reason.
 """
 
 from __future__ import annotations
@@ -26,10 +21,11 @@ import numpy as np
 
 from hil.analysis.tables import markdown_table, write_json
 from hil.control.design import ControllerDesign, DesignError
-from hil.control.registry import LAW_NAMES, design_law, make_law, settings_for_law
+from hil.control.registry import LAW_NAMES, design_law, settings_for_law
 from hil.control.settings import SettingsError
 from hil.params import N_CHANNELS
-from hil.sim import SimError, SimResult, SimSetup, make_measure, resolve_scenario, run_closed_loop
+from hil.scenario import Scenario
+from hil.sim import SimError, SimResult, SimSetup, resolve_scenario, run_scenario
 
 METRIC_COLUMNS: tuple[tuple[str, str], ...] = (
     ("peak_force_spread_N", "peak spread (N)"),
@@ -63,60 +59,6 @@ def design_for(setup: SimSetup, law: str, overrides: Mapping[str, Any] | None = 
     return _DESIGNS[key]
 
 
-class SilentChannelHealth:
-    """Offline stand-in for the health monitor for ``silent_channel`` faults (module docstring).
-
-    Parameters
-    ----------
-    plant : plant_emulator.model.Plant
-        Switched to DAMPING on a channel when it is declared failed.
-    faults : FaultSet
-        Its ``SilentChannel`` entries decide which feedback is missing.
-    control_period_s : float
-        Control period [s].
-    timeout_ticks : int
-        Missing ticks in a row before a channel is failed.
-    """
-
-    def __init__(self, plant: Any, faults: Any, control_period_s: float, timeout_ticks: int = 3) -> None:
-        self.plant = plant
-        self.faults = faults
-        self.period_s = control_period_s
-        self.timeout_ticks = timeout_ticks
-        self.missing = np.zeros(N_CHANNELS, dtype=int)
-        self.failed = np.zeros(N_CHANNELS, dtype=bool)
-        self.failed_at_s: dict[int, float] = {}
-
-    def measurement_filter(self, m: Any, k: int) -> Any:
-        """Blank the silent channels' feedback (NaN) and count missing ticks."""
-        from dataclasses import replace
-
-        t = float(self.plant.time_s)
-        silent = self.faults.silent_channels(t) if self.faults is not None else frozenset()
-        for n in range(N_CHANNELS):
-            self.missing[n] = self.missing[n] + 1 if n in silent else 0
-        if not silent:
-            return m
-        changes = {}
-        for name in ("force_N", "position_m", "pressure_Pa", "spool_m"):
-            values = np.array(getattr(m, name), dtype=float)
-            values[list(silent)] = math.nan
-            changes[name] = values
-        return replace(m, **changes)
-
-    def healthy(self, k: int) -> np.ndarray:
-        """Channels the law may use this tick."""
-        newly = (self.missing >= self.timeout_ticks) & ~self.failed
-        if newly.any():
-            from plant_emulator.model import ChannelMode
-
-            for n in np.nonzero(newly)[0]:
-                self.plant.set_mode(int(n), ChannelMode.DAMPING)
-                self.failed_at_s[int(n) + 1] = float(self.plant.time_s)
-            self.failed |= newly
-        return ~self.failed
-
-
 @dataclass
 class LawRun:
     """One law on one scenario.
@@ -131,7 +73,7 @@ class LawRun:
     refused : str or None
         Why the design was refused or the run failed (DesignError / SimError text).
     notes : list of str
-        E.g. which channel the offline health stand-in failed, and when.
+        The health monitor's events of the run (which channel failed, why and when).
     """
 
     law: str
@@ -142,46 +84,23 @@ class LawRun:
 
 
 def run_law(
-    scenario: str | Path | Any,
+    scenario: str | Path | Scenario,
     law: str,
     *,
     duration_s: float | None = None,
     overrides: Mapping[str, Any] | None = None,
 ) -> LawRun:
     """Run ``law`` on ``scenario``; refusals and divergences come back in :attr:`LawRun.refused`."""
-    from plant_emulator.faults import FaultSet
-    from plant_emulator.model import Plant
-
     setup = resolve_scenario(scenario)
     try:
         design = design_for(setup, law, overrides)
     except (DesignError, SettingsError) as exc:
         return LawRun(law, None, None, refused=f"design refused: {exc}")
-    faults = setup.faults if setup.faults is not None else FaultSet()
-    plant = Plant(setup.params, faults=faults)
-    plant.reset()
-    hooks: dict[str, Any] = {"measure": make_measure(setup, faults)}
-    health = None
-    if any(type(f).__name__ == "SilentChannel" for f in faults):
-        health = SilentChannelHealth(plant, faults, setup.control_period_s)
-        hooks["measurement_filter"] = health.measurement_filter
-        hooks["healthy"] = health.healthy
     try:
-        result = run_closed_loop(
-            plant,
-            make_law(law, design),
-            setup.reference,
-            duration_s=duration_s if duration_s is not None else setup.duration_s,
-            control_period_s=setup.control_period_s,
-            scenario_name=setup.name,
-            **hooks,
-        )
+        result, _ = run_scenario(setup.scenario, law, duration_s=duration_s, design=design)
     except SimError as exc:
         return LawRun(law, None, None, refused=f"run failed: {exc}")
-    notes = []
-    if health is not None:
-        notes = [f"channel {c} failed (silent) at {t:.3f} s, set to DAMPING" for c, t in health.failed_at_s.items()]
-    return LawRun(law, result, result.metrics(), notes=notes)
+    return LawRun(law, result, result.metrics(), notes=result.health_notes())
 
 
 @dataclass
@@ -255,7 +174,7 @@ class Comparison:
 
 
 def compare_laws(
-    scenario: str | Path | Any,
+    scenario: str | Path | Scenario,
     laws: Sequence[str] = LAW_NAMES,
     *,
     duration_s: float | None = None,
@@ -263,15 +182,10 @@ def compare_laws(
 ) -> Comparison:
     """Run every law of ``laws`` on ``scenario`` (see :func:`run_law`)."""
     setup = resolve_scenario(scenario)
-    description = ""
-    if isinstance(scenario, (str, Path)):
-        from hil.scenario import load_scenario
-
-        description = load_scenario(str(scenario)).description
-    runs = [run_law(scenario, law, duration_s=duration_s, overrides=overrides) for law in laws]
+    runs = [run_law(setup.scenario, law, duration_s=duration_s, overrides=overrides) for law in laws]
     return Comparison(
         scenario=setup.name,
-        description=description,
+        description=setup.scenario.description,
         duration_s=duration_s if duration_s is not None else setup.duration_s,
         runs=runs,
         overrides=dict(overrides or {}),

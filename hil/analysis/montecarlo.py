@@ -5,7 +5,8 @@ redesigned per rig: the question is how a fixed controller copes with the spread
 real hardware.  The plants of all rigs are stepped together by
 :class:`plant_emulator.batch.BatchPlant`; the laws step per rig (one
 :class:`hil.control.laws.ControlLaw` each) with the same feedback schedule as
-:func:`hil.sim.run_closed_loop` (signals not due are NaN) and ideal sensors.
+:func:`hil.sim.run_closed_loop` (signals not due are NaN) and ideal sensors.  Unlike that
+loop, no health monitor runs here: every channel stays in the law's use.
 
 A rig counts as *stable* when its state stays finite, the rudder ends within
 ``STABLE_BAND`` of the step (mean over the last 5 %), and in the last 10 % it moves by
@@ -25,7 +26,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from hil.analysis.compare import _pyplot
-from hil.analysis.tables import markdown_table, write_json
+from hil.analysis.tables import markdown_table
 from hil.control.design import ControllerDesign, DesignError
 from hil.control.registry import LAW_NAMES, design_law, make_law, settings_for_law
 from hil.metrics import compute_metrics
@@ -345,13 +346,3 @@ def plot_monte_carlo(result: MonteCarloResult, path: str | Path) -> Path:
     plt.close(fig)
     return out
 
-
-def write_monte_carlo(result: MonteCarloResult, out_dir: str | Path) -> dict[str, Path]:
-    """``montecarlo.md`` / ``.json`` / ``.png`` into ``out_dir``."""
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    paths = {"markdown": out / "montecarlo.md", "json": out / "montecarlo.json", "figure": out / "montecarlo.png"}
-    paths["markdown"].write_text("# Monte Carlo\n\n" + result.markdown())
-    write_json(paths["json"], result.to_dict())
-    plot_monte_carlo(result, paths["figure"])
-    return paths

@@ -47,10 +47,6 @@ LIBRARY_SCENARIOS: tuple[str, ...] = (
 QUICK_SCENARIOS: tuple[str, ...] = ("paper", "sensor_bias", "valve_null_bias", "silent_channel")
 
 
-class ReportError(RuntimeError):
-    """A benchmark subprocess failed in a way the report cannot describe."""
-
-
 @dataclass(frozen=True)
 class ReportConfig:
     """What :func:`generate` runs.

@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from hil.analysis.compare import _pyplot, design_for, run_law
-from hil.analysis.tables import markdown_table, write_json
+from hil.analysis.tables import markdown_table
 from hil.control.design import DesignError
 from hil.control.settings import SettingsError
 from hil.sim import resolve_scenario
@@ -173,7 +173,7 @@ def sweep(scenario: str | Path | Any, spec: SweepSpec, *, duration_s: float | No
         except (DesignError, SettingsError) as exc:
             points.append(SweepPoint(float(value), None, refused=str(exc)))
             continue
-        run = run_law(scenario, spec.law, duration_s=duration_s, overrides=overrides)
+        run = run_law(setup.scenario, spec.law, duration_s=duration_s, overrides=overrides)
         slowest = max((c.slowest_rad_s for c in design.coupled), default=math.nan)
         points.append(SweepPoint(float(value), run.metrics, refused=run.refused, slowest_pole_rad_s=float(slowest)))
     return SweepResult(spec, setup.name, duration_s if duration_s is not None else setup.duration_s, points)
@@ -231,16 +231,3 @@ def plot_sweeps(results: Sequence[SweepResult], path: str | Path) -> Path:
     plt.close(fig)
     return out
 
-
-def write_sweeps(results: Sequence[SweepResult], out_dir: str | Path) -> dict[str, Path]:
-    """``sensitivity.md`` / ``.json`` / ``.png`` into ``out_dir``."""
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    paths = {"markdown": out / "sensitivity.md", "json": out / "sensitivity.json", "figure": out / "sensitivity.png"}
-    text = "# Sensitivity sweeps\n\n" + "\n".join(
-        f"## {r.spec.name}: {r.spec.label}\n\n{r.markdown()}" for r in results
-    )
-    paths["markdown"].write_text(text)
-    write_json(paths["json"], [r.to_dict() for r in results])
-    plot_sweeps(results, paths["figure"])
-    return paths

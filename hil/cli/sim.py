@@ -7,11 +7,15 @@ import dataclasses
 import json
 import sys
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING
 
 from hil.control.design import DesignError
 from hil.control.registry import LAW_NAMES, UnknownLawError
 from hil.control.settings import SettingsError, parse_assignments
+
+if TYPE_CHECKING:
+    from hil.scenario import Scenario
+    from hil.sim import TickRecord
 
 
 def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -46,9 +50,8 @@ def run(args: argparse.Namespace) -> int:
     recorder = _Recorder.start(args)
     try:
         scenario = _scenario_at_period(args.scenario, args.period)
-        hooks: dict[str, Any] = {"on_tick": recorder.on_tick} if recorder is not None else {}
         result, _ = run_scenario(scenario, args.law, duration_s=args.duration, overrides=parse_assignments(args.set),
-                                 **hooks)
+                                 on_tick=recorder.on_tick if recorder is not None else None)
     except (DesignError, SettingsError, UnknownLawError, SimError, ScenarioError) as exc:
         print(f"hil sim: {exc}", file=sys.stderr)
         return 2
@@ -75,10 +78,15 @@ def run(args: argparse.Namespace) -> int:
     ):
         value = metrics[key]
         print(f"{key:24s} {value:.6g}" if isinstance(value, float) else f"{key:24s} {value}")
+    # The rig's health monitor ran on the offline feedback: say which channels it failed, and why.
+    failed = ", ".join(str(c) for c in result.failed_channels) or "none"
+    print(f"{'failed_channels':24s} {failed}")
+    for note in result.health_notes():
+        print(f"health: {note}")
     return 0
 
 
-def _scenario_at_period(name: str, period_s: float | None) -> Any:
+def _scenario_at_period(name: str, period_s: float | None) -> str | Scenario:
     """The scenario ``name``, or a loaded copy of it running at control period ``period_s`` [s]."""
     if period_s is None:
         return name
@@ -122,21 +130,22 @@ class _Recorder:
             return None
         return cls(args, default)
 
-    def on_tick(self, tick: int, row: dict[str, Any]) -> None:
+    def on_tick(self, record: TickRecord) -> None:
         c, p, ci, pi = self.ctrl_row, self.plant_row, self.ci, self.pi
-        m, out, cur = row["measurement"], row["outputs"], row["current_A"]
-        c[ci["rudder_command"]] = row["theta_ref"]
+        m, out, cur = record.measurement, record.outputs, record.current_A
+        c[ci["rudder_command"]] = record.theta_ref_rad
         c[ci["rudder_measured"]] = m.rudder_angle_rad
         for i in range(3):
             n = i + 1
             for name, value in (("force", m.force_N[i]), ("position", m.position_m[i]), ("pressure", m.pressure_Pa[i]),
                                 ("spool", m.spool_m[i]), ("current", cur[i]),
                                 ("current_unsat", out.current_unsaturated_A[i]), ("sliding", out.sigma[i]),
-                                ("switching", out.switching_A[i]), ("z", out.z_A[i]), ("force_eq", out.force_eq_A[i])):
+                                ("switching", out.switching_A[i]), ("z", out.z_A[i]), ("force_eq", out.force_eq_A[i]),
+                                ("health", record.health_states[i])):
                 c[ci[f"{name}_{n}"]] = value
             p[pi[f"current_{n}"]] = cur[i]
         # The publisher derives the estimate, spreads and error norms from these inputs, as for the rig.
-        law, plant = row["law"], row["plant"]
+        law, plant = record.law, record.plant
         c[self.ctrl_schema.input_slice("law_rows")] = law.tick_rows.ravel()
         c[self.ctrl_schema.input_slice("state_scale")] = law.design.for_n(3).model.state_scale
         ps = self.plant_schema
@@ -144,8 +153,8 @@ class _Recorder:
         params = plant.params  # the plant's own (a Monte Carlo rig is not the design's)
         p[ps.input_slice("stiffness")] = [c.stiffness for c in params.channels]
         p[ps.input_slice("lever")] = params.rudder.lever_arm
-        self.ctrl.push(tick, row["t"], c)
-        self.plant.push(tick, row["t"], p)
+        self.ctrl.push(record.tick, record.t_s, c)
+        self.plant.push(record.tick, record.t_s, p)
 
     def close(self) -> None:
         stats = self.publisher.close()

@@ -16,8 +16,15 @@ import pytest
 from hil.control.laws import ControlLaw
 from hil.control.registry import LAW_NAMES, make_law
 from hil.reference import Reference
-from hil.sim import MeasureFn, SimResult, feedback_schedule, make_measure, resolve_scenario, run_closed_loop, \
-    run_scenario
+from hil.sim import (
+    MeasureFn,
+    SimResult,
+    feedback_schedule,
+    make_measure,
+    resolve_scenario,
+    run_closed_loop,
+    run_scenario,
+)
 from plant_emulator.model import Plant
 
 FIELDS = ("t", "theta_ref", "theta", "theta_dot", "force", "position", "pressure", "spool", "current", "healthy")
