@@ -126,7 +126,8 @@ class TickRecord:
     measurement : Measurement
         The sensors' reading (after ``measurement_filter``), due or not.
     feedback : Feedback
-        What the controller received this tick (NaN: not due / silent).
+        What the controller received this tick (NaN: not due / silent); the loop's own object,
+        refilled on the next tick (read it during the call).
     health_states : ndarray (3,) of int
         :class:`~hil.runtime.health.HealthState` per channel after this tick's update.
     outputs : LawOutputs
