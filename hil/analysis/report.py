@@ -297,10 +297,10 @@ def library_section(comps: Sequence[_compare.Comparison]) -> str:
     text = descr + "\n\n" + markdown_table(header, rows)
     text += (
         "\nSettling `-`: the rudder does not stay within 1 % of the final command (sine / chirp commands "
-        "never settle by construction). Spreads are over the healthy channels. Offline there is no bus: a "
-        "silent channel's feedback is blanked and the channel is failed after the health monitor's timeout and "
-        "set to damping; valve jams and pressure losses are *not* detected offline (the runtime monitor's "
-        "plausibility checks are not in this loop), so every law keeps using the faulty channel there.\n"
+        "never settle by construction). Spreads are over the healthy channels. The offline loop runs the rig's "
+        "health monitor on the sampled feedback (a silent channel's samples missing, as on the bus): a channel it "
+        "fails (silent, jammed valve, lost supply pressure) is commanded to damping and leaves the law's means; "
+        "the monitor's events are listed below.\n"
     )
     if notes:
         text += "\n" + "\n".join(sorted(set(notes))) + "\n"
