@@ -207,6 +207,15 @@ def _pyplot() -> Any:
 CHANNEL_COLOURS = ("tab:blue", "tab:orange", "tab:green")
 
 
+def _save(plt: Any, fig: Any, path: str | Path, dpi: int = 110) -> Path:
+    """Lay out ``fig``, write it to ``path`` as PNG and close it; the path written."""
+    fig.tight_layout()
+    out = Path(path)
+    fig.savefig(out, dpi=dpi)
+    plt.close(fig)
+    return out
+
+
 def plot_forces(comparison: Comparison, path: str | Path, laws: Sequence[str] = ("none", "paper")) -> Path:
     """Forces per channel, one panel per law side by side (the paper's Fig. 3 and Fig. 4).
 
@@ -233,11 +242,7 @@ def plot_forces(comparison: Comparison, path: str | Path, laws: Sequence[str] = 
         ax.legend(loc="upper right")
     axes[0][0].set_ylabel("channel force (kN)")
     fig.suptitle(f"Scenario {comparison.scenario}: channel forces")
-    fig.tight_layout()
-    out = Path(path)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
+    return _save(plt, fig, path)
 
 
 def plot_spread(comparison: Comparison, path: str | Path) -> Path:
@@ -264,11 +269,7 @@ def plot_spread(comparison: Comparison, path: str | Path) -> Path:
     ax.set_title(f"Scenario {comparison.scenario}: force spread per law")
     ax.grid(True, alpha=0.3)
     ax.legend()
-    fig.tight_layout()
-    out = Path(path)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
+    return _save(plt, fig, path)
 
 
 def plot_tracking(comparison: Comparison, path: str | Path) -> Path:
@@ -290,11 +291,7 @@ def plot_tracking(comparison: Comparison, path: str | Path) -> Path:
     ax.grid(True, alpha=0.3)
     if ref_drawn:
         ax.legend()
-    fig.tight_layout()
-    out = Path(path)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
+    return _save(plt, fig, path)
 
 
 def write_comparison(comparison: Comparison, out_dir: str | Path, *, figures: bool = True) -> dict[str, Path]:
