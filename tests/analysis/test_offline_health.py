@@ -94,3 +94,31 @@ def test_the_feedback_schedule_is_the_dbc_s() -> None:
 def test_no_schedule_is_a_clear_error_not_a_fallback(period_s: float) -> None:
     with pytest.raises(SimError, match="no feedback schedule from the DBC"):
         feedback_schedule(period_s)
+
+
+def test_hil_compare_prints_the_monitor_s_events(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    rc = main(["compare", "--scenario", "pressure_loss", "--laws", "paper", "--duration", "0.3", "--no-figures",
+               "--out", str(tmp_path)])
+    assert rc == 0
+    out = capsys.readouterr().out
+    assert any(line.startswith("paper: ") and "channel 3" in line and "low supply pressure" in line
+               for line in out.splitlines())
+    saved = json.loads((tmp_path / "pressure_loss-compare.json").read_text())
+    assert saved["laws"]["paper"]["metrics"]["failed_channels"] == [3]
+
+
+def test_ideal_measure_adds_only_the_active_sensor_bias() -> None:
+    from hil.faults import FaultSet, SensorBias
+    from hil.params import RigParameters
+    from hil.sim import ideal_measure
+    from plant_emulator.model import Plant
+
+    plant = Plant(RigParameters.paper())
+    plant.reset()
+    bias = SensorBias(sensor="position", channel=1, bias=10e-6, start_s=0.1)
+    measure = ideal_measure(FaultSet((bias,)))
+    state = plant.state
+    before, during = measure(state, 0.05), measure(state, 0.2)
+    np.testing.assert_array_equal(before.position_m, state.position_m)
+    np.testing.assert_array_equal(during.position_m - state.position_m, [0.0, 10e-6, 0.0])
+    assert during.rudder_angle_rad == state.theta_rad and during.t_s == 0.2
