@@ -9,7 +9,8 @@ them), each received at the sample time. The rig's
 :class:`~hil.runtime.health.ChannelHealthMonitor` judges that feedback, the law
 computes currents from it, failed channels are commanded to damping (as the
 controller's ``CmdMode`` does), and the plant integrates one control period with
-those currents held.
+those currents held. Commands are never lost in process, so the actuator's command-timeout
+fail-safe (``FailSafeN``) stays clear; its low-supply flag is reported as the emulator does.
 
 Hooks let the wire layer be applied in process: ``measurement_filter(m, k)``
 (quantisation/availability of the codec), ``command_filter(i, k)`` (current
