@@ -229,6 +229,60 @@ class SimResult:
                 writer.writerow([repr(float(v)) if not isinstance(v, (int, np.integer)) else int(v) for v in row])
 
 
+class FeedbackSampler:
+    """Fills the controller's :class:`~hil.rig.frames.Feedback` from one sensor reading as its receive path would.
+
+    Only the groups due on the tick under the schedule carry values, each received at the sample time (so the
+    health monitor's same-period checks judge them as one sample); a silent channel's samples are NaN, as the
+    emulator sends them (SNA); ``FbSpoolStatus`` also carries the channel modes and the low-supply flags.
+    For a batch of rigs: one :class:`Feedback` and one monitor per rig, one sampler for all.
+
+    Parameters
+    ----------
+    periods, phases : dict
+        Ticks per feedback group (:func:`feedback_schedule`).
+    supply_low_Pa : float
+        ``SupplyLowN`` is reported below this supply pressure [Pa].
+    """
+
+    def __init__(self, periods: Mapping[str, int], phases: Mapping[str, int], supply_low_Pa: float) -> None:
+        self.periods, self.phases = dict(periods), dict(phases)
+        self.supply_low_Pa = supply_low_Pa
+
+    def due(self, group: str, tick: int) -> bool:
+        """``group`` ("force", "position", "rudder", "pressure", "spool") is sent on ``tick``."""
+        return tick % self.periods[group] == self.phases[group] % self.periods[group]
+
+    def __call__(self, fb: Feedback, tick: int, t_s: float, m: Measurement, state: PlantState,
+                 silent: frozenset[int]) -> None:
+        """Clear ``fb`` and store the due groups of ``m`` (taken at ``t_s`` [s]); ``silent``: 0-based channels."""
+        def heard(values: FloatArray) -> FloatArray:
+            if not silent:
+                return values
+            out = np.array(values, dtype=float)
+            out[sorted(silent)] = math.nan
+            return out
+
+        fb.clear()
+        if self.due("force", tick):
+            fb.force_N[:] = heard(m.force_N)
+            fb.force_time_s = t_s
+        if self.due("position", tick):
+            fb.position_m[:] = heard(m.position_m)
+            fb.position_time_s = t_s
+        if self.due("pressure", tick):
+            fb.pressure_Pa[:] = heard(m.pressure_Pa)
+            fb.pressure_time_s = t_s
+        if self.due("spool", tick):
+            fb.spool_m[:] = heard(m.spool_m)
+            fb.mode[:] = [_RAW_MODE[mode] for mode in state.mode]
+            np.less(state.supply_pressure_Pa, self.supply_low_Pa, out=fb.supply_low)
+        if self.due("rudder", tick):
+            fb.rudder_angle_rad = float(m.rudder_angle_rad)
+            fb.rudder_rate_rad_s = float(m.rudder_rate_rad_s)
+            fb.rudder_time_s = t_s
+
+
 def run_closed_loop(
     plant: Plant,
     law: ControlLaw,
@@ -293,6 +347,7 @@ def run_closed_loop(
     else:
         periods = dict.fromkeys(("force", "position", "rudder", "pressure", "spool"), 1)
         phases = dict.fromkeys(periods, 0)
+    receive = FeedbackSampler(periods, phases, supply_low_Pa)
     monitor = ChannelHealthMonitor(plant.params, health or HealthSettings(), control_period_s)
     monitor.start(0)
     fb = Feedback()
@@ -311,17 +366,6 @@ def run_closed_loop(
     inp = law.inputs
     t0 = float(plant.time_s)
 
-    def due(group: str, k: int) -> bool:
-        return k % periods[group] == phases[group] % periods[group]
-
-    def heard(values: FloatArray, silent: frozenset[int]) -> FloatArray:
-        """``values`` with the silent channels' entries NaN (the emulator sends them as SNA)."""
-        if not silent:
-            return values
-        out = np.array(values, dtype=float)
-        out[sorted(silent)] = math.nan
-        return out
-
     for k in range(n):
         tk = t0 + k * control_period_s
         state = plant.state
@@ -330,26 +374,7 @@ def run_closed_loop(
         m = measure(state, tk)
         if measurement_filter is not None:
             m = measurement_filter(m, k)
-        silent = plant.silent_channels()
-        # The controller node's Feedback as its receive path fills it: the due frames, received at the sample time.
-        fb.clear()
-        if due("force", k):
-            fb.force_N[:] = heard(m.force_N, silent)
-            fb.force_time_s = tk
-        if due("position", k):
-            fb.position_m[:] = heard(m.position_m, silent)
-            fb.position_time_s = tk
-        if due("pressure", k):
-            fb.pressure_Pa[:] = heard(m.pressure_Pa, silent)
-            fb.pressure_time_s = tk
-        if due("spool", k):
-            fb.spool_m[:] = heard(m.spool_m, silent)
-            fb.mode[:] = [_RAW_MODE[mode] for mode in state.mode]
-            np.less(state.supply_pressure_Pa, supply_low_Pa, out=fb.supply_low)
-        if due("rudder", k):
-            fb.rudder_angle_rad = float(m.rudder_angle_rad)
-            fb.rudder_rate_rad_s = float(m.rudder_rate_rad_s)
-            fb.rudder_time_s = tk
+        receive(fb, k, tk, m, state, plant.silent_channels())
         monitored = monitor.update(k, fb)
         ref = float(reference(tk))
         inp.theta_ref_rad = ref
