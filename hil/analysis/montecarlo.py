@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -124,12 +124,25 @@ def run_batch(
     *,
     duration_s: float,
     control_period_s: float,
+    faults: Sequence[Any] | None = None,
+    measures: Sequence[Callable[[Any, float], Any] | None] | None = None,
 ) -> BatchRun:
-    """Closed loop of one law on every rig of ``rigs`` (plants in one :class:`BatchPlant`)."""
+    """Closed loop of one law on every rig of ``rigs`` (plants in one :class:`BatchPlant`).
+
+    Parameters
+    ----------
+    faults : sequence of plant_emulator.faults.FaultSet or None, optional
+        One per rig, played by the plant (valve, pressure and load faults).
+    measures : sequence of callables or None, optional
+        One per rig: ``measure(state, t) -> Measurement`` (a sensor model with its sensor
+        faults, as in :func:`hil.sim.run_closed_loop`); ``None`` entries, or no sequence,
+        give the law the plant's true state (the fast path).
+    """
     from plant_emulator.batch import BatchPlant
 
     n_rigs = len(rigs)
-    plant = BatchPlant(rigs)
+    plant = BatchPlant(rigs, faults=faults)
+    measured = [j for j in range(n_rigs) if measures is not None and measures[j] is not None]
     laws = [make_law(law_name, design) for _ in range(n_rigs)]
     for law in laws:
         law.reset()
@@ -156,6 +169,17 @@ def run_batch(
         finite = np.isfinite(th) & np.isfinite(f).all(axis=1)
         diverged |= ~finite
         d_force, d_pos, d_p, d_xv, d_rud = (due(g, k) for g in ("force", "position", "pressure", "spool", "rudder"))
+        if measured:
+            assert measures is not None
+            # rigs with a sensor model read their sensors instead of the true state (copies: th, f... are fresh)
+            for j in measured:
+                if diverged[j]:
+                    continue
+                measure = measures[j]
+                assert measure is not None
+                m = measure(plant.state(j), float(t[k]))
+                th[j], th_dot[j] = m.rudder_angle_rad, m.rudder_rate_rad_s
+                f[j], x[j], p[j], xv[j] = m.force_N, m.position_m, m.pressure_Pa, m.spool_m
         for j, law in enumerate(laws):
             if diverged[j]:
                 cmd[j] = 0.0
@@ -174,6 +198,8 @@ def run_batch(
                 diverged[j] = True
                 cmd[j] = 0.0
         ok = ~diverged
+        if measured:  # record the true state, not the readings
+            th, f = plant.theta_rad, plant.force_N
         theta[ok, k] = th[ok]
         force[ok, k] = f[ok]
         current[:, k] = cmd

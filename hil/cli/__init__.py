@@ -25,6 +25,7 @@ SUBCOMMANDS: tuple[str, ...] = (
     "sim",
     "compare",
     "results",
+    "campaign",
 )
 
 

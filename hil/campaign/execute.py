@@ -1,0 +1,419 @@
+"""Running a campaign's batches: in process, on a local Dask cluster, or on an existing scheduler.
+
+One batch is one task: :func:`run_batch_spec` steps its rigs together through
+:func:`hil.analysis.montecarlo.run_batch` (one :class:`~plant_emulator.batch.BatchPlant`,
+the law per rig) and returns one row per run.  Tasks only compute; the client writes the
+rows (:class:`hil.campaign.results.ResultsWriter`) as each task finishes, so the workers
+need no shared disk.  Dask re-runs a task whose worker died (up to its
+``distributed.scheduler.allowed-failures``); the writer is idempotent per run key, so a
+retried batch neither loses nor duplicates a row.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+import math
+import sys
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from functools import lru_cache
+from pathlib import Path
+from typing import Any, TextIO
+
+from hil.analysis.montecarlo import rig_stable, run_batch
+from hil.campaign.model import METRIC_NAMES, Campaign, CampaignError
+from hil.campaign.plan import BatchSpec, Plan, RunSpec, build_plan
+from hil.campaign.results import ResultsWriter, fault_parameter_columns, parameter_columns
+from hil.metrics import compute_metrics
+
+LOOPBACK = "127.0.0.1"
+
+
+# --------------------------------------------------------------------------- one batch
+
+
+@dataclass(frozen=True)
+class _Setup:
+    scenario: Any  # hil.scenario.Scenario, duration as the campaign runs it
+    sim: Any  # hil.sim.SimSetup
+    design: Any  # ControllerDesign, or None when refused
+    refused: str | None
+
+
+@lru_cache(maxsize=64)
+def _setup(scenario_ref: str, law: str, duration_s: float | None) -> _Setup:
+    """Scenario, resolved setup and checked design of one (scenario, law): once per worker process."""
+    from hil.control.design import DesignError, build_design
+    from hil.control.registry import settings_for_law
+    from hil.scenario import load_scenario
+    from hil.sim import resolve_scenario
+
+    sc = load_scenario(scenario_ref)
+    if duration_s is not None:
+        sc = dataclasses.replace(sc, duration_s=duration_s)
+    sim = resolve_scenario(sc)
+    try:
+        design = build_design(sim.params, sim.control_period_s, settings_for_law(law, sim.law_settings), law_name=law)
+    except DesignError as exc:
+        return _Setup(sc, sim, None, f"design refused: {exc}")
+    return _Setup(sc, sim, design, None)
+
+
+def fault_set(scenario: Any, run: RunSpec) -> Any:
+    """The scenario's own faults plus the run's injected one (read by the scenario file's fault reader)."""
+    if not run.fault_table:
+        return scenario.faults
+    from hil.scenario import _read_fault, _Table  # the same mapping as a scenario file's [[fault]]
+
+    return scenario.faults.with_fault(_read_fault(_Table(run.key, "fault", dict(run.fault_table))))
+
+
+def sensor_model(scenario: Any, run: RunSpec, faults: Any) -> Any:
+    """The run's sensor model, or None where the law may read the true state (ideal sensors, no sensor fault)."""
+    from plant_emulator.sensors import SensorConfig, SensorModel
+
+    if scenario.sensors == SensorConfig() and not faults.all_sensor_faults:
+        return None
+    return SensorModel(run.params, scenario.sensors, run.sensor_seed, faults=faults)
+
+
+def judge(criteria: Mapping[str, float | bool], metrics: Mapping[str, Any], stable: bool) -> tuple[str, str]:
+    """``("pass" | "fail", reasons)`` of one run against the campaign's criteria."""
+    reasons = []
+    if criteria.get("stable") is True and not stable:
+        reasons.append("not stable")
+    for k, bound in criteria.items():
+        if k == "stable":
+            continue
+        side, _, metric = k.partition("_")
+        value = metrics.get(metric)
+        if value is None:
+            reasons.append(f"{metric} undefined")
+        elif side == "max" and value > bound:
+            reasons.append(f"{metric} {value:.4g} > {bound:.4g}")
+        elif side == "min" and value < bound:
+            reasons.append(f"{metric} {value:.4g} < {bound:.4g}")
+    return ("fail" if reasons else "pass"), "; ".join(reasons)
+
+
+def _worker_name() -> str:
+    try:
+        from distributed import get_worker
+
+        return str(get_worker().address)
+    except (ImportError, ValueError):
+        return "in-process"
+
+
+def _input_row(batch: BatchSpec, run: RunSpec, fault_cols: list[str]) -> dict[str, Any]:
+    row: dict[str, Any] = {
+        "run_key": run.key,
+        "batch": batch.index,
+        "scenario": run.scenario,
+        "law": run.law,
+        "fault": run.fault,
+        "fault_kind": run.fault_kind,
+        "fault_channel": run.fault_table.get("channel"),
+        "fault_sensor": run.fault_table.get("sensor"),
+        "seed": run.seed,
+        "draw": run.draw,
+        "sensor_seed": run.sensor_seed,
+    }
+    for col in parameter_columns():
+        part, _, name = col.partition("_")
+        obj = run.params.rudder if part == "rudder" else run.params.channels[int(part[2:]) - 1]
+        row[col] = float(getattr(obj, name))
+    for col in fault_cols:
+        v = run.fault_table.get(col.removeprefix("fault_"))
+        row[col] = float(v) if v is not None else None
+    return row
+
+
+def run_batch_spec(batch: BatchSpec, fault_cols: list[str] | None = None) -> dict[str, Any]:
+    """Run one batch; returns ``{"batch", "rows", "wall_s", "worker"}`` (one row per run, plan order)."""
+    t0 = time.perf_counter()
+    cols = fault_cols if fault_cols is not None else sorted({f"fault_{k}" for r in batch.runs for k in r.fault_table
+                                                              if k not in ("kind", "channel", "sensor")})
+    s = _setup(batch.scenario_ref, batch.law, batch.duration_s)
+    rows = [_input_row(batch, run, cols) for run in batch.runs]
+    if s.design is None:
+        for row in rows:
+            row.update({m: None for m in METRIC_NAMES})
+            row.update(stable=False, diverged=False, verdict="refused", reasons=s.refused)
+    else:
+        faults = [fault_set(s.scenario, run) for run in batch.runs]
+        measures = [sensor_model(s.scenario, run, f) for run, f in zip(batch.runs, faults, strict=True)]
+        res = run_batch(
+            batch.law,
+            s.design,
+            [run.params for run in batch.runs],
+            s.sim.reference,
+            duration_s=s.sim.duration_s,
+            control_period_s=s.sim.control_period_s,
+            faults=faults,
+            measures=[m.measure if m is not None else None for m in measures],
+        )
+        for j, row in enumerate(rows):
+            diverged = bool(res.diverged[j])
+            stable = not diverged and rig_stable(res.t, res.theta_ref, res.theta[j])
+            metrics: dict[str, Any] = dict.fromkeys(METRIC_NAMES)
+            if not diverged:
+                m = compute_metrics(res.t, res.theta_ref, res.theta[j], res.force[j], res.current[j])
+                metrics = {k: m[k] for k in METRIC_NAMES}
+            verdict, reasons = judge(batch.criteria, metrics, stable)
+            row.update(metrics)
+            row.update(stable=stable, diverged=diverged, verdict=verdict, reasons=reasons)
+    wall = time.perf_counter() - t0
+    worker = _worker_name()
+    for row in rows:
+        row.update(wall_s=wall / len(rows), batch_wall_s=wall, worker=worker)
+    return {"batch": batch.index, "rows": rows, "wall_s": wall, "worker": worker}
+
+
+# --------------------------------------------------------------------------- progress
+
+
+class Progress:
+    """A one-line progress bar on a terminal (a line per 10 % elsewhere)."""
+
+    def __init__(self, total_runs: int, stream: TextIO | None = None, enabled: bool = True) -> None:
+        self.total = max(total_runs, 1)
+        self.stream = stream or sys.stderr
+        self.enabled = enabled
+        self.tty = self.stream.isatty()
+        self.t0 = time.perf_counter()
+        self.last_decile = -1
+
+    def update(self, done: int) -> None:
+        if not self.enabled:
+            return
+        frac = done / self.total
+        elapsed = time.perf_counter() - self.t0
+        eta = elapsed * (1 - frac) / frac if frac > 0 else math.nan
+        width = 30
+        bar = "#" * round(frac * width) + "-" * (width - round(frac * width))
+        text = f"[{bar}] {done}/{self.total} runs  {elapsed:5.1f} s  eta {eta:5.1f} s"
+        if self.tty:
+            self.stream.write("\r" + text + ("\n" if done >= self.total else ""))
+            self.stream.flush()
+        elif int(frac * 10) > self.last_decile:
+            self.last_decile = int(frac * 10)
+            self.stream.write(text + "\n")
+
+
+# --------------------------------------------------------------------------- the campaign
+
+
+@dataclass
+class CampaignSummary:
+    """What a ``run`` did.
+
+    Attributes
+    ----------
+    executed_batches : list of int
+        Batches computed in this call (not those skipped by a resume).
+    compute_s : float
+        Sum over executed batches of their wall time inside the task [s].
+    wall_s : float
+        Wall time from the first submission to the last write [s] (workers started and warm).
+    startup_s : float
+        Starting (or connecting to) the cluster and importing the code on its workers [s].
+    n_workers : int
+        Worker processes (1 in process).
+    """
+
+    n_runs: int
+    n_batches: int
+    skipped_runs: int
+    written_runs: int
+    executed_batches: list[int] = field(default_factory=list)
+    compute_s: float = 0.0
+    wall_s: float = 0.0
+    startup_s: float = 0.0
+    n_workers: int = 1
+    dashboard: str | None = None
+    workers_seen: set[str] = field(default_factory=set)
+
+    @property
+    def overhead(self) -> float:
+        """``1 - compute / (wall x workers)``: scheduling, transfer, writing and idle workers together."""
+        capacity = self.wall_s * self.n_workers
+        return 1.0 - self.compute_s / capacity if capacity > 0 else math.nan
+
+
+BatchCallback = Callable[[int, CampaignSummary], None]
+
+
+def run_campaign(
+    campaign: Campaign,
+    out_dir: str | Path,
+    *,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    resume: bool = False,
+    progress: bool = True,
+    on_batch: BatchCallback | None = None,
+    log: Callable[[str], None] | None = None,
+) -> CampaignSummary:
+    """Run every batch not yet written in ``out_dir`` and write its rows as it finishes.
+
+    Parameters
+    ----------
+    workers : int, optional
+        A local cluster of this many worker processes (one thread each, all on 127.0.0.1);
+        ``0`` or None without ``scheduler``: in this process, serially.
+    scheduler : str, optional
+        Address of a running Dask scheduler (``tcp://HOST:PORT``); its workers need this
+        package installed.
+    resume : bool
+        Skip the run keys already in ``out_dir`` (same campaign file required).
+    on_batch : callable, optional
+        ``on_batch(batch_index, summary)`` after each written batch (tests use it to
+        interrupt a campaign or kill a worker mid-way).
+    log : callable, optional
+        Where the dashboard link and notes go (default: stderr).
+
+    Raises
+    ------
+    CampaignError
+        The output folder holds other results, or results without ``resume``.
+    """
+    say = log or (lambda s: print(s, file=sys.stderr))
+    plan = build_plan(campaign)
+    writer = ResultsWriter(out_dir, campaign, resume=resume, n_batches=len(plan.batches))
+    todo = [b for b in plan.batches if not all(r.key in writer.done for r in b.runs)]
+    skipped = plan.n_runs - sum(len(b.runs) for b in todo)
+    summary = CampaignSummary(plan.n_runs, len(plan.batches), skipped, 0)
+    if resume and skipped:
+        say(f"resume: {skipped} of {plan.n_runs} runs already written, {len(todo)} batches to run")
+    bar = Progress(plan.n_runs, enabled=progress)
+    bar.update(skipped)
+    fault_cols = fault_parameter_columns(campaign)
+
+    def record(result: dict[str, Any]) -> None:
+        summary.written_runs += writer.write(result["batch"], result["rows"])
+        summary.executed_batches.append(result["batch"])
+        summary.compute_s += result["wall_s"]
+        summary.workers_seen.add(result["worker"])
+        bar.update(summary.skipped_runs + summary.written_runs)
+        if on_batch is not None:
+            on_batch(result["batch"], summary)
+
+    if scheduler is None and not workers:
+        t0 = time.perf_counter()
+        try:
+            for b in todo:
+                record(run_batch_spec(b, fault_cols))
+        finally:
+            summary.wall_s = time.perf_counter() - t0
+    else:
+        _run_on_dask(todo, fault_cols, record, summary, workers=workers, scheduler=scheduler, say=say)
+    return summary
+
+
+def _run_on_dask(
+    todo: list[BatchSpec],
+    fault_cols: list[str],
+    record: Callable[[dict[str, Any]], None],
+    summary: CampaignSummary,
+    *,
+    workers: int | None,
+    scheduler: str | None,
+    say: Callable[[str], None],
+) -> None:
+    # distributed has no type hints: its objects are Any here
+    import distributed
+
+    Client: Any = distributed.Client
+    LocalCluster: Any = distributed.LocalCluster
+    as_completed: Any = distributed.as_completed
+
+    t_start = time.perf_counter()
+    cluster = None
+    if scheduler is None:
+        assert workers
+        # everything on loopback: the scheduler, the workers, the dashboard
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host=LOOPBACK,
+                               dashboard_address=f"{LOOPBACK}:0")
+    client = Client(cluster if cluster is not None else scheduler)
+    try:
+        if scheduler is not None:
+            client.wait_for_workers(1, timeout=60)
+        summary.n_workers = len(client.scheduler_info(n_workers=-1)["workers"])
+        summary.dashboard = client.dashboard_link
+        say(f"dask: {summary.n_workers} workers, dashboard {summary.dashboard}")
+        # import the task's code on every worker before the clock of the overhead starts
+        client.run(importlib.import_module, "hil.campaign.execute")
+        summary.startup_s = time.perf_counter() - t_start
+        t0 = time.perf_counter()
+        futures = [client.submit(run_batch_spec, b, fault_cols, pure=False, key=f"campaign-batch-{b.index}-"
+                                 f"{id(summary):x}") for b in todo]
+        try:
+            for fut in as_completed(futures):
+                record(fut.result())
+                fut.release()
+        except BaseException:
+            client.cancel(futures)
+            raise
+        finally:
+            summary.wall_s = time.perf_counter() - t0
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+# --------------------------------------------------------------------------- replay
+
+
+def find_run(campaign: Campaign, key: str) -> tuple[BatchSpec, RunSpec]:
+    """The batch and run of ``key`` in ``campaign``'s plan.
+
+    Raises
+    ------
+    CampaignError
+        No run has that key.
+    """
+    plan: Plan = build_plan(campaign)
+    for b in plan.batches:
+        for r in b.runs:
+            if r.key == key:
+                return b, r
+    raise CampaignError(campaign.source, "", f"no run with key {key!r} in this campaign")
+
+
+def replay_run(campaign: Campaign, key: str) -> tuple[Any, dict[str, Any]]:
+    """Run one campaign run alone in :func:`hil.sim.run_closed_loop` (one :class:`Plant`, same design).
+
+    Returns the :class:`hil.sim.SimResult` and its metrics with the campaign's verdict.
+    """
+    from hil.sim import SimError, run_closed_loop
+    from plant_emulator.model import Plant
+
+    batch, run = find_run(campaign, key)
+    s = _setup(batch.scenario_ref, batch.law, batch.duration_s)
+    if s.design is None:
+        raise CampaignError(campaign.source, "", f"run {key}: {s.refused}")
+    from hil.control.registry import make_law
+
+    faults = fault_set(s.scenario, run)
+    plant = Plant(run.params, faults=faults)
+    plant.reset()
+    model = sensor_model(s.scenario, run, faults)
+    try:
+        result = run_closed_loop(plant, make_law(batch.law, s.design), s.sim.reference, duration_s=s.sim.duration_s,
+                                 control_period_s=s.sim.control_period_s,
+                                 measure=model.measure if model is not None else None, scenario_name=run.scenario)
+    except SimError:
+        return None, {"run_key": key, "stable": False, "diverged": True, "verdict": "fail", "reasons": "diverged"}
+    m = result.metrics()
+    stable = rig_stable(result.t, result.theta_ref, result.theta)
+    verdict, reasons = judge(batch.criteria, m, stable)
+    out = {"run_key": key, **{k: m[k] for k in METRIC_NAMES}, "stable": stable, "verdict": verdict,
+           "reasons": reasons}
+    return result, out
+
+
+__all__ = ["LOOPBACK", "CampaignSummary", "judge", "replay_run", "run_batch_spec", "run_campaign"]

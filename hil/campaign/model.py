@@ -1,0 +1,509 @@
+"""Campaign files: the product of scenarios x laws x parameter draws x fault injections x seeds.
+
+``load_campaign("smoke")`` loads the packaged ``hil/campaigns/smoke.toml``;
+``load_campaign("runs/my.toml")`` (anything with a ``/`` or ending in ``.toml``)
+loads a file.  Every key is checked: an unknown key, a wrong type or an
+out-of-range value raises :class:`CampaignError` naming the file, the key
+(dotted path, e.g. ``fault[2].bias.max``) and the reason.
+
+Layout (SI units, the unit is in the key name)::
+
+    name = "smoke"                       # default: the file stem
+    description = "..."
+    scenarios = ["paper", "sensor_bias"] # required: packaged names or TOML paths (relative to this file)
+    laws = ["none", "paper"]             # default: every law of hil.control.registry
+    seeds = [1, 2]                       # default [0]: ints >= 0 (parameter, fault and noise draws)
+    duration_s = 0.3                     # optional: overrides every scenario's duration
+    batch_size = 32                      # rigs stepped together in one task (default 32)
+
+    [draws]                              # parameter draws around each scenario's own rig
+    count = 10                           # draws per seed (default 1)
+    tolerances = "results"               # optional preset: the tolerances `hil results` uses
+    [draws.channel]                      # ChannelParameters fields, independent per channel
+    kqx = 0.05                           # uniform, relative half-width
+    leakage = { dist = "normal", rel = 0.2 }   # normal, relative standard deviation
+    [draws.rudder]                       # RudderParameters fields, one draw per rig
+    inertia = 0.10
+
+    [[fault]]                            # fault injections; none given: one case "none"
+    name = "bias"                        # default: the kind (+ @chN per channel)
+    kind = "sensor_bias"                 # a scenario fault kind, or "none"
+    sensor = "position"
+    channel = [1, 2, 3]                  # an int or a list (one case per channel), 1-based
+    bias = { min = 5e-6, max = 20e-6 }   # any number may be a uniform range, drawn per run
+    start_s = 0.1
+
+    [criteria]                           # pass/fail per run
+    stable = true                        # hil.analysis.montecarlo.rig_stable
+    max_peak_force_spread_N = 20000.0    # max_<metric> / min_<metric> of hil.metrics.compute_metrics
+
+Fault tables take the keys of a scenario file's ``[[fault]]`` (:mod:`hil.scenario`),
+validated by the same code.  ``silent_channel`` is refused: the batched loop has
+no health-monitor stand-in.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.resources
+import math
+import tomllib
+import zlib
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+from hil.params import N_CHANNELS, ChannelParameters, RudderParameters
+
+DEFAULT_BATCH_SIZE = 32
+"""Rigs per task: about 0.4 s of work for a 0.5 s run at 1 kHz, so Dask's per-task cost (ms) is under 1 %."""
+
+METRIC_NAMES: tuple[str, ...] = (
+    "peak_force_spread_N",
+    "rms_force_spread_N",
+    "final_force_spread_N",
+    "theta_final_rad",
+    "theta_ref_final_rad",
+    "theta_overshoot_pct",
+    "settling_time_s",
+    "tracking_rms_rad",
+    "tracking_max_rad",
+    "peak_current_A",
+    "mean_abs_di_dt_A_s",
+    "di_sign_changes_per_s",
+)
+"""Metrics of :func:`hil.metrics.compute_metrics` that criteria may bound (and the results store)."""
+
+DISTRIBUTIONS: tuple[str, ...] = ("uniform", "normal")
+UNSUPPORTED_FAULTS: dict[str, str] = {
+    "silent_channel": "not supported in campaigns (the batched loop has no health-monitor stand-in)",
+}
+
+
+class CampaignError(ValueError):
+    """A campaign file that cannot be used.
+
+    Attributes
+    ----------
+    file : str
+        The file (or packaged name).
+    key : str
+        Dotted key path, e.g. ``fault[2].bias`` (empty for the whole file).
+    reason : str
+        What is wrong.
+    """
+
+    def __init__(self, file: str, key: str, reason: str):
+        self.file = file
+        self.key = key
+        self.reason = reason
+        super().__init__(f"{file}: {key}: {reason}" if key else f"{file}: {reason}")
+
+
+@dataclass(frozen=True)
+class Tolerance:
+    """One drawn parameter: ``value * (1 + rel * u)``, ``u`` uniform in [-1, 1] or standard normal."""
+
+    dist: str
+    rel: float
+
+
+@dataclass(frozen=True)
+class FaultCase:
+    """One fault injection of the product (one channel).
+
+    Attributes
+    ----------
+    name : str
+        Unique name in the campaign (part of the run key).
+    kind : str
+        A scenario fault kind, or ``"none"``.
+    fixed : dict
+        Keys of the scenario ``[[fault]]`` table with their fixed values (channel 1-based).
+    ranges : dict
+        Numeric keys drawn uniformly per run: name -> (min, max).
+    """
+
+    name: str
+    kind: str
+    fixed: Mapping[str, Any] = field(default_factory=dict)
+    ranges: Mapping[str, tuple[float, float]] = field(default_factory=dict)
+
+    @property
+    def channel(self) -> int | None:
+        """The 1-based channel, if the fault has one."""
+        ch = self.fixed.get("channel")
+        return int(ch) if ch is not None else None
+
+    @property
+    def stream(self) -> int:
+        """Random stream of this case's draws: from its name, so reordering the file changes nothing."""
+        return zlib.crc32(self.name.encode())
+
+
+@dataclass(frozen=True)
+class Campaign:
+    """A parsed campaign file (see the module docstring).
+
+    Attributes
+    ----------
+    scenarios : tuple of str
+        As given (packaged names, or paths resolved against the campaign file).
+    text_sha256 : str
+        Hash of the file's text: a resumed campaign must be the same file.
+    """
+
+    name: str
+    description: str
+    source: str
+    text: str
+    scenarios: tuple[str, ...]
+    laws: tuple[str, ...]
+    seeds: tuple[int, ...]
+    draws: int
+    channel_tolerances: Mapping[str, Tolerance]
+    rudder_tolerances: Mapping[str, Tolerance]
+    faults: tuple[FaultCase, ...]
+    criteria: Mapping[str, float | bool]
+    duration_s: float | None = None
+    batch_size: int = DEFAULT_BATCH_SIZE
+
+    @property
+    def text_sha256(self) -> str:
+        return hashlib.sha256(self.text.encode()).hexdigest()
+
+    @property
+    def n_runs(self) -> int:
+        return len(self.scenarios) * len(self.laws) * self.draws * len(self.faults) * len(self.seeds)
+
+
+# --------------------------------------------------------------------------- reading
+
+
+class _Reader:
+    def __init__(self, file: str):
+        self.file = file
+
+    def error(self, key: str, reason: str) -> CampaignError:
+        return CampaignError(self.file, key, reason)
+
+    def table(self, key: str, value: Any) -> dict[str, Any]:
+        if not isinstance(value, dict):
+            raise self.error(key, f"must be a table, got {type(value).__name__}")
+        return value
+
+    def finish(self, key: str, data: Mapping[str, Any], known: set[str], context: str = "") -> None:
+        unknown = sorted(set(data) - known)
+        if unknown:
+            reason = "unknown key" + (f" for {context}" if context else "")
+            if unknown[1:]:
+                reason += f" (also unknown: {', '.join(unknown[1:])})"
+            raise self.error(f"{key}.{unknown[0]}" if key else unknown[0], reason)
+
+    def number(self, key: str, value: Any, *, minimum: float | None = None, positive: bool = False) -> float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise self.error(key, f"must be a number, got {type(value).__name__} {value!r}")
+        out = float(value)
+        if not math.isfinite(out):
+            raise self.error(key, f"must be finite, got {out}")
+        if positive and not out > 0.0:
+            raise self.error(key, f"must be > 0, got {out}")
+        if minimum is not None and out < minimum:
+            raise self.error(key, f"must be >= {minimum}, got {out}")
+        return out
+
+    def integer(self, key: str, value: Any, *, minimum: int) -> int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise self.error(key, f"must be an integer, got {type(value).__name__} {value!r}")
+        if value < minimum:
+            raise self.error(key, f"must be >= {minimum}, got {value}")
+        return value
+
+    def string(self, key: str, value: Any) -> str:
+        if not isinstance(value, str):
+            raise self.error(key, f"must be a string, got {type(value).__name__} {value!r}")
+        return value
+
+    def string_list(self, key: str, value: Any) -> tuple[str, ...]:
+        if not isinstance(value, list) or not value:
+            raise self.error(key, "must be a non-empty array of strings")
+        out = tuple(self.string(f"{key}[{i + 1}]", v) for i, v in enumerate(value))
+        for i, v in enumerate(out):
+            if v in out[:i]:
+                raise self.error(f"{key}[{i + 1}]", f"{v!r} is listed twice")
+        return out
+
+
+def _tolerances(r: _Reader, key: str, data: Any, allowed: set[str], what: str) -> dict[str, Tolerance]:
+    table = r.table(key, data)
+    out: dict[str, Tolerance] = {}
+    for name, value in table.items():
+        k = f"{key}.{name}"
+        if name not in allowed:
+            raise r.error(k, f"unknown {what} parameter (known: {', '.join(sorted(allowed))})")
+        if isinstance(value, dict):
+            r.finish(k, value, {"dist", "rel"})
+            dist = r.string(f"{k}.dist", value.get("dist", "uniform"))
+            if dist not in DISTRIBUTIONS:
+                raise r.error(f"{k}.dist", f"must be one of {', '.join(DISTRIBUTIONS)}, got {dist!r}")
+            if "rel" not in value:
+                raise r.error(f"{k}.rel", "is required (relative half-width or standard deviation)")
+            rel = r.number(f"{k}.rel", value["rel"], minimum=0.0)
+        else:
+            dist, rel = "uniform", r.number(k, value, minimum=0.0)
+        if dist == "uniform" and rel >= 1.0:
+            raise r.error(k, f"a uniform relative half-width must be < 1 (parameters stay > 0), got {rel}")
+        out[name] = Tolerance(dist, rel)
+    return out
+
+
+def _draws(r: _Reader, data: Any) -> tuple[int, dict[str, Tolerance], dict[str, Tolerance]]:
+    if data is None:
+        return 1, {}, {}
+    table = r.table("draws", data)
+    r.finish("draws", table, {"count", "tolerances", "channel", "rudder"})
+    count = r.integer("draws.count", table.get("count", 1), minimum=1)
+    channel: dict[str, Tolerance] = {}
+    rudder: dict[str, Tolerance] = {}
+    if "tolerances" in table:
+        preset = r.string("draws.tolerances", table["tolerances"])
+        if preset != "results":
+            raise r.error("draws.tolerances", f"the only preset is 'results' (hil results' tolerances), got {preset!r}")
+        from hil.analysis.montecarlo import CHANNEL_TOLERANCES, RUDDER_TOLERANCES
+
+        channel = {k: Tolerance("uniform", v) for k, v in CHANNEL_TOLERANCES.items()}
+        rudder = {k: Tolerance("uniform", v) for k, v in RUDDER_TOLERANCES.items()}
+    channel_fields = {f.name for f in fields(ChannelParameters)}
+    rudder_fields = {f.name for f in fields(RudderParameters)}
+    if "channel" in table:
+        channel.update(_tolerances(r, "draws.channel", table["channel"], channel_fields, "channel"))
+    if "rudder" in table:
+        rudder.update(_tolerances(r, "draws.rudder", table["rudder"], rudder_fields, "rudder"))
+    return count, channel, rudder
+
+
+def _check_fault(r: _Reader, key: str, kind: str, sample: Mapping[str, Any]) -> None:
+    """Validate one fault case with the scenario reader's own code (the same rules as a scenario file)."""
+    from hil.scenario import ScenarioError, _read_fault, _Table  # the scenario file's fault reader
+    from plant_emulator.faults import FaultError
+
+    try:
+        _read_fault(_Table(r.file, key, {"kind": kind, **sample}))
+    except ScenarioError as exc:
+        raise CampaignError(r.file, exc.key, exc.reason) from exc
+    except FaultError as exc:
+        raise CampaignError(r.file, key, str(exc)) from exc
+
+
+def _faults(r: _Reader, data: Any) -> tuple[FaultCase, ...]:
+    if data is None:
+        return (FaultCase("none", "none"),)
+    if not isinstance(data, list) or not data:
+        raise r.error("fault", "must be an array of tables ([[fault]])")
+    from hil.scenario import FAULT_KINDS
+
+    cases: list[FaultCase] = []
+    for i, raw in enumerate(data):
+        key = f"fault[{i + 1}]"
+        table = dict(r.table(key, raw))
+        if "kind" not in table:
+            raise r.error(f"{key}.kind", f"is required (none, {', '.join(FAULT_KINDS)})")
+        kind = r.string(f"{key}.kind", table.pop("kind"))
+        name = r.string(f"{key}.name", table.pop("name")) if "name" in table else None
+        if kind in UNSUPPORTED_FAULTS:
+            raise r.error(f"{key}.kind", f"{kind!r} is {UNSUPPORTED_FAULTS[kind]}")
+        if kind == "none":
+            r.finish(key, table, set(), "fault kind 'none'")
+            cases.append(FaultCase(name or "none", "none"))
+            continue
+        if kind not in FAULT_KINDS:
+            kinds = ", ".join(k for k in FAULT_KINDS if k not in UNSUPPORTED_FAULTS)
+            raise r.error(f"{key}.kind", f"must be one of none, {kinds}, got {kind!r}")
+        channels: list[Any] = [None]
+        if "channel" in table:
+            raw_ch = table.pop("channel")
+            channels = raw_ch if isinstance(raw_ch, list) else [raw_ch]
+            if not channels:
+                raise r.error(f"{key}.channel", "must be a channel number or a non-empty array of them")
+        fixed: dict[str, Any] = {}
+        ranges: dict[str, tuple[float, float]] = {}
+        for k, v in table.items():
+            if isinstance(v, dict):
+                r.finish(f"{key}.{k}", v, {"min", "max"})
+                if "min" not in v or "max" not in v:
+                    raise r.error(f"{key}.{k}", "a range needs both min and max")
+                lo = r.number(f"{key}.{k}.min", v["min"])
+                hi = r.number(f"{key}.{k}.max", v["max"])
+                if hi < lo:
+                    raise r.error(f"{key}.{k}.max", f"must be >= min ({lo}), got {hi}")
+                ranges[k] = (lo, hi)
+            else:
+                fixed[k] = v
+        for j, ch in enumerate(channels):
+            ch_key = f"{key}.channel" + (f"[{j + 1}]" if len(channels) > 1 else "")
+            with_ch = {**fixed, **({"channel": ch} if ch is not None else {})}
+            for end in (0, 1):  # both ends of every range must make a valid fault
+                sample = {**with_ch, **{k: v[end] for k, v in ranges.items()}}
+                try:
+                    _check_fault(r, key, kind, sample)
+                except CampaignError as exc:
+                    if exc.key == f"{key}.channel" and len(channels) > 1:
+                        raise CampaignError(exc.file, ch_key, exc.reason) from exc
+                    if exc.key.removeprefix(f"{key}.") in ranges:
+                        which = "min" if end == 0 else "max"
+                        raise CampaignError(exc.file, f"{exc.key}.{which}", exc.reason) from exc
+                    raise
+            base = name or kind
+            case_name = f"{base}@ch{ch}" if len(channels) > 1 else base
+            cases.append(FaultCase(case_name, kind, with_ch, ranges))
+    names = [c.name for c in cases]
+    for i, n in enumerate(names):
+        if n in names[:i]:
+            raise r.error(f"fault[{i + 1}].name", f"fault case name {n!r} is used twice (give each a name)")
+        if "/" in n or not n:
+            raise r.error(f"fault[{i + 1}].name", f"must be non-empty without '/' (the run key separator), got {n!r}")
+    return tuple(cases)
+
+
+def _criteria(r: _Reader, data: Any) -> dict[str, float | bool]:
+    if data is None:
+        return {"stable": True}
+    table = r.table("criteria", data)
+    out: dict[str, float | bool] = {}
+    for k, v in table.items():
+        key = f"criteria.{k}"
+        if k == "stable":
+            if not isinstance(v, bool):
+                raise r.error(key, f"must be true or false, got {v!r}")
+            out[k] = v
+            continue
+        bound, _, metric = k.partition("_")
+        if bound not in ("max", "min") or metric not in METRIC_NAMES:
+            raise r.error(key, f"unknown criterion (stable, or max_/min_ + one of {', '.join(METRIC_NAMES)})")
+        out[k] = r.number(key, v)
+    return out
+
+
+def _resolve_scenario(r: _Reader, key: str, name: str, base_dir: Path | None) -> str:
+    from hil.scenario import ScenarioError, load_scenario
+
+    is_path = "/" in name or name.endswith(".toml")
+    resolved = str(base_dir / name) if is_path and base_dir is not None and not Path(name).is_absolute() else name
+    from plant_emulator.faults import SilentChannel
+
+    try:
+        sc = load_scenario(resolved)
+    except ScenarioError as exc:
+        raise r.error(key, f"scenario does not load: {exc}") from exc
+    if any(isinstance(f, SilentChannel) for f in sc.faults):
+        raise r.error(key, f"scenario {name!r} has a silent_channel fault: {UNSUPPORTED_FAULTS['silent_channel']}")
+    return resolved
+
+
+def parse_campaign(text: str, *, source: str = "<string>", base_dir: Path | None = None) -> Campaign:
+    """Parse campaign TOML ``text``; ``source`` names it in errors, ``base_dir`` resolves scenario paths.
+
+    Raises
+    ------
+    CampaignError
+        Any invalid key (names file, key and reason).
+    """
+    from hil.control.registry import LAW_NAMES
+
+    r = _Reader(source)
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise r.error("", f"not valid TOML: {exc}") from exc
+    known = {"name", "description", "scenarios", "laws", "seeds", "duration_s", "batch_size", "draws", "fault",
+             "criteria"}
+    r.finish("", data, known)
+    default_name = Path(source).stem if source and not source.startswith("<") else "campaign"
+    name = r.string("name", data.get("name", default_name))
+    if not name or "/" in name:
+        raise r.error("name", f"must be a non-empty name without '/', got {name!r}")
+    description = r.string("description", data.get("description", ""))
+    if "scenarios" not in data:
+        raise r.error("scenarios", "is required (packaged scenario names or TOML paths)")
+    scenarios = tuple(
+        _resolve_scenario(r, f"scenarios[{i + 1}]", s, base_dir)
+        for i, s in enumerate(r.string_list("scenarios", data["scenarios"]))
+    )
+    laws = r.string_list("laws", data["laws"]) if "laws" in data else LAW_NAMES
+    for i, law in enumerate(laws):
+        if law not in LAW_NAMES:
+            raise r.error(f"laws[{i + 1}]", f"unknown law {law!r} (known: {', '.join(LAW_NAMES)})")
+    seeds: tuple[int, ...] = (0,)
+    if "seeds" in data:
+        raw = data["seeds"]
+        if not isinstance(raw, list) or not raw:
+            raise r.error("seeds", "must be a non-empty array of integers >= 0")
+        seeds = tuple(r.integer(f"seeds[{i + 1}]", s, minimum=0) for i, s in enumerate(raw))
+        for i, s in enumerate(seeds):
+            if s in seeds[:i]:
+                raise r.error(f"seeds[{i + 1}]", f"seed {s} is listed twice")
+    duration = r.number("duration_s", data["duration_s"], positive=True) if "duration_s" in data else None
+    batch_size = r.integer("batch_size", data.get("batch_size", DEFAULT_BATCH_SIZE), minimum=1)
+    draws, ch_tol, rud_tol = _draws(r, data.get("draws"))
+    faults = _faults(r, data.get("fault"))
+    criteria = _criteria(r, data.get("criteria"))
+    return Campaign(
+        name=name,
+        description=description,
+        source=source,
+        text=text,
+        scenarios=scenarios,
+        laws=tuple(laws),
+        seeds=seeds,
+        draws=draws,
+        channel_tolerances=ch_tol,
+        rudder_tolerances=rud_tol,
+        faults=faults,
+        criteria=criteria,
+        duration_s=duration,
+        batch_size=batch_size,
+    )
+
+
+def packaged_campaigns() -> tuple[str, ...]:
+    """Names of the campaigns shipped in ``hil/campaigns``."""
+    folder = importlib.resources.files("hil") / "campaigns"
+    return tuple(sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".toml")))
+
+
+def load_campaign(path_or_name: str | Path) -> Campaign:
+    """Load a campaign file, or a packaged campaign by name (``"smoke"``).
+
+    Raises
+    ------
+    CampaignError
+        File missing, not TOML, or any invalid key (names file, key and reason).
+    """
+    text_path = str(path_or_name)
+    if isinstance(path_or_name, Path) or "/" in text_path or text_path.endswith(".toml"):
+        path = Path(path_or_name)
+        try:
+            text = path.read_text(encoding="utf-8")
+        except OSError as exc:
+            raise CampaignError(str(path), "", f"cannot read: {exc.strerror or exc}") from exc
+        return parse_campaign(text, source=str(path), base_dir=path.parent)
+    resource = importlib.resources.files("hil") / "campaigns" / f"{text_path}.toml"
+    if not resource.is_file():
+        known = ", ".join(packaged_campaigns())
+        raise CampaignError(text_path, "", f"no packaged campaign of that name (known: {known})")
+    return parse_campaign(resource.read_text(encoding="utf-8"), source=f"package:hil/campaigns/{text_path}.toml")
+
+
+__all__ = [
+    "DEFAULT_BATCH_SIZE",
+    "METRIC_NAMES",
+    "N_CHANNELS",
+    "Campaign",
+    "CampaignError",
+    "FaultCase",
+    "Tolerance",
+    "load_campaign",
+    "packaged_campaigns",
+    "parse_campaign",
+]
