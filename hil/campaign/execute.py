@@ -16,6 +16,7 @@ import importlib
 import math
 import sys
 import time
+import uuid
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from functools import lru_cache
@@ -99,11 +100,14 @@ def judge(criteria: Mapping[str, float | bool], metrics: Mapping[str, Any], stab
 
 
 def _worker_name() -> str:
-    try:
-        from distributed import get_worker
+    """The Dask worker's address, or ``in-process`` (without importing distributed: 1.5 s here)."""
+    if "distributed" not in sys.modules:
+        return "in-process"
+    from distributed import get_worker
 
+    try:
         return str(get_worker().address)
-    except (ImportError, ValueError):
+    except ValueError:
         return "in-process"
 
 
@@ -185,6 +189,10 @@ class Progress:
         self.tty = self.stream.isatty()
         self.t0 = time.perf_counter()
         self.last_decile = -1
+
+    def restart(self) -> None:
+        """Count time (and the ETA) from now: the workers are up."""
+        self.t0 = time.perf_counter()
 
     def update(self, done: int) -> None:
         if not self.enabled:
@@ -309,7 +317,8 @@ def run_campaign(
         finally:
             summary.wall_s = time.perf_counter() - t0
     else:
-        _run_on_dask(todo, fault_cols, record, summary, workers=workers, scheduler=scheduler, say=say)
+        _run_on_dask(todo, fault_cols, record, summary, workers=workers, scheduler=scheduler, say=say,
+                     on_started=bar.restart)
     return summary
 
 
@@ -322,6 +331,7 @@ def _run_on_dask(
     workers: int | None,
     scheduler: str | None,
     say: Callable[[str], None],
+    on_started: Callable[[], None],
 ) -> None:
     # distributed has no type hints: its objects are Any here
     import distributed
@@ -347,9 +357,11 @@ def _run_on_dask(
         # import the task's code on every worker before the clock of the overhead starts
         client.run(importlib.import_module, "hil.campaign.execute")
         summary.startup_s = time.perf_counter() - t_start
+        on_started()
+        tag = uuid.uuid4().hex[:8]  # task keys of this call: unique on a shared scheduler
         t0 = time.perf_counter()
-        futures = [client.submit(run_batch_spec, b, fault_cols, pure=False, key=f"campaign-batch-{b.index}-"
-                                 f"{id(summary):x}") for b in todo]
+        futures = [client.submit(run_batch_spec, b, fault_cols, pure=False, key=f"campaign-batch-{b.index}-{tag}")
+                   for b in todo]
         try:
             for fut in as_completed(futures):
                 record(fut.result())

@@ -223,7 +223,7 @@ class Estimate:
         return self.serial_s / max(n, 1)
 
 
-def estimate(plan: Plan, calibration_duration_s: float = 0.05, probe_rigs: int = 8) -> Estimate:
+def estimate(plan: Plan, calibration_duration_s: float = 0.05, probe_rigs: int | None = None) -> Estimate:
     """Time a short probe batch per scenario (runs spread over its fault cases) and scale by the rig-seconds.
 
     The probe runs the scenario's first law; laws differ little in cost (the plant and the
@@ -231,6 +231,8 @@ def estimate(plan: Plan, calibration_duration_s: float = 0.05, probe_rigs: int =
     """
     from hil.campaign.execute import run_batch_spec
 
+    # a probe of the batch's own size: the plant's per-step cost is shared by the rigs of a batch
+    probe_rigs = probe_rigs or min(plan.campaign.batch_size, 64)
     total = 0.0
     n_probed = 0
     for ref in plan.campaign.scenarios:

@@ -144,3 +144,15 @@ def test_report_has_pass_rates_figures_and_replay_commands(tiny: Campaign, tmp_p
 def test_report_of_a_folder_without_results_exits_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["campaign", "report", str(tmp_path)]) == 2
     assert "not a campaign results folder" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(("flags", "message"), [
+    (["--workers", "0"], "--workers must be >= 1"),
+    (["--scheduler", "127.0.0.1:8786"], "--scheduler must be an address like tcp://"),
+])
+def test_bad_run_flags_exit_2(flags: list[str], message: str, tmp_path: Path,
+                              capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["campaign", "run", "smoke", "--out", str(tmp_path), *flags]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and message in err[0]
+    assert not (tmp_path / "results").exists()
