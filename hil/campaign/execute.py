@@ -189,17 +189,24 @@ class Progress:
         self.tty = self.stream.isatty()
         self.t0 = time.perf_counter()
         self.last_decile = -1
+        self.first: int | None = None  # runs already done when the clock started (a resume)
+        self.last_done: int | None = None
 
     def restart(self) -> None:
         """Count time (and the ETA) from now: the workers are up."""
         self.t0 = time.perf_counter()
+        self.first = self.last_done
 
     def update(self, done: int) -> None:
         if not self.enabled:
             return
+        if self.first is None:
+            self.first = done
+        self.last_done = done
         frac = done / self.total
         elapsed = time.perf_counter() - self.t0
-        eta = elapsed * (1 - frac) / frac if frac > 0 else math.nan
+        rate = (done - self.first) / elapsed if elapsed > 0 else 0.0
+        eta = (self.total - done) / rate if rate > 0 else math.nan
         width = 30
         bar = "#" * round(frac * width) + "-" * (width - round(frac * width))
         text = f"[{bar}] {done}/{self.total} runs  {elapsed:5.1f} s  eta {eta:5.1f} s"
@@ -212,6 +219,23 @@ class Progress:
 
 
 # --------------------------------------------------------------------------- the campaign
+
+
+def interleaved(batches: list[BatchSpec]) -> list[BatchSpec]:
+    """Batches in round-robin order over (scenario, law), so that a campaign cut short covers every law alike.
+
+    The order of execution changes no row: the batches themselves are fixed by the plan.
+    """
+    groups: dict[tuple[str, str], list[BatchSpec]] = {}
+    for b in batches:
+        groups.setdefault((b.scenario, b.law), []).append(b)
+    out: list[BatchSpec] = []
+    queues = list(groups.values())
+    while queues:
+        out.extend(q.pop(0) for q in queues)
+        queues = [q for q in queues if q]
+    return out
+
 
 
 @dataclass
@@ -291,7 +315,7 @@ def run_campaign(
     say = log or (lambda s: print(s, file=sys.stderr))
     plan = build_plan(campaign)
     writer = ResultsWriter(out_dir, campaign, resume=resume, n_batches=len(plan.batches))
-    todo = [b for b in plan.batches if not all(r.key in writer.done for r in b.runs)]
+    todo = interleaved([b for b in plan.batches if not all(r.key in writer.done for r in b.runs)])
     skipped = plan.n_runs - sum(len(b.runs) for b in todo)
     summary = CampaignSummary(plan.n_runs, len(plan.batches), skipped, 0)
     if resume and skipped:

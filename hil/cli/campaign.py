@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import sys
 from pathlib import Path
 from typing import Any
@@ -83,6 +84,8 @@ def run_run(args: argparse.Namespace) -> int:
     if args.scheduler is not None and not args.scheduler.startswith(("tcp://", "tls://", "inproc://")):
         return _fail(ValueError(f"--scheduler must be an address like tcp://127.0.0.1:8786, got {args.scheduler!r}"))
     workers = None if (args.serial or args.scheduler) else (args.workers or os.cpu_count() or 1)
+    # a TERM (a job runner stopping us) ends the campaign like Ctrl-C: the cluster is closed, the rows kept
+    previous = signal.signal(signal.SIGTERM, _raise_interrupt)
     try:
         campaign = load_campaign(args.campaign)
         summary = run_campaign(campaign, args.out, workers=workers, scheduler=args.scheduler, resume=args.resume,
@@ -93,11 +96,17 @@ def run_run(args: argparse.Namespace) -> int:
         print(f"hil campaign: interrupted; the finished batches are in {args.out}: continue with --resume",
               file=sys.stderr)
         return 130
+    finally:
+        signal.signal(signal.SIGTERM, previous)
     print(f"{summary.written_runs} runs written, {summary.skipped_runs} already there, "
           f"{len(summary.executed_batches)} batches in {summary.wall_s:.1f} s on {summary.n_workers} worker(s); "
           f"scheduling overhead {summary.overhead * 100:.1f} %")
     print(f"results: {args.out}/results  (report: hil campaign report {args.out})")
     return 0
+
+
+def _raise_interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt
 
 
 def run_report(args: argparse.Namespace) -> int:

@@ -156,3 +156,21 @@ def test_bad_run_flags_exit_2(flags: list[str], message: str, tmp_path: Path,
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and message in err[0]
     assert not (tmp_path / "results").exists()
+
+
+def test_every_fault_kind_in_the_batch_matches_its_single_rig_replay(tmp_path: Path) -> None:
+    from hil.campaign import load_campaign
+
+    campaign = load_campaign(DATA / "every_fault.toml")
+    assert len(build_plan(campaign).batches) == 1  # all kinds stepped together in one BatchPlant
+    run_campaign(campaign, tmp_path, progress=False)
+    rows = rows_by_key(tmp_path)
+    assert len(rows) == 9
+    base = rows["paper/paper/none/s5/d0"]
+    for key, row in rows.items():
+        if row["fault"] != "none":  # every fault moves the forces away from the fault-free run
+            assert row["rms_force_spread_N"] != base["rms_force_spread_N"], key
+        _, replay = replay_run(campaign, key)
+        for m in ("peak_force_spread_N", "rms_force_spread_N", "final_force_spread_N", "tracking_rms_rad",
+                  "mean_abs_di_dt_A_s"):
+            assert math.isclose(replay[m], row[m], rel_tol=1e-6, abs_tol=1e-9), (key, m, replay[m], row[m])
