@@ -17,6 +17,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import distributed  # in the test extra: a missing install fails here, it is not skipped
 import psutil
 import pytest
 
@@ -29,7 +30,6 @@ from .conftest import DATA, rows_by_key
 
 pytestmark = pytest.mark.slow
 
-distributed = pytest.importorskip("distributed", reason="dask is in the test extra: `make setup` installs it")
 
 
 def _free_port() -> int:
