@@ -46,8 +46,8 @@ class _Setup:
 @lru_cache(maxsize=64)
 def _setup(scenario_ref: str, law: str, duration_s: float | None) -> _Setup:
     """Scenario, resolved setup and checked design of one (scenario, law): once per worker process."""
-    from hil.control.design import DesignError, build_design
-    from hil.control.registry import settings_for_law
+    from hil.control.design import DesignError
+    from hil.control.registry import design_law, settings_for_law
     from hil.scenario import load_scenario
     from hil.sim import resolve_scenario
 
@@ -56,7 +56,7 @@ def _setup(scenario_ref: str, law: str, duration_s: float | None) -> _Setup:
         sc = dataclasses.replace(sc, duration_s=duration_s)
     sim = resolve_scenario(sc)
     try:
-        design = build_design(sim.params, sim.control_period_s, settings_for_law(law, sim.law_settings), law_name=law)
+        design = design_law(law, sim.params, sim.control_period_s, settings_for_law(law, sim.law_settings)).design
     except DesignError as exc:
         return _Setup(sc, sim, None, f"design refused: {exc}")
     return _Setup(sc, sim, design, None)

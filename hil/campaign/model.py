@@ -285,8 +285,8 @@ def _draws(r: _Reader, data: Any) -> tuple[int, dict[str, Tolerance], dict[str, 
 
 def _check_fault(r: _Reader, key: str, kind: str, sample: Mapping[str, Any]) -> None:
     """Validate one fault case with the scenario reader's own code (the same rules as a scenario file)."""
+    from hil.faults import FaultError
     from hil.scenario import ScenarioError, _read_fault, _Table  # the scenario file's fault reader
-    from plant_emulator.faults import FaultError
 
     try:
         _read_fault(_Table(r.file, key, {"kind": kind, **sample}))
@@ -390,7 +390,7 @@ def _resolve_scenario(r: _Reader, key: str, name: str, base_dir: Path | None) ->
 
     is_path = "/" in name or name.endswith(".toml")
     resolved = str(base_dir / name) if is_path and base_dir is not None and not Path(name).is_absolute() else name
-    from plant_emulator.faults import SilentChannel
+    from hil.faults import SilentChannel
 
     try:
         sc = load_scenario(resolved)
