@@ -56,7 +56,7 @@ def _fail(exc: Exception) -> int:
 
 def run_plan(args: argparse.Namespace) -> int:
     from hil.campaign import CampaignError, build_plan, load_campaign
-    from hil.campaign.plan import estimate
+    from hil.campaign.estimate import estimate
 
     try:
         campaign = load_campaign(args.campaign)
