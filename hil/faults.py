@@ -129,22 +129,36 @@ def _check_finite(kind: str, name: str, value: float) -> None:
         raise FaultError(f"{kind}.{name} must be a finite number, got {value!r}")
 
 
-@dataclass(frozen=True)
-class _Timed:
-    """Common activity window (mixin; not a fault by itself)."""
+class _TimedFault:
+    """The activity window every fault has, and its checks (a base; not a fault by itself).
+
+    The window fields ``start_s: float = 0.0`` and ``end_s: float | None = None`` are declared last
+    in each subclass, not here: a dataclass puts base fields first, and the scenario reader builds
+    faults positionally with the window last; so the base is a plain class (a dataclass base would
+    own the fields).  It checks the window after the subclass's own fields (:meth:`_check_fields`)
+    and answers :meth:`is_active`.
+    """
+
+    start_s: float
+    end_s: float | None
+
+    def __post_init__(self) -> None:
+        self._check_fields(type(self).__name__)
+        _check_window(type(self).__name__, self.start_s, self.end_s)
+
+    def _check_fields(self, kind: str) -> None:
+        """Check the subclass's own fields (``kind`` names the fault type in the error)."""
 
     def is_active(self, t_s: float) -> bool:
         """True when ``start_s <= t_s < end_s`` (``end_s`` None: open-ended)."""
-        start: float = getattr(self, "start_s")  # noqa: B009 -- fields live on the subclasses
-        end: float | None = getattr(self, "end_s")  # noqa: B009
-        return start <= t_s and (end is None or t_s < end)
+        return self.start_s <= t_s and (self.end_s is None or t_s < self.end_s)
 
 
 # --------------------------------------------------------------------------- plant faults
 
 
 @dataclass(frozen=True)
-class ValveNullBias(_Timed):
+class ValveNullBias(_TimedFault):
     """Servo-valve null bias: a current offset added to the commanded current.
 
     Attributes
@@ -162,14 +176,13 @@ class ValveNullBias(_Timed):
     start_s: float = 0.0
     end_s: float | None = None
 
-    def __post_init__(self) -> None:
-        _check_channel("ValveNullBias", self.channel)
-        _check_finite("ValveNullBias", "current_A", self.current_A)
-        _check_window("ValveNullBias", self.start_s, self.end_s)
+    def _check_fields(self, kind: str) -> None:
+        _check_channel(kind, self.channel)
+        _check_finite(kind, "current_A", self.current_A)
 
 
 @dataclass(frozen=True)
-class ValveJam(_Timed):
+class ValveJam(_TimedFault):
     """Servo-valve spool jammed: frozen at its position at ``start_s``.
 
     While active the spool ignores the current (``dxv/dt = 0``); the orifice
@@ -188,13 +201,12 @@ class ValveJam(_Timed):
     start_s: float = 0.0
     end_s: float | None = None
 
-    def __post_init__(self) -> None:
-        _check_channel("ValveJam", self.channel)
-        _check_window("ValveJam", self.start_s, self.end_s)
+    def _check_fields(self, kind: str) -> None:
+        _check_channel(kind, self.channel)
 
 
 @dataclass(frozen=True)
-class SupplyPressureLoss(_Timed):
+class SupplyPressureLoss(_TimedFault):
     """Loss of supply pressure on one channel.
 
     ``P_s`` ramps linearly from the nominal value (``ChannelParameters.supply_pressure``)
@@ -219,15 +231,14 @@ class SupplyPressureLoss(_Timed):
     start_s: float = 0.0
     end_s: float | None = None
 
-    def __post_init__(self) -> None:
-        _check_channel("SupplyPressureLoss", self.channel)
-        _check_finite("SupplyPressureLoss", "final_pressure_Pa", self.final_pressure_Pa)
-        _check_finite("SupplyPressureLoss", "ramp_s", self.ramp_s)
+    def _check_fields(self, kind: str) -> None:
+        _check_channel(kind, self.channel)
+        _check_finite(kind, "final_pressure_Pa", self.final_pressure_Pa)
+        _check_finite(kind, "ramp_s", self.ramp_s)
         if self.final_pressure_Pa < 0.0:
-            raise FaultError(f"SupplyPressureLoss.final_pressure_Pa must be >= 0 Pa, got {self.final_pressure_Pa}")
+            raise FaultError(f"{kind}.final_pressure_Pa must be >= 0 Pa, got {self.final_pressure_Pa}")
         if self.ramp_s < 0.0:
-            raise FaultError(f"SupplyPressureLoss.ramp_s must be >= 0 s, got {self.ramp_s}")
-        _check_window("SupplyPressureLoss", self.start_s, self.end_s)
+            raise FaultError(f"{kind}.ramp_s must be >= 0 s, got {self.ramp_s}")
 
     def pressure_Pa(self, t_s: float, nominal_Pa: float) -> float:
         """Supply pressure [Pa] at ``t_s`` given the nominal one (assumes active)."""
@@ -236,7 +247,7 @@ class SupplyPressureLoss(_Timed):
 
 
 @dataclass(frozen=True)
-class SilentChannel(_Timed):
+class SilentChannel(_TimedFault):
     """The channel's node stops sending on the bus (the plant itself keeps running).
 
     Attributes
@@ -251,16 +262,15 @@ class SilentChannel(_Timed):
     start_s: float = 0.0
     end_s: float | None = None
 
-    def __post_init__(self) -> None:
-        _check_channel("SilentChannel", self.channel)
-        _check_window("SilentChannel", self.start_s, self.end_s)
+    def _check_fields(self, kind: str) -> None:
+        _check_channel(kind, self.channel)
 
 
 # --------------------------------------------------------------------------- load torques
 
 
 @dataclass(frozen=True)
-class ConstantLoad(_Timed):
+class ConstantLoad(_TimedFault):
     """External load torque ``M_L`` constant over its window (a step when ``start_s > 0``).
 
     Attributes
@@ -275,9 +285,8 @@ class ConstantLoad(_Timed):
     start_s: float = 0.0
     end_s: float | None = None
 
-    def __post_init__(self) -> None:
-        _check_finite("ConstantLoad", "torque_Nm", self.torque_Nm)
-        _check_window("ConstantLoad", self.start_s, self.end_s)
+    def _check_fields(self, kind: str) -> None:
+        _check_finite(kind, "torque_Nm", self.torque_Nm)
 
     def torque_at(self, t_s: float) -> float:
         """Torque [N m] at ``t_s`` (assumes active)."""
@@ -285,7 +294,7 @@ class ConstantLoad(_Timed):
 
 
 @dataclass(frozen=True)
-class SineLoad(_Timed):
+class SineLoad(_TimedFault):
     """Sinusoidal load torque ``offset + amplitude sin(2 pi f (t - start) + phase)``.
 
     Attributes
@@ -309,12 +318,11 @@ class SineLoad(_Timed):
     start_s: float = 0.0
     end_s: float | None = None
 
-    def __post_init__(self) -> None:
+    def _check_fields(self, kind: str) -> None:
         for name in ("amplitude_Nm", "frequency_hz", "offset_Nm", "phase_rad"):
-            _check_finite("SineLoad", name, getattr(self, name))
+            _check_finite(kind, name, getattr(self, name))
         if self.frequency_hz <= 0.0:
-            raise FaultError(f"SineLoad.frequency_hz must be > 0 Hz, got {self.frequency_hz}")
-        _check_window("SineLoad", self.start_s, self.end_s)
+            raise FaultError(f"{kind}.frequency_hz must be > 0 Hz, got {self.frequency_hz}")
 
     def torque_at(self, t_s: float) -> float:
         """Torque [N m] at ``t_s`` (assumes active)."""
@@ -323,7 +331,7 @@ class SineLoad(_Timed):
 
 
 @dataclass(frozen=True)
-class TableLoad(_Timed):
+class TableLoad(_TimedFault):
     """Load torque interpolated linearly in a time table (held flat outside it).
 
     Attributes
@@ -341,18 +349,17 @@ class TableLoad(_Timed):
     start_s: float = 0.0
     end_s: float | None = None
 
-    def __post_init__(self) -> None:
+    def _check_fields(self, kind: str) -> None:
         if len(self.times_s) < 2 or len(self.times_s) != len(self.torques_Nm):
             raise FaultError(
-                "TableLoad.times_s and torques_Nm must have the same length >= 2, got "
+                f"{kind}.times_s and torques_Nm must have the same length >= 2, got "
                 f"{len(self.times_s)} and {len(self.torques_Nm)}"
             )
         for i, (t, m) in enumerate(zip(self.times_s, self.torques_Nm, strict=True)):
-            _check_finite("TableLoad", f"times_s[{i}]", t)
-            _check_finite("TableLoad", f"torques_Nm[{i}]", m)
+            _check_finite(kind, f"times_s[{i}]", t)
+            _check_finite(kind, f"torques_Nm[{i}]", m)
         if any(b <= a for a, b in zip(self.times_s, self.times_s[1:], strict=False)):
-            raise FaultError(f"TableLoad.times_s must be strictly increasing, got {self.times_s}")
-        _check_window("TableLoad", self.start_s, self.end_s)
+            raise FaultError(f"{kind}.times_s must be strictly increasing, got {self.times_s}")
 
     def torque_at(self, t_s: float) -> float:
         """Torque [N m] at ``t_s`` (assumes active)."""
@@ -378,7 +385,7 @@ def _check_sensor(kind: str, sensor: str, channel: int | None) -> None:
 
 
 @dataclass(frozen=True)
-class SensorBias(_Timed):
+class SensorBias(_TimedFault):
     """A constant offset added to one sensor (units of that sensor, SI).
 
     Attributes
@@ -399,14 +406,13 @@ class SensorBias(_Timed):
     start_s: float = 0.0
     end_s: float | None = None
 
-    def __post_init__(self) -> None:
-        _check_sensor("SensorBias", self.sensor, self.channel)
-        _check_finite("SensorBias", "bias", self.bias)
-        _check_window("SensorBias", self.start_s, self.end_s)
+    def _check_fields(self, kind: str) -> None:
+        _check_sensor(kind, self.sensor, self.channel)
+        _check_finite(kind, "bias", self.bias)
 
 
 @dataclass(frozen=True)
-class SensorDrift(_Timed):
+class SensorDrift(_TimedFault):
     """An offset growing linearly from ``start_s``: ``rate (t - start_s)``.
 
     Attributes
@@ -427,14 +433,13 @@ class SensorDrift(_Timed):
     start_s: float = 0.0
     end_s: float | None = None
 
-    def __post_init__(self) -> None:
-        _check_sensor("SensorDrift", self.sensor, self.channel)
-        _check_finite("SensorDrift", "rate_per_s", self.rate_per_s)
-        _check_window("SensorDrift", self.start_s, self.end_s)
+    def _check_fields(self, kind: str) -> None:
+        _check_sensor(kind, self.sensor, self.channel)
+        _check_finite(kind, "rate_per_s", self.rate_per_s)
 
 
 @dataclass(frozen=True)
-class SensorNoise(_Timed):
+class SensorNoise(_TimedFault):
     """Extra white Gaussian noise on one sensor (adds in quadrature to the baseline).
 
     Attributes
@@ -455,16 +460,15 @@ class SensorNoise(_Timed):
     start_s: float = 0.0
     end_s: float | None = None
 
-    def __post_init__(self) -> None:
-        _check_sensor("SensorNoise", self.sensor, self.channel)
-        _check_finite("SensorNoise", "std", self.std)
+    def _check_fields(self, kind: str) -> None:
+        _check_sensor(kind, self.sensor, self.channel)
+        _check_finite(kind, "std", self.std)
         if self.std < 0.0:
-            raise FaultError(f"SensorNoise.std must be >= 0, got {self.std}")
-        _check_window("SensorNoise", self.start_s, self.end_s)
+            raise FaultError(f"{kind}.std must be >= 0, got {self.std}")
 
 
 @dataclass(frozen=True)
-class SensorStuck(_Timed):
+class SensorStuck(_TimedFault):
     """The sensor output freezes at the first value it gives at or after ``start_s``.
 
     Attributes
@@ -482,9 +486,8 @@ class SensorStuck(_Timed):
     start_s: float = 0.0
     end_s: float | None = None
 
-    def __post_init__(self) -> None:
-        _check_sensor("SensorStuck", self.sensor, self.channel)
-        _check_window("SensorStuck", self.start_s, self.end_s)
+    def _check_fields(self, kind: str) -> None:
+        _check_sensor(kind, self.sensor, self.channel)
 
 
 SensorFault = Union[SensorBias, SensorDrift, SensorNoise, SensorStuck]  # noqa: UP007

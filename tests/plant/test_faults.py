@@ -2,15 +2,22 @@
 
 from __future__ import annotations
 
+import dataclasses
+from typing import get_args
+
 import numpy as np
 import pytest
 
 from hil.params import RigParameters
 from plant_emulator.faults import (
     ConstantLoad,
+    Fault,
     FaultError,
     FaultSet,
     SensorBias,
+    SensorDrift,
+    SensorNoise,
+    SensorStuck,
     SilentChannel,
     SineLoad,
     SupplyPressureLoss,
@@ -147,3 +154,37 @@ def test_faults_switch_at_run_time() -> None:
 def test_invalid_faults_rejected(make: object) -> None:
     with pytest.raises(FaultError):
         make()  # type: ignore[operator]
+
+
+def _one_of_each(start_s: float, end_s: float | None) -> list[Fault]:
+    """One valid fault of every type, over the window ``[start_s, end_s)``."""
+    return [
+        ValveNullBias(0, 0.01, start_s, end_s),
+        ValveJam(1, start_s, end_s),
+        SupplyPressureLoss(2, 1e6, 0.01, start_s, end_s),
+        SilentChannel(0, start_s, end_s),
+        ConstantLoad(10.0, start_s, end_s),
+        SineLoad(10.0, 2.0, 0.0, 0.0, start_s, end_s),
+        TableLoad((0.0, 1.0), (0.0, 5.0), start_s, end_s),
+        SensorBias("force", 0, 1.0, start_s, end_s),
+        SensorDrift("rudder_angle", None, 1e-3, start_s, end_s),
+        SensorNoise("pressure", 2, 1.0, start_s, end_s),
+        SensorStuck("spool", 1, start_s, end_s),
+    ]
+
+
+def test_every_fault_type_is_active_only_inside_its_window() -> None:
+    faults = _one_of_each(0.2, 0.5)
+    assert {type(f) for f in faults} == set(get_args(Fault))
+    for f in faults:
+        assert [f.is_active(t) for t in (0.1, 0.2, 0.49, 0.5, 9.0)] == [False, True, True, False, False], f
+    for f in _one_of_each(0.2, None):
+        assert f.is_active(1e6), f
+
+
+@pytest.mark.parametrize("window", [(-1.0, None), (float("nan"), None), (0.5, 0.5), (0.5, 0.1)])
+def test_every_fault_type_rejects_a_bad_window_naming_itself(window: tuple[float, float | None]) -> None:
+    for kind in get_args(Fault):
+        good = next(f for f in _one_of_each(0.0, None) if type(f) is kind)
+        with pytest.raises(FaultError, match=rf"^{kind.__name__}\.(start_s|end_s) "):
+            dataclasses.replace(good, start_s=window[0], end_s=window[1])
