@@ -16,6 +16,31 @@ from typing import Any
 
 N_CHANNELS = 3
 
+# Plant state layout -----------------------------------------------------------------------
+# The order of the plant's state vector (SI), grouped by quantity so each group is a contiguous
+# slice.  It lives here, below both nodes, so the plant model (plant_emulator.model) and the
+# telemetry that derives series from a logged state (hil.telemetry.schema) read the same layout.
+#:
+#: ``[theta, theta_dot, x_1..x_3, xdot_1..xdot_3, P_1..P_3, xv_1..xv_3]``.
+N_STATES = 2 + 4 * N_CHANNELS
+#: Rudder angle theta [rad].
+THETA = 0
+#: Rudder rate dtheta/dt [rad/s].
+THETA_DOT = 1
+#: Piston positions x_n [m].
+POSITION = slice(2, 2 + N_CHANNELS)
+#: Piston velocities dx_n/dt [m/s].
+VELOCITY = slice(2 + N_CHANNELS, 2 + 2 * N_CHANNELS)
+#: Load pressures P_n [Pa].
+PRESSURE = slice(2 + 2 * N_CHANNELS, 2 + 3 * N_CHANNELS)
+#: Spool positions xv_n [m].
+SPOOL = slice(2 + 3 * N_CHANNELS, 2 + 4 * N_CHANNELS)
+STATE_NAMES: tuple[str, ...] = (
+    "theta",
+    "theta_dot",
+    *(f"{stem}_{n}" for stem in ("x", "xdot", "P", "xv") for n in range(1, N_CHANNELS + 1)),
+)
+
 
 @dataclass(frozen=True)
 class ChannelParameters:

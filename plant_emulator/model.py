@@ -36,29 +36,22 @@ import numpy as np
 import numpy.typing as npt
 from scipy.linalg import expm
 
+# The state layout lives in hil.params (telemetry derives series from it too); re-exported here.
 from hil.params import N_CHANNELS, RigParameters
+from hil.params import N_STATES as N_STATES
+from hil.params import POSITION as POSITION
+from hil.params import PRESSURE as PRESSURE
+from hil.params import SPOOL as SPOOL
+from hil.params import STATE_NAMES as STATE_NAMES
+from hil.params import THETA as THETA
+from hil.params import THETA_DOT as THETA_DOT
+from hil.params import VELOCITY as VELOCITY
 
 from .faults import FaultSet
 from .kernels import IO_NULL_BIAS, IO_SIZE, IO_SQRT_NOMINAL, IO_SUPPLY, IO_TORQUE, ensure_compiled, plant_step
 
 FloatArray = npt.NDArray[np.float64]
 
-# State layout ---------------------------------------------------------------------------
-N_STATES = 2 + 4 * N_CHANNELS
-THETA = 0
-THETA_DOT = 1
-POSITION = slice(2, 5)
-VELOCITY = slice(5, 8)
-PRESSURE = slice(8, 11)
-SPOOL = slice(11, 14)
-STATE_NAMES: tuple[str, ...] = (
-    "theta",
-    "theta_dot",
-    *(f"x_{n}" for n in range(1, 4)),
-    *(f"xdot_{n}" for n in range(1, 4)),
-    *(f"P_{n}" for n in range(1, 4)),
-    *(f"xv_{n}" for n in range(1, 4)),
-)
 #: Coarsest substep accepted [s]: small-signal errors stay near 1e-3 there (docs/model.md); a saturated
 #: orifice is wrong long before (use 100 us for that).
 MAX_SUBSTEP_S = 5e-3

@@ -32,7 +32,7 @@ from types import MappingProxyType
 import numpy as np
 import numpy.typing as npt
 
-from hil.params import N_CHANNELS
+from hil.params import N_CHANNELS, N_STATES, POSITION, PRESSURE, SPOOL, THETA
 
 _ENTITY_PATH_RE = re.compile(r"^(/[A-Za-z0-9_.\-]+)+$")
 _NAME_RE = re.compile(r"^[a-z][a-z0-9_]*$")
@@ -506,8 +506,8 @@ def controller_schema() -> TelemetrySchema:
 class PlantDerivation(Derivation):
     """The truth's angle, forces, positions, pressures, spools and spread, from the raw state vector.
 
-    Inputs used: ``state`` (the plant's 14 states, order :data:`plant_emulator.model.STATE_NAMES`:
-    theta, theta_dot, x_1..3, v_1..3, P_1..3, xv_1..3) and ``stiffness`` / ``lever`` (constants).
+    Inputs used: ``state`` (the plant's state vector, layout :data:`hil.params.STATE_NAMES`:
+    theta, theta_dot, x_1..3, xdot_1..3, P_1..3, xv_1..3) and ``stiffness`` / ``lever`` (constants).
     The force is ``K_n (x_n - r theta)``, the same expression as ``Plant.force_N``.
     """
 
@@ -522,11 +522,11 @@ class PlantDerivation(Derivation):
         z = values[:, schema.input_slice("state")]
         stiffness = values[:, schema.input_slice("stiffness")]
         lever = values[:, schema.input_slice("lever")]
-        theta = z[:, 0:1]
-        force = stiffness * (z[:, 2:5] - lever * theta)
+        theta = z[:, THETA : THETA + 1]
+        force = stiffness * (z[:, POSITION] - lever * theta)
         values[:, schema.index("rudder_truth")] = theta[:, 0]
         values[:, list(schema.indices([f"force_{n}" for n in range(1, N_CHANNELS + 1)]))] = force
-        for stem, block in (("position", z[:, 2:5]), ("pressure", z[:, 8:11]), ("spool", z[:, 11:14])):
+        for stem, block in (("position", z[:, POSITION]), ("pressure", z[:, PRESSURE]), ("spool", z[:, SPOOL])):
             values[:, list(schema.indices([f"{stem}_{n}" for n in range(1, N_CHANNELS + 1)]))] = block
         values[:, schema.index("force_spread")] = force.max(axis=1) - force.min(axis=1)
 
@@ -551,7 +551,7 @@ def plant_schema() -> TelemetrySchema:
       ``force_1..3``, ``force_spread`` [N]; ``position_1..3`` [mm]; ``pressure_1..3`` [bar];
       ``spool_1..3`` [um].
 
-    Inputs (raw, not shown): ``state`` (14), ``stiffness`` (3) and ``lever`` (1, constants).
+    Inputs (raw, not shown): ``state`` (``N_STATES``), ``stiffness`` (``N_CHANNELS``) and ``lever`` (1, constants).
     """
     src = "plant"
     series: list[Series] = _currents(src)
@@ -573,5 +573,5 @@ def plant_schema() -> TelemetrySchema:
     series += _measured(src)
     series.append(_force_spread(src))
     return TelemetrySchema(
-        src, series, inputs=(("state", 14), ("stiffness", N_CHANNELS), ("lever", 1)), derive=PlantDerivation()
+        src, series, inputs=(("state", N_STATES), ("stiffness", N_CHANNELS), ("lever", 1)), derive=PlantDerivation()
     )
