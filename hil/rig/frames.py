@@ -36,7 +36,8 @@ CMD_TIMEOUT_SIGNALS = tuple(f"CmdTimeout{n}" for n in CHANNELS)
 SUPPLY_LOW_SIGNALS = tuple(f"SupplyLow{n}" for n in CHANNELS)
 
 MODE_ACTIVE, MODE_DAMPING, MODE_OFF = 0, 1, 2
-"""Raw channel-mode values of the DBC's value table."""
+"""Raw channel-mode values: the DBC's value table of ``ModeCmd<n>`` / ``ChannelMode<n>``, entry by entry
+(``MODE_<NAME>`` is the entry ``<Name>``; ``tests/wire/test_value_tables.py`` holds them to the DBC)."""
 
 NODE_INIT, NODE_RUN, NODE_DEGRADED, NODE_FAULT, NODE_STOPPING = 0, 1, 2, 3, 4
 
