@@ -3,102 +3,23 @@
 Kept verbatim (one numpy call per operation, loops over channels) so that
 ``test_fast_tick.py`` can check that ``ControlLaw.step`` (now the compiled kernel of
 :mod:`hil.control.kernels`) gives the same currents and estimates. The package keeps its
-own readable tick, ``ControlLaw.step_reference``. Not used by the package.
+own readable tick, ``ControlLaw.step_reference``. Not used by the package. It reads and writes the
+package's own :class:`~hil.control.laws.LawInputs` / :class:`~hil.control.laws.LawOutputs`.
 """
 
 from __future__ import annotations
-
-from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
 
 from hil.control.design import ControllerDesign
+from hil.control.laws import LawInputs, LawOutputs
 from hil.control.model import IDX_P, IDX_SPOOL, IDX_THETA, IDX_THETA_DOT, IDX_X, N_STATES
 from hil.control.sync_law import switching_signal, z_exact
 from hil.params import N_CHANNELS
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
-
-
-def _nan3() -> FloatArray:
-    return np.full(N_CHANNELS, np.nan)
-
-
-@dataclass
-class LawInputs:
-    """Measurements for one tick (SI; NaN = not received this tick). Mutate in place.
-
-    Attributes
-    ----------
-    theta_ref_rad : float
-        Commanded rudder angle [rad].
-    force_N, position_m, pressure_Pa, spool_m : ndarray (3,)
-        Per-channel force [N], piston position [m], load pressure [Pa], spool [m].
-    rudder_angle_rad, rudder_rate_rad_s : float
-        Rudder angle [rad] and rate [rad/s].
-    healthy : ndarray (3,) of bool
-        Channels the law may command; the others get 0 A and leave the means.
-    """
-
-    theta_ref_rad: float = 0.0
-    force_N: FloatArray = field(default_factory=_nan3)
-    position_m: FloatArray = field(default_factory=_nan3)
-    rudder_angle_rad: float = float("nan")
-    rudder_rate_rad_s: float = float("nan")
-    pressure_Pa: FloatArray = field(default_factory=_nan3)
-    spool_m: FloatArray = field(default_factory=_nan3)
-    healthy: BoolArray = field(default_factory=lambda: np.ones(N_CHANNELS, dtype=bool))
-
-
-@dataclass
-class LawOutputs:
-    """Law outputs for one tick, preallocated and overwritten every ``step()``.
-
-    Attributes
-    ----------
-    current_A : ndarray (3,)
-        Saturated servo current commands [A].
-    current_unsaturated_A : ndarray (3,)
-        Before the current limit [A].
-    x_hat : ndarray (3, 6)
-        Observer estimates ``x_hat(k|k)`` (state order of :mod:`hil.control.model`).
-    x_ref : ndarray (6,)
-        Reference-model state ``x_M(k)``.
-    control_error : ndarray (3, 6)
-        ``e_n = x_hat_n - x_M``.
-    sync_error : ndarray (3, 6)
-        ``Delta e_n = x_hat_n - mean_healthy(x_hat)``.
-    sliding_error : ndarray (3, 6)
-        ``E_n = e_n + k_s Delta e_n``.
-    sigma : ndarray (3,)
-        Normalised switching variable ``B_m^T P E_n``.
-    switching_A : ndarray (3,)
-        ``-h s_n`` [A].
-    z_A : ndarray (3,)
-        Adaptive term ``z_n`` [A] (0 when the law has no sync term).
-    force_eq_A : ndarray (3,)
-        Force-equalisation term [A].
-    saturated : ndarray (3,) of bool
-        Current limit active.
-    n_active : int
-        Healthy channels this tick.
-    """
-
-    current_A: FloatArray = field(default_factory=lambda: np.zeros(N_CHANNELS))
-    current_unsaturated_A: FloatArray = field(default_factory=lambda: np.zeros(N_CHANNELS))
-    x_hat: FloatArray = field(default_factory=lambda: np.zeros((N_CHANNELS, N_STATES)))
-    x_ref: FloatArray = field(default_factory=lambda: np.zeros(N_STATES))
-    control_error: FloatArray = field(default_factory=lambda: np.zeros((N_CHANNELS, N_STATES)))
-    sync_error: FloatArray = field(default_factory=lambda: np.zeros((N_CHANNELS, N_STATES)))
-    sliding_error: FloatArray = field(default_factory=lambda: np.zeros((N_CHANNELS, N_STATES)))
-    sigma: FloatArray = field(default_factory=lambda: np.zeros(N_CHANNELS))
-    switching_A: FloatArray = field(default_factory=lambda: np.zeros(N_CHANNELS))
-    z_A: FloatArray = field(default_factory=lambda: np.zeros(N_CHANNELS))
-    force_eq_A: FloatArray = field(default_factory=lambda: np.zeros(N_CHANNELS))
-    saturated: BoolArray = field(default_factory=lambda: np.zeros(N_CHANNELS, dtype=bool))
-    n_active: int = N_CHANNELS
 
 
 class ReferenceControlLaw:
