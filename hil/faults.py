@@ -133,10 +133,11 @@ class _TimedFault:
     """The activity window every fault has, and its checks (a base; not a fault by itself).
 
     The window fields ``start_s: float = 0.0`` and ``end_s: float | None = None`` are declared last
-    in each subclass, not here: a dataclass puts base fields first, and the scenario reader builds
-    faults positionally with the window last; so the base is a plain class (a dataclass base would
-    own the fields).  It checks the window after the subclass's own fields (:meth:`_check_fields`)
-    and answers :meth:`is_active`.
+    in each fault type, not here: a dataclass puts base fields first, and the scenario reader builds
+    faults positionally with the window last; so this base is a plain class (a dataclass base would
+    own the fields).  The dataclass bases below it (:class:`_ChannelFault`, :class:`_SensorFault`)
+    add the leading target fields.  It checks the window after the type's own fields
+    (:meth:`_check_fields`, which calls its base's first) and answers :meth:`is_active`.
     """
 
     start_s: float
@@ -158,7 +159,17 @@ class _TimedFault:
 
 
 @dataclass(frozen=True)
-class ValveNullBias(_TimedFault):
+class _ChannelFault(_TimedFault):
+    """A fault on one channel (a base): ``channel`` is the first field of each."""
+
+    channel: int
+
+    def _check_fields(self, kind: str) -> None:
+        _check_channel(kind, self.channel)
+
+
+@dataclass(frozen=True)
+class ValveNullBias(_ChannelFault):
     """Servo-valve null bias: a current offset added to the commanded current.
 
     Attributes
@@ -171,18 +182,17 @@ class ValveNullBias(_TimedFault):
         Activity window [s].
     """
 
-    channel: int
     current_A: float
     start_s: float = 0.0
     end_s: float | None = None
 
     def _check_fields(self, kind: str) -> None:
-        _check_channel(kind, self.channel)
+        super()._check_fields(kind)
         _check_finite(kind, "current_A", self.current_A)
 
 
 @dataclass(frozen=True)
-class ValveJam(_TimedFault):
+class ValveJam(_ChannelFault):
     """Servo-valve spool jammed: frozen at its position at ``start_s``.
 
     While active the spool ignores the current (``dxv/dt = 0``); the orifice
@@ -197,16 +207,12 @@ class ValveJam(_TimedFault):
         Activity window [s].
     """
 
-    channel: int
     start_s: float = 0.0
     end_s: float | None = None
 
-    def _check_fields(self, kind: str) -> None:
-        _check_channel(kind, self.channel)
-
 
 @dataclass(frozen=True)
-class SupplyPressureLoss(_TimedFault):
+class SupplyPressureLoss(_ChannelFault):
     """Loss of supply pressure on one channel.
 
     ``P_s`` ramps linearly from the nominal value (``ChannelParameters.supply_pressure``)
@@ -225,14 +231,13 @@ class SupplyPressureLoss(_TimedFault):
         Activity window [s].
     """
 
-    channel: int
     final_pressure_Pa: float = 0.0
     ramp_s: float = 0.05
     start_s: float = 0.0
     end_s: float | None = None
 
     def _check_fields(self, kind: str) -> None:
-        _check_channel(kind, self.channel)
+        super()._check_fields(kind)
         _check_finite(kind, "final_pressure_Pa", self.final_pressure_Pa)
         _check_finite(kind, "ramp_s", self.ramp_s)
         if self.final_pressure_Pa < 0.0:
@@ -247,7 +252,7 @@ class SupplyPressureLoss(_TimedFault):
 
 
 @dataclass(frozen=True)
-class SilentChannel(_TimedFault):
+class SilentChannel(_ChannelFault):
     """The channel's node stops sending on the bus (the plant itself keeps running).
 
     Attributes
@@ -258,12 +263,8 @@ class SilentChannel(_TimedFault):
         Activity window [s].
     """
 
-    channel: int
     start_s: float = 0.0
     end_s: float | None = None
-
-    def _check_fields(self, kind: str) -> None:
-        _check_channel(kind, self.channel)
 
 
 # --------------------------------------------------------------------------- load torques
@@ -372,20 +373,28 @@ LoadTorque = Union[ConstantLoad, SineLoad, TableLoad]  # noqa: UP007 -- used at 
 # --------------------------------------------------------------------------- sensor faults
 
 
-def _check_sensor(kind: str, sensor: str, channel: int | None) -> None:
-    if sensor not in SENSOR_NAMES:
-        raise FaultError(f"{kind}.sensor must be one of {', '.join(SENSOR_NAMES)}; got {sensor!r}")
-    if sensor in RUDDER_SENSORS:
-        if channel is not None:
-            raise FaultError(f"{kind}.channel must be None for the single {sensor} sensor, got {channel!r}")
-    else:
-        if channel is None:
-            raise FaultError(f"{kind}.channel is required for the per-channel {sensor} sensor")
-        _check_channel(kind, channel)
+@dataclass(frozen=True)
+class _SensorFault(_TimedFault):
+    """A fault on one sensor (a base): ``sensor`` and ``channel`` are the first fields of each."""
+
+    sensor: str
+    channel: int | None
+
+    def _check_fields(self, kind: str) -> None:
+        sensor, channel = self.sensor, self.channel
+        if sensor not in SENSOR_NAMES:
+            raise FaultError(f"{kind}.sensor must be one of {', '.join(SENSOR_NAMES)}; got {sensor!r}")
+        if sensor in RUDDER_SENSORS:
+            if channel is not None:
+                raise FaultError(f"{kind}.channel must be None for the single {sensor} sensor, got {channel!r}")
+        else:
+            if channel is None:
+                raise FaultError(f"{kind}.channel is required for the per-channel {sensor} sensor")
+            _check_channel(kind, channel)
 
 
 @dataclass(frozen=True)
-class SensorBias(_TimedFault):
+class SensorBias(_SensorFault):
     """A constant offset added to one sensor (units of that sensor, SI).
 
     Attributes
@@ -400,19 +409,17 @@ class SensorBias(_TimedFault):
         Activity window [s].
     """
 
-    sensor: str
-    channel: int | None
     bias: float
     start_s: float = 0.0
     end_s: float | None = None
 
     def _check_fields(self, kind: str) -> None:
-        _check_sensor(kind, self.sensor, self.channel)
+        super()._check_fields(kind)
         _check_finite(kind, "bias", self.bias)
 
 
 @dataclass(frozen=True)
-class SensorDrift(_TimedFault):
+class SensorDrift(_SensorFault):
     """An offset growing linearly from ``start_s``: ``rate (t - start_s)``.
 
     Attributes
@@ -427,19 +434,17 @@ class SensorDrift(_TimedFault):
         Activity window [s].
     """
 
-    sensor: str
-    channel: int | None
     rate_per_s: float
     start_s: float = 0.0
     end_s: float | None = None
 
     def _check_fields(self, kind: str) -> None:
-        _check_sensor(kind, self.sensor, self.channel)
+        super()._check_fields(kind)
         _check_finite(kind, "rate_per_s", self.rate_per_s)
 
 
 @dataclass(frozen=True)
-class SensorNoise(_TimedFault):
+class SensorNoise(_SensorFault):
     """Extra white Gaussian noise on one sensor (adds in quadrature to the baseline).
 
     Attributes
@@ -454,21 +459,19 @@ class SensorNoise(_TimedFault):
         Activity window [s].
     """
 
-    sensor: str
-    channel: int | None
     std: float
     start_s: float = 0.0
     end_s: float | None = None
 
     def _check_fields(self, kind: str) -> None:
-        _check_sensor(kind, self.sensor, self.channel)
+        super()._check_fields(kind)
         _check_finite(kind, "std", self.std)
         if self.std < 0.0:
             raise FaultError(f"{kind}.std must be >= 0, got {self.std}")
 
 
 @dataclass(frozen=True)
-class SensorStuck(_TimedFault):
+class SensorStuck(_SensorFault):
     """The sensor output freezes at the first value it gives at or after ``start_s``.
 
     Attributes
@@ -481,13 +484,8 @@ class SensorStuck(_TimedFault):
         Activity window [s].
     """
 
-    sensor: str
-    channel: int | None
     start_s: float = 0.0
     end_s: float | None = None
-
-    def _check_fields(self, kind: str) -> None:
-        _check_sensor(kind, self.sensor, self.channel)
 
 
 SensorFault = Union[SensorBias, SensorDrift, SensorNoise, SensorStuck]  # noqa: UP007
