@@ -30,7 +30,7 @@ vcan-setup: $(STAMP)
 	-$(BIN)/python -m hil.vcan setup
 
 lint: $(STAMP)
-	$(BIN)/ruff check hil plant_emulator tests
+	$(BIN)/ruff check hil plant_emulator tests tools
 	$(BIN)/mypy
 	$(BIN)/lint-imports --no-cache
 

@@ -69,7 +69,8 @@ def crc_from_the_docs() -> str:
     text = PROTOCOL_DOC.read_text()
     blocks = re.findall(r"```c\n(.*?)```", text, flags=re.DOTALL)
     assert len(blocks) == 1, "docs/protocol.md should print exactly one C block: the E2E CRC"
-    return "#include <stddef.h>\n#include <stdint.h>\n\n" + blocks[0]
+    block: str = blocks[0]  # re.findall is typed list[Any]
+    return "#include <stddef.h>\n#include <stdint.h>\n\n" + block
 
 
 def data_id_args(codec: FrameCodec) -> list[str]:

@@ -14,6 +14,7 @@ import re
 import zipfile
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -55,8 +56,10 @@ def _members(path: Path) -> dict[str, np.ndarray]:
 
 
 def _write(path: Path, members: dict[str, np.ndarray]) -> Path:
+    # Typed Any for savez's **kwds: its stubs type the keyword allow_pickle (bool) alongside the arrays.
+    arrays: dict[str, Any] = dict(members)
     buffer = io.BytesIO()
-    np.savez(buffer, **members)
+    np.savez(buffer, **arrays)
     path.write_bytes(buffer.getvalue())
     return path
 
@@ -181,10 +184,7 @@ def _not_an_archive(saved: Path, out: Path) -> Path:
 def _pickled_member(saved: Path, out: Path) -> Path:
     members: dict[str, np.ndarray] = _members(saved)
     members["n1/K"] = np.array([{"K": 1}], dtype=object)
-    buffer = io.BytesIO()
-    np.savez(buffer, **members)
-    out.write_bytes(buffer.getvalue())
-    return out
+    return _write(out, members)
 
 
 @pytest.mark.parametrize(

@@ -24,6 +24,7 @@ from hil.control.design import ControllerDesign, build_design
 from hil.control.laws import ControlLaw
 from hil.control.registry import _FEATURES, LAW_NAMES, settings_for_law
 from hil.params import RigParameters
+from tests.compiled import dispatcher
 
 PARAMS = RigParameters.paper()
 RTOL = 1e-12
@@ -245,7 +246,8 @@ def test_the_kernel_writes_into_bound_telemetry_buffers() -> None:
 def test_after_warm_up_a_law_step_compiles_nothing_new() -> None:
     took = hil.jit.warm_up()
     assert kernels.__name__ in took
-    compiled = list(kernels.law_step.signatures), list(kernels.law_step_from.signatures)
+    step, step_from = dispatcher(kernels.law_step), dispatcher(kernels.law_step_from)
+    compiled = list(step.signatures), list(step_from.signatures)
     assert all(compiled)
     from hil.control.laws import LawInputs
 
@@ -267,7 +269,7 @@ def test_after_warm_up_a_law_step_compiles_nothing_new() -> None:
         callers_own.force_N[:] = 100.0
         law_obj.step(callers_own)
         assert np.isfinite(law_obj.outputs.current_A).all()
-    assert (list(kernels.law_step.signatures), list(kernels.law_step_from.signatures)) == compiled
+    assert (list(step.signatures), list(step_from.signatures)) == compiled
 
 
 def test_inputs_not_in_the_laws_buffers_are_copied_in_first() -> None:

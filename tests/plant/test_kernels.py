@@ -43,6 +43,7 @@ from plant_emulator.model import PRESSURE, SPOOL, STATE_SCALES, ChannelMode, Pla
 from plant_emulator.reference import ReferenceBatchPlant, ReferencePlant
 from plant_emulator.reference import measure as reference_measure
 from plant_emulator.sensors import Measurement, SensorConfig, SensorModel, SensorSpec
+from tests.compiled import dispatcher
 
 #: Agreement of kernel and reference, relative to max(|value|, STATE_SCALES) per component.
 TOLERANCE = 1e-12
@@ -144,7 +145,7 @@ def test_kernel_is_bit_for_bit_its_python_source() -> None:
     args = (0, 30, mats[0], mats[1], np.array([2.1e7, 2e6, 2.1e7]), np.sqrt([2.1e7, 2.1e7, 2.1e7]))
     compiled, interpreted = plant._buf.copy(), plant._buf.copy()
     row_c = kernels.rig_substeps(compiled, *args, True)
-    row_i = kernels.rig_substeps.py_func(interpreted, *args, True)
+    row_i = dispatcher(kernels.rig_substeps).py_func(interpreted, *args, True)
     assert row_c == row_i
     assert compiled.tobytes() == interpreted.tobytes()
     assert not np.array_equal(compiled, plant._buf)  # it did step
@@ -210,10 +211,13 @@ targets = st.one_of(st.tuples(st.sampled_from(CHANNEL_SENSORS), channels),
                     st.tuples(st.sampled_from(RUDDER_SENSORS), st.none()))
 windows = st.tuples(st.floats(0.0, 0.03), st.none() | st.floats(0.031, 0.06))
 sensor_faults = st.one_of(
-    st.builds(lambda t, b, w: SensorBias(*t, b, start_s=w[0], end_s=w[1]), targets, st.floats(-1e3, 1e3), windows),
-    st.builds(lambda t, r, w: SensorDrift(*t, r, start_s=w[0], end_s=w[1]), targets, st.floats(-10.0, 10.0), windows),
-    st.builds(lambda t, d, w: SensorNoise(*t, d, start_s=w[0], end_s=w[1]), targets, st.floats(0.0, 100.0), windows),
-    st.builds(lambda t, w: SensorStuck(*t, start_s=w[0], end_s=w[1]), targets, windows),
+    st.builds(lambda t, b, w: SensorBias(t[0], t[1], b, start_s=w[0], end_s=w[1]),
+              targets, st.floats(-1e3, 1e3), windows),
+    st.builds(lambda t, r, w: SensorDrift(t[0], t[1], r, start_s=w[0], end_s=w[1]),
+              targets, st.floats(-10.0, 10.0), windows),
+    st.builds(lambda t, d, w: SensorNoise(t[0], t[1], d, start_s=w[0], end_s=w[1]),
+              targets, st.floats(0.0, 100.0), windows),
+    st.builds(lambda t, w: SensorStuck(t[0], t[1], start_s=w[0], end_s=w[1]), targets, windows),
 )
 specs = st.builds(SensorSpec, st.floats(-10.0, 10.0), st.floats(-1.0, 1.0), st.floats(0.0, 5.0))
 

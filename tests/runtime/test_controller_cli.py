@@ -2,21 +2,22 @@
 
 from __future__ import annotations
 
-import types
+import argparse
 
 import pytest
 
 from hil.cli import build_parser
+from hil.cli.common import resolve
 from hil.cli.controller import controller_config
 
 
-def parse(*argv: str) -> object:
+def parse(*argv: str) -> argparse.Namespace:
     return build_parser().parse_args(["controller", "-i", "virtual", "-c", "cli-test", *argv])
 
 
 def test_the_monitor_counts_come_from_the_command_line() -> None:
     args = parse("--failed-after", "50", "--implausible-after", "25")
-    setup = types.SimpleNamespace(control_period_s=0.02, duration_s=1.0)
+    setup = resolve(args)
     health = controller_config(args, setup).health
     assert (health.timeout_ticks, health.implausible_count) == (50, 25)
     defaults = controller_config(parse(), setup).health

@@ -68,7 +68,7 @@ def test_in_one_process_a_host_stall_holds_the_command_and_fails_nothing(rigs: A
     """One clock for both nodes: a 30 ms stall (in the controller's tick, 30 periods) is the host's, and
     the controller held its command over it. The emulator holds it too instead of replaying 30 periods
     without commands (which went to fail-safe and failed every channel on a loaded CI host)."""
-    stalled = []
+    stalled: list[float] = []
 
     def reference(t_s: float) -> float:
         if t_s >= 0.3 and not stalled:
@@ -361,6 +361,7 @@ def test_emulator_telemetry_row_decodes_to_its_truth_rows(rigs: Any) -> None:
     emu.finish()
     rows = buf.drain()
     values = rows.values.copy()
+    assert schema.derive is not None
     schema.derive(schema, values)
     truth_rows = truth(rig)
     assert len(rows) == 60 and np.array_equal(rows.ticks, truth_rows["tick"].astype(int))
@@ -375,16 +376,21 @@ def test_emulator_telemetry_row_decodes_to_its_truth_rows(rigs: Any) -> None:
 
 def test_drain_reads_at_most_its_budget_and_says_how_many(rigs: Any) -> None:
     from hil.rig.clock import TickTiming
-    from hil.rig.frames import RxPath, drain, heartbeat_values
+    from hil.rig.frames import RxFrame, RxPath, drain, heartbeat_values
 
     rig = rigs(lockstep=False, duration_s=None)
     codec, receiver = FrameCodec(), FrameCodec()
     rx = RxPath(receiver)
     for _ in range(10):
         rig.buses[0].send(codec.encode_message("HeartbeatCtrl", heartbeat_values("Ctrl", 0, 0, codec)))
-    accepted: list[Any] = []
-    assert drain(frame_io(rig.buses[1]).poll, rx, lambda f, t: accepted.append(f[0]) or True, 4) == 4
-    assert drain(frame_io(rig.buses[1]).poll, rx, lambda f, t: accepted.append(f[0]) or True, 100) == 6
+    accepted: list[str] = []
+
+    def accept(frame: RxFrame, receive_time_s: float) -> bool:
+        accepted.append(frame[0])
+        return True
+
+    assert drain(frame_io(rig.buses[1]).poll, rx, accept, 4) == 4
+    assert drain(frame_io(rig.buses[1]).poll, rx, accept, 100) == 6
     assert drain(frame_io(rig.buses[1]).poll, rx, lambda f, t: True, 100) == 0
     assert accepted == ["HeartbeatCtrl"] * 10, "every frame accepted and handed over"
     assert receiver.counts[RxStatus.OK] == 10, "and counted in the codec's counts"

@@ -157,7 +157,9 @@ def test_monitor_counts_records_and_logs_every_frame(tmp_path: Path, virtual_cha
     db = codec.database
     decoded = db.decode_message(parsed[0].frame_id, parsed[0].data)
     assert isinstance(decoded, dict)
-    assert float(decoded["ValveCurrent1"]) == pytest.approx(accepted[0][1]["ValveCurrent1"], abs=1e-9)
+    current = decoded["ValveCurrent1"]
+    assert isinstance(current, float)
+    assert current == pytest.approx(accepted[0][1]["ValveCurrent1"], abs=1e-9)
 
 
 def test_bus_load_is_wire_time_over_the_last_second() -> None:

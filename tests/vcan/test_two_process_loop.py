@@ -65,7 +65,8 @@ def _no_process_outlives_its_test() -> Iterator[None]:
     while _SPAWNED:
         proc = _SPAWNED.pop()
         if proc.poll() is None:
-            print(f"[vcan tier] killing leftover process {proc.pid}: {' '.join(proc.args[:4])} ...")
+            args = proc.args if isinstance(proc.args, list) else [proc.args]
+            print(f"[vcan tier] killing leftover process {proc.pid}: {' '.join(map(str, args[:4]))} ...")
             proc.kill()
             proc.communicate()
 
@@ -148,7 +149,7 @@ def wait_rows(path: Path, rows: int, *procs: subprocess.Popen[str]) -> None:
     deadline = time.monotonic() + TIMEOUT_S
     while not path.exists() or len(path.read_text().splitlines()) < rows + 1:
         for p in procs:
-            assert p.poll() is None, f"process {p.args} exited early:\n{p.communicate()[0]}"
+            assert p.poll() is None, f"process {p.args!r} exited early:\n{p.communicate()[0]}"
         assert time.monotonic() < deadline, f"{path} did not reach {rows} rows"
         time.sleep(0.5)
 
@@ -159,7 +160,7 @@ def wait_commanded(path: Path, rows: int, *procs: subprocess.Popen[str]) -> None
     deadline = time.monotonic() + TIMEOUT_S
     while True:
         for p in procs:
-            assert p.poll() is None, f"process {p.args} exited early:\n{p.communicate()[0]}"
+            assert p.poll() is None, f"process {p.args!r} exited early:\n{p.communicate()[0]}"
         if path.exists() and len(path.read_text().splitlines()) > 1:
             truth = read_csv(path)
             if int(np.count_nonzero(truth["fail_safe1"] == 0.0)) >= rows:

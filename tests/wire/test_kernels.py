@@ -12,6 +12,7 @@ from typing import Any
 import cantools
 import numpy as np
 import pytest
+from cantools.database.can import Database
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -19,6 +20,7 @@ from hil import jit
 from hil.wire import e2e, kernels
 from hil.wire.codec import EncodeRangeError, FrameCodec, RxStatus, SignalSpec
 from hil.wire.kernels import RX_STATUSES, FrameKernel
+from tests.compiled import dispatcher
 
 CODEC = FrameCodec()
 MESSAGES = sorted(CODEC.specs)
@@ -86,8 +88,11 @@ def test_pack_is_cantools_layout_and_unpack_is_cantools_scaling(name: str) -> No
             except EncodeRangeError:
                 continue  # NaN for a signal without SNA: no frame (checked against the encoder above)
             raw = message.decode(bytes(frame), scaling=False, decode_choices=False)
+            assert isinstance(raw, dict)
             assert message.encode(raw, scaling=False, padding=False, strict=False) == frame
-            scaled = message.decode(bytes(frame), scaling=True, decode_choices=False)
+            decoded = message.decode(bytes(frame), scaling=True, decode_choices=False)
+            assert isinstance(decoded, dict)
+            scaled = {n: v for n, v in decoded.items() if isinstance(v, (int, float))}  # no choices asked
             out = np.full(len(kernel.names), -1.0)
             assert RX_STATUSES[receiver.unpack(frame, out)].accepted
             cantools_values = [math.nan if raw[n] == sna[n] else float(scaled[n]) for n in kernel.names]
@@ -221,7 +226,9 @@ BO_ 1 Motorola: 2 A
 BO_ 2 Long: 8 A
  SG_ Small : 0|8@1+ (1,0) [0|255] "" A
 """
-    codec = FrameCodec(cantools.database.load_string(dbc, database_format="dbc"))
+    db = cantools.database.load_string(dbc, database_format="dbc")
+    assert isinstance(db, Database)
+    codec = FrameCodec(db)
     with pytest.raises(ValueError, match=r"Motorola: no compiled frame kernel \(signal Big is big-endian"):
         FrameKernel(codec, "Motorola")
     assert set(kernels.frame_kernels(codec)) == {"Long"}
@@ -241,8 +248,8 @@ def test_max_delta_counter_follows_the_codec() -> None:
 def test_warm_up_compiles_the_buffer_types_the_nodes_pass() -> None:
     jit.warm_up()
     assert "hil.wire.kernels" in jit.registered()
-    packed = {str(sig[-1]) for sig in kernels.pack_frame.signatures}
-    unpacked = {str(sig[-2]) for sig in kernels.unpack_frame.signatures}
+    packed = {str(sig[-1]) for sig in dispatcher(kernels.pack_frame).signatures}
+    unpacked = {str(sig[-2]) for sig in dispatcher(kernels.unpack_frame).signatures}
     assert any("bytearray" in s for s in packed) and any("array(uint8" in s for s in packed)
     assert any("bytes" in s for s in unpacked) and any("bytearray" in s for s in unpacked)
 

@@ -102,7 +102,7 @@ def test_no_frame_is_lost_between_a_sender_thread_and_a_blocking_receiver(
 
     sender = threading.Thread(target=send_all)
     sender.start()
-    got = []
+    got: list[int] = []
     while len(got) < n:
         msg = b.recv(5.0)
         assert msg is not None, f"a blocking recv missed its wake-up after {len(got)} frames"
