@@ -20,8 +20,7 @@ N_CHANNELS = 3
 # The order of the plant's state vector (SI), grouped by quantity so each group is a contiguous
 # slice.  It lives here, below both nodes, so the plant model (plant_emulator.model) and the
 # telemetry that derives series from a logged state (hil.telemetry.schema) read the same layout.
-#:
-#: ``[theta, theta_dot, x_1..x_3, xdot_1..xdot_3, P_1..P_3, xv_1..xv_3]``.
+#: Length of the plant's state vector ``[theta, theta_dot, x_1..3, xdot_1..3, P_1..3, xv_1..3]``.
 N_STATES = 2 + 4 * N_CHANNELS
 #: Rudder angle theta [rad].
 THETA = 0
@@ -40,6 +39,7 @@ STATE_NAMES: tuple[str, ...] = (
     "theta_dot",
     *(f"{stem}_{n}" for stem in ("x", "xdot", "P", "xv") for n in range(1, N_CHANNELS + 1)),
 )
+"""Name of each entry of the plant's state vector, in order."""
 
 
 @dataclass(frozen=True)
