@@ -149,23 +149,33 @@ def run_batch_spec(batch: BatchSpec, fault_cols: list[str] | None = None) -> dic
     else:
         faults = [fault_set(s.scenario, run) for run in batch.runs]
         measures = [sensor_model(s.scenario, run, f) for run, f in zip(batch.runs, faults, strict=True)]
-        res = run_batch(
-            batch.law,
-            s.design,
-            [run.params for run in batch.runs],
-            s.sim.reference,
-            duration_s=s.sim.duration_s,
-            control_period_s=s.sim.control_period_s,
-            faults=faults,
-            measures=[m.measure if m is not None else None for m in measures],
-        )
+        # A run with a fault goes through the rig's one offline loop, which runs its health monitor: the
+        # monitor fails and damps channels as the rig would, and the batched loop has no monitor. The
+        # fault-free runs (the monitor acts on none of them) are stepped together in one BatchPlant.
+        alone = [j for j, (f, m) in enumerate(zip(faults, measures, strict=True)) if f is not None or m is not None]
+        together = [j for j in range(len(batch.runs)) if j not in set(alone)]
+        outcomes: dict[int, tuple[bool, bool, dict[str, Any]]] = {}
+        if together:
+            res = run_batch(
+                batch.law,
+                s.design,
+                [batch.runs[j].params for j in together],
+                s.sim.reference,
+                duration_s=s.sim.duration_s,
+                control_period_s=s.sim.control_period_s,
+            )
+            for i, j in enumerate(together):
+                diverged = bool(res.diverged[i])
+                stable = not diverged and rig_stable(res.t, res.theta_ref, res.theta[i])
+                metrics: dict[str, Any] = dict.fromkeys(METRIC_NAMES)
+                if not diverged:
+                    m = compute_metrics(res.t, res.theta_ref, res.theta[i], res.force[i], res.current[i])
+                    metrics = {k: m[k] for k in METRIC_NAMES}
+                outcomes[j] = (diverged, stable, metrics)
+        for j in alone:
+            outcomes[j] = _run_alone(batch, batch.runs[j], s, faults[j], measures[j])[1:]
         for j, row in enumerate(rows):
-            diverged = bool(res.diverged[j])
-            stable = not diverged and rig_stable(res.t, res.theta_ref, res.theta[j])
-            metrics: dict[str, Any] = dict.fromkeys(METRIC_NAMES)
-            if not diverged:
-                m = compute_metrics(res.t, res.theta_ref, res.theta[j], res.force[j], res.current[j])
-                metrics = {k: m[k] for k in METRIC_NAMES}
+            diverged, stable, metrics = outcomes[j]
             verdict, reasons = judge(batch.criteria, metrics, stable)
             row.update(metrics)
             row.update(stable=stable, diverged=diverged, verdict=verdict, reasons=reasons)
@@ -420,36 +430,42 @@ def find_run(campaign: Campaign, key: str) -> tuple[BatchSpec, RunSpec]:
     raise CampaignError(campaign.source, "", f"no run with key {key!r} in this campaign")
 
 
-def replay_run(campaign: Campaign, key: str) -> tuple[Any, dict[str, Any]]:
-    """Run one campaign run alone in :func:`hil.sim.run_closed_loop` (one :class:`Plant`, same design).
-
-    Returns the :class:`hil.sim.SimResult` and its metrics with the campaign's verdict.
-    """
+def _run_alone(batch: BatchSpec, run: RunSpec, s: _Setup, faults: Any,
+               model: Any) -> tuple[Any, bool, bool, dict[str, Any]]:
+    """One run in :func:`hil.sim.run_closed_loop` (one :class:`Plant`, the rig's health monitor):
+    ``(SimResult or None, diverged, stable, metrics)``."""
+    from hil.control.registry import make_law
     from hil.sim import SimError, run_closed_loop
     from plant_emulator.model import Plant
 
-    batch, run = find_run(campaign, key)
-    s = _setup(batch.scenario_ref, batch.law, batch.duration_s)
-    if s.design is None:
-        raise CampaignError(campaign.source, "", f"run {key}: {s.refused}")
-    from hil.control.registry import make_law
-
-    faults = fault_set(s.scenario, run)
+    assert s.design is not None
     plant = Plant(run.params, faults=faults)
     plant.reset()
-    model = sensor_model(s.scenario, run, faults)
     try:
         result = run_closed_loop(plant, make_law(batch.law, s.design), s.sim.reference, duration_s=s.sim.duration_s,
                                  control_period_s=s.sim.control_period_s,
                                  measure=model.measure if model is not None else None, scenario_name=run.scenario)
     except SimError:
-        return None, {"run_key": key, "stable": False, "diverged": True, "verdict": "fail", "reasons": "diverged"}
+        return None, True, False, dict.fromkeys(METRIC_NAMES)
     m = result.metrics()
-    stable = rig_stable(result.t, result.theta_ref, result.theta)
-    verdict, reasons = judge(batch.criteria, m, stable)
-    out = {"run_key": key, **{k: m[k] for k in METRIC_NAMES}, "stable": stable, "verdict": verdict,
-           "reasons": reasons}
-    return result, out
+    return result, False, rig_stable(result.t, result.theta_ref, result.theta), {k: m[k] for k in METRIC_NAMES}
+
+
+def replay_run(campaign: Campaign, key: str) -> tuple[Any, dict[str, Any]]:
+    """Run one campaign run alone in :func:`hil.sim.run_closed_loop` (one :class:`Plant`, same design).
+
+    Returns the :class:`hil.sim.SimResult` (None if it diverged) and its metrics with the campaign's verdict.
+    """
+    batch, run = find_run(campaign, key)
+    s = _setup(batch.scenario_ref, batch.law, batch.duration_s)
+    if s.design is None:
+        raise CampaignError(campaign.source, "", f"run {key}: {s.refused}")
+    faults = fault_set(s.scenario, run)
+    result, diverged, stable, metrics = _run_alone(batch, run, s, faults, sensor_model(s.scenario, run, faults))
+    if diverged:
+        return None, {"run_key": key, "stable": False, "diverged": True, "verdict": "fail", "reasons": "diverged"}
+    verdict, reasons = judge(batch.criteria, metrics, stable)
+    return result, {"run_key": key, **metrics, "stable": stable, "verdict": verdict, "reasons": reasons}
 
 
 __all__ = ["LOOPBACK", "CampaignSummary", "judge", "replay_run", "run_batch_spec", "run_campaign"]

@@ -168,7 +168,10 @@ def test_every_fault_kind_in_the_batch_matches_its_single_rig_replay(tmp_path: P
     assert len(rows) == 9
     base = rows["paper/paper/none/s5/d0"]
     for key, row in rows.items():
-        if row["fault"] != "none":  # every fault moves the forces away from the fault-free run
+        # Every fault moves the forces away from the fault-free run, but a bias of the rudder angle
+        # sensor: the laws' observers read the pistons and load cells, the RVDT feeds the health
+        # monitor (a common offset of every channel, which fails none).
+        if row["fault"] not in ("none", "rudder-bias"):
             assert row["rms_force_spread_N"] != base["rms_force_spread_N"], key
         _, replay = replay_run(campaign, key)
         for m in ("peak_force_spread_N", "rms_force_spread_N", "final_force_spread_N", "tracking_rms_rad",
