@@ -43,6 +43,7 @@ vcan-setup: $(STAMP)
 
 lint: $(STAMP)
 	$(BIN)/ruff check hil plant_emulator tests tools
+	$(BIN)/ruff format --check hil plant_emulator tests tools
 	$(BIN)/mypy
 	$(BIN)/lint-imports --no-cache
 

@@ -107,7 +107,6 @@ class SensorConfig:
         return cls()
 
 
-
 class FaultError(ValueError):
     """A fault definition with an invalid field (names the fault type and the field)."""
 

@@ -36,17 +36,20 @@ def add_scenario_arguments(parser: argparse.ArgumentParser) -> argparse._Argumen
     group.add_argument("--duration", type=float, default=None, help="run length [s] (default: the scenario's)")
     group.add_argument("--seed", type=int, default=None, help="sensor-noise seed (default: the scenario's)")
     group.add_argument(
-        "--reference", default=None, metavar="KIND[:KEY=VALUE,...]",
+        "--reference",
+        default=None,
+        metavar="KIND[:KEY=VALUE,...]",
         help="rudder command instead of the scenario's: step:amplitude_rad=0.05,start_s=0.1 | "
-             "ramp:rate_rad_s=0.2,amplitude_rad=0.1 | sine:amplitude_rad=0.02,frequency_hz=2 | "
-             "chirp:amplitude_rad=0.02,f0_hz=0.5,f1_hz=10 | csv:path=profile.csv",
+        "ramp:rate_rad_s=0.2,amplitude_rad=0.1 | sine:amplitude_rad=0.02,frequency_hz=2 | "
+        "chirp:amplitude_rad=0.02,f0_hz=0.5,f1_hz=10 | csv:path=profile.csv",
     )
     return group
 
 
 def add_run_dir_argument(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--run-dir", type=Path, default=None,
-                        help="where the run's logs go (default: runs/<time>-<scenario>/)")
+    parser.add_argument(
+        "--run-dir", type=Path, default=None, help="where the run's logs go (default: runs/<time>-<scenario>/)"
+    )
 
 
 def parse_reference(spec: str) -> CommandSpec:
@@ -62,8 +65,9 @@ def parse_reference(spec: str) -> CommandSpec:
             # a bare number is the amplitude: "step:0.05"
             key, raw = "amplitude_rad", item
         if key not in fields or key == "kind":
-            raise SetupError(f"--reference {spec!r}: unknown key {key!r} (known: "
-                             f"{', '.join(n for n in fields if n != 'kind')})")
+            raise SetupError(
+                f"--reference {spec!r}: unknown key {key!r} (known: {', '.join(n for n in fields if n != 'kind')})"
+            )
         try:
             values[key] = Path(raw) if key == "path" else float(raw)
         except ValueError:
@@ -176,7 +180,10 @@ def start_telemetry(
     schema = controller_schema() if schema_name == "controller" else plant_schema()
     buffer = TickBuffer(schema, capacity=16384)
     publisher = TelemetryPublisher(
-        [buffer], args.rerun, recording_id=args.recording_id, default_save_path=run_dir / file_name,
+        [buffer],
+        args.rerun,
+        recording_id=args.recording_id,
+        default_save_path=run_dir / file_name,
         blueprint_schemas=[controller_schema(), plant_schema()],
     )
     if start:

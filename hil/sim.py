@@ -76,8 +76,12 @@ def ideal_measure(faults: FaultSet | None = None) -> MeasureFn:
     channel_fields = {"force": 0, "position": 1, "pressure": 2, "spool": 3}
 
     def measure(state: PlantState, t_s: float) -> Measurement:
-        arrays = [np.array(state.force_N, dtype=float), np.array(state.position_m, dtype=float),
-                  np.array(state.load_pressure_Pa, dtype=float), np.array(state.spool_m, dtype=float)]
+        arrays = [
+            np.array(state.force_N, dtype=float),
+            np.array(state.position_m, dtype=float),
+            np.array(state.load_pressure_Pa, dtype=float),
+            np.array(state.spool_m, dtype=float),
+        ]
         angle, rate = float(state.theta_rad), float(state.theta_dot_rad_s)
         for f in biases:
             if not f.is_active(t_s):
@@ -203,8 +207,13 @@ class SimResult:
         """Metrics of :func:`hil.metrics.compute_metrics`, plus ``law``, ``scenario``, the channels the
         health monitor failed (``failed_channels``, 1-based) and its events (``health_events``)."""
         m = compute_metrics(self.t, self.theta_ref, self.theta, self.force, self.current, self.healthy)
-        return {"law": self.law, "scenario": self.scenario, **m, "failed_channels": self.failed_channels,
-                "health_events": self.health_notes()}
+        return {
+            "law": self.law,
+            "scenario": self.scenario,
+            **m,
+            "failed_channels": self.failed_channels,
+            "health_events": self.health_notes(),
+        }
 
     def write_csv(self, path: str | Path) -> None:
         """Write ``t, theta_ref, theta, theta_dot, F1..3, i1..3, x1..3, p1..3, xv1..3, healthy1..3`` (SI)."""
@@ -253,9 +262,11 @@ class FeedbackSampler:
         """``group`` ("force", "position", "rudder", "pressure", "spool") is sent on ``tick``."""
         return tick % self.periods[group] == self.phases[group] % self.periods[group]
 
-    def __call__(self, fb: Feedback, tick: int, t_s: float, m: Measurement, state: PlantState,
-                 silent: frozenset[int]) -> None:
+    def __call__(
+        self, fb: Feedback, tick: int, t_s: float, m: Measurement, state: PlantState, silent: frozenset[int]
+    ) -> None:
         """Clear ``fb`` and store the due groups of ``m`` (taken at ``t_s`` [s]); ``silent``: 0-based channels."""
+
         def heard(values: FloatArray) -> FloatArray:
             if not silent:
                 return values

@@ -296,6 +296,18 @@ class BatchPlant:
     def _advance(self, n: int) -> None:
         """``n`` substeps of every rig (compiled; :mod:`plant_emulator.reference` is the spec)."""
         m_a, m_b, mt_a, mt_b = self._mats
-        self._cur = batch_substeps(self._buf, self._cur, n, m_a, m_b, mt_a, mt_b, self._order, self._group_start,
-                                   self._supply, self._sqrt_nominal, self._restart)
+        self._cur = batch_substeps(
+            self._buf,
+            self._cur,
+            n,
+            m_a,
+            m_b,
+            mt_a,
+            mt_b,
+            self._order,
+            self._group_start,
+            self._supply,
+            self._sqrt_nominal,
+            self._restart,
+        )
         self._restart[:] = False

@@ -211,8 +211,14 @@ def one_core_peak_gflops(rounds: int = 3) -> float:
 
     code = "from plant_emulator.bench import matmul_gflops; print(max(matmul_gflops()[0] for _ in range(ROUNDS)))"
     env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
-    out = subprocess.run([sys.executable, "-c", code.replace("ROUNDS", str(rounds))], env=env, capture_output=True,
-                         text=True, check=True, timeout=300)
+    out = subprocess.run(
+        [sys.executable, "-c", code.replace("ROUNDS", str(rounds))],
+        env=env,
+        capture_output=True,
+        text=True,
+        check=True,
+        timeout=300,
+    )
     return float(out.stdout.strip().splitlines()[-1])
 
 
@@ -275,8 +281,11 @@ def mismatched_rigs(n_rigs: int) -> list[RigParameters]:
         p = base
         for ch in range(N_CHANNELS):
             c = base.channels[ch]
-            p = p.with_channel(ch, kqx=c.kqx * (1 + 0.05 * rng.standard_normal()),
-                               stiffness=c.stiffness * (1 + 0.05 * rng.standard_normal()))
+            p = p.with_channel(
+                ch,
+                kqx=c.kqx * (1 + 0.05 * rng.standard_normal()),
+                stiffness=c.stiffness * (1 + 0.05 * rng.standard_normal()),
+            )
         rigs.append(p)
     return rigs
 
@@ -332,22 +341,29 @@ def side_by_side(seconds: float, n_rigs: int, batch_seconds: float, repeats: int
         "runs": runs,
         "runs_per_cpu_second": runs_cpu,
         "best_per_cpu_second": {k: max(v) for k, v in runs_cpu.items()},
-        "speedup_per_cpu_second": {"single": ratio("single", "single_ref", runs_cpu),
-                                   "batch": ratio("batch", "batch_ref", runs_cpu),
-                                   "mixed": ratio("mixed", "mixed_ref", runs_cpu)},
+        "speedup_per_cpu_second": {
+            "single": ratio("single", "single_ref", runs_cpu),
+            "batch": ratio("batch", "batch_ref", runs_cpu),
+            "mixed": ratio("mixed", "mixed_ref", runs_cpu),
+        },
         "gflops_per_cpu_second": gflops_cpu,
         "peak_gflops_per_cpu_second": peak_cpu,
         "fraction_of_peak_per_cpu_second": {k: v / peak_cpu for k, v in gflops_cpu.items()},
         "best": {k: max(v) for k, v in runs.items()},
         "median": {k: float(np.median(v)) for k, v in runs.items()},
-        "speedup": {"single": ratio("single", "single_ref"), "batch": ratio("batch", "batch_ref"),
-                    "mixed": ratio("mixed", "mixed_ref"), "batch_of_gemm_alone": ratio("batch", "gemm"),
-                    "bound_gemm_over_reference": ratio("gemm", "batch_ref")},
+        "speedup": {
+            "single": ratio("single", "single_ref"),
+            "batch": ratio("batch", "batch_ref"),
+            "mixed": ratio("mixed", "mixed_ref"),
+            "batch_of_gemm_alone": ratio("batch", "gemm"),
+            "bound_gemm_over_reference": ratio("gemm", "batch_ref"),
+        },
         "gflops": gflops,
         "peak_gflops": peak,
         "fraction_of_peak": {k: v / peak for k, v in gflops.items()},
-        "batch_fraction_of_peak_per_round": float(np.median(
-            np.array(runs["batch"]) * flops_per_rig_second / 1e9 / np.array(runs["peak"]))),
+        "batch_fraction_of_peak_per_round": float(
+            np.median(np.array(runs["batch"]) * flops_per_rig_second / 1e9 / np.array(runs["peak"]))
+        ),
         "steal_fraction": (steal1 - steal0) / (all1 - all0) if all1 > all0 else None,
     }
 
@@ -379,8 +395,7 @@ def _child(env_extra: dict[str, str], speed: bool) -> dict[str, Any]:
 
     env = {**os.environ, **env_extra}
     code = _STARTUP_CHILD.replace("SPEED", "True" if speed else "False")
-    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True,
-                         timeout=900)
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True, timeout=900)
     result: dict[str, Any] = json.loads(out.stdout.strip().splitlines()[-1])
     return result
 
@@ -397,8 +412,10 @@ def startup(speed_rounds: int = 2) -> dict[str, Any]:
     import tempfile
 
     dirs = {name: tempfile.mkdtemp(prefix=f"numba-{name}-") for name in ("native", "generic")}
-    envs = {"native": {"NUMBA_CACHE_DIR": dirs["native"]},
-            "generic": {"NUMBA_CACHE_DIR": dirs["generic"], "NUMBA_CPU_NAME": "generic"}}
+    envs = {
+        "native": {"NUMBA_CACHE_DIR": dirs["native"]},
+        "generic": {"NUMBA_CACHE_DIR": dirs["generic"], "NUMBA_CPU_NAME": "generic"},
+    }
     try:
         result: dict[str, Any] = {}
         for name, env in envs.items():
@@ -451,13 +468,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--json", metavar="PATH", help="also write the results as JSON to PATH")
     parser.add_argument("--seconds", type=float, default=0.2, help="simulated seconds per one-rig timing round")
     parser.add_argument("--rigs", type=int, default=1000, help="rigs in the batch timing")
-    parser.add_argument("--mismatched-rigs", type=int, default=200,
-                        help="rigs in the batch of rigs that all differ (each its own matrices)")
+    parser.add_argument(
+        "--mismatched-rigs",
+        type=int,
+        default=200,
+        help="rigs in the batch of rigs that all differ (each its own matrices)",
+    )
     parser.add_argument("--batch-seconds", type=float, default=0.02, help="simulated seconds per batch timing round")
     parser.add_argument("--repeats", type=int, default=7, help="alternating timing rounds (best and median printed)")
     parser.add_argument("--sweep-seconds", type=float, default=0.1, help="length of the accuracy sweep")
-    parser.add_argument("--no-startup", action="store_true",
-                        help="skip the cold/warm start and NUMBA_CPU_NAME=generic measurements (child processes)")
+    parser.add_argument(
+        "--no-startup",
+        action="store_true",
+        help="skip the cold/warm start and NUMBA_CPU_NAME=generic measurements (child processes)",
+    )
     args = parser.parse_args(argv)
 
     import hil.jit
@@ -468,41 +492,58 @@ def main(argv: Sequence[str] | None = None) -> int:
     sbs = side_by_side(args.seconds, args.rigs, args.batch_seconds, args.repeats, args.mismatched_rigs)
     best, med, speed, frac = sbs["best"], sbs["median"], sbs["speedup"], sbs["fraction_of_peak"]
     steal = sbs["steal_fraction"]
-    print(f"{args.repeats} alternating rounds, CPU steal {100 * steal:.1f} %" if steal is not None else
-          f"{args.repeats} alternating rounds (steal not reported)")
-    print(f"arithmetic peak (numpy float64 matmul, all BLAS threads): {sbs['peak_gflops']:.1f} GFLOP/s best, "
-          f"{med['peak']:.1f} median; {FLOPS_PER_SUBSTEP} FLOPs per rig substep (14 x 24 matrix-vector)")
-    print(f"one rig, 100 us substeps, 1 ms periods: {best['single']:.0f}x real time best, {med['single']:.0f}x median "
-          f"(floor {FLOORS['single_rig_realtime_factor']:.0f}x); reference {best['single_ref']:.1f}x: "
-          f"{speed['single']:.1f}x faster; {sbs['gflops']['single']:.2f} GFLOP/s = "
-          f"{100 * frac['single']:.1f} % of peak")
-    print(f"batch of {args.rigs} rigs alike: {best['batch']:.0f} rig-s/s best, {med['batch']:.0f} median; reference "
-          f"{best['batch_ref']:.0f}: {speed['batch']:.1f}x faster (floor {FLOORS['batch_speedup']:.0f}x); "
-          f"{sbs['gflops']['batch']:.1f} GFLOP/s = {100 * frac['batch']:.0f} % of peak "
-          f"(floor {100 * FLOORS['batch_fraction_of_peak']:.0f} %; {GEMM_BYTES_PER_RIG_SUBSTEP / FLOPS_PER_SUBSTEP:.2f}"
-          f" bytes per FLOP through the dgemm)")
-    print(f"  the same matrix products alone (numpy matmul 14 x 24 by 24 x {args.rigs}): {best['gemm']:.0f} rig-s/s = "
-          f"{100 * frac['gemm']:.0f} % of peak; the batch runs at {100 * speed['batch_of_gemm_alone']:.0f} % of that, "
-          f"and no batch that keeps them can beat the reference by more than {speed['bound_gemm_over_reference']:.1f}x")
-    print(f"batch of {args.mismatched_rigs} rigs all different: {best['mixed']:.0f} rig-s/s best; reference "
-          f"{best['mixed_ref']:.0f}: {speed['mixed']:.1f}x faster; {sbs['gflops']['mixed']:.1f} GFLOP/s = "
-          f"{100 * frac['mixed']:.0f} % of peak (scalar code, {OWN_MATRIX_BYTES_PER_RIG} B of matrices per rig)")
+    print(
+        f"{args.repeats} alternating rounds, CPU steal {100 * steal:.1f} %"
+        if steal is not None
+        else f"{args.repeats} alternating rounds (steal not reported)"
+    )
+    print(
+        f"arithmetic peak (numpy float64 matmul, all BLAS threads): {sbs['peak_gflops']:.1f} GFLOP/s best, "
+        f"{med['peak']:.1f} median; {FLOPS_PER_SUBSTEP} FLOPs per rig substep (14 x 24 matrix-vector)"
+    )
+    print(
+        f"one rig, 100 us substeps, 1 ms periods: {best['single']:.0f}x real time best, {med['single']:.0f}x median "
+        f"(floor {FLOORS['single_rig_realtime_factor']:.0f}x); reference {best['single_ref']:.1f}x: "
+        f"{speed['single']:.1f}x faster; {sbs['gflops']['single']:.2f} GFLOP/s = "
+        f"{100 * frac['single']:.1f} % of peak"
+    )
+    print(
+        f"batch of {args.rigs} rigs alike: {best['batch']:.0f} rig-s/s best, {med['batch']:.0f} median; reference "
+        f"{best['batch_ref']:.0f}: {speed['batch']:.1f}x faster (floor {FLOORS['batch_speedup']:.0f}x); "
+        f"{sbs['gflops']['batch']:.1f} GFLOP/s = {100 * frac['batch']:.0f} % of peak "
+        f"(floor {100 * FLOORS['batch_fraction_of_peak']:.0f} %; {GEMM_BYTES_PER_RIG_SUBSTEP / FLOPS_PER_SUBSTEP:.2f}"
+        f" bytes per FLOP through the dgemm)"
+    )
+    print(
+        f"  the same matrix products alone (numpy matmul 14 x 24 by 24 x {args.rigs}): {best['gemm']:.0f} rig-s/s = "
+        f"{100 * frac['gemm']:.0f} % of peak; the batch runs at {100 * speed['batch_of_gemm_alone']:.0f} % of that, "
+        f"and no batch that keeps them can beat the reference by more than {speed['bound_gemm_over_reference']:.1f}x"
+    )
+    print(
+        f"batch of {args.mismatched_rigs} rigs all different: {best['mixed']:.0f} rig-s/s best; reference "
+        f"{best['mixed_ref']:.0f}: {speed['mixed']:.1f}x faster; {sbs['gflops']['mixed']:.1f} GFLOP/s = "
+        f"{100 * frac['mixed']:.0f} % of peak (scalar code, {OWN_MATRIX_BYTES_PER_RIG} B of matrices per rig)"
+    )
     bc, sc, fc = sbs["best_per_cpu_second"], sbs["speedup_per_cpu_second"], sbs["fraction_of_peak_per_cpu_second"]
-    print(f"per CPU second (this process, all threads; what other tenants do not change): one-core peak "
-          f"{sbs['peak_gflops_per_cpu_second']:.1f} GFLOP/s; one rig {bc['single']:.0f}x ({sc['single']:.1f}x the "
-          f"reference, {100 * fc['single']:.0f} % of peak); batch {bc['batch']:.0f} rig-s ({sc['batch']:.1f}x, "
-          f"{100 * fc['batch']:.0f} %; products alone {100 * fc['gemm']:.0f} %); all different {bc['mixed']:.0f} "
-          f"rig-s ({sc['mixed']:.1f}x, {100 * fc['mixed']:.0f} %)")
+    print(
+        f"per CPU second (this process, all threads; what other tenants do not change): one-core peak "
+        f"{sbs['peak_gflops_per_cpu_second']:.1f} GFLOP/s; one rig {bc['single']:.0f}x ({sc['single']:.1f}x the "
+        f"reference, {100 * fc['single']:.0f} % of peak); batch {bc['batch']:.0f} rig-s ({sc['batch']:.1f}x, "
+        f"{100 * fc['batch']:.0f} %; products alone {100 * fc['gemm']:.0f} %); all different {bc['mixed']:.0f} "
+        f"rig-s ({sc['mixed']:.1f}x, {100 * fc['mixed']:.0f} %)"
+    )
     start: dict[str, Any] | None = None
     if not args.no_startup:
         start = startup()
         for name in ("native", "generic"):
             r = start[name]
-            print(f"start, {name} build: cold {r['cold']['warm_up_s']:.1f} s (compile, {r['cold']['cache_misses']} "
-                  f"misses), warm {r['warm']['warm_up_s']:.2f} s ({r['warm']['cache_hits']} hits, "
-                  f"{r['warm']['cache_misses']} misses), imports {r['warm']['import_s']:.1f} s; "
-                  f"one rig {r['single_rig_realtime_factor']:.0f}x, "
-                  f"batch {r['batch_rig_seconds_per_second']:.0f} rig-s/s")
+            print(
+                f"start, {name} build: cold {r['cold']['warm_up_s']:.1f} s (compile, {r['cold']['cache_misses']} "
+                f"misses), warm {r['warm']['warm_up_s']:.2f} s ({r['warm']['cache_hits']} hits, "
+                f"{r['warm']['cache_misses']} misses), imports {r['warm']['import_s']:.1f} s; "
+                f"one rig {r['single_rig_realtime_factor']:.0f}x, "
+                f"batch {r['batch_rig_seconds_per_second']:.0f} rig-s/s"
+            )
     acc = _matched_accuracy(args.sweep_seconds)
     print(
         f"sine sweep {acc['duration_s']} s (1 ms ZOH currents): model error {acc['model_error']:.2e} "
@@ -550,9 +591,17 @@ def main(argv: Sequence[str] | None = None) -> int:
             "floors": FLOORS,
             "floors_met": met,
             "runs": sbs["runs"],
-            "per_cpu_second": {k: sbs[k] for k in ("runs_per_cpu_second", "best_per_cpu_second",
-                                                   "speedup_per_cpu_second", "gflops_per_cpu_second",
-                                                   "peak_gflops_per_cpu_second", "fraction_of_peak_per_cpu_second")},
+            "per_cpu_second": {
+                k: sbs[k]
+                for k in (
+                    "runs_per_cpu_second",
+                    "best_per_cpu_second",
+                    "speedup_per_cpu_second",
+                    "gflops_per_cpu_second",
+                    "peak_gflops_per_cpu_second",
+                    "fraction_of_peak_per_cpu_second",
+                )
+            },
             "startup": start,
             "accuracy": acc,
             "steal_fraction": steal,

@@ -127,8 +127,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     install_stop_handlers(node)
     if args.substep != 1e-4:
-        print(f"plant-emulator: substep {args.substep * 1e6:g} us instead of 100 us: accuracy as in docs/model.md "
-              "(fine for small signals, not for saturated spool reversals)", file=sys.stderr, flush=True)
+        print(
+            f"plant-emulator: substep {args.substep * 1e6:g} us instead of 100 us: accuracy as in docs/model.md "
+            "(fine for small signals, not for saturated spool reversals)",
+            file=sys.stderr,
+            flush=True,
+        )
     print(
         f"plant-emulator: {bus.channel_info}, scenario {scenario.name}, "
         f"{'lockstep' if args.lockstep else 'realtime'} at {1 / period:g} Hz, logs in {run_dir}",
@@ -140,8 +144,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         stats = publisher.close()
         bus.shutdown()
     print(summary.format(), flush=True)
-    print("  telemetry: off (--rerun none)" if args.rerun.disabled
-          else f"  telemetry: rows sent {stats.rows_sent}, dropped {stats.rows_dropped}", flush=True)
+    print(
+        "  telemetry: off (--rerun none)"
+        if args.rerun.disabled
+        else f"  telemetry: rows sent {stats.rows_sent}, dropped {stats.rows_dropped}",
+        flush=True,
+    )
     if args.summary_json:
         write_json(args.summary_json, summary_dict(summary))
     return 0

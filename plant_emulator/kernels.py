@@ -160,8 +160,16 @@ def plant_step(
         for k in range(3):
             buf[_INPUT[row] + k] = currents[k]
         buf[_INPUT[row] + 3] = io[IO_TORQUE]
-    return rig_substeps(buf, cur, n, mats_t[0], mats_t[1], io[IO_SUPPLY : IO_SUPPLY + 3],
-                        io[IO_SQRT_NOMINAL : IO_SQRT_NOMINAL + 3], restart)
+    return rig_substeps(
+        buf,
+        cur,
+        n,
+        mats_t[0],
+        mats_t[1],
+        io[IO_SUPPLY : IO_SUPPLY + 3],
+        io[IO_SQRT_NOMINAL : IO_SQRT_NOMINAL + 3],
+        restart,
+    )
 
 
 @kernel
@@ -252,8 +260,9 @@ def batch_substeps(
             rd, slot = _READ[row], _SLOT[row]
             for c in range(3):
                 for lane in range(ng):
-                    sub[slot + c, lane] = orifice_correction(sub[rd + c, lane], sub[rd + 3 + c, lane], gsup[c, lane],
-                                                             gsqn[c, lane])
+                    sub[slot + c, lane] = orifice_correction(
+                        sub[rd + c, lane], sub[rd + 3 + c, lane], gsup[c, lane], gsqn[c, lane]
+                    )
             if row == 0:
                 np.dot(m_a[g], sub[0:24], sub[28:42])
             else:
@@ -351,10 +360,35 @@ def warm_up() -> None:
     m = np.zeros((2, 14, 24))
     mts = np.zeros((2, 24, 14))
     sup = np.full((3, n_rigs), 1e7)
-    batch_substeps(bbuf, 0, 2, m, m, mts, mts, np.arange(n_rigs, dtype=np.int64),
-                   np.array([0, 1, n_rigs], dtype=np.int64), sup, np.sqrt(sup), np.ones(n_rigs, dtype=np.bool_))
+    batch_substeps(
+        bbuf,
+        0,
+        2,
+        m,
+        m,
+        mts,
+        mts,
+        np.arange(n_rigs, dtype=np.int64),
+        np.array([0, 1, n_rigs], dtype=np.int64),
+        sup,
+        np.sqrt(sup),
+        np.ones(n_rigs, dtype=np.bool_),
+    )
     three, fourteen = np.zeros(3), np.zeros(14)
     kinds = np.array([FAULT_OFFSET, FAULT_VARIANCE], dtype=np.int64)
-    sensor_readings(three, three, three, three, 0.0, 0.0, 0.0, np.zeros((4, 14)), fourteen,
-                    np.stack([kinds, np.zeros(2, dtype=np.int64)]), np.zeros(2), 2, np.empty(14))
+    sensor_readings(
+        three,
+        three,
+        three,
+        three,
+        0.0,
+        0.0,
+        0.0,
+        np.zeros((4, 14)),
+        fourteen,
+        np.stack([kinds, np.zeros(2, dtype=np.int64)]),
+        np.zeros(2),
+        2,
+        np.empty(14),
+    )
     _compiled = True

@@ -67,7 +67,6 @@ _MODE_OF_RAW = {MODE_ACTIVE: ChannelMode.ACTIVE, MODE_DAMPING: ChannelMode.DAMPI
 _RAW_OF_MODE = {v: k for k, v in _MODE_OF_RAW.items()}
 
 
-
 def _silence(values: list[float], silent: frozenset[int]) -> list[float]:
     """``values`` (one per channel) with the silent channels' entries NaN (sent as SNA)."""
     for i in silent:
@@ -159,9 +158,9 @@ class EmulatorSummary(NodeSummary):
                 ),
                 f"  lockstep timeouts {self.lockstep_timeouts}" if self.lockstep_timeouts else "",
                 f"  periods replayed after overruns {self.replayed_ticks} (no sensor frames sent for them)"
-                if self.replayed_ticks else "",
-                f"  periods passed with the held command (not replayed) {self.held_ticks}"
-                if self.held_ticks else "",
+                if self.replayed_ticks
+                else "",
+                f"  periods passed with the held command (not replayed) {self.held_ticks}" if self.held_ticks else "",
             ]
         ).rstrip()
 
@@ -216,7 +215,8 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
         self._next_frame: can.Message | None = None  # read during a replay, due in a later period
         # One compiled transmit path per feedback frame and a buffer for its values, in FEEDBACK_ORDER.
         self._feedback_tx: dict[str, tuple[FrameKernel, FloatArray]] = {
-            name: (self.tx.kernel(name), np.zeros(len(order))) for name, order in FEEDBACK_ORDER.items()}
+            name: (self.tx.kernel(name), np.zeros(len(order))) for name, order in FEEDBACK_ORDER.items()
+        }
         self._modes_seen: tuple[ChannelMode, ...] = ()
         self._raw_seen: list[int] = []
         self._row: np.ndarray | None = None
@@ -382,8 +382,7 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
             state = self.plant.state
         modes = self._raw_modes(state.mode)
         if self.truth is not None:
-            self.truth.write(tick, state, self.applied_current_A, modes, self.fail_safe,
-                             tick - self._last_command_tick)
+            self.truth.write(tick, state, self.applied_current_A, modes, self.fail_safe, tick - self._last_command_tick)
         if self.telemetry is not None and self._row is not None:
             self._fill_row(modes)
             self.telemetry.push(tick, tick * self.config.control_period_s, self._row)
@@ -411,8 +410,13 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
     def make_clock(self) -> NodeClock:
         cfg = self.config
         if cfg.lockstep:
-            return LockstepFollower(self, commands=lambda: self.commands, reset=self._lockstep_reset,
-                                    on_timeout=self._lockstep_timeout, idle_exit_s=cfg.idle_exit_s)
+            return LockstepFollower(
+                self,
+                commands=lambda: self.commands,
+                reset=self._lockstep_reset,
+                on_timeout=self._lockstep_timeout,
+                idle_exit_s=cfg.idle_exit_s,
+            )
         return RealtimeClock(cfg.control_period_s, spin_s=cfg.spin_s)
 
     def prepare(self) -> None:
@@ -448,8 +452,10 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
         """No SimStep for ``waited_s``: say so in the log and on the bus (a heartbeat with the fault code)."""
         self.summary.lockstep_timeouts += 1
         self._fault_code = FAULT_LOCKSTEP_TIMEOUT
-        self.log(f"plant emulator: lockstep: no SimStep for {waited_s:g} s at tick {self.summary.ticks} "
-                 "(controller stopped or not started?)")
+        self.log(
+            f"plant emulator: lockstep: no SimStep for {waited_s:g} s at tick {self.summary.ticks} "
+            "(controller stopped or not started?)"
+        )
         heartbeat = heartbeat_values("Act", NODE_DEGRADED, self._fault_code, self.codec)
         self._send(self.tx.message("HeartbeatAct", heartbeat))
 

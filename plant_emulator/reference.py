@@ -128,8 +128,9 @@ def batch_groups(
     return None, (m0, m1)
 
 
-def batch_correction(buf: FloatArray, row: int, supply_Pa: FloatArray, sqrt_nominal: FloatArray,
-                     out: FloatArray, work: FloatArray) -> None:
+def batch_correction(
+    buf: FloatArray, row: int, supply_Pa: FloatArray, sqrt_nominal: FloatArray, out: FloatArray, work: FloatArray
+) -> None:
     """Orifice correction ``g = xv (sqrt(max(0, Ps - sgn(xv) P)) - sqrt(Ps_nom))`` of every rig, from row ``row``."""
     read = buf[PP_READ[row]]
     P, xv = read[:N_CHANNELS], read[N_CHANNELS:]
@@ -191,8 +192,9 @@ class ReferencePlant(Plant):
         currents = (c1 + b1, c2 + b2, c3 + b3)
         for view in self._inputs:
             view[:N_CHANNELS] = currents
-        self._cur = plant_substeps(self._buf, self._cur, n, self._step_a, self._step_b, self._supply,
-                                   self._sqrt_nominal, restart)
+        self._cur = plant_substeps(
+            self._buf, self._cur, n, self._step_a, self._step_b, self._supply, self._sqrt_nominal, restart
+        )
 
 
 class ReferenceBatchPlant(BatchPlant):
@@ -204,8 +206,9 @@ class ReferenceBatchPlant(BatchPlant):
             self._reference_key = list(self._configs)
             self._reference_mats = batch_groups(self.params_list, self._configs, self.substep_s)
         groups, stacked = self._reference_mats
-        self._cur = batch_substeps(self._buf, self._cur, n, groups, stacked, self._supply, self._sqrt_nominal,
-                                   self._restart)
+        self._cur = batch_substeps(
+            self._buf, self._cur, n, groups, stacked, self._supply, self._sqrt_nominal, self._restart
+        )
 
     _reference_key: list[RigConfig] | None = None
     _reference_mats: tuple[Groups | None, tuple[FloatArray, FloatArray] | None] = (None, None)
@@ -244,5 +247,12 @@ def measure(model: SensorModel, state: PlantState, t_s: float) -> Measurement:
         if i not in model._stuck:
             model._stuck[i] = float(reading[i])
         reading[i] = model._stuck[i]
-    return Measurement(float(t_s), reading[0:3].copy(), reading[3:6].copy(), reading[6:9].copy(),
-                       reading[9:12].copy(), float(reading[12]), float(reading[13]))
+    return Measurement(
+        float(t_s),
+        reading[0:3].copy(),
+        reading[3:6].copy(),
+        reading[6:9].copy(),
+        reading[9:12].copy(),
+        float(reading[12]),
+        float(reading[13]),
+    )

@@ -137,9 +137,21 @@ class SensorModel:
             ids[0, n_faults], ids[1, n_faults], values[n_faults] = kind, i, value
             n_faults += 1
         reading = np.empty(N_SENSORS)
-        sensor_readings(state.force_N, state.position_m, state.load_pressure_Pa, state.spool_m,
-                        float(state.theta_rad), float(state.theta_dot_rad_s), t_s, self._spec, noise, ids, values,
-                        n_faults, reading)
+        sensor_readings(
+            state.force_N,
+            state.position_m,
+            state.load_pressure_Pa,
+            state.spool_m,
+            float(state.theta_rad),
+            float(state.theta_dot_rad_s),
+            t_s,
+            self._spec,
+            noise,
+            ids,
+            values,
+            n_faults,
+            reading,
+        )
         if self._stuck or stuck_now:
             for i in list(self._stuck):
                 if i not in stuck_now:

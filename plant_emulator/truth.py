@@ -44,7 +44,8 @@ TRUTH_COLUMNS: tuple[str, ...] = (
     "fail_safe1",
     "fail_safe2",
     "fail_safe3",
-    "M_L", "cmd_age",
+    "M_L",
+    "cmd_age",
 )
 """Units: s, rad, rad/s, m, m/s, Pa, m, N, A, N m; modes as the DBC's raw values; ``cmd_age``: periods
 since the last valid current command (0: one arrived for this tick)."""

@@ -35,8 +35,9 @@ CONTRACTS = (
 def _lint_imports(root: Path) -> subprocess.CompletedProcess[str]:
     """``lint-imports`` on the packages under ``root`` with the contracts of ``root/pyproject.toml``."""
     env = {**os.environ, "PYTHONPATH": str(root)}
-    return subprocess.run([str(LINT_IMPORTS), "--no-cache"], cwd=root, env=env, capture_output=True, text=True,
-                          timeout=120)
+    return subprocess.run(
+        [str(LINT_IMPORTS), "--no-cache"], cwd=root, env=env, capture_output=True, text=True, timeout=120
+    )
 
 
 def _copy_tree(tmp_path: Path) -> Path:
@@ -72,12 +73,16 @@ def test_a_forbidden_import_breaks_its_contract(tmp_path: Path) -> None:
     # One forbidden import per contract; the control one is inside a function (lazy imports count).
     _append(root, "plant_emulator.truth", "from hil.control import settings as _settings")
     _append(root, "hil.wire.schedule", "from plant_emulator import truth as _truth")
-    _append(root, "hil.control.sync_law", """
+    _append(
+        root,
+        "hil.control.sync_law",
+        """
         def _lazy_bus() -> object:
             import can
 
             return can
-        """)
+        """,
+    )
     _append(root, "hil.rig.clock", "from hil.runtime import hygiene as _hygiene")
     _append(root, "hil.params", "from hil.rig import clock as _clock")
     _append(root, "hil.sim", "from hil.cli import results as _results")
@@ -91,12 +96,16 @@ def test_a_forbidden_import_breaks_its_contract(tmp_path: Path) -> None:
 
 def test_a_type_checking_import_breaks_nothing(tmp_path: Path) -> None:
     root = _copy_tree(tmp_path)
-    _append(root, "hil.params", """
+    _append(
+        root,
+        "hil.params",
+        """
         from typing import TYPE_CHECKING
 
         if TYPE_CHECKING:
             from plant_emulator.model import Plant
-        """)
+        """,
+    )
     result = _lint_imports(root)
     assert result.returncode == 0, result.stdout + result.stderr
 
@@ -176,8 +185,9 @@ print(json.dumps({"code": code, "modules": sorted(sys.modules)}))
 
 
 def _modules_after(*argv: str, cwd: Path) -> tuple[int, list[str]]:
-    result = subprocess.run([sys.executable, "-c", _REPORT, *argv], cwd=cwd, capture_output=True, text=True,
-                            timeout=300)
+    result = subprocess.run(
+        [sys.executable, "-c", _REPORT, *argv], cwd=cwd, capture_output=True, text=True, timeout=300
+    )
     report = json.loads(result.stdout.strip().splitlines()[-1])
     return int(report["code"]), list(report["modules"])
 
@@ -219,17 +229,37 @@ def realtime_design(tmp_path_factory: pytest.TempPathFactory) -> Path:
     from hil.cli import main
 
     path = tmp_path_factory.mktemp("design") / "paper.npz"
-    assert main(["design", "--scenario", "paper", "--law", "paper", "--set", "transport_delay_ticks=1",
-                 "--save", str(path)]) == 0
+    assert (
+        main(
+            ["design", "--scenario", "paper", "--law", "paper", "--set", "transport_delay_ticks=1", "--save", str(path)]
+        )
+        == 0
+    )
     return path
 
 
 def _controller_run(tmp_path: Path, *extra: str) -> list[str]:
     """``hil controller`` on a python-can bus with no actuators on it: it starts, waits, gives up, reports."""
     code, modules = _modules_after(
-        "controller", "-i", "virtual", "-c", f"arch-{os.getpid()}", "--scenario", "paper", "--law", "paper",
-        "--duration", "0.05", "--startup-timeout", "0.2", "--rerun", "none", "--run-dir", str(tmp_path / "run"),
-        *extra, cwd=tmp_path,
+        "controller",
+        "-i",
+        "virtual",
+        "-c",
+        f"arch-{os.getpid()}",
+        "--scenario",
+        "paper",
+        "--law",
+        "paper",
+        "--duration",
+        "0.05",
+        "--startup-timeout",
+        "0.2",
+        "--rerun",
+        "none",
+        "--run-dir",
+        str(tmp_path / "run"),
+        *extra,
+        cwd=tmp_path,
     )
     assert code == 0
     assert "hil.runtime.controller_node" in modules

@@ -78,8 +78,9 @@ def save_designs(folder: Path) -> list[str]:
     folder.mkdir(parents=True, exist_ok=True)
     saved = []
     for name, args in TIER_DESIGNS.items():
-        proc = subprocess.run([*hil, "design", *args, "--save", str(folder / f"{name}.npz")],
-                              capture_output=True, text=True, check=False)
+        proc = subprocess.run(
+            [*hil, "design", *args, "--save", str(folder / f"{name}.npz")], capture_output=True, text=True, check=False
+        )
         if proc.returncode != 0:
             raise RuntimeError(f"hil design {' '.join(args)} --save failed: {proc.stderr.strip()[-400:]}")
         saved.append(name)
@@ -91,8 +92,10 @@ def main(argv: list[str]) -> int:
     native = native_socketcan_available()
     if not native and not vm_available():
         missing = "; ".join(vm_status().missing)
-        return unavailable(f"no SocketCAN here and the VM path is not installed (missing: {missing}); "
-                           "get it with `make vcan-setup` (root: apt packages, a kernel) or run `make check`")
+        return unavailable(
+            f"no SocketCAN here and the VM path is not installed (missing: {missing}); "
+            "get it with `make vcan-setup` (root: apt packages, a kernel) or run `make check`"
+        )
     root = project_root()
     rwdir = default_rwdir(root)
     rwdir.mkdir(parents=True, exist_ok=True)
@@ -110,8 +113,11 @@ def main(argv: list[str]) -> int:
         print(f"vcan tier: {exc}", file=sys.stderr)
         return 1
     env.update(cache_env(cache))
-    part("host: numba cache", time.monotonic() - t,
-         f"{len(build.modules)} kernel modules ({', '.join(build.modules) or 'none yet'}) into {cache}")
+    part(
+        "host: numba cache",
+        time.monotonic() - t,
+        f"{len(build.modules)} kernel modules ({', '.join(build.modules) or 'none yet'}) into {cache}",
+    )
 
     t = time.monotonic()
     try:
@@ -121,16 +127,32 @@ def main(argv: list[str]) -> int:
         return 1
     if designs:
         env["HIL_VCAN_DESIGN_DIR"] = str(rwdir / "designs")
-    part("host: designs", time.monotonic() - t,
-         ", ".join(designs) if designs else "none (hil design has no --save yet: the controllers design in the VM)")
+    part(
+        "host: designs",
+        time.monotonic() - t,
+        ", ".join(designs) if designs else "none (hil design has no --save yet: the controllers design in the VM)",
+    )
 
     # No hypothesis plugin: the tier does not use it, and loading it cost some 25 s of the VM's start-up.
-    pytest = [sys.executable, "-m", "pytest", "-p", "no:cacheprovider", "-p", "no:hypothesispytest",
-              "-m", "vcan", "-rA", "-s", "tests/vcan",
-              *(argv or ["--durations=0"])]
+    pytest = [
+        sys.executable,
+        "-m",
+        "pytest",
+        "-p",
+        "no:cacheprovider",
+        "-p",
+        "no:hypothesispytest",
+        "-m",
+        "vcan",
+        "-rA",
+        "-s",
+        "tests/vcan",
+        *(argv or ["--durations=0"]),
+    ]
     try:
-        result = run_in_vcan(pytest, rwdirs=[rwdir], env=env, stream=sys.stdout, status_stream=sys.stderr,
-                             timeout_s=TIER_TIMEOUT_S)
+        result = run_in_vcan(
+            pytest, rwdirs=[rwdir], env=env, stream=sys.stdout, status_stream=sys.stderr, timeout_s=TIER_TIMEOUT_S
+        )
     except VcanUnavailableError as exc:
         return unavailable(str(exc))
     where = "in the VM" if result.used_vm else "natively"

@@ -107,8 +107,20 @@ def started(cmd: list[str], log: Path, env: dict[str, str] | None = None) -> Ite
 
 
 def record_run(run_dir: Path, duration_s: float) -> list[Path]:
-    cmd = [sys.executable, "-m", "hil", "run", "--duration", f"{duration_s:g}", "--run-dir", str(run_dir),
-           "--viewer", "no", "--transport", "virtual"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "hil",
+        "run",
+        "--duration",
+        f"{duration_s:g}",
+        "--run-dir",
+        str(run_dir),
+        "--viewer",
+        "no",
+        "--transport",
+        "virtual",
+    ]
     print("  $ " + " ".join(cmd), flush=True)
     subprocess.run(cmd, cwd=REPO, check=True)
     files = [run_dir / "controller.rrd", run_dir / "plant.rrd"]
@@ -142,8 +154,9 @@ class DevToolsPipe:
 
         print("  $ " + " ".join(cmd), flush=True)
         with log.open("wb") as out:
-            self.proc = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, preexec_fn=wire_fds,
-                                         close_fds=False)
+            self.proc = subprocess.Popen(
+                cmd, stdout=out, stderr=subprocess.STDOUT, preexec_fn=wire_fds, close_fds=False
+            )
         os.close(to_browser_r)
         os.close(from_browser_w)
         self._buffer = b""
@@ -204,21 +217,39 @@ def screenshot_web(files: list[Path], out: Path, wait_s: float, size: tuple[int,
     if chromium is None:
         raise FileNotFoundError("no chromium: apt-get install -y --no-install-recommends chromium")
     web_port, grpc_port = free_port(), free_port()
-    viewer_cmd = [rerun_binary(), "--serve-web", "--bind", "127.0.0.1", "--port", str(grpc_port),
-                  "--web-viewer-port", str(web_port), *map(str, files)]
+    viewer_cmd = [
+        rerun_binary(),
+        "--serve-web",
+        "--bind",
+        "127.0.0.1",
+        "--port",
+        str(grpc_port),
+        "--web-viewer-port",
+        str(web_port),
+        *map(str, files),
+    ]
     with started(viewer_cmd, work / "rerun-web.log"):
         wait_http(f"http://127.0.0.1:{web_port}/", 30.0)
         data_url = f"rerun+http://127.0.0.1:{grpc_port}/proxy"
         page = f"http://127.0.0.1:{web_port}/?url={urllib.parse.quote(data_url, safe='')}"
         profile = Path(tempfile.mkdtemp(prefix="chromium-profile-", dir=work))
-        cmd = [chromium, *CHROMIUM_FLAGS, f"--user-data-dir={profile}", f"--window-size={size[0]},{size[1]}",
-               "--remote-debugging-pipe", "about:blank"]
+        cmd = [
+            chromium,
+            *CHROMIUM_FLAGS,
+            f"--user-data-dir={profile}",
+            f"--window-size={size[0]},{size[1]}",
+            "--remote-debugging-pipe",
+            "about:blank",
+        ]
         browser = DevToolsPipe(cmd, work / "chromium.log")
         try:
             target = browser.call("Target.createTarget", {"url": "about:blank"})["targetId"]
             session = browser.call("Target.attachToTarget", {"targetId": target, "flatten": True})["sessionId"]
-            browser.call("Emulation.setDeviceMetricsOverride",
-                         {"width": size[0], "height": size[1], "deviceScaleFactor": 1, "mobile": False}, session)
+            browser.call(
+                "Emulation.setDeviceMetricsOverride",
+                {"width": size[0], "height": size[1], "deviceScaleFactor": 1, "mobile": False},
+                session,
+            )
             t0 = time.monotonic()
             browser.call("Page.navigate", {"url": page}, session)
             time.sleep(wait_s)
@@ -243,14 +274,28 @@ def screenshot_native(files: list[Path], out: Path, wait_s: float, size: tuple[i
     display = ":97"
     # The X pointer starts at the screen's centre: a screen twice the window's size keeps it off
     # the window (at the top-left corner), so no hover tooltip lands in the picture.
-    with started([xvfb, display, "-screen", "0", f"{2 * size[0] + 100}x{2 * size[1] + 100}x24", "-nolisten", "tcp"],
-                 work / "xvfb.log"):
+    with started(
+        [xvfb, display, "-screen", "0", f"{2 * size[0] + 100}x{2 * size[1] + 100}x24", "-nolisten", "tcp"],
+        work / "xvfb.log",
+    ):
         time.sleep(1.0)
         # Mesa's lavapipe (Debian mesa-vulkan-drivers): its GL driver lacks R32Float render targets.
         env = {**os.environ, "DISPLAY": display}
         env.pop("WAYLAND_DISPLAY", None)
-        cmd = [rerun_binary(), "--window-size", f"{size[0]}x{size[1]}", "--screenshot-to", str(out),
-               "--renderer", "vulkan", "--bind", "127.0.0.1", "--port", str(free_port()), *map(str, files)]
+        cmd = [
+            rerun_binary(),
+            "--window-size",
+            f"{size[0]}x{size[1]}",
+            "--screenshot-to",
+            str(out),
+            "--renderer",
+            "vulkan",
+            "--bind",
+            "127.0.0.1",
+            "--port",
+            str(free_port()),
+            *map(str, files),
+        ]
         with started(cmd, work / "rerun-native.log", env=env) as proc:
             proc.wait(wait_s + 60)
 

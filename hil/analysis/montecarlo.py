@@ -371,4 +371,3 @@ def plot_monte_carlo(result: MonteCarloResult, path: str | Path) -> Path:
     fig.savefig(out, dpi=110)
     plt.close(fig)
     return out
-

@@ -224,14 +224,17 @@ def long_run_section(path: Path = LONG_RUN_JSON) -> str:
             ["RSS at start / end (MB)", f"{rss[0][1]:.1f} / {rss[-1][1]:.1f}"],
             ["RSS growth after warm-up (MB)", f"{data['rss_growth_after_warmup_mb']:.2f}"],
             ["telemetry rows dropped", data.get("telemetry_rows_dropped")],
-            ["CPU steal during the run", "not reported" if data.get("cpu_steal_fraction") is None
-             else f"{100 * data['cpu_steal_fraction']:.1f} %"],
+            [
+                "CPU steal during the run",
+                "not reported"
+                if data.get("cpu_steal_fraction") is None
+                else f"{100 * data['cpu_steal_fraction']:.1f} %",
+            ],
         ]
     except (ValueError, KeyError, TypeError, IndexError) as exc:
         return f"Long run: `{path}` could not be read ({exc}).\n"
     when = _dt.datetime.fromtimestamp(path.stat().st_mtime, _dt.UTC).strftime("%Y-%m-%d %H:%M UTC")
-    return f"From `{path}` (written {when}, machine {data.get('machine')}):\n\n" + markdown_table(
-        ["", "value"], rows)
+    return f"From `{path}` (written {when}, machine {data.get('machine')}):\n\n" + markdown_table(["", "value"], rows)
 
 
 # --------------------------------------------------------------------------- report

@@ -230,4 +230,3 @@ def plot_sweeps(results: Sequence[SweepResult], path: str | Path) -> Path:
     fig.savefig(out, dpi=110)
     plt.close(fig)
     return out
-

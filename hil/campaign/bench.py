@@ -57,28 +57,50 @@ def measure(rigs: int, rounds: int, workers: int, campaign_name: str = "montecar
     campaign = dataclasses.replace(base, draws=rigs)
     plan = build_plan(campaign)
     rig_s = plan.rig_seconds()
-    out: dict[str, Any] = {"campaign": campaign_name, "rigs_per_law": rigs, "runs": plan.n_runs,
-                           "batches": len(plan.batches), "batch_size": campaign.batch_size, "rig_s": rig_s,
-                           "workers": workers, "cpu": _cpu_model(), "cpus": os.cpu_count(), "rounds": []}
+    out: dict[str, Any] = {
+        "campaign": campaign_name,
+        "rigs_per_law": rigs,
+        "runs": plan.n_runs,
+        "batches": len(plan.batches),
+        "batch_size": campaign.batch_size,
+        "rig_s": rig_s,
+        "workers": workers,
+        "cpu": _cpu_model(),
+        "cpus": os.cpu_count(),
+        "rounds": [],
+    }
     for r in range(rounds):
         for mode in ("serial", "cluster"):
             steal0, total0 = _steal_ticks(), _total_ticks()
             with tempfile.TemporaryDirectory(prefix="hil-campaign-bench-") as tmp:
-                s = run_campaign(campaign, tmp, workers=workers if mode == "cluster" else None, progress=False,
-                                 log=lambda _s: None)
+                s = run_campaign(
+                    campaign, tmp, workers=workers if mode == "cluster" else None, progress=False, log=lambda _s: None
+                )
             dt = _total_ticks() - total0
             steal = (_steal_ticks() - steal0) / dt if dt > 0 else float("nan")
             n_tasks = len(s.executed_batches)
             per_task = s.compute_s / n_tasks
             overhead_per_task = max(s.wall_s * s.n_workers - s.compute_s, 0.0) / n_tasks
-            row = {"round": r + 1, "mode": mode, "wall_s": s.wall_s, "startup_s": s.startup_s,
-                   "compute_s": s.compute_s, "n_workers": s.n_workers, "rig_s_per_s": rig_s / s.wall_s,
-                   "overhead": s.overhead, "task_s": per_task, "overhead_per_task_s": overhead_per_task,
-                   "steal": steal}
+            row = {
+                "round": r + 1,
+                "mode": mode,
+                "wall_s": s.wall_s,
+                "startup_s": s.startup_s,
+                "compute_s": s.compute_s,
+                "n_workers": s.n_workers,
+                "rig_s_per_s": rig_s / s.wall_s,
+                "overhead": s.overhead,
+                "task_s": per_task,
+                "overhead_per_task_s": overhead_per_task,
+                "steal": steal,
+            }
             out["rounds"].append(row)
-            print(f"round {r + 1} {mode:7s}: {s.wall_s:7.1f} s wall (+{s.startup_s:.1f} s start), "
-                  f"{row['rig_s_per_s']:6.2f} rig-s/s, {s.n_workers} worker(s), overhead {s.overhead * 100:5.1f} %, "
-                  f"task {per_task:.3f} s, steal {steal * 100:.1f} %", flush=True)
+            print(
+                f"round {r + 1} {mode:7s}: {s.wall_s:7.1f} s wall (+{s.startup_s:.1f} s start), "
+                f"{row['rig_s_per_s']:6.2f} rig-s/s, {s.n_workers} worker(s), overhead {s.overhead * 100:5.1f} %, "
+                f"task {per_task:.3f} s, steal {steal * 100:.1f} %",
+                flush=True,
+            )
     # one core's cost of a task: the serial rounds' (a cluster worker shares its core with the others here);
     # what a task costs beyond its compute: the cluster rounds'
     task_s = statistics.median(x["task_s"] for x in out["rounds"] if x["mode"] == "serial")
@@ -86,9 +108,11 @@ def measure(rigs: int, rounds: int, workers: int, campaign_name: str = "montecar
     rig_s_per_task = rig_s / len(plan.batches)
     out["projection"] = {str(n): n * rig_s_per_task / (task_s + over_s) for n in (1, 2, 8, 32, 128)}
     out["task_s"], out["overhead_per_task_s"], out["rig_s_per_task"] = task_s, over_s, rig_s_per_task
-    print(f"per task: {task_s:.3f} s compute, {over_s * 1e3:.1f} ms overhead, {rig_s_per_task:.1f} rig-s; "
-          "projection (rig-s/s on N workers, one core each): "
-          + ", ".join(f"N={n}: {v:.1f}" for n, v in out["projection"].items()))
+    print(
+        f"per task: {task_s:.3f} s compute, {over_s * 1e3:.1f} ms overhead, {rig_s_per_task:.1f} rig-s; "
+        "projection (rig-s/s on N workers, one core each): "
+        + ", ".join(f"N={n}: {v:.1f}" for n, v in out["projection"].items())
+    )
     print(f"CPU: {out['cpu']} ({out['cpus']} cores)")
     return out
 

@@ -45,8 +45,9 @@ def estimate(plan: Plan, calibration_duration_s: float = 0.05, probe_rigs: int |
         batches = [b for b in plan.batches if b.scenario_ref == ref]
         runs = [r for b in batches if b.law == batches[0].law for r in b.runs]
         step = max(1, len(runs) // probe_rigs)
-        probe = dataclasses.replace(batches[0], runs=tuple(runs[::step][:probe_rigs]),
-                                    duration_s=calibration_duration_s)
+        probe = dataclasses.replace(
+            batches[0], runs=tuple(runs[::step][:probe_rigs]), duration_s=calibration_duration_s
+        )
         run_batch_spec(probe)  # warm: design, imports, caches
         t0 = time.perf_counter()
         run_batch_spec(probe)

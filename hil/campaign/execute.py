@@ -138,8 +138,11 @@ def _input_row(batch: BatchSpec, run: RunSpec, fault_cols: list[str]) -> dict[st
 def run_batch_spec(batch: BatchSpec, fault_cols: list[str] | None = None) -> dict[str, Any]:
     """Run one batch; returns ``{"batch", "rows", "wall_s", "worker"}`` (one row per run, plan order)."""
     t0 = time.perf_counter()
-    cols = fault_cols if fault_cols is not None else sorted({f"fault_{k}" for r in batch.runs for k in r.fault_table
-                                                              if k not in ("kind", "channel", "sensor")})
+    cols = (
+        fault_cols
+        if fault_cols is not None
+        else sorted({f"fault_{k}" for r in batch.runs for k in r.fault_table if k not in ("kind", "channel", "sensor")})
+    )
     s = _setup(batch.scenario_ref, batch.law, batch.duration_s)
     rows = [_input_row(batch, run, cols) for run in batch.runs]
     if s.design is None:
@@ -247,7 +250,6 @@ def interleaved(batches: list[BatchSpec]) -> list[BatchSpec]:
     return out
 
 
-
 @dataclass
 class CampaignSummary:
     """What a ``run`` did.
@@ -351,8 +353,9 @@ def run_campaign(
         finally:
             summary.wall_s = time.perf_counter() - t0
     else:
-        _run_on_dask(todo, fault_cols, record, summary, workers=workers, scheduler=scheduler, say=say,
-                     on_started=bar.restart)
+        _run_on_dask(
+            todo, fault_cols, record, summary, workers=workers, scheduler=scheduler, say=say, on_started=bar.restart
+        )
     return summary
 
 
@@ -379,8 +382,9 @@ def _run_on_dask(
     if scheduler is None:
         assert workers
         # everything on loopback: the scheduler, the workers, the dashboard
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host=LOOPBACK,
-                               dashboard_address=f"{LOOPBACK}:0")
+        cluster = LocalCluster(
+            n_workers=workers, threads_per_worker=1, processes=True, host=LOOPBACK, dashboard_address=f"{LOOPBACK}:0"
+        )
     client = Client(cluster if cluster is not None else scheduler)
     try:
         if scheduler is not None:
@@ -394,8 +398,10 @@ def _run_on_dask(
         on_started()
         tag = uuid.uuid4().hex[:8]  # task keys of this call: unique on a shared scheduler
         t0 = time.perf_counter()
-        futures = [client.submit(run_batch_spec, b, fault_cols, pure=False, key=f"campaign-batch-{b.index}-{tag}")
-                   for b in todo]
+        futures = [
+            client.submit(run_batch_spec, b, fault_cols, pure=False, key=f"campaign-batch-{b.index}-{tag}")
+            for b in todo
+        ]
         try:
             for fut in as_completed(futures):
                 record(fut.result())
@@ -430,8 +436,9 @@ def find_run(campaign: Campaign, key: str) -> tuple[BatchSpec, RunSpec]:
     raise CampaignError(campaign.source, "", f"no run with key {key!r} in this campaign")
 
 
-def _run_alone(batch: BatchSpec, run: RunSpec, s: _Setup, faults: Any,
-               model: Any) -> tuple[Any, bool, bool, dict[str, Any]]:
+def _run_alone(
+    batch: BatchSpec, run: RunSpec, s: _Setup, faults: Any, model: Any
+) -> tuple[Any, bool, bool, dict[str, Any]]:
     """One run in :func:`hil.sim.run_closed_loop` (one :class:`Plant`, the rig's health monitor):
     ``(SimResult or None, diverged, stable, metrics)``."""
     from hil.control.registry import make_law
@@ -442,9 +449,15 @@ def _run_alone(batch: BatchSpec, run: RunSpec, s: _Setup, faults: Any,
     plant = Plant(run.params, faults=faults)
     plant.reset()
     try:
-        result = run_closed_loop(plant, make_law(batch.law, s.design), s.sim.reference, duration_s=s.sim.duration_s,
-                                 control_period_s=s.sim.control_period_s,
-                                 measure=model.measure if model is not None else None, scenario_name=run.scenario)
+        result = run_closed_loop(
+            plant,
+            make_law(batch.law, s.design),
+            s.sim.reference,
+            duration_s=s.sim.duration_s,
+            control_period_s=s.sim.control_period_s,
+            measure=model.measure if model is not None else None,
+            scenario_name=run.scenario,
+        )
     except SimError:
         return None, True, False, dict.fromkeys(METRIC_NAMES)
     m = result.metrics()

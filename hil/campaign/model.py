@@ -416,8 +416,18 @@ def parse_campaign(text: str, *, source: str = "<string>", base_dir: Path | None
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise r.error("", f"not valid TOML: {exc}") from exc
-    known = {"name", "description", "scenarios", "laws", "seeds", "duration_s", "batch_size", "draws", "fault",
-             "criteria"}
+    known = {
+        "name",
+        "description",
+        "scenarios",
+        "laws",
+        "seeds",
+        "duration_s",
+        "batch_size",
+        "draws",
+        "fault",
+        "criteria",
+    }
     r.finish("", data, known)
     default_name = Path(source).stem if source and not source.startswith("<") else "campaign"
     name = r.string("name", data.get("name", default_name))

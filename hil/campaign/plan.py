@@ -92,12 +92,16 @@ def draw_rig(base: RigParameters, campaign: Campaign, seed: int, draw: int) -> R
     rng = np.random.default_rng([seed, draw])
     channels = []
     for ch in base.channels:
-        changes = {k: max(_apply(getattr(ch, k), tol, rng), 1e-3 * getattr(ch, k))
-                   for k, tol in campaign.channel_tolerances.items()}
+        changes = {
+            k: max(_apply(getattr(ch, k), tol, rng), 1e-3 * getattr(ch, k))
+            for k, tol in campaign.channel_tolerances.items()
+        }
         channels.append(dataclasses.replace(ch, **changes))
     rud = base.rudder
-    r_changes = {k: max(_apply(getattr(rud, k), tol, rng), 1e-3 * getattr(rud, k))
-                 for k, tol in campaign.rudder_tolerances.items()}
+    r_changes = {
+        k: max(_apply(getattr(rud, k), tol, rng), 1e-3 * getattr(rud, k))
+        for k, tol in campaign.rudder_tolerances.items()
+    }
     return RigParameters(channels=tuple(channels), rudder=dataclasses.replace(rud, **r_changes))
 
 

@@ -73,8 +73,10 @@ def _plot_spreads(rows: Sequence[dict[str, Any]], laws: list[str], faults: list[
     plt = _pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(11.0, 4.2))
     width = 0.8 / max(len(faults), 1)
-    for ax, metric, title in ((axes[0], "peak_force_spread_N", "peak force spread"),
-                              (axes[1], "final_force_spread_N", "final force spread")):
+    for ax, metric, title in (
+        (axes[0], "peak_force_spread_N", "peak force spread"),
+        (axes[1], "final_force_spread_N", "final force spread"),
+    ):
         for j, fault in enumerate(faults):
             data, pos = [], []
             for i, law in enumerate(laws):
@@ -84,8 +86,15 @@ def _plot_spreads(rows: Sequence[dict[str, Any]], laws: list[str], faults: list[
                     data.append(v)
                     pos.append(i + (j - (len(faults) - 1) / 2) * width)
             if data:
-                bp = ax.boxplot(data, positions=pos, widths=width * 0.9, whis=(5, 95), showfliers=True,
-                                patch_artist=True, manage_ticks=False)
+                bp = ax.boxplot(
+                    data,
+                    positions=pos,
+                    widths=width * 0.9,
+                    whis=(5, 95),
+                    showfliers=True,
+                    patch_artist=True,
+                    manage_ticks=False,
+                )
                 colour = f"C{j}"
                 for box in bp["boxes"]:
                     box.set_facecolor(colour)
@@ -165,8 +174,16 @@ def write_report(out_dir: str | Path, *, worst: int = 10) -> Path:
     ]
     body = []
     for r in worst_runs(rows, worst):
-        body.append([r["run_key"], r["verdict"], r["reasons"] or "-", r["peak_force_spread_N"],
-                     r["final_force_spread_N"], f"`{replay_command(out, r['run_key'])}`"])
+        body.append(
+            [
+                r["run_key"],
+                r["verdict"],
+                r["reasons"] or "-",
+                r["peak_force_spread_N"],
+                r["final_force_spread_N"],
+                f"`{replay_command(out, r['run_key'])}`",
+            ]
+        )
     lines.append(markdown_table(["run", "verdict", "why", "peak spread (N)", "final spread (N)", "replay"], body))
     path = out / REPORT
     path.write_text("\n".join(line for line in lines if line))
@@ -177,17 +194,49 @@ def _spread_table(rows: Sequence[dict[str, Any]], laws: list[str], faults: list[
     body = []
     for law in laws:
         for fault in faults:
-            peak = np.array([r["peak_force_spread_N"] for r in rows
-                             if r["law"] == law and r["fault"] == fault and r["peak_force_spread_N"] is not None])
-            final = np.array([r["final_force_spread_N"] for r in rows
-                              if r["law"] == law and r["fault"] == fault and r["final_force_spread_N"] is not None])
+            peak = np.array(
+                [
+                    r["peak_force_spread_N"]
+                    for r in rows
+                    if r["law"] == law and r["fault"] == fault and r["peak_force_spread_N"] is not None
+                ]
+            )
+            final = np.array(
+                [
+                    r["final_force_spread_N"]
+                    for r in rows
+                    if r["law"] == law and r["fault"] == fault and r["final_force_spread_N"] is not None
+                ]
+            )
             if peak.size == 0:
                 continue
-            body.append([law, fault, peak.size, float(np.percentile(peak, 50)), float(np.percentile(peak, 95)),
-                         float(peak.max()), float(np.percentile(final, 50)), float(np.percentile(final, 95)),
-                         float(final.max())])
-    return markdown_table(["law", "fault", "runs", "peak p50 (N)", "peak p95 (N)", "peak max (N)",
-                           "final p50 (N)", "final p95 (N)", "final max (N)"], body)
+            body.append(
+                [
+                    law,
+                    fault,
+                    peak.size,
+                    float(np.percentile(peak, 50)),
+                    float(np.percentile(peak, 95)),
+                    float(peak.max()),
+                    float(np.percentile(final, 50)),
+                    float(np.percentile(final, 95)),
+                    float(final.max()),
+                ]
+            )
+    return markdown_table(
+        [
+            "law",
+            "fault",
+            "runs",
+            "peak p50 (N)",
+            "peak p95 (N)",
+            "peak max (N)",
+            "final p50 (N)",
+            "final p95 (N)",
+            "final max (N)",
+        ],
+        body,
+    )
 
 
 __all__ = ["pass_table", "replay_command", "worst_runs", "write_report"]

@@ -143,8 +143,11 @@ class ResultsWriter:
             manifest = json.loads(manifest_path.read_text())
             if manifest.get("sha256") != campaign.text_sha256:
                 raise CampaignError(
-                    campaign.source, "", f"{self.out} holds results of a different campaign file "
-                    f"({manifest.get('source')}); use another --out")
+                    campaign.source,
+                    "",
+                    f"{self.out} holds results of a different campaign file "
+                    f"({manifest.get('source')}); use another --out",
+                )
         if existing and not resume:
             raise CampaignError(
                 campaign.source, "", f"{self.out} already holds results: pass --resume or another --out"
@@ -153,13 +156,19 @@ class ResultsWriter:
         for tmp in self.parts.glob("*.tmp"):
             tmp.unlink()  # a write that an interruption cut short: its batch is re-run
         (self.out / CAMPAIGN_COPY).write_text(campaign.text)
-        manifest_path.write_text(json.dumps({
-            "name": campaign.name,
-            "source": campaign.source,
-            "sha256": campaign.text_sha256,
-            "n_runs": campaign.n_runs,
-            "n_batches": n_batches,
-        }, indent=2) + "\n")
+        manifest_path.write_text(
+            json.dumps(
+                {
+                    "name": campaign.name,
+                    "source": campaign.source,
+                    "sha256": campaign.text_sha256,
+                    "n_runs": campaign.n_runs,
+                    "n_batches": n_batches,
+                },
+                indent=2,
+            )
+            + "\n"
+        )
         self.done: set[str] = {r["run_key"] for r in read_rows(self.out, ["run_key"])}
 
     def write(self, batch: int, rows: Iterable[Mapping[str, Any]]) -> int:
@@ -186,5 +195,11 @@ class ResultsWriter:
         return len(new)
 
 
-__all__ = ["ResultsWriter", "fault_parameter_columns", "load_results_campaign", "parameter_columns", "read_rows",
-           "schema"]
+__all__ = [
+    "ResultsWriter",
+    "fault_parameter_columns",
+    "load_results_campaign",
+    "parameter_columns",
+    "read_rows",
+    "schema",
+]

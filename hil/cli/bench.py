@@ -32,31 +32,56 @@ def register(subparsers: Any) -> None:
     sub = parser.add_subparsers(dest="bench_command", metavar="WHAT")
     sub.required = True
     loop = sub.add_parser("loop", help="1 kHz loop against the emulator over the in-process bus")
-    loop.add_argument("--duration", type=float, default=10.0,
-                      help="seconds of rig (default 10); the bare-loop floor runs as long again, in alternated rounds")
-    loop.add_argument("--round", type=float, default=2.0, dest="round_s",
-                      help="seconds per round: rig and bare loop alternate in rounds this long (default 2)")
+    loop.add_argument(
+        "--duration",
+        type=float,
+        default=10.0,
+        help="seconds of rig (default 10); the bare-loop floor runs as long again, in alternated rounds",
+    )
+    loop.add_argument(
+        "--round",
+        type=float,
+        default=2.0,
+        dest="round_s",
+        help="seconds per round: rig and bare loop alternate in rounds this long (default 2)",
+    )
     loop.add_argument("--no-floor", action="store_true", help="rig only, in one round (no bare-loop floor)")
-    loop.add_argument("--bus", choices=("loopback", "virtual"), default="loopback",
-                      help="in-process bus: the rig's loopback (default, as hil run) or python-can's virtual "
-                           "(which copies every frame)")
+    loop.add_argument(
+        "--bus",
+        choices=("loopback", "virtual"),
+        default="loopback",
+        help="in-process bus: the rig's loopback (default, as hil run) or python-can's virtual "
+        "(which copies every frame)",
+    )
     loop.add_argument("--law", default="paper")
     loop.add_argument("--scenario", default="paper")
     loop.add_argument("--no-telemetry", action="store_true", help="run without the Rerun publisher")
-    loop.add_argument("--telemetry-mode", choices=("process", "thread", "buffers-only"), default="process",
-                      help="publisher in its own process (default), in a thread of the loop's process (the old way), "
-                           "or no publisher at all (rows fill the buffers and wrap: the tick's own telemetry cost)")
+    loop.add_argument(
+        "--telemetry-mode",
+        choices=("process", "thread", "buffers-only"),
+        default="process",
+        help="publisher in its own process (default), in a thread of the loop's process (the old way), "
+        "or no publisher at all (rows fill the buffers and wrap: the tick's own telemetry cost)",
+    )
     loop.add_argument("--memory-every", type=float, default=10.0, help="sample RSS every S seconds")
     loop.add_argument("--json", type=Path, default=None, help="also write the results here")
-    loop.add_argument("--fifo", type=int, default=None, metavar="PRIO",
-                      help="run the loop under SCHED_FIFO at this priority (needs root; reported)")
+    loop.add_argument(
+        "--fifo",
+        type=int,
+        default=None,
+        metavar="PRIO",
+        help="run the loop under SCHED_FIFO at this priority (needs root; reported)",
+    )
     loop.add_argument("--cpu", type=int, default=None, help="pin the loop to this CPU (reported)")
     loop.set_defaults(func=run_loop)
     codec = sub.add_parser("codec", help="codec encode/decode cost")
     codec.add_argument("--json", type=Path, default=None)
     codec.set_defaults(func=run_codec)
-    sock = sub.add_parser("socketcan", help="frame send/receive cost on SocketCAN: python-can's bus against its raw "
-                                            "socket (needs vcan0: run it in 'hil vcan run')")
+    sock = sub.add_parser(
+        "socketcan",
+        help="frame send/receive cost on SocketCAN: python-can's bus against its raw "
+        "socket (needs vcan0: run it in 'hil vcan run')",
+    )
     sock.add_argument("-c", "--channel", default="vcan0")
     sock.add_argument("-n", "--frames", type=int, default=500, help="frames per measurement (default 500)")
     sock.add_argument("--json", type=Path, default=None)
@@ -84,8 +109,13 @@ def steal_fraction(before: Any, after: Any) -> float | None:
 def machine() -> dict[str, Any]:
     import platform
 
-    return {"python": platform.python_version(), "machine": platform.machine(), "cpus": os.cpu_count(),
-            "system": f"{platform.system()} {platform.release()}", "load_avg": os.getloadavg()}
+    return {
+        "python": platform.python_version(),
+        "machine": platform.machine(),
+        "cpus": os.cpu_count(),
+        "system": f"{platform.system()} {platform.release()}",
+        "load_avg": os.getloadavg(),
+    }
 
 
 def run_loop(args: argparse.Namespace) -> int:
@@ -142,22 +172,39 @@ def run_loop(args: argparse.Namespace) -> int:
             buffers[i] = TickBuffer(schema, capacity=16384)
             if args.telemetry_mode == "buffers-only":
                 continue
-            publishers.append(TelemetryPublisher([buffers[i]], parse_rerun_spec(f"save:{tmp.name}/{name}.rrd"),
-                                                 recording_id=rid, mode=args.telemetry_mode))
+            publishers.append(
+                TelemetryPublisher(
+                    [buffers[i]],
+                    parse_rerun_spec(f"save:{tmp.name}/{name}.rrd"),
+                    recording_id=rid,
+                    mode=args.telemetry_mode,
+                )
+            )
         for publisher in publishers:  # both publisher processes boot in parallel, then start
             publisher.start()
 
     def rig_round(duration_s: float) -> tuple[Any, Any]:
         """Fresh nodes (and law state) on the same design, buses and telemetry buffers, for one round."""
         law.reset()
-        emulator = EmulatorNode(emu_bus, Plant(scenario.params, faults=scenario.faults),
-                                SensorModel(scenario.params, scenario.sensors, scenario.seed, faults=scenario.faults),
-                                EmulatorConfig(control_period_s=period), telemetry=buffers[1],
-                                events=publishers[1].events if publishers else None, log=lambda s: None)
-        controller = ControllerNode(ctrl_bus, law, scenario.params, reference,
-                                    ControllerConfig(control_period_s=period, duration_s=duration_s),
-                                    telemetry=buffers[0], events=publishers[0].events if publishers else None,
-                                    log=lambda s: None)
+        emulator = EmulatorNode(
+            emu_bus,
+            Plant(scenario.params, faults=scenario.faults),
+            SensorModel(scenario.params, scenario.sensors, scenario.seed, faults=scenario.faults),
+            EmulatorConfig(control_period_s=period),
+            telemetry=buffers[1],
+            events=publishers[1].events if publishers else None,
+            log=lambda s: None,
+        )
+        controller = ControllerNode(
+            ctrl_bus,
+            law,
+            scenario.params,
+            reference,
+            ControllerConfig(control_period_s=period, duration_s=duration_s),
+            telemetry=buffers[0],
+            events=publishers[0].events if publishers else None,
+            log=lambda s: None,
+        )
         run_together(controller, emulator, spin_s=SPIN_S)
         return controller, emulator
 
@@ -227,38 +274,64 @@ def run_loop(args: argparse.Namespace) -> int:
     }
     tmp.cleanup()
     c = summary
-    print(f"hil bench loop: {args.duration:g} s at {1 / period:g} Hz, law {args.law}, in-process bus, "
-          f"telemetry {'off' if args.no_telemetry else f'on (save sinks, publisher {args.telemetry_mode})'}")
+    print(
+        f"hil bench loop: {args.duration:g} s at {1 / period:g} Hz, law {args.law}, in-process bus, "
+        f"telemetry {'off' if args.no_telemetry else f'on (save sinks, publisher {args.telemetry_mode})'}"
+    )
     print(f"  machine: {result['machine']}")
     if steal is not None:
-        print(f"  CPU time stolen by the hypervisor during the run: {100 * steal:.1f} % (deadlines missed because of "
-              "it are the host's, not the loop's; compare runs at similar steal)")
-    print(f"  kernels compiled or loaded before the clock: "
-          f"{', '.join(f'{k} {v:.2f} s' for k, v in compile_s.items()) or 'none'}")
-    print(f"  rig: {len(rounds)} round(s) of {rounds[0]:g} s" + ("" if args.no_floor else ", each followed by the "
-          "bare loop (same clock, same deadlines, no work) as long: the host's floor"))
+        print(
+            f"  CPU time stolen by the hypervisor during the run: {100 * steal:.1f} % (deadlines missed because of "
+            "it are the host's, not the loop's; compare runs at similar steal)"
+        )
+    print(
+        f"  kernels compiled or loaded before the clock: "
+        f"{', '.join(f'{k} {v:.2f} s' for k, v in compile_s.items()) or 'none'}"
+    )
+    print(
+        f"  rig: {len(rounds)} round(s) of {rounds[0]:g} s"
+        + (
+            ""
+            if args.no_floor
+            else ", each followed by the bare loop (same clock, same deadlines, no work) as long: the host's floor"
+        )
+    )
     print(rig_ctrl.format())
-    print(f"  emulator compute p50 {result['emulator']['compute_us']['p50']:.1f} us, "
-          f"p99 {result['emulator']['compute_us']['p99']:.1f} us")
+    print(
+        f"  emulator compute p50 {result['emulator']['compute_us']['p50']:.1f} us, "
+        f"p99 {result['emulator']['compute_us']['p99']:.1f} us"
+    )
     print(f"  overruns {c['overruns']} of {c['ticks']} ticks ({c['overrun_pct']:.3f}%)")
     if result["floor"] is not None:
         f, r = result["floor"], result["floor_ratio"]
-        print(f"  floor (bare loop): overruns {f['overruns']} of {f['ticks']} ticks ({f['overrun_pct']:.3f}%), "
-              f"wake lateness p99 {f['wake_lateness_us']['p99']:.1f} us")
-        print(f"  rig / floor: overrun rate {c['overrun_pct']:.3f}% / {f['overrun_pct']:.3f}% = "
-              f"{_ratio_text(r['overrun_rate'])}, wake lateness p99 {c['wake_lateness_us']['p99']:.1f} / "
-              f"{f['wake_lateness_us']['p99']:.1f} us = {_ratio_text(r['wake_lateness_p99'])}; "
-              f"rig <= 1.2 x floor + 0.01 pp: {'yes' if r['within_floor'] else 'no'}")
-    print(f"  law step ({args.law}), back to back, alternated: compiled {law_step['kernel']:.2f} us, "
-          f"reference {law_step['reference']:.2f} us per call (x{law_step['ratio']:.1f})")
-    print(f"  telemetry cost in tick p50 {c['telemetry_us']['p50']:.1f} us, p99 {c['telemetry_us']['p99']:.1f} us "
-          f"(events + tick scalars + push of the working row), push alone p99 {c['telemetry_push_us']['p99']:.1f} "
-          f"us; rows dropped {result['telemetry_rows_dropped']}")
+        print(
+            f"  floor (bare loop): overruns {f['overruns']} of {f['ticks']} ticks ({f['overrun_pct']:.3f}%), "
+            f"wake lateness p99 {f['wake_lateness_us']['p99']:.1f} us"
+        )
+        print(
+            f"  rig / floor: overrun rate {c['overrun_pct']:.3f}% / {f['overrun_pct']:.3f}% = "
+            f"{_ratio_text(r['overrun_rate'])}, wake lateness p99 {c['wake_lateness_us']['p99']:.1f} / "
+            f"{f['wake_lateness_us']['p99']:.1f} us = {_ratio_text(r['wake_lateness_p99'])}; "
+            f"rig <= 1.2 x floor + 0.01 pp: {'yes' if r['within_floor'] else 'no'}"
+        )
+    print(
+        f"  law step ({args.law}), back to back, alternated: compiled {law_step['kernel']:.2f} us, "
+        f"reference {law_step['reference']:.2f} us per call (x{law_step['ratio']:.1f})"
+    )
+    print(
+        f"  telemetry cost in tick p50 {c['telemetry_us']['p50']:.1f} us, p99 {c['telemetry_us']['p99']:.1f} us "
+        f"(events + tick scalars + push of the working row), push alone p99 {c['telemetry_push_us']['p99']:.1f} "
+        f"us; rows dropped {result['telemetry_rows_dropped']}"
+    )
     if warm is not None:
-        print(f"  the same hand-over with warm caches (5000 back-to-back calls after the run): p50 {warm['p50']:.1f} "
-              f"us, p99 {warm['p99']:.1f} us; in the loop the emulator's tick runs in between, in this thread")
-    print(f"  RSS {rss[0][1]:.1f} MB at start, {rss[-1][1]:.1f} MB at end, growth after warm-up "
-          f"{result['rss_growth_after_warmup_mb']:.2f} MB")
+        print(
+            f"  the same hand-over with warm caches (5000 back-to-back calls after the run): p50 {warm['p50']:.1f} "
+            f"us, p99 {warm['p99']:.1f} us; in the loop the emulator's tick runs in between, in this thread"
+        )
+    print(
+        f"  RSS {rss[0][1]:.1f} MB at start, {rss[-1][1]:.1f} MB at end, growth after warm-up "
+        f"{result['rss_growth_after_warmup_mb']:.2f} MB"
+    )
     if args.json:
         args.json.write_text(json.dumps(result, indent=2, default=float) + "\n")
     return 0
@@ -405,10 +478,12 @@ def run_codec(args: argparse.Namespace) -> int:
         results[name] = row
     print("hil bench codec (best of 3, us per frame, E2E included; compiled layout vs cantools packing):")
     for name, r in results.items():
-        print(f"  {name:<14} {int(r['signals']):2d} signals  encode {r['encode_us']:6.2f} us "
-              f"(cantools {r['cantools_encode_us']:6.2f}, x{r['cantools_encode_us'] / r['encode_us']:.1f})  "
-              f"decode {r['decode_us']:6.2f} us (cantools {r['cantools_decode_us']:6.2f}, "
-              f"x{r['cantools_decode_us'] / r['decode_us']:.1f})")
+        print(
+            f"  {name:<14} {int(r['signals']):2d} signals  encode {r['encode_us']:6.2f} us "
+            f"(cantools {r['cantools_encode_us']:6.2f}, x{r['cantools_encode_us'] / r['encode_us']:.1f})  "
+            f"decode {r['decode_us']:6.2f} us (cantools {r['cantools_decode_us']:6.2f}, "
+            f"x{r['cantools_decode_us'] / r['decode_us']:.1f})"
+        )
     if args.json:
         args.json.write_text(json.dumps({"machine": machine(), "codec": results}, indent=2) + "\n")
     return 0
@@ -425,16 +500,20 @@ def run_socketcan(args: argparse.Namespace) -> int:
         tx_bus = can.Bus(interface="socketcan", channel=args.channel)
         rx_bus = can.Bus(interface="socketcan", channel=args.channel)
     except (OSError, can.CanError) as exc:
-        print(f"hil bench socketcan: cannot open socketcan channel {args.channel!r}: {exc} "
-              "(no SocketCAN here? run it inside the VM: hil vcan run -- python -m hil bench socketcan)")
+        print(
+            f"hil bench socketcan: cannot open socketcan channel {args.channel!r}: {exc} "
+            "(no SocketCAN here? run it inside the VM: hil vcan run -- python -m hil bench socketcan)"
+        )
         return 2
     codec = FrameCodec()
-    msg = codec.encode_message("FbForce", {"Force1": 1e3, "Force2": 2e3, "Force3": 3e3,
-                                           "FailSafe1": 0, "FailSafe2": 0, "FailSafe3": 0})
+    msg = codec.encode_message(
+        "FbForce", {"Force1": 1e3, "Force2": 2e3, "Force3": 3e3, "FailSafe1": 0, "FailSafe2": 0, "FailSafe3": 0}
+    )
     n = args.frames
     paths: dict[str, tuple[FrameIO, FrameIO]] = {
-             "python-can": (BusIO(tx_bus), BusIO(rx_bus)),
-             "raw socket": (RawSocketcanIO(tx_bus), RawSocketcanIO(rx_bus))}
+        "python-can": (BusIO(tx_bus), BusIO(rx_bus)),
+        "raw socket": (RawSocketcanIO(tx_bus), RawSocketcanIO(rx_bus)),
+    }
     best: dict[str, dict[str, float]] = {name: {"send_us": math.inf, "recv_us": math.inf} for name in paths}
     batch = 50  # frames in flight at once: a socket's receive buffer holds a few hundred
     try:
@@ -464,13 +543,18 @@ def run_socketcan(args: argparse.Namespace) -> int:
     base = best["python-can"]
     print(f"hil bench socketcan on {args.channel} (best of 3 rounds of {n} frames, us per frame):")
     for name, r in best.items():
-        print(f"  {name:<11} send {r['send_us']:8.2f} (x{base['send_us'] / r['send_us']:.1f})   "
-              f"receive {r['recv_us']:8.2f} (x{base['recv_us'] / r['recv_us']:.1f})")
-    print("  emulator realtime tick (20 ms period, 5 ms substeps, a reader draining the bus; best of 4 "
-          "alternating rounds of 40 ticks): " + ", ".join(f"{name} {ms:.2f} ms" for name, ms in ticks.items()))
+        print(
+            f"  {name:<11} send {r['send_us']:8.2f} (x{base['send_us'] / r['send_us']:.1f})   "
+            f"receive {r['recv_us']:8.2f} (x{base['recv_us'] / r['recv_us']:.1f})"
+        )
+    print(
+        "  emulator realtime tick (20 ms period, 5 ms substeps, a reader draining the bus; best of 4 "
+        "alternating rounds of 40 ticks): " + ", ".join(f"{name} {ms:.2f} ms" for name, ms in ticks.items())
+    )
     if args.json:
-        args.json.write_text(json.dumps({"machine": machine(), "socketcan": best, "emulator_tick_ms": ticks},
-                                        indent=2) + "\n")
+        args.json.write_text(
+            json.dumps({"machine": machine(), "socketcan": best, "emulator_tick_ms": ticks}, indent=2) + "\n"
+        )
     return 0
 
 
@@ -483,9 +567,13 @@ def _emulator_tick_ms(bus: Any, reader: Any, paths: dict[str, Any]) -> dict[str,
     from plant_emulator.sensors import SensorModel
 
     sc = load_scenario("paper")
-    node = EmulatorNode(bus, Plant(sc.params, substep_s=5e-3, faults=sc.faults),
-                        SensorModel(sc.params, sc.sensors, 1, faults=sc.faults),
-                        EmulatorConfig(control_period_s=0.02), log=lambda s: None)
+    node = EmulatorNode(
+        bus,
+        Plant(sc.params, substep_s=5e-3, faults=sc.faults),
+        SensorModel(sc.params, sc.sensors, 1, faults=sc.faults),
+        EmulatorConfig(control_period_s=0.02),
+        log=lambda s: None,
+    )
     node.start_realtime()
     tick = 0
     best = {name: math.inf for name in paths}
@@ -508,8 +596,7 @@ def _decode_all(codec: Any, frame_id: int, frames: list[bytes]) -> None:
         codec.decode(frame_id, data)
 
 
-_PLANT_FLAGS = ("--json", "--seconds", "--rigs", "--mismatched-rigs", "--batch-seconds", "--repeats",
-                "--sweep-seconds")
+_PLANT_FLAGS = ("--json", "--seconds", "--rigs", "--mismatched-rigs", "--batch-seconds", "--repeats", "--sweep-seconds")
 
 
 def run_plant(args: argparse.Namespace) -> int:
@@ -523,5 +610,3 @@ def run_plant(args: argparse.Namespace) -> int:
     if args.no_startup:
         rest.append("--no-startup")
     return int(bench.main(rest) or 0)
-
-

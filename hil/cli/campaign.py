@@ -29,8 +29,13 @@ def register(subparsers: Any) -> None:
     run.add_argument("campaign", metavar="FILE_OR_NAME")
     run.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder (Parquet dataset)")
     where = run.add_mutually_exclusive_group()
-    where.add_argument("--workers", type=int, default=None, metavar="N",
-                       help="local cluster of N worker processes on 127.0.0.1 (default: the CPU count)")
+    where.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        metavar="N",
+        help="local cluster of N worker processes on 127.0.0.1 (default: the CPU count)",
+    )
     where.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT", help="an existing Dask scheduler")
     where.add_argument("--serial", action="store_true", help="in this process, no Dask")
     run.add_argument("--resume", action="store_true", help="skip the runs already written in DIR")
@@ -63,15 +68,19 @@ def run_plan(args: argparse.Namespace) -> int:
         plan = build_plan(campaign)
     except CampaignError as exc:
         return _fail(exc)
-    print(f"campaign {campaign.name}: {plan.n_runs} runs = {len(campaign.scenarios)} scenarios x "
-          f"{len(campaign.laws)} laws x {campaign.draws} draws x {len(campaign.faults)} faults x "
-          f"{len(campaign.seeds)} seeds")
+    print(
+        f"campaign {campaign.name}: {plan.n_runs} runs = {len(campaign.scenarios)} scenarios x "
+        f"{len(campaign.laws)} laws x {campaign.draws} draws x {len(campaign.faults)} faults x "
+        f"{len(campaign.seeds)} seeds"
+    )
     print(f"{len(plan.batches)} batches of up to {campaign.batch_size} rigs; {plan.rig_seconds():.1f} rig-s simulated")
     if not args.no_estimate:
         est = estimate(plan)
         cpus = os.cpu_count() or 1
-        print(f"estimate: {est.serial_s:.1f} s serial ({est.s_per_rig_s * 1e3:.1f} ms per rig-s, measured on "
-              f"{est.calibration_rigs} rigs here), {est.on_workers(cpus):.1f} s on {cpus} workers")
+        print(
+            f"estimate: {est.serial_s:.1f} s serial ({est.s_per_rig_s * 1e3:.1f} ms per rig-s, measured on "
+            f"{est.calibration_rigs} rigs here), {est.on_workers(cpus):.1f} s on {cpus} workers"
+        )
     return 0
 
 
@@ -88,19 +97,24 @@ def run_run(args: argparse.Namespace) -> int:
     previous = signal.signal(signal.SIGTERM, _raise_interrupt)
     try:
         campaign = load_campaign(args.campaign)
-        summary = run_campaign(campaign, args.out, workers=workers, scheduler=args.scheduler, resume=args.resume,
-                               progress=not args.quiet)
+        summary = run_campaign(
+            campaign, args.out, workers=workers, scheduler=args.scheduler, resume=args.resume, progress=not args.quiet
+        )
     except CampaignError as exc:
         return _fail(exc)
     except KeyboardInterrupt:
-        print(f"hil campaign: interrupted; the finished batches are in {args.out}: continue with --resume",
-              file=sys.stderr)
+        print(
+            f"hil campaign: interrupted; the finished batches are in {args.out}: continue with --resume",
+            file=sys.stderr,
+        )
         return 130
     finally:
         signal.signal(signal.SIGTERM, previous)
-    print(f"{summary.written_runs} runs written, {summary.skipped_runs} already there, "
-          f"{len(summary.executed_batches)} batches in {summary.wall_s:.1f} s on {summary.n_workers} worker(s); "
-          f"scheduling overhead {summary.overhead * 100:.1f} %")
+    print(
+        f"{summary.written_runs} runs written, {summary.skipped_runs} already there, "
+        f"{len(summary.executed_batches)} batches in {summary.wall_s:.1f} s on {summary.n_workers} worker(s); "
+        f"scheduling overhead {summary.overhead * 100:.1f} %"
+    )
     print(f"results: {args.out}/results  (report: hil campaign report {args.out})")
     return 0
 

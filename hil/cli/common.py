@@ -57,8 +57,14 @@ def add_scenario_arguments(parser: argparse.ArgumentParser) -> None:
     """The ``scenario`` group of :func:`hil.node_cli.add_scenario_arguments` plus ``--law`` and ``--set``."""
     group = add_node_scenario_arguments(parser)
     group.add_argument("--law", default=None, choices=LAW_NAMES, help="control law (default: the scenario's)")
-    group.add_argument("--set", dest="settings", action="append", default=[], metavar="KEY=VALUE",
-                       help="controller setting override, repeatable (see `hil design --help-settings`)")
+    group.add_argument(
+        "--set",
+        dest="settings",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="controller setting override, repeatable (see `hil design --help-settings`)",
+    )
 
 
 def parse_settings(items: list[str]) -> dict[str, str]:
@@ -117,8 +123,10 @@ def resolve(args: argparse.Namespace) -> RigSetup:
     base = resolve_scenario(args)
     scenario = base.scenario
     law_name = getattr(args, "law", None) or scenario.controller.law or "paper"
-    overrides: dict[str, Any] = {**dict(scenario.controller.settings),
-                                 **parse_settings(getattr(args, "settings", []) or [])}
+    overrides: dict[str, Any] = {
+        **dict(scenario.controller.settings),
+        **parse_settings(getattr(args, "settings", []) or []),
+    }
     if not getattr(args, "lockstep", False):
         # A realtime rig applies each command one period later: design (and check) for it.
         overrides.setdefault("transport_delay_ticks", 1)
@@ -126,5 +134,6 @@ def resolve(args: argparse.Namespace) -> RigSetup:
         settings = settings_for_law(law_name, overrides)
     except (SettingsError, UnknownLawError) as exc:
         raise SetupError(str(exc)) from exc
-    return RigSetup(base.scenario, base.duration_s, base.reference, base.seed, base.control_period_s,
-                    law_name, settings)
+    return RigSetup(
+        base.scenario, base.duration_s, base.reference, base.seed, base.control_period_s, law_name, settings
+    )

@@ -44,15 +44,31 @@ def _ticks(text: str) -> int:
 def add_controller_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--lockstep", action="store_true", help="advance on the emulator's SimAck (deterministic)")
     parser.add_argument("--period", type=float, default=None, help="control period [s] (default: the scenario's)")
-    parser.add_argument("--failed-after", type=_ticks, default=3, metavar="TICKS",
-                        help="declare a channel failed after this many ticks without valid feedback")
-    parser.add_argument("--implausible-after", type=_ticks, default=3, metavar="CHECKS",
-                        help="declare a channel failed after this many plausibility checks in a row failed "
-                             "(position/angle/force, force/pressure, spool/current)")
-    parser.add_argument("--startup-timeout", type=float, default=30.0, metavar="S",
-                        help="wait this long for the actuators' first feedback (lockstep: reset answer)")
-    parser.add_argument("--auto-readmit", action="store_true",
-                        help="re-admit a recovered channel automatically (default: stays failed)")
+    parser.add_argument(
+        "--failed-after",
+        type=_ticks,
+        default=3,
+        metavar="TICKS",
+        help="declare a channel failed after this many ticks without valid feedback",
+    )
+    parser.add_argument(
+        "--implausible-after",
+        type=_ticks,
+        default=3,
+        metavar="CHECKS",
+        help="declare a channel failed after this many plausibility checks in a row failed "
+        "(position/angle/force, force/pressure, spool/current)",
+    )
+    parser.add_argument(
+        "--startup-timeout",
+        type=float,
+        default=30.0,
+        metavar="S",
+        help="wait this long for the actuators' first feedback (lockstep: reset answer)",
+    )
+    parser.add_argument(
+        "--auto-readmit", action="store_true", help="re-admit a recovered channel automatically (default: stays failed)"
+    )
     rt = parser.add_argument_group("real-time hygiene (each optional, reported at start)")
     rt.add_argument("--no-gc-freeze", action="store_true", help="leave the garbage collector running in the loop")
     rt.add_argument("--fifo", type=int, default=None, metavar="PRIO", help="SCHED_FIFO priority (needs root)")
@@ -60,9 +76,14 @@ def add_controller_arguments(parser: argparse.ArgumentParser) -> None:
     rt.add_argument("--mlockall", action="store_true", help="lock the process's memory")
     rt.add_argument("--spin-us", type=float, default=200.0, help="spin this long before each deadline [us]")
     parser.add_argument("--summary-json", type=Path, default=None, help="write the end-of-run summary here")
-    parser.add_argument("--design", type=Path, default=None, metavar="FILE",
-                        help="run the checked design saved by `hil design --save FILE` (no scipy, no design at "
-                             "start); refused unless made for this law, settings, period and rig")
+    parser.add_argument(
+        "--design",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="run the checked design saved by `hil design --save FILE` (no scipy, no design at "
+        "start); refused unless made for this law, settings, period and rig",
+    )
 
 
 def register(subparsers: Any) -> None:
@@ -101,10 +122,14 @@ def controller_config(args: argparse.Namespace, setup: RigSetup) -> ControllerCo
     from hil.runtime.health import HealthSettings
 
     return ControllerConfig(
-        control_period_s=setup.control_period_s, lockstep=bool(getattr(args, "lockstep", False)),
-        duration_s=setup.duration_s, spin_s=args.spin_us * 1e-6, startup_timeout_s=args.startup_timeout,
-        health=HealthSettings(timeout_ticks=args.failed_after, implausible_count=args.implausible_after,
-                              auto_readmit=args.auto_readmit),
+        control_period_s=setup.control_period_s,
+        lockstep=bool(getattr(args, "lockstep", False)),
+        duration_s=setup.duration_s,
+        spin_s=args.spin_us * 1e-6,
+        startup_timeout_s=args.startup_timeout,
+        health=HealthSettings(
+            timeout_ticks=args.failed_after, implausible_count=args.implausible_after, auto_readmit=args.auto_readmit
+        ),
     )
 
 
@@ -125,14 +150,26 @@ def run(args: argparse.Namespace) -> int:
         return fail("hil controller", exc)
     run_dir = make_run_dir(args, f"{scenario.name}-controller")
     buffer, publisher = start_telemetry(args, "controller", run_dir, "controller.rrd")
-    node = ControllerNode(bus, law, scenario.params, setup.reference, controller_config(args, setup), telemetry=buffer,
-                          events=publisher.events, log=lambda line: print(line, file=sys.stderr, flush=True))
+    node = ControllerNode(
+        bus,
+        law,
+        scenario.params,
+        setup.reference,
+        controller_config(args, setup),
+        telemetry=buffer,
+        events=publisher.events,
+        log=lambda line: print(line, file=sys.stderr, flush=True),
+    )
     install_stop_handlers(node)
     sys.setswitchinterval(2e-4)  # the publisher thread must not hold the GIL across a tick
-    hygiene = apply_hygiene(freeze_gc=not args.no_gc_freeze, fifo_priority=args.fifo, cpu=args.cpu,
-                            lock_memory=args.mlockall)
-    print(f"hil controller: {bus.channel_info}, scenario {scenario.name}, law {setup.law_name}, "
-          f"{'lockstep' if args.lockstep else 'realtime'} at {1 / period:g} Hz, logs in {run_dir}", flush=True)
+    hygiene = apply_hygiene(
+        freeze_gc=not args.no_gc_freeze, fifo_priority=args.fifo, cpu=args.cpu, lock_memory=args.mlockall
+    )
+    print(
+        f"hil controller: {bus.channel_info}, scenario {scenario.name}, law {setup.law_name}, "
+        f"{'lockstep' if args.lockstep else 'realtime'} at {1 / period:g} Hz, logs in {run_dir}",
+        flush=True,
+    )
     print(f"  real-time hygiene: {hygiene.format()}", flush=True)
     try:
         summary = node.run()
@@ -141,8 +178,12 @@ def run(args: argparse.Namespace) -> int:
         stats = publisher.close()
         bus.shutdown()
     print(summary.format(), flush=True)
-    print("  telemetry: off (--rerun none)" if args.rerun.disabled
-          else f"  telemetry: rows sent {stats.rows_sent}, dropped {stats.rows_dropped}", flush=True)
+    print(
+        "  telemetry: off (--rerun none)"
+        if args.rerun.disabled
+        else f"  telemetry: rows sent {stats.rows_sent}, dropped {stats.rows_dropped}",
+        flush=True,
+    )
     if args.summary_json:
         write_json(args.summary_json, summary_dict(summary))
     return 0

@@ -63,13 +63,23 @@ def run_load(args: argparse.Namespace) -> int:
         return 2
     total = total_load(rows)
     if args.json:
-        report = {"bitrate": args.bitrate, "fd": args.fd, "data_bitrate": args.data_bitrate,
-                  "control_period_s": args.period, "total_load": total, "rows": [asdict(r) for r in rows]}
+        report = {
+            "bitrate": args.bitrate,
+            "fd": args.fd,
+            "data_bitrate": args.data_bitrate,
+            "control_period_s": args.period,
+            "total_load": total,
+            "rows": [asdict(r) for r in rows],
+        }
         print(json.dumps(report, indent=2))
     else:
         kind = "CAN FD" if args.fd else "classic CAN"
-        print(f"{kind}, {args.bitrate} bit/s" + (f", data {args.data_bitrate} bit/s" if args.fd else "")
-              + f", control period {args.period * 1e3:g} ms" + (", lockstep" if args.lockstep else ""))
+        print(
+            f"{kind}, {args.bitrate} bit/s"
+            + (f", data {args.data_bitrate} bit/s" if args.fd else "")
+            + f", control period {args.period * 1e3:g} ms"
+            + (", lockstep" if args.lockstep else "")
+        )
         print(format_table(rows, bitrate=args.bitrate, markdown=args.markdown))
     if args.check and total > LOAD_LIMIT:
         print(f"hil dbc load: worst-case load {total:.1%} exceeds {LOAD_LIMIT:.0%}", file=sys.stderr)

@@ -26,9 +26,14 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     parser.add_argument("--law", default="paper", choices=LAW_NAMES, help="law whose coupled loop is checked")
     parser.add_argument("--period", type=float, default=None, help="control period [s] (default: the scenario's)")
     parser.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a controller setting")
-    parser.add_argument("--save", type=Path, default=None, metavar="FILE",
-                        help="also save the checked design (npz + JSON metadata) for `hil controller --design FILE`; "
-                             "a realtime controller designs with --set transport_delay_ticks=1")
+    parser.add_argument(
+        "--save",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="also save the checked design (npz + JSON metadata) for `hil controller --design FILE`; "
+        "a realtime controller designs with --set transport_delay_ticks=1",
+    )
     parser.set_defaults(func=run)
 
 
@@ -110,6 +115,8 @@ def run(args: argparse.Namespace) -> int:
         except OSError as exc:
             print(f"hil design: --save {args.save}: {exc}", file=sys.stderr)
             return 2
-        print(f"saved the checked design of law {args.law} to {args.save} (run it with `hil controller --design "
-              f"{args.save}` and the same scenario, law, period and settings)")
+        print(
+            f"saved the checked design of law {args.law} to {args.save} (run it with `hil controller --design "
+            f"{args.save}` and the same scenario, law, period and settings)"
+        )
     return 0

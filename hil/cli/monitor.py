@@ -235,8 +235,10 @@ class MonitorSummary:
         if self.unknown_ids:
             ids = ", ".join(f"0x{k:X} x{v}" for k, v in sorted(self.unknown_ids.items()))
             lines.append(f"  unknown ids: {ids}")
-        lines.append(f"  bus load ({self.bitrate} bit/s, worst-case stuffing): mean {100 * self.mean_load:.1f}%, "
-                     f"peak {100 * self.peak_load:.1f}% over {LOAD_WINDOW_S:g} s")
+        lines.append(
+            f"  bus load ({self.bitrate} bit/s, worst-case stuffing): mean {100 * self.mean_load:.1f}%, "
+            f"peak {100 * self.peak_load:.1f}% over {LOAD_WINDOW_S:g} s"
+        )
         return "\n".join(lines)
 
 
@@ -332,8 +334,14 @@ class BusMonitor:
         if index == 0:
             s.first_timestamp_s = stamp
         s.last_timestamp_s = stamp
-        shape = (len(msg.data), bool(msg.is_extended_id), bool(msg.is_fd), bool(msg.bitrate_switch),
-                 bool(msg.is_remote_frame), bool(msg.is_error_frame))
+        shape = (
+            len(msg.data),
+            bool(msg.is_extended_id),
+            bool(msg.is_fd),
+            bool(msg.bitrate_switch),
+            bool(msg.is_remote_frame),
+            bool(msg.is_error_frame),
+        )
         wire_s = self._wire_time.get(shape)
         if wire_s is None:
             wire_s = self._wire_time[shape] = frame_time_s(msg, self.bitrate, self.data_bitrate)
@@ -455,8 +463,13 @@ def register(subparsers: Any) -> None:
     parser.add_argument("--dbc", type=Path, default=None, help="DBC file (default: the rig's)")
     parser.add_argument("--duration", type=float, default=None, help="stop after this long [s] (default: until Ctrl-C)")
     parser.add_argument("--max-frames", type=int, default=None, help="stop after this many frames")
-    parser.add_argument("--log", type=Path, default=None, metavar="FILE.log",
-                        help="also write every frame to this candump log (readable by `cantools decode`)")
+    parser.add_argument(
+        "--log",
+        type=Path,
+        default=None,
+        metavar="FILE.log",
+        help="also write every frame to this candump log (readable by `cantools decode`)",
+    )
     parser.add_argument("--summary-json", type=Path, default=None, help="write the end-of-run summary here")
     add_run_dir_argument(parser)
     add_rerun_argument(parser)
@@ -516,19 +529,27 @@ def run(args: argparse.Namespace) -> int:
     schema = bus_schema(codec)
     buffer = TickBuffer(schema, capacity=65536)
     publisher = TelemetryPublisher(
-        [buffer], args.rerun, recording_id=args.recording_id or new_recording_id(),
-        default_save_path=run_dir / "monitor.rrd", blueprint_schemas=[schema],
+        [buffer],
+        args.rerun,
+        recording_id=args.recording_id or new_recording_id(),
+        default_save_path=run_dir / "monitor.rrd",
+        blueprint_schemas=[schema],
     ).start()
     bitrate = int(getattr(args, "bitrate", None) or DEFAULT_BITRATE)
     monitor = BusMonitor(codec, telemetry=buffer, bitrate=bitrate, data_bitrate=getattr(args, "data_bitrate", None))
     stop = threading.Event()
     restore_signals = install_stop_signals(stop)
     where = ", ".join(str(p) for p in publisher.sinks.save_paths) or "no file"
-    print(f"hil monitor: listening on {bus.channel_info}; recording to {where}"
-          + (f"; candump log {args.log}" if args.log else "") + " (Ctrl-C to stop)", flush=True)
+    print(
+        f"hil monitor: listening on {bus.channel_info}; recording to {where}"
+        + (f"; candump log {args.log}" if args.log else "")
+        + " (Ctrl-C to stop)",
+        flush=True,
+    )
     try:
-        summary = monitor_bus(bus, monitor, duration_s=args.duration, max_frames=args.max_frames,
-                              log_writer=log_writer, stop=stop)
+        summary = monitor_bus(
+            bus, monitor, duration_s=args.duration, max_frames=args.max_frames, log_writer=log_writer, stop=stop
+        )
     finally:
         restore_signals()
         stats = publisher.close()

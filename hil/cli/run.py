@@ -37,11 +37,19 @@ def register(subparsers: Any) -> None:
     parser = subparsers.add_parser("run", help="run the closed loop (controller + plant emulator) with its dashboard")
     add_scenario_arguments(parser)
     add_run_dir_argument(parser)
-    parser.add_argument("--transport", choices=("auto", "virtual", "vcan"), default="auto",
-                        help="auto: two processes on vcan0 when the host has it, else the in-process bus")
+    parser.add_argument(
+        "--transport",
+        choices=("auto", "virtual", "vcan"),
+        default="auto",
+        help="auto: two processes on vcan0 when the host has it, else the in-process bus",
+    )
     parser.add_argument("--channel", default="vcan0", help="SocketCAN channel for --transport vcan (default vcan0)")
-    parser.add_argument("--viewer", choices=("auto", "yes", "no"), default="auto",
-                        help="open the Rerun viewer at the end (auto: when a display exists)")
+    parser.add_argument(
+        "--viewer",
+        choices=("auto", "yes", "no"),
+        default="auto",
+        help="open the Rerun viewer at the end (auto: when a display exists)",
+    )
     add_controller_arguments(parser)
     add_rerun_argument(parser)
     parser.set_defaults(func=run)
@@ -72,10 +80,12 @@ def run(args: argparse.Namespace) -> int:
     if transport == "auto":
         transport = "vcan" if native_vcan_available(args.channel) else "virtual"
         if transport == "virtual":
-            print(f"hil run: no SocketCAN {args.channel} on this host: running both nodes in this process over "
-                  "the in-process bus. For two processes on a real vcan0: `sudo modprobe vcan && sudo ip link add "
-                  f"dev {args.channel} type vcan && sudo ip link set up {args.channel}` (or `hil vcan run -- hil run`)",
-                  flush=True)
+            print(
+                f"hil run: no SocketCAN {args.channel} on this host: running both nodes in this process over "
+                "the in-process bus. For two processes on a real vcan0: `sudo modprobe vcan && sudo ip link add "
+                f"dev {args.channel} type vcan && sudo ip link set up {args.channel}` (or `hil vcan run -- hil run`)",
+                flush=True,
+            )
     run_dir = make_run_dir(args, setup.scenario.name)
     if args.recording_id is None:
         args.recording_id = new_recording_id()
@@ -89,8 +99,12 @@ def run(args: argparse.Namespace) -> int:
 
 def _forwarded(args: argparse.Namespace) -> list[str]:
     out = ["--scenario", str(args.scenario), "--recording-id", args.recording_id]
-    for flag, value in (("--duration", args.duration), ("--seed", args.seed), ("--reference", args.reference),
-                        ("--period", args.period)):
+    for flag, value in (
+        ("--duration", args.duration),
+        ("--seed", args.seed),
+        ("--reference", args.reference),
+        ("--period", args.period),
+    ):
         if value is not None:
             out += [flag, str(value)]
     if args.lockstep:
@@ -117,14 +131,35 @@ def _child_rerun_spec(spec: Any) -> str:
 def _run_two_processes(args: argparse.Namespace, name: str, run_dir: Path) -> int:
     bus = ["-i", "socketcan", "-c", args.channel]
     rerun_spec = ["--rerun", _child_rerun_spec(args.rerun)]
-    emulator_cmd = [sys.executable, "-m", "plant_emulator", *bus, *_forwarded(args), "--run-dir", str(run_dir),
-                    "--summary-json", str(run_dir / "plant-summary.json"), *rerun_spec]
+    emulator_cmd = [
+        sys.executable,
+        "-m",
+        "plant_emulator",
+        *bus,
+        *_forwarded(args),
+        "--run-dir",
+        str(run_dir),
+        "--summary-json",
+        str(run_dir / "plant-summary.json"),
+        *rerun_spec,
+    ]
     if args.lockstep:
         emulator_cmd += ["--idle-exit", "3"]
     else:
         emulator_cmd.append("--forever")
-    controller_cmd = [sys.executable, "-m", "hil", "controller", *bus, *_forwarded(args), "--run-dir", str(run_dir),
-                      "--summary-json", str(run_dir / "controller-summary.json"), *rerun_spec]
+    controller_cmd = [
+        sys.executable,
+        "-m",
+        "hil",
+        "controller",
+        *bus,
+        *_forwarded(args),
+        "--run-dir",
+        str(run_dir),
+        "--summary-json",
+        str(run_dir / "controller-summary.json"),
+        *rerun_spec,
+    ]
     if args.law:
         controller_cmd += ["--law", args.law]
     for item in args.settings:
@@ -172,22 +207,37 @@ def _run_in_process(args: argparse.Namespace, setup: RigSetup, run_dir: Path) ->
     plant_pub.start()
     log = lambda line: print(line, file=sys.stderr, flush=True)  # noqa: E731
     plant, sensors = plant_and_sensors(setup)
-    emulator = EmulatorNode(emu_bus, plant, sensors, EmulatorConfig(control_period_s=period),
-                            truth=TruthWriter(run_dir / "truth.csv"), telemetry=plant_buf, events=plant_pub.events,
-                            log=log)
+    emulator = EmulatorNode(
+        emu_bus,
+        plant,
+        sensors,
+        EmulatorConfig(control_period_s=period),
+        truth=TruthWriter(run_dir / "truth.csv"),
+        telemetry=plant_buf,
+        events=plant_pub.events,
+        log=log,
+    )
     if args.lockstep:
-        print("hil run: --lockstep needs two processes on SocketCAN; in one process the nodes run realtime "
-              "(`hil sim` is the deterministic offline loop)", flush=True)
+        print(
+            "hil run: --lockstep needs two processes on SocketCAN; in one process the nodes run realtime "
+            "(`hil sim` is the deterministic offline loop)",
+            flush=True,
+        )
     # One process, one co-scheduled clock: always realtime.
     config = dataclasses.replace(controller_config(args, setup), lockstep=False)
-    controller = ControllerNode(ctrl_bus, law, scenario.params, setup.reference, config,
-                                telemetry=ctrl_buf, events=ctrl_pub.events, log=log)
+    controller = ControllerNode(
+        ctrl_bus, law, scenario.params, setup.reference, config, telemetry=ctrl_buf, events=ctrl_pub.events, log=log
+    )
     install_stop_handlers(controller, emulator)
     sys.setswitchinterval(2e-4)
-    hygiene = apply_hygiene(freeze_gc=not args.no_gc_freeze, fifo_priority=args.fifo, cpu=args.cpu,
-                            lock_memory=args.mlockall)
-    print(f"hil run: scenario {scenario.name}, law {setup.law_name}, realtime at {1 / period:g} Hz on the in-process "
-          f"bus, {setup.duration_s:g} s; logs in {run_dir}", flush=True)
+    hygiene = apply_hygiene(
+        freeze_gc=not args.no_gc_freeze, fifo_priority=args.fifo, cpu=args.cpu, lock_memory=args.mlockall
+    )
+    print(
+        f"hil run: scenario {scenario.name}, law {setup.law_name}, realtime at {1 / period:g} Hz on the in-process "
+        f"bus, {setup.duration_s:g} s; logs in {run_dir}",
+        flush=True,
+    )
     print(f"  real-time hygiene: {hygiene.format()}", flush=True)
     try:
         run_together(controller, emulator, spin_s=args.spin_us * 1e-6)

@@ -50,8 +50,13 @@ def run(args: argparse.Namespace) -> int:
     recorder = _Recorder.start(args)
     try:
         scenario = _scenario_at_period(args.scenario, args.period)
-        result, _ = run_scenario(scenario, args.law, duration_s=args.duration, overrides=parse_assignments(args.set),
-                                 on_tick=recorder.on_tick if recorder is not None else None)
+        result, _ = run_scenario(
+            scenario,
+            args.law,
+            duration_s=args.duration,
+            overrides=parse_assignments(args.set),
+            on_tick=recorder.on_tick if recorder is not None else None,
+        )
     except (DesignError, SettingsError, UnknownLawError, SimError, ScenarioError) as exc:
         print(f"hil sim: {exc}", file=sys.stderr)
         return 2
@@ -114,8 +119,12 @@ class _Recorder:
         self.ctrl = TickBuffer(self.ctrl_schema, capacity=n_rows)
         self.plant = TickBuffer(self.plant_schema, capacity=n_rows)
         self.publisher = TelemetryPublisher(
-            [self.ctrl, self.plant], args.rerun, recording_id=args.recording_id, default_save_path=default_path,
-            blueprint_schemas=[self.ctrl_schema, self.plant_schema]).start()
+            [self.ctrl, self.plant],
+            args.rerun,
+            recording_id=args.recording_id,
+            default_save_path=default_path,
+            blueprint_schemas=[self.ctrl_schema, self.plant_schema],
+        ).start()
         self.ctrl_row = np.full(self.ctrl_schema.n_fields, np.nan)
         self.plant_row = np.full(self.plant_schema.n_fields, np.nan)
         self.ci = {n: i for i, n in enumerate(self.ctrl_schema.names)}
@@ -137,11 +146,19 @@ class _Recorder:
         c[ci["rudder_measured"]] = m.rudder_angle_rad
         for i in range(3):
             n = i + 1
-            for name, value in (("force", m.force_N[i]), ("position", m.position_m[i]), ("pressure", m.pressure_Pa[i]),
-                                ("spool", m.spool_m[i]), ("current", cur[i]),
-                                ("current_unsat", out.current_unsaturated_A[i]), ("sliding", out.sigma[i]),
-                                ("switching", out.switching_A[i]), ("z", out.z_A[i]), ("force_eq", out.force_eq_A[i]),
-                                ("health", record.health_states[i])):
+            for name, value in (
+                ("force", m.force_N[i]),
+                ("position", m.position_m[i]),
+                ("pressure", m.pressure_Pa[i]),
+                ("spool", m.spool_m[i]),
+                ("current", cur[i]),
+                ("current_unsat", out.current_unsaturated_A[i]),
+                ("sliding", out.sigma[i]),
+                ("switching", out.switching_A[i]),
+                ("z", out.z_A[i]),
+                ("force_eq", out.force_eq_A[i]),
+                ("health", record.health_states[i]),
+            ):
                 c[ci[f"{name}_{n}"]] = value
             p[pi[f"current_{n}"]] = cur[i]
         # The publisher derives the estimate, spreads and error norms from these inputs, as for the rig.

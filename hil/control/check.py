@@ -163,11 +163,13 @@ def _closed_loop(blocks: tuple[FloatArray, ...], alpha: float, delay: int = 0) -
         return np.vstack([top, bottom])
     # One period of transport delay: the plant integrates the previous tick's command, kept as state.
     n_x, n_c, n_u = A_p.shape[0], C_c.shape[0], U_x.shape[0]
-    return np.block([
-        [A_p, np.zeros((n_x, n_c)), alpha * B_p],
-        [C_x, C_c, np.zeros((n_c, n_u))],
-        [U_x, U_c, np.zeros((n_u, n_u))],
-    ])
+    return np.block(
+        [
+            [A_p, np.zeros((n_x, n_c)), alpha * B_p],
+            [C_x, C_c, np.zeros((n_c, n_u))],
+            [U_x, U_c, np.zeros((n_u, n_u))],
+        ]
+    )
 
 
 def _spectral_radius(blocks: tuple[FloatArray, ...], alpha: float, delay: int = 0) -> float:

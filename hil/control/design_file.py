@@ -104,10 +104,15 @@ def save_design(path: Path, design: ControllerDesign) -> None:
     coupled = []
     for i, c in enumerate(design.coupled):
         arrays[f"coupled{i}/eigenvalues_z"] = np.asarray(c.eigenvalues_z, dtype=complex)
-        coupled.append({
-            "active": list(c.active), "slowest_rad_s": c.slowest_rad_s, "gain_margin_low": c.gain_margin_low,
-            "gain_margin_high": c.gain_margin_high, "operating_point": c.operating_point,
-        })
+        coupled.append(
+            {
+                "active": list(c.active),
+                "slowest_rad_s": c.slowest_rad_s,
+                "gain_margin_low": c.gain_margin_low,
+                "gain_margin_high": c.gain_margin_high,
+                "operating_point": c.operating_point,
+            }
+        )
     metadata = {
         "format": FORMAT_NAME,
         "format_version": FORMAT_VERSION,
@@ -129,8 +134,11 @@ def save_design(path: Path, design: ControllerDesign) -> None:
 
 def _differences(file_record: Mapping[str, Any], wanted: Mapping[str, Any]) -> list[str]:
     keys = sorted(set(file_record) | set(wanted))
-    return [f"{k} (file {file_record.get(k)!r}, command line {wanted.get(k)!r})"
-            for k in keys if file_record.get(k) != wanted.get(k)]
+    return [
+        f"{k} (file {file_record.get(k)!r}, command line {wanted.get(k)!r})"
+        for k in keys
+        if file_record.get(k) != wanted.get(k)
+    ]
 
 
 def load_design(
@@ -165,13 +173,16 @@ def load_design(
     if meta.get("format") != FORMAT_NAME:
         raise DesignFileError(f"{path}: not a controller design (format {meta.get('format')!r})")
     if meta.get("format_version") != FORMAT_VERSION:
-        raise DesignFileError(f"{path}: format version {meta.get('format_version')!r}, this hil reads "
-                              f"{FORMAT_VERSION}: save the design again with `hil design --save`")
+        raise DesignFileError(
+            f"{path}: format version {meta.get('format_version')!r}, this hil reads "
+            f"{FORMAT_VERSION}: save the design again with `hil design --save`"
+        )
     if meta.get("law") != law_name:
         raise DesignFileError(f"{path}: designed and checked for law {meta.get('law')!r}, not {law_name!r}")
     if meta.get("period_s") != period_s:
-        raise DesignFileError(f"{path}: designed for a control period of {meta.get('period_s')!r} s, "
-                              f"not {period_s!r} s")
+        raise DesignFileError(
+            f"{path}: designed for a control period of {meta.get('period_s')!r} s, not {period_s!r} s"
+        )
     try:
         used = settings.for_period(period_s)
     except SettingsError as exc:
@@ -180,9 +191,11 @@ def load_design(
     if diff:
         raise DesignFileError(f"{path}: settings differ from the command line's: {'; '.join(diff)}")
     if meta.get("parameters_fingerprint") != parameters_fingerprint(params):
-        raise DesignFileError(f"{path}: designed for other rig parameters (fingerprint "
-                              f"{str(meta.get('parameters_fingerprint'))[:12]}, the scenario's "
-                              f"{parameters_fingerprint(params)[:12]})")
+        raise DesignFileError(
+            f"{path}: designed for other rig parameters (fingerprint "
+            f"{str(meta.get('parameters_fingerprint'))[:12]}, the scenario's "
+            f"{parameters_fingerprint(params)[:12]})"
+        )
     try:
         return _design(path, meta, members, params, period_s, used)
     except (KeyError, TypeError, ValueError) as exc:
@@ -242,18 +255,25 @@ def _design(
         by_n[n] = ChannelDesign(n_active=n, model=model, **fields)
     coupled = []
     for i, c in enumerate(meta["coupled"]):
-        coupled.append(CoupledCheck(
-            active=tuple(int(a) for a in c["active"]),
-            eigenvalues_z=_array(members, f"coupled{i}/eigenvalues_z", None, True),
-            slowest_rad_s=_finite(c["slowest_rad_s"], f"coupled[{i}].slowest_rad_s"),
-            gain_margin_low=_finite(c["gain_margin_low"], f"coupled[{i}].gain_margin_low"),
-            gain_margin_high=_finite(c["gain_margin_high"], f"coupled[{i}].gain_margin_high"),
-            period_s=period_s,
-            operating_point=str(c["operating_point"]),
-        ))
+        coupled.append(
+            CoupledCheck(
+                active=tuple(int(a) for a in c["active"]),
+                eigenvalues_z=_array(members, f"coupled{i}/eigenvalues_z", None, True),
+                slowest_rad_s=_finite(c["slowest_rad_s"], f"coupled[{i}].slowest_rad_s"),
+                gain_margin_low=_finite(c["gain_margin_low"], f"coupled[{i}].gain_margin_low"),
+                gain_margin_high=_finite(c["gain_margin_high"], f"coupled[{i}].gain_margin_high"),
+                period_s=period_s,
+                operating_point=str(c["operating_point"]),
+            )
+        )
     if not coupled:
         raise ValueError("no coupled checks: the design was not checked")
     return ControllerDesign(
-        params=params, period_s=period_s, settings=settings, by_n_active=by_n,
-        h_A=_finite(meta["h_A"], "h_A"), coupled=tuple(coupled), law_name=str(meta["law"]),
+        params=params,
+        period_s=period_s,
+        settings=settings,
+        by_n_active=by_n,
+        h_A=_finite(meta["h_A"], "h_A"),
+        coupled=tuple(coupled),
+        law_name=str(meta["law"]),
     )

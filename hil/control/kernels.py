@@ -111,8 +111,10 @@ def design_views(design: FloatArray) -> dict[str, FloatArray]:
     """The named blocks of a flat design buffer (views: writing them fills the buffer)."""
     if design.shape != (DESIGN_SIZE,):
         raise ValueError(f"design buffer must have shape ({DESIGN_SIZE},), got {design.shape}")
-    return {name: design[_OFFSETS[name] : _OFFSETS[name] + int(np.prod(shape))].reshape(shape)
-            for name, shape in DESIGN_LAYOUT}
+    return {
+        name: design[_OFFSETS[name] : _OFFSETS[name] + int(np.prod(shape))].reshape(shape)
+        for name, shape in DESIGN_LAYOUT
+    }
 
 
 @kernel
@@ -395,13 +397,34 @@ def warm_up_arguments() -> WarmUpArguments:
     views["area"][:] = 1.0
     views["weights"][:] = 1.0 / 3.0
     views["masks"][:] = 1.0
-    return (0.0, 0.0, np.zeros((N_SAMPLES, 3)), switches, np.zeros(N_STATE), design,
-            np.zeros((N_TICK_ROWS, N_STATES)), np.zeros((N_OUT_ROWS, 3)))
+    return (
+        0.0,
+        0.0,
+        np.zeros((N_SAMPLES, 3)),
+        switches,
+        np.zeros(N_STATE),
+        design,
+        np.zeros((N_TICK_ROWS, N_STATES)),
+        np.zeros((N_OUT_ROWS, 3)),
+    )
 
 
 @register_warm_up(__name__)
 def _warm_up() -> None:
     theta, rate, samples, switches, state, design, tick_rows, out_rows = warm_up_arguments()
     law_step(theta, rate, samples, switches, state, design, tick_rows, out_rows)
-    law_step_from(theta, rate, samples[0].copy(), samples[1].copy(), samples[2].copy(), samples[3].copy(),
-                  switches[SW_HEALTHY : SW_HEALTHY + 3].copy(), samples, switches, state, design, tick_rows, out_rows)
+    law_step_from(
+        theta,
+        rate,
+        samples[0].copy(),
+        samples[1].copy(),
+        samples[2].copy(),
+        samples[3].copy(),
+        switches[SW_HEALTHY : SW_HEALTHY + 3].copy(),
+        samples,
+        switches,
+        state,
+        design,
+        tick_rows,
+        out_rows,
+    )

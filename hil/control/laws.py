@@ -179,12 +179,21 @@ class ControlLaw:
         self._switches = np.zeros(N_SWITCHES, dtype=bool)
         self._samples = np.full((N_SAMPLES, N_CHANNELS), np.nan)
         self._state = np.zeros(N_STATE)
-        self.inputs = LawInputs(force_N=self._samples[0], position_m=self._samples[1],
-                                pressure_Pa=self._samples[2], spool_m=self._samples[3],
-                                healthy=self._switches[SW_HEALTHY : SW_HEALTHY + N_CHANNELS])
+        self.inputs = LawInputs(
+            force_N=self._samples[0],
+            position_m=self._samples[1],
+            pressure_Pa=self._samples[2],
+            spool_m=self._samples[3],
+            healthy=self._switches[SW_HEALTHY : SW_HEALTHY + N_CHANNELS],
+        )
         self.inputs.healthy[:] = True
-        self._input_views = (self.inputs.force_N, self.inputs.position_m, self.inputs.pressure_Pa,
-                             self.inputs.spool_m, self.inputs.healthy)
+        self._input_views = (
+            self.inputs.force_N,
+            self.inputs.position_m,
+            self.inputs.pressure_Pa,
+            self.inputs.spool_m,
+            self.inputs.healthy,
+        )
         self.outputs = LawOutputs(saturated=self._switches[SW_SATURATED : SW_SATURATED + N_CHANNELS])
         self.linear_probe = False
         self._stiffness = np.array([c.stiffness for c in design.params.channels])
@@ -312,11 +321,15 @@ class ControlLaw:
         ValueError
             If a buffer has the wrong shape or dtype, or is not C-contiguous (a reshape would copy).
         """
-        for name, buf, shape in (("tick_rows", tick_rows, self._tick_rows.shape),
-                                 ("out_rows", out_rows, self._out_rows.shape)):
+        for name, buf, shape in (
+            ("tick_rows", tick_rows, self._tick_rows.shape),
+            ("out_rows", out_rows, self._out_rows.shape),
+        ):
             if buf.shape != shape or buf.dtype != np.float64 or not buf.flags.c_contiguous:
-                raise ValueError(f"{name}: need a C-contiguous float64 array of shape {shape}, got "
-                                 f"{buf.dtype} {buf.shape} (contiguous: {buf.flags.c_contiguous})")
+                raise ValueError(
+                    f"{name}: need a C-contiguous float64 array of shape {shape}, got "
+                    f"{buf.dtype} {buf.shape} (contiguous: {buf.flags.c_contiguous})"
+                )
         tick_rows[:] = self._tick_rows
         out_rows[:] = self._out_rows
         self._bind(tick_rows, out_rows)
@@ -415,16 +428,38 @@ class ControlLaw:
         """
         out = self.outputs
         views = self._input_views
-        if (inp is self.inputs and inp.force_N is views[0] and inp.position_m is views[1]
-                and inp.pressure_Pa is views[2] and inp.spool_m is views[3] and inp.healthy is views[4]):
-            out.n_active = law_step(float(inp.theta_ref_rad), float(inp.rudder_rate_rad_s), self._samples,
-                                    self._switches, self._state, self._design, self._tick_rows, self._out_rows)
+        if (
+            inp is self.inputs
+            and inp.force_N is views[0]
+            and inp.position_m is views[1]
+            and inp.pressure_Pa is views[2]
+            and inp.spool_m is views[3]
+            and inp.healthy is views[4]
+        ):
+            out.n_active = law_step(
+                float(inp.theta_ref_rad),
+                float(inp.rudder_rate_rad_s),
+                self._samples,
+                self._switches,
+                self._state,
+                self._design,
+                self._tick_rows,
+                self._out_rows,
+            )
         else:
             arrays = (inp.force_N, inp.position_m, inp.pressure_Pa, inp.spool_m, inp.healthy)
             self._reseat_inputs(inp)
-            out.n_active = law_step_from(float(inp.theta_ref_rad), float(inp.rudder_rate_rad_s), *arrays,
-                                         self._samples, self._switches, self._state, self._design,
-                                         self._tick_rows, self._out_rows)
+            out.n_active = law_step_from(
+                float(inp.theta_ref_rad),
+                float(inp.rudder_rate_rad_s),
+                *arrays,
+                self._samples,
+                self._switches,
+                self._state,
+                self._design,
+                self._tick_rows,
+                self._out_rows,
+            )
         return out
 
     def _reseat_inputs(self, inp: LawInputs) -> None:

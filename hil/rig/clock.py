@@ -166,6 +166,9 @@ class LoopTiming:
             row("I/O", self.io),
         ]
         # A node that hands no telemetry over (the emulator's rows are part of its compute) prints no NaN rows.
-        rows += [row(name, h) for name, h in (("telemetry", self.telemetry), ("  of it: push", self.telemetry_push))
-                 if h.count]
+        rows += [
+            row(name, h)
+            for name, h in (("telemetry", self.telemetry), ("  of it: push", self.telemetry_push))
+            if h.count
+        ]
         return "\n".join(rows)

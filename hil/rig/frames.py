@@ -77,7 +77,8 @@ class RxPath:
             raise ValueError("the codec's counts are not in the kernels' status order")
         self._frames: dict[int, RxFrame] = {
             frame_id: (kernel.spec.name, self.receiver.values[frame_id], kernel.names)
-            for frame_id, kernel in self.receiver.by_id.items()}
+            for frame_id, kernel in self.receiver.by_id.items()
+        }
 
     def take(self, msg: can.Message) -> RxFrame | None:
         """Classify and count ``msg``; its name and values when accepted (ok or skipped), else None. Never raises."""
@@ -280,8 +281,9 @@ class NodeTx:
         return self.codec.encode_message(name, values, clip=clip)
 
 
-def drain(poll: Callable[[], can.Message | None], rx: RxPath, accept: Callable[[RxFrame, float], bool],
-          budget: int) -> int:
+def drain(
+    poll: Callable[[], can.Message | None], rx: RxPath, accept: Callable[[RxFrame, float], bool], budget: int
+) -> int:
     """Classify, count and ``accept`` the frames waiting (``poll()``, e.g. a :class:`FrameIO`'s: None when
     none waits), at most ``budget`` of them; ``accept(frame, receive_time_s)`` gets the accepted ones.
 

@@ -141,8 +141,16 @@ class RigNode(Generic[C, S]):
     name: ClassVar[str] = "node"
     """How log lines name the node."""
 
-    def __init__(self, bus: can.BusABC, config: C, summary: S, *, sender: str, codec: FrameCodec | None,
-                 log: Callable[[str], None]) -> None:
+    def __init__(
+        self,
+        bus: can.BusABC,
+        config: C,
+        summary: S,
+        *,
+        sender: str,
+        codec: FrameCodec | None,
+        log: Callable[[str], None],
+    ) -> None:
         self.bus = bus
         self.io = frame_io(bus)  # the tick's sends and reads (SocketCAN: its raw socket)
         self.config = config
@@ -233,7 +241,8 @@ class RigNode(Generic[C, S]):
         """Complete the summary: the codec's frame counts (and the failed sends), a stop reason."""
         s = self.summary
         s.frames = {status.value: n for status, n in self.codec.counts.items()} | {
-            k: v for k, v in s.frames.items() if k == "tx_error"}
+            k: v for k, v in s.frames.items() if k == "tx_error"
+        }
         if not s.stop_reason:
             s.stop_reason = "stopped"
 
@@ -337,8 +346,9 @@ class LockstepLeader:
     RESET_RETRY_S = 0.5
     """How long one reset waits for its acknowledgement before it is sent again [s]."""
 
-    def __init__(self, node: RigNode[Any, Any], feedback: Feedback, *, scenario_id: int,
-                 startup_timeout_s: float) -> None:
+    def __init__(
+        self, node: RigNode[Any, Any], feedback: Feedback, *, scenario_id: int, startup_timeout_s: float
+    ) -> None:
         self.node = node
         self.feedback = feedback
         self.scenario_id = scenario_id
@@ -350,9 +360,17 @@ class LockstepLeader:
 
     def _sim_step(self, tick: int, *, reset: bool) -> None:
         """``SimStep(tick)``; a reset carries this run's nonce in the tick field instead."""
-        self.node._send(self.node.tx.message("SimStep", {
-            "SimStepTick": float(tick), "SimScenarioId": float(self.scenario_id),
-            "SimReset": 1.0 if reset else 0.0, "SimStop": 0.0}))
+        self.node._send(
+            self.node.tx.message(
+                "SimStep",
+                {
+                    "SimStepTick": float(tick),
+                    "SimScenarioId": float(self.scenario_id),
+                    "SimReset": 1.0 if reset else 0.0,
+                    "SimStop": 0.0,
+                },
+            )
+        )
 
     def _step(self, tick: int) -> None:
         self._sim_step(tick, reset=False)
@@ -392,7 +410,8 @@ class LockstepLeader:
                 return
             if time.monotonic() > deadline:
                 raise StartupTimeoutError(
-                    f"lockstep: the emulator did not acknowledge a reset within {self.startup_timeout_s:g} s")
+                    f"lockstep: the emulator did not acknowledge a reset within {self.startup_timeout_s:g} s"
+                )
         node.rx.reset_receiver()
 
     def begin(self) -> None:
@@ -409,7 +428,8 @@ class LockstepLeader:
                 if self.node.stop_requested:
                     return None
                 raise LockstepTimeoutError(
-                    f"lockstep: no SimAck for tick {tick} within {timeout_s:g} s (emulator stopped?)")
+                    f"lockstep: no SimAck for tick {tick} within {timeout_s:g} s (emulator stopped?)"
+                )
             waited_s = time.perf_counter() - started
         self._tick = tick
         return TickTiming(tick, tick * self.node.config.control_period_s, 0.0, 0, waited_s)
@@ -443,9 +463,15 @@ class LockstepFollower:
     overruns = 0
     skipped_ticks = 0
 
-    def __init__(self, node: RigNode[Any, Any], *, commands: Callable[[], Commands],
-                 reset: Callable[[], None], on_timeout: Callable[[float], None],
-                 idle_exit_s: float | None) -> None:
+    def __init__(
+        self,
+        node: RigNode[Any, Any],
+        *,
+        commands: Callable[[], Commands],
+        reset: Callable[[], None],
+        on_timeout: Callable[[float], None],
+        idle_exit_s: float | None,
+    ) -> None:
         self.node = node
         self.commands = commands
         self.reset = reset
@@ -466,9 +492,17 @@ class LockstepFollower:
 
     def _ack(self, tick: int, *, reset_done: bool, command_missing: bool) -> None:
         node = self.node
-        node._send(node.tx.message("SimAck", {
-            "SimAckTick": float(tick), "SimAckScenarioId": self._scenario_id,
-            "SimCmdMissing": float(command_missing), "SimResetDone": float(reset_done)}))
+        node._send(
+            node.tx.message(
+                "SimAck",
+                {
+                    "SimAckTick": float(tick),
+                    "SimAckScenarioId": self._scenario_id,
+                    "SimCmdMissing": float(command_missing),
+                    "SimResetDone": float(reset_done),
+                },
+            )
+        )
 
     def _answer(self, tick: int) -> None:
         self._tick = tick + 1

@@ -125,15 +125,19 @@ class ControllerSummary(NodeSummary):
     def format(self) -> str:
         lines = [f"controller stopped after {self.ticks} ticks: {self.stop_reason}", self.timing.format()]
         rejected = {k: v for k, v in self.frames.items() if k not in ("ok", "skipped") and v}
-        lines.append(f"  frames: ok {self.frames.get('ok', 0)}, skipped {self.frames.get('skipped', 0)}, "
-                     f"rejected {sum(rejected.values())} {rejected if rejected else ''}".rstrip())
+        lines.append(
+            f"  frames: ok {self.frames.get('ok', 0)}, skipped {self.frames.get('skipped', 0)}, "
+            f"rejected {sum(rejected.values())} {rejected if rejected else ''}".rstrip()
+        )
         # A stalled host makes channels flap OK <-> SUSPECT (feedback missing for a tick): count those,
         # list the rest, so a failure is never hidden behind them.
-        listed = [e for e in self.health_events
-                  if e.new is HealthState.FAILED or HealthState.SUSPECT not in (e.old, e.new)]
+        listed = [
+            e for e in self.health_events if e.new is HealthState.FAILED or HealthState.SUSPECT not in (e.old, e.new)
+        ]
         flaps = len(self.health_events) - len(listed)
-        lines.append(f"  health events: {len(self.health_events)}"
-                     + (f" ({flaps} OK/SUSPECT flaps not listed)" if flaps else ""))
+        lines.append(
+            f"  health events: {len(self.health_events)}" + (f" ({flaps} OK/SUSPECT flaps not listed)" if flaps else "")
+        )
         lines += [f"    {e.format()}" for e in listed[:MAX_EVENTS_LISTED]]
         if len(listed) > MAX_EVENTS_LISTED:
             lines.append(f"    ... {len(listed) - MAX_EVENTS_LISTED} more")
@@ -142,14 +146,20 @@ class ControllerSummary(NodeSummary):
         if self.stale_at_start:
             lines.append(f"  stale frames read before tick 0 (queued during start-up): {self.stale_at_start}")
         if self.kinematic_checks_skipped:
-            lines.append(f"  position/angle checks skipped (frames of different periods): "
-                         f"{self.kinematic_checks_skipped} of {self.ticks} ticks")
+            lines.append(
+                f"  position/angle checks skipped (frames of different periods): "
+                f"{self.kinematic_checks_skipped} of {self.ticks} ticks"
+            )
         if self.load_checks_skipped:
-            lines.append(f"  force/pressure checks skipped (frames of different periods): "
-                         f"{self.load_checks_skipped} of {self.ticks} ticks")
+            lines.append(
+                f"  force/pressure checks skipped (frames of different periods): "
+                f"{self.load_checks_skipped} of {self.ticks} ticks"
+            )
         if self.angle_disagreements:
-            lines.append(f"  rudder angle off every channel alike (a frame of another sample, or the RVDT): "
-                         f"{self.angle_disagreements} of {self.ticks} ticks")
+            lines.append(
+                f"  rudder angle off every channel alike (a frame of another sample, or the RVDT): "
+                f"{self.angle_disagreements} of {self.ticks} ticks"
+            )
         if self.rx_budget_exhausted:
             lines.append(f"  ticks with more frames than the receive budget (flooded bus): {self.rx_budget_exhausted}")
         return "\n".join(lines)
@@ -273,18 +283,20 @@ class ControllerNode(RigNode[ControllerConfig, ControllerSummary]):
 
         row = np.full(schema.n_fields, np.nan)
         samples = row[schema.contiguous(FEEDBACK_SERIES)].reshape(4, N_CHANNELS)
-        self.feedback = Feedback(force_N=samples[0], position_m=samples[1], pressure_Pa=samples[2],
-                                 spool_m=samples[3])
+        self.feedback = Feedback(force_N=samples[0], position_m=samples[1], pressure_Pa=samples[2], spool_m=samples[3])
         law_rows = row[schema.input_slice("law_rows")]
-        self.law.bind_output_buffers(law_rows.reshape(self.law.tick_rows.shape),
-                                     row[schema.contiguous(LAW_OUTPUT_SERIES)].reshape(-1, N_CHANNELS))
+        self.law.bind_output_buffers(
+            law_rows.reshape(self.law.tick_rows.shape),
+            row[schema.contiguous(LAW_OUTPUT_SERIES)].reshape(-1, N_CHANNELS),
+        )
         row[schema.input_slice("state_scale")] = self.law.design.for_n(N_CHANNELS).model.state_scale
         self._row = row
         self._health_view = row[schema.contiguous([f"health_{n}" for n in range(1, N_CHANNELS + 1)])]
         self._health_view[:] = self.monitor.states
         self._tick_pack = schema.packer(TICK_SERIES, row)  # the tick's own values, one store
         if len(self.codec.counts) != len(FRAME_CAUSES) or any(
-                st.value != cause for st, cause in zip(self.codec.counts, FRAME_CAUSES, strict=True)):
+            st.value != cause for st, cause in zip(self.codec.counts, FRAME_CAUSES, strict=True)
+        ):
             raise ValueError("the codec's counts are not in FRAME_CAUSES order: the telemetry row would mislabel them")
 
     def _push_telemetry(self, tick: int, t_s: float, lateness_s: float, compute_s: float, io_s: float) -> float:
@@ -293,8 +305,15 @@ class ControllerNode(RigNode[ControllerConfig, ControllerSummary]):
         row = self._row
         if row is None or self.telemetry is None:
             return math.nan
-        self._tick_pack(self.inputs.theta_ref_rad, self.feedback.rudder_angle_rad, lateness_s,
-                        compute_s, io_s, self.summary.timing.overruns, *self.codec.counts.values())
+        self._tick_pack(
+            self.inputs.theta_ref_rad,
+            self.feedback.rudder_angle_rad,
+            lateness_s,
+            compute_s,
+            io_s,
+            self.summary.timing.overruns,
+            *self.codec.counts.values(),
+        )
         t0 = time.perf_counter()
         self.telemetry.push(tick, t_s, row)
         return t0
@@ -303,8 +322,9 @@ class ControllerNode(RigNode[ControllerConfig, ControllerSummary]):
     def make_clock(self) -> NodeClock:
         cfg = self.config
         if cfg.lockstep:
-            return LockstepLeader(self, self.feedback, scenario_id=cfg.scenario_id,
-                                  startup_timeout_s=cfg.startup_timeout_s)
+            return LockstepLeader(
+                self, self.feedback, scenario_id=cfg.scenario_id, startup_timeout_s=cfg.startup_timeout_s
+            )
         return RealtimeClock(cfg.control_period_s, spin_s=cfg.spin_s, start_up=self._wait_for_feedback)
 
     def prepare(self) -> None:

@@ -188,8 +188,9 @@ class ChannelHealthMonitor:
         """Two frames received at these times [s] hold one period's sample (NaN, no receive times: assumed)."""
         return not abs(received_s - other_received_s) > self._same_sample_s
 
-    def _kinematic_residuals(self, fb: Feedback, forces: list[float],
-                             positions: list[float]) -> tuple[list[float], float | None, float]:
+    def _kinematic_residuals(
+        self, fb: Feedback, forces: list[float], positions: list[float]
+    ) -> tuple[list[float], float | None, float]:
         """This tick's kinematic residuals ``x_n - r theta - F_n / K`` [m] (NaN: not judged), the channels'
         value each is judged against [m] (None: zero, no channels to compare) and the tolerance [m]
         (see the module docstring)."""
@@ -197,15 +198,20 @@ class ChannelHealthMonitor:
         angle = fb.rudder_angle_rad
         if angle != angle:
             return [nan] * N_CHANNELS, None, 0.0
-        residuals = [positions[i] - self._lever * angle - forces[i] / self._stiffness_f[i]
-                     if forces[i] == forces[i] and positions[i] == positions[i] else nan for i in range(N_CHANNELS)]
+        residuals = [
+            positions[i] - self._lever * angle - forces[i] / self._stiffness_f[i]
+            if forces[i] == forces[i] and positions[i] == positions[i]
+            else nan
+            for i in range(N_CHANNELS)
+        ]
         voters = [r for i, r in enumerate(residuals) if r == r and self.states[i] != _FAILED]
         # The angle and the positions/forces may come from different samples (a late tick reads several
         # periods of frames; a drain can fall inside one burst). Within one period's sample the rudder
         # travels at most its rate times the frames' receive skew (one period when the bus gives no times).
         rate = fb.rudder_rate_rad_s
-        one_sample = (self._one_period(fb.position_time_s, fb.rudder_time_s)
-                      and self._one_period(fb.force_time_s, fb.rudder_time_s))
+        one_sample = self._one_period(fb.position_time_s, fb.rudder_time_s) and self._one_period(
+            fb.force_time_s, fb.rudder_time_s
+        )
         skew = max(abs(fb.position_time_s - fb.rudder_time_s), abs(fb.force_time_s - fb.rudder_time_s))
         if skew != skew:
             skew = self.control_period_s
@@ -256,9 +262,10 @@ class ChannelHealthMonitor:
                         bad[0] += 1
                         self._evidence[i][0] = (
                             f"|x - r theta - F/K| = {_mm(abs(residual))} mm > {_mm(position_tolerance)} mm"
-                            if reference is None else
-                            f"x - r theta - F/K = {_mm(residual)} mm, {_mm(off)} mm from the channels' "
-                            f"{_mm(reference)} mm > {_mm(position_tolerance)} mm")
+                            if reference is None
+                            else f"x - r theta - F/K = {_mm(residual)} mm, {_mm(off)} mm from the channels' "
+                            f"{_mm(reference)} mm > {_mm(position_tolerance)} mm"
+                        )
                     else:
                         bad[0] = 0
                 pressure = pressures[i]
@@ -266,8 +273,9 @@ class ChannelHealthMonitor:
                     mismatch = abs(force - self._area_f[i] * pressure)
                     if mismatch > s.force_tolerance_N:
                         bad[1] += 1
-                        self._evidence[i][1] = f"|F - A P| = {mismatch * 1e-3:.3g} kN > " \
-                                               f"{s.force_tolerance_N * 1e-3:.3g} kN"
+                        self._evidence[i][1] = (
+                            f"|F - A P| = {mismatch * 1e-3:.3g} kN > {s.force_tolerance_N * 1e-3:.3g} kN"
+                        )
                     else:
                         bad[1] = 0
                 spool = spools[i]
@@ -276,8 +284,9 @@ class ChannelHealthMonitor:
                     # A failed channel is commanded 0 A and centred by damping: its valve is not judged.
                     if outside and state != _FAILED:
                         bad[2] += 1
-                        self._evidence[i][2] = f"spool {spool * 1e3:.3g} mm outside " \
-                                               f"[{low[i] * 1e3:.3g}, {high[i] * 1e3:.3g}] mm"
+                        self._evidence[i][2] = (
+                            f"spool {spool * 1e3:.3g} mm outside [{low[i] * 1e3:.3g}, {high[i] * 1e3:.3g}] mm"
+                        )
                     else:
                         bad[2] = 0
                 if bad[0] or bad[1] or bad[2]:
@@ -296,16 +305,23 @@ class ChannelHealthMonitor:
                     self._set(tick, i, HealthState.FAILED, "actuator reports fail-safe damping")
                 elif fail_safe[i] and self._fail_safe_ticks[i] > s.startup_grace_ticks:
                     ticks = self._fail_safe_ticks[i]
-                    self._set(tick, i, HealthState.FAILED,
-                              f"actuator stays in fail-safe damping ({ticks} ticks of feedback since start)")
+                    self._set(
+                        tick,
+                        i,
+                        HealthState.FAILED,
+                        f"actuator stays in fail-safe damping ({ticks} ticks of feedback since start)",
+                    )
                 elif supply_low[i]:
                     self._set(tick, i, HealthState.FAILED, "actuator reports low supply pressure")
                 elif missing >= s.timeout_ticks:
                     self._set(tick, i, HealthState.FAILED, f"no valid feedback for {missing} ticks")
                 elif worst >= s.implausible_count:
                     check = self._implausible[i].index(worst)
-                    which = ("position/angle/force disagree", "force and pressure disagree",
-                             "spool does not follow the current")[check]
+                    which = (
+                        "position/angle/force disagree",
+                        "force and pressure disagree",
+                        "spool does not follow the current",
+                    )[check]
                     self._set(tick, i, HealthState.FAILED, f"implausible: {which} ({self._evidence[i][check]})")
                 elif state == _READMITTING:
                     self._since_readmit[i] += 1

@@ -332,7 +332,8 @@ class ControllerDerivation(Derivation):
     """
 
     outputs = (
-        "rudder_estimated", "force_spread",
+        "rudder_estimated",
+        "force_spread",
         *(f"error_norm_{n}" for n in range(1, N_CHANNELS + 1)),
         *(f"sync_error_norm_{n}" for n in range(1, N_CHANNELS + 1)),
     )
@@ -419,7 +420,12 @@ FEEDBACK_SERIES: tuple[str, ...] = tuple(
 #: Series of the controller row the tick itself stores every tick, contiguous and in this order
 #: (one ``struct.pack_into``): command and measured angle, loop timing, overruns, frame counts.
 TICK_SERIES: tuple[str, ...] = (
-    "rudder_command", "rudder_measured", "wake_lateness", "compute_time", "io_time", "overruns",
+    "rudder_command",
+    "rudder_measured",
+    "wake_lateness",
+    "compute_time",
+    "io_time",
+    "overruns",
     *(f"frames_{cause}" for cause in FRAME_CAUSES),
 )
 
@@ -455,8 +461,15 @@ def controller_schema() -> TelemetrySchema:
     src = "controller"
 
     def rudder(what: str) -> Series:
-        return Series(f"rudder_{what}", "/rudder/angle/controller", "deg", what, "rudder", scale=RAD_TO_DEG,
-                      labels={"source": src, "quantity": "rudder_angle"})
+        return Series(
+            f"rudder_{what}",
+            "/rudder/angle/controller",
+            "deg",
+            what,
+            "rudder",
+            scale=RAD_TO_DEG,
+            labels={"source": src, "quantity": "rudder_angle"},
+        )
 
     # Row order = the tick's memory layout (TICK_SERIES, FEEDBACK_SERIES, LAW_OUTPUT_SERIES blocks);
     # what a plot shows depends only on entity paths and labels.
@@ -483,7 +496,13 @@ def controller_schema() -> TelemetrySchema:
     series.append(_force_spread(src))
     series += _currents(src)
     series += _per_channel(
-        "current_unsat", f"/servo/current_unsaturated/{src}", "mA", 1e3, "currents", "i{n} unsat", src,
+        "current_unsat",
+        f"/servo/current_unsaturated/{src}",
+        "mA",
+        1e3,
+        "currents",
+        "i{n} unsat",
+        src,
         "current_unsaturated",
     )
     law = (
@@ -512,7 +531,8 @@ class PlantDerivation(Derivation):
     """
 
     outputs = (
-        "rudder_truth", "force_spread",
+        "rudder_truth",
+        "force_spread",
         *(f"{stem}_{n}" for stem in ("force", "position", "pressure", "spool") for n in range(1, N_CHANNELS + 1)),
     )
 

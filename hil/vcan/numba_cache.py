@@ -100,7 +100,10 @@ def warm_kernels(modules: Sequence[str]) -> dict[str, float]:
 
 
 def build_cache(
-    cache_dir: Path, *, modules: Sequence[str] | None = None, env: Mapping[str, str] | None = None,
+    cache_dir: Path,
+    *,
+    modules: Sequence[str] | None = None,
+    env: Mapping[str, str] | None = None,
     timeout_s: float = 900.0,
 ) -> CacheBuild:
     """Fill ``cache_dir`` with every kernel compiled for the portable CPU, in a fresh interpreter.
@@ -127,7 +130,10 @@ def build_cache(
     proc = subprocess.run(
         [sys.executable, "-m", "hil.vcan.numba_cache", *names],
         env={**(os.environ if env is None else env), **cache_env(cache_dir)},
-        capture_output=True, text=True, timeout=timeout_s, check=False,
+        capture_output=True,
+        text=True,
+        timeout=timeout_s,
+        check=False,
     )
     total_s = time.monotonic() - started
     lines = [line for line in proc.stdout.splitlines() if line.startswith("{")]
@@ -135,8 +141,12 @@ def build_cache(
         tail = " | ".join((proc.stderr or proc.stdout).strip().splitlines()[-5:])
         raise NumbaCacheError(f"building the numba cache in {cache_dir} failed (exit {proc.returncode}): {tail}")
     result = json.loads(lines[-1])
-    return CacheBuild(cache_dir=cache_dir, modules=tuple(result["modules"]),
-                      hooks_s={str(k): float(v) for k, v in result["hooks_s"].items()}, total_s=total_s)
+    return CacheBuild(
+        cache_dir=cache_dir,
+        modules=tuple(result["modules"]),
+        hooks_s={str(k): float(v) for k, v in result["hooks_s"].items()},
+        total_s=total_s,
+    )
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -146,8 +156,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     modules = args.modules or kernel_modules()
     hooks_s = warm_kernels(modules)
-    print(json.dumps({"modules": modules, "hooks_s": hooks_s,
-                      "env": {name: os.environ.get(name) for name in NUMBA_ENV_NAMES}}), flush=True)
+    print(
+        json.dumps(
+            {"modules": modules, "hooks_s": hooks_s, "env": {name: os.environ.get(name) for name in NUMBA_ENV_NAMES}}
+        ),
+        flush=True,
+    )
     return 0
 
 

@@ -46,7 +46,15 @@ DEFAULT_CPUS = 2
 #: Host variables always forwarded to the guest (when set). NUMBA_CPU_NAME and NUMBA_CACHE_DIR: the guest
 #: loads the kernels the host compiled for that CPU into that folder (``hil.vcan.numba_cache``).
 FORWARDED_ENV_NAMES: tuple[str, ...] = (
-    "PATH", "VIRTUAL_ENV", "CI", "PYTHONPATH", "LANG", "LC_ALL", "TZ", "NUMBA_CPU_NAME", "NUMBA_CACHE_DIR",
+    "PATH",
+    "VIRTUAL_ENV",
+    "CI",
+    "PYTHONPATH",
+    "LANG",
+    "LC_ALL",
+    "TZ",
+    "NUMBA_CPU_NAME",
+    "NUMBA_CACHE_DIR",
 )
 #: Host variables with these prefixes are forwarded too.
 FORWARDED_ENV_PREFIXES: tuple[str, ...] = ("HIL_",)

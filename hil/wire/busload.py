@@ -113,8 +113,17 @@ def load_table(
             seconds = bits / bitrate
         rate = 1.0 / period
         rows.append(
-            LoadRow(name, spec.frame_id, spec.senders[0] if spec.senders else "", spec.length,
-                    period, rate, bits, seconds, seconds * rate)
+            LoadRow(
+                name,
+                spec.frame_id,
+                spec.senders[0] if spec.senders else "",
+                spec.length,
+                period,
+                rate,
+                bits,
+                seconds,
+                seconds * rate,
+            )
         )
     rows.sort(key=lambda r: r.frame_id)
     return rows
@@ -129,12 +138,19 @@ def format_table(rows: list[LoadRow], *, bitrate: int, markdown: bool = False) -
     """The load table as aligned text or markdown."""
     head = ("message", "id", "sender", "bytes", "period ms", "frames/s", "bits", "load %")
     body = [
-        (r.name, f"0x{r.frame_id:03X}", r.sender, str(r.length), f"{r.period_s * 1e3:g}",
-         f"{r.frames_per_s:.0f}", str(r.bits), f"{100 * r.load:.3f}")
+        (
+            r.name,
+            f"0x{r.frame_id:03X}",
+            r.sender,
+            str(r.length),
+            f"{r.period_s * 1e3:g}",
+            f"{r.frames_per_s:.0f}",
+            str(r.bits),
+            f"{100 * r.load:.3f}",
+        )
         for r in rows
     ]
-    total = ("total", "", "", "", "", f"{sum(r.frames_per_s for r in rows):.0f}", "",
-             f"{100 * total_load(rows):.3f}")
+    total = ("total", "", "", "", "", f"{sum(r.frames_per_s for r in rows):.0f}", "", f"{100 * total_load(rows):.3f}")
     if markdown:
         lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
         lines += ["| " + " | ".join(row) + " |" for row in [*body, total]]

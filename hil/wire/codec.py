@@ -172,8 +172,10 @@ class BitLayout:
             sig.byte_order != "little_endian" for sig in signals
         ):
             return None
-        return cls(int(getattr(message, "length", 0)),
-                   tuple((sig.name, int(sig.start), int(sig.length), bool(sig.is_signed)) for sig in signals))
+        return cls(
+            int(getattr(message, "length", 0)),
+            tuple((sig.name, int(sig.start), int(sig.length), bool(sig.is_signed)) for sig in signals),
+        )
 
     def pack(self, raw: Mapping[str, int]) -> bytearray:
         value = 0
@@ -258,9 +260,7 @@ def message_specs(database: Database) -> dict[str, MessageSpec]:
             data_id=int(data_id) if isinstance(data_id, int) else None,
             crc_signal=crc_name if data_id is not None else None,
             counter_signal=counter_name if data_id is not None else None,
-            signals=tuple(
-                _signal_spec(s) for s in message.signals if s.name not in (crc_name, counter_name)
-            ),
+            signals=tuple(_signal_spec(s) for s in message.signals if s.name not in (crc_name, counter_name)),
         )
     return specs
 
@@ -283,8 +283,20 @@ class MessageEncoder:
     encoder's order.
     """
 
-    __slots__ = ("_codec", "_counter_mask", "_counter_start", "_counters", "_fields", "_layout",
-                 "_message_cls", "_n", "_signals", "clip", "names", "spec")
+    __slots__ = (
+        "_codec",
+        "_counter_mask",
+        "_counter_start",
+        "_counters",
+        "_fields",
+        "_layout",
+        "_message_cls",
+        "_n",
+        "_signals",
+        "clip",
+        "names",
+        "spec",
+    )
 
     def __init__(self, codec: FrameCodec, name: str, *, clip: bool = True, order: Sequence[str] | None = None) -> None:
         spec = codec.spec(name)
@@ -315,8 +327,19 @@ class MessageEncoder:
         for index, sig in enumerate(self._signals):
             start, length = bits[sig.name]
             half_step = 0.5 * sig.resolution  # the tolerance of SignalSpec.to_raw, the same float
-            fields.append((sig.minimum - half_step, sig.maximum + half_step, sig.offset, sig.scale,
-                           sig.raw_min, sig.raw_max, (1 << length) - 1, start, index))
+            fields.append(
+                (
+                    sig.minimum - half_step,
+                    sig.maximum + half_step,
+                    sig.offset,
+                    sig.scale,
+                    sig.raw_min,
+                    sig.raw_max,
+                    (1 << length) - 1,
+                    start,
+                    index,
+                )
+            )
         self._fields = tuple(fields)
         if spec.counter_signal is not None:
             start, length = bits[spec.counter_signal]
@@ -324,8 +347,7 @@ class MessageEncoder:
 
     def _length_error(self, values: Sequence[float]) -> EncodeRangeError:
         return EncodeRangeError(
-            f"message {self.spec.name}: {len(values)} values given for its {self._n} signals "
-            f"({', '.join(self.names)})"
+            f"message {self.spec.name}: {len(values)} values given for its {self._n} signals ({', '.join(self.names)})"
         )
 
     def frame(self, values: Sequence[float]) -> bytearray:
@@ -341,8 +363,9 @@ class MessageEncoder:
             raise self._length_error(values)
         layout = self._layout
         if layout is None:
-            return bytearray(self._codec.encode(self.spec.name, dict(zip(self.names, values, strict=True)),
-                                                clip=self.clip))
+            return bytearray(
+                self._codec.encode(self.spec.name, dict(zip(self.names, values, strict=True)), clip=self.clip)
+            )
         word = 0
         for value, (lo, hi, offset, scale, raw_min, raw_max, mask, start, index) in zip(
             map(float, values), self._fields, strict=True
@@ -380,8 +403,9 @@ class MessageEncoder:
 
             cls = self._message_cls = can.Message
         spec = self.spec
-        message: can.Message = cls(arbitration_id=spec.frame_id, is_extended_id=spec.is_extended_id,
-                                   data=self.frame(values))
+        message: can.Message = cls(
+            arbitration_id=spec.frame_id, is_extended_id=spec.is_extended_id, data=self.frame(values)
+        )
         return message
 
 
@@ -578,8 +602,11 @@ class FrameCodec:
             counter = data[1] & 0x0F
         try:
             layout = self._layouts[spec.name]
-            decoded = (layout.unpack(data) if layout is not None else
-                       self._cantools[spec.name].decode(bytes(data), decode_choices=False, scaling=False))
+            decoded = (
+                layout.unpack(data)
+                if layout is not None
+                else self._cantools[spec.name].decode(bytes(data), decode_choices=False, scaling=False)
+            )
             if not isinstance(decoded, dict):
                 return RxResult(RxStatus.DECODE_ERROR, spec.name, detail="multiplexed/container frame")
             raw = cast("dict[str, int]", decoded)

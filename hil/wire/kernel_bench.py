@@ -68,8 +68,9 @@ def _paths(name: str, frames: int, rng: np.random.Generator) -> dict[str, Callab
     # One frame stream for every receiver: consecutive counters, so every frame is 'ok'.
     sender = FrameCodec().encoder(name)
     payloads = [sender.frame(row) for row in rows]
-    messages = [can.Message(arbitration_id=spec.frame_id, is_extended_id=spec.is_extended_id, data=data)
-                for data in payloads]
+    messages = [
+        can.Message(arbitration_id=spec.frame_id, is_extended_id=spec.is_extended_id, data=data) for data in payloads
+    ]
     payload_matrix = np.array([list(data) for data in payloads], dtype=np.uint8)
     rx_codec = FrameCodec()
     receiver = KernelReceiver(rx_codec)
@@ -105,8 +106,14 @@ def _paths(name: str, frames: int, rng: np.random.Generator) -> dict[str, Callab
         unpacker.reset_receiver()
         _unpack_many(unpacker.int_layout, unpacker.float_layout, unpacker.state, payload_matrix, out_values)
 
-    return {"encoder_us": encode, "kernel_pack_us": pack, "compiled_pack_us": pack_compiled,
-            "decode_message_us": decode, "kernel_unpack_us": unpack, "compiled_unpack_us": unpack_compiled}
+    return {
+        "encoder_us": encode,
+        "kernel_pack_us": pack,
+        "compiled_pack_us": pack_compiled,
+        "decode_message_us": decode,
+        "kernel_unpack_us": unpack,
+        "compiled_unpack_us": unpack_compiled,
+    }
 
 
 def run(frames: int = 2000, rounds: int = 7, messages: Sequence[str] = MESSAGES) -> dict[str, dict[str, float]]:
@@ -143,8 +150,12 @@ def run(frames: int = 2000, rounds: int = 7, messages: Sequence[str] = MESSAGES)
     cpu_after = psutil.cpu_times()
     total = sum(cpu_after) - sum(cpu_before)
     steal = getattr(cpu_after, "steal", 0.0) - getattr(cpu_before, "steal", 0.0)
-    results["_meta"] = {"frames": float(frames), "rounds": float(rounds), "warm_up_s": warm_up_s,
-                        "steal_percent": 100.0 * steal / total if total > 0 else 0.0}
+    results["_meta"] = {
+        "frames": float(frames),
+        "rounds": float(rounds),
+        "warm_up_s": warm_up_s,
+        "steal_percent": 100.0 * steal / total if total > 0 else 0.0,
+    }
     return results
 
 
@@ -154,8 +165,10 @@ def format_table(results: dict[str, dict[str, float]], *, best: bool = False) ->
     ``best``: the fastest round of each path instead of the median (on a shared machine the
     rounds land on quiet and busy moments; the fastest is the cost of the work itself).
     """
-    head = (f"{'message':<14} {'encoder':>8} {'k.pack':>7} {'x':>5} {'in-jit':>7} {'x':>5}   "
-            f"{'decode_msg':>10} {'k.unpack':>8} {'x':>5} {'in-jit':>7} {'x':>5}")
+    head = (
+        f"{'message':<14} {'encoder':>8} {'k.pack':>7} {'x':>5} {'in-jit':>7} {'x':>5}   "
+        f"{'decode_msg':>10} {'k.unpack':>8} {'x':>5} {'in-jit':>7} {'x':>5}"
+    )
     lines = [head]
     for key, row in results.items():
         if key.startswith("_min ") != best or (key.startswith("_") and not key.startswith("_min ")):
@@ -170,12 +183,16 @@ def format_table(results: dict[str, dict[str, float]], *, best: bool = False) ->
         )
     meta = results.get("_meta", {})
     statistic = "fastest" if best else "median"
-    lines.append(f"us per frame, {statistic} of {meta.get('rounds', 0):.0f} alternating rounds of "
-                 f"{meta.get('frames', 0):.0f} frames each; k.pack: FrameKernel.pack, k.unpack: "
-                 f"KernelReceiver.receive_message (one numba dispatch a frame); in-jit: the kernels "
-                 f"called from compiled code")
-    lines.append(f"warm-up (compile or cache load) {meta.get('warm_up_s', 0):.2f} s; "
-                 f"CPU steal during the run {meta.get('steal_percent', 0):.1f} %")
+    lines.append(
+        f"us per frame, {statistic} of {meta.get('rounds', 0):.0f} alternating rounds of "
+        f"{meta.get('frames', 0):.0f} frames each; k.pack: FrameKernel.pack, k.unpack: "
+        f"KernelReceiver.receive_message (one numba dispatch a frame); in-jit: the kernels "
+        f"called from compiled code"
+    )
+    lines.append(
+        f"warm-up (compile or cache load) {meta.get('warm_up_s', 0):.2f} s; "
+        f"CPU steal during the run {meta.get('steal_percent', 0):.1f} %"
+    )
     return "\n".join(lines)
 
 

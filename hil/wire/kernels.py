@@ -262,16 +262,25 @@ class FrameKernel:
 
     __slots__ = ("_signals", "clip", "float_layout", "int_layout", "names", "spec", "state")
 
-    def __init__(self, codec: FrameCodec, name: str, *, clip: bool = True, order: Sequence[str] | None = None,
-                 max_delta_counter: int | None = None) -> None:
+    def __init__(
+        self,
+        codec: FrameCodec,
+        name: str,
+        *,
+        clip: bool = True,
+        order: Sequence[str] | None = None,
+        max_delta_counter: int | None = None,
+    ) -> None:
         spec = codec.spec(name)
         self.spec = spec
         self.clip = clip
         by_name = {s.name: s for s in spec.signals}
         names = tuple(order) if order is not None else tuple(by_name)
         if sorted(names) != sorted(by_name):
-            raise ValueError(f"message {name}: order must name each of its signals once "
-                             f"({', '.join(by_name)}), got {', '.join(names) or 'none'}")
+            raise ValueError(
+                f"message {name}: order must name each of its signals once "
+                f"({', '.join(by_name)}), got {', '.join(names) or 'none'}"
+            )
         self.names: tuple[str, ...] = names
         """Signal of each value, in the order of ``values`` and ``out_values``."""
         self._signals = tuple(by_name[n] for n in names)
@@ -285,8 +294,9 @@ class FrameKernel:
             if dbc_signal.byte_order != "little_endian":
                 raise _layout_error(spec, f"signal {dbc_signal.name} is big-endian")
             bits[dbc_signal.name] = (int(dbc_signal.start), int(dbc_signal.length), bool(dbc_signal.is_signed))
-        if spec.protected and (bits[str(spec.crc_signal)][:2] != (0, 8)
-                               or bits[str(spec.counter_signal)][:2] != (8, 4)):
+        if spec.protected and (
+            bits[str(spec.crc_signal)][:2] != (0, 8) or bits[str(spec.counter_signal)][:2] != (8, 4)
+        ):
             raise _layout_error(spec, "its CRC is not byte 0 or its counter not bits 8..11 (E2E Profile 1)")
         self.int_layout = np.zeros((len(names), 7), dtype=np.int64)
         """Per value: start bit, bit length, signed, has SNA, SNA raw, raw min, raw max (``I_*`` columns)."""
@@ -295,11 +305,24 @@ class FrameKernel:
         for row, sig in enumerate(self._signals):
             start, length, signed = bits[sig.name]
             sna_raw = sig.sna_raw
-            self.int_layout[row] = (start, length, int(signed), int(sna_raw is not None),
-                                    0 if sna_raw is None else sna_raw, sig.raw_min, sig.raw_max)
+            self.int_layout[row] = (
+                start,
+                length,
+                int(signed),
+                int(sna_raw is not None),
+                0 if sna_raw is None else sna_raw,
+                sig.raw_min,
+                sig.raw_max,
+            )
             half_step = 0.5 * sig.resolution  # SignalSpec.to_raw's tolerance, the same float
-            self.float_layout[row] = (sig.scale, sig.offset, sig.minimum, sig.maximum,
-                                      sig.minimum - half_step, sig.maximum + half_step)
+            self.float_layout[row] = (
+                sig.scale,
+                sig.offset,
+                sig.minimum,
+                sig.maximum,
+                sig.minimum - half_step,
+                sig.maximum + half_step,
+            )
         if max_delta_counter is None:
             max_delta_counter = codec.max_delta_counter
         if not 1 <= max_delta_counter < COUNTER_MODULUS:
@@ -343,11 +366,14 @@ class FrameKernel:
 
     def _raise_for(self, code: int, values: npt.NDArray[np.float64], out_bytes: Any) -> None:
         if code == PACK_BAD_VALUES_LENGTH:
-            raise EncodeRangeError(f"message {self.spec.name}: {len(values)} values given for its "
-                                   f"{len(self.names)} signals ({', '.join(self.names)})")
+            raise EncodeRangeError(
+                f"message {self.spec.name}: {len(values)} values given for its "
+                f"{len(self.names)} signals ({', '.join(self.names)})"
+            )
         if code == PACK_BAD_OUT_LENGTH:
-            raise ValueError(f"message {self.spec.name}: {len(out_bytes)} bytes given for its "
-                             f"{self.spec.length}-byte payload")
+            raise ValueError(
+                f"message {self.spec.name}: {len(out_bytes)} bytes given for its {self.spec.length}-byte payload"
+            )
         # The codec's own check raises its own error for this value.
         self._signals[code].to_raw(float(values[code]), clip=self.clip)
         raise AssertionError(f"pack_frame refused value {code} ({values[code]!r}) that the codec accepts")
@@ -381,8 +407,9 @@ class FrameKernel:
         """
         code: int = unpack_frame(self.int_layout, self.float_layout, self.state, data, out_values)
         if code == UNPACK_BAD_OUT_LENGTH:
-            raise ValueError(f"message {self.spec.name}: room for {len(out_values)} values, "
-                             f"it has {len(self.names)} signals")
+            raise ValueError(
+                f"message {self.spec.name}: room for {len(out_values)} values, it has {len(self.names)} signals"
+            )
         return code
 
     def reset_receiver(self) -> None:
@@ -410,7 +437,6 @@ def frame_kernels(codec: FrameCodec, *, clip: bool = True) -> dict[str, FrameKer
         except ValueError:
             continue  # left to the codec
     return kernels
-
 
 
 UNKNOWN_ID = RX_STATUSES.index(RxStatus.UNKNOWN_ID)
@@ -442,21 +468,35 @@ class KernelReceiver:
 
     __slots__ = ("by_id", "counts", "values")
 
-    def __init__(self, codec: FrameCodec, *, orders: Mapping[str, Sequence[str]] | None = None,
-                 max_delta_counter: int | None = None) -> None:
+    def __init__(
+        self,
+        codec: FrameCodec,
+        *,
+        orders: Mapping[str, Sequence[str]] | None = None,
+        max_delta_counter: int | None = None,
+    ) -> None:
         orders = orders or {}
         self.by_id: dict[int, FrameKernel] = {
             spec.frame_id: FrameKernel(codec, name, order=orders.get(name), max_delta_counter=max_delta_counter)
-            for name, spec in codec.specs.items()}
+            for name, spec in codec.specs.items()
+        }
         """The kernel of each frame identifier."""
         self.values: dict[int, npt.NDArray[np.float64]] = {
-            frame_id: np.full(len(kernel.names), np.nan) for frame_id, kernel in self.by_id.items()}
+            frame_id: np.full(len(kernel.names), np.nan) for frame_id, kernel in self.by_id.items()
+        }
         """SI values of the last accepted frame of each identifier, in its kernel's ``names`` order."""
         self.counts = np.zeros(len(RX_STATUSES), dtype=np.int64)
         """Frames classified, by status code (``counts[code]``, :data:`RX_STATUSES` order)."""
 
-    def receive(self, arbitration_id: int, data: Any, *, is_extended_id: bool = False,
-                is_remote_frame: bool = False, is_error_frame: bool = False) -> int:
+    def receive(
+        self,
+        arbitration_id: int,
+        data: Any,
+        *,
+        is_extended_id: bool = False,
+        is_remote_frame: bool = False,
+        is_error_frame: bool = False,
+    ) -> int:
         """Classify one frame, count it, and for an accepted one write :attr:`values` of its identifier.
 
         Returns
@@ -479,14 +519,20 @@ class KernelReceiver:
 
     def receive_message(self, message: can.Message) -> int:
         """:meth:`receive` for a python-can :class:`can.Message`."""
-        return self.receive(message.arbitration_id, message.data, is_extended_id=message.is_extended_id,
-                            is_remote_frame=message.is_remote_frame, is_error_frame=message.is_error_frame)
+        return self.receive(
+            message.arbitration_id,
+            message.data,
+            is_extended_id=message.is_extended_id,
+            is_remote_frame=message.is_remote_frame,
+            is_error_frame=message.is_error_frame,
+        )
 
     def reset_receiver(self, name: str | None = None) -> None:
         """Forget alive counters (all messages, or message ``name``): the next frame is 'initial'."""
         for kernel in self.by_id.values():
             if name is None or kernel.spec.name == name:
                 kernel.reset_receiver()
+
 
 @jit.register_warm_up(__name__)
 def _warm_up() -> None:

@@ -113,7 +113,7 @@ class RawSocketcanIO:
             bitrate_switch=bool(fd and frame[5] & 0x01),
             error_state_indicator=bool(fd and frame[5] & 0x02),
             dlc=dlc,
-            data=frame[8:8 + length],
+            data=frame[8 : 8 + length],
         )
 
 
@@ -124,7 +124,10 @@ def frame_io(bus: can.BusABC) -> FrameIO:
 
     if isinstance(bus, LoopbackBus) and not bus.filters:
         return LoopbackIO(bus)
-    if type(bus).__name__ == "SocketcanBus" and isinstance(getattr(bus, "socket", None), socket.socket) \
-            and not bus.filters:
+    if (
+        type(bus).__name__ == "SocketcanBus"
+        and isinstance(getattr(bus, "socket", None), socket.socket)
+        and not bus.filters
+    ):
         return RawSocketcanIO(bus)
     return BusIO(bus)

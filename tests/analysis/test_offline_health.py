@@ -31,8 +31,10 @@ def test_hil_sim_fails_the_faulty_channel_and_says_so(
     assert rc == 0
     out = capsys.readouterr().out
     assert f"failed_channels          {channel}\n" in out
-    assert any(line.startswith("health: ") and f"channel {channel}" in line and "FAILED" in line and reason in line
-               for line in out.splitlines())
+    assert any(
+        line.startswith("health: ") and f"channel {channel}" in line and "FAILED" in line and reason in line
+        for line in out.splitlines()
+    )
     metrics = json.loads(metrics_path.read_text())
     assert metrics["failed_channels"] == [channel]
     assert any(reason in event for event in metrics["health_events"])
@@ -52,8 +54,15 @@ def test_a_failed_channel_is_commanded_to_damping_and_stays_out(scenario: str) -
     seen: list[tuple[int, int, str, int, bool]] = []
 
     def on_tick(r: TickRecord) -> None:  # the record's Feedback is refilled next tick: read it now
-        seen.append((r.tick, int(r.health_states[i]), r.plant.modes[i].name, int(r.feedback.mode[i]),
-                     bool(r.law.inputs.healthy[i])))
+        seen.append(
+            (
+                r.tick,
+                int(r.health_states[i]),
+                r.plant.modes[i].name,
+                int(r.feedback.mode[i]),
+                bool(r.law.inputs.healthy[i]),
+            )
+        )
 
     run_scenario(scenario, duration_s=0.4, on_tick=on_tick)
     failed = [tick for tick, state, *_ in seen if state == HealthState.FAILED]
@@ -97,12 +106,26 @@ def test_no_schedule_is_a_clear_error_not_a_fallback(period_s: float) -> None:
 
 
 def test_hil_compare_prints_the_monitor_s_events(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    rc = main(["compare", "--scenario", "pressure_loss", "--laws", "paper", "--duration", "0.3", "--no-figures",
-               "--out", str(tmp_path)])
+    rc = main(
+        [
+            "compare",
+            "--scenario",
+            "pressure_loss",
+            "--laws",
+            "paper",
+            "--duration",
+            "0.3",
+            "--no-figures",
+            "--out",
+            str(tmp_path),
+        ]
+    )
     assert rc == 0
     out = capsys.readouterr().out
-    assert any(line.startswith("paper: ") and "channel 3" in line and "low supply pressure" in line
-               for line in out.splitlines())
+    assert any(
+        line.startswith("paper: ") and "channel 3" in line and "low supply pressure" in line
+        for line in out.splitlines()
+    )
     saved = json.loads((tmp_path / "pressure_loss-compare.json").read_text())
     assert saved["laws"]["paper"]["metrics"]["failed_channels"] == [3]
 

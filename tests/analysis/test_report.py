@@ -46,10 +46,19 @@ def test_vcan_section_reads_file_or_says_not_measured(tmp_path: Path) -> None:
 def test_long_run_section_reads_the_bench_json_or_says_not_measured(tmp_path: Path) -> None:
     path = tmp_path / "bench-loop-600s.json"
     assert "not measured" in long_run_section(path)
-    path.write_text(json.dumps({
-        "duration_s": 600, "controller": {"ticks": 599000, "overruns": 120, "overrun_pct": 0.02},
-        "rss_mb": [[0.0, 140.0], [600.0, 140.5]], "rss_growth_after_warmup_mb": 0.25,
-        "telemetry_rows_dropped": [{"controller": 0}], "cpu_steal_fraction": 0.031, "machine": {"cpus": 2}}))
+    path.write_text(
+        json.dumps(
+            {
+                "duration_s": 600,
+                "controller": {"ticks": 599000, "overruns": 120, "overrun_pct": 0.02},
+                "rss_mb": [[0.0, 140.0], [600.0, 140.5]],
+                "rss_growth_after_warmup_mb": 0.25,
+                "telemetry_rows_dropped": [{"controller": 0}],
+                "cpu_steal_fraction": 0.031,
+                "machine": {"cpus": 2},
+            }
+        )
+    )
     text = long_run_section(path)
     assert "| ticks | 599000 |" in text and "| RSS growth after warm-up (MB) | 0.25 |" in text
     assert "| CPU steal during the run | 3.1 % |" in text and "120 (0.020 %)" in text

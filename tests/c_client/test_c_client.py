@@ -52,14 +52,32 @@ def driver(tmp_path_factory: pytest.TempPathFactory) -> Path:
     compiler = c_compiler()
     build = tmp_path_factory.mktemp("c_client")
     # --use-round: quantise by rounding, as the codec does (cantools' default truncates).
-    subprocess.run([sys.executable, "-m", "cantools", "generate_c_source", "--use-round", "-o", str(build),
-                    str(dbc_path())], check=True, capture_output=True, text=True)
+    subprocess.run(
+        [sys.executable, "-m", "cantools", "generate_c_source", "--use-round", "-o", str(build), str(dbc_path())],
+        check=True,
+        capture_output=True,
+        text=True,
+    )
     (build / "p01_crc.h").write_text(crc_from_the_docs())
     program = build / "driver"
     compiled = subprocess.run(
-        [compiler, "-std=c11", "-Wall", "-Wextra", "-O1", "-I", str(build), "-o", str(program),
-         str(DRIVER_SOURCE), str(build / "rudder_hil.c"), "-lm"],
-        capture_output=True, text=True)
+        [
+            compiler,
+            "-std=c11",
+            "-Wall",
+            "-Wextra",
+            "-O1",
+            "-I",
+            str(build),
+            "-o",
+            str(program),
+            str(DRIVER_SOURCE),
+            str(build / "rudder_hil.c"),
+            "-lm",
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert compiled.returncode == 0, compiled.stderr
     return program
 
@@ -80,8 +98,10 @@ def data_id_args(codec: FrameCodec) -> list[str]:
 
 def values_of(spec: MessageSpec, rng: np.random.Generator) -> dict[str, float]:
     """Random values in range, and now and then SNA (NaN) where the signal has one."""
-    return {s.name: math.nan if s.sna_raw is not None and rng.random() < 0.1
-            else float(rng.uniform(s.minimum, s.maximum)) for s in spec.signals}
+    return {
+        s.name: math.nan if s.sna_raw is not None and rng.random() < 0.1 else float(rng.uniform(s.minimum, s.maximum))
+        for s in spec.signals
+    }
 
 
 def write_rig_log(path: Path, rounds: int, seed: int) -> None:
@@ -107,10 +127,12 @@ def write_rig_log(path: Path, rounds: int, seed: int) -> None:
             frames = [data, data] if 0.10 <= fault < 0.12 else [data]  # replayed: repeated
             for frame in frames:
                 stamp += 1e-4
-                log.on_message_received(can.Message(timestamp=stamp, arbitration_id=spec.frame_id,
-                                                    is_extended_id=False, data=frame))
-    log.on_message_received(can.Message(timestamp=stamp + 1e-4, arbitration_id=0x3FF, is_extended_id=False,
-                                        data=b"\x01\x02"))
+                log.on_message_received(
+                    can.Message(timestamp=stamp, arbitration_id=spec.frame_id, is_extended_id=False, data=frame)
+                )
+    log.on_message_received(
+        can.Message(timestamp=stamp + 1e-4, arbitration_id=0x3FF, is_extended_id=False, data=b"\x01\x02")
+    )
     log.stop()
 
 
@@ -130,8 +152,9 @@ def test_c_decodes_the_rigs_candump_log_as_the_codec(driver: Path, tmp_path: Pat
     frames = list(can.LogReader(log_path))
     expected = [codec.decode_message(msg) for msg in frames]
     with log_path.open() as log:
-        run = subprocess.run([str(driver), "decode", *data_id_args(codec)], stdin=log,
-                             capture_output=True, text=True, check=True)
+        run = subprocess.run(
+            [str(driver), "decode", *data_id_args(codec)], stdin=log, capture_output=True, text=True, check=True
+        )
     lines = run.stdout.splitlines()
     assert len(lines) == len(frames)
     statuses = {result.status for result in expected}
@@ -167,8 +190,12 @@ def test_c_encodes_cmd_current_frames_the_codec_accepts(driver: Path) -> None:
         values = dict(zip([s.name for s in spec.signals], currents, strict=True))
         python_frame = tx.encode("CmdCurrent", values)
         counter = frame_number % e2e.COUNTER_MODULUS
-        run = subprocess.run([str(driver), "encode", f"0x{spec.data_id:04X}", str(counter),
-                              *(repr(i) for i in currents)], capture_output=True, text=True, check=True)
+        run = subprocess.run(
+            [str(driver), "encode", f"0x{spec.data_id:04X}", str(counter), *(repr(i) for i in currents)],
+            capture_output=True,
+            text=True,
+            check=True,
+        )
         c_frame = bytes.fromhex(run.stdout.strip())
         assert c_frame == python_frame, (currents, c_frame.hex(), python_frame.hex())
         result = rx.decode(spec.frame_id, c_frame)

@@ -31,7 +31,6 @@ from .conftest import DATA, rows_by_key
 pytestmark = pytest.mark.slow
 
 
-
 def _free_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind((LOOPBACK, 0))
@@ -40,8 +39,11 @@ def _free_port() -> int:
 
 def _our_processes() -> set[int]:
     """Processes this test process started, less multiprocessing's resource tracker (it lives as long as we do)."""
-    return {p.pid for p in psutil.Process().children(recursive=True)
-            if "multiprocessing.resource_tracker" not in " ".join(p.cmdline())}
+    return {
+        p.pid
+        for p in psutil.Process().children(recursive=True)
+        if "multiprocessing.resource_tracker" not in " ".join(p.cmdline())
+    }
 
 
 def _stop(proc: subprocess.Popen[bytes]) -> None:
@@ -82,13 +84,35 @@ def external_cluster(tmp_path: Path) -> Iterator[str]:
     dask = str(Path(sys.executable).parent / "dask")
     port = _free_port()
     address = f"tcp://{LOOPBACK}:{port}"
-    common: dict[str, Any] = {"start_new_session": True, "stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL,
-                              "cwd": tmp_path}
-    scheduler = subprocess.Popen([dask, "scheduler", "--host", LOOPBACK, "--port", str(port),
-                                  "--dashboard-address", f"{LOOPBACK}:0"], **common)
-    worker = subprocess.Popen([dask, "worker", address, "--host", LOOPBACK, "--nthreads", "1", "--nworkers", "2",
-                               "--dashboard-address", f"{LOOPBACK}:0", "--death-timeout", "60",
-                               "--local-directory", str(tmp_path / "dask-worker")], **common)
+    common: dict[str, Any] = {
+        "start_new_session": True,
+        "stdout": subprocess.DEVNULL,
+        "stderr": subprocess.DEVNULL,
+        "cwd": tmp_path,
+    }
+    scheduler = subprocess.Popen(
+        [dask, "scheduler", "--host", LOOPBACK, "--port", str(port), "--dashboard-address", f"{LOOPBACK}:0"], **common
+    )
+    worker = subprocess.Popen(
+        [
+            dask,
+            "worker",
+            address,
+            "--host",
+            LOOPBACK,
+            "--nthreads",
+            "1",
+            "--nworkers",
+            "2",
+            "--dashboard-address",
+            f"{LOOPBACK}:0",
+            "--death-timeout",
+            "60",
+            "--local-directory",
+            str(tmp_path / "dask-worker"),
+        ],
+        **common,
+    )
     try:
         yield address
     finally:
@@ -107,8 +131,9 @@ def test_external_scheduler_and_workers_give_the_serial_rows(
 
 @pytest.fixture
 def cluster() -> Iterator[Any]:
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host=LOOPBACK,
-                                  dashboard_address=f"{LOOPBACK}:0") as c:
+    with distributed.LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, host=LOOPBACK, dashboard_address=f"{LOOPBACK}:0"
+    ) as c:
         yield c
 
 

@@ -45,8 +45,7 @@ def test_injected_faults_reach_the_plant_and_the_sensors(tiny_serial: dict[str, 
         assert noisy["mean_abs_di_dt_A_s"] != base["mean_abs_di_dt_A_s"]
 
 
-def test_serial_runs_repeat_bit_for_bit(tiny: Campaign, tiny_serial: dict[str, dict[str, Any]],
-                                        tmp_path: Path) -> None:
+def test_serial_runs_repeat_bit_for_bit(tiny: Campaign, tiny_serial: dict[str, dict[str, Any]], tmp_path: Path) -> None:
     run_campaign(tiny, tmp_path, progress=False)
     assert rows_by_key(tmp_path) == tiny_serial
 
@@ -62,8 +61,9 @@ def test_writer_keeps_one_row_per_run_key(tiny: Campaign, tmp_path: Path) -> Non
     assert len(read_rows(tmp_path)) == len(result["rows"])
 
 
-def test_existing_results_need_resume_and_the_same_file(tiny: Campaign, tmp_path: Path,
-                                                        capsys: pytest.CaptureFixture[str]) -> None:
+def test_existing_results_need_resume_and_the_same_file(
+    tiny: Campaign, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     run_campaign(tiny, tmp_path, progress=False)
     with pytest.raises(CampaignError, match="already holds results"):
         run_campaign(tiny, tmp_path, progress=False)
@@ -116,8 +116,9 @@ def test_replay_alone_matches_the_batched_row(tiny: Campaign, tiny_serial: dict[
         replay_run(tiny, "paper/paper/none/s99/d0")
 
 
-def test_report_has_pass_rates_figures_and_replay_commands(tiny: Campaign, tmp_path: Path,
-                                                           capsys: pytest.CaptureFixture[str]) -> None:
+def test_report_has_pass_rates_figures_and_replay_commands(
+    tiny: Campaign, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     out = tmp_path / "out"
     assert main(["campaign", "run", str(DATA / "tiny.toml"), "--out", str(out), "--serial", "--quiet"]) == 0
     assert main(["campaign", "report", str(out), "--worst", "3"]) == 0
@@ -146,12 +147,16 @@ def test_report_of_a_folder_without_results_exits_2(tmp_path: Path, capsys: pyte
     assert "not a campaign results folder" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize(("flags", "message"), [
-    (["--workers", "0"], "--workers must be >= 1"),
-    (["--scheduler", "127.0.0.1:8786"], "--scheduler must be an address like tcp://"),
-])
-def test_bad_run_flags_exit_2(flags: list[str], message: str, tmp_path: Path,
-                              capsys: pytest.CaptureFixture[str]) -> None:
+@pytest.mark.parametrize(
+    ("flags", "message"),
+    [
+        (["--workers", "0"], "--workers must be >= 1"),
+        (["--scheduler", "127.0.0.1:8786"], "--scheduler must be an address like tcp://"),
+    ],
+)
+def test_bad_run_flags_exit_2(
+    flags: list[str], message: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     assert main(["campaign", "run", "smoke", "--out", str(tmp_path), *flags]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and message in err[0]
@@ -174,6 +179,11 @@ def test_every_fault_kind_in_the_batch_matches_its_single_rig_replay(tmp_path: P
         if row["fault"] not in ("none", "rudder-bias"):
             assert row["rms_force_spread_N"] != base["rms_force_spread_N"], key
         _, replay = replay_run(campaign, key)
-        for m in ("peak_force_spread_N", "rms_force_spread_N", "final_force_spread_N", "tracking_rms_rad",
-                  "mean_abs_di_dt_A_s"):
+        for m in (
+            "peak_force_spread_N",
+            "rms_force_spread_N",
+            "final_force_spread_N",
+            "tracking_rms_rad",
+            "mean_abs_di_dt_A_s",
+        ):
             assert math.isclose(replay[m], row[m], rel_tol=1e-6, abs_tol=1e-9), (key, m, replay[m], row[m])

@@ -112,10 +112,14 @@ def test_only_a_checked_design_is_saved(tmp_path: Path, checked: ControllerDesig
     [
         ({"law_name": "force-eq"}, "checked for law 'paper', not 'force-eq'"),
         ({"period_s": 2e-3}, "control period of 0.001 s, not 0.002 s"),
-        ({"settings": settings_for_law("paper")},
-         r"settings differ .*transport_delay_ticks \(file 1, command line 0\)"),
-        ({"settings": dataclasses.replace(SETTINGS, k_s=10.0)},
-         r"settings differ .*k_s \(file 0.0, command line 10.0\)"),
+        (
+            {"settings": settings_for_law("paper")},
+            r"settings differ .*transport_delay_ticks \(file 1, command line 0\)",
+        ),
+        (
+            {"settings": dataclasses.replace(SETTINGS, k_s=10.0)},
+            r"settings differ .*k_s \(file 0.0, command line 10.0\)",
+        ),
         ({"params": RigParameters.paper().with_channel(0, kqx=2.75)}, "other rig parameters"),
     ],
     ids=["law", "period", "delay", "gain", "rig"],
@@ -203,9 +207,7 @@ def _pickled_member(saved: Path, out: Path) -> Path:
     ],
     ids=lambda v: v.__name__.strip("_") if callable(v) else "",
 )
-def test_a_broken_file_is_refused(
-    saved: Path, tmp_path: Path, make: Callable[[Path, Path], Path], match: str
-) -> None:
+def test_a_broken_file_is_refused(saved: Path, tmp_path: Path, make: Callable[[Path, Path], Path], match: str) -> None:
     path = make(saved, tmp_path / "broken.npz")
     with pytest.raises(DesignFileError, match=match):
         _load(path)
@@ -246,8 +248,22 @@ def test_hil_design_saves_what_the_realtime_controller_asks_for(cli_saved: Path)
 def test_hil_controller_refuses_a_design_file_that_does_not_match_in_one_line(
     cli_saved: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str], argv: list[str], match: str
 ) -> None:
-    code = main(["controller", "-i", "virtual", "-c", "design-file-test", "--rerun", "none",
-                 "--run-dir", str(tmp_path), "--design", str(cli_saved), *argv])
+    code = main(
+        [
+            "controller",
+            "-i",
+            "virtual",
+            "-c",
+            "design-file-test",
+            "--rerun",
+            "none",
+            "--run-dir",
+            str(tmp_path),
+            "--design",
+            str(cli_saved),
+            *argv,
+        ]
+    )
     err = capsys.readouterr().err
     assert code == 2
     assert len(err.strip().splitlines()) == 1, err
@@ -266,12 +282,28 @@ def test_hil_controller_refuses_a_design_file_that_does_not_match_in_one_line(
     ids=["truncated", "version", "member", "metadata"],
 )
 def test_hil_controller_refuses_a_broken_design_file_in_one_line(
-    cli_saved: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str], make: Callable[[Path, Path], Path],
+    cli_saved: Path,
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+    make: Callable[[Path, Path], Path],
     match: str,
 ) -> None:
     broken = make(cli_saved, tmp_path / "broken.npz")
-    code = main(["controller", "-i", "virtual", "-c", "design-file-test", "--rerun", "none",
-                 "--run-dir", str(tmp_path), "--design", str(broken)])
+    code = main(
+        [
+            "controller",
+            "-i",
+            "virtual",
+            "-c",
+            "design-file-test",
+            "--rerun",
+            "none",
+            "--run-dir",
+            str(tmp_path),
+            "--design",
+            str(broken),
+        ]
+    )
     err = capsys.readouterr().err
     assert code == 2 and len(err.strip().splitlines()) == 1, err
     assert err.startswith(f"hil controller: --design {broken}: ") and match in err, err

@@ -53,8 +53,10 @@ def _design(law: str, variant: str) -> ControllerDesign:
 def _pair(law: str, variant: str) -> tuple[ControlLaw, ControlLaw]:
     sync, force_eq = _FEATURES[law]
     design = _design(law, variant)
-    return (ControlLaw(design, law, sync=sync, force_eq=force_eq),
-            ControlLaw(design, law, sync=sync, force_eq=force_eq))
+    return (
+        ControlLaw(design, law, sync=sync, force_eq=force_eq),
+        ControlLaw(design, law, sync=sync, force_eq=force_eq),
+    )
 
 
 def _close(name: str, a: Any, b: Any, scale: Any) -> None:
@@ -206,14 +208,18 @@ def _run_pair_probe(reference: ControlLaw, fast: ControlLaw) -> None:
     patterns=st.lists(st.integers(0, 7), min_size=1, max_size=12),
     seed=st.integers(0, 2**16),
 )
-def test_kernel_matches_reference_on_any_sequence_of_patterns(law: str, variant: str, patterns: list[int],
-                                                               seed: int) -> None:
+def test_kernel_matches_reference_on_any_sequence_of_patterns(
+    law: str, variant: str, patterns: list[int], seed: int
+) -> None:
     """Any sequence of healthy patterns (each held 5 ticks): re-initialisations in any order."""
     reference, fast = _pair(law, variant)
     rng = np.random.default_rng(seed)
     for k in range(5 * len(patterns)):
-        values = {"theta": 1e-3 * rng.standard_normal(), "x": 1e-4 * rng.standard_normal(3),
-                  "force": 1e3 * rng.standard_normal(3)}
+        values = {
+            "theta": 1e-3 * rng.standard_normal(),
+            "x": 1e-4 * rng.standard_normal(3),
+            "force": 1e3 * rng.standard_normal(3),
+        }
         theta_ref = 0.05 * rng.standard_normal()
         for law_obj in (reference, fast):
             _feed(law_obj, k + seed, PATTERNS[patterns[k // 5]], values, theta_ref)

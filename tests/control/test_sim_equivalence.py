@@ -30,8 +30,15 @@ from plant_emulator.model import Plant
 FIELDS = ("t", "theta_ref", "theta", "theta_dot", "force", "position", "pressure", "spool", "current", "healthy")
 
 
-def old_loop(plant: Plant, law: ControlLaw, reference: Reference, *, duration_s: float, control_period_s: float,
-             measure: MeasureFn) -> dict[str, np.ndarray]:
+def old_loop(
+    plant: Plant,
+    law: ControlLaw,
+    reference: Reference,
+    *,
+    duration_s: float,
+    control_period_s: float,
+    measure: MeasureFn,
+) -> dict[str, np.ndarray]:
     """The offline loop before the health monitor (every channel healthy), as it was."""
     n_ticks = round(duration_s / control_period_s)
     periods, phases = feedback_schedule(control_period_s)
@@ -59,10 +66,18 @@ def old_loop(plant: Plant, law: ControlLaw, reference: Reference, *, duration_s:
         inp.rudder_rate_rad_s = float(m.rudder_rate_rad_s) if rudder_due else math.nan
         inp.healthy[:] = True
         cmd = law.step(inp).current_A.copy()
-        for name, value in (("t", tk), ("theta_ref", ref), ("theta", state.theta_rad),
-                            ("theta_dot", state.theta_dot_rad_s), ("force", state.force_N),
-                            ("position", state.position_m), ("pressure", state.load_pressure_Pa),
-                            ("spool", state.spool_m), ("current", cmd), ("healthy", inp.healthy.copy())):
+        for name, value in (
+            ("t", tk),
+            ("theta_ref", ref),
+            ("theta", state.theta_rad),
+            ("theta_dot", state.theta_dot_rad_s),
+            ("force", state.force_N),
+            ("position", state.position_m),
+            ("pressure", state.load_pressure_Pa),
+            ("spool", state.spool_m),
+            ("current", cmd),
+            ("healthy", inp.healthy.copy()),
+        ):
             rows[name].append(value)
         if k < n - 1:
             plant.step(cmd, control_period_s)
@@ -74,8 +89,14 @@ def _both(scenario: str, law: str, duration_s: float) -> tuple[dict[str, np.ndar
     new, design = run_scenario(scenario, law, duration_s=duration_s)
     plant = Plant(setup.params, faults=setup.faults)
     plant.reset()
-    old = old_loop(plant, make_law(law, design), setup.reference, duration_s=duration_s,
-                   control_period_s=setup.control_period_s, measure=make_measure(setup, setup.faults))
+    old = old_loop(
+        plant,
+        make_law(law, design),
+        setup.reference,
+        duration_s=duration_s,
+        control_period_s=setup.control_period_s,
+        measure=make_measure(setup, setup.faults),
+    )
     return old, new
 
 
@@ -109,5 +130,10 @@ def test_run_closed_loop_rejects_a_too_short_run() -> None:
     plant = Plant(setup.params)
     plant.reset()
     with pytest.raises(SimError, match="shorter than one control period"):
-        run_closed_loop(plant, make_law("paper", run_scenario("paper", duration_s=0.001)[1]), setup.reference,
-                        duration_s=1e-4, control_period_s=1e-3)
+        run_closed_loop(
+            plant,
+            make_law("paper", run_scenario("paper", duration_s=0.001)[1]),
+            setup.reference,
+            duration_s=1e-4,
+            control_period_s=1e-3,
+        )

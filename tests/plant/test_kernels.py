@@ -93,8 +93,7 @@ def scenarios(draw: st.DrawFn, steps: int = 60) -> Scenario:
     amplitude = draw(st.sampled_from([0.0, 0.02, 0.3]))  # 0.3 A drives the spools far past the nominal flow
     seed = draw(st.integers(0, 2**32 - 1))
     currents = np.random.default_rng(seed).normal(0.0, amplitude, (steps, N_CHANNELS))
-    changes = draw(st.dictionaries(st.integers(0, steps - 1), st.tuples(channels, st.sampled_from(MODES)),
-                                   max_size=4))
+    changes = draw(st.dictionaries(st.integers(0, steps - 1), st.tuples(channels, st.sampled_from(MODES)), max_size=4))
     fault_list: list[Fault] = draw(st.lists(faults, max_size=4))
     return Scenario(draw(rigs()), FaultSet.of(*fault_list), currents, changes)
 
@@ -189,8 +188,13 @@ def test_batch_kernel_follows_the_reference(batch: tuple[list[RigParameters], li
 
 def test_small_groups_in_a_batch_give_the_bits_of_single_rigs() -> None:
     params = [RigParameters.paper().with_channel(0, kqx=2.6 + 0.05 * i) for i in range(5)]
-    fault_sets: list[FaultSet | None] = [None, FaultSet.of(ValveJam(1, start_s=0.01)), None,
-                                         FaultSet.of(SupplyPressureLoss(2, 1e6, 0.005)), None]
+    fault_sets: list[FaultSet | None] = [
+        None,
+        FaultSet.of(ValveJam(1, start_s=0.01)),
+        None,
+        FaultSet.of(SupplyPressureLoss(2, 1e6, 0.005)),
+        None,
+    ]
     batch = BatchPlant(params, faults=fault_sets)
     singles = [Plant(p, faults=f) for p, f in zip(params, fault_sets, strict=True)]
     rng = np.random.default_rng(3)
@@ -207,24 +211,31 @@ def test_small_groups_in_a_batch_give_the_bits_of_single_rigs() -> None:
         assert got[r].tobytes() == plant.state_vector().tobytes(), r
 
 
-targets = st.one_of(st.tuples(st.sampled_from(CHANNEL_SENSORS), channels),
-                    st.tuples(st.sampled_from(RUDDER_SENSORS), st.none()))
+targets = st.one_of(
+    st.tuples(st.sampled_from(CHANNEL_SENSORS), channels), st.tuples(st.sampled_from(RUDDER_SENSORS), st.none())
+)
 windows = st.tuples(st.floats(0.0, 0.03), st.none() | st.floats(0.031, 0.06))
 sensor_faults = st.one_of(
-    st.builds(lambda t, b, w: SensorBias(t[0], t[1], b, start_s=w[0], end_s=w[1]),
-              targets, st.floats(-1e3, 1e3), windows),
-    st.builds(lambda t, r, w: SensorDrift(t[0], t[1], r, start_s=w[0], end_s=w[1]),
-              targets, st.floats(-10.0, 10.0), windows),
-    st.builds(lambda t, d, w: SensorNoise(t[0], t[1], d, start_s=w[0], end_s=w[1]),
-              targets, st.floats(0.0, 100.0), windows),
+    st.builds(
+        lambda t, b, w: SensorBias(t[0], t[1], b, start_s=w[0], end_s=w[1]), targets, st.floats(-1e3, 1e3), windows
+    ),
+    st.builds(
+        lambda t, r, w: SensorDrift(t[0], t[1], r, start_s=w[0], end_s=w[1]), targets, st.floats(-10.0, 10.0), windows
+    ),
+    st.builds(
+        lambda t, d, w: SensorNoise(t[0], t[1], d, start_s=w[0], end_s=w[1]), targets, st.floats(0.0, 100.0), windows
+    ),
     st.builds(lambda t, w: SensorStuck(t[0], t[1], start_s=w[0], end_s=w[1]), targets, windows),
 )
 specs = st.builds(SensorSpec, st.floats(-10.0, 10.0), st.floats(-1.0, 1.0), st.floats(0.0, 5.0))
 
 
 @SETTINGS
-@given(st.lists(sensor_faults, max_size=10), st.builds(SensorConfig, specs, specs, specs, specs, specs, specs),
-       st.integers(0, 2**32 - 1))
+@given(
+    st.lists(sensor_faults, max_size=10),
+    st.builds(SensorConfig, specs, specs, specs, specs, specs, specs),
+    st.integers(0, 2**32 - 1),
+)
 def test_sensor_kernel_gives_the_bits_of_the_reference(
     fault_list: list[Fault], config: SensorConfig, seed: int
 ) -> None:
@@ -291,8 +302,9 @@ _WARM_THEN_STEP = textwrap.dedent(
 @pytest.mark.parametrize("how", ["warm_up", "construct"])
 def test_warm_up_compiles_everything_a_plant_step_needs(how: str) -> None:
     # a fresh interpreter: nothing compiled by other tests can hide a missing warm-up signature
-    out = subprocess.run([sys.executable, "-c", _WARM_THEN_STEP, how], capture_output=True, text=True, check=True,
-                         timeout=600)
+    out = subprocess.run(
+        [sys.executable, "-c", _WARM_THEN_STEP, how], capture_output=True, text=True, check=True, timeout=600
+    )
     result = json.loads(out.stdout.strip().splitlines()[-1])
     assert ("plant_emulator.kernels" in result["took"]) == (how == "warm_up")
     assert all(result["before"][name] for name in ("plant_step", "batch_substeps", "sensor_readings")), result["before"]

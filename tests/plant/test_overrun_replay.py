@@ -73,15 +73,22 @@ def frozen_clock() -> float:
     return 0.0
 
 
-def make_node(tmp_path: Path, name: str, replay_clock: Callable[[], float] = frozen_clock,
-              **config: Any) -> tuple[EmulatorNode, ScriptedBus, Path]:
+def make_node(
+    tmp_path: Path, name: str, replay_clock: Callable[[], float] = frozen_clock, **config: Any
+) -> tuple[EmulatorNode, ScriptedBus, Path]:
     bus = ScriptedBus()
     _BUSES.append(bus)
     params = RigParameters.paper()
     path = tmp_path / f"{name}.csv"
-    node = EmulatorNode(bus, Plant(params), SensorModel(params, SensorConfig.ideal(), 0),
-                        EmulatorConfig(control_period_s=PERIOD, **config), truth=TruthWriter(path), log=lambda _: None,
-                        replay_clock=replay_clock)
+    node = EmulatorNode(
+        bus,
+        Plant(params),
+        SensorModel(params, SensorConfig.ideal(), 0),
+        EmulatorConfig(control_period_s=PERIOD, **config),
+        truth=TruthWriter(path),
+        log=lambda _: None,
+        replay_clock=replay_clock,
+    )
     node.start_realtime()
     return node, bus, path
 

@@ -105,12 +105,20 @@ def reference_measure(model: SensorModel, state: PlantState, t_s: float) -> Meas
         if i not in model._stuck:
             model._stuck[i] = float(reading[i])
         reading[i] = model._stuck[i]
-    return Measurement(float(t_s), reading[0:3].copy(), reading[3:6].copy(), reading[6:9].copy(),
-                       reading[9:12].copy(), float(reading[12]), float(reading[13]))
+    return Measurement(
+        float(t_s),
+        reading[0:3].copy(),
+        reading[3:6].copy(),
+        reading[6:9].copy(),
+        reading[9:12].copy(),
+        float(reading[12]),
+        float(reading[13]),
+    )
 
 
-def reference_feedback(codec: FrameCodec, node: EmulatorNode, tick: int, m: Measurement,
-                       state: PlantState) -> list[bytes]:
+def reference_feedback(
+    codec: FrameCodec, node: EmulatorNode, tick: int, m: Measurement, state: PlantState
+) -> list[bytes]:
     """The frames of EmulatorNode._send_feedback as it first was: dicts by signal name, FrameCodec.encode."""
     silent = node.plant.silent_channels()
     nan = math.nan
@@ -153,8 +161,12 @@ FAULTS = FaultSet.of(
     SensorStuck("spool", 1, start_s=0.012, end_s=0.018),
     SensorStuck("rudder_rate", None, start_s=0.01),
 )
-CONFIG = SensorConfig(force=SensorSpec(bias=5.0, noise_std=30.0), position=SensorSpec(drift_per_s=1e-4),
-                      rudder_rate=SensorSpec(noise_std=1e-3), spool=SensorSpec(bias=-1e-6, noise_std=2e-6))
+CONFIG = SensorConfig(
+    force=SensorSpec(bias=5.0, noise_std=30.0),
+    position=SensorSpec(drift_per_s=1e-4),
+    rudder_rate=SensorSpec(noise_std=1e-3),
+    spool=SensorSpec(bias=-1e-6, noise_std=2e-6),
+)
 
 
 def _currents(k: int) -> np.ndarray:
@@ -217,8 +229,13 @@ def test_feedback_frames_are_the_reference_bytes(period: float) -> None:
     params = RigParameters.paper()
     bus = CaptureBus()
     plant = Plant(params, faults=FAULTS)
-    node = EmulatorNode(bus, plant, SensorModel(params, CONFIG, 3, faults=FAULTS),  # type: ignore[arg-type]
-                        EmulatorConfig(control_period_s=period, supply_low_Pa=8e6), log=lambda s: None)
+    node = EmulatorNode(
+        bus,  # type: ignore[arg-type]
+        plant,
+        SensorModel(params, CONFIG, 3, faults=FAULTS),
+        EmulatorConfig(control_period_s=period, supply_low_Pa=8e6),
+        log=lambda s: None,
+    )
     reference = FrameCodec()
     sent_frames = 0
     for tick in range(240 if period < 0.01 else 40):
@@ -229,8 +246,15 @@ def test_feedback_frames_are_the_reference_bytes(period: float) -> None:
         state = plant.state
         m = node.sensors.measure(state, tick * period)
         if tick % 9 == 4:  # out of range (clipped) and NaN samples
-            m = Measurement(m.t_s, np.array([1e9, -1e9, math.nan]), np.array([0.2, math.nan, -0.2]),
-                            np.array([math.inf, -4e7, 1.0]), np.array([math.nan, 0.01, -0.01]), 3.0, math.nan)
+            m = Measurement(
+                m.t_s,
+                np.array([1e9, -1e9, math.nan]),
+                np.array([0.2, math.nan, -0.2]),
+                np.array([math.inf, -4e7, 1.0]),
+                np.array([math.nan, 0.01, -0.01]),
+                3.0,
+                math.nan,
+            )
         node._send_feedback(tick, m, state)
         expected = reference_feedback(reference, node, tick, m, state)
         assert bus.sent[sent_frames:] == expected, tick

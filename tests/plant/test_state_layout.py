@@ -23,6 +23,10 @@ def test_the_plant_state_reads_each_quantity_where_the_layout_puts_it() -> None:
     plant.set_state_vector(z)
     state = plant.state
     assert (state.theta_rad, state.theta_dot_rad_s) == (z[THETA], z[THETA_DOT])
-    for got, block in ((state.position_m, POSITION), (state.velocity_m_s, VELOCITY),
-                       (state.load_pressure_Pa, PRESSURE), (state.spool_m, SPOOL)):
+    for got, block in (
+        (state.position_m, POSITION),
+        (state.velocity_m_s, VELOCITY),
+        (state.load_pressure_Pa, PRESSURE),
+        (state.spool_m, SPOOL),
+    ):
         np.testing.assert_array_equal(got, z[block])

@@ -15,8 +15,9 @@ from plant_emulator.model import ChannelMode, Plant, PlantState
 from plant_emulator.truth import TRUTH_COLUMNS, TruthWriter
 
 
-def reference_row(tick: int, state: PlantState, current_A: np.ndarray, modes: np.ndarray, fail_safe: np.ndarray,
-                  command_age: int) -> str:
+def reference_row(
+    tick: int, state: PlantState, current_A: np.ndarray, modes: np.ndarray, fail_safe: np.ndarray, command_age: int
+) -> str:
     """The row as the first TruthWriter wrote it (kept here as the definition of the format)."""
     row: list[object] = [tick, repr(state.time_s), repr(state.theta_rad), repr(state.theta_dot_rad_s)]
     for arr in (state.position_m, state.velocity_m_s, state.load_pressure_Pa, state.spool_m, state.force_N, current_A):
@@ -36,10 +37,18 @@ Row = tuple[int, PlantState, np.ndarray, np.ndarray, np.ndarray, int]
 @st.composite
 def rows(draw: st.DrawFn) -> Row:
     state = PlantState(
-        time_s=draw(floats), theta_rad=draw(floats), theta_dot_rad_s=draw(floats),
-        position_m=draw(triples), velocity_m_s=draw(triples), load_pressure_Pa=draw(triples), spool_m=draw(triples),
-        force_N=draw(triples), mode=(ChannelMode.ACTIVE,) * 3, external_torque_Nm=draw(floats),
-        supply_pressure_Pa=np.full(3, 2.1e7), jammed=(False,) * 3,
+        time_s=draw(floats),
+        theta_rad=draw(floats),
+        theta_dot_rad_s=draw(floats),
+        position_m=draw(triples),
+        velocity_m_s=draw(triples),
+        load_pressure_Pa=draw(triples),
+        spool_m=draw(triples),
+        force_N=draw(triples),
+        mode=(ChannelMode.ACTIVE,) * 3,
+        external_torque_Nm=draw(floats),
+        supply_pressure_Pa=np.full(3, 2.1e7),
+        jammed=(False,) * 3,
     )
     modes = np.array(draw(st.lists(st.integers(0, 2), min_size=3, max_size=3)))
     fail_safe = np.array(draw(st.lists(st.booleans(), min_size=3, max_size=3)))

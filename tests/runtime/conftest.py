@@ -79,15 +79,19 @@ def make_rig(
     buses = [can.Bus(interface="virtual", channel=channel) for _ in range(2)]
     truth = tmp_path / f"truth-{channel}.csv"
     emulator = EmulatorNode(
-        buses[1], Plant(params, faults=faults), SensorModel(params, SensorConfig.ideal(), seed, faults=faults),
+        buses[1],
+        Plant(params, faults=faults),
+        SensorModel(params, SensorConfig.ideal(), seed, faults=faults),
         EmulatorConfig(lockstep=lockstep, idle_exit_s=2.0, spin_s=0.0, duration_s=None if lockstep else duration_s),
-        truth=TruthWriter(truth), log=lambda s: None,
+        truth=TruthWriter(truth),
+        log=lambda s: None,
     )
     controller = ControllerNode(
-        buses[0], law(law_name, params, realtime=not lockstep), params,
+        buses[0],
+        law(law_name, params, realtime=not lockstep),
+        params,
         reference or (lambda t: 0.05 if t >= 0.01 else 0.0),
-        ControllerConfig(lockstep=lockstep, duration_s=duration_s, spin_s=0.0,
-                         health=health or HealthSettings()),
+        ControllerConfig(lockstep=lockstep, duration_s=duration_s, spin_s=0.0, health=health or HealthSettings()),
         log=lambda s: None,
     )
     return Rig(controller, emulator, buses, truth)

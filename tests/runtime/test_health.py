@@ -104,8 +104,9 @@ def test_implausible_measurements_fail_after_the_count() -> None:
         fb.position_m[2] += 2e-3  # LVDT disagrees with RVDT + load cell by 2 mm
         healthy = m.update(tick, fb)
     assert not healthy[2] and healthy[:2].all()
-    assert m.events[-1].reason == ("implausible: position/angle/force disagree (x - r theta - F/K = 2 mm, "
-                                   "2 mm from the channels' 0 mm > 0.5 mm)"), "the event carries the numbers"
+    assert m.events[-1].reason == (
+        "implausible: position/angle/force disagree (x - r theta - F/K = 2 mm, 2 mm from the channels' 0 mm > 0.5 mm)"
+    ), "the event carries the numbers"
     m2 = monitor(implausible_count=3)
     for tick in range(3):
         fb = consistent()
@@ -237,8 +238,11 @@ def test_with_one_channel_left_the_allowance_follows_the_measured_skew() -> None
     frames of one burst (skew 0) get none, frames a fifth of a period apart get that travel."""
     period, rate = 0.02, 1.0
     travel = R * rate * period
-    for skew_periods, offset, expect_ok in ((0, 0.5e-3 + 0.1 * travel, False), (0.2, 0.5e-3 + 0.15 * travel, True),
-                                            (0.2, 0.5e-3 + 0.25 * travel, False)):
+    for skew_periods, offset, expect_ok in (
+        (0, 0.5e-3 + 0.1 * travel, False),
+        (0.2, 0.5e-3 + 0.15 * travel, True),
+        (0.2, 0.5e-3 + 0.25 * travel, False),
+    ):
         m = one_channel_left(period)
         for tick in range(8, 11):
             fb = consistent()
@@ -253,8 +257,7 @@ def test_with_one_channel_left_the_allowance_follows_the_measured_skew() -> None
 
 
 @pytest.mark.parametrize("skew_periods", [0.6, 1.0, 3.0])
-def test_with_one_channel_left_samples_of_different_periods_are_not_compared_but_counted(
-        skew_periods: float) -> None:
+def test_with_one_channel_left_samples_of_different_periods_are_not_compared_but_counted(skew_periods: float) -> None:
     """A late tick reads frames of several periods; during a step neither angle nor force of one period
     says what they were in another. With channels to compare this cancels; with one left it is skipped."""
     period = 0.02

@@ -40,8 +40,9 @@ class RefusesOneId(can.BusABC):
 
 
 def controller_on(bus: can.BusABC, **config: Any) -> ControllerNode:
-    return ControllerNode(bus, law(), RigParameters.paper(), lambda t: 0.0,
-                          ControllerConfig(spin_s=0.0, **config), log=lambda s: None)
+    return ControllerNode(
+        bus, law(), RigParameters.paper(), lambda t: 0.0, ControllerConfig(spin_s=0.0, **config), log=lambda s: None
+    )
 
 
 @pytest.mark.parametrize("refused", ["HeartbeatCtrl", "CmdMode"])
@@ -107,8 +108,11 @@ class Stepper:
         self.bus, self.codec = bus, FrameCodec()
 
     def send(self, tick: int, *, reset: bool = False, stop: bool = False) -> None:
-        self.bus.send(self.codec.encode_message("SimStep", {"SimStepTick": tick, "SimScenarioId": 7,
-                                                            "SimReset": float(reset), "SimStop": float(stop)}))
+        self.bus.send(
+            self.codec.encode_message(
+                "SimStep", {"SimStepTick": tick, "SimScenarioId": 7, "SimReset": float(reset), "SimStop": float(stop)}
+            )
+        )
 
     def ack(self, timeout_s: float = 2.0) -> dict[str, float] | None:
         """The next SimAck's values (None: none within ``timeout_s``)."""
@@ -189,8 +193,11 @@ def test_co_scheduled_nodes_warm_up_once_before_the_shared_clock(rigs: Any, monk
 
     rig = rigs(lockstep=False, duration_s=0.05)
     ticks_at_warm_up: list[tuple[int, int]] = []
-    monkeypatch.setitem(jit._WARM_UPS, "tests.runtime.test_node_skeleton",
-                        lambda: ticks_at_warm_up.append((rig.controller.summary.ticks, rig.emulator.summary.ticks)))
+    monkeypatch.setitem(
+        jit._WARM_UPS,
+        "tests.runtime.test_node_skeleton",
+        lambda: ticks_at_warm_up.append((rig.controller.summary.ticks, rig.emulator.summary.ticks)),
+    )
     run_together(rig.controller, rig.emulator, spin_s=0.0)
     assert rig.controller.summary.ticks > 0
     assert ticks_at_warm_up == [(0, 0)]
@@ -222,8 +229,9 @@ def test_an_overrun_past_the_end_counts_only_the_runs_periods(rigs: Any) -> None
     96-99 are the run's, so ticks run + ticks skipped = the run's periods (before, 5 too many)."""
     rig = rigs(lockstep=False, duration_s=0.1)
     node = rig.controller
-    node.run_ticks(ScriptedClock([TickTiming(k, k * 1e-3, 0.0, 0) for k in range(96)]
-                                 + [TickTiming(105, 0.105, 0.0, 9)]))
+    node.run_ticks(
+        ScriptedClock([TickTiming(k, k * 1e-3, 0.0, 0) for k in range(96)] + [TickTiming(105, 0.105, 0.0, 9)])
+    )
     s = node.summary
     assert s.stop_reason == "duration 0.1 s reached"
     assert (s.ticks, s.timing.overruns, s.timing.skipped_ticks) == (96, 1, 4)

@@ -48,10 +48,14 @@ def test_message_is_the_codecs_message() -> None:
         expected = reference.encode_message("CmdCurrent", values, clip=True)
         msg = tx.message("CmdCurrent", values)
         assert (msg.arbitration_id, msg.is_extended_id, bytes(msg.data)) == (
-            expected.arbitration_id, expected.is_extended_id, bytes(expected.data))
+            expected.arbitration_id,
+            expected.is_extended_id,
+            bytes(expected.data),
+        )
         heartbeat = heartbeat_values("Ctrl", 1, 0, codec)
-        assert bytes(tx.message("HeartbeatCtrl", heartbeat).data) == reference.encode("HeartbeatCtrl", heartbeat,
-                                                                                       clip=True)
+        assert bytes(tx.message("HeartbeatCtrl", heartbeat).data) == reference.encode(
+            "HeartbeatCtrl", heartbeat, clip=True
+        )
     with pytest.raises(EncodeRangeError, match="outside"):
         tx.message("CmdCurrent", current_values(np.array([0.0, 0.9, 0.0])), clip=False)
     assert codec._tx_counter == reference._tx_counter

@@ -56,8 +56,9 @@ def test_realtime_together_follows_the_command(rigs: Any) -> None:
     # A loaded machine may skip ticks (counted as overruns, not asserted on: that is the benchmark's job);
     # the loop must still close without false health failures.
     assert rig.controller.summary.ticks >= 10, rig.controller.summary.format()
-    assert not any(e.new is HealthState.FAILED for e in rig.controller.summary.health_events), \
+    assert not any(e.new is HealthState.FAILED for e in rig.controller.summary.health_events), (
         rig.controller.summary.format()
+    )
     assert abs(t["theta"][-1] - 0.05) < 0.05 * 0.05
     timing = rig.controller.summary.timing.summary()
     assert timing["ticks"] == rig.controller.summary.ticks
@@ -92,12 +93,16 @@ def test_emulator_goes_to_damping_when_commands_stop_and_recovers_on_valid_ones(
     emu = rig.emulator
     thread = threading.Thread(target=emu.run, daemon=True)
     thread.start()
+
     # Drive the emulator by hand: reset, then steps with and without commands.
     def step(tick: int, *, command: bool, reset: bool = False) -> None:
         if command:
             bus.send(codec.encode_message("CmdCurrent", {f"ValveCurrent{n}": 0.01 for n in (1, 2, 3)}))
-        bus.send(codec.encode_message("SimStep", {"SimStepTick": tick, "SimScenarioId": 0,
-                                                  "SimReset": float(reset), "SimStop": 0}))
+        bus.send(
+            codec.encode_message(
+                "SimStep", {"SimStepTick": tick, "SimScenarioId": 0, "SimReset": float(reset), "SimStop": 0}
+            )
+        )
         deadline = time.monotonic() + 2
         while time.monotonic() < deadline:
             msg = bus.recv(0.5)
@@ -174,8 +179,9 @@ def test_foreign_frames_are_rejected_and_counted_and_the_loop_keeps_running(rigs
     stop = threading.Event()
 
     def inject() -> None:
-        replay = codec.encode("FbForce", {"Force1": 0, "Force2": 0, "Force3": 0,
-                                          "FailSafe1": 0, "FailSafe2": 0, "FailSafe3": 0})
+        replay = codec.encode(
+            "FbForce", {"Force1": 0, "Force2": 0, "Force3": 0, "FailSafe1": 0, "FailSafe2": 0, "FailSafe3": 0}
+        )
         while not stop.is_set():
             bad = bytearray(replay)
             bad[4] ^= 0x5A
@@ -209,7 +215,8 @@ def test_foreign_frames_are_rejected_and_counted_and_the_loop_keeps_running(rigs
 def test_controller_ends_cleanly_when_the_actuators_fall_silent(rigs: Any) -> None:
     rig = rigs(lockstep=False, duration_s=None, health=HealthSettings(timeout_ticks=3))
     rig.controller.config = type(rig.controller.config)(
-        lockstep=False, duration_s=5.0, spin_s=0.0, stop_after_all_failed_s=0.05, startup_timeout_s=1.0)
+        lockstep=False, duration_s=5.0, spin_s=0.0, stop_after_all_failed_s=0.05, startup_timeout_s=1.0
+    )
 
     # The emulator runs 0.3 s of wall time in the shared loop, then its node stops answering.
     class StopsAfter:
@@ -349,8 +356,15 @@ def test_emulator_telemetry_row_decodes_to_its_truth_rows(rigs: Any) -> None:
     rig = rigs(lockstep=False, duration_s=None)
     schema = plant_schema()
     buf = TickBuffer(schema, capacity=256)
-    emu = type(rig.emulator)(rig.buses[1], rig.emulator.plant, rig.emulator.sensors, rig.emulator.config,
-                             truth=rig.emulator.truth, telemetry=buf, log=lambda s: None)
+    emu = type(rig.emulator)(
+        rig.buses[1],
+        rig.emulator.plant,
+        rig.emulator.sensors,
+        rig.emulator.config,
+        truth=rig.emulator.truth,
+        telemetry=buf,
+        log=lambda s: None,
+    )
     codec = FrameCodec()
     emu.start_realtime()
     for tick in range(60):
@@ -365,11 +379,18 @@ def test_emulator_telemetry_row_decodes_to_its_truth_rows(rigs: Any) -> None:
     schema.derive(schema, values)
     truth_rows = truth(rig)
     assert len(rows) == 60 and np.array_equal(rows.ticks, truth_rows["tick"].astype(int))
-    for stem, column in (("force", "F"), ("position", "x"), ("pressure", "P"), ("spool", "xv"), ("current", "i"),
-                         ("mode", "mode")):
+    for stem, column in (
+        ("force", "F"),
+        ("position", "x"),
+        ("pressure", "P"),
+        ("spool", "xv"),
+        ("current", "i"),
+        ("mode", "mode"),
+    ):
         for n in (1, 2, 3):
-            np.testing.assert_array_equal(values[:, schema.index(f"{stem}_{n}")], truth_rows[f"{column}{n}"],
-                                          err_msg=f"{stem}_{n}")
+            np.testing.assert_array_equal(
+                values[:, schema.index(f"{stem}_{n}")], truth_rows[f"{column}{n}"], err_msg=f"{stem}_{n}"
+            )
     np.testing.assert_array_equal(values[:, schema.index("rudder_truth")], truth_rows["theta"])
     assert values[-1, schema.index("mode_3")] == 1.0 and np.ptp(values[:, schema.index("force_1")]) > 0
 

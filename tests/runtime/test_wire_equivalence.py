@@ -29,8 +29,14 @@ def simulate_like_the_wire(law_name: str, duration_s: float, reference: Any) -> 
     wire = WireImage()
     sensors = SensorModel(params, SensorConfig.ideal(), 1)
     return run_closed_loop(
-        Plant(params), law(law_name), reference, duration_s=duration_s, control_period_s=1e-3,
-        measure=sensors.measure, measurement_filter=wire.measurement, command_filter=wire.command,
+        Plant(params),
+        law(law_name),
+        reference,
+        duration_s=duration_s,
+        control_period_s=1e-3,
+        measure=sensors.measure,
+        measurement_filter=wire.measurement,
+        command_filter=wire.command,
     )
 
 
@@ -58,6 +64,7 @@ def test_without_quantisation_the_sim_differs(rigs: Any) -> None:
     wire = read_truth(rig.truth_path)
     params = RigParameters.paper()
     sensors = SensorModel(params, SensorConfig.ideal(), 1)
-    plain = run_closed_loop(Plant(params), law("paper"), reference, duration_s=0.1, control_period_s=1e-3,
-                            measure=sensors.measure)
+    plain = run_closed_loop(
+        Plant(params), law("paper"), reference, duration_s=0.1, control_period_s=1e-3, measure=sensors.measure
+    )
     assert np.abs(wire["i1"] - plain.current[: len(wire["i1"]), 0]).max() > 1e-7

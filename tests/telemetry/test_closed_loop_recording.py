@@ -37,10 +37,23 @@ class ClosedLoopRun:
 @pytest.fixture(scope="module")
 def closed_loop(tmp_path_factory: pytest.TempPathFactory) -> ClosedLoopRun:
     run_dir = tmp_path_factory.mktemp("closed-loop")
-    cmd = [sys.executable, "-m", "hil", "run", "--duration", str(DURATION_S), "--run-dir", str(run_dir),
-           "--viewer", "no", "--transport", "virtual"]
-    proc = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=180,
-                          env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    cmd = [
+        sys.executable,
+        "-m",
+        "hil",
+        "run",
+        "--duration",
+        str(DURATION_S),
+        "--run-dir",
+        str(run_dir),
+        "--viewer",
+        "no",
+        "--transport",
+        "virtual",
+    ]
+    proc = subprocess.run(
+        cmd, cwd=REPO, capture_output=True, text=True, timeout=180, env={**os.environ, "PYTHONUNBUFFERED": "1"}
+    )
     assert proc.returncode == 0, proc.stdout + proc.stderr
     summary = json.loads((run_dir / "controller-summary.json").read_text())
     recording = load_recording([run_dir / "controller.rrd", run_dir / "plant.rrd"])
@@ -60,8 +73,9 @@ def test_both_recordings_hold_every_entity_on_both_time_lines(closed_loop: Close
             assert {"tick", "sim_time"} <= got.timelines, group.entity_path
             assert got.values.shape[1] == len(group.columns), group.entity_path
             # sim_time is the tick's loop time: tick * period.
-            np.testing.assert_allclose(got.sim_time_s, got.ticks * PERIOD_S, rtol=0, atol=1e-9,
-                                       err_msg=group.entity_path)
+            np.testing.assert_allclose(
+                got.sim_time_s, got.ticks * PERIOD_S, rtol=0, atol=1e-9, err_msg=group.entity_path
+            )
 
 
 def test_one_row_per_controller_tick_and_no_drops(closed_loop: ClosedLoopRun) -> None:
@@ -86,7 +100,8 @@ def test_one_row_per_controller_tick_and_no_drops(closed_loop: ClosedLoopRun) ->
     # The last row's frame counters are the controller's end-of-run counts.
     frames = rec.scalars["/bus/frames/controller"].values[-1]
     assert dict(zip(FRAME_CAUSES, frames.tolist(), strict=True)) == {
-        cause: float(summary["frames"].get(cause, 0)) for cause in FRAME_CAUSES}
+        cause: float(summary["frames"].get(cause, 0)) for cause in FRAME_CAUSES
+    }
 
 
 def test_the_loop_ran_to_the_end_and_followed_the_step(closed_loop: ClosedLoopRun) -> None:
@@ -115,7 +130,8 @@ def test_plant_rows_share_the_controller_tick_labels(closed_loop: ClosedLoopRun)
     missing = np.setdiff1d(ctrl_ticks, plant_ticks)
     assert missing.size == 0, (
         f"controller ticks {missing[:5]} have no plant row: after an overrun EmulatorNode.realtime_tick "
-        "numbers a tick before adding the periods skipped *before* it (tt.skipped)")
+        "numbers a tick before adding the periods skipped *before* it (tt.skipped)"
+    )
     assert plant_ticks.size == ctrl_ticks.size + plant["replayed_ticks"], "plant rows: ticks run + replayed"
 
 
@@ -140,8 +156,9 @@ def test_the_row_holds_the_laws_outputs_and_the_derived_series(closed_loop: Clos
     received = np.isfinite(forces).any(axis=1)
     assert received.mean() > 0.9, "force frames arrive nearly every tick"
     spread = values("force_spread")
-    np.testing.assert_allclose(spread[received], np.nanmax(forces[received], axis=1)
-                               - np.nanmin(forces[received], axis=1), rtol=0, atol=1e-9)
+    np.testing.assert_allclose(
+        spread[received], np.nanmax(forces[received], axis=1) - np.nanmin(forces[received], axis=1), rtol=0, atol=1e-9
+    )
     measured, estimated = values("rudder_measured"), values("rudder_estimated")
     late = np.isfinite(measured) & (np.arange(measured.size) > measured.size // 2)
     assert np.median(np.abs(estimated[late] - measured[late])) < 1e-3, "the observers track the rudder"

@@ -90,8 +90,9 @@ def test_monitor_counts_records_and_logs_every_frame(tmp_path: Path, virtual_cha
     buffer = TickBuffer(schema, capacity=8192)
     rrd = tmp_path / "monitor.rrd"
     log_path = tmp_path / "bus.log"
-    publisher = TelemetryPublisher([buffer], parse_rerun_spec(f"save:{rrd}"), recording_id="test-monitor",
-                                   blueprint_schemas=[schema]).start()
+    publisher = TelemetryPublisher(
+        [buffer], parse_rerun_spec(f"save:{rrd}"), recording_id="test-monitor", blueprint_schemas=[schema]
+    ).start()
     monitor = BusMonitor(codec, telemetry=buffer)
     writer = open_candump_log(log_path)
     rx_bus = can.Bus(interface="virtual", channel=virtual_channel)
@@ -209,8 +210,15 @@ def test_any_frame_is_counted_and_never_raises(
 ) -> None:
     buffer = TickBuffer(FUZZ_SCHEMA, capacity=16)
     monitor = BusMonitor(FUZZ_CODEC, telemetry=buffer)
-    msg = can.Message(arbitration_id=frame_id if extended else frame_id & 0x7FF, data=data, is_extended_id=extended,
-                      is_remote_frame=remote, is_error_frame=error, is_fd=fd, check=False)
+    msg = can.Message(
+        arbitration_id=frame_id if extended else frame_id & 0x7FF,
+        data=data,
+        is_extended_id=extended,
+        is_remote_frame=remote,
+        is_error_frame=error,
+        is_fd=fd,
+        check=False,
+    )
     msg.timestamp = stamp
     monitor.observe(msg)
     assert monitor.summary.frames == 1
@@ -227,8 +235,22 @@ def test_log_file_must_be_candump(tmp_path: Path) -> None:
 @pytest.mark.slow
 def test_cli_stops_cleanly_on_sigint(tmp_path: Path) -> None:
     """`hil monitor` on an idle bus: SIGINT ends it with status 0, a summary and a readable recording."""
-    cmd = [sys.executable, "-m", "hil", "monitor", "-i", "virtual", "-c", "idle", "--run-dir", str(tmp_path),
-           "--log", str(tmp_path / "bus.log"), "--summary-json", str(tmp_path / "summary.json")]
+    cmd = [
+        sys.executable,
+        "-m",
+        "hil",
+        "monitor",
+        "-i",
+        "virtual",
+        "-c",
+        "idle",
+        "--run-dir",
+        str(tmp_path),
+        "--log",
+        str(tmp_path / "bus.log"),
+        "--summary-json",
+        str(tmp_path / "summary.json"),
+    ]
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     try:

@@ -149,7 +149,7 @@ def test_controller_derivation_equals_an_independent_computation() -> None:
         assert values[k, schema.index("rudder_estimated")] == pytest.approx(rows[k, 0:3, 0].mean(), rel=1e-12)
         finite = [values[k, c] for c in f if np.isfinite(values[k, c])]
         spread = values[k, schema.index("force_spread")]
-        assert (np.isnan(spread) if not finite else spread == pytest.approx(max(finite) - min(finite), rel=1e-12))
+        assert np.isnan(spread) if not finite else spread == pytest.approx(max(finite) - min(finite), rel=1e-12)
         for c in range(N_CHANNELS):
             e = np.linalg.norm(rows[k, 4 + c] / scale[k])
             de = np.linalg.norm(rows[k, 7 + c] / scale[k])
@@ -191,6 +191,7 @@ def test_plant_derivation_gives_exactly_the_plants_own_values() -> None:
     values = np.array(rows)
     schema.derive(schema, values)
     for k, st in enumerate(states):
+
         def col(stem: str, v: np.ndarray = values[k]) -> np.ndarray:
             return v[[schema.index(f"{stem}_{n}") for n in CHANNELS]]
 

@@ -114,9 +114,12 @@ def preloaded() -> dict[str, float]:
         raise _PRELOADING[0].error
     took = _PRELOADING[0].took
     slowest = sorted(took.items(), key=lambda item: -item[1])[:3]
-    print(f"\n[vcan tier] preloaded {len(took)} modules in {sum(took.values()):.1f} s, "
-          f"{time.monotonic() - started:.1f} s of it waited for here (slowest: "
-          + ", ".join(f"{name} {seconds:.1f} s" for name, seconds in slowest) + ")")
+    print(
+        f"\n[vcan tier] preloaded {len(took)} modules in {sum(took.values()):.1f} s, "
+        f"{time.monotonic() - started:.1f} s of it waited for here (slowest: "
+        + ", ".join(f"{name} {seconds:.1f} s" for name, seconds in slowest)
+        + ")"
+    )
     return took
 
 

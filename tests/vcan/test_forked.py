@@ -59,8 +59,16 @@ def test_a_forked_module_sees_what_a_fresh_interpreter_sees(probe_package: Path)
     command = ["-m", "forkprobe_pkg", "3", "--flag"]
     child = fork_python(command, env=env, cwd=workdir)
     out, _ = child.communicate(timeout=TIMEOUT_S)
-    fresh = subprocess.run([sys.executable, *command], env=env, cwd=workdir, capture_output=True, text=True,
-                           stdin=subprocess.DEVNULL, timeout=TIMEOUT_S, check=False)
+    fresh = subprocess.run(
+        [sys.executable, *command],
+        env=env,
+        cwd=workdir,
+        capture_output=True,
+        text=True,
+        stdin=subprocess.DEVNULL,
+        timeout=TIMEOUT_S,
+        check=False,
+    )
 
     assert child.pid != os.getpid()
     assert child.returncode == fresh.returncode == 3
@@ -153,8 +161,9 @@ def test_fork_python_rejects_what_it_cannot_run(args: list[str]) -> None:
         fork_python(args)
 
 
-def test_preload_warms_the_kernels_of_the_modules_it_imported(probe_package: Path,
-                                                               monkeypatch: pytest.MonkeyPatch) -> None:
+def test_preload_warms_the_kernels_of_the_modules_it_imported(
+    probe_package: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     import hil.jit
 
     monkeypatch.setattr(hil.jit, "_WARM_UPS", {})  # this test's registry only; restored afterwards

@@ -57,8 +57,9 @@ def _base_env(module_dir: Path) -> dict[str, str]:
 
 
 def _report(env: dict[str, str]) -> dict[str, float]:
-    proc = subprocess.run([sys.executable, "-c", REPORT], env=env, capture_output=True, text=True, timeout=300,
-                          check=False)
+    proc = subprocess.run(
+        [sys.executable, "-c", REPORT], env=env, capture_output=True, text=True, timeout=300, check=False
+    )
     assert proc.returncode == 0, proc.stderr
     result: dict[str, float] = json.loads(proc.stdout.splitlines()[-1])
     return result

@@ -103,14 +103,23 @@ def test_two_processes_exchange_frames_in_order(vcan_channel: str, capsys: pytes
     # The measurement also feeds `hil results` (docs/results.md): the runner shares runs/ read-write.
     rwdir = os.environ.get("HIL_VCAN_RWDIR")
     if rwdir:
-        Path(rwdir, "vcan-bench.json").write_text(json.dumps({
-            "kernel": os.uname().release,
-            "interface": f"socketcan:{vcan_channel}",
-            "frames": FRAME_COUNT,
-            "round_trip_us": {"p50": 1e3 * statistics.median(round_trips_ms), "p99": 1e3 * p99_ms,
-                              "max": 1e3 * round_trips_ms[-1]},
-            "where": "software-emulated VM (hil vcan)" if os.environ.get("HIL_VCAN_GUEST") == "1" else "native",
-        }, indent=2) + "\n")
+        Path(rwdir, "vcan-bench.json").write_text(
+            json.dumps(
+                {
+                    "kernel": os.uname().release,
+                    "interface": f"socketcan:{vcan_channel}",
+                    "frames": FRAME_COUNT,
+                    "round_trip_us": {
+                        "p50": 1e3 * statistics.median(round_trips_ms),
+                        "p99": 1e3 * p99_ms,
+                        "max": 1e3 * round_trips_ms[-1],
+                    },
+                    "where": "software-emulated VM (hil vcan)" if os.environ.get("HIL_VCAN_GUEST") == "1" else "native",
+                },
+                indent=2,
+            )
+            + "\n"
+        )
 
 
 @pytest.mark.vcan
@@ -126,8 +135,9 @@ def test_the_raw_frame_path_equals_python_cans_on_vcan(vcan_channel: str) -> Non
         raw_tx, plain_rx, raw_rx = buses
         tx, rx = frame_io(raw_tx), frame_io(raw_rx)
         assert isinstance(tx, RawSocketcanIO) and isinstance(rx, RawSocketcanIO)
-        sent = [can.Message(arbitration_id=0x110 + k, data=bytes([k] * (k % 9)), is_extended_id=False)
-                for k in range(40)] + [can.Message(arbitration_id=0x1ABCDE, data=b"xy", is_extended_id=True)]
+        sent = [
+            can.Message(arbitration_id=0x110 + k, data=bytes([k] * (k % 9)), is_extended_id=False) for k in range(40)
+        ] + [can.Message(arbitration_id=0x1ABCDE, data=b"xy", is_extended_id=True)]
         for msg in sent:
             tx.send(msg)
         for msg in sent:

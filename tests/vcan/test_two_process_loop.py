@@ -50,10 +50,31 @@ def _env() -> dict[str, str]:
 #: enough for attachment forces and pressures of one sample to disagree by 170 kN and 0.6 mm (CI run of
 #: 2026-12-14, second controller of the kill test); the sensors were right, the loop was late.
 VM_FAILSAFE_TICKS = 15
-VM_REALTIME_EMULATOR = ("--period", "0.02", "--substep", "0.005", "--forever",
-                        "--failsafe-ticks", str(VM_FAILSAFE_TICKS))
-VM_REALTIME_CONTROLLER = ("--period", "0.02", "--law", "none", "--scenario", "paper", "--spin-us", "0",
-                          "--startup-timeout", "120", "--failed-after", "50", "--implausible-after", "25")
+VM_REALTIME_EMULATOR = (
+    "--period",
+    "0.02",
+    "--substep",
+    "0.005",
+    "--forever",
+    "--failsafe-ticks",
+    str(VM_FAILSAFE_TICKS),
+)
+VM_REALTIME_CONTROLLER = (
+    "--period",
+    "0.02",
+    "--law",
+    "none",
+    "--scenario",
+    "paper",
+    "--spin-us",
+    "0",
+    "--startup-timeout",
+    "120",
+    "--failed-after",
+    "50",
+    "--implausible-after",
+    "25",
+)
 
 
 #: A process of a test: forked (the default) or a fresh interpreter; both have what the tests use.
@@ -70,8 +91,14 @@ def spawn(args: list[str]) -> Proc:
     stderr into one pipe); whatever still runs when the test ends is killed then."""
     proc: Proc
     if FRESH_INTERPRETERS:
-        proc = subprocess.Popen([sys.executable, *args], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                stdin=subprocess.DEVNULL, text=True, env=_env())
+        proc = subprocess.Popen(
+            [sys.executable, *args],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            text=True,
+            env=_env(),
+        )
     else:
         proc = fork_python(args, env=_env())
     _SPAWNED.append(proc)
@@ -93,8 +120,21 @@ def _no_process_outlives_its_test(preloaded: dict[str, float]) -> Iterator[None]
 
 
 def emulator(channel: str, run_dir: Path, *args: str) -> Proc:
-    cmd = ["-m", "plant_emulator", "-i", "socketcan", "-c", channel, "--run-dir", str(run_dir),
-           "--rerun", "none", "--summary-json", str(run_dir / "plant-summary.json"), *args]
+    cmd = [
+        "-m",
+        "plant_emulator",
+        "-i",
+        "socketcan",
+        "-c",
+        channel,
+        "--run-dir",
+        str(run_dir),
+        "--rerun",
+        "none",
+        "--summary-json",
+        str(run_dir / "plant-summary.json"),
+        *args,
+    ]
     return spawn(cmd)
 
 
@@ -107,16 +147,32 @@ def design_args(name: str) -> list[str]:
 
 
 def controller(channel: str, run_dir: Path, *args: str, design: str) -> Proc:
-    cmd = ["-m", "hil", "controller", "-i", "socketcan", "-c", channel, "--run-dir", str(run_dir),
-           "--rerun", "none", "--summary-json", str(run_dir / "controller-summary.json"), *args,
-           *design_args(design)]
+    cmd = [
+        "-m",
+        "hil",
+        "controller",
+        "-i",
+        "socketcan",
+        "-c",
+        channel,
+        "--run-dir",
+        str(run_dir),
+        "--rerun",
+        "none",
+        "--summary-json",
+        str(run_dir / "controller-summary.json"),
+        *args,
+        *design_args(design),
+    ]
     return spawn(cmd)
 
 
 def announce(channel: str, **pids: int) -> None:
     kernel = os.environ.get("HIL_VCAN_KERNEL") or os.uname().release
-    print(f"[vcan tier] kernel {kernel}, interface socketcan/{channel}, "
-          + ", ".join(f"{name} pid {pid}" for name, pid in pids.items()))
+    print(
+        f"[vcan tier] kernel {kernel}, interface socketcan/{channel}, "
+        + ", ".join(f"{name} pid {pid}" for name, pid in pids.items())
+    )
 
 
 def finish(proc: Proc, name: str, timeout: float = TIMEOUT_S) -> str:
@@ -146,18 +202,23 @@ def test_lockstep_over_vcan_equals_the_offline_sim_with_quantisation(vcan_channe
     from plant_emulator.sensors import SensorModel
 
     emu = emulator(vcan_channel, tmp_path, "--lockstep", "--idle-exit", "30")
-    ctrl = controller(vcan_channel, tmp_path, "--lockstep", "--scenario", "paper", "--startup-timeout", "120",
-                      design="paper-lockstep")
+    ctrl = controller(
+        vcan_channel, tmp_path, "--lockstep", "--scenario", "paper", "--startup-timeout", "120", design="paper-lockstep"
+    )
     announce(vcan_channel, emulator=emu.pid, controller=ctrl.pid)
     # The offline sim while the two nodes run (this process would only wait for them; the VM has two CPUs).
     sc = load_scenario("paper")
     wire = WireImage()
     law = design_law("paper", sc.params, sc.control_period_s, settings_for_law("paper")).law
     sim = run_closed_loop(
-        Plant(sc.params, faults=sc.faults), law, from_command(sc.command, sc.duration_s),
-        duration_s=sc.duration_s, control_period_s=sc.control_period_s,
+        Plant(sc.params, faults=sc.faults),
+        law,
+        from_command(sc.command, sc.duration_s),
+        duration_s=sc.duration_s,
+        control_period_s=sc.control_period_s,
         measure=SensorModel(sc.params, sc.sensors, sc.seed, faults=sc.faults).measure,
-        measurement_filter=wire.measurement, command_filter=wire.command,
+        measurement_filter=wire.measurement,
+        command_filter=wire.command,
     )
     finish(ctrl, "controller")
     emu.send_signal(signal.SIGTERM)
@@ -173,8 +234,10 @@ def test_lockstep_over_vcan_equals_the_offline_sim_with_quantisation(vcan_channe
     for i in range(3):
         np.testing.assert_allclose(truth[f"F{i + 1}"], sim.force[:n, i], rtol=0, atol=1e-6)
         np.testing.assert_allclose(truth[f"i{i + 1}"], sim.current[:n, i], rtol=0, atol=1e-12)
-    print(f"[vcan tier] lockstep: {n} ticks equal to hil sim with the codec's quantisation "
-          f"(max |d theta| {np.abs(truth['theta'] - sim.theta[:n]).max():.2e} rad)")
+    print(
+        f"[vcan tier] lockstep: {n} ticks equal to hil sim with the codec's quantisation "
+        f"(max |d theta| {np.abs(truth['theta'] - sim.theta[:n]).max():.2e} rad)"
+    )
 
 
 def wait_rows(path: Path, rows: int, *procs: Proc) -> None:
@@ -243,8 +306,16 @@ def test_realtime_loop_with_a_logger(vcan_channel: str, tmp_path: Path) -> None:
     log_path = tmp_path / "bus.log"
     logger = spawn(["-m", "can.logger", "-i", "socketcan", "-c", vcan_channel, "-f", str(log_path)])
     emu = emulator(vcan_channel, tmp_path, *VM_REALTIME_EMULATOR)
-    ctrl = controller(vcan_channel, tmp_path, *VM_REALTIME_CONTROLLER, "--duration", "6",
-                      "--reference", "step:amplitude_rad=0.05,start_s=2.0", design="none-50hz")
+    ctrl = controller(
+        vcan_channel,
+        tmp_path,
+        *VM_REALTIME_CONTROLLER,
+        "--duration",
+        "6",
+        "--reference",
+        "step:amplitude_rad=0.05,start_s=2.0",
+        design="none-50hz",
+    )
     announce(vcan_channel, emulator=emu.pid, controller=ctrl.pid, logger=logger.pid)
     finish(ctrl, "controller")
     emu.send_signal(signal.SIGTERM)
@@ -255,8 +326,10 @@ def test_realtime_loop_with_a_logger(vcan_channel: str, tmp_path: Path) -> None:
     ctrl_summary = json.loads((tmp_path / "controller-summary.json").read_text())
     emu_summary = json.loads((tmp_path / "plant-summary.json").read_text())
     timing = ctrl_summary["timing"]
-    print(f"[vcan tier] realtime 50 Hz: ticks {timing['ticks']}, overruns {timing['overruns']}, "
-          f"wake lateness {timing['wake_lateness_us']}, compute {timing['compute_us']} (us)")
+    print(
+        f"[vcan tier] realtime 50 Hz: ticks {timing['ticks']}, overruns {timing['overruns']}, "
+        f"wake lateness {timing['wake_lateness_us']}, compute {timing['compute_us']} (us)"
+    )
     truth = read_csv(tmp_path / "truth.csv")
     assert timing["ticks"] > 100
     assert abs(truth["theta"][-1] - 0.05) < 0.05 * 0.05, "the rudder follows the 0.05 rad step"
@@ -297,8 +370,7 @@ def test_kill_the_controller_then_the_emulator(vcan_channel: str, tmp_path: Path
     after = np.nonzero((truth["tick"] >= truth["tick"][rows_at_kill - 10]) & (truth["fail_safe1"] == 1.0))[0]
     assert after.size, "the emulator never entered fail-safe after the controller was killed"
     first_fs = after[0]
-    print(f"[vcan tier] controller killed: fail-safe damping at command age {truth['cmd_age'][first_fs]:g} "
-          "periods")
+    print(f"[vcan tier] controller killed: fail-safe damping at command age {truth['cmd_age'][first_fs]:g} periods")
     # Exactly the fail-safe time: the emulator replays the periods an overrun made it skip, supervision
     # included, so its truth has every period (beyond its replay limit only, periods pass in one step).
     skipped = int(truth["tick"][first_fs] - truth["tick"][first_fs - 1] - 1)
@@ -329,8 +401,10 @@ def test_kill_the_controller_then_the_emulator(vcan_channel: str, tmp_path: Path
     # Nothing the emulator wrote before the kill is lost: every complete row parses, in order.
     truth = read_csv(truth_path)
     assert len(truth["t"]) >= rows + 99 and np.all(np.diff(truth["tick"]) > 0)
-    print(f"[vcan tier] emulator killed after {len(truth['t'])} rows: controller 2 stopped with "
-          f"'{summary['stop_reason']}'")
+    print(
+        f"[vcan tier] emulator killed after {len(truth['t'])} rows: controller 2 stopped with "
+        f"'{summary['stop_reason']}'"
+    )
 
 
 def test_foreign_frames_are_rejected_by_both_nodes_and_the_loop_keeps_running(
@@ -346,8 +420,9 @@ def test_foreign_frames_are_rejected_by_both_nodes_and_the_loop_keeps_running(
     intruder_script.write_text(INTRUDER)
     emu = emulator(vcan_channel, tmp_path, "--lockstep", "--idle-exit", "30")
     intruder = spawn([str(intruder_script), vcan_channel])
-    ctrl = controller(vcan_channel, tmp_path, "--lockstep", "--scenario", "paper", "--startup-timeout", "120",
-                      design="paper-lockstep")
+    ctrl = controller(
+        vcan_channel, tmp_path, "--lockstep", "--scenario", "paper", "--startup-timeout", "120", design="paper-lockstep"
+    )
     announce(vcan_channel, emulator=emu.pid, controller=ctrl.pid, intruder=intruder.pid)
     finish(ctrl, "controller")
     intruder.send_signal(signal.SIGTERM)
@@ -367,7 +442,7 @@ def test_foreign_frames_are_rejected_by_both_nodes_and_the_loop_keeps_running(
     print(f"[vcan tier] under the flood the rudder reached {truth['theta'][-1]:.4f} rad of 0.05 rad in 0.5 s")
 
 
-INTRUDER = '''
+INTRUDER = """
 import signal, sys, time
 import can
 from hil.wire.codec import FrameCodec
@@ -403,4 +478,4 @@ while not stop:
     time.sleep(0.025)  # ~280 bad frames/s: more than the rig's own traffic at 50 Hz, within what the VM can read
 print(f"intruder sent {sent} frames")
 bus.shutdown()
-'''
+"""

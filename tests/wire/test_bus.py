@@ -36,8 +36,9 @@ def test_config_file_and_context(tmp_path: Path, monkeypatch: pytest.MonkeyPatch
     for var in ("CAN_INTERFACE", "CAN_CHANNEL", "CAN_BITRATE", "CAN_CONFIG"):
         monkeypatch.delenv(var, raising=False)
     cfg = tmp_path / "can.ini"
-    cfg.write_text("[default]\ninterface = virtual\nchannel = from-file\n[bench]\ninterface = virtual\n"
-                   "channel = bench-bus\n")
+    cfg.write_text(
+        "[default]\ninterface = virtual\nchannel = from-file\n[bench]\ninterface = virtual\nchannel = bench-bus\n"
+    )
     with open_bus(parse("--can-config", str(cfg))) as bus:
         assert bus.channel_info.endswith("from-file")
     with open_bus(parse("--can-config", str(cfg), "--can-context", "bench")) as bus:

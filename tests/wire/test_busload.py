@@ -60,6 +60,8 @@ def test_protocol_document_is_current() -> None:
 def test_cantools_dump_reads_the_dbc() -> None:
     out = subprocess.run(
         [sys.executable, "-m", "cantools", "dump", str(ROOT / "dbc" / "rudder_hil.dbc")],
-        capture_output=True, text=True, check=True,
+        capture_output=True,
+        text=True,
+        check=True,
     ).stdout
     assert "CmdCurrent" in out and "FbForce" in out and "0x100" in out

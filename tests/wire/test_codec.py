@@ -23,10 +23,7 @@ def nominal_values(spec: MessageSpec) -> dict[str, float]:
 def message_and_values(draw: st.DrawFn) -> tuple[str, dict[str, float]]:
     name = draw(st.sampled_from(MESSAGES))
     spec = CODEC.spec(name)
-    values = {
-        s.name: draw(st.floats(min_value=s.minimum, max_value=s.maximum, allow_nan=False))
-        for s in spec.signals
-    }
+    values = {s.name: draw(st.floats(min_value=s.minimum, max_value=s.maximum, allow_nan=False)) for s in spec.signals}
     return name, values
 
 

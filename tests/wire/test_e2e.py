@@ -35,12 +35,12 @@ def text_crc(frame: bytes | bytearray, data_id: int) -> int:
 # final XOR 0xFF); autosar-e2e's own tests use the same table.
 J1850_VECTORS = [
     (b"\x00\x00\x00\x00", 0x59),
-    (b"\xF2\x01\x83", 0x37),
-    (b"\x0F\xAA\x00\x55", 0x79),
-    (b"\x00\xFF\x55\x11", 0xB8),
-    (b"\x33\x22\x55\xAA\xBB\xCC\xDD\xEE\xFF", 0xCB),
-    (b"\x92\x6B\x55", 0x8C),
-    (b"\xFF\xFF\xFF\xFF", 0x74),
+    (b"\xf2\x01\x83", 0x37),
+    (b"\x0f\xaa\x00\x55", 0x79),
+    (b"\x00\xff\x55\x11", 0xB8),
+    (b"\x33\x22\x55\xaa\xbb\xcc\xdd\xee\xff", 0xCB),
+    (b"\x92\x6b\x55", 0x8C),
+    (b"\xff\xff\xff\xff", 0x74),
 ]
 
 

@@ -75,8 +75,11 @@ def test_encoder_equals_encode_byte_for_byte(compiled: bool, clip: bool, cases: 
 
 @settings(max_examples=150, deadline=None)
 @given(
-    steps=st.lists(st.tuples(message_and_values(), st.sampled_from(["encode", "encoder", "message", "reordered"])),
-                   min_size=1, max_size=30)
+    steps=st.lists(
+        st.tuples(message_and_values(), st.sampled_from(["encode", "encoder", "message", "reordered"])),
+        min_size=1,
+        max_size=30,
+    )
 )
 def test_both_paths_share_one_alive_counter(steps: list[tuple[tuple[str, list[float]], str]]) -> None:
     """Frames from encode() and from encoders interleave in one counter sequence per message."""
@@ -159,4 +162,8 @@ def test_message_carries_the_dbc_identifier_and_the_encoded_bytes() -> None:
         expected = reference.encode_message(name, by_name, clip=True)
         msg = fast.encoder(name).message(values)
         assert (msg.arbitration_id, msg.is_extended_id, msg.dlc, bytes(msg.data)) == (
-            expected.arbitration_id, expected.is_extended_id, expected.dlc, bytes(expected.data))
+            expected.arbitration_id,
+            expected.is_extended_id,
+            expected.dlc,
+            bytes(expected.data),
+        )

@@ -34,8 +34,13 @@ def test_random_frames_never_raise_and_are_all_classified() -> None:
         assert isinstance(result.status, RxStatus)
     assert sum(codec.counts.values()) == n_frames
     # The fuzzer reached every rejection path that random bytes can reach.
-    for status in (RxStatus.UNKNOWN_ID, RxStatus.BAD_LENGTH, RxStatus.BAD_CRC, RxStatus.ID_TYPE_MISMATCH,
-                   RxStatus.NOT_DATA):
+    for status in (
+        RxStatus.UNKNOWN_ID,
+        RxStatus.BAD_LENGTH,
+        RxStatus.BAD_CRC,
+        RxStatus.ID_TYPE_MISMATCH,
+        RxStatus.NOT_DATA,
+    ):
         assert codec.counts[status] > 0, status
 
 
@@ -51,6 +56,9 @@ def test_random_payloads_with_valid_crc_are_counter_checked() -> None:
         frame = bytearray(rng.getrandbits(8) for _ in range(spec.length))
         e2e.protect(frame, spec.data_id, rng.randrange(15))
         assert codec.decode(spec.frame_id, bytes(frame)).status in {
-            RxStatus.OK, RxStatus.SKIPPED, RxStatus.REPEATED, RxStatus.WRONG_SEQUENCE
+            RxStatus.OK,
+            RxStatus.SKIPPED,
+            RxStatus.REPEATED,
+            RxStatus.WRONG_SEQUENCE,
         }
     assert codec.counts[RxStatus.REPEATED] > 0 and codec.counts[RxStatus.WRONG_SEQUENCE] > 0

@@ -35,10 +35,16 @@ def signal_values(sig: SignalSpec) -> st.SearchStrategy[float]:
     """In range, half raw steps (the rounding ties), the clipping edges, out of range, NaN and infinities."""
     step = sig.resolution
     ties = st.integers(sig.raw_min, sig.raw_max).map(lambda raw: (raw + 0.5) * sig.scale + sig.offset)
-    edges = st.sampled_from([sig.minimum, sig.maximum, sig.minimum - 0.5 * step, sig.maximum + 0.5 * step,
-                             math.nan, math.inf, -math.inf])
-    return st.one_of(st.floats(sig.minimum, sig.maximum), ties, edges,
-                     st.floats(sig.minimum - 3 * step, sig.maximum + 3 * step), st.floats())
+    edges = st.sampled_from(
+        [sig.minimum, sig.maximum, sig.minimum - 0.5 * step, sig.maximum + 0.5 * step, math.nan, math.inf, -math.inf]
+    )
+    return st.one_of(
+        st.floats(sig.minimum, sig.maximum),
+        ties,
+        edges,
+        st.floats(sig.minimum - 3 * step, sig.maximum + 3 * step),
+        st.floats(),
+    )
 
 
 def value_rows(name: str, max_frames: int = 20) -> st.SearchStrategy[list[list[float]]]:
@@ -135,10 +141,13 @@ def test_unpack_classifies_and_decodes_as_the_codec(name: str) -> None:
                 for _ in range(step[1]):
                     encoder.frame([0.0] * len(spec.signals))
             if kind in ("send", "drop", "flip", "length"):
-                row = [float(rng.uniform(s.minimum, s.maximum)) if rng.random() < 0.9 else math.nan
-                       for s in spec.signals]
-                row = [v if not math.isnan(v) or s.sna_raw is not None else 0.0
-                       for v, s in zip(row, spec.signals, strict=True)]
+                row = [
+                    float(rng.uniform(s.minimum, s.maximum)) if rng.random() < 0.9 else math.nan for s in spec.signals
+                ]
+                row = [
+                    v if not math.isnan(v) or s.sna_raw is not None else 0.0
+                    for v, s in zip(row, spec.signals, strict=True)
+                ]
                 last = encoder.frame(row)
             data = bytearray(last)
             if kind == "flip":
@@ -178,8 +187,11 @@ def test_every_buffer_type_gives_the_same_result() -> None:
     for out_bytes in (bytearray(8), np.zeros(8, dtype=np.uint8)):
         FrameKernel(codec, "FbPosition").pack(np.array([0.01, math.nan, -0.049]), out_bytes)
         packed.append(bytes(out_bytes))
-    assert packed[0] == packed[1] == FrameCodec().encode(
-        "FbPosition", {"Position1": 0.01, "Position2": math.nan, "Position3": -0.049})
+    assert (
+        packed[0]
+        == packed[1]
+        == FrameCodec().encode("FbPosition", {"Position1": 0.01, "Position2": math.nan, "Position3": -0.049})
+    )
 
 
 def test_order_of_values_follows_the_names_given() -> None:
@@ -289,10 +301,12 @@ def test_receiver_classifies_and_counts_every_frame_as_the_codec(frames: list[tu
             elif kind == "length":
                 data = (data + bytes(8))[: bit % 10]
             extended = extended and rng.random() < 0.2  # mostly the right identifier type
-        expected = codec.decode(frame_id, data, is_extended_id=extended, is_remote_frame=flag == "remote",
-                                is_error_frame=flag == "error")
-        code = receiver.receive(frame_id, data, is_extended_id=extended, is_remote_frame=flag == "remote",
-                                is_error_frame=flag == "error")
+        expected = codec.decode(
+            frame_id, data, is_extended_id=extended, is_remote_frame=flag == "remote", is_error_frame=flag == "error"
+        )
+        code = receiver.receive(
+            frame_id, data, is_extended_id=extended, is_remote_frame=flag == "remote", is_error_frame=flag == "error"
+        )
         assert RX_STATUSES[code] is expected.status, (frame_id, kind, data.hex())
         if expected.values is not None:
             names = receiver.by_id[frame_id].names

@@ -89,7 +89,8 @@ def test_frame_io_reads_the_queue_directly_unless_filters_apply(pair: tuple[Loop
 
 
 def test_no_frame_is_lost_between_a_sender_thread_and_a_blocking_receiver(
-        pair: tuple[LoopbackBus, LoopbackBus]) -> None:
+    pair: tuple[LoopbackBus, LoopbackBus],
+) -> None:
     """The wake-up is taken only while a receiver waits: every frame still arrives, in order."""
     a, b = pair
     n = 2000
