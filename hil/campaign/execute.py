@@ -1,8 +1,9 @@
 """Running a campaign's batches: in process, on a local Dask cluster, or on an existing scheduler.
 
-One batch is one task: :func:`run_batch_spec` steps its rigs together through
+One batch is one task: :func:`run_batch_spec` steps its fault-free rigs together through
 :func:`hil.analysis.montecarlo.run_batch` (one :class:`~plant_emulator.batch.BatchPlant`,
-the law per rig) and returns one row per run.  Tasks only compute; the client writes the
+the law per rig), runs each rig with a fault alone in :func:`hil.sim.run_closed_loop` (the
+rig's health monitor acts there), and returns one row per run.  Tasks only compute; the client writes the
 rows (:class:`hil.campaign.results.ResultsWriter`) as each task finishes, so the workers
 need no shared disk.  Dask re-runs a task whose worker died (up to its
 ``distributed.scheduler.allowed-failures``); the writer is idempotent per run key, so a
@@ -24,7 +25,7 @@ from pathlib import Path
 from typing import Any, TextIO
 
 from hil.analysis.montecarlo import rig_stable, run_batch
-from hil.campaign.model import METRIC_NAMES, Campaign, CampaignError
+from hil.campaign.model import HEALTH_METRIC_NAMES, METRIC_NAMES, RESULT_METRIC_NAMES, Campaign, CampaignError
 from hil.campaign.plan import BatchSpec, Plan, RunSpec, build_plan
 from hil.campaign.results import ResultsWriter, fault_parameter_columns, parameter_columns
 from hil.metrics import compute_metrics
@@ -147,7 +148,7 @@ def run_batch_spec(batch: BatchSpec, fault_cols: list[str] | None = None) -> dic
     rows = [_input_row(batch, run, cols) for run in batch.runs]
     if s.design is None:
         for row in rows:
-            row.update({m: None for m in METRIC_NAMES})
+            row.update({m: None for m in RESULT_METRIC_NAMES})
             row.update(stable=False, diverged=False, verdict="refused", reasons=s.refused)
     else:
         faults = [fault_set(s.scenario, run) for run in batch.runs]
@@ -155,7 +156,13 @@ def run_batch_spec(batch: BatchSpec, fault_cols: list[str] | None = None) -> dic
         # A run with a fault goes through the rig's one offline loop, which runs its health monitor: the
         # monitor fails and damps channels as the rig would, and the batched loop has no monitor. The
         # fault-free runs (the monitor acts on none of them) are stepped together in one BatchPlant.
-        alone = [j for j, (f, m) in enumerate(zip(faults, measures, strict=True)) if f is not None or m is not None]
+        # A campaign that bounds what the monitor did runs every run with it.
+        monitored = any(k.partition("_")[2] in HEALTH_METRIC_NAMES for k in batch.criteria)
+        alone = [
+            j
+            for j, (f, m) in enumerate(zip(faults, measures, strict=True))
+            if monitored or f is not None or m is not None
+        ]
         together = [j for j in range(len(batch.runs)) if j not in set(alone)]
         outcomes: dict[int, tuple[bool, bool, dict[str, Any]]] = {}
         if together:
@@ -170,10 +177,10 @@ def run_batch_spec(batch: BatchSpec, fault_cols: list[str] | None = None) -> dic
             for i, j in enumerate(together):
                 diverged = bool(res.diverged[i])
                 stable = not diverged and rig_stable(res.t, res.theta_ref, res.theta[i])
-                metrics: dict[str, Any] = dict.fromkeys(METRIC_NAMES)
+                metrics: dict[str, Any] = dict.fromkeys(RESULT_METRIC_NAMES)  # no monitor: health undefined
                 if not diverged:
                     m = compute_metrics(res.t, res.theta_ref, res.theta[i], res.force[i], res.current[i])
-                    metrics = {k: m[k] for k in METRIC_NAMES}
+                    metrics.update({k: m[k] for k in METRIC_NAMES})
                 outcomes[j] = (diverged, stable, metrics)
         for j in alone:
             outcomes[j] = _run_alone(batch, batch.runs[j], s, faults[j], measures[j])[1:]
@@ -459,9 +466,22 @@ def _run_alone(
             scenario_name=run.scenario,
         )
     except SimError:
-        return None, True, False, dict.fromkeys(METRIC_NAMES)
+        return None, True, False, dict.fromkeys(RESULT_METRIC_NAMES)
     m = result.metrics()
-    return result, False, rig_stable(result.t, result.theta_ref, result.theta), {k: m[k] for k in METRIC_NAMES}
+    metrics = {k: m[k] for k in METRIC_NAMES} | health_metrics(result, run, s.sim.control_period_s)
+    return result, False, rig_stable(result.t, result.theta_ref, result.theta), metrics
+
+
+def health_metrics(result: Any, run: RunSpec, control_period_s: float) -> dict[str, Any]:
+    """What the rig's health monitor did in ``result`` (see :data:`HEALTH_METRIC_NAMES`)."""
+    from hil.runtime.health import HealthState
+
+    failed = [e for e in result.health_events if e.new is HealthState.FAILED]
+    start_s = float(run.fault_table.get("start_s", 0.0)) if run.fault_table else None
+    detection = None
+    if failed and start_s is not None:
+        detection = float(min(e.tick for e in failed) - round(start_s / control_period_s))
+    return {"channels_failed": float(len({e.channel for e in failed})), "detection_ticks": detection}
 
 
 def replay_run(campaign: Campaign, key: str) -> tuple[Any, dict[str, Any]]:

@@ -38,8 +38,8 @@ Layout (SI units, the unit is in the key name)::
     max_peak_force_spread_N = 20000.0    # max_<metric> / min_<metric> of hil.metrics.compute_metrics
 
 Fault tables take the keys of a scenario file's ``[[fault]]`` (:mod:`hil.scenario`),
-validated by the same code.  ``silent_channel`` is refused: the batched loop has
-no health-monitor stand-in.
+validated by the same code; every kind is accepted (a run with a fault runs with the rig's
+health monitor, see :mod:`hil.campaign.execute`).
 """
 
 from __future__ import annotations
@@ -75,10 +75,18 @@ METRIC_NAMES: tuple[str, ...] = (
 )
 """Metrics of :func:`hil.metrics.compute_metrics` that criteria may bound (and the results store)."""
 
+HEALTH_METRIC_NAMES: tuple[str, ...] = ("channels_failed", "detection_ticks")
+"""What the rig's health monitor did in a run: channels it failed, and ticks from the campaign fault's start to
+the first failed channel (undefined when nothing was failed or the run has no fault). Criteria may bound them
+(``max_detection_ticks = 3``: detected within 3 ticks); a campaign that bounds them runs every run alone in the
+loop with the monitor, fault-free ones included."""
+
+RESULT_METRIC_NAMES: tuple[str, ...] = METRIC_NAMES + HEALTH_METRIC_NAMES
+"""Every metric a result row holds."""
+
 DISTRIBUTIONS: tuple[str, ...] = ("uniform", "normal")
-UNSUPPORTED_FAULTS: dict[str, str] = {
-    "silent_channel": "not supported in campaigns (the batched loop has no health-monitor stand-in)",
-}
+UNSUPPORTED_FAULTS: dict[str, str] = {}
+"""Fault kinds a campaign refuses, with the reason (none since faulted runs run with the health monitor)."""
 
 
 class CampaignError(ValueError):
@@ -379,8 +387,8 @@ def _criteria(r: _Reader, data: Any) -> dict[str, float | bool]:
             out[k] = v
             continue
         bound, _, metric = k.partition("_")
-        if bound not in ("max", "min") or metric not in METRIC_NAMES:
-            raise r.error(key, f"unknown criterion (stable, or max_/min_ + one of {', '.join(METRIC_NAMES)})")
+        if bound not in ("max", "min") or metric not in RESULT_METRIC_NAMES:
+            raise r.error(key, f"unknown criterion (stable, or max_/min_ + one of {', '.join(RESULT_METRIC_NAMES)})")
         out[k] = r.number(key, v)
     return out
 
@@ -390,14 +398,11 @@ def _resolve_scenario(r: _Reader, key: str, name: str, base_dir: Path | None) ->
 
     is_path = "/" in name or name.endswith(".toml")
     resolved = str(base_dir / name) if is_path and base_dir is not None and not Path(name).is_absolute() else name
-    from hil.faults import SilentChannel
 
     try:
-        sc = load_scenario(resolved)
+        load_scenario(resolved)
     except ScenarioError as exc:
         raise r.error(key, f"scenario does not load: {exc}") from exc
-    if any(isinstance(f, SilentChannel) for f in sc.faults):
-        raise r.error(key, f"scenario {name!r} has a silent_channel fault: {UNSUPPORTED_FAULTS['silent_channel']}")
     return resolved
 
 
@@ -507,8 +512,10 @@ def load_campaign(path_or_name: str | Path) -> Campaign:
 
 __all__ = [
     "DEFAULT_BATCH_SIZE",
+    "HEALTH_METRIC_NAMES",
     "METRIC_NAMES",
     "N_CHANNELS",
+    "RESULT_METRIC_NAMES",
     "Campaign",
     "CampaignError",
     "FaultCase",

@@ -22,7 +22,7 @@ from dataclasses import fields
 from pathlib import Path
 from typing import Any
 
-from hil.campaign.model import METRIC_NAMES, Campaign, CampaignError
+from hil.campaign.model import RESULT_METRIC_NAMES, Campaign, CampaignError
 from hil.params import N_CHANNELS, ChannelParameters, RudderParameters
 
 RESULTS_DIR = "results"
@@ -78,7 +78,7 @@ def schema(campaign: Campaign) -> Any:
     cols = list(IDENTITY_COLUMNS)
     cols += [(c, "float64") for c in parameter_columns()]
     cols += [(c, "float64") for c in fault_parameter_columns(campaign)]
-    cols += [(m, "float64") for m in METRIC_NAMES]
+    cols += [(m, "float64") for m in RESULT_METRIC_NAMES]
     cols += list(OUTCOME_COLUMNS)
     return pa.schema([(name, types[t]) for name, t in cols])
 

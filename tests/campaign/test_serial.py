@@ -187,3 +187,24 @@ def test_every_fault_kind_in_the_batch_matches_its_single_rig_replay(tmp_path: P
             "mean_abs_di_dt_A_s",
         ):
             assert math.isclose(replay[m], row[m], rel_tol=1e-6, abs_tol=1e-9), (key, m, replay[m], row[m])
+
+
+def test_the_health_monitor_acts_in_campaign_runs_and_criteria_bound_detection(tmp_path: Path) -> None:
+    """A silent channel is failed by the rig's monitor (its feedback missing for the monitor's
+    window), counted, and timed from the fault's start; the fault-free run fails nothing and, with no
+    fault, has no detection time: the criterion says so."""
+    from hil.campaign import load_campaign
+
+    campaign = load_campaign(DATA / "detection.toml")
+    run_campaign(campaign, tmp_path, progress=False)
+    rows = rows_by_key(tmp_path)
+    silent = rows["paper/none/silent-2/s3/d0"]
+    healthy = rows["paper/none/none/s3/d0"]
+    assert silent["channels_failed"] == 1.0
+    assert 0 < silent["detection_ticks"] <= 60, silent["detection_ticks"]
+    assert silent["verdict"] == "pass", silent["reasons"]
+    assert healthy["channels_failed"] == 0.0
+    assert healthy["detection_ticks"] is None or math.isnan(healthy["detection_ticks"])
+    assert healthy["verdict"] == "fail" and "detection_ticks undefined" in healthy["reasons"]
+    _, replay = replay_run(campaign, "paper/none/silent-2/s3/d0")
+    assert replay["detection_ticks"] == silent["detection_ticks"] and replay["channels_failed"] == 1.0
