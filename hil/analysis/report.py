@@ -13,6 +13,7 @@ import datetime as _dt
 import json
 import os
 import platform
+import re
 import subprocess
 import sys
 import time
@@ -390,8 +391,16 @@ def montecarlo_section(result: _mc.MonteCarloResult, figure: Path, out: Path, wa
     return text
 
 
-def generate(config: ReportConfig, log: Callable[[str], None] = print) -> Path:
-    """Run everything and write the report; returns the markdown path."""
+def generate(
+    config: ReportConfig,
+    log: Callable[[str], None] = print,
+    extra_sections: Sequence[tuple[str, Callable[[ReportConfig], str]]] = (),
+) -> Path:
+    """Run everything and write the report; returns the markdown path.
+
+    ``extra_sections``: ``(heading, make)`` pairs from the layers above this one (the campaign section of
+    ``hil results``); each ``make(config)`` runs its part and returns the section's Markdown.
+    """
     t_start = time.perf_counter()
     started = _dt.datetime.now(_dt.UTC)
     config.data_dir.mkdir(parents=True, exist_ok=True)
@@ -435,6 +444,14 @@ def generate(config: ReportConfig, log: Callable[[str], None] = print) -> Path:
     mc_fig = _mc.plot_monte_carlo(mc, config.img_dir / "results-montecarlo.png")
     write_json(config.data_dir / "montecarlo.json", mc.to_dict())
     log(mc.markdown())
+
+    extras: list[str] = []
+    for heading, make in extra_sections:
+        log(heading)
+        t0 = time.perf_counter()
+        extras += [heading + "\n", make(config)]
+        key = re.sub(r"[^a-z]+", "_", heading.split(":")[0].lower()).strip("_")  # "## 6. Campaign: ..." -> campaign
+        timings[f"{key}_s"] = time.perf_counter() - t0
 
     benches: dict[str, dict[str, Any]] = {}
     if config.benchmarks:
@@ -485,6 +502,7 @@ def generate(config: ReportConfig, log: Callable[[str], None] = print) -> Path:
         vcan_section(),
         "### Long run: memory and drops over 10 minutes\n",
         long_run_section(),
+        *extras,
     ]
     out.write_text("\n".join(sections))
     write_json(

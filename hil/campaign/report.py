@@ -240,3 +240,38 @@ def _spread_table(rows: Sequence[dict[str, Any]], laws: list[str], faults: list[
 
 
 __all__ = ["pass_table", "replay_command", "worst_runs", "write_report"]
+
+
+def results_section(config: Any, campaign_file: str = "smoke") -> str:
+    """Run the campaign ``campaign_file`` (a packaged name or a file) serially into ``config.data_dir``, write
+    its report, and return it
+    as a section of docs/results.md (headings two levels down, figures copied into ``config.img_dir``).
+
+    ``config`` is a :class:`hil.analysis.report.ReportConfig` (``data_dir``, ``img_dir``, ``out``).
+    """
+    import os
+    import re
+    import shutil
+    import time
+
+    from hil.campaign.execute import run_campaign
+    from hil.campaign.model import load_campaign
+
+    campaign = load_campaign(campaign_file)
+    run_dir = Path(config.data_dir) / f"campaign-{campaign.name}"
+    if run_dir.exists():
+        shutil.rmtree(run_dir)
+    started = time.perf_counter()
+    run_campaign(campaign, run_dir, progress=False)
+    wall_s = time.perf_counter() - started
+    text = write_report(run_dir).read_text()
+    img_dir = Path(config.img_dir)
+    for png in sorted((run_dir / IMG_DIR).glob("*.png")):
+        shutil.copy(png, img_dir / png.name)
+    rel = os.path.relpath(img_dir, Path(config.out).parent)
+    text = text.replace(f"]({IMG_DIR}/", f"]({rel}/")
+    text = re.sub(r"^(#+) ", lambda m: "#" * (len(m[1]) + 2) + " ", text, flags=re.MULTILINE)
+    return (
+        f"Made by `hil campaign run {campaign_file} --out {run_dir}` (serial, in this process: {wall_s:.1f} s) and "
+        f"`hil campaign report {run_dir}`.\n\n{text}\n"
+    )

@@ -44,5 +44,7 @@ def run(args: argparse.Namespace) -> int:
         loop_seconds=args.loop_seconds,
         benchmarks=not args.no_bench,
     )
-    generate(config)
+    from hil.campaign.report import results_section
+
+    generate(config, extra_sections=[("## 6. Campaign: the packaged `smoke` campaign", results_section)])
     return 0

@@ -208,3 +208,18 @@ def test_the_health_monitor_acts_in_campaign_runs_and_criteria_bound_detection(t
     assert healthy["verdict"] == "fail" and "detection_ticks undefined" in healthy["reasons"]
     _, replay = replay_run(campaign, "paper/none/silent-2/s3/d0")
     assert replay["detection_ticks"] == silent["detection_ticks"] and replay["channels_failed"] == 1.0
+
+
+def test_the_results_section_is_the_campaign_report_with_its_figures_beside_the_page(tmp_path: Path) -> None:
+    from hil.analysis.report import ReportConfig
+    from hil.campaign.report import results_section
+
+    config = ReportConfig(
+        out=tmp_path / "docs" / "results.md", img_dir=tmp_path / "docs" / "img", data_dir=tmp_path / "runs"
+    )
+    config.img_dir.mkdir(parents=True)
+    text = results_section(config, str(DATA / "tiny.toml"))
+    assert text.startswith("Made by `hil campaign run ") and "### Campaign `tiny`" in text
+    for png in ("campaign-pass-rate.png", "campaign-spreads.png"):
+        assert f"](img/{png})" in text and (config.img_dir / png).stat().st_size > 0
+    assert "paper/none/null-bias/s7/d0" in text or "paper/paper/" in text, "the worst runs are listed"
