@@ -143,26 +143,25 @@ class EmulatorSummary(NodeSummary):
 
     def format(self) -> str:
         rejected = {k: v for k, v in self.frames.items() if k not in ("ok", "skipped") and v}
-        return "\n".join(
-            [
-                f"plant emulator stopped after {self.ticks} ticks: {self.stop_reason}",
-                self.timing.format(),
-                f"  frames: ok {self.frames.get('ok', 0)}, rejected {sum(rejected.values())} "
-                f"{rejected if rejected else ''}".rstrip(),
-                f"  fail-safe entries {self.failsafe_entries}, exits {self.failsafe_exits}"
-                + (
-                    f" (first at tick {self.first_failsafe_tick}, last valid command at tick "
-                    f"{self.last_valid_command_tick})"
-                    if self.first_failsafe_tick is not None
-                    else ""
-                ),
-                f"  lockstep timeouts {self.lockstep_timeouts}" if self.lockstep_timeouts else "",
-                f"  periods replayed after overruns {self.replayed_ticks} (no sensor frames sent for them)"
-                if self.replayed_ticks
-                else "",
-                f"  periods passed with the held command (not replayed) {self.held_ticks}" if self.held_ticks else "",
-            ]
-        ).rstrip()
+        lines = [
+            f"plant emulator stopped after {self.ticks} ticks: {self.stop_reason}",
+            self.timing.format(),
+            f"  frames: ok {self.frames.get('ok', 0)}, rejected {sum(rejected.values())} "
+            f"{rejected if rejected else ''}".rstrip(),
+            f"  fail-safe entries {self.failsafe_entries}, exits {self.failsafe_exits}"
+            + (
+                f" (first at tick {self.first_failsafe_tick}, last valid command at tick "
+                f"{self.last_valid_command_tick})"
+                if self.first_failsafe_tick is not None
+                else ""
+            ),
+            f"  lockstep timeouts {self.lockstep_timeouts}" if self.lockstep_timeouts else "",
+            f"  periods replayed after overruns {self.replayed_ticks} (no sensor frames sent for them)"
+            if self.replayed_ticks
+            else "",
+            f"  periods passed with the held command (not replayed) {self.held_ticks}" if self.held_ticks else "",
+        ]
+        return "\n".join(line for line in lines if line)  # the counts that are 0 leave no blank line
 
 
 class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):

@@ -25,3 +25,11 @@ def test_many_failures_are_capped_with_a_count() -> None:
     events = [HealthEvent(t, 1, OK, FAILED, "r") for t in range(MAX_EVENTS_LISTED + 7)]
     text = ControllerSummary(health_events=events).format()
     assert text.count("OK -> FAILED") == MAX_EVENTS_LISTED and "... 7 more" in text
+
+
+def test_the_emulator_summary_has_no_blank_lines_for_counts_that_are_zero() -> None:
+    from plant_emulator.node import EmulatorSummary
+
+    text = EmulatorSummary(ticks=10, stop_reason="stopped", held_ticks=15).format()
+    assert "" not in text.splitlines(), text
+    assert text.splitlines()[-1] == "  periods passed with the held command (not replayed) 15"
