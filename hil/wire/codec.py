@@ -150,6 +150,23 @@ class MessageSpec:
                 return spec
         raise UnknownMessageError(f"message {self.name} has no signal {name!r}")
 
+    def in_order(self, order: Sequence[str] | None) -> tuple[SignalSpec, ...]:
+        """The signals in ``order`` (each named once; None: the DBC's order), for per-message encoders.
+
+        Raises
+        ------
+        ValueError
+            ``order`` does not name each of the message's signals exactly once.
+        """
+        by_name = {s.name: s for s in self.signals}
+        names = tuple(order) if order is not None else tuple(by_name)
+        if sorted(names) != sorted(by_name):
+            raise ValueError(
+                f"message {self.name}: order must name each of its signals once "
+                f"({', '.join(by_name)}), got {', '.join(names) or 'none'}"
+            )
+        return tuple(by_name[n] for n in names)
+
 
 @dataclass(frozen=True, slots=True)
 class BitLayout:
@@ -302,18 +319,11 @@ class MessageEncoder:
         spec = codec.spec(name)
         self.spec = spec
         self.clip = clip
-        by_name = {s.name: s for s in spec.signals}
-        names = tuple(order) if order is not None else tuple(by_name)
-        if sorted(names) != sorted(by_name):
-            raise ValueError(
-                f"message {name}: order must name each of its signals once "
-                f"({', '.join(by_name)}), got {', '.join(names) or 'none'}"
-            )
-        self.names: tuple[str, ...] = names
+        self._signals = spec.in_order(order)
+        self.names: tuple[str, ...] = tuple(sig.name for sig in self._signals)
         """Signal of each value, in the order :meth:`encode` takes them."""
         self._codec = codec
-        self._n = len(names)
-        self._signals = tuple(by_name[n] for n in names)
+        self._n = len(self.names)
         self._counters = codec._tx_counter
         self._message_cls: Any = None
         layout = codec._layouts[name]

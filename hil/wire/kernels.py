@@ -274,16 +274,9 @@ class FrameKernel:
         spec = codec.spec(name)
         self.spec = spec
         self.clip = clip
-        by_name = {s.name: s for s in spec.signals}
-        names = tuple(order) if order is not None else tuple(by_name)
-        if sorted(names) != sorted(by_name):
-            raise ValueError(
-                f"message {name}: order must name each of its signals once "
-                f"({', '.join(by_name)}), got {', '.join(names) or 'none'}"
-            )
-        self.names: tuple[str, ...] = names
+        self._signals = spec.in_order(order)
+        self.names: tuple[str, ...] = tuple(sig.name for sig in self._signals)
         """Signal of each value, in the order of ``values`` and ``out_values``."""
-        self._signals = tuple(by_name[n] for n in names)
         message = codec.database.get_message_by_name(name)
         if message.is_multiplexed():
             raise _layout_error(spec, "multiplexed")
@@ -298,9 +291,9 @@ class FrameKernel:
             bits[str(spec.crc_signal)][:2] != (0, 8) or bits[str(spec.counter_signal)][:2] != (8, 4)
         ):
             raise _layout_error(spec, "its CRC is not byte 0 or its counter not bits 8..11 (E2E Profile 1)")
-        self.int_layout = np.zeros((len(names), 7), dtype=np.int64)
+        self.int_layout = np.zeros((len(self.names), 7), dtype=np.int64)
         """Per value: start bit, bit length, signed, has SNA, SNA raw, raw min, raw max (``I_*`` columns)."""
-        self.float_layout = np.zeros((len(names), 6), dtype=np.float64)
+        self.float_layout = np.zeros((len(self.names), 6), dtype=np.float64)
         """Per value: scale, offset, minimum, maximum, low and high ends of the unclipped range (``F_*``)."""
         for row, sig in enumerate(self._signals):
             start, length, signed = bits[sig.name]
