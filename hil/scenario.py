@@ -226,6 +226,26 @@ class Scenario:
 # --------------------------------------------------------------------------- reading helpers
 
 
+def checked_number(value: Any, *, minimum: float | None = None, positive: bool = False) -> float:
+    """``value`` of a TOML file as a finite float (bools refused), optionally > 0 or >= ``minimum``.
+
+    Raises
+    ------
+    ValueError
+        With the reason alone ("must be a number, got ..."); the file readers add file and key.
+    """
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ValueError(f"must be a number, got {type(value).__name__} {value!r}")
+    out = float(value)
+    if not math.isfinite(out):
+        raise ValueError(f"must be finite, got {out}")
+    if positive and not out > 0.0:
+        raise ValueError(f"must be > 0, got {out}")
+    if minimum is not None and out < minimum:
+        raise ValueError(f"must be >= {minimum}, got {out}")
+    return out
+
+
 class _Table:
     """One TOML table being read: typed getters, and a check that nothing is left over."""
 
@@ -263,17 +283,10 @@ class _Table:
             if required:
                 raise self.error(name, "is required")
             return default
-        value = self.raw(name)
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise self.error(name, f"must be a number, got {type(value).__name__} {value!r}")
-        value = float(value)
-        if not math.isfinite(value):
-            raise self.error(name, f"must be finite, got {value}")
-        if positive and not value > 0.0:
-            raise self.error(name, f"must be > 0, got {value}")
-        if minimum is not None and value < minimum:
-            raise self.error(name, f"must be >= {minimum}, got {value}")
-        return value
+        try:
+            return checked_number(self.raw(name), minimum=minimum, positive=positive)
+        except ValueError as exc:
+            raise self.error(name, str(exc)) from None
 
     def req_number(self, name: str, *, minimum: float | None = None, positive: bool = False) -> float:
         value = self.number(name, required=True, minimum=minimum, positive=positive)

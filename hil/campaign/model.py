@@ -46,7 +46,6 @@ from __future__ import annotations
 
 import hashlib
 import importlib.resources
-import math
 import tomllib
 import zlib
 from collections.abc import Mapping
@@ -55,6 +54,7 @@ from pathlib import Path
 from typing import Any
 
 from hil.params import N_CHANNELS, ChannelParameters, RudderParameters
+from hil.scenario import checked_number  # the scenario files' rule: both formats read numbers alike
 
 DEFAULT_BATCH_SIZE = 32
 """Rigs per task: about 0.4 s of work for a 0.5 s run at 1 kHz, so Dask's per-task cost (ms) is under 1 %."""
@@ -210,16 +210,10 @@ class _Reader:
             raise self.error(f"{key}.{unknown[0]}" if key else unknown[0], reason)
 
     def number(self, key: str, value: Any, *, minimum: float | None = None, positive: bool = False) -> float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise self.error(key, f"must be a number, got {type(value).__name__} {value!r}")
-        out = float(value)
-        if not math.isfinite(out):
-            raise self.error(key, f"must be finite, got {out}")
-        if positive and not out > 0.0:
-            raise self.error(key, f"must be > 0, got {out}")
-        if minimum is not None and out < minimum:
-            raise self.error(key, f"must be >= {minimum}, got {out}")
-        return out
+        try:
+            return checked_number(value, minimum=minimum, positive=positive)
+        except ValueError as exc:
+            raise self.error(key, str(exc)) from None
 
     def integer(self, key: str, value: Any, *, minimum: int) -> int:
         if isinstance(value, bool) or not isinstance(value, int):
