@@ -16,6 +16,13 @@ from typing import Any
 
 N_CHANNELS = 3
 
+#: Time from a feedback sample at the plant to the command computed from it being applied at the
+#: plant [s], the rig's *command latency*.  Realtime, the actuator electronics apply a command at
+#: the integration substep after the frame arrives; lockstep runs and ``hil sim`` model the same
+#: latency as this fixed delay, so the three modes stay comparable; the controller's design check
+#: models it exactly (a fractional-period input delay).  A whole number of plant substeps.
+DEFAULT_COMMAND_LATENCY_S = 300e-6
+
 # Plant state layout -----------------------------------------------------------------------
 # The order of the plant's state vector (SI), grouped by quantity so each group is a contiguous
 # slice.  It lives here, below both nodes, so the plant model (plant_emulator.model) and the
