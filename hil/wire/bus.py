@@ -30,20 +30,18 @@ def add_bus_arguments(parser: argparse.ArgumentParser, *, prefix: str | None = N
     """Add python-can's bus options plus ``--can-config`` / ``--can-context`` to ``parser``."""
     can.cli.add_bus_arguments(parser, prefix=prefix, group_title="CAN bus (python-can conventions)")
     dash = f"--{prefix}-" if prefix else "--"
-    parser.add_argument(
-        f"{dash}can-config",
-        dest=f"{prefix}_can_config" if prefix else "can_config",
-        metavar="FILE",
-        default=None,
-        help="python-can configuration file (default: python-can's search path)",
-    )
-    parser.add_argument(
-        f"{dash}can-context",
-        dest=f"{prefix}_can_context" if prefix else "can_context",
-        metavar="NAME",
-        default=None,
-        help="section of the python-can configuration file to use",
-    )
+    for option, metavar, help_text in (
+        ("can-config", "FILE", "python-can configuration file (default: python-can's search path)"),
+        ("can-context", "NAME", "section of the python-can configuration file to use"),
+    ):
+        dest = option.replace("-", "_")
+        parser.add_argument(
+            f"{dash}{option}",
+            dest=f"{prefix}_{dest}" if prefix else dest,
+            metavar=metavar,
+            default=None,
+            help=help_text,
+        )
 
 
 def bus_config_from_args(args: argparse.Namespace, *, prefix: str | None = None) -> dict[str, Any]:
