@@ -17,7 +17,18 @@ from numpy.typing import NDArray
 
 from hil.params import N_CHANNELS
 from hil.wire.codec import FrameCodec, MessageEncoder, RxStatus
-from hil.wire.kernels import RX_STATUSES, SKIPPED, FrameKernel, KernelReceiver
+from hil.wire.kernels import (
+    ID_TYPE_MISMATCH,
+    NOT_DATA,
+    PACK_OK,
+    RX_STATUSES,
+    SKIPPED,
+    UNKNOWN_ID,
+    FrameKernel,
+    KernelReceiver,
+    pack_frame,
+    unpack_frame,
+)
 from hil.wire.schedule import Schedule, ScheduledMessage
 
 FloatArray = NDArray[np.float64]
@@ -59,19 +70,24 @@ RxFrame = tuple[str, FloatArray, tuple[str, ...]]
 DBC's order; a buffer the next frame of the same identifier overwrites) and the signal of each value."""
 
 
+_RxEntry = tuple[NDArray[np.int64], FloatArray, NDArray[np.int64], FloatArray, bool, RxFrame]
+"""One identifier's receive data in :class:`RxPath`: layouts, state, value buffer, extended, its frame."""
+
+
 class RxPath:
     """A node's receive path: every frame classified (E2E, length, identifier) by the compiled kernels
-    (:class:`~hil.wire.kernels.KernelReceiver`, held bit for bit to :meth:`FrameCodec.decode` by the wire's
+    (:func:`~hil.wire.kernels.unpack_frame` per message, with the identifier checks of
+    :class:`~hil.wire.kernels.KernelReceiver`, held bit for bit to :meth:`FrameCodec.decode` by the wire's
     tests) and counted in the codec's :attr:`~hil.wire.codec.FrameCodec.counts`, the node's one set of counts.
 
-    The codec's own receive counters are not used: a node reads every frame through this path.
+    The codec's own receive counters are not used: a node reads every frame through this path. Nor are the
+    receiver's ``counts``: this path counts in the codec's only.
     """
 
-    __slots__ = ("_counts", "_frames", "_receive", "receiver")
+    __slots__ = ("_by_id", "_counts", "_frames", "_pending", "receiver")
 
     def __init__(self, codec: FrameCodec) -> None:
         self.receiver = KernelReceiver(codec, orders={**FEEDBACK_ORDER, **COMMAND_ORDER})
-        self._receive = self.receiver.receive_message
         self._counts = codec.counts
         if tuple(self._counts) != RX_STATUSES:
             raise ValueError("the codec's counts are not in the kernels' status order")
@@ -79,18 +95,127 @@ class RxPath:
             frame_id: (kernel.spec.name, self.receiver.values[frame_id], kernel.names)
             for frame_id, kernel in self.receiver.by_id.items()
         }
+        # Per identifier, what one frame's classification needs, in one lookup (a tick reads a few frames,
+        # and each attribute or call level between the frame and the kernel costs about 0.1-0.3 us).
+        self._by_id: dict[int, _RxEntry] = {
+            frame_id: (
+                kernel.int_layout,
+                kernel.float_layout,
+                kernel.state,
+                self.receiver.values[frame_id],
+                kernel.spec.is_extended_id,
+                self._frames[frame_id],
+            )
+            for frame_id, kernel in self.receiver.by_id.items()
+        }
+        self._pending = [0] * len(RX_STATUSES)  # drain's counts, added to the codec's once per call
+
+    def _classify(self, msg: can.Message) -> tuple[int, RxFrame | None]:
+        """Status code of ``msg`` (``RX_STATUSES[code]``) and, when accepted, its frame; nothing counted."""
+        entry = self._by_id.get(msg.arbitration_id)
+        if msg.is_error_frame or msg.is_remote_frame:
+            return NOT_DATA, None
+        if entry is None:
+            return UNKNOWN_ID, None
+        if entry[4] != bool(msg.is_extended_id):
+            return ID_TYPE_MISMATCH, None
+        code: int = unpack_frame(entry[0], entry[1], entry[2], msg.data, entry[3])
+        return code, (entry[5] if code <= SKIPPED else None)  # RX_STATUSES: OK, SKIPPED, then the rejections
 
     def take(self, msg: can.Message) -> RxFrame | None:
         """Classify and count ``msg``; its name and values when accepted (ok or skipped), else None. Never raises."""
-        code = self._receive(msg)
+        code, frame = self._classify(msg)
         self._counts[RX_STATUSES[code]] += 1
-        if code > SKIPPED:  # RX_STATUSES: OK, SKIPPED, then the rejections
-            return None
-        return self._frames[msg.arbitration_id]
+        return frame
+
+    def drain(
+        self, poll: Callable[[], can.Message | None], accept: Callable[[RxFrame, float], bool], budget: int
+    ) -> int:
+        """:func:`drain` (the frames waiting, at most ``budget``), counted once at the end."""
+        by_id, pending = self._by_id, self._pending
+        read = 0
+        try:
+            while read < budget:
+                msg = poll()
+                if msg is None:
+                    break
+                read += 1
+                entry = by_id.get(msg.arbitration_id)
+                if entry is None or entry[4] != msg.is_extended_id or msg.is_error_frame or msg.is_remote_frame:
+                    code, frame = self._classify(msg)  # the rejections, in the receiver's order
+                    pending[code] += 1
+                    if frame is not None:
+                        accept(frame, msg.timestamp)
+                    continue
+                code = unpack_frame(entry[0], entry[1], entry[2], msg.data, entry[3])
+                pending[code] += 1
+                if code <= SKIPPED:
+                    accept(entry[5], msg.timestamp)
+        finally:
+            counts = self._counts
+            for code, n in enumerate(pending):
+                if n:
+                    counts[RX_STATUSES[code]] += n
+                    pending[code] = 0
+        return read
 
     def reset_receiver(self) -> None:
         """Forget every alive counter: the next frame of each message is 'initial' (E2E)."""
         self.receiver.reset_receiver()
+
+
+class ReferenceRxPath:
+    """:class:`RxPath` through the readable codec (:meth:`FrameCodec.decode_message`), not the kernels.
+
+    The specification the compiled receive path is held to, with the same interface (``take``,
+    ``reset_receiver``) and the same counts (the codec counts each frame itself), so a benchmark can
+    count the cost of a tick on the readable path (``tools/callgrind_tick.py``). Values of accepted
+    frames come in :data:`FEEDBACK_ORDER` / :data:`COMMAND_ORDER` (else the DBC's), in one buffer per
+    message that the next frame of that message overwrites, as :class:`RxPath`'s.
+    """
+
+    __slots__ = ("_codec", "_frames")
+
+    def __init__(self, codec: FrameCodec) -> None:
+        self._codec = codec
+        orders = {**FEEDBACK_ORDER, **COMMAND_ORDER}
+        self._frames: dict[str, RxFrame] = {}
+        for name, spec in codec.specs.items():
+            names = tuple(sig.name for sig in spec.in_order(orders.get(name)))
+            self._frames[name] = (name, np.full(len(names), np.nan), names)
+
+    def take(self, msg: can.Message) -> RxFrame | None:
+        """Classify and count ``msg``; its name and values when accepted (ok or skipped), else None. Never raises."""
+        result = self._codec.decode_message(msg)
+        if not result.status.accepted or result.name is None or result.values is None:
+            return None
+        frame = self._frames[result.name]
+        decoded = result.values
+        frame[1][:] = [decoded[n] for n in frame[2]]
+        return frame
+
+    def reset_receiver(self) -> None:
+        """Forget every alive counter: the next frame of each message is 'initial' (E2E)."""
+        self._codec.reset_receiver()
+
+
+class EncoderKernel:
+    """The transmit side of a :class:`~hil.wire.kernels.FrameKernel` (``spec``, ``names``, ``frame``) over the
+    readable :class:`~hil.wire.codec.MessageEncoder`, values clipped: the specification of the compiled
+    transmit path, for benchmarks that count a tick on the readable path. It continues the codec's alive
+    counter of the message, not a kernel's."""
+
+    __slots__ = ("_frame", "names", "spec")
+
+    def __init__(self, codec: FrameCodec, name: str, order: Sequence[str] | None = None) -> None:
+        encoder = codec.encoder(name, clip=True, order=order)
+        self.spec = encoder.spec
+        self.names = encoder.names
+        self._frame = encoder.frame
+
+    def frame(self, values: FloatArray) -> bytearray:
+        """The E2E-protected payload of ``values`` (SI, in :attr:`names` order)."""
+        return self._frame(values.tolist())
 
 
 def _nan3() -> FloatArray:
@@ -122,6 +247,17 @@ class Feedback:
     actuator_heartbeat: dict[str, float] | None = None
     sim_ack_tick: int | None = None
     sim_ack_values: dict[str, float] | None = None
+    _parts: dict[int, tuple[FloatArray, ...]] = field(default_factory=dict, repr=False, compare=False)
+    """Per value buffer (by ``id``; each entry's views keep their buffer alive, so an id is never reused
+    while cached): its per-channel parts as views. A receive path reuses one buffer per message, and
+    slicing it again for every frame cost about 0.5 us a slice."""
+
+    def _split(self, values: FloatArray) -> tuple[FloatArray, ...]:
+        if len(self._parts) >= 64:  # buffers of many receive paths (tests): start again
+            self._parts.clear()
+        parts = tuple(values[i : i + N_CHANNELS] for i in range(0, len(values), N_CHANNELS))
+        self._parts[id(values)] = parts
+        return parts
 
     def clear(self) -> None:
         """Start a new tick: samples become 'not received'; status bits are kept."""
@@ -143,8 +279,9 @@ class Feedback:
         """
         name, values, names = frame
         if name == "FbForce":  # values in FEEDBACK_ORDER: forces, then fail-safe flags
-            self.force_N[:] = values[:N_CHANNELS]
-            np.greater_equal(values[N_CHANNELS:], 0.5, out=self.fail_safe)
+            parts = self._parts.get(id(values)) or self._split(values)
+            self.force_N[:] = parts[0]
+            np.greater_equal(parts[1], 0.5, out=self.fail_safe)
             self.force_time_s = timestamp_s
         elif name == "FbPosition":
             self.position_m[:] = values
@@ -156,11 +293,11 @@ class Feedback:
             self.pressure_Pa[:] = values
             self.pressure_time_s = timestamp_s
         elif name == "FbSpoolStatus":  # spools, modes, command timeouts, supply low
-            n = N_CHANNELS
-            self.spool_m[:] = values[:n]
-            self.mode[:] = values[n : 2 * n]
-            np.greater_equal(values[2 * n : 3 * n], 0.5, out=self.command_timeout)
-            np.greater_equal(values[3 * n :], 0.5, out=self.supply_low)
+            parts = self._parts.get(id(values)) or self._split(values)
+            self.spool_m[:] = parts[0]
+            self.mode[:] = parts[1]
+            np.greater_equal(parts[2], 0.5, out=self.command_timeout)
+            np.greater_equal(parts[3], 0.5, out=self.supply_low)
         elif name == "HeartbeatAct":
             self.actuator_heartbeat = dict(zip(names, values.tolist(), strict=True))
         elif name == "SimAck":
@@ -290,21 +427,19 @@ def drain(
     Returns how many were read: ``budget`` means it ran out (a flooded bus): a babbling node
     must not stall the loop; the frames left over wait for the next tick.
     """
-    take = rx.take
-    for read in range(budget):
-        msg = poll()
-        if msg is None:
-            return read
-        frame = take(msg)
-        if frame is not None:
-            accept(frame, msg.timestamp)
-    return budget
+    return rx.drain(poll, accept, budget)
 
 
-def kernel_message(kernel: FrameKernel, values: FloatArray) -> can.Message:
+def kernel_message(kernel: FrameKernel | EncoderKernel, values: FloatArray) -> can.Message:
     """The frame of ``values`` (SI, in the kernel's order) packed by ``kernel``, in a python-can Message."""
     spec = kernel.spec
-    return can.Message(arbitration_id=spec.frame_id, is_extended_id=spec.is_extended_id, data=kernel.frame(values))
+    if type(kernel) is FrameKernel:  # the kernel straight away: FrameKernel.frame's two call levels cost ~0.2 us
+        data = bytearray(spec.length)
+        if pack_frame(kernel.int_layout, kernel.float_layout, kernel.state, values, data) != PACK_OK:
+            kernel.pack(values, data)  # raises the codec's error for the refused value
+    else:
+        data = kernel.frame(values)
+    return can.Message(arbitration_id=spec.frame_id, is_extended_id=spec.is_extended_id, data=data)
 
 
 def current_values(current_A: FloatArray) -> dict[str, float]:
