@@ -12,14 +12,18 @@ by :class:`~plant_emulator.model.Plant`.  The numpy loop this replaced is
 
 from __future__ import annotations
 
+import math
+import os
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
+import numpy.typing as npt
 
-from hil.params import N_CHANNELS, RigParameters
+from hil.params import DEFAULT_COMMAND_LATENCY_S, N_CHANNELS, RigParameters
 
 from .faults import FaultSet
-from .kernels import batch_substeps, ensure_compiled
+from .kernels import GEMM_MIN_RIGS, batch_substeps, ensure_compiled
 from .model import (
     MAX_SUBSTEP_S,
     N_STATES,
@@ -44,6 +48,9 @@ from .model import (
     rest_state,
 )
 
+IntArray = npt.NDArray[np.int64]
+BoolArray = npt.NDArray[np.bool_]
+
 
 class BatchPlant:
     """``n_rigs`` independent rigs integrated in lockstep.
@@ -56,6 +63,18 @@ class BatchPlant:
         Internal step [s] (default 100 us), as in :class:`~plant_emulator.model.Plant`.
     faults : FaultSet, sequence of FaultSet or None, or None
         The same set for every rig, or one per rig.  Rigs without faults cost nothing extra.
+    command_latency_s : float
+        Command latency [s] (default :data:`hil.params.DEFAULT_COMMAND_LATENCY_S`), a whole number
+        ``L`` of substeps: in a step of ``S`` substeps (``0 <= L < S``), substeps ``0..L-1`` still
+        apply the previous step's currents and substeps ``L..S-1`` the new ones. ``0``: the currents
+        apply from the step's first substep. The first step after :meth:`reset` holds zero currents
+        for its first ``L`` substeps.
+
+    Raises
+    ------
+    ModelError
+        No rig, a substep out of range, a fault list of the wrong length, or a latency that is negative
+        or not a whole number of substeps.
     """
 
     def __init__(
@@ -63,6 +82,8 @@ class BatchPlant:
         params_list: Sequence[RigParameters],
         substep_s: float = 1e-4,
         faults: FaultSet | Sequence[FaultSet | None] | None = None,
+        command_latency_s: float = DEFAULT_COMMAND_LATENCY_S,
+        threads: int | None = None,
     ):
         ensure_compiled()  # now, not in the first step
         if len(params_list) < 1:
@@ -72,6 +93,19 @@ class BatchPlant:
         self.params_list: tuple[RigParameters, ...] = tuple(params_list)
         self.n_rigs = len(self.params_list)
         self.substep_s = float(substep_s)
+        latency = round(command_latency_s / self.substep_s) if math.isfinite(command_latency_s) else -1
+        if latency < 0 or abs(latency * self.substep_s - command_latency_s) > 1e-9 * max(1.0, command_latency_s):
+            raise ModelError(
+                f"command_latency_s = {command_latency_s!r} s is not a whole number (>= 0) of substeps "
+                f"of {self.substep_s} s"
+            )
+        self.command_latency_substeps = int(latency)
+        """The command latency in substeps, ``L``."""
+        if threads is None:
+            threads = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+        if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
+            raise ModelError(f"threads must be a whole number >= 1, got {threads!r}")
+        self._workers = threads
         if faults is None or isinstance(faults, FaultSet):
             self.faults: list[FaultSet] = [faults or FaultSet()] * self.n_rigs
         else:
@@ -97,6 +131,7 @@ class BatchPlant:
         self._supply = self._nominal_supply.copy()
         self._null_bias = np.zeros((N_CHANNELS, n))
         self._torque = np.zeros(n)
+        self._held_A = np.zeros((N_CHANNELS, n))  # the currents of the last step, applied during the latency
         for k in range(n):
             torque = 0.0
             if self.faults[k].faults:
@@ -237,6 +272,7 @@ class BatchPlant:
         self._mats = (m_a, m_b, *transposed)
         self._order = np.array(order, dtype=np.int64)
         self._group_start = np.array(start, dtype=np.int64)
+        self._parts = _split_groups(order, start, self._workers)
 
     def _apply_faults(self) -> None:
         t = self.time_s
@@ -285,29 +321,84 @@ class BatchPlant:
             raise ModelError(
                 f"duration_s = {duration_s!r} s is not a positive whole multiple of substep_s = {self.substep_s} s"
             )
+        latency = self.command_latency_substeps
+        if latency >= n:
+            raise ModelError(
+                f"a step of {n} substeps cannot hold a command latency of {latency} substeps "
+                f"({latency * self.substep_s:g} s): steps must be longer than the latency"
+            )
         self._apply_faults()
-        buf = self._buf
-        for inp in PP_INPUT:
-            buf[inp.start : inp.start + N_CHANNELS] = cur_A.T + self._null_bias
-            buf[inp.start + N_CHANNELS] = self._torque
-        self._advance(int(n))
+        if latency:
+            self._write_inputs(self._held_A)
+            self._advance(latency)
+        self._write_inputs(cur_A.T)
+        self._advance(int(n) - latency)
+        self._held_A[:] = cur_A.T
         self._substeps += int(n)
 
+    def _write_inputs(self, current_A: FloatArray) -> None:
+        """Currents (shape (3, n_rigs)) plus null bias, and the load torque, into both input rows."""
+        buf = self._buf
+        for inp in PP_INPUT:
+            buf[inp.start : inp.start + N_CHANNELS] = current_A + self._null_bias
+            buf[inp.start + N_CHANNELS] = self._torque
+
     def _advance(self, n: int) -> None:
-        """``n`` substeps of every rig (compiled; :mod:`plant_emulator.reference` is the spec)."""
+        """``n`` substeps of every rig (compiled; :mod:`plant_emulator.reference` is the spec).
+
+        With more than one part, the parts (each a share of every group's rigs) are stepped at once, one
+        per thread: the kernel releases the GIL, and each part writes only its own rigs' columns.
+        """
         m_a, m_b, mt_a, mt_b = self._mats
-        self._cur = batch_substeps(
-            self._buf,
-            self._cur,
-            n,
-            m_a,
-            m_b,
-            mt_a,
-            mt_b,
-            self._order,
-            self._group_start,
-            self._supply,
-            self._sqrt_nominal,
-            self._restart,
-        )
+        shared = (m_a, m_b, mt_a, mt_b)
+        tail = (self._supply, self._sqrt_nominal, self._restart)
+        if len(self._parts) == 1:
+            self._cur = batch_substeps(self._buf, self._cur, n, *shared, self._order, self._group_start, *tail)
+        else:
+            pool = _pool(len(self._parts) - 1)
+            others = [
+                pool.submit(batch_substeps, self._buf, self._cur, n, *shared, order, start, *tail)
+                for order, start in self._parts[1:]
+            ]
+            order, start = self._parts[0]
+            cur = batch_substeps(self._buf, self._cur, n, *shared, order, start, *tail)
+            for part in others:
+                part.result()  # the same row as this thread's: every part steps n substeps
+            self._cur = cur
         self._restart[:] = False
+
+
+PARALLEL_MIN_RIGS = 256
+"""Fewest rigs a batch steps on more than one thread: a step of fewer costs less than handing work over."""
+
+
+def _split_groups(order: list[int], group_start: list[int], workers: int) -> list[tuple[IntArray, IntArray]]:
+    """``order`` (rigs sorted by group) cut into ``workers`` parts, each with a contiguous share of every group.
+
+    Returns one ``(order, group_start)`` pair per part, in :func:`~plant_emulator.kernels.batch_substeps`'s
+    form. A share keeps at least :data:`~plant_emulator.kernels.GEMM_MIN_RIGS` rigs of a group that has that
+    many (its product stays one ``dgemm``); a part left with no rig is dropped.
+    """
+    if workers <= 1 or len(order) < PARALLEL_MIN_RIGS:
+        return [(np.array(order, dtype=np.int64), np.array(group_start, dtype=np.int64))]
+    parts: list[tuple[list[int], list[int]]] = [([], [0]) for _ in range(workers)]
+    for g in range(len(group_start) - 1):
+        rigs = order[group_start[g] : group_start[g + 1]]
+        shares = max(1, min(workers, len(rigs) // GEMM_MIN_RIGS))
+        bounds = [round(i * len(rigs) / shares) for i in range(shares + 1)]
+        for w, (part_order, part_start) in enumerate(parts):  # every part lists every group (the kernel
+            if w < shares:  # takes group g's matrices at index g), most parts' shares of small groups empty
+                part_order.extend(rigs[bounds[w] : bounds[w + 1]])
+            part_start.append(len(part_order))
+    return [(np.array(o, dtype=np.int64), np.array(s, dtype=np.int64)) for o, s in parts if o]
+
+
+_POOL: ThreadPoolExecutor | None = None
+
+
+def _pool(threads: int) -> ThreadPoolExecutor:
+    """The process's one pool of batch threads (at least ``threads``), made on first use."""
+    global _POOL
+    if _POOL is None or _POOL._max_workers < threads:
+        _POOL = ThreadPoolExecutor(max_workers=threads, thread_name_prefix="batch-plant")
+    return _POOL

@@ -142,7 +142,9 @@ def run_batch(
     from plant_emulator.batch import BatchPlant
 
     n_rigs = len(rigs)
-    plant = BatchPlant(rigs, faults=faults)
+    # hil.sim's loop applies each command from the period's first substep: the same here (latency 0),
+    # so the batch loop stays equal to the single-rig loop (test_batch_loop_matches_single_rig_loop).
+    plant = BatchPlant(rigs, faults=faults, command_latency_s=0.0)
     measured = [j for j in range(n_rigs) if measures is not None and measures[j] is not None]
     laws = [make_law(law_name, design) for _ in range(n_rigs)]
     for law in laws:

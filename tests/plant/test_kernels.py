@@ -195,7 +195,7 @@ def test_small_groups_in_a_batch_give_the_bits_of_single_rigs() -> None:
         FaultSet.of(SupplyPressureLoss(2, 1e6, 0.005)),
         None,
     ]
-    batch = BatchPlant(params, faults=fault_sets)
+    batch = BatchPlant(params, faults=fault_sets, command_latency_s=0.0)  # Plant.step: no latency
     singles = [Plant(p, faults=f) for p, f in zip(params, fault_sets, strict=True)]
     rng = np.random.default_rng(3)
     for k in range(50):
