@@ -1,7 +1,9 @@
 """``hil run``: the closed loop — controller and plant emulator — with its dashboard.
 
 Where the host has a SocketCAN ``vcan0`` the two nodes run as two OS processes on it
-(``-i socketcan -c vcan0``); elsewhere both run in this process over python-can's
+(``-i socketcan -c vcan0``), each pinned to a CPU of its own when there are two (:class:`CorePlan`), their
+telemetry publishers off those CPUs (:func:`move_helpers`), and both nodes' timing is printed side by side
+at the end; elsewhere both run in this process over python-can's
 in-process ``virtual`` bus, co-scheduled on one clock (see :mod:`hil.runtime.together`).
 Both log into one Rerun recording (shared recording id).
 """
@@ -10,10 +12,14 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import os
 import shutil
 import subprocess
 import sys
+import threading
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -128,6 +134,134 @@ def _child_rerun_spec(spec: Any) -> str:
     return ",".join(items)
 
 
+# ---------------------------------------------------------------------- cores of the two-process run
+@dataclass(frozen=True)
+class CorePlan:
+    """Which CPUs the two node processes and everything else of the run (telemetry publishers) get.
+
+    ``controller`` / ``emulator``: one CPU each, or None (not pinned: fewer than two CPUs); ``others``:
+    the CPUs left for the publishers (empty when the nodes take them all: the publishers then run
+    under ``SCHED_IDLE`` wherever a CPU is idle, so they never preempt a node).
+    """
+
+    controller: int | None
+    emulator: int | None
+    others: frozenset[int]
+
+    @classmethod
+    def for_cpus(cls, cpus: Iterable[int]) -> CorePlan:
+        """The plan for the CPUs this process may use: the nodes on the two lowest, publishers on the rest."""
+        ordered = sorted(set(cpus))
+        if len(ordered) < 2:
+            return cls(None, None, frozenset(ordered))
+        return cls(ordered[0], ordered[1], frozenset(ordered[2:]))
+
+    def node_preexec(self, cpu: int | None) -> Callable[[], None] | None:
+        """A ``preexec_fn`` that pins the node process (before it starts any thread) to ``cpu``."""
+        if cpu is None:
+            return None
+        return lambda: os.sched_setaffinity(0, {cpu})
+
+
+@dataclass
+class PinReport:
+    """What :func:`move_helpers` did: thread ids moved off the nodes' CPUs, and what the OS refused."""
+
+    moved: set[int] = field(default_factory=set)
+    refused: dict[int, str] = field(default_factory=dict)
+
+
+def _threads(pid: int) -> list[int]:
+    try:
+        return [int(t) for t in os.listdir(f"/proc/{pid}/task")]
+    except OSError:  # gone
+        return []
+
+
+def _descendants(pid: int) -> list[int]:
+    """Every process below ``pid`` (children, their children...), from /proc (no psutil needed in a node)."""
+    children: dict[int, list[int]] = {}
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            with open(f"/proc/{entry}/stat", "rb") as f:
+                stat = f.read()
+        except OSError:
+            continue
+        ppid = int(stat[stat.rindex(b")") + 2 :].split()[1])  # the name in parentheses may hold spaces
+        children.setdefault(ppid, []).append(int(entry))
+    out, todo = [], list(children.get(pid, []))
+    while todo:
+        child = todo.pop()
+        out.append(child)
+        todo.extend(children.get(child, []))
+    return out
+
+
+def move_helpers(node_pids: Iterable[int], plan: CorePlan, report: PinReport | None = None) -> PinReport:
+    """Move every thread of the node processes' descendants (the telemetry publishers) off the nodes' path.
+
+    Each such thread gets the CPUs ``plan.others`` when there are any, else every CPU of the machine's
+    affinity under ``SCHED_IDLE`` (it runs only where no node wants the CPU). Threads already moved are
+    left alone; a thread that is gone or refuses is noted, never an error (the run goes on).
+    """
+    report = report or PinReport()
+    nodes = set(node_pids)
+    everywhere = os.sched_getaffinity(0) | {c for c in (plan.controller, plan.emulator) if c is not None}
+    for pid in [d for n in nodes for d in _descendants(n) if d not in nodes]:
+        for tid in _threads(pid):
+            if tid in report.moved:
+                continue
+            try:
+                if plan.others:
+                    os.sched_setaffinity(tid, plan.others)
+                else:
+                    os.sched_setaffinity(tid, everywhere)
+                    os.sched_setscheduler(tid, os.SCHED_IDLE, os.sched_param(0))
+                report.moved.add(tid)
+            except OSError as exc:  # exited meanwhile, or not allowed
+                report.refused[tid] = str(exc)
+    return report
+
+
+def _keep_moving_helpers(node_pids: list[int], plan: CorePlan, stop: threading.Event, report: PinReport) -> None:
+    """:func:`move_helpers` every second until ``stop``: publishers start (and start threads) after the nodes."""
+    while not stop.wait(1.0):
+        move_helpers(node_pids, plan, report)
+
+
+def side_by_side(controller: dict[str, Any], emulator: dict[str, Any], plan: CorePlan) -> str:
+    """Both nodes' timing from their summary JSON (``timing`` as :meth:`LoopTiming.summary`), one column each."""
+    rows = [("CPU", str(plan.controller), str(plan.emulator))]
+    ct, et = controller.get("timing") or {}, emulator.get("timing") or {}
+    for key in ("ticks", "overruns", "skipped_ticks", "overrun_pct"):
+        rows.append((key, _cell(ct.get(key)), _cell(et.get(key))))
+    for key in ("wake_lateness_us", "compute_us", "io_us"):
+        for q in ("p50", "p99", "max"):
+            rows.append((f"{key} {q}", _cell((ct.get(key) or {}).get(q)), _cell((et.get(key) or {}).get(q))))
+    width = max(len(r[0]) for r in rows)
+    lines = [f"  {'':<{width}}  {'controller':>12}  {'emulator':>12}"]
+    lines += [f"  {a:<{width}}  {b:>12}  {c:>12}" for a, b, c in rows]
+    return "\n".join(lines)
+
+
+def _cell(value: Any) -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, float):
+        return f"{value:.3g}"
+    return str(value)
+
+
+def _read_summary(path: Path) -> dict[str, Any]:
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return {}
+    return data if isinstance(data, dict) else {}
+
+
 def _run_two_processes(args: argparse.Namespace, name: str, run_dir: Path) -> int:
     bus = ["-i", "socketcan", "-c", args.channel]
     rerun_spec = ["--rerun", _child_rerun_spec(args.rerun)]
@@ -166,16 +300,41 @@ def _run_two_processes(args: argparse.Namespace, name: str, run_dir: Path) -> in
         controller_cmd += ["--set", item]
     if args.design is not None:
         controller_cmd += ["--design", str(args.design)]
-    emulator = subprocess.Popen(emulator_cmd)
-    print(f"hil run: plant emulator pid {emulator.pid}, controller starting on {args.channel}", flush=True)
+    # Each node on a CPU of its own when there are two (set before it starts any thread, so all its
+    # threads stay there); the telemetry publishers they start are moved off those CPUs as they appear.
+    plan = CorePlan.for_cpus(os.sched_getaffinity(0))
+    emulator = subprocess.Popen(emulator_cmd, preexec_fn=plan.node_preexec(plan.emulator))
+    controller = subprocess.Popen(controller_cmd, preexec_fn=plan.node_preexec(plan.controller))
+    pinning = (
+        f"controller on CPU {plan.controller}, emulator on CPU {plan.emulator}, telemetry publishers "
+        + (f"on CPUs {sorted(plan.others)}" if plan.others else "under SCHED_IDLE")
+        if plan.controller is not None
+        else "one CPU: nodes not pinned"
+    )
+    print(f"hil run: plant emulator pid {emulator.pid}, controller pid {controller.pid} on {args.channel}; {pinning}")
+    stop, report = threading.Event(), PinReport()
+    mover = threading.Thread(
+        target=_keep_moving_helpers, args=([emulator.pid, controller.pid], plan, stop, report), daemon=True
+    )
+    mover.start()
     try:
-        code = subprocess.call(controller_cmd)
+        code = controller.wait()
     finally:
+        stop.set()
         emulator.terminate()
         try:
             emulator.wait(10)
         except subprocess.TimeoutExpired:
             emulator.kill()
+        controller.poll()
+        if controller.returncode is None:
+            controller.terminate()
+    print(f"hil run: timing of both nodes ({len(report.moved)} publisher threads moved off their CPUs)")
+    print(
+        side_by_side(
+            _read_summary(run_dir / "controller-summary.json"), _read_summary(run_dir / "plant-summary.json"), plan
+        )
+    )
     print(f"hil run: logs in {run_dir}")
     return code
 
