@@ -63,6 +63,13 @@ def register(subparsers: Any) -> None:
         help="publisher in its own process (default), in a thread of the loop's process (the old way), "
         "or no publisher at all (rows fill the buffers and wrap: the tick's own telemetry cost)",
     )
+    loop.add_argument(
+        "--publisher-sched",
+        choices=("idle", "normal"),
+        default="idle",
+        help="the telemetry publisher processes' scheduling: idle (default: SCHED_IDLE, they run only on a CPU "
+        "no other task wants, so they never preempt the loop) or normal (nice 10, as before)",
+    )
     loop.add_argument("--memory-every", type=float, default=10.0, help="sample RSS every S seconds")
     loop.add_argument("--json", type=Path, default=None, help="also write the results here")
     loop.add_argument(
@@ -155,6 +162,7 @@ def run_loop(args: argparse.Namespace) -> int:
     else:
         ctrl_bus, emu_bus = can.Bus(interface="virtual", channel=channel), can.Bus(interface="virtual", channel=channel)
     publishers: list[Any] = []
+    publisher_sched = "normal (nice 10)" if args.publisher_sched == "normal" else "none running"
     buffers: list[Any] = [None, None]
     tmp = tempfile.TemporaryDirectory(prefix="hil-bench-")
     if not args.no_telemetry:
@@ -182,6 +190,8 @@ def run_loop(args: argparse.Namespace) -> int:
             )
         for publisher in publishers:  # both publisher processes boot in parallel, then start
             publisher.start()
+        if args.publisher_sched == "idle":
+            publisher_sched = idle_publishers(publishers)
 
     def rig_round(duration_s: float) -> tuple[Any, Any]:
         """Fresh nodes (and law state) on the same design, buses and telemetry buffers, for one round."""
@@ -265,6 +275,7 @@ def run_loop(args: argparse.Namespace) -> int:
         "law_step_us": law_step,
         "jit_warm_up_s": compile_s,
         "telemetry_mode": None if args.no_telemetry else args.telemetry_mode,
+        "publisher_sched": publisher_sched,
         "telemetry_rows_sent": [s.rows_sent for s in stats],
         "telemetry_rows_dropped": [s.rows_dropped for s in stats],
         "rss_mb": rss,
@@ -279,6 +290,7 @@ def run_loop(args: argparse.Namespace) -> int:
         f"telemetry {'off' if args.no_telemetry else f'on (save sinks, publisher {args.telemetry_mode})'}"
     )
     print(f"  machine: {result['machine']}")
+    print(f"  telemetry publishers: {publisher_sched}")
     if steal is not None:
         print(
             f"  CPU time stolen by the hypervisor during the run: {100 * steal:.1f} % (deadlines missed because of "
@@ -335,6 +347,31 @@ def run_loop(args: argparse.Namespace) -> int:
     if args.json:
         args.json.write_text(json.dumps(result, indent=2, default=float) + "\n")
     return 0
+
+
+def idle_publishers(publishers: list[Any]) -> str:
+    """Put every thread of the publisher processes under ``SCHED_IDLE``; what was done, as text.
+
+    Process-mode publishers only (a thread-mode publisher is a thread of the loop's own process).
+    """
+    tids, refused = 0, []
+    for publisher in publishers:
+        pid = publisher.worker_pid
+        if pid is None:
+            continue
+        try:
+            threads = [int(t) for t in os.listdir(f"/proc/{pid}/task")]
+        except OSError as exc:
+            refused.append(str(exc))
+            continue
+        for tid in threads:
+            try:
+                os.sched_setscheduler(tid, os.SCHED_IDLE, os.sched_param(0))
+                tids += 1
+            except OSError as exc:
+                refused.append(f"thread {tid}: {exc}")
+    text = f"SCHED_IDLE ({tids} threads)"
+    return text + (f", refused: {'; '.join(refused)}" if refused else "")
 
 
 SPIN_S = 200e-6
