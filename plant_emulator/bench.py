@@ -33,7 +33,7 @@ from scipy.integrate import solve_ivp
 
 from hil.params import N_CHANNELS, RigParameters
 
-from .batch import BatchPlant
+from .batch import PARALLEL_MIN_RIGS, BatchPlant
 from .model import (
     N_STATES,
     POSITION,
@@ -569,6 +569,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             "single_rig_reference_realtime_factor": best["single_ref"],
             "single_rig_speedup": speed["single"],
             "batch_rigs": args.rigs,
+            "batch_threads": len(BatchPlant([RigParameters.paper()] * PARALLEL_MIN_RIGS)._parts),
+            "batch_command_latency_substeps": BatchPlant([RigParameters.paper()]).command_latency_substeps,
             "batch_rig_seconds_per_second": best["batch"],
             "batch_rig_seconds_per_second_runs": sbs["runs"]["batch"],
             "batch_reference_rig_seconds_per_second": best["batch_ref"],

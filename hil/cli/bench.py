@@ -66,9 +66,9 @@ def register(subparsers: Any) -> None:
     loop.add_argument(
         "--publisher-sched",
         choices=("idle", "normal"),
-        default="idle",
-        help="the telemetry publisher processes' scheduling: idle (default: SCHED_IDLE, they run only on a CPU "
-        "no other task wants, so they never preempt the loop) or normal (nice 10, as before)",
+        default="normal",
+        help="the telemetry publisher processes' scheduling: normal (default, nice 10) or idle (SCHED_IDLE: they "
+        "run only on a CPU no other task wants; on a loaded host they may starve)",
     )
     loop.add_argument("--memory-every", type=float, default=10.0, help="sample RSS every S seconds")
     loop.add_argument("--json", type=Path, default=None, help="also write the results here")

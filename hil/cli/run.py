@@ -2,7 +2,7 @@
 
 Where the host has a SocketCAN ``vcan0`` the two nodes run as two OS processes on it
 (``-i socketcan -c vcan0``), each pinned to a CPU of its own when there are two (:class:`CorePlan`), their
-telemetry publishers off those CPUs (:func:`move_helpers`), and both nodes' timing is printed side by side
+telemetry publishers off those CPUs or at nice 19 (:func:`move_helpers`), and both nodes' timing is printed side by side
 at the end; elsewhere both run in this process over python-can's
 in-process ``virtual`` bus, co-scheduled on one clock (see :mod:`hil.runtime.together`).
 Both log into one Rerun recording (shared recording id).
@@ -141,7 +141,8 @@ class CorePlan:
 
     ``controller`` / ``emulator``: one CPU each, or None (not pinned: fewer than two CPUs); ``others``:
     the CPUs left for the publishers (empty when the nodes take them all: the publishers then run
-    under ``SCHED_IDLE`` wherever a CPU is idle, so they never preempt a node).
+    anywhere at nice 19, the smallest share a node's CPU can give; not ``SCHED_IDLE``, which on a
+    loaded host can starve a publisher whose pipe a node writes to).
     """
 
     controller: int | None
@@ -161,6 +162,10 @@ class CorePlan:
         if cpu is None:
             return None
         return lambda: os.sched_setaffinity(0, {cpu})
+
+
+HELPER_NICE = 19
+"""Nice value of the publishers' threads when they share the nodes' CPUs."""
 
 
 @dataclass
@@ -202,8 +207,8 @@ def _descendants(pid: int) -> list[int]:
 def move_helpers(node_pids: Iterable[int], plan: CorePlan, report: PinReport | None = None) -> PinReport:
     """Move every thread of the node processes' descendants (the telemetry publishers) off the nodes' path.
 
-    Each such thread gets the CPUs ``plan.others`` when there are any, else every CPU of the machine's
-    affinity under ``SCHED_IDLE`` (it runs only where no node wants the CPU). Threads already moved are
+    Each such thread gets the CPUs ``plan.others`` when there are any, else every CPU of this process's
+    affinity at nice 19 (:data:`HELPER_NICE`). Threads already moved are
     left alone; a thread that is gone or refuses is noted, never an error (the run goes on).
     """
     report = report or PinReport()
@@ -218,7 +223,7 @@ def move_helpers(node_pids: Iterable[int], plan: CorePlan, report: PinReport | N
                     os.sched_setaffinity(tid, plan.others)
                 else:
                     os.sched_setaffinity(tid, everywhere)
-                    os.sched_setscheduler(tid, os.SCHED_IDLE, os.sched_param(0))
+                    os.setpriority(os.PRIO_PROCESS, tid, HELPER_NICE)  # per thread on Linux
                 report.moved.add(tid)
             except OSError as exc:  # exited meanwhile, or not allowed
                 report.refused[tid] = str(exc)
@@ -307,7 +312,7 @@ def _run_two_processes(args: argparse.Namespace, name: str, run_dir: Path) -> in
     controller = subprocess.Popen(controller_cmd, preexec_fn=plan.node_preexec(plan.controller))
     pinning = (
         f"controller on CPU {plan.controller}, emulator on CPU {plan.emulator}, telemetry publishers "
-        + (f"on CPUs {sorted(plan.others)}" if plan.others else "under SCHED_IDLE")
+        + (f"on CPUs {sorted(plan.others)}" if plan.others else f"at nice {HELPER_NICE}")
         if plan.controller is not None
         else "one CPU: nodes not pinned"
     )

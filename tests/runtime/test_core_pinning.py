@@ -15,7 +15,7 @@ import time
 
 import pytest
 
-from hil.cli.run import CorePlan, PinReport, _descendants, move_helpers, side_by_side
+from hil.cli.run import HELPER_NICE, CorePlan, PinReport, _descendants, move_helpers, side_by_side
 
 HELPER = "import threading, time; threading.Thread(target=time.sleep, args=(30,), daemon=True).start(); time.sleep(30)"
 NODE = f"""
@@ -72,7 +72,7 @@ def test_nodes_pinned_and_their_helpers_moved_off(cpus: str) -> None:
                     assert os.sched_getscheduler(tid) == os.SCHED_OTHER
                 else:
                     assert os.sched_getaffinity(tid) == set(mine), "free to run on any CPU..."
-                    assert os.sched_getscheduler(tid) == os.SCHED_IDLE, "...when no node wants it"
+                    assert os.getpriority(os.PRIO_PROCESS, tid) == HELPER_NICE, "...with the smallest share"
         again = move_helpers(node_pids, plan, PinReport(moved=set(report.moved)))
         assert again.moved == report.moved and again.refused == {}
     finally:
