@@ -194,6 +194,19 @@ class ReferenceRxPath:
         frame[1][:] = [decoded[n] for n in frame[2]]
         return frame
 
+    def drain(
+        self, poll: Callable[[], can.Message | None], accept: Callable[[RxFrame, float], bool], budget: int
+    ) -> int:
+        """:func:`drain` over :meth:`take`, frame by frame."""
+        for read in range(budget):
+            msg = poll()
+            if msg is None:
+                return read
+            frame = self.take(msg)
+            if frame is not None:
+                accept(frame, msg.timestamp)
+        return budget
+
     def reset_receiver(self) -> None:
         """Forget every alive counter: the next frame of each message is 'initial' (E2E)."""
         self._codec.reset_receiver()
@@ -419,7 +432,10 @@ class NodeTx:
 
 
 def drain(
-    poll: Callable[[], can.Message | None], rx: RxPath, accept: Callable[[RxFrame, float], bool], budget: int
+    poll: Callable[[], can.Message | None],
+    rx: RxPath | ReferenceRxPath,
+    accept: Callable[[RxFrame, float], bool],
+    budget: int,
 ) -> int:
     """Classify, count and ``accept`` the frames waiting (``poll()``, e.g. a :class:`FrameIO`'s: None when
     none waits), at most ``budget`` of them; ``accept(frame, receive_time_s)`` gets the accepted ones.

@@ -101,6 +101,16 @@ def test_take_drain_and_the_codec_classify_and_count_every_frame_alike(seed: int
     read = 0
     while queue:
         read += drain(lambda: queue.popleft() if queue else None, drained, accept, 7)
+    ref_drained_codec = FrameCodec()
+    ref_queue, by_ref_drain = deque(frames), []
+    assert drain(
+        lambda: ref_queue.popleft() if ref_queue else None,
+        ReferenceRxPath(ref_drained_codec),
+        lambda frame, t: by_ref_drain.append(_snapshot(frame)) is None,
+        len(frames) + 1,
+    ) == len(frames)
+    np.testing.assert_equal(by_ref_drain, [f for f in by_take if f is not None])  # NaN == NaN here
+    assert ref_drained_codec.counts == taken_codec.counts
     by_drain += [None] * (len(frames) - len(by_drain))
     assert read == len(frames)
     np.testing.assert_equal(by_take, by_reference)
