@@ -13,7 +13,6 @@ by :class:`~plant_emulator.model.Plant`.  The numpy loop this replaced is
 from __future__ import annotations
 
 import math
-import os
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 
@@ -69,12 +68,19 @@ class BatchPlant:
         apply the previous step's currents and substeps ``L..S-1`` the new ones. ``0``: the currents
         apply from the step's first substep. The first step after :meth:`reset` holds zero currents
         for its first ``L`` substeps.
+    threads : int
+        Threads a step runs on (default 1). With more, a batch of at least :data:`PARALLEL_MIN_RIGS`
+        rigs is cut into that many parts, each with a share of every group of rigs, stepped at once;
+        the results agree to rounding (BLAS sums a part's product in blocks that depend on how many
+        rigs it has). Not the default: on the 2-core development host (load 8-10) two threads stepped
+        1000 rigs at 505 rig-s/s against 937 for one (2296 against 4405 per CPU second), each part's
+        ``dgemm`` starting BLAS threads of its own on the same two cores.
 
     Raises
     ------
     ModelError
-        No rig, a substep out of range, a fault list of the wrong length, or a latency that is negative
-        or not a whole number of substeps.
+        No rig, a substep out of range, a fault list of the wrong length, a latency that is negative
+        or not a whole number of substeps, or ``threads`` < 1.
     """
 
     def __init__(
@@ -83,7 +89,7 @@ class BatchPlant:
         substep_s: float = 1e-4,
         faults: FaultSet | Sequence[FaultSet | None] | None = None,
         command_latency_s: float = DEFAULT_COMMAND_LATENCY_S,
-        threads: int | None = None,
+        threads: int = 1,
     ):
         ensure_compiled()  # now, not in the first step
         if len(params_list) < 1:
@@ -101,8 +107,6 @@ class BatchPlant:
             )
         self.command_latency_substeps = int(latency)
         """The command latency in substeps, ``L``."""
-        if threads is None:
-            threads = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
         if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
             raise ModelError(f"threads must be a whole number >= 1, got {threads!r}")
         self._workers = threads
