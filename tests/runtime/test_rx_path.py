@@ -103,12 +103,13 @@ def test_take_drain_and_the_codec_classify_and_count_every_frame_alike(seed: int
         read += drain(lambda: queue.popleft() if queue else None, drained, accept, 7)
     ref_drained_codec = FrameCodec()
     ref_queue, by_ref_drain = deque(frames), []
-    assert drain(
-        lambda: ref_queue.popleft() if ref_queue else None,
-        ReferenceRxPath(ref_drained_codec),
-        lambda frame, t: by_ref_drain.append(_snapshot(frame)) is None,
-        len(frames) + 1,
-    ) == len(frames)
+
+    def keep(frame: RxFrame, receive_time_s: float) -> bool:
+        by_ref_drain.append(_snapshot(frame))
+        return True
+
+    poll_ref = lambda: ref_queue.popleft() if ref_queue else None  # noqa: E731
+    assert drain(poll_ref, ReferenceRxPath(ref_drained_codec), keep, len(frames) + 1) == len(frames)
     np.testing.assert_equal(by_ref_drain, [f for f in by_take if f is not None])  # NaN == NaN here
     assert ref_drained_codec.counts == taken_codec.counts
     by_drain += [None] * (len(frames) - len(by_drain))
