@@ -45,6 +45,13 @@ def register(subparsers: Any) -> None:
     )
     parser.add_argument("--channel", default="vcan0", help="SocketCAN channel for --transport vcan (default vcan0)")
     parser.add_argument(
+        "--fiu",
+        metavar="FILE",
+        default=None,
+        help="bus faults from this fault file (or a packaged name, e.g. catalogue) through a gateway between the "
+        "two nodes (in-process transport; on SocketCAN run `hil fiu`); docs/fiu.md",
+    )
+    parser.add_argument(
         "--viewer",
         choices=("auto", "yes", "no"),
         default="auto",
@@ -86,6 +93,13 @@ def run(args: argparse.Namespace) -> int:
                 f"dev {args.channel} type vcan && sudo ip link set up {args.channel}` (or `hil vcan run -- hil run`)",
                 flush=True,
             )
+    if args.fiu is not None and transport == "vcan":
+        print(
+            "hil run: --fiu runs on the in-process transport (--transport virtual); on SocketCAN start "
+            "`hil fiu` between two interfaces (docs/fiu.md)",
+            file=sys.stderr,
+        )
+        return 2
     run_dir = make_run_dir(args, setup.scenario.name)
     if args.recording_id is None:
         args.recording_id = new_recording_id()
@@ -198,10 +212,30 @@ def _run_in_process(args: argparse.Namespace, setup: RigSetup, run_dir: Path) ->
     except SetupError as exc:
         return fail("hil run", exc)
     channel = f"hil-run-{os.getpid()}"
-    # The rig's in-process bus: python-can's interface, without python-can virtual's copy of every frame.
-    ctrl_bus, emu_bus = LoopbackBus(channel), LoopbackBus(channel)
+    plan = None
+    if args.fiu is not None:
+        from hil.fiu.plan import FaultFileError, load_fault_plan
+
+        try:
+            plan = load_fault_plan(args.fiu)
+        except FaultFileError as exc:
+            return fail("hil run", exc)
     # Both publisher processes boot in parallel; start() waits until each is up.
     ctrl_buf, ctrl_pub = start_telemetry(args, "controller", run_dir, "controller.rrd", start=False)
+    fiu = None
+    if plan is None:
+        # The rig's in-process bus: python-can's interface, without python-can virtual's copy of every frame.
+        ctrl_bus, emu_bus = LoopbackBus(channel), LoopbackBus(channel)
+    else:
+        from hil.fiu.gateway import FaultEventLog, InProcessFiu, event_queue_sink
+        from hil.fiu.injector import FaultInjector
+
+        # The nodes on two channels, the fault insertion unit between them; its events in the controller's.
+        sinks = [] if ctrl_pub.events is None else [event_queue_sink(ctrl_pub.events.post)]  # None: --rerun none
+        events = FaultEventLog(run_dir / "fiu-events.jsonl", sinks)
+        fiu = InProcessFiu(FaultInjector(plan.faults, seed=plan.seed), channel=channel, period_s=period, log=events)
+        ctrl_bus, emu_bus = fiu.controller_bus, fiu.emulator_bus
+        print(f"hil run: bus faults from {plan.source} ({len(plan.faults)} faults, seed {plan.seed})", flush=True)
     plant_buf, plant_pub = start_telemetry(args, "plant", run_dir, "plant.rrd", start=False)
     ctrl_pub.start()
     plant_pub.start()
@@ -240,14 +274,21 @@ def _run_in_process(args: argparse.Namespace, setup: RigSetup, run_dir: Path) ->
     )
     print(f"  real-time hygiene: {hygiene.format()}", flush=True)
     try:
-        run_together(controller, emulator, spin_s=args.spin_us * 1e-6)
+        run_together(controller, emulator, spin_s=args.spin_us * 1e-6, gateway=None if fiu is None else fiu.gateway)
     finally:
         release_gc()
         stats = [ctrl_pub.close(), plant_pub.close()]
-        ctrl_bus.shutdown()
-        emu_bus.shutdown()
+        if fiu is None:
+            ctrl_bus.shutdown()
+            emu_bus.shutdown()
+        else:
+            fiu.shutdown()
     print(controller.summary.format())
     print(emulator.summary.format())
+    if fiu is not None:
+        fiu_summary = fiu.gateway.summary()
+        print(fiu_summary.format())
+        write_json(run_dir / "fiu-summary.json", fiu_summary.as_dict())
     print(f"  telemetry: rows sent {[s.rows_sent for s in stats]}, dropped {[s.rows_dropped for s in stats]}")
     write_json(run_dir / "controller-summary.json", summary_dict(controller.summary))
     write_json(run_dir / "plant-summary.json", plant_summary_dict(emulator.summary))

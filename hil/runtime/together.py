@@ -8,11 +8,14 @@ applied by the emulator from tick k+1: one period of transport delay, as on a re
 Over SocketCAN the two nodes are separate processes and keep their own clocks.
 
 Both nodes' tick bodies are the ones they run on their own clocks (:mod:`hil.rig.node`);
-only the clock is shared.
+only the clock is shared. A ``gateway`` (the fault insertion unit's :class:`hil.fiu.gateway.TickGateway`,
+the nodes then on two channels) is pumped with the tick after each node's tick: the frames keep
+the latencies above.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import TYPE_CHECKING
 
 from hil.rig.node import RealtimeClock, warm_up_kernels
@@ -22,7 +25,13 @@ if TYPE_CHECKING:  # the runtime does not import the plant: the caller passes th
     from plant_emulator.node import EmulatorNode
 
 
-def run_together(controller: ControllerNode, emulator: EmulatorNode, *, spin_s: float = 200e-6) -> None:
+def run_together(
+    controller: ControllerNode,
+    emulator: EmulatorNode,
+    *,
+    spin_s: float = 200e-6,
+    gateway: Callable[[int], None] | None = None,
+) -> None:
     """Run both nodes' realtime ticks from one clock until the controller's run ends.
 
     On one clock a stall is the host's and both nodes share it: the controller skipped those ticks
@@ -44,8 +53,12 @@ def run_together(controller: ControllerNode, emulator: EmulatorNode, *, spin_s: 
             if not emulator.realtime_tick(tt):
                 controller.summary.stop_reason = emulator.summary.stop_reason
                 break
+            if gateway is not None:
+                gateway(tt.tick)  # feedback of tick k to the controller's tick k
             if not controller.realtime_tick(tt):
                 break
+            if gateway is not None:
+                gateway(tt.tick)  # commands of tick k to the emulator's tick k+1
     finally:
         controller.end_ticks(clock)
         controller.finish()
