@@ -61,8 +61,9 @@ def register(subparsers: Any) -> None:
 
 
 def _same_bus(args: argparse.Namespace) -> bool:
-    ctrl = (args.ctrl_interface, args.ctrl_channel)
-    emu = (args.emu_interface, args.emu_channel)
+    # python-can's parser leaves an option it was not given out of the namespace
+    ctrl = (getattr(args, "ctrl_interface", None), getattr(args, "ctrl_channel", None))
+    emu = (getattr(args, "emu_interface", None), getattr(args, "emu_channel", None))
     return ctrl == emu and ctrl[1] is not None
 
 

@@ -1,0 +1,135 @@
+"""``hil fiu`` between two python-can ``virtual`` channels: frames forwarded both ways, faults applied, logged."""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from pathlib import Path
+
+import can
+import can.interfaces.virtual
+import pytest
+
+from hil.cli import main
+from hil.wire.codec import FrameCodec, RxStatus
+
+FAULTS = """
+[[fault]]
+kind = "drop"
+message = "FbForce"
+count = 2
+[[fault]]
+kind = "duplicate"
+message = "CmdCurrent"
+"""
+
+
+def _wait_for_receivers(channel: str, n: int) -> None:
+    deadline = time.monotonic() + 30
+    while len(can.interfaces.virtual.channels.get(channel, [])) < n:
+        assert time.monotonic() < deadline, f"nobody opened {channel}"
+        time.sleep(0.01)
+
+
+def test_hil_fiu_forwards_both_ways_applies_the_faults_and_logs_them(tmp_path: Path) -> None:
+    faults = tmp_path / "faults.toml"
+    faults.write_text(FAULTS)
+    events, summary = tmp_path / "events.jsonl", tmp_path / "summary.json"
+    ctrl_ch, emu_ch = f"fiu-cli-c-{id(tmp_path)}", f"fiu-cli-e-{id(tmp_path)}"
+    controller = can.Bus(interface="virtual", channel=ctrl_ch)
+    emulator = can.Bus(interface="virtual", channel=emu_ch)
+    sender, receiver = FrameCodec(), FrameCodec()
+    got: dict[str, list[can.Message]] = {"controller": [], "emulator": []}
+
+    def peers() -> None:
+        _wait_for_receivers(ctrl_ch, 2)
+        _wait_for_receivers(emu_ch, 2)
+        controller.send(sender.encode_message("CmdCurrent", {f"ValveCurrent{n}": 0.01 for n in (1, 2, 3)}))
+        values = {**{f"Force{n}": 100.0 for n in (1, 2, 3)}, **{f"FailSafe{n}": 0 for n in (1, 2, 3)}}
+        for _ in range(6):
+            emulator.send(sender.encode_message("FbForce", values))
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline and (len(got["controller"]) < 4 or len(got["emulator"]) < 2):
+            for side, bus in (("controller", controller), ("emulator", emulator)):
+                msg = bus.recv(0.05)
+                if msg is not None:
+                    got[side].append(msg)
+
+    thread = threading.Thread(target=peers, daemon=True)
+    thread.start()
+    try:
+        code = main(
+            [
+                "fiu",
+                "--faults",
+                str(faults),
+                "--idle-exit",
+                "1.0",
+                "--events",
+                str(events),
+                "--summary-json",
+                str(summary),
+                "--ctrl-interface",
+                "virtual",
+                "--ctrl-channel",
+                ctrl_ch,
+                "--emu-interface",
+                "virtual",
+                "--emu-channel",
+                emu_ch,
+            ]
+        )
+        thread.join(15)
+    finally:
+        controller.shutdown()
+        emulator.shutdown()
+    assert code == 0
+    # the first two FbForce frames lost, the command sent twice
+    assert [receiver.decode_message(m).status for m in got["controller"]] == [RxStatus.OK] * 4
+    assert [m.data[1] & 0x0F for m in got["controller"]] == [2, 3, 4, 5], "the first two counters lost"
+    assert [receiver.decode_message(m).status for m in got["emulator"]] == [RxStatus.OK, RxStatus.REPEATED]
+    logged = [json.loads(line) for line in events.read_text().splitlines()]
+    # the two readers' frames interleave as they come: the events in any order
+    assert sorted((e["fault"], e["action"], e["message"]) for e in logged) == [
+        (1, "drop", "FbForce"),
+        (1, "drop", "FbForce"),
+        (2, "duplicate", "CmdCurrent"),
+    ]
+    result = json.loads(summary.read_text())
+    assert result["received"] == {"controller": 1, "emulator": 6}
+    assert result["released"] == {"controller": 4, "emulator": 2}
+    assert result["actions"] == {"drop": 2, "duplicate": 1}
+    assert result["stop_reason"] == "no frame for 1 s"
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        (["--faults", "nonesuch"], "no packaged fault file"),
+        (["--faults", "catalogue", "--period", "0"], "--period must be > 0"),
+        (
+            [
+                "--faults",
+                "catalogue",
+                "--ctrl-interface",
+                "virtual",
+                "--ctrl-channel",
+                "x",
+                "--emu-interface",
+                "virtual",
+                "--emu-channel",
+                "x",
+            ],
+            "same channel",
+        ),
+        (
+            ["--faults", "catalogue", "--ctrl-interface", "udp_multicast", "--ctrl-channel", "x"],
+            "sends CAN traffic onto the network",
+        ),
+    ],
+)
+def test_bad_arguments_are_one_line_errors(extra: list[str], message: str, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["fiu", *extra]) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err
