@@ -1,9 +1,9 @@
 """``hil fiu``: the fault insertion unit, a gateway between the controller's bus and the emulator's.
 
 Every frame read on one bus is written to the other, through the faults of a fault file
-(docs/fiu.md); every fault action is logged with its tick and time (JSON lines, and a Rerun
-recording with ``--rerun FILE.rrd``). For example, with the controller on vcan0 and the
-emulator on vcan1::
+(docs/fiu.md); every fault action is logged with its tick and time (JSON lines, and Rerun
+events with the gateway's counts: ``--rerun`` as for the nodes, saved as fiu.rrd beside the
+event log by default). For example, with the controller on vcan0 and the emulator on vcan1::
 
     hil fiu --faults catalogue --clock lockstep \\
         --ctrl-interface socketcan --ctrl-channel vcan0 --emu-interface socketcan --emu-channel vcan1
@@ -22,6 +22,7 @@ from types import FrameType
 from typing import Any
 
 from hil.node_cli import fail
+from hil.telemetry.sinks import add_rerun_argument
 from hil.wire.bus import BusUnavailableError, add_bus_arguments, open_bus
 
 
@@ -51,10 +52,7 @@ def register(subparsers: Any) -> None:
         "--events", type=Path, default=Path("fiu-events.jsonl"), metavar="FILE", help="JSON-lines event log"
     )
     parser.add_argument("--summary-json", type=Path, default=None, metavar="FILE", help="write the summary here")
-    parser.add_argument(
-        "--rerun", default="none", metavar="FILE.rrd|none", help="also save the events as a Rerun recording"
-    )
-    parser.add_argument("--recording-id", default=None, help="Rerun recording id (share the nodes' recording)")
+    add_rerun_argument(parser)
     add_bus_arguments(parser, prefix="ctrl")
     add_bus_arguments(parser, prefix="emu")
     parser.set_defaults(func=run)
@@ -68,7 +66,7 @@ def _same_bus(args: argparse.Namespace) -> bool:
 
 
 def run(args: argparse.Namespace) -> int:
-    from hil.fiu.gateway import BusGateway, FaultEventLog, RerunEvents
+    from hil.fiu.gateway import BusGateway, FaultEventLog, event_queue_sink
     from hil.fiu.injector import FaultInjector
     from hil.fiu.plan import FaultFileError, load_fault_plan
 
@@ -89,9 +87,21 @@ def run(args: argparse.Namespace) -> int:
     except BusUnavailableError as exc:
         ctrl_bus.shutdown()
         return fail("hil fiu: emulator side", exc)
-    sinks: list[Any] = []
-    if args.rerun != "none":
-        sinks.append(RerunEvents(Path(args.rerun), recording_id=args.recording_id))
+    publisher, telemetry, sinks = None, None, []
+    if not args.rerun.disabled:
+        from hil.fiu.telemetry import FiuTelemetry, fiu_schema
+        from hil.telemetry import TelemetryPublisher, TickBuffer
+
+        buffer = TickBuffer(fiu_schema(), capacity=16384)
+        publisher = TelemetryPublisher(
+            [buffer],
+            args.rerun,
+            recording_id=args.recording_id,
+            default_save_path=args.events.parent / "fiu.rrd",
+            event_source="fiu",
+        ).start()
+        telemetry = FiuTelemetry(buffer)
+        sinks.append(event_queue_sink(publisher.events.post))
     log = FaultEventLog(args.events, sinks)
     seed = plan.seed if args.seed is None else args.seed
     gateway = BusGateway(
@@ -103,6 +113,7 @@ def run(args: argparse.Namespace) -> int:
         log=log,
         duration_s=args.duration,
         idle_exit_s=args.idle_exit,
+        telemetry=telemetry,
     )
 
     def _stop(signum: int, frame: FrameType | None) -> None:
@@ -121,6 +132,8 @@ def run(args: argparse.Namespace) -> int:
         log.close()
         ctrl_bus.shutdown()
         emu_bus.shutdown()
+        if publisher is not None:
+            publisher.close()
     print(summary.format(), flush=True)
     if args.summary_json is not None:
         args.summary_json.write_text(json.dumps(summary.as_dict(), indent=2) + "\n")

@@ -14,8 +14,9 @@ Two ways to drive it, one pipeline:
     ``SimAck`` that crossed it, so a lockstep run with faults is as deterministic as one
     without (frames held for later ticks leave right after the frame that starts their tick).
 
-Every injected event goes to a :class:`FaultEventLog`: a JSON-lines file, the node's Rerun
-event queue (in one process) or a Rerun recording of its own (``hil fiu --rerun FILE``).
+Every injected event goes to a :class:`FaultEventLog`: a JSON-lines file and a Rerun event queue
+(the controller's in one process; ``hil fiu`` has a publisher of its own, with its counts, see
+:mod:`hil.fiu.telemetry`).
 """
 
 from __future__ import annotations
@@ -57,57 +58,9 @@ class EventSink(Protocol):
     def __call__(self, events: Sequence[InjectedEvent]) -> None: ...
 
 
-class RerunEvents:
-    """The events as Rerun ``TextLog`` rows at ``/events/fiu`` on the rig's ``tick`` and ``sim_time``
-    timelines, saved to an ``.rrd`` file (batched: one ``send_columns`` per flush, off the frame path).
-
-    Parameters
-    ----------
-    path : Path
-        The recording file.
-    recording_id : str, optional
-        Share the nodes' recording (``hil run --recording-id``) to see the faults beside their effects.
-    """
-
-    ENTITY = "/events/fiu"
-
-    def __init__(self, path: Path, *, recording_id: str | None = None) -> None:
-        import rerun as rr
-
-        from hil.telemetry.stream import APPLICATION_ID
-
-        self._rr = rr
-        self.recording = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id)
-        self.recording.save(str(path))
-        self.sent = 0
-
-    def __call__(self, events: Sequence[InjectedEvent]) -> None:
-        if not events:
-            return
-        import numpy as np
-
-        from hil.telemetry.stream import SIM_TIME_TIMELINE, TICK_TIMELINE
-
-        rr = self._rr
-        sim_ns = np.round(np.array([e.time_s for e in events]) * 1e9).astype(np.int64).astype("timedelta64[ns]")
-        self.recording.send_columns(
-            self.ENTITY,
-            indexes=[
-                rr.TimeColumn(TICK_TIMELINE, sequence=np.array([e.tick for e in events], dtype=np.int64)),
-                rr.TimeColumn(SIM_TIME_TIMELINE, duration=sim_ns),
-            ],
-            columns=rr.TextLog.columns(text=[e.text() for e in events], level=["WARN"] * len(events)),
-        )
-        self.sent += len(events)
-
-    def close(self) -> None:
-        self.recording.flush()
-        self.recording.disconnect()
-
-
 class FaultEventLog:
     """Where the injected events go: a JSON-lines file (one object a line, flushed with each batch)
-    and any number of further sinks (a node's Rerun event queue, :class:`RerunEvents`).
+    and any number of further sinks (a Rerun event queue: :func:`event_queue_sink`).
 
     Parameters
     ----------
@@ -318,6 +271,8 @@ class BusGateway:
         End after this much of the gateway's time.
     idle_exit_s : float, optional
         End when no frame came for this long [s wall time], once frames have come.
+    telemetry : callable, optional
+        Called with (tick, time, injector) after each step (:class:`hil.fiu.telemetry.FiuTelemetry`).
     """
 
     def __init__(
@@ -331,6 +286,7 @@ class BusGateway:
         log: FaultEventLog | None = None,
         duration_s: float | None = None,
         idle_exit_s: float | None = None,
+        telemetry: Callable[[int, float, FaultInjector], None] | None = None,
     ) -> None:
         if clock not in ("realtime", "lockstep"):
             raise ValueError(f"clock must be 'realtime' or 'lockstep', got {clock!r}")
@@ -341,6 +297,7 @@ class BusGateway:
         self.log = log
         self.duration_s = duration_s
         self.idle_exit_s = idle_exit_s
+        self.telemetry = telemetry
         self.ticks = LockstepTicks(injector.wire) if clock == "lockstep" else None
         self.tx_errors = 0
         self.read_errors = 0
@@ -419,6 +376,8 @@ class BusGateway:
                         self._send_due()  # held for this tick: out right after the frame that started it
                 if self.log is not None:
                     self.log.write(injector.take_events())
+                if self.telemetry is not None:
+                    self.telemetry(self._tick, self._t_s, injector)
                 if self.duration_s is not None and self._t_s >= self.duration_s:
                     reason = f"duration {self.duration_s:g} s reached"
                     break

@@ -12,6 +12,8 @@ import can.interfaces.virtual
 import pytest
 
 from hil.cli import main
+from hil.fiu.telemetry import fiu_schema
+from hil.telemetry.readback import load_recording
 from hil.wire.codec import FrameCodec, RxStatus
 
 FAULTS = """
@@ -101,6 +103,12 @@ def test_hil_fiu_forwards_both_ways_applies_the_faults_and_logs_them(tmp_path: P
     assert result["released"] == {"controller": 4, "emulator": 2}
     assert result["actions"] == {"drop": 2, "duplicate": 1}
     assert result["stop_reason"] == "no frame for 1 s"
+    # the events and the gateway's counts in its Rerun recording, saved beside the event log by default
+    recording = load_recording(tmp_path / "fiu.rrd")
+    texts = [t.text for t in recording.texts if t.entity_path == "/events/fiu"]
+    assert sorted(t.split(":")[1].split()[0] for t in texts) == ["drop", "drop", "duplicate"]
+    _, released = recording.series(fiu_schema(), "to_controller")
+    assert released[-1] == 4
 
 
 @pytest.mark.parametrize(
