@@ -381,10 +381,21 @@ class Action:
     or makes by itself (a held frame, a flood).
     """
 
+    has_timer: ClassVar[bool] = False
+    """:meth:`on_time` and :meth:`next_due_s` do something (a held frame, a flood)."""
+
     def __init__(self, spec: BusFault, rng: np.random.Generator, log: Log) -> None:
         self.spec = spec
         self.rng = rng
         self.log = log
+        self.every_frame = False
+        """:meth:`on_frame` wants every frame, not only its targets' (a flood that starves the bus)."""
+
+    def idle(self, t_s: float) -> bool:
+        """Nothing to do for any frame at ``t_s`` (before the window, or after it with nothing left):
+        the injector passes frames by without calling :meth:`on_frame`."""
+        spec = self.spec
+        return t_s < spec.start_s - 1e-12 or (spec.end_s is not None and t_s >= spec.end_s)
 
     def hits(self, item: Routed, t_s: float) -> bool:
         """The frame is a target, the window is open and the probability draw says so."""
@@ -440,6 +451,10 @@ class _DelayAction(Action):
     def __init__(self, spec: Delay, rng: np.random.Generator, log: Log) -> None:
         super().__init__(spec, rng, log)
         self._last_release: dict[int, float] = {}
+        self._latest_release = -math.inf
+
+    def idle(self, t_s: float) -> bool:
+        return super().idle(t_s) and self._latest_release <= t_s  # after the window: until the queue drained
 
     def on_frame(self, item: Routed, t_s: float) -> list[Routed]:
         key = item.frame.arbitration_id
@@ -455,16 +470,21 @@ class _DelayAction(Action):
         # FIFO per identifier: jitter delays a frame, it never lets a later one overtake it
         release = max(item.release_s + delay, self._last_release.get(key, -math.inf))
         self._last_release[key] = release
+        self._latest_release = max(self._latest_release, release)
         self.log("delay", item.frame, {"delay_s": release - item.release_s})
         return [Routed(item.to, item.frame, release)]
 
 
 class _ReorderAction(Action):
     spec: Reorder
+    has_timer = True
 
     def __init__(self, spec: Reorder, rng: np.random.Generator, log: Log) -> None:
         super().__init__(spec, rng, log)
         self._held: dict[int, tuple[Routed, int, float]] = {}  # id -> (frame, later frames passed, held since)
+
+    def idle(self, t_s: float) -> bool:
+        return super().idle(t_s) and not self._held
 
     def on_frame(self, item: Routed, t_s: float) -> list[Routed]:
         key = item.frame.arbitration_id
@@ -514,6 +534,9 @@ class _ReplayAction(Action):
     def __init__(self, spec: Replay, rng: np.random.Generator, log: Log) -> None:
         super().__init__(spec, rng, log)
         self._history: dict[int, deque[Frame]] = {}
+
+    def idle(self, t_s: float) -> bool:
+        return self.spec.end_s is not None and t_s >= self.spec.end_s  # before the window it records
 
     def on_frame(self, item: Routed, t_s: float) -> list[Routed]:
         key = item.frame.arbitration_id
@@ -612,11 +635,13 @@ class _IdSwapAction(Action):
 
 class _FloodAction(Action):
     spec: Flood
+    has_timer = True
 
     def __init__(self, spec: Flood, rng: np.random.Generator, log: Log) -> None:
         super().__init__(spec, rng, log)
         self._sent = 0  # frames sent so far (on each side)
         self._frame = Frame(spec.flood_id, spec.payload)
+        self.every_frame = spec.starve  # a starving flood reads every frame on its sides
 
     def _due_count(self, t_s: float) -> int:
         """How many flood frames (per side) the schedule has sent by ``t_s``."""
@@ -628,6 +653,9 @@ class _FloodAction(Action):
         if spec.end_s is not None:
             due = min(due, math.ceil((spec.end_s - spec.start_s) * spec.rate_hz - 1e-9))
         return due
+
+    def idle(self, t_s: float) -> bool:
+        return not self.spec.starve or super().idle(t_s)  # only a starving flood acts on frames
 
     def on_time(self, t_s: float) -> list[Routed]:
         due = self._due_count(t_s)
@@ -666,6 +694,11 @@ class _SilenceAction(Action):
         super().__init__(spec, rng, log)
         self.wire = wire
         self._restarted: dict[int, _Restart] = {}
+
+    def idle(self, t_s: float) -> bool:
+        if self.spec.restart and self.spec.end_s is not None and t_s >= self.spec.end_s:
+            return False  # the restarted sender's counters are rewritten to the end of the run
+        return super().idle(t_s)
 
     def on_frame(self, item: Routed, t_s: float) -> list[Routed]:
         spec = self.spec

@@ -106,6 +106,8 @@ class FaultInjector:
             fault.action(self.wire, np.random.default_rng([seed, index]), self._logger(index + 1, fault))
             for index, fault in enumerate(self.faults)
         )
+        self._timed = tuple(i for i, a in enumerate(self.actions) if a.has_timer)
+        self._stages_by_id: dict[int, tuple[int, ...]] = {}
         self._pending: list[tuple[float, int, Side, Frame]] = []
         self._order = itertools.count()
 
@@ -131,17 +133,39 @@ class FaultInjector:
 
         return log
 
+    def _stages(self, frame_id: int) -> tuple[int, ...]:
+        """The actions (by index) that see frames of ``frame_id``: their targets', or every frame."""
+        stages = self._stages_by_id.get(frame_id)
+        if stages is None:
+            stages = self._stages_by_id[frame_id] = tuple(
+                i for i, a in enumerate(self.actions) if a.every_frame or frame_id in a.spec.targets
+            )
+        return stages
+
     def _through(self, items: list[Routed], first_stage: int, t_s: float) -> None:
-        """Pass ``items`` through the actions from ``first_stage`` on, then queue what is left."""
-        for action in self.actions[first_stage:]:
-            if not items:
-                return
-            out: list[Routed] = []
-            for item in items:
-                out.extend(action.on_frame(item, t_s))
-            items = out
+        """Pass ``items`` through the actions from ``first_stage`` on, then queue what is left.
+
+        An action sees only the frames it targets (every frame, for a starving flood), and none while
+        it is idle: a frame no active fault targets costs a dictionary lookup.
+        """
         for item in items:
-            heapq.heappush(self._pending, (item.release_s, next(self._order), item.to, item.frame))
+            self._pipe(item, first_stage, t_s)
+
+    def _pipe(self, item: Routed, first_stage: int, t_s: float) -> None:
+        actions = self.actions
+        for stage in self._stages(item.frame.arbitration_id):
+            if stage < first_stage:
+                continue
+            action = actions[stage]
+            if action.idle(t_s):
+                continue
+            out = action.on_frame(item, t_s)
+            if len(out) == 1 and out[0] is item:
+                continue  # passed unchanged
+            for routed in out:  # changed, held, dropped or multiplied: each goes on from the next stage
+                self._pipe(routed, stage + 1, t_s)
+            return
+        heapq.heappush(self._pending, (item.release_s, next(self._order), item.to, item.frame))
 
     def receive(self, source: Side, frame: Frame, tick: int, t_s: float) -> None:
         """A frame came in from ``source`` at the clock's ``tick`` / ``t_s``: it goes to the other side."""
@@ -152,8 +176,8 @@ class FaultInjector:
     def advance(self, tick: int, t_s: float) -> list[tuple[Side, Frame]]:
         """The clock is at ``tick`` / ``t_s``: the frames due now (in order), with the side each goes to."""
         self._tick, self._time_s = tick, t_s
-        for stage, action in enumerate(self.actions):
-            made = action.on_time(t_s)
+        for stage in self._timed:
+            made = self.actions[stage].on_time(t_s)
             if made:
                 self._through(made, stage + 1, t_s)
         due: list[tuple[Side, Frame]] = []
@@ -166,7 +190,7 @@ class FaultInjector:
 
     def next_due_s(self) -> float | None:
         """The earliest time something is due (a held frame, the next flood frame) [s]; None: nothing."""
-        times = [t for t in (a.next_due_s() for a in self.actions) if t is not None]
+        times = [t for t in (self.actions[i].next_due_s() for i in self._timed) if t is not None]
         if self._pending:
             times.append(self._pending[0][0])
         return min(times) if times else None
