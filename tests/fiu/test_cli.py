@@ -141,3 +141,58 @@ def test_bad_arguments_are_one_line_errors(extra: list[str], message: str, capsy
     assert main(["fiu", *extra]) == 2
     err = capsys.readouterr().err
     assert message in err and "Traceback" not in err
+
+
+def test_hil_run_with_fiu_puts_the_gateway_between_the_nodes(tmp_path: Path) -> None:
+    """``hil run --fiu`` in one process: the nodes count what the gateway logged, and the run ends normally."""
+    faults = tmp_path / "faults.toml"
+    faults.write_text(
+        '[[fault]]\nkind = "dlc"\nmessage = "FbPressure"\nlength = 2\nstart_s = 0.1\nend_s = 0.2\n'
+        '[[fault]]\nkind = "duplicate"\nmessage = "CmdCurrent"\nstart_s = 0.1\nend_s = 0.2\n'
+    )
+    code = main(
+        [
+            "run",
+            "--scenario",
+            "paper",
+            "--transport",
+            "virtual",
+            "--rerun",
+            "none",
+            "--viewer",
+            "no",
+            "--run-dir",
+            str(tmp_path),
+            "--fiu",
+            str(faults),
+        ]
+    )
+    assert code == 0
+    events = [json.loads(line) for line in (tmp_path / "fiu-events.jsonl").read_text().splitlines()]
+    gateway = json.loads((tmp_path / "fiu-summary.json").read_text())
+    ctrl = json.loads((tmp_path / "controller-summary.json").read_text())
+    plant = json.loads((tmp_path / "plant-summary.json").read_text())
+    dlc = sum(e["action"] == "dlc" for e in events)
+    copies = sum(e["action"] == "duplicate" for e in events)
+    assert dlc > 0 and copies > 0 and gateway["actions"] == {"dlc": dlc, "duplicate": copies}
+    assert ctrl["frames"]["bad_length"] == dlc
+    assert plant["frames"]["repeated"] == copies
+    assert ctrl["stop_reason"] == "duration 0.5 s reached"
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        (["--fiu", "nonesuch"], "no packaged fault file"),
+        (["--fiu", "catalogue", "--transport", "vcan"], "--fiu runs on the in-process transport"),
+    ],
+)
+def test_hil_run_refuses_a_bad_fault_file_or_transport(
+    extra: list[str], message: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    args = ["run", "--scenario", "paper", "--rerun", "none", "--viewer", "no", "--run-dir", str(tmp_path), *extra]
+    if "--transport" not in extra:
+        args += ["--transport", "virtual"]
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err
