@@ -46,17 +46,27 @@ class Side(enum.Enum):
 
 @dataclass(frozen=True, slots=True)
 class Frame:
-    """One classic CAN frame as the gateway handles it (the DLC is ``len(data)``)."""
+    """One CAN frame as the gateway handles it (the DLC is ``len(data)``; a remote frame's is ``remote_dlc``).
+
+    The faults are written for the rig's classic data frames; remote and FD frames cross the
+    gateway with their flags kept (a fault that needs the DBC's layout leaves them alone).
+    """
 
     arbitration_id: int
     data: bytes
     is_extended_id: bool = False
+    is_remote_frame: bool = False
+    is_fd: bool = False
+    remote_dlc: int = 0
 
     def replace(self, *, arbitration_id: int | None = None, data: bytes | None = None) -> Frame:
         return Frame(
             self.arbitration_id if arbitration_id is None else arbitration_id,
             self.data if data is None else data,
             self.is_extended_id,
+            self.is_remote_frame,
+            self.is_fd,
+            self.remote_dlc,
         )
 
 

@@ -42,16 +42,43 @@ SIM_STEP_ID, SIM_ACK_ID = 0x7F0, 0x7F1
 
 
 def to_frame(msg: can.Message) -> Frame:
-    return Frame(int(msg.arbitration_id), bytes(msg.data), bool(msg.is_extended_id))
+    remote = bool(msg.is_remote_frame)
+    return Frame(
+        int(msg.arbitration_id),
+        b"" if remote else bytes(msg.data or b""),
+        bool(msg.is_extended_id),
+        remote,
+        bool(msg.is_fd),
+        int(msg.dlc) if remote else 0,
+    )
 
 
 def to_message(frame: Frame) -> can.Message:
+    if frame.is_remote_frame:
+        return can.Message(
+            arbitration_id=frame.arbitration_id,
+            is_extended_id=frame.is_extended_id,
+            is_remote_frame=True,
+            dlc=frame.remote_dlc,
+            check=False,
+        )
     return can.Message(
         arbitration_id=frame.arbitration_id,
         is_extended_id=frame.is_extended_id,
+        is_fd=frame.is_fd,
         data=frame.data,
         check=False,  # a DLC fault sends what it was told, 0 bytes included
     )
+
+
+def _send(bus: Any, frame: Frame) -> bool:
+    """Write ``frame``; False when the bus refused it (a full queue, a frame it cannot carry): counted by the
+    caller, the gateway goes on."""
+    try:
+        bus.send(to_message(frame))
+    except Exception:  # any refusal of a bus write is counted, never the end of the gateway
+        return False
+    return True
 
 
 class EventSink(Protocol):
@@ -202,11 +229,10 @@ class TickGateway:
         for side, end in self.ends.items():
             poll = end.poll
             while (msg := poll()) is not None:
-                injector.receive(side, to_frame(msg), tick, t_s)
+                if not msg.is_error_frame:  # a gateway forwards data and remote frames, not a bus's error frames
+                    injector.receive(side, to_frame(msg), tick, t_s)
         for side, frame in injector.advance(tick, t_s):
-            try:
-                self.ends[side].send(to_message(frame))
-            except can.CanError:
+            if not _send(self.ends[side], frame):
                 self.tx_errors += 1
         if self.log is not None:
             self.log.write(injector.take_events())
@@ -330,9 +356,7 @@ class BusGateway:
 
     def _send_due(self) -> None:
         for side, frame in self.injector.advance(self._tick, self._t_s):
-            try:
-                self.buses[side].send(to_message(frame))
-            except can.CanError:
+            if not _send(self.buses[side], frame):
                 self.tx_errors += 1
 
     def run(self) -> GatewaySummary:
