@@ -276,3 +276,15 @@ def _no_leftover_channels() -> Iterator[None]:
     yield
     leftovers = [name for name in LoopbackBus._channels if name.startswith("fiu-")]
     assert not leftovers, f"channels left open: {leftovers}"
+
+
+def test_losses_timed_to_the_timeout_window_never_trip_it(tmp_path: Path) -> None:
+    """One FbForce frame in every 3 periods lost for 0.2 s: the controller's timeout wants 3 ticks in a row
+    without valid feedback, so it never fires; each gap is one 'skipped' frame (E2E accepts a jump of 2)."""
+    nodes, events, _ = run_lockstep(tmp_path, load_fault_plan("monitor_window"), "window")
+    s = nodes.controller.summary
+    drops = [e["tick"] for e in events if e["action"] == "drop"]
+    assert drops == list(range(100, 300, 3))
+    assert s.frames["skipped"] == len(drops) and s.frames["wrong_sequence"] == 0
+    assert not any(e.new is HealthState.FAILED for e in s.health_events), s.format()
+    assert s.ticks == 500
