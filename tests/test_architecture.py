@@ -229,12 +229,7 @@ def realtime_design(tmp_path_factory: pytest.TempPathFactory) -> Path:
     from hil.cli import main
 
     path = tmp_path_factory.mktemp("design") / "paper.npz"
-    assert (
-        main(
-            ["design", "--scenario", "paper", "--law", "paper", "--set", "transport_delay_ticks=1", "--save", str(path)]
-        )
-        == 0
-    )
+    assert main(["design", "--scenario", "paper", "--law", "paper", "--save", str(path)]) == 0
     return path
 
 

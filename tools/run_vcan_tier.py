@@ -37,7 +37,8 @@ COMPILED_PACKAGES = ("hil", "plant_emulator", "tests")
 #: Used once ``hil design --save FILE`` exists (the tests then pass ``hil controller --design FILE``).
 TIER_DESIGNS: dict[str, tuple[str, ...]] = {
     "paper-lockstep": ("--scenario", "paper", "--law", "paper"),
-    "none-50hz": ("--scenario", "paper", "--law", "none", "--period", "0.02", "--set", "transport_delay_ticks=1"),
+    # The 50 Hz VM loop applies a command one period after its sample: a latency of one period.
+    "none-50hz": ("--scenario", "paper", "--law", "none", "--period", "0.02", "--set", "command_latency_s=0.02"),
 }
 
 

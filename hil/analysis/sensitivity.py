@@ -1,4 +1,4 @@
-"""Sensitivity sweeps of one controller setting (``k_s``, ``k_deflection``, ``h``, ``boundary_layer``).
+"""Sensitivity sweeps of one controller setting (``k_s``, diagonal ``k``, ``k_deflection``, ``h``, ``phi``).
 
 The paper's eq. (12) predicts smaller channel differences for a larger synchronisation
 coefficient ``k``.  :func:`sweep` runs one scenario and law for every value of one
@@ -41,41 +41,72 @@ class SweepSpec:
         return self.tag or self.key
 
 
+DIAGONAL_KEY = "k_per_state[x]"
+"""Sweep key of the paper's diagonal ``k`` read per state: the value goes on the piston position ``x``."""
+
 DEFAULT_SWEEPS: tuple[SweepSpec, ...] = (
     SweepSpec(
         "k_s",
         (0.0, 1.0, 3.0, 10.0, 30.0, 100.0),
-        {"k_deflection": 0.0},
-        label="paper's scalar k_s (all states), k_deflection = 0, boundary layer 0.01",
+        {},
+        law="paper",
+        label="the paper's law as written: scalar k_s on all states, boundary layer 0.01",
     ),
     SweepSpec(
         "k_s",
         (0.0, 1.0, 3.0, 10.0, 30.0, 100.0),
-        {"k_deflection": 0.0, "boundary_layer": 0.0},
-        label="paper's scalar k_s (all states), k_deflection = 0, pure sign (boundary layer 0)",
+        {"boundary_layer": 0.0},
+        law="paper",
+        label="the paper's law as written: scalar k_s on all states, pure sign (boundary layer 0)",
         tag="k_s_sign",
     ),
     SweepSpec(
-        "k_deflection",
-        (0.0, 100.0, 250.0, 500.0, 750.0, 1000.0, 2000.0, 5000.0),
-        {"k_s": 0.0},
-        label="k on the attachment deflection x - r theta, k_s = 0",
+        DIAGONAL_KEY,
+        (0.0, 100.0, 250.0, 400.0, 500.0, 525.0, 550.0, 600.0, 750.0),
+        {},
+        law="paper-diag",
+        label="the paper's diagonal k per state: k = diag(0, 0, k_x, 0, 0, 0), the search for paper-diag",
     ),
-    SweepSpec("h", (0.0, 0.002, 0.005, 0.01, 0.02, 0.05), {}, label="switching gain h [A], boundary layer 0.01"),
     SweepSpec(
-        "boundary_layer", (0.0, 0.003, 0.01, 0.03, 0.1), {}, label="boundary layer phi (0 = pure sign), h = 0.005 A"
+        "k_deflection",
+        (0.0, 100.0, 250.0, 400.0, 500.0, 600.0, 750.0, 1000.0),
+        {},
+        law="deflection",
+        label="ours: k on the attachment deflection x - r theta, k_s = 0",
+    ),
+    SweepSpec(
+        "h",
+        (0.0, 0.002, 0.005, 0.01, 0.02, 0.05),
+        {},
+        law="deflection",
+        label="switching gain h [A], boundary layer 0.01, k_deflection 500",
+    ),
+    SweepSpec(
+        "boundary_layer",
+        (0.0, 0.003, 0.01, 0.03, 0.1),
+        {},
+        law="deflection",
+        label="boundary layer phi (0 = pure sign), h = 0.005 A, k_deflection 500",
     ),
 )
-"""The sweeps of the results report (law ``paper``, paper scenario)."""
+"""The sweeps of the results report (paper scenario), each on the law whose gain it is."""
 
 QUICK_SWEEPS: tuple[SweepSpec, ...] = (
     dataclasses.replace(DEFAULT_SWEEPS[0], values=(0.0, 10.0, 100.0)),
     dataclasses.replace(DEFAULT_SWEEPS[1], values=(0.0, 10.0, 100.0)),
-    dataclasses.replace(DEFAULT_SWEEPS[2], values=(0.0, 250.0, 500.0, 2000.0)),
-    dataclasses.replace(DEFAULT_SWEEPS[3], values=(0.0, 0.005, 0.02)),
-    dataclasses.replace(DEFAULT_SWEEPS[4], values=(0.0, 0.01, 0.1)),
+    dataclasses.replace(DEFAULT_SWEEPS[2], values=(0.0, 525.0, 750.0)),
+    dataclasses.replace(DEFAULT_SWEEPS[3], values=(0.0, 250.0, 500.0, 1000.0)),
+    dataclasses.replace(DEFAULT_SWEEPS[4], values=(0.0, 0.005, 0.02)),
+    dataclasses.replace(DEFAULT_SWEEPS[5], values=(0.0, 0.01, 0.1)),
 )
 """Fewer points, for ``--quick``."""
+
+
+def sweep_overrides(spec: SweepSpec, value: float) -> dict[str, Any]:
+    """The settings of one sweep point: ``base`` plus the swept value (a diagonal entry for :data:`DIAGONAL_KEY`)."""
+    if spec.key == DIAGONAL_KEY:
+        return {**spec.base, "k_per_state": (0.0, 0.0, float(value), 0.0, 0.0, 0.0)}
+    return {**spec.base, spec.key: value}
 
 
 @dataclass
@@ -167,7 +198,7 @@ def sweep(scenario: str | Path | Any, spec: SweepSpec, *, duration_s: float | No
     setup = resolve_scenario(scenario)
     points: list[SweepPoint] = []
     for value in spec.values:
-        overrides = {**spec.base, spec.key: value}
+        overrides = sweep_overrides(spec, value)
         try:
             design = design_for(setup, spec.law, overrides)
         except (DesignError, SettingsError) as exc:

@@ -134,8 +134,8 @@ def run_loop(args: argparse.Namespace) -> int:
 
     scenario = load_scenario(args.scenario)
     period = scenario.control_period_s
-    # Realtime: the emulator applies each command one period later, so the design is checked with that delay.
-    settings = settings_for_law(args.law, {"transport_delay_ticks": 1})
+    # The design is checked for the rig's command latency (the settings' default, as in every mode).
+    settings = settings_for_law(args.law)
     law = design_law(args.law, scenario.params, period, settings).law
     # A step every second keeps the loop busy over the whole run.
     amplitude = scenario.command.amplitude_rad or 0.05

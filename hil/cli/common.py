@@ -49,7 +49,7 @@ __all__ = [
     "write_json",
 ]
 
-LAW_NAMES: tuple[str, ...] = ("none", "paper", "force-eq", "paper+force-eq")
+LAW_NAMES: tuple[str, ...] = ("none", "paper", "paper-diag", "deflection", "force-eq", "paper+force-eq", "lqr")
 """Mirrors :data:`hil.control.registry.LAW_NAMES` (checked by a test): ``--help`` loads no control code."""
 
 
@@ -127,9 +127,6 @@ def resolve(args: argparse.Namespace) -> RigSetup:
         **dict(scenario.controller.settings),
         **parse_settings(getattr(args, "settings", []) or []),
     }
-    if not getattr(args, "lockstep", False):
-        # A realtime rig applies each command one period later: design (and check) for it.
-        overrides.setdefault("transport_delay_ticks", 1)
     try:
         settings = settings_for_law(law_name, overrides)
     except (SettingsError, UnknownLawError) as exc:

@@ -32,7 +32,7 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         default=None,
         metavar="FILE",
         help="also save the checked design (npz + JSON metadata) for `hil controller --design FILE`; "
-        "a realtime controller designs with --set transport_delay_ticks=1",
+        "the design is checked for --set command_latency_s=... (default: the rig's latency, every mode)",
     )
     parser.set_defaults(func=run)
 
@@ -58,6 +58,16 @@ def print_design(design: ControllerDesign, out: TextIO | None = None) -> None:
         f"+ {st.k_deflection:g} on the deflection (x - r theta), "
         f"force-eq kp = {st.kp_force:g} A/N, ki = {st.ki_force:g} A/(N s), prefilter {st.reference_tau_s:g} s\n"
     )
+    w(
+        f"command latency {st.command_latency_s * 1e6:g} us (the coupled check's plant applies each command "
+        "that long after its sample)\n"
+    )
+    if design.law_name == "lqr":
+        w(
+            f"lqr weights: angle {st.lqr_angle_weight:g}, force spread {st.lqr_spread_weight:g}, "
+            f"states {st.lqr_state_weight:g}; estimator process noise {st.lqr_process_noise:g}, "
+            f"flow-offset noise {st.lqr_disturbance_noise:g}\n"
+        )
     for n, d in sorted(design.by_n_active.items(), reverse=True):
         w(f"\n== per-channel model (7), N_active = {n} (J_r/{n}, b_r/{n}) ==\n")
         w(f"open-loop poles [rad/s]: {_fmt_poles(np.linalg.eigvals(d.model.A))}\n")

@@ -10,8 +10,10 @@ Modules, one concept each:
 ``settings``   ``ControllerSettings``: every gain and pole, with ``key=value`` overrides
 ``design``     ``ControllerDesign``: the gains, built once (scipy only inside ``build_design``)
 ``laws``       the law objects (``reset()`` / ``step(inputs) -> outputs``)
+``lqr``        the coupled peer: discrete LQR + Kalman estimator on the three-channel plant
 ``check``      the coupled closed-loop check of a law (from a factory ``design -> law``)
-``registry``   laws by name (``none``, ``force-eq``, ``paper``, ``paper+force-eq``) and
+``registry``   laws by name (``none``, ``paper``, ``paper-diag``, ``deflection``, ``force-eq``,
+               ``paper+force-eq``, ``lqr``) and
                ``design_law``: the checked design and its law, together
 ``design_file`` a checked design saved to ``.npz`` and loaded without scipy
 """

@@ -18,13 +18,14 @@ from __future__ import annotations
 import dataclasses
 import itertools
 from collections.abc import Callable
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
 
 from hil.control.design import ControllerDesign, CoupledCheck, DesignError
 from hil.control.laws import ControlLaw
-from hil.control.model import coupled_model, zoh
+from hil.control.model import DelayedZoh, coupled_model, delayed_zoh
 from hil.params import N_CHANNELS, RigParameters
 
 FloatArray = NDArray[np.float64]
@@ -51,10 +52,12 @@ def check_design(design: ControllerDesign, law_factory: LawFactory) -> tuple[Cou
     Raises
     ------
     DesignError
-        If any coupled loop is unstable or slower than ``settings.stability_margin_rad_s``.
+        If any coupled loop is unstable, slower than ``settings.stability_margin_rad_s``, or
+        loses stability for an actuator-gain factor within ``settings.min_gain_margin``.
     """
     law_name = law_factory(design).name
     margin = design.settings.stability_margin_rad_s
+    gain_margin = design.settings.min_gain_margin
     checks = []
     for point, plant_params in operating_points(design.params).items():
         for m in range(N_CHANNELS, 0, -1):
@@ -68,6 +71,14 @@ def check_design(design: ControllerDesign, law_factory: LawFactory) -> tuple[Cou
                         f"{'unstable' if result.slowest_rad_s >= 0 else 'too slow'}: "
                         f"slowest pole log|z|/T = {result.slowest_rad_s:.1f} 1/s "
                         f"(required <= {-margin:.1f})"
+                    )
+                if not (result.gain_margin_high >= gain_margin and result.gain_margin_low <= 1.0 / gain_margin):
+                    raise DesignError(
+                        f"coupled closed loop of law {law_name!r} with healthy channels "
+                        f"{[a + 1 for a in active]} at the {point} operating point has too little "
+                        f"actuator-gain margin: stable for a plant-input factor in "
+                        f"[{result.gain_margin_low:.3g}, {result.gain_margin_high:.3g}] "
+                        f"(required [{1.0 / gain_margin:.3g}, {gain_margin:.3g}])"
                     )
     return tuple(checks)
 
@@ -83,23 +94,34 @@ def operating_points(params: RigParameters) -> dict[str, RigParameters]:
     return {"nominal": params, "valve-null": null}
 
 
+class LoopBlocks(NamedTuple):
+    """The linear maps of one coupled loop (see :func:`closed_loop_blocks`)."""
+
+    plant: DelayedZoh
+    U_x: FloatArray
+    U_c: FloatArray
+    C_x: FloatArray
+    C_c: FloatArray
+
+
 def closed_loop_blocks(
     design: ControllerDesign,
     law_factory: LawFactory,
     active: tuple[int, ...],
     plant_params: RigParameters | None = None,
-) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
+) -> LoopBlocks:
     """Linear maps of the implemented loop, found by probing the law's ``step()``.
 
-    Returns ``(A_p, B_p, U_x, U_c, C_x, C_c)``: plant ``x' = A_p x + B_p u``; law
-    current ``u = U_x x + U_c c``; law state ``c' = C_x x + C_c c`` (``c`` = the
-    law's state vector, see ``ControlLaw.state_vector``). Amplitudes are small so
-    saturations and the boundary layer stay linear; a pure ``sign`` switching term
-    (``boundary_layer = 0``) has no linear part and is left out.
+    Plant: the coupled model discretised with the design's command latency
+    (:func:`hil.control.model.delayed_zoh`); law current ``u = U_x x + U_c c``; law state
+    ``c' = C_x x + C_c c`` (``c`` = the law's state vector, see ``ControlLaw.state_vector``).
+    Amplitudes are small so saturations and the boundary layer stay linear; a pure ``sign``
+    switching term (``boundary_layer = 0``) has no linear part and is left out.
     """
     params = plant_params if plant_params is not None else design.params
     cm = coupled_model(params, active)
-    A_p, B_p = zoh(cm.A, cm.B, design.period_s)
+    plant = delayed_zoh(cm.A, cm.B, design.period_s, design.settings.command_latency_s)
+    A_p = plant.A_d
     Cm = cm.measurement_matrix(params)
     law = law_factory(design)
     law.linear_probe = True
@@ -152,28 +174,48 @@ def closed_loop_blocks(
         else:
             U_c[:, j - n_x] = u
             C_c[:, j - n_x] = c_next
-    return A_p, B_p, U_x, U_c, C_x, C_c
+    return LoopBlocks(plant, U_x, U_c, C_x, C_c)
 
 
-def _closed_loop(blocks: tuple[FloatArray, ...], alpha: float, delay: int = 0) -> FloatArray:
-    A_p, B_p, U_x, U_c, C_x, C_c = blocks
-    if delay == 0:
-        top = np.hstack([A_p + alpha * B_p @ U_x, alpha * B_p @ U_c])
-        bottom = np.hstack([C_x, C_c])
-        return np.vstack([top, bottom])
-    # One period of transport delay: the plant integrates the previous tick's command, kept as state.
-    n_x, n_c, n_u = A_p.shape[0], C_c.shape[0], U_x.shape[0]
-    return np.block(
-        [
-            [A_p, np.zeros((n_x, n_c)), alpha * B_p],
-            [C_x, C_c, np.zeros((n_c, n_u))],
-            [U_x, U_c, np.zeros((n_u, n_u))],
-        ]
-    )
+def closed_loop_matrix(blocks: LoopBlocks, alpha: float = 1.0) -> FloatArray:
+    """The closed loop's transition matrix on ``[x; c; u_{k-1}; ...; u_{k-n}]``.
+
+    ``n`` = :attr:`DelayedZoh.delay_states`. The plant integrates ``alpha (B_now u_{k-d} +
+    B_prev u_{k-d-1})`` (``alpha``: a common actuator-gain factor); ``u_k = U_x x + U_c c``;
+    the delay line shifts by one each tick. Latency 0 is the undelayed loop, one period the
+    plant integrating the previous tick's command.
+    """
+    plant, U_x, U_c, C_x, C_c = blocks
+    n_x, n_c, n_u = plant.A_d.shape[0], C_c.shape[0], U_x.shape[0]
+    d, n_d = plant.whole_periods, plant.delay_states
+    n = n_x + n_c + n_u * n_d
+    # Row maps of u_{k-j} on the augmented state: j = 0 is the law, j >= 1 the delay line.
+    now = np.zeros((n_u, n))
+    now[:, :n_x] = U_x
+    now[:, n_x : n_x + n_c] = U_c
+
+    def past(j: int) -> FloatArray:
+        if j == 0:
+            return now
+        sel = np.zeros((n_u, n))
+        start = n_x + n_c + n_u * (j - 1)
+        sel[:, start : start + n_u] = np.eye(n_u)
+        return sel
+
+    M = np.zeros((n, n))
+    M[:n_x, :n_x] = plant.A_d
+    M[:n_x] += alpha * plant.B_now @ past(d)
+    if plant.fraction_s > 0.0:
+        M[:n_x] += alpha * plant.B_prev @ past(d + 1)
+    M[n_x : n_x + n_c, :n_x] = C_x
+    M[n_x : n_x + n_c, n_x : n_x + n_c] = C_c
+    for j in range(n_d):
+        M[n_x + n_c + n_u * j : n_x + n_c + n_u * (j + 1)] = past(j)
+    return M
 
 
-def _spectral_radius(blocks: tuple[FloatArray, ...], alpha: float, delay: int = 0) -> float:
-    return float(np.max(np.abs(np.linalg.eigvals(_closed_loop(blocks, alpha, delay)))))
+def _spectral_radius(blocks: LoopBlocks, alpha: float) -> float:
+    return float(np.max(np.abs(np.linalg.eigvals(closed_loop_matrix(blocks, alpha)))))
 
 
 def check_coupled(
@@ -200,13 +242,12 @@ def check_coupled(
         Name of the operating point, kept in the result.
     """
     blocks = closed_loop_blocks(design, law_factory, tuple(active), plant_params)
-    delay = design.settings.transport_delay_ticks
-    eig = np.asarray(np.linalg.eigvals(_closed_loop(blocks, 1.0, delay)), dtype=complex)
+    eig = np.asarray(np.linalg.eigvals(closed_loop_matrix(blocks, 1.0)), dtype=complex)
     radius = float(np.max(np.abs(eig)))
     slowest = float(np.log(max(radius, 1e-300)) / design.period_s)
 
     def stable(alpha: float) -> bool:
-        return _spectral_radius(blocks, alpha, delay) < 1.0
+        return _spectral_radius(blocks, alpha) < 1.0
 
     low, high = 1.0, 1.0
     if radius < 1.0:

@@ -156,6 +156,10 @@ class ControllerDesign:
     law_name : str or None
         The law the coupled check was run for (None: not checked). A checked design runs
         only that law (:func:`hil.control.registry.make_law`).
+    law_arrays : dict of str to ndarray
+        Arrays a law designs for itself on top of the per-channel designs (the ``lqr`` law's
+        gains, :func:`hil.control.lqr.design_arrays`), saved with the design file; empty
+        for the other laws.
     """
 
     params: RigParameters
@@ -165,6 +169,7 @@ class ControllerDesign:
     h_A: float
     coupled: tuple[CoupledCheck, ...] = field(default=())
     law_name: str | None = None
+    law_arrays: dict[str, FloatArray] = field(default_factory=dict)
 
     def for_n(self, n_active: int) -> ChannelDesign:
         """The per-channel design for ``n_active`` healthy channels (1..3)."""

@@ -36,8 +36,10 @@ from hil.control.settings import ControllerSettings, SettingsError
 from hil.params import N_CHANNELS, RigParameters
 
 FORMAT_NAME = "rudder-hil controller design"
-FORMAT_VERSION = 1
-"""Bumped whenever the members or their meaning change; a file of another version is refused."""
+FORMAT_VERSION = 2
+"""Bumped whenever the members or their meaning change; a file of another version is refused.
+2: the settings hold ``command_latency_s`` (for ``transport_delay_ticks``), and a law's own arrays
+(``law/<name>``, the ``lqr`` gains) are members."""
 
 _N_OUT = len(OUTPUT_NAMES)
 # Array fields of ChannelDesign: shape and whether complex. The model is rebuilt from the parameters.
@@ -123,7 +125,10 @@ def save_design(path: Path, design: ControllerDesign) -> None:
         "h_A": design.h_A,
         "channels": channels,
         "coupled": coupled,
+        "law_arrays": sorted(design.law_arrays),
     }
+    for name, value in sorted(design.law_arrays.items()):
+        arrays[f"law/{name}"] = np.asarray(value, dtype=float)
     arrays["metadata"] = np.frombuffer(json.dumps(metadata, indent=1).encode(), dtype=np.uint8)
     buffer = io.BytesIO()
     np.savez(buffer, **arrays)  # type: ignore[arg-type]  # numpy's stub wants the arrays positional-or-keyword
@@ -268,6 +273,7 @@ def _design(
         )
     if not coupled:
         raise ValueError("no coupled checks: the design was not checked")
+    law_arrays = _law_arrays(meta, members, str(meta["law"]), period_s, settings)
     return ControllerDesign(
         params=params,
         period_s=period_s,
@@ -276,4 +282,27 @@ def _design(
         h_A=_finite(meta["h_A"], "h_A"),
         coupled=tuple(coupled),
         law_name=str(meta["law"]),
+        law_arrays=law_arrays,
     )
+
+
+def _law_arrays(
+    meta: Mapping[str, Any],
+    members: Mapping[str, NDArray[Any]],
+    law_name: str,
+    period_s: float,
+    settings: ControllerSettings,
+) -> dict[str, NDArray[np.float64]]:
+    """The law's own arrays, each of the shape the law needs (the ``lqr`` gains; none for the others)."""
+    names = meta["law_arrays"]
+    if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
+        raise ValueError("law_arrays must be a list of member names")
+    if law_name == "lqr":
+        from hil.control.lqr import array_shapes  # numpy only
+
+        shapes: dict[str, tuple[int, ...]] = array_shapes(period_s, settings.command_latency_s)
+    else:
+        shapes = {}
+    if sorted(names) != sorted(shapes):
+        raise ValueError(f"law {law_name!r} needs the arrays {sorted(shapes)}, the file lists {sorted(names)}")
+    return {name: _array(members, f"law/{name}", shape, False) for name, shape in shapes.items()}

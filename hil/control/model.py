@@ -18,6 +18,7 @@ position ``x_n`` and the attachment force ``F_n = K (x_n - r theta)``.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -195,6 +196,79 @@ def zoh(A: FloatArray, B: FloatArray, period_s: float) -> tuple[FloatArray, Floa
 
     E = scipy.linalg.expm(M * period_s)
     return E[:n, :n].copy(), E[:n, n:].copy()
+
+
+@dataclass(frozen=True)
+class DelayedZoh:
+    """Exact discretisation of ``x' = A x + B u(t - L)`` with ``u`` held per period.
+
+    With ``L = d T + l`` (``d`` whole periods, ``0 <= l < T``) the command computed at
+    ``t_k`` acts from ``t_k + L``, so over ``[t_j, t_j+1)`` the plant sees ``u_{j-d-1}``
+    until ``t_j + l`` and ``u_{j-d}`` after::
+
+        x_{j+1} = A_d x_j + B_now u_{j-d} + B_prev u_{j-d-1}
+
+    ``B_now = int_0^{T-l} e^{A s} ds B`` and ``B_prev = e^{A (T-l)} int_0^{l} e^{A s} ds B``
+    (zero when ``l = 0``).
+
+    Attributes
+    ----------
+    A_d : ndarray (n, n)
+    B_now, B_prev : ndarray (n, m)
+    whole_periods : int
+        ``d``.
+    fraction_s : float
+        ``l`` [s].
+    """
+
+    A_d: FloatArray
+    B_now: FloatArray
+    B_prev: FloatArray
+    whole_periods: int
+    fraction_s: float
+
+    @property
+    def delay_states(self) -> int:
+        """Past commands the discrete model needs: ``d``, plus one when ``l > 0``."""
+        return self.whole_periods + (1 if self.fraction_s > 0.0 else 0)
+
+
+#: Latencies within this fraction of a period of a whole number of periods are that whole number.
+LATENCY_SNAP = 1e-9
+
+
+def delayed_zoh(A: FloatArray, B: FloatArray, period_s: float, latency_s: float) -> DelayedZoh:
+    """Discretise ``x' = A x + B u(t - latency_s)`` exactly (see :class:`DelayedZoh`).
+
+    Parameters
+    ----------
+    A : ndarray (n, n)
+    B : ndarray (n, m)
+    period_s : float
+        Control period ``T`` [s], > 0.
+    latency_s : float
+        Command latency ``L`` [s], >= 0.
+
+    Raises
+    ------
+    ValueError
+        If ``period_s <= 0`` or ``latency_s`` is negative or not finite.
+    """
+    if not period_s > 0.0:
+        raise ValueError(f"period_s must be > 0, got {period_s!r}")
+    if not (math.isfinite(latency_s) and latency_s >= 0.0):
+        raise ValueError(f"latency_s must be a finite number >= 0, got {latency_s!r}")
+    periods = latency_s / period_s
+    whole = math.floor(periods + LATENCY_SNAP)
+    fraction = (periods - whole) * period_s
+    if fraction <= LATENCY_SNAP * period_s:
+        fraction = 0.0
+    A_d, B_d = zoh(A, B, period_s)
+    if fraction == 0.0:
+        return DelayedZoh(A_d, B_d, np.zeros_like(B_d), whole, 0.0)
+    A_late, B_late = zoh(A, B, period_s - fraction)
+    _, B_early = zoh(A, B, fraction)
+    return DelayedZoh(A_d, B_late, A_late @ B_early, whole, fraction)
 
 
 @dataclass(frozen=True)

@@ -1,9 +1,15 @@
-"""Control laws by name, so every comparison is one flag.
+"""Control laws by name, so every comparison is one flag, and the name says whose law it is.
 
 ``none``            each channel on its own modal controller (observer + ``K`` + feed-forward)
-``paper``           the seed's adaptive synchronisation law (24), exact ``eta_n``
-``force-eq``        modal controller + PI force equalisation on ``F_n - mean(F)``
-``paper+force-eq``  both terms
+``paper``           the paper's law (24) as written: scalar ``k`` (``k_s``), ``sign`` with a
+                    boundary layer, exact ``eta_n``
+``paper-diag``      the paper's law with its diagonal ``k = diag(k_i)`` read per state: the
+                    best such ``k`` the coupled check accepts (docs/controller.md, the search)
+``deflection``      ours: the paper's law with ``k`` on the attachment deflection ``x - r theta``
+``force-eq``        ours: modal controller + PI force equalisation on ``F_n - mean(F)``
+``paper+force-eq``  the paper's law as written + force equalisation
+``lqr``             the coupled peer: discrete LQR on the three-channel plant with a Kalman
+                    estimator, designed for the command latency (:mod:`hil.control.lqr`)
 
 :func:`design_law` is the one way to get a law to run: it designs, checks the coupled loop
 of *that* law (:mod:`hil.control.check`) and returns the checked design and the law
@@ -24,50 +30,65 @@ from hil.control.check import LawFactory, check_design
 from hil.control.design import ControllerDesign, DesignError, build_design
 from hil.control.design_file import load_design
 from hil.control.laws import ControlLaw
+from hil.control.lqr import LqrLaw
+from hil.control.lqr import design_arrays as lqr_design_arrays
 from hil.control.settings import ControllerSettings
 from hil.params import RigParameters
 
-# name -> (sync term, force equalisation)
+# name -> (sync term, force equalisation); lqr is its own class.
 _FEATURES: dict[str, tuple[bool, bool]] = {
     "none": (False, False),
     "paper": (True, False),
+    "paper-diag": (True, False),
+    "deflection": (True, False),
     "force-eq": (False, True),
     "paper+force-eq": (True, True),
+    "lqr": (False, False),
 }
 LAW_NAMES: tuple[str, ...] = tuple(_FEATURES)
 
-# Per-law defaults under the user's overrides. In the combination the paper term
-# already feeds back the position sync error (a force-fight measure, F = K (x - r theta)),
-# so force equalisation adds only its integral (static spreads, sensor biases).
+PAPER_K_S = 10.0
+"""The scalar ``k`` of ``paper``: any value gives the same currents inside the boundary layer
+(``k`` cancels, docs/controller.md), so it is one plain value, not a tuned one."""
+
+PAPER_DIAG_K: tuple[float, ...] = (0.0, 0.0, 475.0, 0.0, 0.0, 0.0)
+"""``paper-diag``'s ``k = diag(...)`` (state order theta, theta_dot, x, x_dot, p, spool): the
+smallest peak spread among the diagonals the coupled check accepts at the default latency at
+1, 2 and 5 ms (the search of docs/controller.md s. 5b; ``tests/control/test_law_defaults.py``
+re-checks that the next step of the grid is refused)."""
+
+DEFLECTION_K = 475.0
+"""``deflection``'s ``k_deflection`` (ours): the largest value of the same grid the check accepts."""
+
 LAW_DEFAULTS: dict[str, dict[str, Any]] = {
-    "paper+force-eq": {"kp_force": 0.0, "ki_force": 1e-3},
+    "none": {"k_s": 0.0},
+    "paper": {"k_s": PAPER_K_S},
+    "paper-diag": {"k_per_state": PAPER_DIAG_K},
+    "deflection": {"k_deflection": DEFLECTION_K},
+    "force-eq": {},
+    "paper+force-eq": {"k_s": PAPER_K_S},
+    "lqr": {},
 }
+"""Per-law defaults under the user's overrides, all designed and checked for the default
+command latency (:data:`hil.params.DEFAULT_COMMAND_LATENCY_S`)."""
 
-
-REALTIME_DEFAULTS: dict[str, dict[str, Any]] = {
-    "paper": {"k_deflection": 250.0},
-    "force-eq": {"kp_force": 0.5e-5, "ki_force": 2e-4},
-    "paper+force-eq": {"k_deflection": 250.0, "ki_force": 2e-4},
+LAW_LABELS: dict[str, str] = {
+    "none": "no synchronisation (baseline)",
+    "paper": "the paper's law as written (scalar k)",
+    "paper-diag": "the paper's law, diagonal k per state",
+    "deflection": "ours: the paper's law with k on the deflection x - r theta",
+    "force-eq": "ours: modal controller + PI force equalisation",
+    "paper+force-eq": "the paper's law as written + our force equalisation",
+    "lqr": "coupled peer: LQR + Kalman estimator on the 3-channel plant",
 }
-"""Defaults when the coupled check includes one period of transport delay (a realtime rig).
-
-Measured: with the zero-delay defaults a realtime loop ran into a 50-75 kN force-fight limit
-cycle (paper, force-eq, paper+force-eq) while the rudder angle stayed on command; the
-delay-aware check refuses those gains, and accepts these (slowest coupled pole about -22 to
--30 1/s at 1 ms)."""
+"""Whose law each name is, for reports."""
 
 
 def settings_for_law(name: str, overrides: Mapping[str, Any] | None = None) -> ControllerSettings:
-    """Default settings for law ``name`` with ``overrides`` (strings or values) applied.
-
-    With ``transport_delay_ticks = 1`` among the overrides the realtime defaults
-    (:data:`REALTIME_DEFAULTS`) replace the zero-delay ones; explicit overrides still win.
-    """
+    """Default settings for law ``name`` (:data:`LAW_DEFAULTS`) with ``overrides`` (strings or values) applied."""
     _features(name)
     overrides = dict(overrides or {})
     defaults = dict(LAW_DEFAULTS.get(name, {}))
-    if str(overrides.get("transport_delay_ticks", "0")).strip() in ("1", "1.0"):
-        defaults.update(REALTIME_DEFAULTS.get(name, {}))
     return ControllerSettings().with_overrides({**defaults, **overrides})
 
 
@@ -86,6 +107,10 @@ def _features(name: str) -> tuple[bool, bool]:
 
 
 def _build(name: str, design: ControllerDesign) -> ControlLaw:
+    if name == "lqr":
+        if not design.law_arrays:  # a design from build_design alone: the lqr gains are designed here
+            design = dataclasses.replace(design, law_arrays=lqr_design_arrays(design))
+        return LqrLaw(design, name)
     sync, force_eq = _FEATURES[name]
     return ControlLaw(design, name, sync=sync, force_eq=force_eq)
 
@@ -150,6 +175,8 @@ def design_law(
     """
     factory = law_factory(name)
     design = build_design(params, period_s, settings if settings is not None else settings_for_law(name))
+    if name == "lqr":
+        design = dataclasses.replace(design, law_arrays=lqr_design_arrays(design))
     checked = dataclasses.replace(design, coupled=check_design(design, factory), law_name=name)
     return DesignedLaw(checked, factory(checked))
 

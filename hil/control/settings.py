@@ -12,12 +12,17 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
+from hil.params import DEFAULT_COMMAND_LATENCY_S
+
 
 class SettingsError(ValueError):
     """An unknown key or an invalid value in controller settings."""
 
 
 READINGS = ("explicit", "literal")
+
+MAX_COMMAND_LATENCY_S = 0.1
+"""Largest command latency [s] the settings accept (the check adds one delay state per period)."""
 
 REFERENCE_PERIOD_S = 1e-3
 """Control period [s] the gains are specified for (see :meth:`ControllerSettings.for_period`)."""
@@ -70,10 +75,25 @@ class ControllerSettings:
     stability_margin_rad_s : float
         Required margin: every coupled closed-loop pole must have
         ``log|z| / T <= -stability_margin_rad_s``.
+    min_gain_margin : float
+        Required actuator-gain margin: every coupled loop must stay stable for a common
+        factor on the plant input anywhere in ``[1 / min_gain_margin, min_gain_margin]``
+        (>= 1; 1 requires nothing). The default 1.2 covers the valve-gain tolerance of
+        the Monte Carlo (+/- 10 %) with room.
     period_scaling : bool
         Adapt the settings to the control period (:meth:`for_period`, applied by
         :func:`hil.control.design.build_design`): the gains above are then the values
         for :data:`REFERENCE_PERIOD_S` (1 ms). False: every value is used as given.
+    lqr_angle_weight, lqr_spread_weight, lqr_state_weight : float
+        Law ``lqr`` (:mod:`hil.control.lqr`): weights of the discrete LQR cost per tick on the
+        scaled rudder-angle error, the scaled channel force differences ``F_n - mean(F)``
+        and every scaled state; the scaled current has weight 1. All >= 0, angle > 0.
+    lqr_process_noise : float
+        Law ``lqr``: process-noise intensity (scaled states) of the steady-state Kalman
+        estimator against unit measurement noise (scaled outputs), > 0; larger is faster.
+    lqr_disturbance_noise : float
+        Law ``lqr``: intensity of the random walk of each channel's flow offset (scaled by
+        the spool envelope) in the estimator, > 0; larger follows a mismatch faster.
     observer_max_sT : float
         With ``period_scaling``, the largest ``|Re s| T`` and ``|Im s| T`` any observer
         pole may have (dimensionless; 3 keeps ``|z| >= exp(-3) = 0.05`` and the pole
@@ -95,25 +115,38 @@ class ControllerSettings:
     q_diag: tuple[float, ...] = (1.0, 1.0, 1.0, 1.0, 1.0, 1.0)
     k_s: float = 0.0
     k_per_state: tuple[float, ...] = ()
-    k_deflection: float = 500.0
+    k_deflection: float = 0.0
     h: float = 0.005
     h_from_bound: bool = False
     boundary_layer: float = 0.01
     reference_tau_s: float = 0.02
     reading: str = "explicit"
-    kp_force: float = 1.5e-5
+    kp_force: float = 1e-5
     ki_force: float = 5e-4
     stability_margin_rad_s: float = 5.0
+    min_gain_margin: float = 1.2
     period_scaling: bool = True
     observer_max_sT: float = 3.0
-    transport_delay_ticks: int = 0
-    """Periods between computing a command and the actuators applying it, in the coupled check:
-    0 for ``hil sim`` and lockstep, 1 for a realtime rig (the actuators apply a command from their
-    next sample on)."""
+    lqr_angle_weight: float = 3.0
+    lqr_spread_weight: float = 100.0
+    lqr_state_weight: float = 1e-3
+    lqr_process_noise: float = 1.0
+    lqr_disturbance_noise: float = 1e5
+    command_latency_s: float = DEFAULT_COMMAND_LATENCY_S
+    """Time from a feedback sample to the command computed from it acting at the plant [s]: the
+    coupled check models it exactly (:mod:`hil.control.check`), the ``lqr`` law's estimator too.
+    The default is the rig's (:data:`hil.params.DEFAULT_COMMAND_LATENCY_S`), in realtime,
+    lockstep and ``hil sim`` alike; one control period is the old "apply at the next tick"."""
 
     def __post_init__(self) -> None:
-        if self.transport_delay_ticks not in (0, 1):
-            raise SettingsError(f"transport_delay_ticks must be 0 or 1, got {self.transport_delay_ticks}")
+        latency = self.command_latency_s
+        if isinstance(latency, bool) or not isinstance(latency, (int, float)) or not math.isfinite(latency):
+            raise SettingsError(f"command_latency_s must be a finite number of seconds, got {latency!r}")
+        if not 0.0 <= latency <= MAX_COMMAND_LATENCY_S:
+            raise SettingsError(
+                f"command_latency_s must be in [0, {MAX_COMMAND_LATENCY_S:g}] s, got {latency!r} "
+                "(a latency in seconds, not in ticks or substeps)"
+            )
         if not self.current_limit_A > 0.0:
             raise SettingsError(f"current_limit_A must be > 0, got {self.current_limit_A}")
         for name in ("integrator_pole_rad_s", "spool_pole_rad_s"):
@@ -125,9 +158,24 @@ class ControllerSettings:
             raise SettingsError(f"observer poles must be stable: {self.observer_poles_rad_s}")
         if len(self.q_diag) != 6 or not all(q > 0.0 for q in self.q_diag):
             raise SettingsError(f"q_diag needs 6 values > 0, got {self.q_diag}")
-        for name in ("k_s", "k_deflection", "h", "boundary_layer", "kp_force", "ki_force", "stability_margin_rad_s"):
+        for name in (
+            "k_s",
+            "k_deflection",
+            "h",
+            "boundary_layer",
+            "kp_force",
+            "ki_force",
+            "stability_margin_rad_s",
+            "lqr_spread_weight",
+            "lqr_state_weight",
+        ):
             if not getattr(self, name) >= 0.0:
                 raise SettingsError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if not self.min_gain_margin >= 1.0:
+            raise SettingsError(f"min_gain_margin must be >= 1, got {self.min_gain_margin}")
+        for name in ("lqr_angle_weight", "lqr_process_noise", "lqr_disturbance_noise"):
+            if not getattr(self, name) > 0.0:
+                raise SettingsError(f"{name} must be > 0, got {getattr(self, name)}")
         if self.k_per_state and (len(self.k_per_state) != 6 or min(self.k_per_state) < 0.0):
             raise SettingsError(f"k_per_state needs 6 values >= 0 (or none), got {self.k_per_state}")
         if not self.reference_tau_s >= 0.0:
@@ -146,7 +194,7 @@ class ControllerSettings:
         * the observer poles are multiplied by one common factor
           ``min(1, observer_max_sT / (T max |Re s|), observer_max_sT / (T max |Im s|))``
           (same pattern, slower; ``z = exp(s T)`` stays away from 0 and inside the Nyquist band);
-        * the per-tick loop gains ``k_deflection``, ``kp_force`` and ``ki_force`` are
+        * the per-tick loop gains ``k_deflection``, ``k_per_state``, ``kp_force`` and ``ki_force`` are
           multiplied by ``min(1, REFERENCE_PERIOD_S / T)``: what one tick's correction does
           to the fast force-fight modes grows with ``T`` (the flow acts for a whole period).
 
@@ -174,6 +222,7 @@ class ControllerSettings:
             self,
             observer_poles_rad_s=tuple(p * pole_factor for p in poles),
             k_deflection=self.k_deflection * gain_factor,
+            k_per_state=tuple(k * gain_factor for k in self.k_per_state),
             kp_force=self.kp_force * gain_factor,
             ki_force=self.ki_force * gain_factor,
             period_scaling=False,

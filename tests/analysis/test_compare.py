@@ -53,12 +53,12 @@ def test_cli_compare(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None
 
 def test_refused_design_is_reported_not_dropped(tmp_path: Path) -> None:
     # k_deflection = 2000 makes the coupled loop unstable (docs/controller.md, sweep in docs/results.md)
-    comparison = compare_laws("paper", ["paper"], duration_s=0.02, overrides={"k_deflection": 2000.0})
-    run = comparison.run("paper")
+    comparison = compare_laws("paper", ["deflection"], duration_s=0.02, overrides={"k_deflection": 2000.0})
+    run = comparison.run("deflection")
     assert run.metrics is None and run.refused is not None and "unstable" in run.refused
-    assert "refused" in comparison.markdown()
+    assert "refused" in comparison.markdown() and "k_deflection = 2000" in comparison.markdown()
     paths = write_comparison(comparison, tmp_path)
-    assert json.loads(paths["json"].read_text())["laws"]["paper"]["refused"].startswith("design refused")
+    assert json.loads(paths["json"].read_text())["laws"]["deflection"]["refused"].startswith("design refused")
     _png_ok(paths["forces"])
 
 

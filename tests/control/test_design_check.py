@@ -29,7 +29,8 @@ def test_default_design_is_stable_when_coupled(law: str) -> None:
 def test_coupled_loop_has_plant_observer_and_reference_states() -> None:
     design = build_design(PARAMS, 1e-3)
     c = check_coupled(design, law_factory("none"))
-    assert c.eigenvalues_z.shape == (14 + 18 + 6,)
+    # plant, three observers, reference model, and the commands in flight (one per channel at 300 us)
+    assert c.eigenvalues_z.shape == (14 + 18 + 6 + 3,)
 
 
 def test_unstable_coupled_design_is_refused() -> None:
@@ -40,10 +41,10 @@ def test_unstable_coupled_design_is_refused() -> None:
 
 
 def test_moving_hydraulic_poles_is_checked_not_assumed() -> None:
-    # NOTES.md: a strongly synchronising per-channel design can be unstable coupled.
-    settings = ControllerSettings(k_deflection=5000.0)
+    # A strongly synchronising per-channel design can be unstable coupled.
+    settings = settings_for_law("deflection", {"k_deflection": 5000.0})
     with pytest.raises(DesignError, match="coupled closed loop"):
-        design_law("paper", PARAMS, 1e-3, settings)
+        design_law("deflection", PARAMS, 1e-3, settings)
 
 
 def test_invalid_settings_are_refused() -> None:
@@ -69,4 +70,5 @@ def test_h_from_bound_and_per_law_defaults() -> None:
     assert design.h_A == pytest.approx(design.for_n(3).h_bound_A)
     assert design.h_A > design.settings.current_limit_A  # the bound is far too conservative here
     combo = settings_for_law("paper+force-eq", {"ki_force": "2e-4"})
-    assert combo.kp_force == 0.0 and combo.ki_force == pytest.approx(2e-4)
+    assert combo.k_s == 10.0 and combo.k_deflection == 0.0, "the paper's law as written"
+    assert combo.kp_force == ControllerSettings().kp_force and combo.ki_force == pytest.approx(2e-4)

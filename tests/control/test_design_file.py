@@ -25,11 +25,11 @@ from hil.control.design_file import FORMAT_VERSION, DesignFileError, load_design
 from hil.control.laws import LawInputs
 from hil.control.registry import design_law, saved_law, settings_for_law
 from hil.control.settings import ControllerSettings
-from hil.params import RigParameters
+from hil.params import DEFAULT_COMMAND_LATENCY_S, RigParameters
 
 PARAMS = RigParameters.paper()
 PERIOD_S = 1e-3
-SETTINGS = settings_for_law("paper", {"transport_delay_ticks": 1})
+SETTINGS = settings_for_law("paper", {"command_latency_s": 1e-3})
 
 
 @pytest.fixture(scope="module")
@@ -114,11 +114,11 @@ def test_only_a_checked_design_is_saved(tmp_path: Path, checked: ControllerDesig
         ({"period_s": 2e-3}, "control period of 0.001 s, not 0.002 s"),
         (
             {"settings": settings_for_law("paper")},
-            r"settings differ .*transport_delay_ticks \(file 1, command line 0\)",
+            r"settings differ .*command_latency_s \(file 0.001, command line 0.0003\)",
         ),
         (
-            {"settings": dataclasses.replace(SETTINGS, k_s=10.0)},
-            r"settings differ .*k_s \(file 0.0, command line 10.0\)",
+            {"settings": dataclasses.replace(SETTINGS, k_s=3.0)},
+            r"settings differ .*k_s \(file 10.0, command line 3.0\)",
         ),
         ({"params": RigParameters.paper().with_channel(0, kqx=2.75)}, "other rig parameters"),
     ],
@@ -223,27 +223,27 @@ def test_a_missing_file_is_refused(tmp_path: Path) -> None:
 
 @pytest.fixture(scope="module")
 def cli_saved(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    path = tmp_path_factory.mktemp("cli") / "paper-realtime.npz"
-    assert main(["design", "--law", "paper", "--set", "transport_delay_ticks=1", "--save", str(path)]) == 0
+    path = tmp_path_factory.mktemp("cli") / "paper.npz"
+    assert main(["design", "--law", "paper", "--save", str(path)]) == 0
     return path
 
 
-def test_hil_design_saves_what_the_realtime_controller_asks_for(cli_saved: Path) -> None:
-    settings = settings_for_law("paper", {"transport_delay_ticks": 1})
-    design = _load(cli_saved, settings=settings)
-    assert design.settings.transport_delay_ticks == 1 and len(design.coupled) == 14
+def test_hil_design_saves_what_the_controller_asks_for(cli_saved: Path) -> None:
+    # one design for realtime and lockstep alike: both are checked for the rig's command latency
+    design = _load(cli_saved, settings=settings_for_law("paper"))
+    assert design.settings.command_latency_s == DEFAULT_COMMAND_LATENCY_S and len(design.coupled) == 14
 
 
 @pytest.mark.parametrize(
     ("argv", "match"),
     [
         (["--law", "none"], "checked for law 'paper', not 'none'"),
-        (["--lockstep"], "settings differ"),
+        (["--set", "command_latency_s=0.001"], r"command_latency_s \(file 0.0003, command line 0.001\)"),
         (["--period", "0.002"], "control period"),
         (["--scenario", "tolerances"], "other rig parameters"),
         (["--set", "k_s=3"], "settings differ"),
     ],
-    ids=["law", "lockstep", "period", "scenario", "setting"],
+    ids=["law", "latency", "period", "scenario", "setting"],
 )
 def test_hil_controller_refuses_a_design_file_that_does_not_match_in_one_line(
     cli_saved: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str], argv: list[str], match: str
@@ -315,3 +315,20 @@ def test_settings_record_keeps_complex_poles_exactly() -> None:
     record = json.loads(json.dumps(settings_record(ControllerSettings())))
     assert record["observer_poles_rad_s"][2] == [-1000.0, 1000.0]
     assert record == settings_record(ControllerSettings())
+
+
+def test_the_lqr_design_round_trips_with_its_own_arrays(tmp_path: Path) -> None:
+    settings = settings_for_law("lqr")
+    checked = design_law("lqr", PARAMS, PERIOD_S, settings)
+    path = tmp_path / "lqr.npz"
+    save_design(path, checked.design)
+    from_file = saved_law(path, "lqr", PARAMS, PERIOD_S, settings)
+    assert sorted(from_file.design.law_arrays) == sorted(checked.design.law_arrays)
+    np.testing.assert_array_equal(_drive(from_file.law), _drive(checked.law))
+    # a file missing one of the law's arrays is refused, not run with a gap
+    members = _members(path)
+    del members["law/p7/K"]
+    with pytest.raises(DesignFileError, match=r"malformed design: .member 'law/p7/K' missing"):
+        load_design(
+            _write(tmp_path / "cut.npz", members), law_name="lqr", params=PARAMS, period_s=PERIOD_S, settings=settings
+        )

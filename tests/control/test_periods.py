@@ -60,8 +60,8 @@ def test_without_the_rule_slower_periods_are_refused() -> None:
     literal = {"period_scaling": "false"}
     with pytest.raises(DesignError, match="observer poles not placed"):
         design_law("none", PARAMS, 5e-3, settings_for_law("none", literal))
-    with pytest.raises(DesignError, match="unstable"):
-        design_law("paper", PARAMS, 2e-3, settings_for_law("paper", literal))
+    with pytest.raises(DesignError, match="coupled closed loop of law 'deflection'"):
+        design_law("deflection", PARAMS, 2e-3, settings_for_law("deflection", literal))
 
 
 @pytest.mark.parametrize("law", LAW_NAMES)

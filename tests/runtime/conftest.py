@@ -27,7 +27,7 @@ _DESIGNS: dict[tuple[str, RigParameters, bool], Any] = {}
 
 
 def law(name: str = "paper", params: RigParameters | None = None, *, realtime: bool = False) -> Any:
-    """A law designed for lockstep / sim (no transport delay) or for a realtime rig (one period).
+    """A law designed and checked for the rig's command latency (the same in lockstep, realtime and sim).
 
     Designs are cached by the parameters' value (a frozen dataclass): every call makes a new
     ``RigParameters.paper()``, so an identity key never hit, and an ``id`` may be reused by other
@@ -36,7 +36,7 @@ def law(name: str = "paper", params: RigParameters | None = None, *, realtime: b
     params = params or RigParameters.paper()
     key = (name, params, realtime)
     if key not in _DESIGNS:
-        settings = settings_for_law(name, {"transport_delay_ticks": int(realtime)})
+        settings = settings_for_law(name)
         _DESIGNS[key] = design_law(name, params, 1e-3, settings).design
     return make_law(name, _DESIGNS[key])
 
