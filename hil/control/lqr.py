@@ -32,8 +32,10 @@ columns for a channel out), so the tick is the same few products for every patte
 channel out is commanded 0 A; any change of the healthy pattern re-initialises the estimate
 from the measurements (as the other laws do for the channel that changed).
 
-The tick (:meth:`LqrLaw.step`) is plain numpy: a handful of products on (14, 6), (3, 20) and
-(14, 14) arrays per tick, no compiled kernel (measured in ``python -m hil.control.bench``).
+The tick: :meth:`LqrLaw.step_reference` in readable numpy (a handful of products on (17, 6),
+(3, 17) and (17, 17) arrays) is the specification; :meth:`LqrLaw.step` runs the same tick as the
+compiled kernel :func:`hil.control.lqr_kernel.lqr_tick` (22 us -> a few us per tick, measured
+with ``python -m hil.control.bench``).
 """
 
 from __future__ import annotations
@@ -45,6 +47,17 @@ from numpy.typing import NDArray
 
 from hil.control.design import ControllerDesign, DesignError
 from hil.control.laws import ControlLaw, LawInputs, LawOutputs
+from hil.control.lqr_kernel import (
+    C_K_VALVE,
+    C_LEVER,
+    C_LIMIT,
+    C_N_DELAY,
+    C_PREFILTER,
+    C_STIFFNESS,
+    C_WHOLE,
+    N_CONSTS,
+    lqr_tick,
+)
 from hil.control.model import (
     IDX_SPOOL,
     IDX_THETA,
@@ -277,7 +290,16 @@ class LqrLaw(ControlLaw):
         self._y = np.zeros(N_OUTPUTS)
         self._was = np.zeros(N_CHANNELS, dtype=bool)
         self._running = False
-        self._lqr_command = 0.0
+        self._lqr_command = np.zeros(1)
+        self._mask = np.zeros(N_CHANNELS)
+        self._consts = np.zeros(N_CONSTS)
+        self._consts[C_LEVER] = self._lever
+        self._consts[C_PREFILTER] = self._prefilter_gain
+        self._consts[C_K_VALVE] = self._k_valve
+        self._consts[C_LIMIT] = self.current_limit_A
+        self._consts[C_WHOLE] = self._whole
+        self._consts[C_N_DELAY] = self._n_delay
+        self._consts[C_STIFFNESS : C_STIFFNESS + N_CHANNELS] = self._stiffness
         self._target_unit = np.zeros(N_COUPLED)
         self._target_unit[0] = 1.0
         for n in range(N_CHANNELS):
@@ -294,7 +316,7 @@ class LqrLaw(ControlLaw):
         self._delay_line[:] = 0.0
         self._was[:] = False
         self._running = False
-        self._lqr_command = 0.0
+        self._lqr_command[0] = 0.0
 
     def state_vector(self) -> FloatArray:
         """``[x_hat(k|k-1) (14), delta_hat (3), u_{k-1} (3), ..., u_{k-n_d} (3)]``."""
@@ -317,8 +339,9 @@ class LqrLaw(ControlLaw):
         self._estimate[:] = state[:N_ESTIMATE]
         self._delay_line[: self._n_delay] = state[N_ESTIMATE:].reshape(self._n_delay, N_CHANNELS)
         self._was[:] = healthy
+        self._mask[:] = healthy
         self._running = True
-        self._lqr_command = 0.0
+        self._lqr_command[0] = 0.0
 
     def _initialise(self, inp: LawInputs, healthy: list[bool]) -> None:
         """Estimate the coupled state from this tick's measurements (missing ones: 0 / derived)."""
@@ -348,8 +371,44 @@ class LqrLaw(ControlLaw):
 
     # ------------------------------------------------------------------ tick
     def step(self, inp: LawInputs) -> LawOutputs:
-        """This tick's currents from this tick's measurements (numpy; see the module docstring)."""
-        return self.step_reference(inp)
+        """This tick's currents from this tick's measurements.
+
+        A running tick (healthy pattern unchanged, a channel healthy) is one call of the compiled
+        :func:`hil.control.lqr_kernel.lqr_tick`; the others (start, pattern change, all out) are
+        :meth:`step_reference`, which is also the specification of the kernel.
+        """
+        healthy = inp.healthy
+        was = self._was
+        if not (
+            self._running
+            and bool(healthy[0]) == bool(was[0])
+            and bool(healthy[1]) == bool(was[1])
+            and bool(healthy[2]) == bool(was[2])
+            and (was[0] or was[1] or was[2])
+        ):
+            return self.step_reference(inp)
+        K, M, A, B_now, B_prev = self._gains[(bool(was[0]), bool(was[1]), bool(was[2]))]
+        lqr_tick(
+            float(inp.theta_ref_rad),
+            inp.position_m,
+            inp.force_N,
+            self._mask,
+            self._consts,
+            K,
+            M,
+            A,
+            B_now,
+            B_prev,
+            self._estimate,
+            self._corrected,
+            self._delay_line,
+            self._lqr_command,
+            self._tick_rows,
+            self._out_rows,
+            self.outputs.saturated,
+        )
+        self.outputs.n_active = int(self._mask.sum())
+        return self.outputs
 
     def step_reference(self, inp: LawInputs) -> LawOutputs:
         """The tick in readable numpy: correct, steer to the commanded equilibrium, predict."""
@@ -368,8 +427,9 @@ class LqrLaw(ControlLaw):
         if not (self._running and healthy == self._was.tolist()):
             self._initialise(inp, healthy)
             if not self._running:
-                self._lqr_command = float(self._estimate[IDX_THETA])
+                self._lqr_command[0] = float(self._estimate[IDX_THETA])
             self._running = True
+            self._mask[:] = healthy
         K, M, A, B_now, B_prev = self._gains[tuple(healthy)]
         est = self._estimate
         # Innovations of x_n and F_n = K_n (x_n - r theta); a missing sample corrects nothing.
@@ -384,9 +444,11 @@ class LqrLaw(ControlLaw):
         np.dot(M, y, out=corrected)
         corrected += est
         # Prefiltered command (exact first-order ZOH) and the equilibrium at it.
-        self._lqr_command += self._prefilter_gain * (float(inp.theta_ref_rad) - self._lqr_command)
+        command = float(self._lqr_command[0])
+        command += self._prefilter_gain * (float(inp.theta_ref_rad) - command)
+        self._lqr_command[0] = command
         target = self._target
-        np.multiply(self._target_unit, self._lqr_command, out=target)
+        np.multiply(self._target_unit, command, out=target)
         # Cancel the estimated flow offsets: the equilibrium has spool_n = -delta_n, held by
         # u_ss = -delta_n / k_valve (and so do the past commands in the delay line).
         offsets = corrected[N_COUPLED:]
@@ -416,8 +478,8 @@ class LqrLaw(ControlLaw):
             view[IDX_THETA_DOT] = corrected[IDX_THETA_DOT]
             view[IDX_X : IDX_SPOOL + 1] = corrected[j : j + 4]
         out.x_ref[:] = 0.0
-        out.x_ref[IDX_THETA] = self._lqr_command
-        out.x_ref[IDX_X] = self._lever * self._lqr_command
+        out.x_ref[IDX_THETA] = command
+        out.x_ref[IDX_X] = self._lever * command
         np.subtract(out.x_hat, out.x_ref, out=out.control_error)
         out.sync_error[:] = 0.0
         out.sliding_error[:] = 0.0

@@ -59,3 +59,51 @@ def test_a_valve_null_bias_leaves_no_static_fight() -> None:
     assert none.metrics["final_force_spread_N"] > 1000.0
     assert lqr.metrics["final_force_spread_N"] < 0.01 * none.metrics["final_force_spread_N"]
     assert lqr.metrics["settling_time_s"] is not None
+
+
+def _script(k: int, rng: np.random.Generator, inputs: LawInputs) -> None:
+    """Feedback of a loop in motion, with missing samples, channels out and back, and saturation."""
+    inputs.theta_ref_rad = 0.05 if k < 150 else (0.6 if k < 200 else -0.02)
+    inputs.position_m[:] = 2e-3 * np.sin(0.02 * k) + rng.normal(0.0, 1e-6, 3)
+    inputs.force_N[:] = rng.normal(0.0, 500.0, 3)
+    if k % 7 == 3:
+        inputs.force_N[1] = np.nan
+    if k % 11 == 5:
+        inputs.position_m[2] = np.nan
+    inputs.rudder_rate_rad_s = np.nan if k % 4 else 0.01
+    inputs.pressure_Pa[:] = np.nan if k % 4 else 1e5
+    inputs.spool_m[:] = np.nan if k % 10 else 1e-5
+    healthy = [True, True, True]
+    if 60 <= k < 90:
+        healthy[1] = False
+    if 120 <= k < 125:
+        healthy = [False, False, False]
+    if 230 <= k < 260:
+        healthy = [True, False, False]
+    inputs.healthy[:] = healthy
+
+
+@pytest.mark.parametrize("latency_s", [0.0, 300e-6, 1.3e-3])
+def test_the_compiled_tick_is_the_reference_tick(latency_s: float) -> None:
+    design = design_law("lqr", PARAMS, 1e-3, settings_for_law("lqr", {"command_latency_s": latency_s})).design
+    fast, slow = make_law("lqr", design), make_law("lqr", design)
+    rng_fast, rng_slow = np.random.default_rng(9), np.random.default_rng(9)
+    saturated = 0
+    for k in range(300):
+        _script(k, rng_fast, fast.inputs)
+        _script(k, rng_slow, slow.inputs)
+        a = fast.step(fast.inputs)
+        b = slow.step_reference(slow.inputs)
+        # to 1e-11 of each quantity's envelope: the currents are sums of terms up to 10x larger that
+        # cancel, and a 1-ulp difference of one tick (BLAS's summation order) feeds back through the estimate
+        limit = design.settings.current_limit_A
+        tol = 1e-11
+        np.testing.assert_allclose(a.current_A, b.current_A, rtol=0.0, atol=tol * limit)
+        np.testing.assert_allclose(a.current_unsaturated_A, b.current_unsaturated_A, rtol=tol, atol=tol * limit)
+        np.testing.assert_array_equal(a.saturated, b.saturated)
+        assert a.n_active == b.n_active
+        envelope = design.for_n(3).model.state_scale
+        assert np.all(np.abs(fast.tick_rows - slow.tick_rows) <= tol * envelope)
+        assert np.all(np.abs(fast.state_vector() - slow.state_vector()) <= tol * fast.state_scale())
+        saturated += int(b.saturated.any())
+    assert saturated > 0, "the script reaches the current limit"

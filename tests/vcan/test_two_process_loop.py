@@ -74,6 +74,9 @@ VM_REALTIME_CONTROLLER = (
     "50",
     "--implausible-after",
     "25",
+    # designed for a command latency of one period, as tools/run_vcan_tier.py saves it (TIER_DESIGNS)
+    "--set",
+    "command_latency_s=0.02",
 )
 
 
