@@ -3,7 +3,8 @@
 Only the running tick is compiled (the healthy pattern unchanged since the last tick, at least
 one channel healthy): the re-initialisation after a pattern change and the all-out tick stay in
 Python, in :meth:`~hil.control.lqr.LqrLaw.step`. The kernel writes the law's arrays in place
-(it allocates four scratch vectors of at most 23 floats). ``tests/control/test_lqr.py`` holds it to the reference tick by tick.
+(it allocates four scratch vectors of at most 23 floats). ``tests/control/test_lqr.py`` holds it
+to the reference tick by tick.
 
 ``consts`` = ``[lever arm r [m/rad], prefilter gain, k_valve [m/A], current limit [A], d, n_d,
 stiffness (3) [N/m]]`` (:data:`N_CONSTS`); ``d`` and ``n_d`` as in
