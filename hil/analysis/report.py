@@ -250,21 +250,25 @@ def _img(path: Path, out: Path, alt: str) -> str:
 
 
 def paper_section(comp: _compare.Comparison, figures: dict[str, Path], out: Path) -> str:
-    """Paper scenario: ratio paper / none, best law, table, figures."""
-    ratio = comp.ratio("paper")
+    """Paper scenario: one row per law (whose, gains, prefilter), ratios vs none, best laws, figures."""
     best = comp.best_law()
-    ratios = {r.law: comp.ratio(r.law) for r in comp.runs if r.law != "none"}
+    family = comp.best_law(laws=_compare.PAPER_FAMILY)
     peak = {r.law: (r.metrics or {}).get("peak_force_spread_N") for r in comp.runs}
+    latency = comp.runs[0].latency_s if comp.runs else 0.0
     lines = [
         f"Scenario `paper` ({comp.description}), {comp.duration_s:g} s simulated per law, offline closed loop "
-        "(`hil.sim`: same laws and plant as the rig, no CAN).\n",
-        f"* **Paper law against none:** peak force spread {fmt(peak.get('none'))} N without synchronisation, "
-        f"{fmt(peak.get('paper'))} N with the paper's law: **{fmt(ratio, 3)} times smaller**.",
-        f"* **Best law** (smallest peak force spread among the laws that settle): **{best}** "
-        f"({fmt(peak.get(best) if best else None)} N).",
-        "* Ratio none / law of the peak spread: "
-        + ", ".join(f"{law} {fmt(v, 3)}" for law, v in ratios.items())
-        + ".\n",
+        f"(`hil compare`: same laws and plant as the rig, no CAN), the plant applying every command "
+        f"{latency * 1e6:g} us after its sample (the rig's command latency, which every design is checked for). "
+        "Each law runs with the 20 ms command prefilter and without it.\n",
+        f"* **The paper's law as written** (`paper`, scalar `k`): peak force spread {fmt(peak.get('paper'))} N "
+        f"against {fmt(peak.get('none'))} N without synchronisation, ratio {fmt(comp.ratio('paper'), 3)}: "
+        "inside the boundary layer the scalar `k` cancels (docs/controller.md s. 5a).",
+        f"* **Best of the paper's family** ({', '.join(_compare.PAPER_FAMILY)}): **{family}** "
+        f"({fmt(peak.get(family) if family else None)} N, ratio {fmt(comp.ratio(family) if family else None, 3)}).",
+        f"* **Best law**: **{best}** ({fmt(peak.get(best) if best else None)} N, ratio "
+        f"{fmt(comp.ratio(best) if best else None, 3)}).\n",
+        comp.reproduction_markdown(),
+        "Every metric, every row:\n",
         comp.markdown(),
         "Forces per channel without and with synchronisation (the paper's Fig. 3 and Fig. 4):\n",
         _img(figures["forces"], out, "channel forces, none vs paper"),
@@ -355,14 +359,15 @@ def sensitivity_section(results: Sequence[_sens.SweepResult], figure: Path, out:
             base = zero.metrics["peak_force_spread_N"] if zero and zero.metrics else None
             largest = max(p.value for p in ok)
             text = (
-                "* **Synchronising the attachment deflection** (`k_deflection`, the working extension, `k_s = 0`): "
+                "* **Synchronising the attachment deflection** (`k_deflection`, ours, not the paper's, `k_s = 0`): "
                 f"the peak spread goes from {fmt(base)} N at 0 to {fmt(best_peak)} N at k_deflection = "
                 f"{fmt(best.value)} (the smallest in this sweep); the largest value the coupled check accepts here "
                 f"is {fmt(largest)}"
             )
             if refused_kd:
                 text += (
-                    f"; refused (coupled loop unstable, reason in the table): {', '.join(fmt(v) for v in refused_kd)}"
+                    "; refused by the coupled check (unstable or too little actuator-gain margin, reason in "
+                    f"the table): {', '.join(fmt(v) for v in refused_kd)}"
                 )
             parts.append(text + ".")
     parts.append("")
@@ -411,9 +416,11 @@ def generate(
 
     log("comparison: paper scenario, all laws")
     t0 = time.perf_counter()
-    paper = _compare.compare_laws("paper", LAW_NAMES)
+    paper = _compare.compare_laws("paper", LAW_NAMES, prefilter_variants=True)
     paper_figs = {
-        "forces": _compare.plot_forces(paper, config.img_dir / "results-paper-forces.png"),
+        "forces": _compare.plot_forces(
+            paper, config.img_dir / "results-paper-forces.png", laws=("none", "paper", "paper-diag", "lqr")
+        ),
         "spread": _compare.plot_spread(paper, config.img_dir / "results-paper-spread.png"),
         "tracking": _compare.plot_tracking(paper, config.img_dir / "results-paper-tracking.png"),
     }

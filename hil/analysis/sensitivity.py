@@ -79,14 +79,14 @@ DEFAULT_SWEEPS: tuple[SweepSpec, ...] = (
         (0.0, 0.002, 0.005, 0.01, 0.02, 0.05),
         {},
         law="deflection",
-        label="switching gain h [A], boundary layer 0.01, k_deflection 500",
+        label="switching gain h [A], boundary layer 0.01, k_deflection 475",
     ),
     SweepSpec(
         "boundary_layer",
         (0.0, 0.003, 0.01, 0.03, 0.1),
         {},
         law="deflection",
-        label="boundary layer phi (0 = pure sign), h = 0.005 A, k_deflection 500",
+        label="boundary layer phi (0 = pure sign), h = 0.005 A, k_deflection 475",
     ),
 )
 """The sweeps of the results report (paper scenario), each on the law whose gain it is."""

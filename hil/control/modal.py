@@ -83,7 +83,7 @@ def default_modal_poles(A: FloatArray, integrator_pole: float, spool_pole: float
 
     The piston integrates flow (pole at 0) and the spool lag (``-1/tau``) are the
     two real open-loop poles; the hydraulic and structural pairs are kept where they
-    are (moving them made the coupled three-channel loop unstable, NOTES.md s.3).
+    are (moving them made the coupled three-channel loop unstable, docs/controller.md s. 2).
 
     Parameters
     ----------

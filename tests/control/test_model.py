@@ -33,7 +33,7 @@ def test_open_loop_poles_match_notes() -> None:
     params = RigParameters.paper()
     A, _, _ = channel_matrices(params.nominal_channel(), params.rudder, 3)
     poles = np.sort_complex(np.linalg.eigvals(A))
-    # NOTES.md s.3 with J_r/3: 0, -100, -312 +/- 1360j, -90 +/- 6564j.
+    # docs/controller.md s. 2 with J_r/3: 0, -100, -312 +/- 1360j, -90 +/- 6564j.
     expected = np.sort_complex(np.array([0, -100, -312 + 1360j, -312 - 1360j, -90 + 6564j, -90 - 6564j]))
     np.testing.assert_allclose(poles, expected, atol=2.0)
 

@@ -71,7 +71,7 @@ def test_scalar_k_closed_forms_equal_algebraic_solution(seed: int, k_s: float, h
     w = np.full(3, 1 / 3)
     out = np.zeros(3)
     if reading == "explicit":
-        z_explicit(s, w, h, k_s, out)  # NOTES.md closed form
+        z_explicit(s, w, h, k_s, out)  # the closed form of hil.control.sync_law's docstring
     else:
         z_literal(s, w, h, k_s, de @ d.K, out)
     np.testing.assert_allclose(out, z_ref, rtol=1e-9, atol=1e-12)

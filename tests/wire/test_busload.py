@@ -18,7 +18,7 @@ ROOT = Path(__file__).resolve().parents[2]
 
 @pytest.mark.parametrize(("n_bytes", "bits"), [(0, 55), (4, 95), (8, 135)])
 def test_classic_frame_bits_match_linux_length_h(n_bytes: int, bits: int) -> None:
-    # stuff(19 + 8n + 16) + 9 + 3 with stuff(b) = b + (b - 1) // 4 (NOTES.md section 2)
+    # stuff(19 + 8n + 16) + 9 + 3 with stuff(b) = b + (b - 1) // 4 (worst-case stuffing, docs/protocol.md)
     assert classic_frame_bits(n_bytes) == stuffed(19 + 8 * n_bytes + 16) + 12 == bits
 
 
