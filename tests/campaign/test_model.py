@@ -108,7 +108,9 @@ channel = [1, 2, 3]
     c = parse_campaign(text, source="<test>")
     assert [f.name for f in c.faults] == ["jam@ch1", "jam@ch2", "jam@ch3"]
     assert [f.channel for f in c.faults] == [1, 2, 3]
-    assert c.n_runs == 3 * 4  # every law by default
+    from hil.control.registry import LAW_NAMES
+
+    assert c.n_runs == 3 * len(LAW_NAMES)  # every law by default
 
 
 def test_plan_prints_runs_and_an_estimate(capsys: pytest.CaptureFixture[str]) -> None:
