@@ -87,3 +87,49 @@ def test_best_law_prefers_settled_runs_and_ratio() -> None:
     assert comparison.best_law() == "paper"  # force-eq is lower but never settles
     assert comparison.ratio("paper") == pytest.approx(4.0)
     assert comparison.ratio("missing") is None
+
+
+def test_the_latency_plant_applies_each_command_late() -> None:
+    from hil.analysis.compare import CommandLatencyPlant
+    from hil.params import RigParameters
+    from plant_emulator.model import ModelError, Plant
+
+    params = RigParameters.paper()
+    late = CommandLatencyPlant(params, latency_s=300e-6, period_s=1e-3)
+    plain = Plant(params)
+    late.reset()
+    plain.reset()
+    commands = [np.array([0.1, 0.12, 0.08]), np.array([-0.05, 0.0, 0.05]), np.array([0.2, 0.2, 0.2])]
+    previous = np.zeros(3)
+    for cmd in commands:
+        late.step(cmd, 1e-3)
+        plain.step(previous, 300e-6)  # the previous command until t_k + L, then this one
+        plain.step(cmd, 700e-6)
+        previous = cmd
+        np.testing.assert_array_equal(late.state_vector(), plain.state_vector())
+    # no latency: the plain plant
+    zero = CommandLatencyPlant(params, latency_s=0.0, period_s=1e-3)
+    zero.reset()
+    again = Plant(params)
+    again.reset()
+    zero.step(commands[0], 1e-3)
+    again.step(commands[0], 1e-3)
+    np.testing.assert_array_equal(zero.state_vector(), again.state_vector())
+    with pytest.raises(ModelError, match="whole number"):
+        CommandLatencyPlant(params, latency_s=250e-6, period_s=1e-3)
+
+
+def test_rows_state_whose_law_the_gains_and_the_prefilter() -> None:
+    comparison = compare_laws("paper", ["none", "paper-diag"], duration_s=0.03, prefilter_variants=True)
+    assert [(r.law, r.prefilter) for r in comparison.runs + comparison.variants] == [
+        ("none", "20 ms"),
+        ("paper-diag", "20 ms"),
+        ("none", "none"),
+        ("paper-diag", "none"),
+    ]
+    diag = comparison.run("paper-diag")
+    assert "k = diag(0, 0, 475, 0, 0, 0)" in diag.gains and "diagonal k" in diag.label
+    assert diag.latency_s == pytest.approx(300e-6)
+    table = comparison.reproduction_markdown()
+    assert table.count("| `paper-diag` |") == 2 and "ratio vs none" in table
+    assert comparison.ratio("paper-diag", prefilter=False) != comparison.ratio("paper-diag")
