@@ -69,7 +69,7 @@ def _build_rig(variant: str) -> tuple[Any, Any]:
 
     scenario = load_scenario("paper")
     period = scenario.control_period_s
-    law = design_law("paper", scenario.params, period, settings_for_law("paper", {"transport_delay_ticks": 1})).law
+    law = design_law("paper", scenario.params, period, settings_for_law("paper")).law
     channel = f"callgrind-{os.getpid()}"
     plant_cls = Plant if variant == "compiled" else plant_reference.ReferencePlant
     emulator = EmulatorNode(

@@ -46,8 +46,8 @@ CODEC = FrameCodec()
 def _law(realtime: bool) -> Any:
     params = RigParameters.paper()
     if realtime not in _DESIGNS:
-        settings = settings_for_law("paper", {"transport_delay_ticks": int(realtime)})
-        _DESIGNS[realtime] = design_law("paper", params, 1e-3, settings).design
+        # Both modes apply commands at the rig's command latency (hil.params.DEFAULT_COMMAND_LATENCY_S).
+        _DESIGNS[realtime] = design_law("paper", params, 1e-3, settings_for_law("paper")).design
     return make_law("paper", _DESIGNS[realtime])
 
 
