@@ -173,6 +173,60 @@ def plant_step(
 
 
 @kernel
+def plant_step_switching(
+    buf: FloatArray,
+    cur: int,
+    n: int,
+    mats_t: FloatArray,
+    io: FloatArray,
+    restart: bool,
+    currents_A: FloatArray,
+    starts: IntArray,
+    n_segments: int,
+) -> int:
+    """One step of :class:`~plant_emulator.model.Plant` whose currents switch at given substeps.
+
+    Segment ``s`` holds ``currents_A[s]`` over substeps ``starts[s]`` up to ``starts[s + 1]`` (the
+    last one up to ``n``): a command applied at the substep after its arrival (actuator
+    electronics), or a fixed command latency. Each segment is :func:`plant_step`'s input write
+    followed by :func:`rig_substeps`, so one segment gives :func:`plant_step`'s bits and ``m``
+    segments the bits of ``m`` calls of it on the same plant.
+
+    Parameters
+    ----------
+    buf, cur, n, mats_t, io, restart
+        As :func:`plant_step`.
+    currents_A : ndarray, shape (>= n_segments, 3)
+        Servo-valve currents [A] of each segment (null bias added here).
+    starts : ndarray of int64, shape (>= n_segments,)
+        First substep of each segment: ``starts[0] == 0``, non-decreasing, below ``n`` (checked by
+        :meth:`~plant_emulator.model.Plant.step_switching`); an empty segment is skipped.
+    n_segments : int
+        Segments used (the arrays may be longer: preallocated by the caller).
+
+    Returns
+    -------
+    int
+        The row holding the new state.
+    """
+    sup = io[IO_SUPPLY : IO_SUPPLY + 3]
+    sqn = io[IO_SQRT_NOMINAL : IO_SQRT_NOMINAL + 3]
+    first = restart
+    for s in range(n_segments):
+        end = starts[s + 1] if s + 1 < n_segments else n
+        length = end - starts[s]
+        if length <= 0:
+            continue
+        for row in range(2):
+            for k in range(3):
+                buf[_INPUT[row] + k] = currents_A[s, k] + io[IO_NULL_BIAS + k]
+            buf[_INPUT[row] + 3] = io[IO_TORQUE]
+        cur = rig_substeps(buf, cur, length, mats_t[0], mats_t[1], sup, sqn, first)
+        first = False
+    return cur
+
+
+@kernel
 def batch_substeps(
     buf: FloatArray,
     cur: int,
@@ -355,6 +409,17 @@ def warm_up() -> None:
     io[IO_SUPPLY : IO_SUPPLY + 3] = 1e7
     for restart in (True, False):
         plant_step(np.zeros(42), 0, 2, np.zeros((2, 24, 14)), io, restart, 0.0, 0.0, 0.0)
+        plant_step_switching(
+            np.zeros(42),
+            0,
+            2,
+            np.zeros((2, 24, 14)),
+            io,
+            restart,
+            np.zeros((2, 3)),
+            np.array([0, 1], dtype=np.int64),
+            2,
+        )
     n_rigs = GEMM_MIN_RIGS + 1
     bbuf = np.zeros((42, n_rigs))
     m = np.zeros((2, 14, 24))

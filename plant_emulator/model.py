@@ -27,6 +27,7 @@ configuration and cached.
 from __future__ import annotations
 
 import enum
+import itertools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -48,9 +49,19 @@ from hil.params import THETA_DOT as THETA_DOT
 from hil.params import VELOCITY as VELOCITY
 
 from .faults import FaultSet
-from .kernels import IO_NULL_BIAS, IO_SIZE, IO_SQRT_NOMINAL, IO_SUPPLY, IO_TORQUE, ensure_compiled, plant_step
+from .kernels import (
+    IO_NULL_BIAS,
+    IO_SIZE,
+    IO_SQRT_NOMINAL,
+    IO_SUPPLY,
+    IO_TORQUE,
+    ensure_compiled,
+    plant_step,
+    plant_step_switching,
+)
 
 FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.int64]
 
 #: Coarsest substep accepted [s]: small-signal errors stay near 1e-3 there (docs/model.md); a saturated
 #: orifice is wrong long before (use 100 us for that).
@@ -615,6 +626,71 @@ class Plant:
         self._history_valid = True
         self._advance(n, restart, c1, c2, c3)
         self._substeps += n
+
+    def step_switching(
+        self, currents_A: FloatArray, switch_substeps: IntArray, duration_s: float, n_segments: int | None = None
+    ) -> None:
+        """Advance ``duration_s`` with currents that switch at given substeps of the step.
+
+        Segment ``s`` holds ``currents_A[s]`` from substep ``switch_substeps[s]`` of the step to the next
+        segment's (the last one to the end): a command the actuator electronics apply at the substep after
+        its arrival, or a fixed command latency (``[previous, new]`` at ``[0, L]``). Faults are evaluated
+        once, at the start of the step, as in :meth:`step`. One segment gives :meth:`step`'s bits; ``m``
+        segments give the bits of ``m`` calls of :meth:`step` on a plant without faults.
+
+        Parameters
+        ----------
+        currents_A : ndarray, shape (m, 3)
+            Servo-valve currents [A] of each segment, float64.
+        switch_substeps : ndarray of int64, shape (m,)
+            First substep of each segment: ``0`` first, non-decreasing, each below the step's substeps
+            (equal ones make empty segments, skipped).
+        duration_s : float
+            Whole multiple of ``substep_s`` [s].
+        n_segments : int, optional
+            Use only the first ``n_segments`` rows (preallocated arrays); default all.
+
+        Raises
+        ------
+        ModelError
+            On a bad shape, a non-finite current or switch substeps out of order or range.
+        """
+        m = len(switch_substeps) if n_segments is None else n_segments
+        n = self.n_substeps(duration_s)
+        if not (
+            isinstance(currents_A, np.ndarray)
+            and currents_A.dtype == np.float64
+            and currents_A.ndim == 2
+            and currents_A.shape[1] == N_CHANNELS
+            and isinstance(switch_substeps, np.ndarray)
+            and switch_substeps.dtype == np.int64
+            and 1 <= m <= min(len(currents_A), len(switch_substeps))
+        ):
+            raise ModelError(
+                "step_switching needs currents_A float64 (m, 3) and switch_substeps int64 (m,) with m >= 1, got "
+                f"{getattr(currents_A, 'shape', None)}, {getattr(switch_substeps, 'dtype', None)} "
+                f"{getattr(switch_substeps, 'shape', None)}, n_segments {n_segments}"
+            )
+        starts = switch_substeps[:m]
+        bounds: list[int] = starts.tolist()  # a few Python ints: cheaper to check than numpy calls
+        if bounds[0] != 0 or bounds[-1] >= n or any(b < a for a, b in itertools.pairwise(bounds)):
+            raise ModelError(f"switch substeps must start at 0, not decrease and stay below {n}, got {bounds}")
+        if not math.isfinite(sum(currents_A[:m].ravel().tolist())):
+            raise ModelError(f"currents_A must be finite, got {currents_A[:m].tolist()}")
+        self._apply_faults()
+        restart = not self._history_valid
+        self._history_valid = True
+        self._advance_switching(n, restart, currents_A, starts, m)
+        self._substeps += n
+
+    def _advance_switching(
+        self, n: int, restart: bool, currents_A: FloatArray, starts: IntArray, n_segments: int
+    ) -> None:
+        """``n`` substeps in segments (compiled: :func:`plant_emulator.kernels.plant_step_switching`;
+        :class:`plant_emulator.reference.ReferencePlant` is the specification)."""
+        self._cur = plant_step_switching(
+            self._buf, self._cur, n, self._mats_t, self._io, restart, currents_A, starts, n_segments
+        )
 
     def _advance(self, n: int, restart: bool, c1: float, c2: float, c3: float) -> None:
         """``n`` substeps with currents ``c1..c3`` [A] held (compiled: :func:`plant_emulator.kernels.plant_step`;

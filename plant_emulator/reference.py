@@ -196,6 +196,25 @@ class ReferencePlant(Plant):
             self._buf, self._cur, n, self._step_a, self._step_b, self._supply, self._sqrt_nominal, restart
         )
 
+    def _advance_switching(
+        self, n: int, restart: bool, currents_A: FloatArray, starts: np.ndarray, n_segments: int
+    ) -> None:
+        """Segment by segment: the inputs written, then :func:`plant_substeps` over the segment's substeps."""
+        b1, b2, b3 = self._null_bias
+        bounds = [int(v) for v in starts[:n_segments]] + [n]
+        for s in range(n_segments):
+            length = bounds[s + 1] - bounds[s]
+            if length <= 0:
+                continue
+            c1, c2, c3 = currents_A[s].tolist()
+            currents = (c1 + b1, c2 + b2, c3 + b3)
+            for view in self._inputs:
+                view[:N_CHANNELS] = currents
+            self._cur = plant_substeps(
+                self._buf, self._cur, length, self._step_a, self._step_b, self._supply, self._sqrt_nominal, restart
+            )
+            restart = False
+
 
 class ReferenceBatchPlant(BatchPlant):
     """:class:`~plant_emulator.batch.BatchPlant` stepped by the numpy loop :func:`batch_substeps`."""
