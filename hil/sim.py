@@ -8,8 +8,12 @@ exactly as on the bus; a silenced channel's samples NaN, as the emulator sends
 them), each received at the sample time. The rig's
 :class:`~hil.runtime.health.ChannelHealthMonitor` judges that feedback, the law
 computes currents from it, failed channels are commanded to damping (as the
-controller's ``CmdMode`` does), and the plant integrates one control period with
-those currents held. Commands are never lost in process, so the actuator's command-timeout
+controller's ``CmdMode`` does), and the plant integrates one control period. With a command
+latency of ``L`` substeps (``command_latency_substeps``, the realtime rig's measured latency,
+:data:`hil.params.DEFAULT_COMMAND_LATENCY_S`) substeps ``0..L-1`` of period ``k`` hold the current
+computed from sample ``k-1`` and substeps ``L..`` the one computed from sample ``k``; ``L = 0``
+holds the new current over the whole period (no latency). Modes change at the period's start.
+Commands are never lost in process, so the actuator's command-timeout
 fail-safe (``FailSafeN``) stays clear; its low-supply flag is reported as the emulator does.
 
 Hooks let the wire layer be applied in process: ``measurement_filter(m, k)``
@@ -157,7 +161,8 @@ class TickRecord:
 
 @dataclass
 class SimResult:
-    """Sampled closed-loop signals; row ``j``: state at ``t_j``, current over ``[t_j, t_j+1)``.
+    """Sampled closed-loop signals; row ``j``: state at ``t_j``, the current computed from it (applied over
+    ``[t_j, t_j+1)``, or from ``L`` substeps after ``t_j`` with a command latency).
 
     Attributes
     ----------
@@ -310,6 +315,7 @@ def run_closed_loop(
     schedule: bool = True,
     supply_low_Pa: float = EmulatorConfig.supply_low_Pa,
     scenario_name: str = "",
+    command_latency_substeps: int = 0,
 ) -> SimResult:
     """Run ``law`` against ``plant`` for ``duration_s`` with the node loop's timing and health monitor.
 
@@ -343,15 +349,30 @@ def run_closed_loop(
         ``FbSpoolStatus.SupplyLowN`` is reported below this supply pressure [Pa] (the emulator's threshold).
     scenario_name : str
         Recorded in the result.
+    command_latency_substeps : int
+        Plant substeps from a sample to the command computed from it being applied (``0 <= L <``
+        substeps per period): period ``k`` holds the previous command over its first ``L`` substeps
+        (docs/model.md, "Command latency"). 0: the whole period holds the new command.
 
     Raises
     ------
     SimError
-        If the plant state becomes non-finite, or the DBC gives no feedback schedule.
+        If the plant state becomes non-finite, the DBC gives no feedback schedule, or the command
+        latency is not a whole number of substeps inside one period.
     """
     n_ticks = round(duration_s / control_period_s)
     if n_ticks < 1:
         raise SimError(f"duration {duration_s} s is shorter than one control period {control_period_s} s")
+    latency = command_latency_substeps
+    per_period = _substeps_per_period(plant, control_period_s)
+    if isinstance(latency, bool) or not isinstance(latency, int) or not 0 <= latency < per_period:
+        raise SimError(
+            f"command latency must be a whole number of substeps in 0..{per_period - 1} (one period is "
+            f"{per_period} substeps of {plant.substep_s * 1e6:g} us), got {latency!r}"
+        )
+    # Period k: [command of sample k-1, command of sample k] from substeps [0, L].
+    segments = np.zeros((2, N_CHANNELS))
+    switch_at = np.array([0, latency], dtype=np.int64)
     measure = measure or ideal_measure(plant.faults)
     if schedule:
         periods, phases = feedback_schedule(control_period_s)
@@ -423,7 +444,12 @@ def run_closed_loop(
         if on_tick is not None:
             on_tick(TickRecord(k, tk, ref, state, m, fb, monitor.states.copy(), out, cmd, law, plant))
         if k < n - 1:
-            plant.step(cmd, control_period_s)
+            if latency:
+                segments[1] = cmd
+                plant.step_switching(segments, switch_at, control_period_s)
+                segments[0] = cmd
+            else:
+                plant.step(cmd, control_period_s)
     return SimResult(
         law=law.name,
         scenario=scenario_name,
@@ -440,6 +466,16 @@ def run_closed_loop(
         healthy=health_mask,
         health_events=list(monitor.events),
     )
+
+
+def _substeps_per_period(plant: Plant, control_period_s: float) -> int:
+    """Plant substeps in one control period (SimError unless whole)."""
+    from plant_emulator.model import ModelError
+
+    try:
+        return plant.n_substeps(control_period_s)
+    except ModelError as exc:
+        raise SimError(str(exc)) from exc
 
 
 @dataclass(frozen=True)
@@ -508,6 +544,7 @@ def run_scenario(
     command_filter: CommandFilter | None = None,
     on_tick: Callable[[TickRecord], None] | None = None,
     health: HealthSettings | None = None,
+    command_latency_substeps: int = 0,
 ) -> tuple[SimResult, ControllerDesign]:
     """Build plant, sensors, design and law from a scenario and run :func:`run_closed_loop`.
 
@@ -525,7 +562,7 @@ def run_scenario(
         Faults added to the scenario's (e.g. a ``SensorBias``).
     design : ControllerDesign, optional
         Reuse a design (its settings win over ``overrides``).
-    measurement_filter, command_filter, on_tick, health
+    measurement_filter, command_filter, on_tick, health, command_latency_substeps
         Passed to :func:`run_closed_loop`.
 
     Returns
@@ -558,5 +595,6 @@ def run_scenario(
         on_tick=on_tick,
         health=health,
         scenario_name=setup.name,
+        command_latency_substeps=command_latency_substeps,
     )
     return result, design

@@ -37,6 +37,9 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     parser.add_argument("--csv", type=Path, default=None, help="write the sampled signals here")
     parser.add_argument("--metrics", type=Path, default=None, help="write the metrics JSON here")
     parser.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a controller setting")
+    from plant_emulator.latency import add_command_latency_argument
+
+    add_command_latency_argument(parser, what="as the realtime rig applies commands")
     from hil.telemetry.sinks import add_rerun_argument
 
     add_rerun_argument(parser)
@@ -46,6 +49,7 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
 def run(args: argparse.Namespace) -> int:
     from hil.scenario import ScenarioError
     from hil.sim import SimError, run_scenario
+    from plant_emulator.latency import resolve_command_latency
 
     recorder = _Recorder.start(args)
     try:
@@ -56,6 +60,7 @@ def run(args: argparse.Namespace) -> int:
             duration_s=args.duration,
             overrides=parse_assignments(args.set),
             on_tick=recorder.on_tick if recorder is not None else None,
+            command_latency_substeps=resolve_command_latency(args.command_latency),
         )
     except (DesignError, SettingsError, UnknownLawError, SimError, ScenarioError) as exc:
         print(f"hil sim: {exc}", file=sys.stderr)
