@@ -22,6 +22,7 @@ from hil.node_cli import (
 )
 from hil.telemetry.sinks import add_rerun_argument
 from hil.wire.bus import BusUnavailableError, add_bus_arguments, open_bus
+from plant_emulator.latency import add_command_latency_argument, resolve_command_latency
 from plant_emulator.model import ModelError, Plant
 from plant_emulator.node import EmulatorConfig, EmulatorNode, EmulatorSummary
 from plant_emulator.sensors import SensorModel
@@ -48,6 +49,9 @@ def build_parser() -> argparse.ArgumentParser:
         "(docs/model.md)",
     )
     parser.add_argument("--failsafe-ticks", type=int, default=3, help="periods without valid commands before damping")
+    add_command_latency_argument(
+        parser, what="lockstep only (realtime applies each command at the substep after its arrival)"
+    )
     parser.add_argument("--truth", type=Path, default=None, help="truth CSV (default: <run-dir>/truth.csv)")
     parser.add_argument("--no-truth", action="store_true", help="do not write the truth CSV")
     parser.add_argument(
@@ -86,6 +90,8 @@ def summary_dict(summary: EmulatorSummary) -> dict[str, Any]:
         "lockstep_timeouts": summary.lockstep_timeouts,
         "replayed_ticks": summary.replayed_ticks,
         "held_ticks": summary.held_ticks,
+        "command_latency_us": summary.command_latency.summary_us(),
+        "commands_applied": summary.command_latency.count,
     }
 
 
@@ -101,6 +107,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         plant, sensors = plant_and_sensors(setup, args.substep)
     except ModelError as exc:
         return fail("plant-emulator", SetupError(f"--substep {args.substep:g}: {exc}"))
+    latency = resolve_command_latency(args.command_latency, args.substep)
+    per_period = plant.n_substeps(period)
+    if latency >= per_period:
+        return fail(
+            "plant-emulator",
+            SetupError(f"--command-latency {latency}: must be below the {per_period} substeps of one period"),
+        )
     try:
         bus = open_bus(args, default_interface="virtual", default_channel="rudder-hil")
     except BusUnavailableError as exc:
@@ -114,6 +127,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         duration_s=None if args.forever or args.lockstep else setup.duration_s,
         failsafe_ticks=args.failsafe_ticks,
         idle_exit_s=args.idle_exit,
+        command_latency_substeps=latency,
     )
     node = EmulatorNode(
         bus,

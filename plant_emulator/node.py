@@ -1,25 +1,31 @@
 """The plant emulator as a CAN node: it plays the actuator electronics of the three EHAs.
 
-Every tick it takes the latest valid command frames, checks them (E2E through the
-codec), applies the currents and modes, samples the sensors, sends the feedback frames
-the DBC schedules for that tick, and integrates the plant over one control period. One
-tick body (:meth:`EmulatorNode.tick`) on the skeleton's pluggable clock (:mod:`hil.rig.node`):
+At the deadline of tick k it takes the valid command frames received in period k-1 (checked,
+E2E, through the codec), integrates that period with each current command applied from the
+plant substep after its receive time (as a servo amplifier applies a command when the frame
+arrives), writes the period's truth row, supervises period k (fail-safe, modes), samples the
+sensors at t_k and sends the feedback frames the DBC schedules for that tick. So the command
+computed from the feedback of t_k acts on the plant a few hundred microseconds after t_k (the
+*command latency*, measured per command and reported), not one whole period later. One tick
+body (:meth:`EmulatorNode.tick`) on the skeleton's pluggable clock (:mod:`hil.rig.node`):
 
 * **realtime**: its own fixed-rate clock, holding the last valid command, like hardware.
-  Real actuator electronics never stall, an emulator on a loaded host does: the periods an
-  overrun skipped are *replayed* (as many as half the stall's time allows), each with the commands whose
-  receive times fall before its deadline, its fail-safe supervision and its truth row, but
-  without sensor frames (they would arrive late). So a stall of the emulator costs the
-  controller feedback, as a bus drop-out would, and never feeds the plant a command held
-  far longer than it was valid;
+  Real actuator electronics never stall, an emulator on a loaded host does: the ticks an
+  overrun skipped are *replayed* (as many as half the stall's time allows), each closing its
+  period with the commands whose receive times fall in it, its fail-safe supervision and its
+  truth row, but without sensor frames (they would arrive late). So a stall of the emulator
+  costs the controller feedback, as a bus drop-out would, and never feeds the plant a command
+  held far longer than it was valid;
 * **lockstep**: one period per ``SimStep(k)`` from the controller, answered by the
-  feedback of tick k+1 and ``SimAck(k+1)``. A step that does not come within the
-  timeout is reported (log line and heartbeat fault code), never a silent hang.
+  feedback of tick k+1 and ``SimAck(k+1)``; the command latency is a fixed number of
+  substeps (``command_latency_substeps``, the semantics of ``hil sim``: docs/model.md), so a
+  lockstep run is deterministic and equals ``hil sim`` bit for bit. A step that does not come
+  within the timeout is reported (log line and heartbeat fault code), never a silent hang.
 
 Fail-safe: when no valid current command has arrived for ``failsafe_ticks`` periods
-(default 3) every channel goes to damping (valve centred, bypass open) and says so in
-``FbForce.FailSafeN`` and ``FbSpoolStatus.CmdTimeoutN``; it leaves fail-safe only on
-valid commands again.
+(default 3) every channel goes to damping (valve centred, bypass open) for the next period
+and says so in ``FbForce.FailSafeN`` and ``FbSpoolStatus.CmdTimeoutN``; it leaves fail-safe
+only on valid commands again, at the next period boundary. Modes also change at period boundaries.
 """
 
 from __future__ import annotations
@@ -35,7 +41,7 @@ import can
 import numpy as np
 
 from hil.params import N_CHANNELS
-from hil.rig.clock import TickTiming
+from hil.rig.clock import LatencyHistogram, TickTiming
 from hil.rig.frames import (
     FEEDBACK_ORDER,
     MODE_ACTIVE,
@@ -105,6 +111,10 @@ class EmulatorConfig:
         command, counted.
     replay_time_fraction : float
         The replay may take this fraction of the stall's wall time (below 1, so that it converges).
+    command_latency_substeps : int
+        Lockstep: plant substeps from a sample to the command computed from it being applied (period k
+        holds the previous command over its first ones), as ``hil sim`` models it. Realtime applies each
+        command at the substep after its arrival instead, and measures the latency.
     """
 
     control_period_s: float = 1e-3
@@ -118,12 +128,15 @@ class EmulatorConfig:
     max_rx_per_tick: int = 64
     max_replay_ticks: int = 1000
     replay_time_fraction: float = 0.5
+    command_latency_substeps: int = 0
 
     def __post_init__(self) -> None:
         if not 0 < self.replay_time_fraction < 1:
             raise ValueError(f"replay_time_fraction must be in (0, 1), got {self.replay_time_fraction}")
         if self.max_replay_ticks < 0:
             raise ValueError(f"max_replay_ticks must be >= 0, got {self.max_replay_ticks}")
+        if isinstance(self.command_latency_substeps, bool) or self.command_latency_substeps < 0:
+            raise ValueError(f"command_latency_substeps must be >= 0, got {self.command_latency_substeps!r}")
 
 
 @dataclass
@@ -140,12 +153,16 @@ class EmulatorSummary(NodeSummary):
     held_ticks: int = 0
     """Skipped periods not replayed (beyond ``max_replay_ticks``, which is 0 on one clock with the controller,
     or the replay's time budget): passed in one step with the held command."""
+    command_latency: LatencyHistogram = dataclasses.field(default_factory=LatencyHistogram)
+    """Per applied current command: the feedback sample it follows (the last one sent before it arrived)
+    to its application at the plant [s]. Realtime: measured; lockstep: the fixed latency."""
 
     def format(self) -> str:
         rejected = {k: v for k, v in self.frames.items() if k not in ("ok", "skipped") and v}
         lines = [
             f"plant emulator stopped after {self.ticks} ticks: {self.stop_reason}",
             self.timing.format(),
+            _latency_line(self.command_latency),
             f"  frames: ok {self.frames.get('ok', 0)}, rejected {sum(rejected.values())} "
             f"{rejected if rejected else ''}".rstrip(),
             f"  fail-safe entries {self.failsafe_entries}, exits {self.failsafe_exits}"
@@ -162,6 +179,17 @@ class EmulatorSummary(NodeSummary):
             f"  periods passed with the held command (not replayed) {self.held_ticks}" if self.held_ticks else "",
         ]
         return "\n".join(line for line in lines if line)  # the counts that are 0 leave no blank line
+
+
+def _latency_line(h: LatencyHistogram) -> str:
+    """The summary's command latency line ("" before any command)."""
+    if not h.count:
+        return ""
+    u = h.summary_us()
+    return (
+        f"  command latency (feedback sample -> applied at the plant) p50 {u['p50']:.0f} us  p99 {u['p99']:.0f} us  "
+        f"max {u['max']:.0f} us  ({h.count} commands)"
+    )
 
 
 class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
@@ -219,17 +247,39 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
         self._modes_seen: tuple[ChannelMode, ...] = ()
         self._raw_seen: list[int] = []
         self._row: np.ndarray | None = None
+        self._substep_s = plant.substep_s
+        self._period_substeps = plant.n_substeps(self.config.control_period_s)
+        if self.config.command_latency_substeps >= self._period_substeps:
+            raise ValueError(
+                f"command_latency_substeps must be below the {self._period_substeps} substeps of a period, "
+                f"got {self.config.command_latency_substeps}"
+            )
+        # The period being closed: segment 0 holds the current held from the last period, then one
+        # segment per command, from the substep after its arrival (at most one per frame read).
+        n_max = self.config.max_rx_per_tick + 1
+        self._segments = np.zeros((n_max, N_CHANNELS))
+        self._switch_at = np.zeros(n_max, dtype=np.int64)
+        self._n_segments = 1
+        self._period_current = np.zeros(N_CHANNELS)  # the current a period ended with (truth, telemetry)
+        self._sample: PlantState | None = None  # the state sampled at the last tick: its period's truth row
+        self._latency_s = math.nan  # of the last command placed in the period being closed
+        # The last two feedback samples sent (bus clock: the sample's tick time, when the frames went).
+        self._sent_sample_s = self._sent_before_sample_s = math.nan
+        self._sent_at_s = math.inf
         if telemetry is not None:
             self._bind_telemetry_row(telemetry.schema)
 
     # ------------------------------------------------------------------ per tick
-    def _drain(self, received_before_s: float = math.inf) -> None:
+    def _drain(self, received_before_s: float = math.inf, period_start_s: float | None = None) -> None:
         """Take the waiting frames, at most ``max_rx_per_tick`` (a flood waits for the next tick, counted).
 
         With ``received_before_s`` (bus clock) only those the bus received before it: the first later
-        one is kept for the next call (a replayed period must not see its successors' commands).
+        one is kept for the next call (a period must not see its successors' commands). With
+        ``period_start_s`` (bus clock) each current command is also placed in the period being closed,
+        at the substep after its receive time (:meth:`_arrive`).
         """
         accept, take, poll = self.commands.accept, self.rx.take, self.io.poll
+        place = period_start_s is not None
         for _ in range(self.config.max_rx_per_tick):
             msg = self._next_frame if self._next_frame is not None else poll()
             if msg is None:
@@ -241,11 +291,64 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
             frame = take(msg)
             if frame is not None:
                 accept(frame, msg.timestamp)
+                if place and frame[0] == "CmdCurrent":
+                    self._arrive(msg.timestamp, period_start_s, frame[1])  # type: ignore[arg-type]
         self.summary.rx_budget_exhausted += 1
 
-    def _replay_skipped(self, tt: TickTiming) -> None:
-        """The periods an overrun skipped, as an emulator on time would have run them (see the module
-        docstring): commands received before each one's deadline, supervision, truth row, integration.
+    def _begin_period(self) -> None:
+        """The period being closed starts with the current held from the last one (segment 0)."""
+        np.copyto(self._segments[0], self.applied_current_A)
+        self._n_segments = 1
+
+    def _arrive(self, received_s: float, period_start_s: float, current_A: FloatArray) -> None:
+        """A valid current command received at ``received_s`` (bus clock) in the period starting at
+        ``period_start_s``: applied from the substep after it (the next period's start if that is past
+        the period's end), and its latency measured from the last feedback sample sent before it."""
+        h, n = self._substep_s, self._period_substeps
+        at = min(max(0, math.ceil((received_s - period_start_s) / h - 1e-9)), n)
+        if self.fail_safe[0]:
+            return  # fail-safe holds the valves centred for the period: the command only counts as fresh
+        sample_s = self._sent_sample_s if received_s >= self._sent_at_s else self._sent_before_sample_s
+        if sample_s == sample_s:
+            self._latency_s = period_start_s + at * h - sample_s
+            self.summary.command_latency.add(self._latency_s)
+        if at >= n:
+            return  # applied from the next period's start: it is the command held over that one
+        i = self._n_segments
+        if i >= len(self._switch_at):
+            return  # more commands than the receive budget allows: the latest ones win at the boundary
+        if at == self._switch_at[i - 1] and i > 1:
+            i -= 1  # two commands in one substep: the later one holds it
+        self._segments[i] = current_A
+        self._switch_at[i] = at
+        self._n_segments = i + 1
+
+    def _close_period(self, tick: int, *, last: bool = False) -> bool:
+        """Tick ``tick``'s work once its frames are in: period ``tick - 1`` integrated with the commands
+        placed in it, its truth row, then the supervision of period ``tick``. False at the run length
+        or when it is the ``last`` (the period is integrated, the tick is not run)."""
+        if tick > 0:
+            if self.fail_safe[0]:
+                self._period_current[:] = 0.0
+                self.plant.step(self._period_current, self.config.control_period_s)
+            elif self._n_segments == 1:
+                np.copyto(self._period_current, self._segments[0])
+                self.plant.step(self._period_current, self.config.control_period_s)
+            else:
+                n = self._n_segments
+                np.copyto(self._period_current, self._segments[n - 1])
+                self.plant.step_switching(self._segments, self._switch_at, self.config.control_period_s, n)
+            self._record(tick - 1)
+        fresh = self.commands.take_fresh()
+        if last or self.reached_duration(tick):
+            return False
+        self._apply_commands(tick, fresh)
+        return True
+
+    def _replay_skipped(self, tt: TickTiming) -> bool:
+        """The ticks an overrun skipped, as an emulator on time would have run them (see the module
+        docstring): each closes its period with the commands received in it (supervision, truth row,
+        integration), without sensor frames. False if the run length was reached.
 
         The replay may take half the stall's length (``replay_time_fraction``): on a host so slow that
         a period costs more than half a period to replay, the rest passes in one step with the held
@@ -258,24 +361,40 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
         # Bus receive times are wall-clock (python-can: time.time() or the kernel's stamp), deadlines
         # perf_counter: map one onto the other now, which also follows a step of the wall clock.
         bus_minus_perf = time.time() - perf()
-        first = tt.deadline_s - skipped * period  # deadline of the first skipped period
+        first = tt.deadline_s - skipped * period  # deadline of the first skipped tick
         now = self.replay_clock
         budget_end = now() + cfg.replay_time_fraction * skipped * period
         replayed = 0
-        total = self._total
-        while replayed < limit and now() < budget_end and (total is None or self._ticks_done < total):
+        while replayed < limit and now() < budget_end:
             tick = self._ticks_done
-            self._drain(bus_minus_perf + first + replayed * period)
-            self._apply_commands(tick, self.commands.take_fresh())
-            self._record_and_integrate(tick)
+            deadline = bus_minus_perf + first + replayed * period
+            self._begin_period()
+            self._drain(deadline, deadline - period)
+            if not self._close_period(tick):
+                s.replayed_ticks += replayed
+                return False
+            self._take_sample(self.plant.state)  # for the period's truth row: no frames sent
             self._ticks_done += 1
             replayed += 1
         s.replayed_ticks += replayed
+        total = self._total
         held = skipped - replayed if total is None else min(skipped - replayed, total - self._ticks_done)
         if held > 0:
-            self.plant.step(self.applied_current_A, period * held)
+            # The first held period starts at the last tick run: it closes with its row, on the held
+            # command; the others pass in one step and leave no rows (their ticks were not run).
+            np.copyto(self._period_current, self.applied_current_A)
+            self.plant.step(self._period_current, period)
+            self._record(self._ticks_done - 1)
+            if held > 1:
+                self.plant.step(self._period_current, period * (held - 1))
             self._ticks_done += held
             s.held_ticks += held
+            # Held periods count neither for nor against the command timeout: their commands are not
+            # looked at (on one clock with the controller the stall was the host's, and the controller
+            # held its command over it too); supervision goes on from the next period's frames.
+            self._last_command_tick += held
+            self._sample = None  # the period before the next tick starts at a tick not run: no row
+        return True
 
     def _event(self, tick: int, text: str, error: bool = False) -> None:
         self.log(f"plant emulator: tick {tick}: {text}")
@@ -366,30 +485,44 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
             buffer[:] = values
             self._send(kernel_message(kernel, buffer))
 
-    def _sample_and_send(self, tick: int, state: PlantState | None = None) -> None:
-        """Read the sensors at t_k and send the feedback frames due at tick k (``state``: the plant's now)."""
-        if state is None:
-            state = self.plant.state
-        self._send_feedback(tick, self.sensors.measure(state, tick * self.config.control_period_s), state)
+    def _take_sample(self, state: PlantState) -> None:
+        """``state`` (the plant's now, t_k) is the sample of tick k: its truth row is written when period k
+        is closed; the telemetry row's raw state is copied now (the plant moves on before the row goes)."""
+        self._sample = state
+        if self._row is not None:
+            self.plant.copy_state_into(self._state_view)
 
-    def _record_and_integrate(self, tick: int, state: PlantState | None = None) -> None:
-        """Truth row and telemetry of t_k, then integrate to t_k+1 with the applied currents.
+    def _sample_and_send(self, tick: int, sample_s: float = math.nan) -> None:
+        """Read the sensors at t_k and send the feedback frames due at tick k.
 
-        ``state``: the plant's state now, when the caller has it already.
+        ``sample_s``: the tick's time on the bus clock, from which the latency of the commands that
+        arrive after these frames is measured (NaN in lockstep, whose latency is fixed).
         """
+        state = self.plant.state
+        self._take_sample(state)
+        self._send_feedback(tick, self.sensors.measure(state, tick * self.config.control_period_s), state)
+        self._sent_before_sample_s = self._sent_sample_s
+        self._sent_sample_s, self._sent_at_s = sample_s, time.time()
+
+    def _record(self, tick: int) -> None:
+        """Truth row and telemetry of period ``tick`` once it is integrated: the state sampled at its start,
+        the current it ended with, modes and fail-safe of the period, the command latency seen in it."""
+        state = self._sample
         if state is None:
-            state = self.plant.state
+            return
         modes = self._raw_modes(state.mode)
         if self.truth is not None:
-            self.truth.write(tick, state, self.applied_current_A, modes, self.fail_safe, tick - self._last_command_tick)
+            self.truth.write(tick, state, self._period_current, modes, self.fail_safe, tick - self._last_command_tick)
         if self.telemetry is not None and self._row is not None:
-            self._fill_row(modes)
+            c1, c2, c3 = self._period_current.tolist()
+            m1, m2, m3 = modes
+            self._tick_pack(c1, c2, c3, m1, m2, m3, len(self.plant.faults.faults), self._latency_s)
             self.telemetry.push(tick, tick * self.config.control_period_s, self._row)
-        self.plant.step(self.applied_current_A, self.config.control_period_s)
+        self._latency_s = math.nan
 
     def _bind_telemetry_row(self, schema: TelemetrySchema) -> None:
         """The row holds the raw state and the tick's scalars; the publisher derives forces and the rest
-        (:class:`hil.telemetry.schema.PlantDerivation`), so a tick stores 21 numbers in two calls."""
+        (:class:`hil.telemetry.schema.PlantDerivation`), so a tick stores 22 numbers in two calls."""
         from hil.telemetry.schema import PLANT_TICK_SERIES
 
         row = np.full(schema.n_fields, np.nan)
@@ -398,12 +531,6 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
         self._row = row
         self._state_view = row[schema.input_slice("state")]
         self._tick_pack = schema.packer(PLANT_TICK_SERIES, row)
-
-    def _fill_row(self, modes: list[int]) -> None:
-        self.plant.copy_state_into(self._state_view)
-        c1, c2, c3 = self.applied_current_A.tolist()
-        m1, m2, m3 = modes
-        self._tick_pack(c1, c2, c3, m1, m2, m3, len(self.plant.faults.faults))
 
     # ------------------------------------------------------------------ the run
     def make_clock(self) -> NodeClock:
@@ -425,7 +552,11 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
         self._skipped_past_end = 0
         self._ticks_done = 0
         self.fail_safe[:] = True
+        self.applied_current_A[:] = 0.0
         self._last_command_tick = -cfg.failsafe_ticks
+        self._sample = None
+        self._sent_sample_s = self._sent_before_sample_s = math.nan
+        self._sent_at_s = math.inf
 
     def start_realtime(self, *, replay_overruns: bool = True) -> None:
         """Prepare the realtime tick, for a runner that brings its own clock.
@@ -442,6 +573,7 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
         """A lockstep reset: plant, commands and supervision to tick 0, then tick 0's feedback."""
         self.plant.reset()
         self.fail_safe[:] = False
+        self.applied_current_A[:] = 0.0
         self.commands = Commands()
         self._last_command_tick = 0
         self._ticks_done = 0
@@ -459,40 +591,88 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
         self._send(self.tx.message("HeartbeatAct", heartbeat))
 
     def tick(self, tt: TickTiming) -> bool:
-        """One period of the actuator electronics. Returns False when the run should end.
+        """One tick of the actuator electronics. Returns False when the run should end.
 
-        Realtime, the tick reads its frames and, like hardware, samples and sends its sensors at
-        the tick (so the loop has one period of transport delay); periods an overrun skipped are
-        replayed first. Lockstep, the clock has read the frames up to ``SimStep(k)``, and the step's
-        answer is the feedback of tick k+1, then ``SimAck(k+1)`` (the clock's hand-over).
+        Realtime, at the deadline of tick k the tick reads the frames received in period k-1 (since
+        the deadline before), integrates that period with each current command applied from the
+        substep after its receive time (as actuator electronics do), writes the period's truth row,
+        supervises (fail-safe, modes) for period k, and samples and sends the sensors at t_k; ticks
+        an overrun skipped are replayed first. Lockstep, the clock has read the frames up to
+        ``SimStep(k)``: the tick supervises period k, integrates it with the previous command over
+        its first ``command_latency_substeps`` substeps and the new one after, and answers with the
+        feedback of tick k+1, then ``SimAck(k+1)`` (the clock's hand-over).
         """
         s, perf = self.summary, time.perf_counter
-        if tt.skipped:
-            # Periods missed before this tick (an overrun) still pass for the plant, replayed with the
-            # commands of their time: plant time stays wall time and ticks stay aligned.
-            self._replay_skipped(tt)
-        if self.reached_duration(self._ticks_done):
-            s.ticks = self._ticks_done  # with the periods replayed or held just now
-            return self._run_length_reached(tt)
-        tick = self._ticks_done
-        t0 = perf()
-        if self._reads_frames:
-            self._drain()
-        t1 = perf()
-        self._apply_commands(tick, self.commands.take_fresh())
-        state = self.plant.state  # t_k: sampled for the sensors and for the truth row alike
         hand_over = self._hand_over
         if hand_over is None:
-            self._sample_and_send(tick, state)
-        self._record_and_integrate(tick, state)
-        if hand_over is not None:
-            self._sample_and_send(tick + 1)  # CAN keeps the order: the feedback, then SimAck(k+1)
-            hand_over(tick)
+            return self._realtime_tick(tt)
+        if self.reached_duration(self._ticks_done):
+            s.ticks = self._ticks_done
+            return self._run_length_reached(tt)
+        tick = self._ticks_done
+        t1 = perf()
+        self._lockstep_period(tick)
+        self._sample_and_send(tick + 1)  # CAN keeps the order: the feedback, then SimAck(k+1)
+        hand_over(tick)
+        t2 = perf()
+        self._ticks_done += 1
+        self._account(tt.lateness_s, tt.waited_s, t2 - t1)
+        s.ticks = self._ticks_done
+        return True
+
+    def _realtime_tick(self, tt: TickTiming) -> bool:
+        s, perf = self.summary, time.perf_counter
+        if tt.skipped and not self._replay_skipped(tt):
+            s.ticks = self._ticks_done
+            return self._run_length_reached(tt)
+        tick = self._ticks_done
+        period = self.config.control_period_s
+        t0 = perf()
+        bus_minus_perf = time.time() - t0
+        deadline = bus_minus_perf + tt.deadline_s  # tick k's deadline on the bus clock
+        self._begin_period()
+        if self._reads_frames:
+            self._drain(deadline, deadline - period if tick > 0 else None)
+        t1 = perf()
+        if not self._close_period(tick):
+            s.ticks = self._ticks_done
+            return self._run_length_reached(tt)
+        self._sample_and_send(tick, deadline)
         t2 = perf()
         self._ticks_done += 1
         self._account(tt.lateness_s, (t1 - t0) + tt.waited_s, t2 - t1)
         s.ticks = self._ticks_done
         return True
+
+    def close_at(self, tt: TickTiming) -> None:
+        """The run ends at ``tt``'s deadline (for a runner that brings its own clock and stops there): the
+        period since the last tick closes with the commands received in it and its truth row; nothing is
+        sampled or sent, and the tick is not counted."""
+        tick = self._ticks_done
+        deadline = time.time() - time.perf_counter() + tt.deadline_s
+        self._begin_period()
+        self._drain(deadline, deadline - self.config.control_period_s if tick > 0 else None)
+        self._close_period(tick, last=True)
+
+    def _lockstep_period(self, tick: int) -> None:
+        """Lockstep period ``tick``: supervision with the commands that came before ``SimStep(tick)``, then
+        the period with the fixed command latency (the semantics of ``hil sim``), its truth row."""
+        previous = self._segments[0]
+        np.copyto(previous, self.applied_current_A)
+        fresh = self.commands.take_fresh()
+        self._apply_commands(tick, fresh)
+        latency = self.config.command_latency_substeps
+        np.copyto(self._period_current, self.applied_current_A)
+        if latency == 0 or self.fail_safe[0]:
+            self.plant.step(self._period_current, self.config.control_period_s)
+        else:
+            np.copyto(self._segments[1], self._period_current)
+            self._switch_at[0], self._switch_at[1] = 0, latency
+            self.plant.step_switching(self._segments, self._switch_at, self.config.control_period_s, 2)
+        if fresh and not self.fail_safe[0]:
+            self._latency_s = latency * self._substep_s
+            self.summary.command_latency.add(self._latency_s)
+        self._record(tick)
 
     realtime_tick = tick
     """The tick, for a runner that brings its own realtime clock."""

@@ -51,6 +51,11 @@ def register(subparsers: Any) -> None:
         help="open the Rerun viewer at the end (auto: when a display exists)",
     )
     add_controller_arguments(parser)
+    from plant_emulator.latency import add_command_latency_argument
+
+    add_command_latency_argument(
+        parser, what="--lockstep only, given to the emulator (realtime applies each command on arrival and measures)"
+    )
     add_rerun_argument(parser)
     parser.set_defaults(func=run)
 
@@ -145,6 +150,8 @@ def _run_two_processes(args: argparse.Namespace, name: str, run_dir: Path) -> in
     ]
     if args.lockstep:
         emulator_cmd += ["--idle-exit", "3"]
+        if args.command_latency is not None:
+            emulator_cmd += ["--command-latency", str(args.command_latency)]
     else:
         emulator_cmd.append("--forever")
     controller_cmd = [

@@ -40,6 +40,7 @@ def run_together(controller: ControllerNode, emulator: EmulatorNode, *, spin_s: 
             tt = wait_next()
             if controller.reached_duration(tt.tick):
                 controller.realtime_tick(tt)  # records the stop reason
+                emulator.close_at(tt)  # the last period's commands act on the plant and it has its truth row
                 break
             if not emulator.realtime_tick(tt):
                 controller.summary.stop_reason = emulator.summary.stop_reason

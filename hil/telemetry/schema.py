@@ -556,6 +556,7 @@ PLANT_TICK_SERIES: tuple[str, ...] = (
     *(f"current_{n}" for n in range(1, N_CHANNELS + 1)),
     *(f"mode_{n}" for n in range(1, N_CHANNELS + 1)),
     "faults_active",
+    "command_latency",
 )
 
 
@@ -564,9 +565,11 @@ def plant_schema() -> TelemetrySchema:
 
     Columns (push SI values; display unit in brackets):
 
-    - ``current_1..3`` [mA]: the servo currents applied (A in); ``mode_1..3``: channel mode
-      as the DBC's raw value; ``faults_active``: injected faults active now. The emulator
-      stores these (:data:`PLANT_TICK_SERIES`) and the raw ``state`` vector every tick.
+    - ``current_1..3`` [mA]: the servo currents applied (A in; the current the period ended
+      with); ``mode_1..3``: channel mode as the DBC's raw value; ``faults_active``: injected
+      faults active now; ``command_latency`` [us] (s in): feedback sample -> the period's
+      command applied at the plant (NaN: no command in the period). The emulator stores these
+      (:data:`PLANT_TICK_SERIES`) and the raw ``state`` vector every tick.
     - derived by the publisher (:class:`PlantDerivation`): ``rudder_truth`` [deg],
       ``force_1..3``, ``force_spread`` [N]; ``position_1..3`` [mm]; ``pressure_1..3`` [bar];
       ``spool_1..3`` [um].
@@ -578,6 +581,17 @@ def plant_schema() -> TelemetrySchema:
     series += _per_channel("mode", "/plant/channel_mode", "", 1.0, "health", "mode{n}", src, "channel_mode")
     series.append(
         Series("faults_active", "/plant/faults_active", "", "faults active", "health", labels={"source": src})
+    )
+    series.append(
+        Series(
+            "command_latency",
+            "/loop/command_latency",
+            "us",
+            "command latency",
+            "loop",
+            scale=1e6,
+            labels={"source": src, "quantity": "command_latency"},
+        )
     )
     series.append(
         Series(

@@ -22,3 +22,15 @@ def test_a_bad_substep_is_refused_in_one_line(
     assert main(["--scenario", "paper", "--rerun", "none", *argv]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("plant-emulator: --substep") and message in err and "\n" not in err
+
+
+def test_a_command_latency_of_a_period_or_more_is_refused(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["--scenario", "paper", "--rerun", "none", "--lockstep", "--command-latency", "10"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "--command-latency 10" in err and "below the 10 substeps" in err and "\n" not in err
+
+
+def test_a_negative_command_latency_is_a_usage_error(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exc:
+        main(["--command-latency", "-1"])
+    assert exc.value.code == 2 and "must be >= 0 substeps" in capsys.readouterr().err

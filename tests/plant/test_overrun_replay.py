@@ -1,4 +1,5 @@
-"""An emulator overrun replays the skipped periods with the commands of their time.
+"""An emulator overrun replays the skipped periods with the commands of their time; on time, each
+command acts from the plant substep after its arrival.
 
 Real actuator electronics never stall; an emulator on a loaded host does. Seen in the VM tier:
 the emulator went 340 ms without a tick while holding the first command of a step (0.22 A), the
@@ -108,19 +109,20 @@ def test_skipped_periods_get_the_commands_received_before_their_deadlines(tmp_pa
     tick(node, 0)
     # The emulator stalls until tick 6. One command arrives in each of the periods before ticks 2,
     # 3 and 4 (two before tick 3: the later one counts), then none: the controller stalled too.
-    bus.receive(command(codec, 0.02), T0 + 1.5 * PERIOD)
-    bus.receive(command(codec, 0.025), T0 + 2.2 * PERIOD)
-    bus.receive(command(codec, 0.03), T0 + 2.7 * PERIOD)
-    bus.receive(command(codec, 0.04), T0 + 3.9 * PERIOD)
+    bus.receive(command(codec, 0.02), T0 + 1.53 * PERIOD)
+    bus.receive(command(codec, 0.025), T0 + 2.23 * PERIOD)
+    bus.receive(command(codec, 0.03), T0 + 2.73 * PERIOD)
+    bus.receive(command(codec, 0.04), T0 + 3.87 * PERIOD)
     tick(node, 6, skipped=5)
-    truth = rows(path)  # written row by row, unbuffered
-    assert [int(r["tick"]) for r in truth] == list(range(7)), "every period has its truth row"
-    # Tick 1 (deadline T0 + P) had no new command: tick 0's held; ticks 2-4 each the latest before them.
-    assert [r["i1"] for r in truth[:5]] == pytest.approx([0.01, 0.01, 0.02, 0.03, 0.04], abs=1e-5)
-    assert [int(r["cmd_age"]) for r in truth] == [0, 1, 0, 0, 0, 1, 2]
-    assert [int(r["fail_safe1"]) for r in truth] == [0] * 7
+    truth = rows(path)  # written row by row, unbuffered, as each period closes
+    assert [int(r["tick"]) for r in truth] == list(range(6)), "every period closed has its truth row"
+    # Period 0 had no new command: tick 0's held; periods 1-3 each end on the latest received in them.
+    assert [r["i1"] for r in truth] == pytest.approx([0.01, 0.02, 0.03, 0.04, 0.04, 0.04], abs=1e-5)
+    assert [int(r["cmd_age"]) for r in truth] == [0, 1, 0, 0, 0, 1]
+    assert [int(r["fail_safe1"]) for r in truth] == [0] * 6
     assert node.summary.replayed_ticks == 5 and node.summary.held_ticks == 0
     tick(node, 7)
+    tick(node, 8)
     assert int(rows(path)[-1]["fail_safe1"]) == 1, "3 periods after the last command: fail-safe, on time"
 
 
@@ -130,9 +132,9 @@ def test_a_frame_due_later_waits_for_its_period(tmp_path: Path) -> None:
     codec = FrameCodec()
     bus.receive(command(codec, 0.01), T0 - 0.5 * PERIOD)
     tick(node, 0)
-    bus.receive(command(codec, 0.05), T0 + 2.5 * PERIOD)  # after tick 2's deadline: it is tick 3's
+    bus.receive(command(codec, 0.05), T0 + 2.53 * PERIOD)  # after tick 2's deadline: it is tick 3's
     tick(node, 3, skipped=2)
-    assert [r["i1"] for r in rows(path)] == pytest.approx([0.01, 0.01, 0.01, 0.05], abs=1e-5)
+    assert [r["i1"] for r in rows(path)] == pytest.approx([0.01, 0.01, 0.05], abs=1e-5)
     node.finish()
     assert node.summary.frames["ok"] == 2
 
@@ -144,14 +146,15 @@ def test_the_replayed_plant_matches_an_emulator_that_was_on_time(tmp_path: Path)
     stalled, bus_b, path_b = make_node(tmp_path, "stalled")
     currents = [0.05, -0.02, 0.03, 0.0, 0.01, 0.02]
     for k, current in enumerate(currents):
-        bus_a.receive(command(codec_a, current), T0 + (k - 0.5) * PERIOD)
-        bus_b.receive(command(codec_b, current), T0 + (k - 0.5) * PERIOD)
+        # off the substep boundaries: the bus and perf clocks are mapped to about a microsecond
+        bus_a.receive(command(codec_a, current), T0 + (k - 0.47) * PERIOD)
+        bus_b.receive(command(codec_b, current), T0 + (k - 0.47) * PERIOD)
         tick(on_time, k)
         if k == 0:
             tick(stalled, 0)
     tick(stalled, 5, skipped=4)
     a, b = rows(path_a), rows(path_b)
-    assert len(a) == len(b) == 6
+    assert len(a) == len(b) == 5
     for key in ("theta", "x1", "F1", "F2", "i1", "i2", "cmd_age"):
         np.testing.assert_allclose([r[key] for r in b], [r[key] for r in a], rtol=0, atol=1e-12, err_msg=key)
 
@@ -162,7 +165,7 @@ def test_beyond_the_replay_limit_the_rest_passes_with_the_held_command(tmp_path:
     bus.receive(command(codec, 0.01), T0 - 0.5 * PERIOD)
     tick(node, 0)
     tick(node, 60, skipped=59)  # 59 ms: far more time than 2 periods take to replay
-    assert [int(r["tick"]) for r in rows(path)] == [0, 1, 2, 60], "2 periods replayed, 57 held in one step"
+    assert [int(r["tick"]) for r in rows(path)] == [0, 1, 2], "2 periods replayed, 57 held: the first has its row"
     assert node.summary.replayed_ticks == 2 and node.summary.held_ticks == 57
 
 
@@ -177,7 +180,7 @@ def test_a_replay_takes_at_most_half_the_stall(tmp_path: Path) -> None:
     s = node.summary
     # Half of the 5-period stall is 2.5 periods of replay: 2 periods fit, 3 pass on the held command.
     assert (s.replayed_ticks, s.held_ticks) == (2, 3)
-    assert len(rows(path)) == 2 + s.replayed_ticks
+    assert len(rows(path)) == 1 + s.replayed_ticks, "the replayed periods' rows and the first held one's"
 
 
 def test_a_replay_stops_at_the_run_length(tmp_path: Path) -> None:
@@ -195,5 +198,31 @@ def test_periods_held_past_the_run_length_are_not_played(tmp_path: Path) -> None
     plant_time_s = node.plant.time_s
     assert not node.realtime_tick(TickTiming(6, T0 + 6 * PERIOD, 0.0, 5)), "the run is over after tick 2"
     assert node.summary.held_ticks == 2 and node.summary.ticks == 3
-    assert node.plant.time_s - plant_time_s == pytest.approx(2 * PERIOD, abs=1e-12), "held to the end, not past it"
-    assert [int(r["tick"]) for r in rows(path)] == [0]
+    assert node.plant.time_s - plant_time_s == pytest.approx(3 * PERIOD, abs=1e-12), "to the end, not past it"
+    assert [int(r["tick"]) for r in rows(path)] == [0], "tick 0's period closes with its row, the held ones none"
+
+
+def test_a_command_acts_from_the_substep_after_its_arrival(tmp_path: Path) -> None:
+    """On time: the plant equals one stepped by hand with each command from the substep after its receive
+    time (plain steps give the same bits), and the measured latency is that substep's time after the sample."""
+    t0 = time.perf_counter() + 100.0  # deadlines after the sends' wall-clock stamps: latencies are the scripted ones
+    node, bus, _ = make_node(tmp_path, "arrival", failsafe_ticks=100)
+    codec = FrameCodec()
+    bus.receive(command(codec, 0.01), t0 - 0.5 * PERIOD)
+    assert node.realtime_tick(TickTiming(0, t0, 0.0, 0))
+    bus.receive(command(codec, 0.03), t0 + 0.23 * PERIOD)  # substep 2.3: applied from substep 3
+    bus.receive(command(codec, -0.02), t0 + 0.55 * PERIOD)  # substep 5.5: from substep 6
+    assert node.realtime_tick(TickTiming(1, t0 + PERIOD, 0.0, 0))
+    bus.receive(command(codec, 0.015), t0 + 1.95 * PERIOD)  # substep 9.5: from the next period's start
+    assert node.realtime_tick(TickTiming(2, t0 + 2 * PERIOD, 0.0, 0))
+    assert node.realtime_tick(TickTiming(3, t0 + 3 * PERIOD, 0.0, 0))
+    # The commands as the wire carries them (17-bit currents, 1e-5 A steps).
+    by_hand = Plant(RigParameters.paper())
+    h = by_hand.substep_s
+    for current, substeps in ((0.01, 3), (0.03, 3), (-0.02, 4), (-0.02, 10), (0.015, 10)):
+        by_hand.step(np.full(3, round(current / 1e-5) * 1e-5), substeps * h)
+    np.testing.assert_array_equal(node.plant.state_vector(), by_hand.state_vector())
+    latency = node.summary.command_latency
+    assert latency.count == 3
+    assert latency.percentile_s(0) == pytest.approx(3 * h, abs=2e-6)
+    assert latency.max_s == pytest.approx(10 * h, abs=2e-6), "a command at the period's end acts a period late"

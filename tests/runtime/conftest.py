@@ -73,6 +73,7 @@ def make_rig(
     reference: Any = None,
     health: HealthSettings | None = None,
     seed: int = 1,
+    command_latency_substeps: int = 0,
 ) -> Rig:
     params = params or RigParameters.paper()
     channel = f"rt-test-{next(_channels)}"
@@ -82,7 +83,13 @@ def make_rig(
         buses[1],
         Plant(params, faults=faults),
         SensorModel(params, SensorConfig.ideal(), seed, faults=faults),
-        EmulatorConfig(lockstep=lockstep, idle_exit_s=2.0, spin_s=0.0, duration_s=None if lockstep else duration_s),
+        EmulatorConfig(
+            lockstep=lockstep,
+            idle_exit_s=2.0,
+            spin_s=0.0,
+            duration_s=None if lockstep else duration_s,
+            command_latency_substeps=command_latency_substeps,
+        ),
         truth=TruthWriter(truth),
         log=lambda s: None,
     )

@@ -371,14 +371,15 @@ def test_emulator_telemetry_row_decodes_to_its_truth_rows(rigs: Any) -> None:
         currents = np.array([0.010, 0.012, 0.008]) * (tick >= 5)
         rig.buses[0].send(codec.encode_message("CmdCurrent", current_values(currents)))
         rig.buses[0].send(codec.encode_message("CmdMode", mode_values([0, 0, 1 if tick >= 40 else 0])))
-        emu.realtime_tick(TickTiming(tick, 0.0, 0.0, 0))
+        emu.realtime_tick(TickTiming(tick, time.perf_counter(), 0.0, 0))  # the frames came before its deadline
     emu.finish()
     rows = buf.drain()
     values = rows.values.copy()
     assert schema.derive is not None
     schema.derive(schema, values)
     truth_rows = truth(rig)
-    assert len(rows) == 60 and np.array_equal(rows.ticks, truth_rows["tick"].astype(int))
+    # A period's row goes when the period closes: 60 ticks close 59 periods.
+    assert len(rows) == 59 and np.array_equal(rows.ticks, truth_rows["tick"].astype(int))
     for stem, column in (
         ("force", "F"),
         ("position", "x"),
@@ -419,7 +420,7 @@ def test_drain_reads_at_most_its_budget_and_says_how_many(rigs: Any) -> None:
     for _ in range(rig.emulator.config.max_rx_per_tick + 5):
         rig.buses[0].send(codec.encode_message("HeartbeatCtrl", heartbeat_values("Ctrl", 0, 0, codec)))
     rig.emulator.start_realtime()
-    rig.emulator.realtime_tick(TickTiming(0, 0.0, 0.0, 0))
+    rig.emulator.realtime_tick(TickTiming(0, time.perf_counter(), 0.0, 0))
     assert rig.emulator.summary.rx_budget_exhausted == 1
-    rig.emulator.realtime_tick(TickTiming(1, 0.0, 0.0, 0))
+    rig.emulator.realtime_tick(TickTiming(1, time.perf_counter(), 0.0, 0))
     assert rig.emulator.summary.rx_budget_exhausted == 1

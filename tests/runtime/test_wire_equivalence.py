@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pytest
 
 from hil.params import RigParameters
 from hil.reference import Step
@@ -22,7 +23,7 @@ def read_truth(path: Path) -> dict[str, np.ndarray]:
     return {k: np.array([float(r[k]) for r in rows]) for k in rows[0]}
 
 
-def simulate_like_the_wire(law_name: str, duration_s: float, reference: Any) -> Any:
+def simulate_like_the_wire(law_name: str, duration_s: float, reference: Any, command_latency_substeps: int = 0) -> Any:
     from tests.runtime.conftest import law
 
     params = RigParameters.paper()
@@ -37,6 +38,7 @@ def simulate_like_the_wire(law_name: str, duration_s: float, reference: Any) -> 
         measure=sensors.measure,
         measurement_filter=wire.measurement,
         command_filter=wire.command,
+        command_latency_substeps=command_latency_substeps,
     )
 
 
@@ -68,3 +70,24 @@ def test_without_quantisation_the_sim_differs(rigs: Any) -> None:
         Plant(params), law("paper"), reference, duration_s=0.1, control_period_s=1e-3, measure=sensors.measure
     )
     assert np.abs(wire["i1"] - plain.current[: len(wire["i1"]), 0]).max() > 1e-7
+
+
+def test_lockstep_with_a_command_latency_equals_sim_with_it_to_the_bit(rigs: Any) -> None:
+    """The emulator's fixed lockstep latency is ``hil sim``'s: the same plant steps, the same bits; and the
+    latency shows (the zero-latency simulation differs)."""
+    reference = Step(0.05, 0.01)
+    rig = rigs(duration_s=0.15, reference=reference, command_latency_substeps=3)
+    rig.run_lockstep()
+    wire = read_truth(rig.truth_path)
+    sim = simulate_like_the_wire("paper", 0.15, reference, command_latency_substeps=3)
+    n = len(wire["t"])
+    assert n == 150
+    for column, values in (("theta", sim.theta), ("x1", sim.position[:, 0]), ("xv2", sim.spool[:, 1])):
+        np.testing.assert_array_equal(wire[column], values[:n], err_msg=column)
+    for i in range(3):
+        np.testing.assert_array_equal(wire[f"F{i + 1}"], sim.force[:n, i])
+        np.testing.assert_array_equal(wire[f"i{i + 1}"], sim.current[:n, i])
+    latency = rig.emulator.summary.command_latency
+    assert latency.count == n and latency.max_s == pytest.approx(3e-4, abs=1e-12)
+    no_latency = simulate_like_the_wire("paper", 0.15, reference)
+    assert np.abs(wire["xv1"] - no_latency.spool[:n, 0]).max() > 1e-9

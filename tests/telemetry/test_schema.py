@@ -178,7 +178,7 @@ def test_plant_derivation_gives_exactly_the_plants_own_values() -> None:
     params = RigParameters.paper()
     plant = Plant(params)
     schema = pickle.loads(pickle.dumps(plant_schema()))
-    assert schema.contiguous(PLANT_TICK_SERIES).stop - schema.contiguous(PLANT_TICK_SERIES).start == 7
+    assert schema.contiguous(PLANT_TICK_SERIES).stop - schema.contiguous(PLANT_TICK_SERIES).start == 8
     rows, states = [], []
     for k in range(40):
         plant.step(np.array([0.01, 0.012, 0.008]) * np.sin(k / 5.0), 1e-3)
@@ -211,9 +211,9 @@ def test_packer_stores_a_contiguous_block_of_the_row_and_refuses_anything_else()
 
     schema = plant_schema()
     row = np.zeros(schema.n_fields)
-    schema.packer(PLANT_TICK_SERIES, row)(1.0, 2.0, 3.0, 0, 1, 2, 4)
-    np.testing.assert_array_equal(row[schema.contiguous(PLANT_TICK_SERIES)], [1, 2, 3, 0, 1, 2, 4])
-    assert np.count_nonzero(row) == 6
+    schema.packer(PLANT_TICK_SERIES, row)(1.0, 2.0, 3.0, 0, 1, 2, 4, 3e-4)
+    np.testing.assert_array_equal(row[schema.contiguous(PLANT_TICK_SERIES)], [1, 2, 3, 0, 1, 2, 4, 3e-4])
+    assert np.count_nonzero(row) == 7
     with pytest.raises(SchemaError, match="not contiguous"):
         schema.packer(["current_1", "mode_1"], row)
     with pytest.raises(ValueError, match="contiguous float64 row"):
