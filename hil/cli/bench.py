@@ -24,7 +24,7 @@ import timeit
 from pathlib import Path
 from typing import Any
 
-from hil.rig.clock import FixedRateClock, LoopTiming
+from hil.rig.clock import FixedRateClock, LatencyHistogram, LoopTiming
 
 
 def register(subparsers: Any) -> None:
@@ -213,6 +213,7 @@ def run_loop(args: argparse.Namespace) -> int:
     compile_s = hil.jit.warm_up()  # every kernel imported so far, before any clock starts
     rounds = [args.duration] if args.no_floor else round_lengths(args.duration, args.round_s)
     rig_ctrl, rig_emu, floor = LoopTiming.new(), LoopTiming.new(), LoopTiming.new()
+    latency = LatencyHistogram()  # feedback sample -> command applied at the plant, every round
     rss: list[tuple[float, float]] = [(0.0, process.memory_info().rss / 2**20)]
     sys.setswitchinterval(2e-4)
     hygiene = apply_hygiene(freeze_gc=True, fifo_priority=args.fifo, cpu=args.cpu)
@@ -234,6 +235,7 @@ def run_loop(args: argparse.Namespace) -> int:
             controller, emulator = rig_round(round_s)
             merge_timing(rig_ctrl, controller.summary.timing)
             merge_timing(rig_emu, emulator.summary.timing)
+            latency.merge(emulator.summary.command_latency)
             gc.collect()  # the round's nodes, outside any timed loop (the collector is off inside)
             gc.freeze()
             if not args.no_floor:
@@ -260,6 +262,8 @@ def run_loop(args: argparse.Namespace) -> int:
         "round_s": rounds[0],
         "controller": summary,
         "emulator": rig_emu.summary(),
+        "command_latency_us": latency.summary_us(),
+        "commands_applied": latency.count,
         "floor": None if args.no_floor else floor.summary(),
         "floor_ratio": None if args.no_floor else floor_ratios(rig_ctrl, floor),
         "law_step_us": law_step,
@@ -300,6 +304,11 @@ def run_loop(args: argparse.Namespace) -> int:
     print(
         f"  emulator compute p50 {result['emulator']['compute_us']['p50']:.1f} us, "
         f"p99 {result['emulator']['compute_us']['p99']:.1f} us"
+    )
+    lat = result["command_latency_us"]
+    print(
+        f"  command latency (feedback sample -> applied at the plant): p50 {lat['p50']:.0f} us, "
+        f"p99 {lat['p99']:.0f} us, max {lat['max']:.0f} us over {latency.count} commands"
     )
     print(f"  overruns {c['overruns']} of {c['ticks']} ticks ({c['overrun_pct']:.3f}%)")
     if result["floor"] is not None:

@@ -38,6 +38,15 @@ class LatencyHistogram:
         if seconds > self.max_s:
             self.max_s = seconds
 
+    def merge(self, other: LatencyHistogram) -> None:
+        """Add ``other``'s samples (bin by bin; same range)."""
+        if other.max_us != self.max_us:
+            raise ValueError(f"histograms of different ranges ({self.max_us} and {other.max_us} us)")
+        self._bins = [x + y for x, y in zip(self._bins, other._bins, strict=True)]
+        self.count += other.count
+        self.total_s += other.total_s
+        self.max_s = max(self.max_s, other.max_s)
+
     def percentile_s(self, q: float) -> float:
         """The ``q``-th percentile (0..100) [s], to 1 us (NaN when empty)."""
         if self.count == 0:
@@ -68,6 +77,19 @@ class TickTiming:
     skipped: int
     waited_s: float = 0.0
     """Lockstep: how long the clock waited for the peer's step or answer [s] (0 in realtime)."""
+
+
+def phased_deadline(event_s: float, phase_s: float, period_s: float, now_s: float) -> float:
+    """The first deadline ``phase_s`` after an event of a periodic peer (``event_s + phase_s + m period_s``,
+    the smallest one after ``now_s``), all on one clock [s]: so a node ticks a fixed time after its peer
+    sends (the controller after the actuators' feedback: the command latency is that phase plus its
+    compute, not a random share of a period)."""
+    if not period_s > 0:
+        raise ValueError(f"period must be > 0 s, got {period_s}")
+    first = event_s + phase_s
+    if first <= now_s:
+        first += (int((now_s - first) / period_s) + 1) * period_s
+    return first
 
 
 class FixedRateClock:

@@ -294,14 +294,25 @@ class RealtimeClock:
         Spin before each deadline [s].
     start_up : callable, optional
         What the node waits for before tick 0 (the controller: the actuators' first feedback).
+    first_deadline : callable, optional
+        Tick 0's deadline (perf_counter s) once started (the controller: phased after the actuators'
+        feedback); None or returning None: now.
     """
 
     reads_frames = True
     hand_over: Callable[[int], None] | None = None
 
-    def __init__(self, period_s: float, *, spin_s: float, start_up: Callable[[], None] | None = None) -> None:
+    def __init__(
+        self,
+        period_s: float,
+        *,
+        spin_s: float,
+        start_up: Callable[[], None] | None = None,
+        first_deadline: Callable[[], float | None] | None = None,
+    ) -> None:
         self.fixed_rate = FixedRateClock(period_s, spin_s=spin_s)
         self._start_up = start_up
+        self._first_deadline = first_deadline
         self.wait_next: Callable[[], TickTiming] = self.fixed_rate.wait_next  # no call in between
 
     @property
@@ -317,7 +328,7 @@ class RealtimeClock:
             self._start_up()
 
     def begin(self) -> None:
-        self.fixed_rate.start()
+        self.fixed_rate.start(None if self._first_deadline is None else self._first_deadline())
 
 
 class LockstepLeader:

@@ -23,7 +23,7 @@ import numpy as np
 
 from hil.control.laws import ControlLaw, LawInputs, LawOutputs
 from hil.params import N_CHANNELS, RigParameters
-from hil.rig.clock import TickTiming
+from hil.rig.clock import TickTiming, phased_deadline
 from hil.rig.frames import (
     MODE_ACTIVE,
     MODE_DAMPING,
@@ -81,6 +81,11 @@ class ControllerConfig:
         Sent in ``SimStep`` so both nodes can check they play the same scenario.
     spin_s : float
         Spin before each deadline [s] (0 in threads that share a process).
+    feedback_phase_s : float, optional
+        Realtime on its own clock: tick this long after the actuators' every-tick feedback arrives (the
+        deadlines are phased on the first complete feedback's receive time), so a command follows its
+        feedback by this phase plus the tick's compute (docs/architecture.md, "Timing"); None: deadlines
+        from the start, unphased.
     health : HealthSettings
         Channel health thresholds.
     """
@@ -93,6 +98,7 @@ class ControllerConfig:
     stop_after_all_failed_s: float | None = 0.5
     scenario_id: int = 0
     spin_s: float = 200e-6
+    feedback_phase_s: float | None = 150e-6
     max_rx_per_tick: int = 64
     health: HealthSettings = field(default_factory=HealthSettings)
 
@@ -220,6 +226,7 @@ class ControllerNode(RigNode[ControllerConfig, ControllerSummary]):
             self._bind_telemetry_row(telemetry.schema)
         self._all_failed_limit: int | None = None
         self._all_failed_for = 0
+        self._feedback_seen_s = math.nan  # bus clock: the last force feedback before tick 0
 
     # ------------------------------------------------------------------ control
     def readmit(self, channel: int) -> None:
@@ -325,7 +332,23 @@ class ControllerNode(RigNode[ControllerConfig, ControllerSummary]):
             return LockstepLeader(
                 self, self.feedback, scenario_id=cfg.scenario_id, startup_timeout_s=cfg.startup_timeout_s
             )
-        return RealtimeClock(cfg.control_period_s, spin_s=cfg.spin_s, start_up=self._wait_for_feedback)
+        return RealtimeClock(
+            cfg.control_period_s,
+            spin_s=cfg.spin_s,
+            start_up=self._wait_for_feedback,
+            first_deadline=None if cfg.feedback_phase_s is None else self._phased_first_deadline,
+        )
+
+    def _phased_first_deadline(self) -> float | None:
+        """Tick 0's deadline: ``feedback_phase_s`` after the last force feedback's arrival, on the actuators'
+        period grid (None without one: now)."""
+        received = self._feedback_seen_s
+        phase = self.config.feedback_phase_s
+        if received != received or phase is None:
+            return None
+        now = time.perf_counter()
+        arrived = received - (time.time() - now)  # bus clock (wall) -> perf_counter
+        return phased_deadline(arrived, phase, self.config.control_period_s, now)
 
     def prepare(self) -> None:
         """Tick 0 next: supervision starts, run length and the all-failed limit from the config."""
@@ -369,6 +392,7 @@ class ControllerNode(RigNode[ControllerConfig, ControllerSummary]):
         # sending) is stale: read it all now, so tick 0 sees this period's feedback and not a backlog
         # that mixes old samples with new ones. Decoded, so the E2E counters stay in step.
         self.summary.stale_at_start = drain(self.io.poll, self.rx, self.feedback.accept, STALE_FLUSH_LIMIT)
+        self._feedback_seen_s = self.feedback.force_time_s  # the actuators' send time, to phase on
 
     def tick(self, tt: TickTiming) -> bool:
         """The controller's one tick: feedback in, health, law, commands out, telemetry.

@@ -2,10 +2,15 @@
 
 Two realtime loops in two Python threads fight for the GIL (a spinning thread holds it
 for a whole switch interval); on the in-process ``virtual`` bus both nodes therefore tick
-from one fixed-rate clock: first the emulator (commands in, sensors out, integrate), then
-the controller (feedback in, law, commands out). The controller's command of tick k is
-applied by the emulator from tick k+1: one period of transport delay, as on a real rig.
-Over SocketCAN the two nodes are separate processes and keep their own clocks.
+from one fixed-rate clock: first the emulator (the last period closed with the commands
+received in it, sensors sampled and sent), then at once the controller (feedback in, law,
+command out). That order is the controller's phase: it ticks right after the feedback is sent,
+so its command of tick k reaches the emulator a few hundred microseconds after t_k, and the
+emulator applies it from the plant substep after that receive time (in period k, when it
+closes the period at tick k+1): the command latency, measured per command, not one period.
+Over SocketCAN the two nodes are separate processes and keep their own clocks; the controller
+phases its deadlines ``feedback_phase_s`` after the actuators' feedback
+(:class:`~hil.runtime.controller_node.ControllerConfig`).
 
 Both nodes' tick bodies are the ones they run on their own clocks (:mod:`hil.rig.node`);
 only the clock is shared.

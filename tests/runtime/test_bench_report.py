@@ -100,3 +100,7 @@ def test_bench_loop_reports_the_rig_the_floor_and_the_law_step_in_one_run(tmp_pa
     assert 0 < result["floor"]["ticks"] <= 200
     assert {"overrun_rate", "wake_lateness_p99", "within_floor"} <= set(result["floor_ratio"])
     assert result["law_step_us"]["kernel"] > 0 and result["law_step_us"]["reference"] > 0
+    # Every command the plant applied has its latency: after a feedback sample, at a substep boundary.
+    assert 0 < result["commands_applied"] <= result["emulator"]["ticks"]
+    assert {"p50", "p99", "max"} <= set(result["command_latency_us"])
+    assert 0 < result["command_latency_us"]["p50"] <= result["command_latency_us"]["max"]

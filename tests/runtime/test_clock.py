@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from typing import Any
 
 import numpy as np
 import pytest
@@ -48,3 +49,49 @@ def test_deadlines_are_absolute_and_overruns_skip_instead_of_bursting() -> None:
 def test_bad_period_is_refused() -> None:
     with pytest.raises(ValueError, match="period"):
         FixedRateClock(0.0)
+
+
+def test_a_phased_deadline_follows_the_peers_event_on_its_period_grid() -> None:
+    from hil.rig.clock import phased_deadline
+
+    assert phased_deadline(10.0, 150e-6, 1e-3, now_s=9.0) == 10.0 + 150e-6
+    late = phased_deadline(10.0, 150e-6, 1e-3, now_s=10.0123)
+    assert 10.0123 < late <= 10.0133
+    assert (late - 10.000150) / 1e-3 == pytest.approx(round((late - 10.000150) / 1e-3), abs=1e-6)
+    with pytest.raises(ValueError, match="period must be > 0"):
+        phased_deadline(0.0, 0.0, 0.0, 0.0)
+
+
+def test_the_controller_ticks_its_phase_after_the_actuators_feedback(rigs: Any) -> None:
+    """Realtime on its own clock: tick 0's deadline is feedback_phase_s after the force feedback arrived
+    (on the actuators' period grid), not wherever the controller happened to start."""
+    import time
+
+    from hil.rig.clock import TickTiming
+
+    rig = rigs(lockstep=False, duration_s=None)
+    rig.emulator.start_realtime()
+    before_s = time.perf_counter()
+    rig.emulator.realtime_tick(TickTiming(0, before_s, 0.0, 0))  # the feedback is sent in this tick
+    after_s = time.perf_counter()
+    clock = rig.controller.make_clock()
+    clock.start()  # reads the feedback
+    clock.begin()
+    t0 = clock.fixed_rate._t0  # type: ignore[attr-defined]
+    phase, period = rig.controller.config.feedback_phase_s, rig.controller.config.control_period_s
+    assert phase is not None and t0 > after_s
+    sent_s = t0 - phase - round((t0 - phase - after_s) / period) * period  # the send time it phased on
+    assert before_s - 1e-5 <= sent_s <= after_s + 1e-5, (before_s, sent_s, after_s)
+
+
+def test_merged_histograms_hold_both_sets_of_samples() -> None:
+    a, b = LatencyHistogram(max_us=1000), LatencyHistogram(max_us=1000)
+    for us in (100, 200, 300):
+        a.add(us * 1e-6)
+    for us in (400, 900):
+        b.add(us * 1e-6)
+    a.merge(b)
+    assert a.count == 5 and a.max_s == 900e-6
+    assert a.percentile_s(50) == pytest.approx(300e-6) and a.percentile_s(100) == pytest.approx(900e-6)
+    with pytest.raises(ValueError, match="different ranges"):
+        a.merge(LatencyHistogram(max_us=10))
