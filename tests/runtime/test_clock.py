@@ -77,7 +77,7 @@ def test_the_controller_ticks_its_phase_after_the_actuators_feedback(rigs: Any) 
     clock = rig.controller.make_clock()
     clock.start()  # reads the feedback
     clock.begin()
-    t0 = clock.fixed_rate._t0  # type: ignore[attr-defined]
+    t0 = clock.fixed_rate._t0
     phase, period = rig.controller.config.feedback_phase_s, rig.controller.config.control_period_s
     assert phase is not None and t0 > after_s
     sent_s = t0 - phase - round((t0 - phase - after_s) / period) * period  # the send time it phased on
