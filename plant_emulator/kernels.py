@@ -207,8 +207,17 @@ def plant_step_switching(
     Returns
     -------
     int
-        The row holding the new state.
+        The row holding the new state; ``-1`` (nothing stepped) if the starts are out of order or
+        range, or a current is not finite: checked here, where it costs nanoseconds, not in Python.
     """
+    if n_segments < 1 or starts[0] != 0 or starts[n_segments - 1] >= n:
+        return -1
+    for s in range(n_segments):
+        if s > 0 and starts[s] < starts[s - 1]:
+            return -1
+        for k in range(3):
+            if not math.isfinite(currents_A[s, k]):
+                return -1
     sup = io[IO_SUPPLY : IO_SUPPLY + 3]
     sqn = io[IO_SQRT_NOMINAL : IO_SQRT_NOMINAL + 3]
     first = restart

@@ -27,7 +27,6 @@ configuration and cached.
 from __future__ import annotations
 
 import enum
-import itertools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -656,14 +655,13 @@ class Plant:
             On a bad shape, a non-finite current or switch substeps out of order or range.
         """
         m = len(switch_substeps) if n_segments is None else n_segments
-        n = self.n_substeps(duration_s)
         if not (
-            isinstance(currents_A, np.ndarray)
+            type(currents_A) is np.ndarray
+            and type(switch_substeps) is np.ndarray
             and currents_A.dtype == np.float64
+            and switch_substeps.dtype == np.int64
             and currents_A.ndim == 2
             and currents_A.shape[1] == N_CHANNELS
-            and isinstance(switch_substeps, np.ndarray)
-            and switch_substeps.dtype == np.int64
             and 1 <= m <= min(len(currents_A), len(switch_substeps))
         ):
             raise ModelError(
@@ -671,26 +669,30 @@ class Plant:
                 f"{getattr(currents_A, 'shape', None)}, {getattr(switch_substeps, 'dtype', None)} "
                 f"{getattr(switch_substeps, 'shape', None)}, n_segments {n_segments}"
             )
-        starts = switch_substeps[:m]
-        bounds: list[int] = starts.tolist()  # a few Python ints: cheaper to check than numpy calls
-        if bounds[0] != 0 or bounds[-1] >= n or any(b < a for a, b in itertools.pairwise(bounds)):
-            raise ModelError(f"switch substeps must start at 0, not decrease and stay below {n}, got {bounds}")
-        if not math.isfinite(sum(currents_A[:m].ravel().tolist())):
-            raise ModelError(f"currents_A must be finite, got {currents_A[:m].tolist()}")
+        n = self.n_substeps(duration_s)
         self._apply_faults()
-        restart = not self._history_valid
+        if not self._advance_switching(n, not self._history_valid, currents_A, switch_substeps, m):
+            bounds = switch_substeps[:m].tolist()
+            raise ModelError(
+                f"switch substeps must start at 0, not decrease and stay below {n}, and the currents be finite; "
+                f"got {bounds}, {currents_A[:m].tolist()}"
+            )
         self._history_valid = True
-        self._advance_switching(n, restart, currents_A, starts, m)
         self._substeps += n
 
     def _advance_switching(
         self, n: int, restart: bool, currents_A: FloatArray, starts: IntArray, n_segments: int
-    ) -> None:
+    ) -> bool:
         """``n`` substeps in segments (compiled: :func:`plant_emulator.kernels.plant_step_switching`;
-        :class:`plant_emulator.reference.ReferencePlant` is the specification)."""
-        self._cur = plant_step_switching(
+        :class:`plant_emulator.reference.ReferencePlant` is the specification). False, nothing stepped,
+        if the segments are invalid (starts out of order or range, a current not finite)."""
+        cur = plant_step_switching(
             self._buf, self._cur, n, self._mats_t, self._io, restart, currents_A, starts, n_segments
         )
+        if cur < 0:
+            return False
+        self._cur = cur
+        return True
 
     def _advance(self, n: int, restart: bool, c1: float, c2: float, c3: float) -> None:
         """``n`` substeps with currents ``c1..c3`` [A] held (compiled: :func:`plant_emulator.kernels.plant_step`;

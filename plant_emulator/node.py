@@ -328,16 +328,13 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
         placed in it, its truth row, then the supervision of period ``tick``. False at the run length
         or when it is the ``last`` (the period is integrated, the tick is not run)."""
         if tick > 0:
-            if self.fail_safe[0]:
-                self._period_current[:] = 0.0
-                self.plant.step(self._period_current, self.config.control_period_s)
-            elif self._n_segments == 1:
-                np.copyto(self._period_current, self._segments[0])
-                self.plant.step(self._period_current, self.config.control_period_s)
-            else:
-                n = self._n_segments
-                np.copyto(self._period_current, self._segments[n - 1])
-                self.plant.step_switching(self._segments, self._switch_at, self.config.control_period_s, n)
+            if self.fail_safe[0]:  # valves centred over the whole period, whatever arrived in it
+                self._segments[0] = 0.0
+                self._n_segments = 1
+            n = self._n_segments
+            np.copyto(self._period_current, self._segments[n - 1])
+            # One segment is a plain step to the bit; the switching step's checks are compiled (cheaper).
+            self.plant.step_switching(self._segments, self._switch_at, self.config.control_period_s, n)
             self._record(tick - 1)
         fresh = self.commands.take_fresh()
         if last or self.reached_duration(tick):

@@ -10,6 +10,7 @@ the kernels to them; the benchmark times them side by side.  :class:`ReferencePl
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Sequence
 
@@ -198,10 +199,18 @@ class ReferencePlant(Plant):
 
     def _advance_switching(
         self, n: int, restart: bool, currents_A: FloatArray, starts: np.ndarray, n_segments: int
-    ) -> None:
-        """Segment by segment: the inputs written, then :func:`plant_substeps` over the segment's substeps."""
+    ) -> bool:
+        """Segment by segment: the inputs written, then :func:`plant_substeps` over the segment's substeps
+        (False, nothing stepped, for starts out of order or range or a current not finite)."""
         b1, b2, b3 = self._null_bias
         bounds = [int(v) for v in starts[:n_segments]] + [n]
+        if (
+            bounds[0] != 0
+            or bounds[n_segments - 1] >= n
+            or any(b < a for a, b in itertools.pairwise(bounds))
+            or not np.isfinite(currents_A[:n_segments]).all()
+        ):
+            return False
         for s in range(n_segments):
             length = bounds[s + 1] - bounds[s]
             if length <= 0:
@@ -214,6 +223,7 @@ class ReferencePlant(Plant):
                 self._buf, self._cur, length, self._step_a, self._step_b, self._supply, self._sqrt_nominal, restart
             )
             restart = False
+        return True
 
 
 class ReferenceBatchPlant(BatchPlant):
