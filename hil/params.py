@@ -21,7 +21,7 @@ N_CHANNELS = 3
 #: the integration substep after the frame arrives; lockstep runs and ``hil sim`` model the same
 #: latency as this fixed delay, so the three modes stay comparable; the controller's design check
 #: models it exactly (a fractional-period input delay).  A whole number of plant substeps.
-DEFAULT_COMMAND_LATENCY_S = 300e-6
+DEFAULT_COMMAND_LATENCY_S = 400e-6
 
 # Plant state layout -----------------------------------------------------------------------
 # The order of the plant's state vector (SI), grouped by quantity so each group is a contiguous
