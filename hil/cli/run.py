@@ -230,6 +230,12 @@ def _run_in_process(args: argparse.Namespace, setup: RigSetup, run_dir: Path) ->
             "(`hil sim` is the deterministic offline loop)",
             flush=True,
         )
+    if args.command_latency is not None:
+        print(
+            "hil run: --command-latency is for lockstep; realtime, the emulator applies each command at the "
+            "substep after its arrival and reports the latency it measured",
+            flush=True,
+        )
     # One process, one co-scheduled clock: always realtime.
     config = dataclasses.replace(controller_config(args, setup), lockstep=False)
     controller = ControllerNode(

@@ -198,10 +198,11 @@ def test_lockstep_over_vcan_equals_the_offline_sim_with_quantisation(vcan_channe
     from hil.scenario import load_scenario
     from hil.sim import run_closed_loop
     from hil.wire.inprocess import WireImage
+    from plant_emulator.latency import default_latency_substeps
     from plant_emulator.model import Plant
     from plant_emulator.sensors import SensorModel
 
-    emu = emulator(vcan_channel, tmp_path, "--lockstep", "--idle-exit", "30")
+    emu = emulator(vcan_channel, tmp_path, "--lockstep", "--idle-exit", "30")  # the default command latency
     ctrl = controller(
         vcan_channel, tmp_path, "--lockstep", "--scenario", "paper", "--startup-timeout", "120", design="paper-lockstep"
     )
@@ -219,6 +220,7 @@ def test_lockstep_over_vcan_equals_the_offline_sim_with_quantisation(vcan_channe
         measure=SensorModel(sc.params, sc.sensors, sc.seed, faults=sc.faults).measure,
         measurement_filter=wire.measurement,
         command_filter=wire.command,
+        command_latency_substeps=default_latency_substeps(),
     )
     finish(ctrl, "controller")
     emu.send_signal(signal.SIGTERM)
