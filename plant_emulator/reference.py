@@ -10,6 +10,7 @@ the kernels to them; the benchmark times them side by side.  :class:`ReferencePl
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Sequence
 
@@ -195,6 +196,34 @@ class ReferencePlant(Plant):
         self._cur = plant_substeps(
             self._buf, self._cur, n, self._step_a, self._step_b, self._supply, self._sqrt_nominal, restart
         )
+
+    def _advance_switching(
+        self, n: int, restart: bool, currents_A: FloatArray, starts: np.ndarray, n_segments: int
+    ) -> bool:
+        """Segment by segment: the inputs written, then :func:`plant_substeps` over the segment's substeps
+        (False, nothing stepped, for starts out of order or range or a current not finite)."""
+        b1, b2, b3 = self._null_bias
+        bounds = [int(v) for v in starts[:n_segments]] + [n]
+        if (
+            bounds[0] != 0
+            or bounds[n_segments - 1] >= n
+            or any(b < a for a, b in itertools.pairwise(bounds))
+            or not np.isfinite(currents_A[:n_segments]).all()
+        ):
+            return False
+        for s in range(n_segments):
+            length = bounds[s + 1] - bounds[s]
+            if length <= 0:
+                continue
+            c1, c2, c3 = currents_A[s].tolist()
+            currents = (c1 + b1, c2 + b2, c3 + b3)
+            for view in self._inputs:
+                view[:N_CHANNELS] = currents
+            self._cur = plant_substeps(
+                self._buf, self._cur, length, self._step_a, self._step_b, self._supply, self._sqrt_nominal, restart
+            )
+            restart = False
+        return True
 
 
 class ReferenceBatchPlant(BatchPlant):
