@@ -51,13 +51,13 @@ PAPER_K_S = 10.0
 """The scalar ``k`` of ``paper``: any value gives the same currents inside the boundary layer
 (``k`` cancels, docs/controller.md), so it is one plain value, not a tuned one."""
 
-PAPER_DIAG_K: tuple[float, ...] = (0.0, 0.0, 475.0, 0.0, 0.0, 0.0)
+PAPER_DIAG_K: tuple[float, ...] = (0.0, 0.0, 425.0, 0.0, 0.0, 0.0)
 """``paper-diag``'s ``k = diag(...)`` (state order theta, theta_dot, x, x_dot, p, spool): the
 smallest peak spread among the diagonals the coupled check accepts at the default latency at
 1, 2 and 5 ms (the search of docs/controller.md s. 5b; ``tests/control/test_law_defaults.py``
 re-checks that the next step of the grid is refused)."""
 
-DEFLECTION_K = 475.0
+DEFLECTION_K = 425.0
 """``deflection``'s ``k_deflection`` (ours): the largest value of the same grid the check accepts."""
 
 LAW_DEFAULTS: dict[str, dict[str, Any]] = {

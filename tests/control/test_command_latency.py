@@ -162,7 +162,9 @@ def test_the_old_setting_is_gone_with_a_clear_error() -> None:
 def test_gain_margin_is_required() -> None:
     from hil.control.design import DesignError
 
+    # k_x = 525 keeps every coupled loop's poles inside the required margin at 1 ms, but a 14 %
+    # higher actuator gain would destabilise one: the margin, not the poles, refuses it.
     with pytest.raises(DesignError, match="too little actuator-gain margin"):
-        design_law("paper-diag", PARAMS, T, settings_for_law("paper-diag", {"k_per_state": "0,0,600,0,0,0"}))
+        design_law("paper-diag", PARAMS, T, settings_for_law("paper-diag", {"k_per_state": "0,0,525,0,0,0"}))
     with pytest.raises(SettingsError, match="min_gain_margin"):
         ControllerSettings(min_gain_margin=0.9)

@@ -114,7 +114,7 @@ def test_only_a_checked_design_is_saved(tmp_path: Path, checked: ControllerDesig
         ({"period_s": 2e-3}, "control period of 0.001 s, not 0.002 s"),
         (
             {"settings": settings_for_law("paper")},
-            r"settings differ .*command_latency_s \(file 0.001, command line 0.0003\)",
+            rf"settings differ .*command_latency_s \(file 0.001, command line {DEFAULT_COMMAND_LATENCY_S:g}\)",
         ),
         (
             {"settings": dataclasses.replace(SETTINGS, k_s=3.0)},
@@ -238,7 +238,10 @@ def test_hil_design_saves_what_the_controller_asks_for(cli_saved: Path) -> None:
     ("argv", "match"),
     [
         (["--law", "none"], "checked for law 'paper', not 'none'"),
-        (["--set", "command_latency_s=0.001"], r"command_latency_s \(file 0.0003, command line 0.001\)"),
+        (
+            ["--set", "command_latency_s=0.001"],
+            rf"command_latency_s \(file {DEFAULT_COMMAND_LATENCY_S:g}, command line 0.001\)",
+        ),
         (["--period", "0.002"], "control period"),
         (["--scenario", "tolerances"], "other rig parameters"),
         (["--set", "k_s=3"], "settings differ"),
