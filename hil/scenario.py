@@ -55,12 +55,14 @@ import dataclasses
 import importlib.resources
 import math
 import tomllib
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, fields
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 from hil.faults import (
+    FAULT_TYPES,
+    LOAD_TYPES,
     RUDDER_SENSORS,
     SENSOR_NAMES,
     ConstantLoad,
@@ -68,33 +70,20 @@ from hil.faults import (
     FaultError,
     FaultSet,
     LoadTorque,
-    SensorBias,
     SensorConfig,
-    SensorDrift,
-    SensorNoise,
+    SensorFault,
     SensorSpec,
-    SensorStuck,
-    SilentChannel,
-    SineLoad,
-    SupplyPressureLoss,
-    TableLoad,
-    ValveJam,
-    ValveNullBias,
+    TimedFault,
 )
 from hil.params import N_CHANNELS, ChannelParameters, RigParameters, RudderParameters
 
 COMMAND_KINDS: tuple[str, ...] = ("step", "ramp", "sine", "chirp", "csv")
-FAULT_KINDS: tuple[str, ...] = (
-    "sensor_bias",
-    "sensor_drift",
-    "sensor_noise",
-    "sensor_stuck",
-    "valve_null_bias",
-    "valve_jam",
-    "pressure_loss",
-    "silent_channel",
-)
-LOAD_KINDS: tuple[str, ...] = ("constant", "step", "sine", "table")
+_FAULT_OF_KIND: dict[str, type[TimedFault]] = {cls.KIND: cls for cls in FAULT_TYPES}
+_LOAD_OF_KIND: dict[str, type[TimedFault]] = {"step": ConstantLoad, **{cls.KIND: cls for cls in LOAD_TYPES}}
+FAULT_KINDS: tuple[str, ...] = tuple(_FAULT_OF_KIND)
+"""The ``kind`` of a ``[[fault]]`` table: the ``KIND`` of each :data:`hil.faults.FAULT_TYPES` member."""
+LOAD_KINDS: tuple[str, ...] = tuple(_LOAD_OF_KIND)
+"""The ``kind`` of a ``[[load]]`` table (``step`` is ``constant`` starting at ``start_s``)."""
 
 
 class ScenarioError(ValueError):
@@ -498,80 +487,73 @@ def _read_controller(root: _Table) -> ControllerSpec:
     return ControllerSpec(law=law, settings=settings)
 
 
-def _read_fault(t: _Table) -> Fault:
-    kind = t.string("kind", required=True)
-    if kind not in FAULT_KINDS:
-        raise t.error("kind", f"must be one of {', '.join(FAULT_KINDS)}, got {kind!r}")
+def _fault_fields(t: _Table, cls: type[TimedFault], given: dict[str, Any]) -> TimedFault:
+    """``cls`` built from table ``t``: its numeric fields read with the bounds :func:`hil.faults.number` gave
+    them (``given``: the fields already read, e.g. sensor and channel); the window from ``start_s``/``end_s``."""
     start, end = _window(t)
-    fault: Fault
-    if kind.startswith("sensor_"):
+    values = dict(given)
+    for f in fields(cls):
+        if not f.init or f.kw_only or f.name in values:
+            continue
+        meta = f.metadata
+        if meta.get("number"):
+            required = f.default is dataclasses.MISSING
+            values[f.name] = t.number(
+                f.name,
+                None if required else cast(float | None, f.default),
+                required=required,
+                minimum=meta["minimum"],
+                positive=meta["positive"],
+            )
+        elif meta.get("numbers"):
+            value = t.raw(f.name) if t.has(f.name) else None
+            if value is None:
+                raise t.error(f.name, "is required (array of numbers)")
+            if not isinstance(value, list) or not all(
+                isinstance(v, (int, float)) and not isinstance(v, bool) for v in value
+            ):
+                raise t.error(f.name, "must be an array of numbers")
+            values[f.name] = tuple(float(v) for v in value)
+    try:
+        return cls(**values, start_s=start, end_s=end)
+    except FaultError as exc:  # a check across fields (e.g. TableLoad's times): name the field it names
+        named = [f.name for f in fields(cls) if f"{cls.__name__}.{f.name}" in str(exc)]
+        raise (t.error(named[0], str(exc)) if named else ScenarioError(t.file, t.path, str(exc))) from exc
+
+
+def _read_fault(t: _Table) -> Fault:
+    """One ``[[fault]]`` table (also the campaign files' fault cases)."""
+    kind = t.string("kind", required=True)
+    cls = _FAULT_OF_KIND.get(kind or "")
+    if cls is None:
+        raise t.error("kind", f"must be one of {', '.join(FAULT_KINDS)}, got {kind!r}")
+    given: dict[str, Any] = {}
+    if issubclass(cls, SensorFault):
         sensor = t.string("sensor", required=True)
         if sensor not in SENSOR_NAMES:
             raise t.error("sensor", f"must be one of {', '.join(SENSOR_NAMES)}, got {sensor!r}")
         if sensor in RUDDER_SENSORS:
             if t.has("channel"):
                 raise t.error("channel", f"not allowed for the single {sensor} sensor")
-            channel = None
+            given = {"sensor": sensor, "channel": None}
         else:
-            channel = t.channel()
-        if kind == "sensor_bias":
-            fault = SensorBias(sensor, channel, t.req_number("bias"), start, end)
-        elif kind == "sensor_drift":
-            fault = SensorDrift(sensor, channel, t.req_number("rate_per_s"), start, end)
-        elif kind == "sensor_noise":
-            fault = SensorNoise(sensor, channel, t.req_number("std", minimum=0.0), start, end)
-        else:
-            fault = SensorStuck(sensor, channel, start, end)
+            given = {"sensor": sensor, "channel": t.channel()}
     else:
-        channel = t.channel()
-        assert channel is not None
-        if kind == "valve_null_bias":
-            fault = ValveNullBias(channel, t.req_number("current_A"), start, end)
-        elif kind == "valve_jam":
-            fault = ValveJam(channel, start, end)
-        elif kind == "pressure_loss":
-            final = t.number("final_pressure_Pa", 0.0, minimum=0.0)
-            ramp = t.number("ramp_s", 0.05, minimum=0.0)
-            assert final is not None and ramp is not None
-            fault = SupplyPressureLoss(channel, final, ramp, start, end)
-        else:
-            fault = SilentChannel(channel, start, end)
+        given = {"channel": t.channel()}
+    fault = _fault_fields(t, cls, given)
     t.finish(f"fault kind {kind!r}")
-    return fault
+    return fault  # type: ignore[return-value]  # a FAULT_TYPES member
 
 
 def _read_load(t: _Table) -> LoadTorque:
+    """One ``[[load]]`` table."""
     kind = t.string("kind", required=True)
-    if kind not in LOAD_KINDS:
+    cls = _LOAD_OF_KIND.get(kind or "")
+    if cls is None:
         raise t.error("kind", f"must be one of {', '.join(LOAD_KINDS)}, got {kind!r}")
-    start, end = _window(t)
-    load: LoadTorque
-    if kind in ("constant", "step"):
-        load = ConstantLoad(t.req_number("torque_Nm"), start, end)
-    elif kind == "sine":
-        offset = t.number("offset_Nm", 0.0)
-        phase = t.number("phase_rad", 0.0)
-        assert offset is not None and phase is not None
-        load = SineLoad(
-            t.req_number("amplitude_Nm"), t.req_number("frequency_hz", positive=True), offset, phase, start, end
-        )
-    else:
-        times = t.raw("times_s") if t.has("times_s") else None
-        torques = t.raw("torques_Nm") if t.has("torques_Nm") else None
-        for name, value in (("times_s", times), ("torques_Nm", torques)):
-            if value is None:
-                raise t.error(name, "is required (array of numbers)")
-            if not isinstance(value, list) or not all(
-                isinstance(v, (int, float)) and not isinstance(v, bool) for v in value
-            ):
-                raise t.error(name, "must be an array of numbers")
-        assert times is not None and torques is not None
-        try:
-            load = TableLoad(tuple(float(v) for v in times), tuple(float(v) for v in torques), start, end)
-        except FaultError as exc:
-            raise t.error("times_s", str(exc)) from exc
+    load = _fault_fields(t, cls, {})
     t.finish(f"load kind {kind!r}")
-    return load
+    return load  # type: ignore[return-value]  # a LOAD_TYPES member
 
 
 # --------------------------------------------------------------------------- entry points
@@ -630,6 +612,30 @@ def parse_scenario(text: str, *, source: str = "<string>", base_dir: Path | None
     )
 
 
+def read_source(
+    path_or_name: str | Path, folder: str, error: Callable[[str, str, str], Exception]
+) -> tuple[str, str, Path | None]:
+    """The text of a file, or of a TOML file packaged in ``hil/<folder>`` by name: ``(text, source, base_dir)``.
+
+    Anything with a ``/`` or ending in ``.toml`` is a path; ``source`` names it in errors (a packaged one as
+    ``package:hil/<folder>/<name>.toml``), ``base_dir`` is the folder relative paths in it start from (None for
+    a packaged file).  ``error(file, key, reason)`` makes the reader's own error type.
+    """
+    text_path = str(path_or_name)
+    if isinstance(path_or_name, Path) or "/" in text_path or text_path.endswith(".toml"):
+        path = Path(path_or_name)
+        try:
+            return path.read_text(encoding="utf-8"), str(path), path.parent
+        except OSError as exc:
+            raise error(str(path), "", f"cannot read: {exc.strerror or exc}") from exc
+    package = importlib.resources.files("hil") / folder
+    resource = package / f"{text_path}.toml"
+    if not resource.is_file():
+        known = ", ".join(sorted(p.name[:-5] for p in package.iterdir() if p.name.endswith(".toml")))
+        raise error(text_path, "", f"no packaged {folder[:-1]} of that name (known: {known})")
+    return resource.read_text(encoding="utf-8"), f"package:hil/{folder}/{text_path}.toml", None
+
+
 def load_scenario(path_or_name: str | Path) -> Scenario:
     """Load a scenario file, or a packaged scenario by name (``"paper"``).
 
@@ -638,18 +644,5 @@ def load_scenario(path_or_name: str | Path) -> Scenario:
     ScenarioError
         File missing, not TOML, or any invalid key (names file, key and reason).
     """
-    text_path = str(path_or_name)
-    is_path = isinstance(path_or_name, Path) or "/" in text_path or text_path.endswith(".toml")
-    if is_path:
-        path = Path(path_or_name)
-        try:
-            text = path.read_text(encoding="utf-8")
-        except OSError as exc:
-            raise ScenarioError(str(path), "", f"cannot read: {exc.strerror or exc}") from exc
-        return parse_scenario(text, source=str(path), base_dir=path.parent)
-    resource = importlib.resources.files("hil") / "scenarios" / f"{text_path}.toml"
-    if not resource.is_file():
-        known = ", ".join(packaged_scenarios())
-        raise ScenarioError(text_path, "", f"no packaged scenario of that name (known: {known})")
-    source = f"package:hil/scenarios/{text_path}.toml"
-    return parse_scenario(resource.read_text(encoding="utf-8"), source=source, base_dir=None)
+    text, source, base_dir = read_source(path_or_name, "scenarios", ScenarioError)
+    return parse_scenario(text, source=source, base_dir=base_dir)

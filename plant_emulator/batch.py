@@ -255,6 +255,8 @@ class BatchPlant:
                     changed = True
                 continue
             inputs = fs.plant_inputs(t, self._nominal_supply[:, k])
+            if any(inputs.damped):  # modes are the caller's here: a fault holding one is the single-rig Plant's
+                raise ModelError(f"rig {k}: SpuriousDamping is modelled by Plant only, not BatchPlant")
             self._null_bias[:, k] = inputs.null_bias_A
             self._supply[:, k] = inputs.supply_pressure_Pa
             self._torque[k] = inputs.load_torque_Nm

@@ -459,6 +459,7 @@ class Plant:
         self._fault_effects = bool(self.faults.faults)
         self._set_supply([float(p) for p in inputs.supply_pressure_Pa])
         self._jammed = tuple(inputs.jammed)
+        self._damped = tuple(inputs.damped)
         self._history_valid = False
         self._config: RigConfig = ()
         self._update_config()
@@ -512,7 +513,7 @@ class Plant:
             time_s=self.time_s,
             stiffness_N_m=self._stiffness,
             lever_m=self._lever,
-            mode=tuple(self._modes),
+            mode=self._effective_modes(),
             external_torque_Nm=self._torque,
             supply_pressure_Pa=np.array(self._supply),
             jammed=self._jammed,
@@ -527,8 +528,14 @@ class Plant:
 
     @property
     def modes(self) -> tuple[ChannelMode, ...]:
-        """Channel modes."""
+        """Channel modes as commanded (``state.mode``: as the channels run them, see ``SpuriousDamping``)."""
         return tuple(self._modes)
+
+    def _effective_modes(self) -> tuple[ChannelMode, ...]:
+        """The modes the channels run: the commanded ones, but DAMPING where a fault holds a channel there."""
+        if not any(self._damped):
+            return tuple(self._modes)
+        return tuple(ChannelMode.DAMPING if d else m for m, d in zip(self._modes, self._damped, strict=True))
 
     def set_mode(self, channel: int, mode: ChannelMode) -> None:
         """Set the mode of ``channel`` (0-based)."""
@@ -545,7 +552,7 @@ class Plant:
 
     # -- stepping ------------------------------------------------------------------------
     def _update_config(self) -> None:
-        config = channel_config(self._modes, self._jammed)
+        config = channel_config(self._effective_modes(), self._jammed)
         if config != self._config:
             self._config = config
             disc = discretise(self.params, config, self.substep_s)
@@ -560,8 +567,8 @@ class Plant:
                 self._set_null_bias((0.0, 0.0, 0.0))
                 self._set_supply(list(self._nominal_list))
                 self._set_torque(0.0)
-                if any(self._jammed):
-                    self._jammed = (False,) * N_CHANNELS
+                if any(self._jammed) or any(self._damped):
+                    self._jammed = self._damped = (False,) * N_CHANNELS
                     self._update_config()
             return
         self._fault_effects = True
@@ -573,8 +580,8 @@ class Plant:
         if supply != self._supply:
             self._set_supply(supply)
         self._set_torque(inputs.load_torque_Nm)
-        if inputs.jammed != self._jammed:
-            self._jammed = inputs.jammed
+        if inputs.jammed != self._jammed or inputs.damped != self._damped:
+            self._jammed, self._damped = inputs.jammed, inputs.damped
             self._update_config()
 
     def n_substeps(self, duration_s: float) -> int:

@@ -18,7 +18,7 @@ import numpy as np
 from hil.params import N_CHANNELS, RigParameters
 
 from .batch import BatchPlant
-from .faults import SensorBias, SensorDrift, SensorNoise, SensorStuck
+from .faults import SensorEffect
 from .model import (
     N_STATES,
     PP_READ,
@@ -231,13 +231,15 @@ def measure(model: SensorModel, state: PlantState, t_s: float) -> Measurement:
     stuck_now: set[int] = set()
     for f in model.faults.sensor_faults(t_s):
         i = _index(f.sensor, f.channel)
-        if isinstance(f, SensorBias):
-            offset[i] += f.bias
-        elif isinstance(f, SensorDrift):
-            offset[i] += f.rate_per_s * (t_s - f.start_s)
-        elif isinstance(f, SensorNoise):
-            variance[i] += f.std**2
-        elif isinstance(f, SensorStuck):
+        effect = f.effect(t_s, float(true[i]))  # each fault type says what it does to a reading
+        if effect is None:
+            continue
+        what, value = effect
+        if what is SensorEffect.OFFSET:
+            offset[i] += value
+        elif what is SensorEffect.VARIANCE:
+            variance[i] += value
+        else:
             stuck_now.add(i)
     reading = true + offset + np.sqrt(variance) * noise
     for i in list(model._stuck):

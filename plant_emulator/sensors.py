@@ -3,8 +3,9 @@
 Per channel: attachment force, piston position, load pressure, spool position;
 on the rudder: angle and rate.  Each sensor adds ``bias + drift t + noise``
 (baseline from :class:`hil.faults.SensorConfig`) plus whatever sensor faults of a
-:class:`~hil.faults.FaultSet` are active; a stuck sensor repeats the
-value it gave when it stuck.  Noise comes from a seeded ``numpy`` generator
+:class:`~hil.faults.FaultSet` are active, each as its :meth:`~hil.faults.SensorFault.effect`
+says (an offset -- bias, drift, spike, gain error --, extra noise variance, or stuck); a stuck
+sensor repeats the value it gave when it stuck.  Noise comes from a seeded ``numpy`` generator
 (one draw of 14 normals per call, whatever the settings, so a run is
 reproducible from its seed).  No quantisation here: the CAN codec quantises.
 """
@@ -21,15 +22,7 @@ from hil.faults import SensorConfigError as SensorConfigError
 from hil.faults import SensorSpec as SensorSpec
 from hil.params import N_CHANNELS, RigParameters
 
-from .faults import (
-    CHANNEL_SENSORS,
-    RUDDER_SENSORS,
-    SENSOR_NAMES,
-    FaultSet,
-    SensorBias,
-    SensorDrift,
-    SensorStuck,
-)
+from .faults import CHANNEL_SENSORS, RUDDER_SENSORS, SENSOR_NAMES, FaultSet, SensorEffect
 from .kernels import FAULT_OFFSET, FAULT_VARIANCE, ensure_compiled, sensor_readings
 from .model import PlantState
 
@@ -65,6 +58,14 @@ class Measurement:
 
 def _index(sensor: str, channel: int | None) -> int:
     return _OFFSET[sensor] + (channel if channel is not None and sensor in CHANNEL_SENSORS else 0)
+
+
+def true_value(state: PlantState, index: int) -> float:
+    """The true value of sensor ``index`` of the flat 14-vector in ``state`` (SI)."""
+    if index < 12:
+        per_channel = (state.force_N, state.position_m, state.load_pressure_Pa, state.spool_m)[index // 3]
+        return float(per_channel[index % 3])
+    return float(state.theta_rad if index == 12 else state.theta_dot_rad_s)
 
 
 class SensorModel:
@@ -125,15 +126,14 @@ class SensorModel:
         ids, values = self._fault_ids, self._fault_value
         for f in active:
             i = _index(f.sensor, f.channel)
-            if isinstance(f, SensorStuck):
+            effect = f.effect(t_s, true_value(state, i))
+            if effect is None:
+                continue
+            what, value = effect
+            if what is SensorEffect.STUCK:
                 stuck_now.add(i)
                 continue
-            if isinstance(f, SensorBias):
-                kind, value = FAULT_OFFSET, f.bias
-            elif isinstance(f, SensorDrift):
-                kind, value = FAULT_OFFSET, f.rate_per_s * (t_s - f.start_s)
-            else:  # SensorNoise
-                kind, value = FAULT_VARIANCE, f.std**2
+            kind = FAULT_OFFSET if what is SensorEffect.OFFSET else FAULT_VARIANCE
             ids[0, n_faults], ids[1, n_faults], values[n_faults] = kind, i, value
             n_faults += 1
         reading = np.empty(N_SENSORS)

@@ -2,16 +2,26 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import pytest
 
-from hil.scenario import ScenarioError, load_scenario, packaged_scenarios
+from hil.faults import FAULT_TYPES, LOAD_TYPES, TimedFault
+from hil.scenario import FAULT_KINDS, LOAD_KINDS, ScenarioError, load_scenario, packaged_scenarios, parse_scenario
 from plant_emulator.faults import (
     ConstantLoad,
+    HardOver,
+    OscillatoryFailure,
     SensorBias,
+    SensorDrift,
+    SensorGain,
+    SensorNoise,
+    SensorSpike,
+    SensorStuck,
     SilentChannel,
     SineLoad,
+    SpuriousDamping,
     SupplyPressureLoss,
     ValveJam,
     ValveNullBias,
@@ -28,6 +38,11 @@ LIBRARY = (
     "valve_jam",
     "pressure_loss",
     "silent_channel",
+    "hard_over",
+    "oscillatory",
+    "spurious_damping",
+    "sensor_spikes",
+    "sensor_gain",
 )
 
 TOP = "duration_s = 0.1\n"
@@ -67,6 +82,54 @@ def test_library_faults_are_what_their_names_say() -> None:
     tol = load_scenario("tolerances").params.channels
     assert len({c.area for c in tol}) == 3
     assert load_scenario("chirp").command.f1_hz == 20.0
+    assert load_scenario("hard_over").faults.faults == (HardOver(1, 1.0, ramp_s=0.0, start_s=0.2),)
+    assert load_scenario("oscillatory").faults.faults == (OscillatoryFailure(0, 0.05, 8.0, start_s=0.2),)
+    assert load_scenario("spurious_damping").faults.faults == (SpuriousDamping(2, start_s=0.2),)
+    spikes = SensorSpike("position", 0, 2e-3, width_s=0.002, period_s=0.003, start_s=0.2)
+    assert load_scenario("sensor_spikes").faults.faults == (spikes,)
+    assert load_scenario("sensor_gain").faults.faults == (SensorGain("position", 1, 1.5, start_s=0.2),)
+
+
+def _table_of(fault: TimedFault) -> str:
+    """The ``[[fault]]`` / ``[[load]]`` TOML of a fault object: its kind, fields, 1-based channel."""
+    lines = [f'kind = "{type(fault).KIND}"']
+    for f in dataclasses.fields(fault):
+        value = getattr(fault, f.name)
+        if value is None:
+            continue
+        if f.name == "channel":
+            value += 1
+        lines.append(f"{f.name} = {value!r}".replace("(", "[").replace(")", "]").replace("'", '"'))
+    return "\n".join(lines) + "\n"
+
+
+ONE_OF_EACH = [
+    ValveNullBias(1, 0.01, start_s=0.1, end_s=0.2),
+    HardOver(0, -1.0, ramp_s=0.01, start_s=0.1),
+    OscillatoryFailure(2, 0.05, 8.0, phase_rad=1.0),
+    ValveJam(1, start_s=0.3),
+    SupplyPressureLoss(2, 1e6, 0.0, start_s=0.05),
+    SpuriousDamping(0, start_s=0.1, end_s=0.4),
+    SilentChannel(1),
+    SensorBias("force", 0, 5.0),
+    SensorGain("rudder_angle", None, 0.9, start_s=0.2),
+    SensorSpike("spool", 2, 1e-4, width_s=0.002, period_s=0.01, start_s=0.1),
+    SensorSpike("position", 1, 1e-3),
+    SensorDrift("pressure", 0, -1e3, start_s=0.1),
+    SensorNoise("rudder_rate", None, 0.01),
+    SensorStuck("force", 2, start_s=0.2, end_s=0.3),
+]
+
+
+def test_every_fault_kind_has_a_type_and_reads_back() -> None:
+    assert set(FAULT_KINDS) == {t.KIND for t in FAULT_TYPES} and len(FAULT_KINDS) == len(FAULT_TYPES)
+    assert set(LOAD_KINDS) == {t.KIND for t in LOAD_TYPES} | {"step"}
+    for fault in ONE_OF_EACH:
+        body = MINIMAL + "[[fault]]\n" + _table_of(fault)
+        assert parse_scenario(body).faults.faults == (fault,), body
+    for load in (ConstantLoad(3.0, start_s=0.1), SineLoad(1.0, 2.0, offset_Nm=0.5)):
+        assert parse_scenario(MINIMAL + "[[load]]\n" + _table_of(load)).faults.faults == (load,)
+    assert {type(f) for f in ONE_OF_EACH} == set(FAULT_TYPES)
 
 
 def test_full_file(tmp_path: Path) -> None:
@@ -160,6 +223,35 @@ BAD = [
     (MINIMAL + '[[load]]\nkind = "sine"\namplitude_Nm = 1\nfrequency_hz = 0\n', "load[1].frequency_hz", "> 0"),
     (MINIMAL + '[[load]]\nkind = "table"\ntimes_s = [0, 0]\ntorques_Nm = [1, 2]\n', "load[1].times_s", "increasing"),
     (TOP + "fault = 3\n" + COMMAND, "fault", "array of tables"),
+    (MINIMAL + '[[fault]]\nkind = "hard_over"\nchannel = 1\n', "fault[1].current_A", "is required"),
+    (MINIMAL + '[[fault]]\nkind = "hard_over"\nchannel = 1\ncurrent_A = 1\nramp_s = -1\n', "fault[1].ramp_s", ">= 0"),
+    (
+        MINIMAL + '[[fault]]\nkind = "oscillatory"\nchannel = 2\namplitude_A = 0.1\nfrequency_hz = 0\n',
+        "fault[1].frequency_hz",
+        "> 0",
+    ),
+    (
+        MINIMAL + '[[fault]]\nkind = "oscillatory"\nchannel = 2\namplitude_A = 0.1\n',
+        "fault[1].frequency_hz",
+        "required",
+    ),
+    (
+        MINIMAL + '[[fault]]\nkind = "spurious_damping"\nchannel = 3\ncurrent_A = 1\n',
+        "fault[1].current_A",
+        "unknown key",
+    ),
+    (
+        MINIMAL + '[[fault]]\nkind = "sensor_gain"\nsensor = "force"\nchannel = 1\ngain = "high"\n',
+        "fault[1].gain",
+        "must be a number",
+    ),
+    (
+        MINIMAL + '[[fault]]\nkind = "sensor_spike"\nsensor = "force"\nchannel = 1\namplitude = 1\nwidth_s = 0.003\n'
+        "period_s = 0.002\n",
+        "fault[1].period_s",
+        "must be > width_s",
+    ),
+    (MINIMAL + '[[fault]]\nkind = "sensor_spike"\nsensor = "force"\nchannel = 1\n', "fault[1].amplitude", "required"),
     ("duration_s = = 1\n", "", "not valid TOML"),
 ]
 

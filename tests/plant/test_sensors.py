@@ -63,7 +63,9 @@ def test_noise_std_and_seed() -> None:
 
 def test_stuck_sensor_freezes_then_recovers() -> None:
     plant = _plant()
-    model = SensorModel(plant.params, SensorConfig(), seed=0, faults=FaultSet.of(SensorStuck("spool", 1, 0.03, 0.06)))
+    model = SensorModel(
+        plant.params, SensorConfig(), seed=0, faults=FaultSet.of(SensorStuck("spool", 1, start_s=0.03, end_s=0.06))
+    )
     values = []
     while plant.time_s < 0.08:
         plant.step(np.array([0.01, 0.01, 0.01]) * (1 + 10 * plant.time_s), 1e-3)
