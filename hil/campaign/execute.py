@@ -65,7 +65,7 @@ def _setup(scenario_ref: str, law: str, duration_s: float | None) -> _Setup:
 
 def fault_set(scenario: Any, run: RunSpec) -> Any:
     """The scenario's own faults plus the run's injected one (read by the scenario file's fault reader)."""
-    if not run.fault_table:
+    if run.fault_kind == "none":  # its table holds at most a window to measure over
         return scenario.faults
     from hil.scenario import _read_fault, _Table  # the same mapping as a scenario file's [[fault]]
 
@@ -161,7 +161,7 @@ def run_batch_spec(batch: BatchSpec, fault_cols: list[str] | None = None) -> dic
         alone = [
             j
             for j, (f, m) in enumerate(zip(faults, measures, strict=True))
-            if monitored or f is not None or m is not None
+            if monitored or f.faults or m is not None  # f: the scenario's and the run's faults, maybe none
         ]
         together = [j for j in range(len(batch.runs)) if j not in set(alone)]
         outcomes: dict[int, tuple[bool, bool, dict[str, Any]]] = {}
@@ -455,6 +455,7 @@ def _run_alone(
     assert s.design is not None
     plant = Plant(run.params, faults=faults)
     plant.reset()
+    lost = _LostFeedback()
     try:
         result = run_closed_loop(
             plant,
@@ -464,24 +465,55 @@ def _run_alone(
             control_period_s=s.sim.control_period_s,
             measure=model.measure if model is not None else None,
             scenario_name=run.scenario,
+            on_tick=lost,
         )
     except SimError:
         return None, True, False, dict.fromkeys(RESULT_METRIC_NAMES)
     m = result.metrics()
-    metrics = {k: m[k] for k in METRIC_NAMES} | health_metrics(result, run, s.sim.control_period_s)
+    metrics = {k: m[k] for k in METRIC_NAMES} | health_metrics(result, run, s.sim.control_period_s, lost.ticks)
     return result, False, rig_stable(result.t, result.theta_ref, result.theta), metrics
 
 
-def health_metrics(result: Any, run: RunSpec, control_period_s: float) -> dict[str, Any]:
-    """What the rig's health monitor did in ``result`` (see :data:`HEALTH_METRIC_NAMES`)."""
+class _LostFeedback:
+    """``on_tick`` of the offline loop: counts ticks on which a channel's force or position feedback was missing."""
+
+    def __init__(self) -> None:
+        self.ticks = 0
+
+    def __call__(self, record: Any) -> None:
+        fb = record.feedback
+        if not (math.isfinite(sum(fb.force_N.tolist())) and math.isfinite(sum(fb.position_m.tolist()))):
+            self.ticks += 1
+
+
+def health_metrics(result: Any, run: RunSpec, control_period_s: float, lost_ticks: int = 0) -> dict[str, Any]:
+    """What the rig's health monitor did in ``result`` and what the campaign fault cost (see
+    :data:`~hil.campaign.model.HEALTH_METRIC_NAMES` and :data:`~hil.campaign.model.HEALTH_TEXT_NAMES`)."""
+    import numpy as np
+
     from hil.runtime.health import HealthState
 
     failed = [e for e in result.health_events if e.new is HealthState.FAILED]
     start_s = float(run.fault_table.get("start_s", 0.0)) if run.fault_table else None
     detection = None
-    if failed and start_s is not None:
+    if failed and start_s is not None and run.fault_kind != "none":
         detection = float(min(e.tick for e in failed) - round(start_s / control_period_s))
-    return {"channels_failed": float(len({e.channel for e in failed})), "detection_ticks": detection}
+    # The fault's window (the whole run without a campaign fault).
+    t = result.t
+    end_s = run.fault_table.get("end_s") if run.fault_table else None
+    inside = (t >= (start_s or 0.0) - 1e-9) & (t < (float(end_s) if end_s is not None else math.inf))
+    if not inside.any():
+        inside[:] = True
+    force = result.force[inside]
+    first = min(failed, key=lambda e: e.tick) if failed else None
+    return {
+        "channels_failed": float(len({e.channel for e in failed})),
+        "detection_ticks": detection,
+        "fault_tracking_max_rad": float(np.max(np.abs(result.theta[inside] - result.theta_ref[inside]))),
+        "fault_peak_force_spread_N": float(np.max(force.max(axis=1) - force.min(axis=1))),
+        "feedback_lost_ticks": float(lost_ticks),
+        "detected_by": f"channel {first.channel}: {first.reason}" if first is not None else "",
+    }
 
 
 def replay_run(campaign: Campaign, key: str) -> tuple[Any, dict[str, Any]]:

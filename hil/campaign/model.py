@@ -26,6 +26,9 @@ Layout (SI units, the unit is in the key name)::
     inertia = 0.10
 
     [[fault]]                            # fault injections; none given: one case "none"
+    kind = "none"                        # the fault-free case; start_s / end_s: the window its costs are measured over
+
+    [[fault]]
     name = "bias"                        # default: the kind (+ @chN per channel)
     kind = "sensor_bias"                 # a scenario fault kind, or "none"
     sensor = "position"
@@ -54,7 +57,7 @@ from pathlib import Path
 from typing import Any
 
 from hil.params import N_CHANNELS, ChannelParameters, RudderParameters
-from hil.scenario import checked_number  # the scenario files' rule: both formats read numbers alike
+from hil.scenario import checked_number, read_source  # the scenario files' rules: both formats read alike
 
 DEFAULT_BATCH_SIZE = 32
 """Rigs per task: about 0.4 s of work for a 0.5 s run at 1 kHz, so Dask's per-task cost (ms) is under 1 %."""
@@ -75,11 +78,23 @@ METRIC_NAMES: tuple[str, ...] = (
 )
 """Metrics of :func:`hil.metrics.compute_metrics` that criteria may bound (and the results store)."""
 
-HEALTH_METRIC_NAMES: tuple[str, ...] = ("channels_failed", "detection_ticks")
-"""What the rig's health monitor did in a run: channels it failed, and ticks from the campaign fault's start to
-the first failed channel (undefined when nothing was failed or the run has no fault). Criteria may bound them
-(``max_detection_ticks = 3``: detected within 3 ticks); a campaign that bounds them runs every run alone in the
-loop with the monitor, fault-free ones included."""
+HEALTH_METRIC_NAMES: tuple[str, ...] = (
+    "channels_failed",
+    "detection_ticks",
+    "fault_tracking_max_rad",
+    "fault_peak_force_spread_N",
+    "feedback_lost_ticks",
+)
+"""What the rig's health monitor did in a run, and what the campaign fault cost: channels it failed; ticks from the
+campaign fault's start to the first failed channel (undefined when nothing was failed or the run has no fault);
+the rudder's worst tracking error ``max |theta - theta_ref|`` [rad] and the peak force spread over the three
+channels [N] from the fault's start to its end (or the run's); and the ticks on which the controller lacked a
+channel's every-tick feedback (force or position: lost, SNA).  Criteria may bound them (``max_detection_ticks = 3``:
+detected within 3 ticks); a campaign that bounds them runs every run alone in the loop with the monitor, fault-free
+ones included."""
+
+HEALTH_TEXT_NAMES: tuple[str, ...] = ("detected_by",)
+"""Text the monitor gave: the reason of its first failed channel, ``"channel N: <reason>"`` (empty when none)."""
 
 RESULT_METRIC_NAMES: tuple[str, ...] = METRIC_NAMES + HEALTH_METRIC_NAMES
 """Every metric a result row holds."""
@@ -316,8 +331,16 @@ def _faults(r: _Reader, data: Any) -> tuple[FaultCase, ...]:
         if kind in UNSUPPORTED_FAULTS:
             raise r.error(f"{key}.kind", f"{kind!r} is {UNSUPPORTED_FAULTS[kind]}")
         if kind == "none":
-            r.finish(key, table, set(), "fault kind 'none'")
-            cases.append(FaultCase(name or "none", "none"))
+            # Optional window: the fault-free run's costs measured over the faulted runs' window, to compare.
+            r.finish(key, table, {"start_s", "end_s"}, "fault kind 'none'")
+            window: dict[str, Any] = {
+                k: r.number(f"{key}.{k}", table[k], minimum=0.0) for k in ("start_s", "end_s") if k in table
+            }
+            if "end_s" in window and not window["end_s"] > window.get("start_s", 0.0):
+                raise r.error(
+                    f"{key}.end_s", f"must be > start_s ({window.get('start_s', 0.0)} s), got {window['end_s']}"
+                )
+            cases.append(FaultCase(name or "none", "none", window))
             continue
         if kind not in FAULT_KINDS:
             kinds = ", ".join(k for k in FAULT_KINDS if k not in UNSUPPORTED_FAULTS)
@@ -489,24 +512,14 @@ def load_campaign(path_or_name: str | Path) -> Campaign:
     CampaignError
         File missing, not TOML, or any invalid key (names file, key and reason).
     """
-    text_path = str(path_or_name)
-    if isinstance(path_or_name, Path) or "/" in text_path or text_path.endswith(".toml"):
-        path = Path(path_or_name)
-        try:
-            text = path.read_text(encoding="utf-8")
-        except OSError as exc:
-            raise CampaignError(str(path), "", f"cannot read: {exc.strerror or exc}") from exc
-        return parse_campaign(text, source=str(path), base_dir=path.parent)
-    resource = importlib.resources.files("hil") / "campaigns" / f"{text_path}.toml"
-    if not resource.is_file():
-        known = ", ".join(packaged_campaigns())
-        raise CampaignError(text_path, "", f"no packaged campaign of that name (known: {known})")
-    return parse_campaign(resource.read_text(encoding="utf-8"), source=f"package:hil/campaigns/{text_path}.toml")
+    text, source, base_dir = read_source(path_or_name, "campaigns", CampaignError)
+    return parse_campaign(text, source=source, base_dir=base_dir)
 
 
 __all__ = [
     "DEFAULT_BATCH_SIZE",
     "HEALTH_METRIC_NAMES",
+    "HEALTH_TEXT_NAMES",
     "METRIC_NAMES",
     "N_CHANNELS",
     "RESULT_METRIC_NAMES",

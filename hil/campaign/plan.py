@@ -108,7 +108,7 @@ def draw_rig(base: RigParameters, campaign: Campaign, seed: int, draw: int) -> R
 def draw_fault(case: FaultCase, seed: int, draw: int) -> dict[str, Any]:
     """The scenario ``[[fault]]`` table of ``case`` for ``(seed, draw)`` (ranges drawn uniformly, in key order)."""
     if case.kind == "none":
-        return {}
+        return dict(case.fixed)  # at most the window its costs are measured over (no fault)
     table: dict[str, Any] = {"kind": case.kind, **case.fixed}
     if case.ranges:
         rng = np.random.default_rng([seed, draw, case.stream])

@@ -47,6 +47,7 @@ OUTCOME_COLUMNS: tuple[tuple[str, str], ...] = (
     ("diverged", "bool"),
     ("verdict", "string"),
     ("reasons", "string"),
+    ("detected_by", "string"),  # hil.campaign.model.HEALTH_TEXT_NAMES
     ("wall_s", "float64"),
     ("batch_wall_s", "float64"),
     ("worker", "string"),

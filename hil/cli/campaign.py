@@ -45,6 +45,9 @@ def register(subparsers: Any) -> None:
     report = sub.add_parser("report", help="Markdown + PNG figures from a results folder")
     report.add_argument("out", type=Path, metavar="DIR")
     report.add_argument("--worst", type=int, default=10, help="worst runs listed (default 10)")
+    report.add_argument(
+        "--results-md", type=Path, metavar="FILE", help="also write the fault matrix into FILE's 'Fault matrix' section"
+    )
     report.set_defaults(func=run_report)
 
     replay = sub.add_parser("replay", help="run one campaign run alone in the single-rig closed loop of hil sim")
@@ -125,10 +128,12 @@ def _raise_interrupt(signum: int, frame: Any) -> None:
 
 def run_report(args: argparse.Namespace) -> int:
     from hil.campaign import CampaignError
-    from hil.campaign.report import write_report
+    from hil.campaign.report import write_fault_matrix, write_report
 
     try:
         path = write_report(args.out, worst=args.worst)
+        if args.results_md is not None:
+            print(f"fault matrix: {write_fault_matrix(args.out, args.results_md)}")
     except CampaignError as exc:
         return _fail(exc)
     print(f"report: {path}")

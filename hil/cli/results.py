@@ -44,7 +44,13 @@ def run(args: argparse.Namespace) -> int:
         loop_seconds=args.loop_seconds,
         benchmarks=not args.no_bench,
     )
-    from hil.campaign.report import results_section
+    from hil.campaign.report import fault_matrix_results_section, results_section
 
-    generate(config, extra_sections=[("## 6. Campaign: the packaged `smoke` campaign", results_section)])
+    generate(
+        config,
+        extra_sections=[
+            ("## 6. Campaign: the packaged `smoke` campaign", results_section),
+            ("## 7. Fault matrix", fault_matrix_results_section),
+        ],
+    )
     return 0
