@@ -39,8 +39,21 @@ Layout (all keys optional unless noted; SI units, the unit is in the key name)::
     sensor = "position"
     channel = 1
     bias = 10e-6
+    start_s = 0.0                       # every fault: start_s >= 0 (default 0), end_s > start_s (default: none)
 
-    [[load]]                            # external torque M_L on the rudder
+    # kind = the KIND of a hil.faults type; its other keys are that type's fields (docs/model.md):
+    #   valve_null_bias  channel, current_A          hard_over     channel, current_A, ramp_s = 0
+    #   oscillatory      channel, amplitude_A, frequency_hz, phase_rad = 0
+    #   valve_jam        channel                     spurious_damping  channel
+    #   pressure_loss    channel, final_pressure_Pa = 0, ramp_s = 0.05
+    #   silent_channel   channel
+    #   sensor_bias      sensor, channel, bias       sensor_drift  sensor, channel, rate_per_s
+    #   sensor_noise     sensor, channel, std        sensor_stuck  sensor, channel
+    #   sensor_gain      sensor, channel, gain
+    #   sensor_spike     sensor, channel, amplitude, width_s = 0.001, period_s (none: one spike)
+    # (sensor: force, position, pressure, spool, rudder_angle, rudder_rate; no channel for the rudder ones)
+
+    [[load]]                            # external torque M_L on the rudder: constant | step, sine, table
     kind = "sine"
     amplitude_Nm = 500.0
     frequency_hz = 1.0
