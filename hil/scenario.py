@@ -572,10 +572,15 @@ def _read_load(t: _Table) -> LoadTorque:
 # --------------------------------------------------------------------------- entry points
 
 
+def packaged_names(folder: str) -> tuple[str, ...]:
+    """Names of the TOML files shipped in ``hil/<folder>`` (without ``.toml``), sorted."""
+    package = importlib.resources.files("hil") / folder
+    return tuple(sorted(p.name[:-5] for p in package.iterdir() if p.name.endswith(".toml")))
+
+
 def packaged_scenarios() -> tuple[str, ...]:
     """Names of the scenarios shipped in ``hil/scenarios``."""
-    folder = importlib.resources.files("hil") / "scenarios"
-    return tuple(sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".toml")))
+    return packaged_names("scenarios")
 
 
 def parse_scenario(text: str, *, source: str = "<string>", base_dir: Path | None = None) -> Scenario:
@@ -641,10 +646,9 @@ def read_source(
             return path.read_text(encoding="utf-8"), str(path), path.parent
         except OSError as exc:
             raise error(str(path), "", f"cannot read: {exc.strerror or exc}") from exc
-    package = importlib.resources.files("hil") / folder
-    resource = package / f"{text_path}.toml"
+    resource = importlib.resources.files("hil") / folder / f"{text_path}.toml"
     if not resource.is_file():
-        known = ", ".join(sorted(p.name[:-5] for p in package.iterdir() if p.name.endswith(".toml")))
+        known = ", ".join(packaged_names(folder))
         raise error(text_path, "", f"no packaged {folder[:-1]} of that name (known: {known})")
     return resource.read_text(encoding="utf-8"), f"package:hil/{folder}/{text_path}.toml", None
 

@@ -48,7 +48,6 @@ health monitor, see :mod:`hil.campaign.execute`).
 from __future__ import annotations
 
 import hashlib
-import importlib.resources
 import tomllib
 import zlib
 from collections.abc import Mapping
@@ -57,7 +56,11 @@ from pathlib import Path
 from typing import Any
 
 from hil.params import N_CHANNELS, ChannelParameters, RudderParameters
-from hil.scenario import checked_number, read_source  # the scenario files' rules: both formats read alike
+from hil.scenario import (  # the scenario files' rules: both formats read alike
+    checked_number,
+    packaged_names,
+    read_source,
+)
 
 DEFAULT_BATCH_SIZE = 32
 """Rigs per task: about 0.4 s of work for a 0.5 s run at 1 kHz, so Dask's per-task cost (ms) is under 1 %."""
@@ -500,8 +503,7 @@ def parse_campaign(text: str, *, source: str = "<string>", base_dir: Path | None
 
 def packaged_campaigns() -> tuple[str, ...]:
     """Names of the campaigns shipped in ``hil/campaigns``."""
-    folder = importlib.resources.files("hil") / "campaigns"
-    return tuple(sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".toml")))
+    return packaged_names("campaigns")
 
 
 def load_campaign(path_or_name: str | Path) -> Campaign:
