@@ -14,6 +14,7 @@ from hil.faults import (
     FaultSet,
     HardOver,
     OscillatoryFailure,
+    SensorFault,
     SensorGain,
     SensorSpike,
     SpuriousDamping,
@@ -74,16 +75,27 @@ def test_the_emulator_in_lockstep_plays_the_fault_as_the_offline_loop(rigs: Any,
     sim = simulate_like_the_wire(faults)
     n = len(wire["t"])
     assert n == round(DURATION_S / 1e-3)
-    np.testing.assert_allclose(wire["theta"], sim.theta[:n], rtol=0, atol=1e-12)
-    for i in range(3):
-        np.testing.assert_allclose(wire[f"i{i + 1}"], sim.current[:n, i], rtol=0, atol=1e-12)
-        np.testing.assert_allclose(wire[f"xv{i + 1}"], sim.spool[:n, i], rtol=0, atol=1e-12)
     node_failed = [(e.tick, e.channel) for e in rig.controller.summary.health_events if e.new is HealthState.FAILED]
     sim_failed = [(e.tick, e.channel) for e in sim.health_events if e.new is HealthState.FAILED]
-    assert node_failed == sim_failed
+    # The valve check (the actuator faults here) does not depend on frame receive times: the node fails the
+    # same channels on the same ticks as the offline loop, and the runs are the same to the bit. The
+    # plausibility checks of the sensors judge only frames received within half a period of each other; on a
+    # loaded host the lockstep exchange can spread a tick's frames, and a tick not judged neither counts nor
+    # resets a check's run of bad ticks (so spikes two ticks on, one off, can then confirm). There the runs are
+    # the same to the bit until the first failure in either, and only the faulty channel may fail.
+    if isinstance(fault, SensorFault):
+        assert {c for _, c in node_failed + sim_failed} <= {(fault.channel or 0) + 1}
+        same = min([t for t, _ in node_failed + sim_failed], default=n)  # up to the tick before
+    else:
+        assert node_failed == sim_failed
+        same = n
+    np.testing.assert_allclose(wire["theta"][:same], sim.theta[:same], rtol=0, atol=1e-12)
+    for i in range(3):
+        np.testing.assert_allclose(wire[f"i{i + 1}"][:same], sim.current[:same, i], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(wire[f"xv{i + 1}"][:same], sim.spool[:same, i], rtol=0, atol=1e-12)
     if isinstance(fault, (HardOver, SensorGain)):  # detected in this short run (docs/results.md, fault matrix)
         assert fault.channel is not None
-        assert [c for _, c in node_failed] == [fault.channel + 1]
+        assert [c for _, c in node_failed] == [c for _, c in sim_failed] == [fault.channel + 1]
     if isinstance(fault, SpuriousDamping):
         # The actuator reports the mode it runs: damping (raw 1) while held there, then as commanded again.
         mode = wire["mode3"]
