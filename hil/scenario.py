@@ -123,6 +123,12 @@ class ScenarioError(ValueError):
 # --------------------------------------------------------------------------- dataclasses
 
 
+DEFAULT_LAW = "paper-diag"
+"""The law a scenario that names none runs: the paper's law with its diagonal ``k`` per state, the
+paper-family law that synchronises (``paper``, the law as written, does not: its scalar ``k`` cancels
+inside the boundary layer, docs/controller.md)."""
+
+
 @dataclass(frozen=True)
 class CommandSpec:
     """The rudder angle command, parsed and validated (the generator is the controller's).
@@ -169,7 +175,7 @@ class ControllerSpec:
     Attributes
     ----------
     law : str or None
-        Law name; None: the controller's default.
+        Law name; None: :data:`DEFAULT_LAW`.
     settings : dict
         Scalar settings by name (ints are given as floats).
     """

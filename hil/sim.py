@@ -42,7 +42,7 @@ from hil.params import N_CHANNELS, RigParameters
 from hil.reference import Reference, from_command
 from hil.rig.frames import MODE_ACTIVE, MODE_DAMPING, MODE_OFF, Feedback
 from hil.runtime.health import ChannelHealthMonitor, HealthEvent, HealthSettings, HealthState
-from hil.scenario import Scenario, load_scenario
+from hil.scenario import DEFAULT_LAW, Scenario, load_scenario
 from plant_emulator.model import ChannelMode, Plant, PlantState
 from plant_emulator.node import EmulatorConfig
 from plant_emulator.sensors import Measurement, SensorModel
@@ -511,7 +511,7 @@ class SimSetup:
 
     @property
     def default_law(self) -> str:
-        return self.scenario.controller.law or "paper"
+        return self.scenario.controller.law or DEFAULT_LAW
 
 
 def resolve_scenario(scenario: str | Path | Scenario) -> SimSetup:

@@ -56,7 +56,9 @@ LAW_NAMES: tuple[str, ...] = ("none", "paper", "paper-diag", "deflection", "forc
 def add_scenario_arguments(parser: argparse.ArgumentParser) -> None:
     """The ``scenario`` group of :func:`hil.node_cli.add_scenario_arguments` plus ``--law`` and ``--set``."""
     group = add_node_scenario_arguments(parser)
-    group.add_argument("--law", default=None, choices=LAW_NAMES, help="control law (default: the scenario's)")
+    group.add_argument(
+        "--law", default=None, choices=LAW_NAMES, help="control law (default: the scenario's, else paper-diag)"
+    )
     group.add_argument(
         "--set",
         dest="settings",
@@ -119,10 +121,11 @@ def resolve(args: argparse.Namespace) -> RigSetup:
     """
     from hil.control.registry import UnknownLawError, settings_for_law
     from hil.control.settings import SettingsError
+    from hil.scenario import DEFAULT_LAW
 
     base = resolve_scenario(args)
     scenario = base.scenario
-    law_name = getattr(args, "law", None) or scenario.controller.law or "paper"
+    law_name = getattr(args, "law", None) or scenario.controller.law or DEFAULT_LAW
     overrides: dict[str, Any] = {
         **dict(scenario.controller.settings),
         **parse_settings(getattr(args, "settings", []) or []),

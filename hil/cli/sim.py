@@ -25,7 +25,9 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         description="Run a scenario in closed loop without CAN: deterministic, faster than real time.",
     )
     parser.add_argument("--scenario", default="paper", help="packaged scenario name or TOML path (default: paper)")
-    parser.add_argument("--law", default=None, choices=LAW_NAMES, help="control law (default: the scenario's)")
+    parser.add_argument(
+        "--law", default=None, choices=LAW_NAMES, help="control law (default: the scenario's, else paper-diag)"
+    )
     parser.add_argument("--duration", type=float, default=None, help="run length [s] (default: the scenario's)")
     parser.add_argument(
         "--period",

@@ -11,6 +11,8 @@ import pytest
 
 from hil.analysis.compare import Comparison, LawRun, compare_laws, run_law, write_comparison
 from hil.cli import main
+from hil.control.registry import PAPER_DIAG_K
+from hil.params import DEFAULT_COMMAND_LATENCY_S
 
 
 def _png_ok(path: Path) -> None:
@@ -128,8 +130,9 @@ def test_rows_state_whose_law_the_gains_and_the_prefilter() -> None:
         ("paper-diag", "none"),
     ]
     diag = comparison.run("paper-diag")
-    assert "k = diag(0, 0, 475, 0, 0, 0)" in diag.gains and "diagonal k" in diag.label
-    assert diag.latency_s == pytest.approx(300e-6)
+    k_x = f"{PAPER_DIAG_K[2]:g}"
+    assert f"k = diag(0, 0, {k_x}, 0, 0, 0)" in diag.gains and "diagonal k" in diag.label
+    assert diag.latency_s == pytest.approx(DEFAULT_COMMAND_LATENCY_S)
     table = comparison.reproduction_markdown()
     assert table.count("| `paper-diag` |") == 2 and "ratio vs none" in table
     assert comparison.ratio("paper-diag", prefilter=False) != comparison.ratio("paper-diag")
