@@ -132,7 +132,7 @@ def test_run_closed_loop_rejects_a_too_short_run() -> None:
     with pytest.raises(SimError, match="shorter than one control period"):
         run_closed_loop(
             plant,
-            make_law("paper", run_scenario("paper", duration_s=0.001)[1]),
+            make_law("paper", run_scenario("paper", "paper", duration_s=0.001)[1]),
             setup.reference,
             duration_s=1e-4,
             control_period_s=1e-3,

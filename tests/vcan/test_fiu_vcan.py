@@ -147,6 +147,8 @@ def test_hil_fiu_between_vcan0_and_vcan1_both_nodes_count_and_survive(
             "--lockstep",
             "--scenario",
             "paper",
+            "--law",
+            "paper",
             "--startup-timeout",
             "120",
             "--run-dir",

@@ -207,7 +207,16 @@ def test_lockstep_over_vcan_equals_the_offline_sim_with_quantisation(vcan_channe
 
     emu = emulator(vcan_channel, tmp_path, "--lockstep", "--idle-exit", "30")  # the default command latency
     ctrl = controller(
-        vcan_channel, tmp_path, "--lockstep", "--scenario", "paper", "--startup-timeout", "120", design="paper-lockstep"
+        vcan_channel,
+        tmp_path,
+        "--lockstep",
+        "--scenario",
+        "paper",
+        "--law",
+        "paper",
+        "--startup-timeout",
+        "120",
+        design="paper-lockstep",
     )
     announce(vcan_channel, emulator=emu.pid, controller=ctrl.pid)
     # The offline sim while the two nodes run (this process would only wait for them; the VM has two CPUs).
@@ -426,7 +435,16 @@ def test_foreign_frames_are_rejected_by_both_nodes_and_the_loop_keeps_running(
     emu = emulator(vcan_channel, tmp_path, "--lockstep", "--idle-exit", "30")
     intruder = spawn([str(intruder_script), vcan_channel])
     ctrl = controller(
-        vcan_channel, tmp_path, "--lockstep", "--scenario", "paper", "--startup-timeout", "120", design="paper-lockstep"
+        vcan_channel,
+        tmp_path,
+        "--lockstep",
+        "--scenario",
+        "paper",
+        "--law",
+        "paper",
+        "--startup-timeout",
+        "120",
+        design="paper-lockstep",
     )
     announce(vcan_channel, emulator=emu.pid, controller=ctrl.pid, intruder=intruder.pid)
     finish(ctrl, "controller")
