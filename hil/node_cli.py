@@ -171,7 +171,9 @@ def start_telemetry(
     """A tick buffer and a running publisher for ``--rerun`` (save next to the run's logs by default).
 
     The publisher runs in its own process; ``start=False`` returns it not yet started, so
-    several can boot in parallel before the caller starts them all.
+    several can boot in parallel before the caller starts them all. The node never waits
+    for it beyond :data:`~hil.telemetry.publisher.START_WAIT_S`: a publisher late to start,
+    failed or killed costs recordings (warned once on stderr, counted in its stats), never the loop.
     """
     if args.rerun.disabled:
         return None, NoTelemetry()
@@ -185,6 +187,7 @@ def start_telemetry(
         recording_id=args.recording_id,
         default_save_path=run_dir / file_name,
         blueprint_schemas=[controller_schema(), plant_schema()],
+        warn=lambda text: print(text, file=sys.stderr, flush=True),
     )
     if start:
         publisher.start()

@@ -20,7 +20,7 @@ Typical use in a process (controller, plant emulator or simulation)::
     col_f1 = schema.index("force_1")                 # look columns up once
     row = np.zeros(schema.n_fields)
     pub = TelemetryPublisher([buf], args.rerun, recording_id=args.recording_id,
-                             default_save_path=run_dir / "controller.rrd").start()  # process up
+                             default_save_path=run_dir / "controller.rrd").start()  # up, or 5 s passed
     ...                                              # in the tick:
     row[col_f1] = f1                                 # SI units
     buf.push(tick, t, row)
@@ -34,8 +34,10 @@ Series, TelemetrySchema, controller_schema(), plant_schema(), FRAME_CAUSES, HEAL
 TickBuffer(schema, capacity).push(tick, time_s, values) / .drain() / .unlink()   (shared memory)
 EventQueue(capacity, text_bytes).post(...) / .take_all(), EventLevel           (shared memory)
 TelemetryPublisher(buffers, sinks, *, recording_id, default_save_path, period_s, ...,
-                   mode="process"|"thread", worker_nice=10)
-    .start(wait=True), .wait_ready(), .worker_pid, .publish_now(), .close() -> PublisherStats, .events
+                   mode="process"|"thread", worker_nice=10, start_timeout_s=120, warn=None)
+    .start(wait=True), .ready, .failure, .rows_lost(), .close() -> PublisherStats, .events
+        (never raise for a slow, failed or killed worker: counted, warned once)
+    .wait_ready(), .worker_pid, .publish_now()   (explicit waits: raise TelemetryWorkerError)
 TelemetryWorkerError
 flush_on_sigterm(*publishers)
 parse_rerun_spec(spec) -> RerunSinkSpec, add_rerun_argument(parser), new_recording_id()

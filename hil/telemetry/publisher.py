@@ -15,6 +15,7 @@ This module does not import Rerun (the real-time process never loads it in proce
 from __future__ import annotations
 
 import atexit
+import contextlib
 import logging
 import os
 import signal
@@ -23,7 +24,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from multiprocessing.connection import Connection
 from pathlib import Path
 from types import FrameType
@@ -38,8 +39,17 @@ from hil.telemetry.stream import APPLICATION_ID, PublisherStats
 if TYPE_CHECKING:
     from hil.telemetry.core import PublisherCore
 
-#: Longest wait for the publisher process to start (import Rerun, open its sinks) [s].
+#: How long the publisher process gets from its spawn to be up (import Rerun, open its sinks) [s]:
+#: past it the publisher is reported late (once), and :meth:`TelemetryPublisher.close` stops it.
+#: The loop never waits for it that long (see :data:`START_WAIT_S`).
 WORKER_START_TIMEOUT_S = 120.0
+
+#: Longest :meth:`TelemetryPublisher.start` waits before the loop starts without the publisher [s].
+#: On the host the process is up in 1-2 s; in the VM it has taken more than 120 s.
+START_WAIT_S = 5.0
+
+#: Period of the watcher thread's checks (worker alive, rows lost) [s].
+_WATCH_S = 0.5
 
 _log = logging.getLogger(__name__)
 
@@ -47,7 +57,21 @@ PublisherMode = Literal["process", "thread"]
 
 
 class TelemetryWorkerError(RuntimeError):
-    """The publisher process failed to start, died, or did not answer."""
+    """The publisher process failed to start, died, or did not answer (raised by the explicit
+    waits :meth:`TelemetryPublisher.wait_ready`, :attr:`~TelemetryPublisher.worker_pid` and
+    :meth:`~TelemetryPublisher.publish_now`; never by ``start`` or ``close``)."""
+
+
+def _exit_text(status: int | None) -> str:
+    if status is None:
+        return "closed its pipe"
+    if status < 0:
+        try:
+            name = signal.Signals(-status).name
+        except ValueError:
+            name = f"signal {-status}"
+        return f"killed by {name}"
+    return f"exited with status {status}"
 
 
 class TelemetryPublisher:
@@ -92,6 +116,17 @@ class TelemetryPublisher:
         Process mode: niceness added to the publisher process (default 10), so a
         saturated machine gives the CPU to the real-time process first. The buffers
         absorb the publisher's delays (16384 rows = 16 s at 1 kHz in the CLI).
+    start_timeout_s : float
+        Process mode: how long the publisher process gets from its spawn to be up
+        (:data:`WORKER_START_TIMEOUT_S`). The loop does not wait for it (see :meth:`start`).
+    warn : callable, optional
+        Told, once per cause, why recordings are being lost (a publisher late to start,
+        failed, killed, or too slow). Default: this module's logger.
+
+    Telemetry is the lossy path: a publisher process that is slow to start, fails, dies or
+    falls behind costs recordings, counted in :attr:`stats` (``rows_dropped``,
+    ``failure``) and warned once, never the real-time loop. In process mode a daemon
+    watcher thread (it waits in ``select``, off the GIL) reads the worker's pipe.
 
     Raises
     ------
@@ -115,6 +150,8 @@ class TelemetryPublisher:
         application_id: str = APPLICATION_ID,
         mode: PublisherMode = "process",
         worker_nice: int = 10,
+        start_timeout_s: float = WORKER_START_TIMEOUT_S,
+        warn: Callable[[str], None] | None = None,
     ) -> None:
         if not buffers:
             raise ValueError("TelemetryPublisher needs at least one TickBuffer")
@@ -149,6 +186,15 @@ class TelemetryPublisher:
         self._conn: Connection | None = None
         self._worker_pid: int | None = None
         self._worker_failure: str | None = None
+        self.start_timeout_s = float(start_timeout_s)
+        self.warn: Callable[[str], None] = warn or _log.warning
+        self._warned: set[str] = set()
+        self._cond = threading.Condition()  # the watcher's news: ready, replies, gone
+        self._replies: dict[str, list[Any]] = {}
+        self._gone: str | None = None
+        self._closing = False
+        self._watcher: threading.Thread | None = None
+        self._spawned_at = time.monotonic()
         schemas = tuple(blueprint_schemas) if blueprint_schemas is not None else None
         if mode == "thread":
             from hil.telemetry.core import PublisherCore
@@ -200,6 +246,7 @@ class TelemetryPublisher:
         package_root = str(Path(__file__).resolve().parents[2])
         env = dict(os.environ)
         env["PYTHONPATH"] = os.pathsep.join(p for p in (package_root, env.get("PYTHONPATH", "")) if p)
+        self._spawned_at = time.monotonic()
         try:
             process = subprocess.Popen(
                 [sys.executable, "-m", "hil.telemetry.worker", "--fd", str(theirs.fileno())],
@@ -207,50 +254,134 @@ class TelemetryPublisher:
                 stdin=subprocess.DEVNULL,
                 env=env,
             )
+        except OSError as exc:  # no process, no recording: the loop runs without it
+            ours.close()
+            self._worker_gone(f"could not start the publisher process ({exc})")
+            return
         finally:
             theirs.close()
         conn = Connection(ours.detach())
         self._process, self._conn = process, conn
-        conn.send(config)
+        try:
+            conn.send(config)
+        except OSError as exc:
+            self._worker_gone(f"publisher process pid {process.pid} took no configuration ({exc})")
+            return
+        # The only reader of the worker's pipe: notes 'ready', replies, failure and death, and warns.
+        self._watcher = threading.Thread(target=self._watch, name="telemetry-watcher", daemon=True)
+        self._watcher.start()
 
-    def _receive(self, kind: str, timeout_s: float) -> Any:
-        """Wait for the worker's next ``kind`` message; ``ready`` on the way is noted."""
+    def _warn(self, key: str, text: str) -> None:
+        """Say ``text`` once per ``key`` (a cause of lost recordings is reported once, not every cycle)."""
+        if key in self._warned:
+            return
+        self._warned.add(key)
+        self.warn(f"telemetry: {text}")
+
+    def _worker_gone(self, reason: str) -> None:
+        """The publisher process will publish nothing more (failed, died, or never started)."""
+        with self._cond:
+            if self._gone is None:
+                self._gone = reason
+            self._cond.notify_all()
+        if not self._closing:
+            self._warn("gone", f"{reason}; the loop runs on, unpublished rows are lost (counted in the summary)")
+
+    def _watch(self) -> None:
         conn, process = self._conn, self._process
         assert conn is not None and process is not None
-        deadline = time.monotonic() + timeout_s
         while True:
-            remaining = deadline - time.monotonic()
-            if remaining <= 0:
-                raise TelemetryWorkerError(f"telemetry worker pid {process.pid}: no {kind!r} within {timeout_s:g} s")
-            # A message, or EOF when the worker exits.
-            if not conn.poll(min(remaining, 1.0)):
-                if process.poll() is not None:
-                    raise TelemetryWorkerError(
-                        f"telemetry worker pid {process.pid} exited with status {process.returncode} before {kind!r}"
-                    )
-                continue
             try:
-                message = conn.recv()
-            except EOFError:
-                raise TelemetryWorkerError(f"telemetry worker pid {process.pid} closed its pipe") from None
-            if message[0] == "ready":
-                self._worker_pid = int(message[1])
+                has_message = conn.poll(_WATCH_S)
+                message = conn.recv() if has_message else None
+            except (EOFError, OSError):
+                message = None
+                has_message = True  # EOF: the worker has exited (or closed its end)
+            if message is None:
+                if has_message or process.poll() is not None:
+                    try:
+                        status = process.wait(timeout=5.0)
+                    except subprocess.TimeoutExpired:
+                        status = None
+                    self._worker_gone(f"publisher process pid {process.pid} {_exit_text(status)}")
+                    return
+                self._check_progress()
+                continue
+            kind = message[0]
+            with self._cond:
                 if kind == "ready":
-                    return message[1]
-            elif message[0] == "failed":
-                self._worker_failure = str(message[1])
-                raise TelemetryWorkerError(f"telemetry worker failed to start:\n{message[1]}")
-            elif message[0] == kind:
-                return message[1]
+                    self._worker_pid = int(message[1])
+                elif kind == "failed":
+                    self._worker_failure = str(message[1])
+                else:
+                    self._replies.setdefault(kind, []).append(message[1])
+                self._cond.notify_all()
+            if kind == "failed":
+                self._worker_gone(f"publisher process failed to start:\n{message[1]}")
+            elif kind == "closed":
+                self._worker_gone("publisher process closed")
+
+    def _check_progress(self) -> None:
+        """Warn (once) when the publisher is late to attach or rows are being lost."""
+        if self._worker_pid is None and time.monotonic() - self._spawned_at > self.start_timeout_s:
+            self._warn(
+                "late",
+                f"publisher process not ready after {self.start_timeout_s:g} s; the loop runs on, "
+                "rows older than the buffers hold are lost (counted in the summary)",
+            )
+        lost = self.rows_lost()
+        if any(lost.values()):
+            self._warn("lost", f"rows lost so far {lost} (publisher too slow or not attached; counted in the summary)")
+
+    def rows_lost(self) -> dict[str, int]:
+        """Rows already lost per source: overwritten before the publisher drained them (readable any time)."""
+        return {b.schema.source: b.dropped_total + max(0, b.pending - (b.capacity - 1)) for b in self.buffers}
+
+    def _await(self, kind: str, timeout_s: float) -> Any:
+        """Wait for the worker's next ``kind`` reply (or ``ready``), from the watcher thread.
+
+        Raises
+        ------
+        TelemetryWorkerError
+            If the worker failed, exited, or did not answer within ``timeout_s``.
+        """
+        deadline = time.monotonic() + timeout_s
+        with self._cond:
+            while True:
+                if kind == "ready" and self._worker_pid is not None:
+                    return self._worker_pid
+                replies = self._replies.get(kind)
+                if replies:
+                    return replies.pop(0)
+                if self._worker_failure is not None:
+                    raise TelemetryWorkerError(f"telemetry worker failed to start:\n{self._worker_failure}")
+                if self._gone is not None:
+                    raise TelemetryWorkerError(f"telemetry worker gone before {kind!r}: {self._gone}")
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    pid = self._process.pid if self._process is not None else None
+                    raise TelemetryWorkerError(f"telemetry worker pid {pid}: no {kind!r} within {timeout_s:g} s")
+                self._cond.wait(remaining)
 
     def _request(self, message: tuple[object, ...]) -> None:
-        assert self._conn is not None
-        if self._worker_failure is not None:
-            raise TelemetryWorkerError(f"telemetry worker failed to start:\n{self._worker_failure}")
+        if self._gone is not None or self._conn is None:
+            raise TelemetryWorkerError(f"telemetry worker gone: {self._gone}")
         try:
             self._conn.send(message)
         except (BrokenPipeError, OSError) as exc:
             raise TelemetryWorkerError(f"telemetry worker gone: {exc}") from exc
+
+    @property
+    def ready(self) -> bool:
+        """The publisher is up and draining (always True in thread mode); never waits."""
+        return self.mode == "thread" or (self._worker_pid is not None and self._gone is None)
+
+    @property
+    def failure(self) -> str | None:
+        """Why the publisher process stopped publishing before its close (never ready, failed, killed), or None."""
+        if self._closed:
+            return self.stats.failure or None
+        return self._gone
 
     @property
     def worker_pid(self) -> int | None:
@@ -259,17 +390,24 @@ class TelemetryPublisher:
         Raises
         ------
         TelemetryWorkerError
-            If the process failed to start.
+            If the process failed to start or did not within :attr:`start_timeout_s`.
         """
         if self.mode == "thread":
             return None
-        with self._lock:
-            if self._worker_pid is None:
-                self._receive("ready", WORKER_START_TIMEOUT_S)
-        return self._worker_pid
+        return int(self._await("ready", self.start_timeout_s))
 
-    def wait_ready(self, timeout_s: float = WORKER_START_TIMEOUT_S) -> TelemetryPublisher:
+    @property
+    def worker_process_pid(self) -> int | None:
+        """Pid of the publisher process as started (without waiting for it); None in thread mode."""
+        return None if self._process is None else self._process.pid
+
+    def wait_ready(self, timeout_s: float | None = None) -> TelemetryPublisher:
         """Block until the publisher process has attached and opened its sinks (no-op in thread mode).
+
+        Parameters
+        ----------
+        timeout_s : float, optional
+            Longest wait [s] (default :attr:`start_timeout_s`).
 
         Raises
         ------
@@ -277,28 +415,24 @@ class TelemetryPublisher:
             If it failed to start or did not within ``timeout_s``.
         """
         if self.mode == "process":
-            with self._lock:
-                if self._worker_pid is None:
-                    self._receive("ready", timeout_s)
+            self._await("ready", self.start_timeout_s if timeout_s is None else timeout_s)
         return self
 
     # -- running ---------------------------------------------------------------------------
 
-    def start(self, *, wait: bool = True) -> TelemetryPublisher:
-        """Begin the periodic cycles.
+    def start(self, *, wait: bool = True, wait_s: float = START_WAIT_S) -> TelemetryPublisher:
+        """Begin the periodic cycles. Never raises for a publisher process that is slow, failed or gone.
 
         Parameters
         ----------
         wait : bool
-            Process mode: return only once the publisher process is up (its start-up,
-            importing Rerun and opening the sinks, takes 1-2 s of CPU that would
-            otherwise compete with the first seconds of the real-time loop). ``False``
-            returns at once (then :meth:`wait_ready` before the loop).
-
-        Raises
-        ------
-        TelemetryWorkerError
-            If the publisher process failed to start.
+            Process mode: wait (at most ``wait_s``) for the publisher process to be up, so
+            that its start-up (importing Rerun, opening the sinks: 1-2 s of CPU on the host)
+            does not compete with the loop's first seconds. Past ``wait_s`` this returns
+            anyway (warned once): the loop starts on time, the process attaches when it is
+            ready and drains what the buffers still hold; older rows are lost and counted.
+        wait_s : float
+            Longest wait [s] from the process's spawn (default :data:`START_WAIT_S`).
         """
         if self._closed:
             raise RuntimeError("TelemetryPublisher.start after close")
@@ -309,9 +443,19 @@ class TelemetryPublisher:
                     self._thread = threading.Thread(target=self._run_thread, name="telemetry-publisher", daemon=True)
                     self._thread.start()
                 else:
-                    self._request(("start",))
-        if wait:
-            self.wait_ready()
+                    with contextlib.suppress(TelemetryWorkerError):  # gone: already warned
+                        self._request(("start",))
+        if wait and self.mode == "process" and self._gone is None:
+            try:
+                # Counted from the spawn: publishers constructed together boot and are waited for together.
+                self._await("ready", max(0.0, self._spawned_at + wait_s - time.monotonic()))
+            except TelemetryWorkerError:
+                if self._gone is None:
+                    self._warn(
+                        "slow",
+                        f"publisher process not up after {wait_s:g} s; the loop starts without it "
+                        f"(buffers hold {min(b.capacity for b in self.buffers)} rows until it attaches)",
+                    )
         return self
 
     def _run_thread(self) -> None:
@@ -338,16 +482,19 @@ class TelemetryPublisher:
                 return self._core.publish_now()
         with self._lock:
             self._request(("publish",))
-            return int(self._receive("published", WORKER_START_TIMEOUT_S))
+            return int(self._await("published", self.start_timeout_s))
 
     # -- shutting down ---------------------------------------------------------------------
 
     def close(self, timeout_s: float = 10.0) -> PublisherStats:
-        """Stop publishing, send everything still buffered, flush and close the sinks.
+        """Stop publishing, send everything still buffered, flush and close the sinks. Never raises.
 
-        In process mode also waits for the publisher process to exit and unlinks the
-        shared memory. Idempotent. Nothing pushed before ``close`` is lost unless it had
-        already been overwritten (then it is counted in ``stats.rows_dropped``).
+        In process mode also waits for the publisher process to exit and unlinks the shared
+        memory. A process still starting gets ``timeout_s`` more (within :attr:`start_timeout_s`
+        of its spawn) to attach and drain; one that never did, failed or died is stopped, and every row
+        it did not drain is counted in ``stats.rows_dropped`` (its reason in
+        ``stats.failure``). Idempotent. Nothing pushed before ``close`` is lost unless it had
+        already been overwritten or the publisher was gone (then it is counted).
 
         Parameters
         ----------
@@ -378,25 +525,64 @@ class TelemetryPublisher:
         return self.stats
 
     def _close_worker(self, timeout_s: float) -> None:
-        process, conn = self._process, self._conn
-        assert process is not None and conn is not None
-        try:
-            self._request(("close", timeout_s))
-            # The worker may still be starting: allow for that, then for the drain and flush.
-            self.stats = self._receive("closed", WORKER_START_TIMEOUT_S + timeout_s)
-        except TelemetryWorkerError:
-            self.stats.errors += 1
-            _log.exception("telemetry: publisher process did not close cleanly")
-        try:
-            process.wait(timeout=5.0)
-        except subprocess.TimeoutExpired:
-            process.terminate()
+        failure = self._gone  # before close: failed, died or never started
+        stats: PublisherStats | None = None
+        if failure is None:
             try:
-                process.wait(timeout=5.0)
+                self._closing = True  # from here the worker's exit is expected
+                self._request(("close", timeout_s))
+                if self._worker_pid is None:
+                    # Still starting: at most one flush timeout more (a shutdown must not hang),
+                    # within its start-up allowance; the close request waits in its pipe.
+                    left_s = self._spawned_at + self.start_timeout_s - time.monotonic()
+                    try:
+                        self._await("ready", min(timeout_s, max(0.0, left_s)))
+                    except TelemetryWorkerError:
+                        if self._gone is None:
+                            raise TelemetryWorkerError(
+                                f"publisher process not ready {time.monotonic() - self._spawned_at:.1f} s "
+                                "after its start"
+                            ) from None
+                        raise
+                stats = self._await("closed", timeout_s + 5.0)  # the drain, then the sinks' flush
+            except TelemetryWorkerError as exc:
+                failure = self._gone if self._gone and self._gone != "publisher process closed" else str(exc)
+        self._closing = True
+        process = self._process
+        if process is not None:
+            try:
+                process.wait(timeout=5.0 if stats is not None else 0.5)
             except subprocess.TimeoutExpired:
-                process.kill()
+                process.kill()  # it holds no state the buffers do not: nothing more to lose
                 process.wait()
-        conn.close()
+        if self._watcher is not None:
+            self._watcher.join(timeout=10.0)
+        if self._conn is not None:
+            self._conn.close()
+        if stats is not None:
+            self.stats = stats
+            return
+        # No report from the worker: count from the shared memory what it drained and what it lost.
+        self.stats = self._stats_from_buffers(failure or "publisher process gone")
+        self._warn(
+            "gone",
+            f"{self.stats.failure}; rows not recorded {self.stats.rows_dropped} of "
+            f"{ {b.schema.source: b.pushed for b in self.buffers} }",
+        )
+
+    def _stats_from_buffers(self, failure: str) -> PublisherStats:
+        """Counts without the worker's report: rows it drained are ``rows_sent`` (a killed process may
+        also have lost its sink's unflushed tail), every other row pushed is ``rows_dropped``."""
+        drained = {b.schema.source: b.pushed - b.pending - b.dropped_total for b in self.buffers}
+        return PublisherStats(
+            rows_sent=drained,
+            rows_dropped={b.schema.source: b.pushed - drained[b.schema.source] for b in self.buffers},
+            events_sent=self.events.posted - self.events.dropped_total - self.events.pending,
+            events_dropped=self.events.dropped_total + self.events.pending,
+            errors=1,
+            publisher_pid=self._worker_pid or 0,
+            failure=failure,
+        )
 
     def __enter__(self) -> TelemetryPublisher:
         return self.start()

@@ -37,7 +37,13 @@ class PublisherStats:
         Cycles that raised (logged, then the publisher carries on), plus a failed start,
         flush or shutdown of the publisher process.
     publisher_pid : int
-        Process that ran the Rerun calls (differs from the caller's in process mode).
+        Process that ran the Rerun calls (differs from the caller's in process mode; 0 if
+        it never came up).
+    failure : str
+        Why the publisher process stopped publishing before it was closed (never ready,
+        failed to start, killed), or empty. Then ``rows_sent`` are the rows it drained
+        before (its sink's unflushed tail may be lost too) and ``rows_dropped`` every
+        other row pushed.
     """
 
     rows_sent: dict[str, int] = field(default_factory=dict)
@@ -48,3 +54,4 @@ class PublisherStats:
     send_time_s: float = 0.0
     errors: int = 0
     publisher_pid: int = 0
+    failure: str = ""

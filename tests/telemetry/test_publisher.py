@@ -195,11 +195,19 @@ def test_a_publisher_process_that_cannot_open_its_sink_is_reported(tmp_path: Pat
     blocker = tmp_path / "a-file"
     blocker.write_text("not a directory")
     buf = TickBuffer(controller_schema(), 64)
-    pub = TelemetryPublisher([buf], parse_rerun_spec(f"save:{blocker / 'x.rrd'}"))
+    warnings: list[str] = []
+    pub = TelemetryPublisher([buf], parse_rerun_spec(f"save:{blocker / 'x.rrd'}"), warn=warnings.append)
+    # start() does not raise (the loop would start regardless); the explicit wait does.
+    pub.start()
     with pytest.raises(TelemetryWorkerError, match="failed to start"):
-        pub.start()
+        pub.wait_ready()
+    for k in range(10):
+        buf.push(k, 0.0, controller_row(buf.schema, k))
     stats = pub.close()
     assert stats.errors >= 1
+    assert "failed to start" in stats.failure
+    assert stats.rows_sent == {"controller": 0} and stats.rows_dropped == {"controller": 10}
+    assert len(warnings) == 1 and "failed to start" in warnings[0]
     assert not (Path("/dev/shm") / buf.shm_name).exists()
 
 
