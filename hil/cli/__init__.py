@@ -26,6 +26,7 @@ SUBCOMMANDS: tuple[str, ...] = (
     "compare",
     "results",
     "campaign",
+    "fuzz",
 )
 
 
