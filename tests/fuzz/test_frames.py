@@ -26,8 +26,11 @@ def frames(seed: int, n: int) -> list[FuzzFrame]:
     return [mutator.next_frame(pool) for _ in range(n)]
 
 
+def key(f: FuzzFrame) -> tuple[object, ...]:
+    return (f.mutation, f.arbitration_id, bytes(f.data), f.is_extended_id, f.is_fd)
+
+
 def test_the_same_seed_gives_the_same_frames_and_another_seed_others() -> None:
-    key = lambda f: (f.mutation, f.arbitration_id, bytes(f.data), f.is_extended_id, f.is_fd)  # noqa: E731
     assert [key(f) for f in frames(7, 500)] == [key(f) for f in frames(7, 500)]
     assert [key(f) for f in frames(7, 500)] != [key(f) for f in frames(8, 500)]
 
