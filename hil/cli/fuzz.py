@@ -58,7 +58,7 @@ def _machine() -> dict[str, Any]:
                 break
     except OSError:
         pass
-    return {"cpu_model": model, "cpu_count": os.cpu_count()}
+    return {"cpu_model": model, "cpu_count": os.cpu_count(), "load_average_1_5_min": os.getloadavg()[:2]}
 
 
 def _cpu_times() -> list[int] | None:
@@ -97,7 +97,10 @@ def run(args: argparse.Namespace) -> int:
         raise SystemExit(f"hil fuzz: {exc}") from None
     machine = _machine() | {"steal_fraction": _steal(before, _cpu_times())}
     print(result.format())
-    print(f"  machine: {machine['cpu_model']}, {machine['cpu_count']} CPUs, steal {_pct(machine['steal_fraction'])}")
+    print(
+        f"  machine: {machine['cpu_model']}, {machine['cpu_count']} CPUs, steal {_pct(machine['steal_fraction'])}, "
+        f"load average {machine['load_average_1_5_min']}"
+    )
     data = result.as_dict() | {"machine": machine}
     if args.json:
         write_json(args.json, data)
@@ -119,7 +122,8 @@ def fuzz_markdown(data: dict[str, Any]) -> str:
         f"{data['frames']:,} frames through both nodes' full ticks in {data['wall_s']:.1f} s, "
         f"**{data['frames_per_s']:,.0f} frames/s**; escaped exceptions: **{data['escaped_exceptions']}**. "
         f"Machine: {data['machine']['cpu_model']}, {data['machine']['cpu_count']} CPUs, "
-        f"steal {_pct(data['machine']['steal_fraction'])} over the run.",
+        f"steal {_pct(data['machine']['steal_fraction'])} over the run, load average (1, 5 min) "
+        f"{', '.join(f'{x:.1f}' for x in data['machine']['load_average_1_5_min'])} at its end.",
         "",
         "Frames by classification (each node reads every fuzz frame; the counts add up to the frames sent):",
         "",
