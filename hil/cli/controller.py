@@ -69,14 +69,6 @@ def add_controller_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--auto-readmit", action="store_true", help="re-admit a recovered channel automatically (default: stays failed)"
     )
-    parser.add_argument(
-        "--stop-after-all-failed",
-        type=float,
-        default=0.5,
-        metavar="S",
-        help="realtime: end the run once every channel has been failed this long (default 0.5; 0: never, "
-        "so a restarted actuator can be re-admitted, with --auto-readmit)",
-    )
     rt = parser.add_argument_group("real-time hygiene (each optional, reported at start)")
     rt.add_argument("--no-gc-freeze", action="store_true", help="leave the garbage collector running in the loop")
     rt.add_argument("--fifo", type=int, default=None, metavar="PRIO", help="SCHED_FIFO priority (needs root)")
@@ -135,7 +127,6 @@ def controller_config(args: argparse.Namespace, setup: RigSetup) -> ControllerCo
         duration_s=setup.duration_s,
         spin_s=args.spin_us * 1e-6,
         startup_timeout_s=args.startup_timeout,
-        stop_after_all_failed_s=args.stop_after_all_failed if args.stop_after_all_failed > 0 else None,
         health=HealthSettings(
             timeout_ticks=args.failed_after, implausible_count=args.implausible_after, auto_readmit=args.auto_readmit
         ),

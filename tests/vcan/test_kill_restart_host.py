@@ -7,7 +7,8 @@ between two ticks: no goodbye frame, no ``finish``, its truth file left as it wa
 its peer sees of a SIGKILL; a "restart" is a fresh node (fresh E2E counters, plant at rest) on a
 fresh bus of the same channel. The vcan tier (``test_kill_restart.py``) kills real processes.
 
-What is checked, per kill (the budgets of docs/robustness.md, from the nodes' settings):
+What is checked, per kill (the budgets of docs/architecture.md, *Emulator fail-safe* and *Controller
+health monitor*, from the nodes' settings):
 
 * controller killed: the emulator enters fail-safe damping exactly ``failsafe_ticks`` periods
   after the last valid command; the restarted controller's commands, alive counters begun
