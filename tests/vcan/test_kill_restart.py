@@ -5,7 +5,7 @@ emulator must enter fail-safe damping within its ``--failsafe-ticks`` of the las
 restarted controller's commands, alive counters begun again, must be taken (fail-safe ends, every
 channel commanded active). Phase 2 kills the emulator ``KILLS`` times. Each time the controller
 must do what docs/architecture.md says it does when its actuators are lost: fail every channel
-after ``--failed-after`` ticks without feedback, command damping (watched on the bus), and end its
+after ``--failed-after`` ticks without feedback, command damping (read back from the candump log), and end its
 run cleanly once every channel has been failed for 0.5 s; a restarted emulator and controller
 then close the loop again. Nothing logged is lost: every emulator's truth CSV parses to its last
 row, with at least the rows it had when it was killed, and the candump log of the whole run
@@ -102,27 +102,35 @@ def commanded_active(row: dict[str, float]) -> bool:
     return all(row[f"fail_safe{n}"] == 0.0 and row[f"mode{n}"] == 0.0 for n in (1, 2, 3))
 
 
-def wait_for_damping_on_the_bus(channel: str, what: str) -> float:
-    """Read CmdMode frames on the bus until one commands damping on every channel; returns when [s]."""
+def damping_after(log_path: Path, after_s: float) -> float | None:
+    """Time of the first CmdMode frame in the candump log that commands damping on every channel after
+    ``after_s`` [s, the log's clock], or None."""
     import can
 
     from hil.wire.codec import FrameCodec
 
-    codec = FrameCodec()
-    spec = codec.spec("CmdMode")
-    bus = can.Bus(interface="socketcan", channel=channel, can_filters=[{"can_id": spec.frame_id, "can_mask": 0x7FF}])
-    deadline = time.monotonic() + TIMEOUT_S
-    try:
-        while time.monotonic() < deadline:
-            msg = bus.recv(1.0)
-            if msg is None:
+    codec = FrameCodec()  # a passive reader: its own counter state
+    mode_id = codec.spec("CmdMode").frame_id
+    with can.LogReader(str(log_path)) as reader:
+        for msg in reader:
+            if msg.arbitration_id != mode_id or msg.timestamp <= after_s:
                 continue
-            result = codec.decode_message(msg)  # a passive reader: its own counter state
+            result = codec.decode_message(msg)
             if result.values is not None and all(result.values[f"ModeCmd{n}"] == MODE_DAMPING for n in (1, 2, 3)):
-                return time.monotonic()
-    finally:
-        bus.shutdown()
-    raise AssertionError(what)
+                return float(msg.timestamp)
+    return None
+
+
+def last_frame_time(log_path: Path, frame_id: int, before_s: float = float("inf")) -> float:
+    """Time of the last frame ``frame_id`` in the candump log before ``before_s`` [s]."""
+    import can
+
+    last = float("nan")
+    with can.LogReader(str(log_path)) as reader:
+        for msg in reader:
+            if msg.arbitration_id == frame_id and msg.timestamp < before_s:
+                last = float(msg.timestamp)
+    return last
 
 
 def counter_restarts(log_path: Path, name: str) -> int:
@@ -186,13 +194,14 @@ def test_either_node_killed_and_restarted_the_other_meets_its_budget(vcan_channe
 
     # Phase 2: the emulator killed KILLS times; each time its controller ends as documented, both restart.
     emu_kill_rows: list[int] = []
+    kill_times: list[float] = []
     stopped: list[dict[str, object]] = []
     for i in range(KILLS):
         emu_kill_rows.append(Rows(emu_dirs[i] / "truth.csv").wait_past(int(rng.integers(10, 60)), emu, ctrl))
         emu.kill()
+        kill_times.append(time.time())  # the log's clock: the kernel's receive time, same host clock
         finish(emu, f"emulator {i} (killed)")
-        wait_for_damping_on_the_bus(vcan_channel, f"the controller never commanded damping after emulator {i} died")
-        out = finish(ctrl, f"controller {KILLS + i} (its actuators lost)")
+        out = finish(ctrl, f"controller {KILLS + i} (its actuators lost)")  # it ends by itself
         assert ctrl.returncode == 0, out
         stopped.append(json.loads((ctrl_dirs[KILLS + i] / "controller-summary.json").read_text()))
         emu = emulator(vcan_channel, emu_dirs[i + 1], *VM_REALTIME_EMULATOR)
@@ -226,6 +235,14 @@ def test_either_node_killed_and_restarted_the_other_meets_its_budget(vcan_channe
             missing = int(e["reason"].split("for ")[1].split(" ticks")[0])
             assert FAILED_AFTER <= missing <= FAILED_AFTER + skipped_ticks, e
             missing_seen.append(missing)
+
+    # ... and commanded damping on every channel after the emulator's last frame (the candump log).
+    from hil.wire.codec import FrameCodec
+
+    fb_force = FrameCodec().spec("FbForce").frame_id
+    for t_kill in kill_times:
+        t_last = last_frame_time(log_path, fb_force, t_kill + 0.5)
+        assert damping_after(log_path, t_last) is not None, "no damping commanded after the emulator died"
 
     # Nothing logged is lost: every truth file to its last row; the candump log shows every restart.
     for i, d in enumerate(emu_dirs):
