@@ -24,7 +24,7 @@ import timeit
 from pathlib import Path
 from typing import Any
 
-from hil.rig.clock import FixedRateClock, LoopTiming
+from hil.rig.clock import FixedRateClock, LatencyHistogram, LoopTiming
 
 
 def register(subparsers: Any) -> None:
@@ -62,6 +62,13 @@ def register(subparsers: Any) -> None:
         default="process",
         help="publisher in its own process (default), in a thread of the loop's process (the old way), "
         "or no publisher at all (rows fill the buffers and wrap: the tick's own telemetry cost)",
+    )
+    loop.add_argument(
+        "--publisher-sched",
+        choices=("idle", "normal"),
+        default="normal",
+        help="the telemetry publisher processes' scheduling: normal (default, nice 10) or idle (SCHED_IDLE: they "
+        "run only on a CPU no other task wants; on a loaded host they may starve)",
     )
     loop.add_argument("--memory-every", type=float, default=10.0, help="sample RSS every S seconds")
     loop.add_argument("--json", type=Path, default=None, help="also write the results here")
@@ -134,8 +141,8 @@ def run_loop(args: argparse.Namespace) -> int:
 
     scenario = load_scenario(args.scenario)
     period = scenario.control_period_s
-    # Realtime: the emulator applies each command one period later, so the design is checked with that delay.
-    settings = settings_for_law(args.law, {"transport_delay_ticks": 1})
+    # The design is checked for the rig's command latency (the settings' default, as in every mode).
+    settings = settings_for_law(args.law)
     law = design_law(args.law, scenario.params, period, settings).law
     # A step every second keeps the loop busy over the whole run.
     amplitude = scenario.command.amplitude_rad or 0.05
@@ -155,6 +162,7 @@ def run_loop(args: argparse.Namespace) -> int:
     else:
         ctrl_bus, emu_bus = can.Bus(interface="virtual", channel=channel), can.Bus(interface="virtual", channel=channel)
     publishers: list[Any] = []
+    publisher_sched = "normal (nice 10)" if args.publisher_sched == "normal" else "none running"
     buffers: list[Any] = [None, None]
     tmp = tempfile.TemporaryDirectory(prefix="hil-bench-")
     if not args.no_telemetry:
@@ -182,6 +190,8 @@ def run_loop(args: argparse.Namespace) -> int:
             )
         for publisher in publishers:  # both publisher processes boot in parallel, then start
             publisher.start()
+        if args.publisher_sched == "idle":
+            publisher_sched = idle_publishers(publishers)
 
     def rig_round(duration_s: float) -> tuple[Any, Any]:
         """Fresh nodes (and law state) on the same design, buses and telemetry buffers, for one round."""
@@ -213,6 +223,7 @@ def run_loop(args: argparse.Namespace) -> int:
     compile_s = hil.jit.warm_up()  # every kernel imported so far, before any clock starts
     rounds = [args.duration] if args.no_floor else round_lengths(args.duration, args.round_s)
     rig_ctrl, rig_emu, floor = LoopTiming.new(), LoopTiming.new(), LoopTiming.new()
+    latency = LatencyHistogram()  # feedback sample -> command applied at the plant, every round
     rss: list[tuple[float, float]] = [(0.0, process.memory_info().rss / 2**20)]
     sys.setswitchinterval(2e-4)
     hygiene = apply_hygiene(freeze_gc=True, fifo_priority=args.fifo, cpu=args.cpu)
@@ -234,6 +245,7 @@ def run_loop(args: argparse.Namespace) -> int:
             controller, emulator = rig_round(round_s)
             merge_timing(rig_ctrl, controller.summary.timing)
             merge_timing(rig_emu, emulator.summary.timing)
+            latency.merge(emulator.summary.command_latency)
             gc.collect()  # the round's nodes, outside any timed loop (the collector is off inside)
             gc.freeze()
             if not args.no_floor:
@@ -260,11 +272,14 @@ def run_loop(args: argparse.Namespace) -> int:
         "round_s": rounds[0],
         "controller": summary,
         "emulator": rig_emu.summary(),
+        "command_latency_us": latency.summary_us(),
+        "commands_applied": latency.count,
         "floor": None if args.no_floor else floor.summary(),
         "floor_ratio": None if args.no_floor else floor_ratios(rig_ctrl, floor),
         "law_step_us": law_step,
         "jit_warm_up_s": compile_s,
         "telemetry_mode": None if args.no_telemetry else args.telemetry_mode,
+        "publisher_sched": publisher_sched,
         "telemetry_rows_sent": [s.rows_sent for s in stats],
         "telemetry_rows_dropped": [s.rows_dropped for s in stats],
         "rss_mb": rss,
@@ -279,6 +294,7 @@ def run_loop(args: argparse.Namespace) -> int:
         f"telemetry {'off' if args.no_telemetry else f'on (save sinks, publisher {args.telemetry_mode})'}"
     )
     print(f"  machine: {result['machine']}")
+    print(f"  telemetry publishers: {publisher_sched}")
     if steal is not None:
         print(
             f"  CPU time stolen by the hypervisor during the run: {100 * steal:.1f} % (deadlines missed because of "
@@ -300,6 +316,11 @@ def run_loop(args: argparse.Namespace) -> int:
     print(
         f"  emulator compute p50 {result['emulator']['compute_us']['p50']:.1f} us, "
         f"p99 {result['emulator']['compute_us']['p99']:.1f} us"
+    )
+    lat = result["command_latency_us"]
+    print(
+        f"  command latency (feedback sample -> applied at the plant): p50 {lat['p50']:.0f} us, "
+        f"p99 {lat['p99']:.0f} us, max {lat['max']:.0f} us over {latency.count} commands"
     )
     print(f"  overruns {c['overruns']} of {c['ticks']} ticks ({c['overrun_pct']:.3f}%)")
     if result["floor"] is not None:
@@ -335,6 +356,31 @@ def run_loop(args: argparse.Namespace) -> int:
     if args.json:
         args.json.write_text(json.dumps(result, indent=2, default=float) + "\n")
     return 0
+
+
+def idle_publishers(publishers: list[Any]) -> str:
+    """Put every thread of the publisher processes under ``SCHED_IDLE``; what was done, as text.
+
+    Process-mode publishers only (a thread-mode publisher is a thread of the loop's own process).
+    """
+    tids, refused = 0, []
+    for publisher in publishers:
+        pid = publisher.worker_pid
+        if pid is None:
+            continue
+        try:
+            threads = [int(t) for t in os.listdir(f"/proc/{pid}/task")]
+        except OSError as exc:
+            refused.append(str(exc))
+            continue
+        for tid in threads:
+            try:
+                os.sched_setscheduler(tid, os.SCHED_IDLE, os.sched_param(0))
+                tids += 1
+            except OSError as exc:
+                refused.append(f"thread {tid}: {exc}")
+    text = f"SCHED_IDLE ({tids} threads)"
+    return text + (f", refused: {'; '.join(refused)}" if refused else "")
 
 
 SPIN_S = 200e-6

@@ -2,17 +2,25 @@
 
 Two realtime loops in two Python threads fight for the GIL (a spinning thread holds it
 for a whole switch interval); on the in-process ``virtual`` bus both nodes therefore tick
-from one fixed-rate clock: first the emulator (commands in, sensors out, integrate), then
-the controller (feedback in, law, commands out). The controller's command of tick k is
-applied by the emulator from tick k+1: one period of transport delay, as on a real rig.
-Over SocketCAN the two nodes are separate processes and keep their own clocks.
+from one fixed-rate clock: first the emulator (the last period closed with the commands
+received in it, sensors sampled and sent), then at once the controller (feedback in, law,
+command out). That order is the controller's phase: it ticks right after the feedback is sent,
+so its command of tick k reaches the emulator a few hundred microseconds after t_k, and the
+emulator applies it from the plant substep after that receive time (in period k, when it
+closes the period at tick k+1): the command latency, measured per command, not one period.
+Over SocketCAN the two nodes are separate processes and keep their own clocks; the controller
+phases its deadlines ``feedback_phase_s`` after the actuators' feedback
+(:class:`~hil.runtime.controller_node.ControllerConfig`).
 
 Both nodes' tick bodies are the ones they run on their own clocks (:mod:`hil.rig.node`);
-only the clock is shared.
+only the clock is shared. A ``gateway`` (the fault insertion unit's :class:`hil.fiu.gateway.TickGateway`,
+the nodes then on two channels) is pumped with the tick after each node's tick: the frames keep
+the latencies above.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import TYPE_CHECKING
 
 from hil.rig.node import RealtimeClock, warm_up_kernels
@@ -22,7 +30,13 @@ if TYPE_CHECKING:  # the runtime does not import the plant: the caller passes th
     from plant_emulator.node import EmulatorNode
 
 
-def run_together(controller: ControllerNode, emulator: EmulatorNode, *, spin_s: float = 200e-6) -> None:
+def run_together(
+    controller: ControllerNode,
+    emulator: EmulatorNode,
+    *,
+    spin_s: float = 200e-6,
+    gateway: Callable[[int], None] | None = None,
+) -> None:
     """Run both nodes' realtime ticks from one clock until the controller's run ends.
 
     On one clock a stall is the host's and both nodes share it: the controller skipped those ticks
@@ -40,12 +54,17 @@ def run_together(controller: ControllerNode, emulator: EmulatorNode, *, spin_s: 
             tt = wait_next()
             if controller.reached_duration(tt.tick):
                 controller.realtime_tick(tt)  # records the stop reason
+                emulator.close_at(tt)  # the last period's commands act on the plant and it has its truth row
                 break
             if not emulator.realtime_tick(tt):
                 controller.summary.stop_reason = emulator.summary.stop_reason
                 break
+            if gateway is not None:
+                gateway(tt.tick)  # feedback of tick k to the controller's tick k
             if not controller.realtime_tick(tt):
                 break
+            if gateway is not None:
+                gateway(tt.tick)  # commands of tick k to the emulator's tick k+1
     finally:
         controller.end_ticks(clock)
         controller.finish()

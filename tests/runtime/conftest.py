@@ -27,7 +27,7 @@ _DESIGNS: dict[tuple[str, RigParameters, bool], Any] = {}
 
 
 def law(name: str = "paper", params: RigParameters | None = None, *, realtime: bool = False) -> Any:
-    """A law designed for lockstep / sim (no transport delay) or for a realtime rig (one period).
+    """A law designed and checked for the rig's command latency (the same in lockstep, realtime and sim).
 
     Designs are cached by the parameters' value (a frozen dataclass): every call makes a new
     ``RigParameters.paper()``, so an identity key never hit, and an ``id`` may be reused by other
@@ -36,7 +36,7 @@ def law(name: str = "paper", params: RigParameters | None = None, *, realtime: b
     params = params or RigParameters.paper()
     key = (name, params, realtime)
     if key not in _DESIGNS:
-        settings = settings_for_law(name, {"transport_delay_ticks": int(realtime)})
+        settings = settings_for_law(name)
         _DESIGNS[key] = design_law(name, params, 1e-3, settings).design
     return make_law(name, _DESIGNS[key])
 
@@ -73,6 +73,7 @@ def make_rig(
     reference: Any = None,
     health: HealthSettings | None = None,
     seed: int = 1,
+    command_latency_substeps: int = 0,
 ) -> Rig:
     params = params or RigParameters.paper()
     channel = f"rt-test-{next(_channels)}"
@@ -82,7 +83,13 @@ def make_rig(
         buses[1],
         Plant(params, faults=faults),
         SensorModel(params, SensorConfig.ideal(), seed, faults=faults),
-        EmulatorConfig(lockstep=lockstep, idle_exit_s=2.0, spin_s=0.0, duration_s=None if lockstep else duration_s),
+        EmulatorConfig(
+            lockstep=lockstep,
+            idle_exit_s=2.0,
+            spin_s=0.0,
+            duration_s=None if lockstep else duration_s,
+            command_latency_substeps=command_latency_substeps,
+        ),
         truth=TruthWriter(truth),
         log=lambda s: None,
     )
