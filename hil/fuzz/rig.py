@@ -34,9 +34,9 @@ import numpy as np
 from hil.fuzz.frames import MUTATIONS, FrameMutator, FuzzFrame
 from hil.params import RigParameters
 from hil.rig.clock import TickTiming
-from hil.rig.frames import COMMAND_ORDER, FEEDBACK_ORDER, RxPath
+from hil.rig.frames import COMMAND_ORDER, FEEDBACK_ORDER, RxFrame, RxPath
 from hil.wire.codec import FrameCodec, RxStatus
-from hil.wire.kernels import RX_STATUSES, SKIPPED
+from hil.wire.kernels import RX_STATUSES
 from hil.wire.loopback import LoopbackBus
 
 STATUS_NAMES: tuple[str, ...] = tuple(s.value for s in RX_STATUSES)
@@ -48,29 +48,42 @@ EMULATOR_USES: tuple[str, ...] = (*COMMAND_ORDER, "SimStep")
 
 
 class TallyingRxPath(RxPath):
-    """A node's receive path (:class:`RxPath`, unchanged) that also tallies the fuzz frames it classifies.
+    """A node's receive path (:class:`RxPath`'s classification, unchanged) that also tallies the fuzz frames.
 
     ``tally[mutation][code]``: fuzz frames of ``mutation`` classified as ``RX_STATUSES[code]``;
     ``accepted_by_message[name]``: fuzz frames accepted (ok or skipped) as message ``name``.
+
+    :meth:`RxPath.drain` inlines the kernel call for the common case; here every frame goes through
+    :meth:`RxPath.take` (its ``_classify``, which the wire's tests hold to the same results), so that
+    each is seen: the same classification and counts, a little slower.
     """
 
     def __init__(self, codec: FrameCodec) -> None:
         super().__init__(codec)
         self.tally: dict[str, list[int]] = {m: [0] * len(RX_STATUSES) for m in MUTATIONS}
         self.accepted_by_message: dict[str, int] = {}
-        classify = self.receiver.receive_message
-        tally, accepted, by_id = self.tally, self.accepted_by_message, self.receiver.by_id
 
-        def receive(message: can.Message) -> int:
-            code = classify(message)
-            if type(message) is FuzzFrame:
-                tally[message.mutation][code] += 1
-                if code <= SKIPPED:
-                    name = by_id[message.arbitration_id].spec.name
-                    accepted[name] = accepted.get(name, 0) + 1
-            return code
+    def _classify(self, msg: can.Message) -> tuple[int, RxFrame | None]:
+        code, frame = super()._classify(msg)
+        if type(msg) is FuzzFrame:
+            self.tally[msg.mutation][code] += 1
+            if frame is not None:
+                self.accepted_by_message[frame[0]] = self.accepted_by_message.get(frame[0], 0) + 1
+        return code, frame
 
-        self._receive = receive
+    def drain(
+        self, poll: Callable[[], can.Message | None], accept: Callable[[RxFrame, float], bool], budget: int
+    ) -> int:
+        read = 0
+        while read < budget:
+            msg = poll()
+            if msg is None:
+                break
+            read += 1
+            frame = self.take(msg)
+            if frame is not None:
+                accept(frame, msg.timestamp)
+        return read
 
     @property
     def classified(self) -> int:
@@ -252,7 +265,7 @@ def fuzz_rig(
     channel = f"hil-fuzz-{id(object())}"
     ctrl_bus, emu_bus, fuzz_bus = LoopbackBus(channel), LoopbackBus(channel), LoopbackBus(channel)
     quiet: Callable[[str], None] = lambda line: None  # noqa: E731 (a failed send is counted, not printed)
-    settings = settings_for_law("paper", {"transport_delay_ticks": 1})
+    settings = settings_for_law("paper")  # the rig's command latency, as every node
     law = make_law("paper", design_law("paper", params, period_s, settings).design)
     controller = ControllerNode(
         ctrl_bus,
@@ -298,7 +311,8 @@ def fuzz_rig(
             for _ in range(n):
                 send(next_frame(valid))
             sent += n
-            tt = TickTiming(tick, tick * period_s, 0.0, 0)
+            # Deadline now (perf_counter): every frame sent so far belongs to this period.
+            tt = TickTiming(tick, time.perf_counter(), 0.0, 0)
             run_tick("plant emulator", emulator.realtime_tick, tt)
             run_tick("controller", controller.realtime_tick, tt)
             tick += 1

@@ -81,7 +81,7 @@ class InProcessRig:
 
     def start_controller(self) -> ControllerNode:
         if self._design is None:
-            settings = settings_for_law("paper", {"transport_delay_ticks": 1})
+            settings = settings_for_law("paper")  # the rig's command latency, as every node
             self._design = design_law("paper", self.params, PERIOD_S, settings).design
         config = ControllerConfig(
             control_period_s=PERIOD_S, duration_s=None, spin_s=0.0, health=HEALTH, stop_after_all_failed_s=None
@@ -126,7 +126,8 @@ class InProcessRig:
         """One period: the emulator's tick, then the controller's (as ``hil run`` co-schedules them)."""
         if self.emulator is not None:
             emu = self.emulator
-            assert emu.realtime_tick(TickTiming(emu.summary.ticks, 0.0, 0.0, 0))
+            # The period's deadline is now (perf_counter): every frame sent so far belongs to it.
+            assert emu.realtime_tick(TickTiming(emu.summary.ticks, time.perf_counter(), 0.0, 0))
         if self.controller is not None:
             assert self.controller.realtime_tick(TickTiming(self.ctrl_tick, self.ctrl_tick * PERIOD_S, 0.0, 0))
             self.ctrl_tick += 1
