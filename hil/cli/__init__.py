@@ -27,6 +27,7 @@ SUBCOMMANDS: tuple[str, ...] = (
     "results",
     "campaign",
     "fiu",
+    "fuzz",
 )
 
 
