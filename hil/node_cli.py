@@ -189,3 +189,61 @@ def start_telemetry(
     if start:
         publisher.start()
     return buffer, publisher
+
+
+def add_log_argument(parser: argparse.ArgumentParser, default_name: str) -> None:
+    """``--log FILE``: the node's bus log (format by suffix, as :class:`can.Logger`); ``none`` for no log."""
+    parser.add_argument(
+        "--log",
+        default=None,
+        metavar="FILE",
+        help=f"log every frame sent and received here, the format by the suffix as python-can's can.Logger "
+        f"picks it (.log candump, .asc, .blf, .trc, .csv, .mf4 with asammdf); default: <run-dir>/{default_name}; "
+        "'none': no log",
+    )
+
+
+def bus_log_path(args: argparse.Namespace, run_dir: Path, default_name: str) -> Path | None:
+    """The bus log ``--log`` names (the run folder's candump log by default; None for ``--log none``).
+
+    Raises
+    ------
+    SetupError
+        For a file name whose format is unknown (or needs a package not installed).
+    """
+    from hil.wire.buslog import BusLogError, log_format
+
+    given = getattr(args, "log", None)
+    if given is not None and str(given).lower() == "none":
+        return None
+    path = Path(given) if given is not None else run_dir / default_name
+    try:
+        log_format(path)
+    except BusLogError as exc:
+        raise SetupError(f"--log: {exc}") from exc
+    return path
+
+
+def open_bus_log(path: Path | None) -> Any:
+    """A started :class:`~hil.wire.buslog.BusLogger` on ``path`` (None for None).
+
+    Raises
+    ------
+    SetupError
+        If the file cannot be written.
+    """
+    if path is None:
+        return None
+    from hil.wire.buslog import BusLogError, BusLogger
+
+    try:
+        return BusLogger(path)
+    except BusLogError as exc:
+        raise SetupError(f"--log: {exc}") from exc
+
+
+def close_bus_log(logger: Any) -> str | None:
+    """Close the node's bus log; the one line that reports it (frames, drops), or None without a log."""
+    if logger is None:
+        return None
+    return "  " + str(logger.close().format())

@@ -11,11 +11,15 @@ from typing import Any
 from hil.node_cli import (
     ScenarioSetup,
     SetupError,
+    add_log_argument,
     add_run_dir_argument,
     add_scenario_arguments,
+    bus_log_path,
+    close_bus_log,
     fail,
     install_stop_handlers,
     make_run_dir,
+    open_bus_log,
     resolve_scenario,
     start_telemetry,
     write_json,
@@ -59,8 +63,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--forever", action="store_true", help="ignore the scenario duration (run until stopped)")
     parser.add_argument("--summary-json", type=Path, default=None, help="write the end-of-run summary here")
+    add_log_argument(parser, PLANT_LOG_NAME)
     add_rerun_argument(parser)
     return parser
+
+
+PLANT_LOG_NAME = "plant-bus.log"
+"""The emulator's bus log in its run folder when ``--log`` names none."""
 
 
 def plant_and_sensors(setup: ScenarioSetup, substep_s: float = 1e-4) -> tuple[Plant, SensorModel]:
@@ -114,11 +123,17 @@ def main(argv: Sequence[str] | None = None) -> int:
             "plant-emulator",
             SetupError(f"--command-latency {latency}: must be below the {per_period} substeps of one period"),
         )
-    try:
-        bus = open_bus(args, default_interface="virtual", default_channel="rudder-hil")
-    except BusUnavailableError as exc:
-        return fail("plant-emulator", exc)
     run_dir = make_run_dir(args, f"{scenario.name}-plant")
+    try:
+        log_path = bus_log_path(args, run_dir, PLANT_LOG_NAME)
+        bus = open_bus(args, default_interface="virtual", default_channel="rudder-hil")
+    except (SetupError, BusUnavailableError) as exc:
+        return fail("plant-emulator", exc)
+    try:
+        bus_log = open_bus_log(log_path)
+    except SetupError as exc:
+        bus.shutdown()
+        return fail("plant-emulator", exc)
     truth = None if args.no_truth else TruthWriter(args.truth or run_dir / "truth.csv")
     buffer, publisher = start_telemetry(args, "plant", run_dir, "plant.rrd")
     config = EmulatorConfig(
@@ -139,6 +154,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         events=publisher.events,
         log=lambda line: print(line, file=sys.stderr, flush=True),
     )
+    if bus_log is not None:
+        node.log_bus(bus_log)
+    if getattr(args, "fd", False):
+        node.use_fd()
     install_stop_handlers(node)
     if args.substep != 1e-4:
         print(
@@ -157,7 +176,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     finally:
         stats = publisher.close()
         bus.shutdown()
+        log_line = close_bus_log(bus_log)
     print(summary.format(), flush=True)
+    if log_line:
+        print(log_line, flush=True)
     print(
         "  telemetry: off (--rerun none)"
         if args.rerun.disabled

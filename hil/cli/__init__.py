@@ -17,6 +17,7 @@ from collections.abc import Sequence
 SUBCOMMANDS: tuple[str, ...] = (
     "run",
     "monitor",
+    "replay",
     "controller",
     "dbc",
     "bench",

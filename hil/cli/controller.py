@@ -23,6 +23,7 @@ from hil.cli.common import (
     start_telemetry,
     write_json,
 )
+from hil.node_cli import add_log_argument, bus_log_path, close_bus_log, open_bus_log
 from hil.telemetry.sinks import add_rerun_argument
 from hil.wire.bus import BusUnavailableError, add_bus_arguments, open_bus
 
@@ -92,8 +93,22 @@ def register(subparsers: Any) -> None:
     add_scenario_arguments(parser)
     add_run_dir_argument(parser)
     add_controller_arguments(parser)
+    add_log_argument(parser, CONTROLLER_LOG_NAME)
+    parser.add_argument(
+        "--replay",
+        type=Path,
+        default=None,
+        metavar="LOG",
+        help="no bus: run the controller offline on the feedback frames of LOG (any --log format), as fast as it "
+        "can, write the commands it would have sent (--log, default <run-dir>/replay-commands.log) and compare "
+        "them with the log's",
+    )
     add_rerun_argument(parser)
     parser.set_defaults(func=run)
+
+
+CONTROLLER_LOG_NAME = "controller-bus.log"
+"""The controller's bus log in its run folder when ``--log`` names none."""
 
 
 def summary_dict(summary: ControllerSummary) -> dict[str, Any]:
@@ -142,13 +157,26 @@ def run(args: argparse.Namespace) -> int:
         law = setup.designed_law(args.design).law
     except SetupError as exc:
         return fail("hil controller", exc)
+    if args.replay is not None:
+        from hil.cli.replay import run_controller_replay
+
+        return run_controller_replay(args, setup, law)
     scenario = setup.scenario
     period = setup.control_period_s
+    run_dir = make_run_dir(args, f"{scenario.name}-controller")
+    try:
+        log_path = bus_log_path(args, run_dir, CONTROLLER_LOG_NAME)
+    except SetupError as exc:
+        return fail("hil controller", exc)
     try:
         bus = open_bus(args, default_interface="virtual", default_channel="rudder-hil")
     except BusUnavailableError as exc:
         return fail("hil controller", exc)
-    run_dir = make_run_dir(args, f"{scenario.name}-controller")
+    try:
+        bus_log = open_bus_log(log_path)
+    except SetupError as exc:
+        bus.shutdown()
+        return fail("hil controller", exc)
     buffer, publisher = start_telemetry(args, "controller", run_dir, "controller.rrd")
     node = ControllerNode(
         bus,
@@ -160,6 +188,10 @@ def run(args: argparse.Namespace) -> int:
         events=publisher.events,
         log=lambda line: print(line, file=sys.stderr, flush=True),
     )
+    if bus_log is not None:
+        node.log_bus(bus_log)
+    if getattr(args, "fd", False):
+        node.use_fd()
     install_stop_handlers(node)
     sys.setswitchinterval(2e-4)  # the publisher thread must not hold the GIL across a tick
     hygiene = apply_hygiene(
@@ -167,7 +199,9 @@ def run(args: argparse.Namespace) -> int:
     )
     print(
         f"hil controller: {bus.channel_info}, scenario {scenario.name}, law {setup.law_name}, "
-        f"{'lockstep' if args.lockstep else 'realtime'} at {1 / period:g} Hz, logs in {run_dir}",
+        f"{'lockstep' if args.lockstep else 'realtime'} at {1 / period:g} Hz"
+        + (", CAN FD frames" if node.fd else "")
+        + f", logs in {run_dir}",
         flush=True,
     )
     print(f"  real-time hygiene: {hygiene.format()}", flush=True)
@@ -177,7 +211,10 @@ def run(args: argparse.Namespace) -> int:
         release_gc()
         stats = publisher.close()
         bus.shutdown()
+        log_line = close_bus_log(bus_log)
     print(summary.format(), flush=True)
+    if log_line:
+        print(log_line, flush=True)
     print(
         "  telemetry: off (--rerun none)"
         if args.rerun.disabled

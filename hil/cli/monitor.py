@@ -13,9 +13,10 @@ and the decoded signals stream to Rerun through :mod:`hil.telemetry`:
   (:func:`hil.wire.busload.classic_frame_bits`) over a sliding 1 s window.
 
 Time lines: ``tick`` = frame index (0 for the first frame seen), ``sim_time`` = frame
-timestamp relative to the first frame. ``--log FILE.log`` also writes every frame as a
-candump log (python-can's :class:`can.io.CanutilsLogWriter`) that ``cantools decode``
-and :class:`can.LogReader` read back.
+timestamp relative to the first frame. ``--log FILE`` also writes every frame to a bus log
+in the format of its suffix (:mod:`hil.wire.buslog`: candump ``.log``, ``.asc``, ``.blf``,
+``.trc``, ``.csv``, ``.mf4``), off the receive loop, that ``hil replay``, ``cantools decode``
+(candump) and :class:`can.LogReader` read back.
 
 The core, :func:`monitor_bus`, takes an open bus so tests can drive it over
 python-can's in-process ``virtual`` bus.
@@ -467,8 +468,9 @@ def register(subparsers: Any) -> None:
         "--log",
         type=Path,
         default=None,
-        metavar="FILE.log",
-        help="also write every frame to this candump log (readable by `cantools decode`)",
+        metavar="FILE",
+        help="also write every frame to this bus log, the format by the suffix (.log candump, .asc, .blf, .trc, "
+        ".csv, .mf4 with asammdf); `hil replay` reads it back",
     )
     parser.add_argument("--summary-json", type=Path, default=None, help="write the end-of-run summary here")
     add_run_dir_argument(parser)
@@ -515,15 +517,17 @@ def run(args: argparse.Namespace) -> int:
         codec = FrameCodec(args.dbc)
     except (MonitorArgumentError, OSError, ValueError) as exc:
         return fail("hil monitor", exc)
+    from hil.wire.buslog import BusLogError, BusLogger
+
     try:
-        log_writer = open_candump_log(args.log) if args.log is not None else None
-    except (MonitorArgumentError, OSError) as exc:
+        log_writer = BusLogger(args.log) if args.log is not None else None
+    except BusLogError as exc:
         return fail("hil monitor", exc)
     try:
         bus = open_bus(args, default_interface="virtual", default_channel="rudder-hil")
     except BusUnavailableError as exc:
         if log_writer is not None:
-            log_writer.stop()
+            log_writer.close()
         return fail("hil monitor", exc)
     run_dir = make_run_dir(args, "monitor")
     schema = bus_schema(codec)
@@ -542,7 +546,7 @@ def run(args: argparse.Namespace) -> int:
     where = ", ".join(str(p) for p in publisher.sinks.save_paths) or "no file"
     print(
         f"hil monitor: listening on {bus.channel_info}; recording to {where}"
-        + (f"; candump log {args.log}" if args.log else "")
+        + (f"; bus log {args.log}" if args.log else "")
         + " (Ctrl-C to stop)",
         flush=True,
     )
@@ -553,10 +557,11 @@ def run(args: argparse.Namespace) -> int:
     finally:
         restore_signals()
         stats = publisher.close()
-        if log_writer is not None:
-            log_writer.stop()
+        log_stats = log_writer.close() if log_writer is not None else None
         bus.shutdown()
     print(summary.format(), flush=True)
+    if log_stats is not None:
+        print("  " + log_stats.format(), flush=True)
     print(f"  telemetry: rows sent {stats.rows_sent[SOURCE]}, dropped {stats.rows_dropped[SOURCE]}", flush=True)
     if args.summary_json:
         write_json(args.summary_json, summary.to_dict())

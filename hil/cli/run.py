@@ -34,7 +34,8 @@ from hil.cli.common import (
     resolve,
     write_json,
 )
-from hil.cli.controller import add_controller_arguments, controller_config, summary_dict
+from hil.cli.controller import CONTROLLER_LOG_NAME, add_controller_arguments, controller_config, summary_dict
+from hil.node_cli import add_log_argument, bus_log_path, close_bus_log, open_bus_log
 from hil.telemetry.sinks import add_rerun_argument, new_recording_id
 from hil.vcan import native_vcan_available
 
@@ -68,6 +69,10 @@ def register(subparsers: Any) -> None:
 
     add_command_latency_argument(
         parser, what="--lockstep only, given to the emulator (realtime applies each command on arrival and measures)"
+    )
+    add_log_argument(parser, CONTROLLER_LOG_NAME)
+    parser.add_argument(
+        "--fd", action="store_true", help="both nodes send CAN FD frames (vcan0: the VM's vcan0 takes them, mtu 72)"
     )
     add_rerun_argument(parser)
     parser.set_defaults(func=run)
@@ -134,6 +139,8 @@ def _forwarded(args: argparse.Namespace) -> list[str]:
             out += [flag, str(value)]
     if args.lockstep:
         out.append("--lockstep")
+    if getattr(args, "fd", False):
+        out.append("--fd")
     return out
 
 
@@ -318,6 +325,8 @@ def _run_two_processes(args: argparse.Namespace, name: str, run_dir: Path) -> in
         str(run_dir),
         "--summary-json",
         str(run_dir / "controller-summary.json"),
+        "--log",
+        str(args.log if args.log is not None else run_dir / CONTROLLER_LOG_NAME),
         *rerun_spec,
     ]
     if args.law:
@@ -382,6 +391,10 @@ def _run_in_process(args: argparse.Namespace, setup: RigSetup, run_dir: Path) ->
         law = setup.designed_law(args.design).law
     except SetupError as exc:
         return fail("hil run", exc)
+    try:
+        bus_log = open_bus_log(bus_log_path(args, run_dir, CONTROLLER_LOG_NAME))
+    except SetupError as exc:
+        return fail("hil run", exc)
     channel = f"hil-run-{os.getpid()}"
     plan = None
     if args.fiu is not None:
@@ -439,6 +452,11 @@ def _run_in_process(args: argparse.Namespace, setup: RigSetup, run_dir: Path) ->
     controller = ControllerNode(
         ctrl_bus, law, scenario.params, setup.reference, config, telemetry=ctrl_buf, events=ctrl_pub.events, log=log
     )
+    if bus_log is not None:  # the controller's view of the bus: every frame of the run, with its direction
+        controller.log_bus(bus_log)
+    if getattr(args, "fd", False):
+        controller.use_fd()
+        emulator.use_fd()
     install_stop_handlers(controller, emulator)
     sys.setswitchinterval(2e-4)
     hygiene = apply_hygiene(
@@ -460,8 +478,11 @@ def _run_in_process(args: argparse.Namespace, setup: RigSetup, run_dir: Path) ->
             emu_bus.shutdown()
         else:
             fiu.shutdown()
+        log_line = close_bus_log(bus_log)
     print(controller.summary.format())
     print(emulator.summary.format())
+    if log_line:
+        print(log_line)
     if fiu is not None:
         fiu_summary = fiu.gateway.summary()
         print(fiu_summary.format())

@@ -27,7 +27,7 @@ import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, ClassVar, Generic, Protocol, TypeVar
+from typing import TYPE_CHECKING, Any, ClassVar, Generic, Protocol, TypeVar, cast
 
 import can
 
@@ -35,6 +35,9 @@ from hil.rig.clock import FixedRateClock, LoopTiming, TickTiming
 from hil.rig.frames import Commands, Feedback, NodeTx, RxPath
 from hil.wire.codec import FrameCodec
 from hil.wire.raw_socketcan import frame_io
+
+if TYPE_CHECKING:
+    from hil.wire.buslog import BusLogger
 
 
 def warm_up_kernels() -> dict[str, float]:
@@ -166,6 +169,25 @@ class RigNode(Generic[C, S]):
         # Set from the clock (use_clock); realtime until told otherwise, for co-scheduled runners.
         self._reads_frames = True
         self._hand_over: Callable[[int], None] | None = None
+        self.bus_log: BusLogger | None = None
+        self.fd = False
+        """Send every frame as a CAN FD frame with bit-rate switching (the DBC's layouts, FD framing)."""
+
+    def log_bus(self, logger: BusLogger) -> None:
+        """From now on every frame this node sends or receives also goes to ``logger`` (one queue append each).
+
+        The hook is here, once for both nodes: the tick's sends and reads go through :attr:`io`, the
+        start-up and lockstep waits through :attr:`bus`; both are wrapped.
+        """
+        from hil.wire.buslog import LoggedBus, LoggedIO
+
+        self.bus_log = logger
+        self.io = LoggedIO(self.io, logger)
+        self.bus = cast(can.BusABC, LoggedBus(self.bus, logger))  # recv/send logged, the rest passed through
+
+    def use_fd(self, fd: bool = True) -> None:
+        """Send CAN FD frames (``--fd``): the bus must be opened for FD (SocketCAN: ``fd=True``, MTU 72)."""
+        self.fd = fd
 
     # ------------------------------------------------------------------ what a node gives
     def tick(self, tt: TickTiming) -> bool:
@@ -267,6 +289,8 @@ class RigNode(Generic[C, S]):
         return False
 
     def _send(self, msg: can.Message) -> None:
+        if self.fd:
+            msg.is_fd = msg.bitrate_switch = True
         try:
             self.io.send(msg)
         except can.CanError as exc:  # a full TX queue must not kill the loop; it is counted
