@@ -160,7 +160,7 @@ def run(args: argparse.Namespace) -> int:
     if args.replay is not None:
         from hil.cli.replay import run_controller_replay
 
-        return run_controller_replay(args, setup, law)
+        return run_controller_replay(args, setup, law, controller_config(args, setup).health)
     scenario = setup.scenario
     period = setup.control_period_s
     run_dir = make_run_dir(args, f"{scenario.name}-controller")

@@ -24,6 +24,7 @@ from hil.node_cli import SetupError
 if TYPE_CHECKING:
     from hil.cli.common import RigSetup
     from hil.control.laws import ControlLaw
+    from hil.runtime.health import HealthSettings
 
 
 def _speed(text: str) -> float:
@@ -151,9 +152,9 @@ def _play(args: argparse.Namespace, log: Any, codec: Any) -> int:
     return 0
 
 
-def run_controller_replay(args: argparse.Namespace, setup: RigSetup, law: ControlLaw) -> int:
-    """``hil controller --replay LOG``: the controller offline on the log's feedback, its commands compared."""
-    from hil.cli.controller import controller_config
+def run_controller_replay(args: argparse.Namespace, setup: RigSetup, law: ControlLaw, health: HealthSettings) -> int:
+    """``hil controller --replay LOG``: the controller offline on the log's feedback (judged with ``health``),
+    its commands compared with the log's."""
     from hil.node_cli import bus_log_path
     from hil.replay import read_log, replay_controller
     from hil.wire.buslog import BusLogError
@@ -164,7 +165,6 @@ def run_controller_replay(args: argparse.Namespace, setup: RigSetup, law: Contro
         commands_path = bus_log_path(args, run_dir, "replay-commands.log")
     except (BusLogError, SetupError) as exc:
         return fail("hil controller", exc)
-    config = controller_config(args, setup)
     print(
         f"hil controller: replaying {args.replay} ({len(log.frames)} frames) offline, scenario "
         f"{setup.scenario.name}, law {setup.law_name}, {1 / setup.control_period_s:g} Hz",
@@ -176,7 +176,7 @@ def run_controller_replay(args: argparse.Namespace, setup: RigSetup, law: Contro
         setup.scenario.params,
         setup.reference,
         control_period_s=setup.control_period_s,
-        health=config.health,
+        health=health,
         commands_path=commands_path,
     )
     print(comparison.format(), flush=True)
