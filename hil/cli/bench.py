@@ -70,6 +70,13 @@ def register(subparsers: Any) -> None:
         help="the telemetry publisher processes' scheduling: normal (default, nice 10) or idle (SCHED_IDLE: they "
         "run only on a CPU no other task wants; on a loaded host they may starve)",
     )
+    loop.add_argument(
+        "--bus-log",
+        default=None,
+        metavar="SUFFIX",
+        help="also run every round with the controller logging the bus (e.g. .log, .blf), rounds alternated, "
+        "and print the tick's cost with and without the log side by side",
+    )
     loop.add_argument("--memory-every", type=float, default=10.0, help="sample RSS every S seconds")
     loop.add_argument("--json", type=Path, default=None, help="also write the results here")
     loop.add_argument(
@@ -193,8 +200,9 @@ def run_loop(args: argparse.Namespace) -> int:
         if args.publisher_sched == "idle":
             publisher_sched = idle_publishers(publishers)
 
-    def rig_round(duration_s: float) -> tuple[Any, Any]:
-        """Fresh nodes (and law state) on the same design, buses and telemetry buffers, for one round."""
+    def rig_round(duration_s: float, bus_log: Any = None) -> tuple[Any, Any]:
+        """Fresh nodes (and law state) on the same design, buses and telemetry buffers, for one round
+        (with ``bus_log``, a :class:`~hil.wire.buslog.BusLogger`, the controller logs every frame)."""
         law.reset()
         emulator = EmulatorNode(
             emu_bus,
@@ -215,6 +223,8 @@ def run_loop(args: argparse.Namespace) -> int:
             events=publishers[0].events if publishers else None,
             log=lambda s: None,
         )
+        if bus_log is not None:
+            controller.log_bus(bus_log)
         run_together(controller, emulator, spin_s=SPIN_S)
         return controller, emulator
 
@@ -224,6 +234,7 @@ def run_loop(args: argparse.Namespace) -> int:
     rounds = [args.duration] if args.no_floor else round_lengths(args.duration, args.round_s)
     rig_ctrl, rig_emu, floor = LoopTiming.new(), LoopTiming.new(), LoopTiming.new()
     latency = LatencyHistogram()  # feedback sample -> command applied at the plant, every round
+    logged_ctrl, log_stats = LoopTiming.new(), []
     rss: list[tuple[float, float]] = [(0.0, process.memory_info().rss / 2**20)]
     sys.setswitchinterval(2e-4)
     hygiene = apply_hygiene(freeze_gc=True, fifo_priority=args.fifo, cpu=args.cpu)
@@ -248,6 +259,15 @@ def run_loop(args: argparse.Namespace) -> int:
             latency.merge(emulator.summary.command_latency)
             gc.collect()  # the round's nodes, outside any timed loop (the collector is off inside)
             gc.freeze()
+            if args.bus_log is not None:  # the same round with the bus logged, right after: side by side
+                from hil.wire.buslog import BusLogger
+
+                logger = BusLogger(Path(tmp.name) / f"bus{args.bus_log}")
+                logged, _ = rig_round(round_s, logger)
+                log_stats.append(logger.close())
+                merge_timing(logged_ctrl, logged.summary.timing)
+                gc.collect()
+                gc.freeze()
             if not args.no_floor:
                 merge_timing(floor, bare_loop(period, round_s))
     finally:
@@ -286,6 +306,14 @@ def run_loop(args: argparse.Namespace) -> int:
         "rss_growth_after_warmup_mb": after_warmup[-1] - after_warmup[0],
         "telemetry_handover_warm_us": warm,
         "cpu_steal_fraction": steal,
+        "bus_log": None
+        if args.bus_log is None
+        else {
+            "format": args.bus_log,
+            "controller": logged_ctrl.summary(),
+            "frames_written": sum(st.written for st in log_stats),
+            "frames_dropped": sum(st.dropped for st in log_stats),
+        },
     }
     tmp.cleanup()
     c = summary
@@ -353,6 +381,19 @@ def run_loop(args: argparse.Namespace) -> int:
         f"  RSS {rss[0][1]:.1f} MB at start, {rss[-1][1]:.1f} MB at end, growth after warm-up "
         f"{result['rss_growth_after_warmup_mb']:.2f} MB"
     )
+    if result["bus_log"] is not None:
+        b = result["bus_log"]
+        lc = b["controller"]
+        print(f"  bus log ({b['format']}, the controller's every frame), the same rounds alternated, without | with:")
+        for key, name in (("io_us", "I/O"), ("compute_us", "compute"), ("wake_lateness_us", "wake lateness")):
+            print(
+                f"    {name:<14} p50 {c[key]['p50']:7.1f} | {lc[key]['p50']:7.1f} us   "
+                f"p99 {c[key]['p99']:7.1f} | {lc[key]['p99']:7.1f} us"
+            )
+        print(
+            f"    overruns {c['overrun_pct']:.3f}% | {lc['overrun_pct']:.3f}%; frames logged {b['frames_written']}, "
+            f"dropped {b['frames_dropped']}"
+        )
     if args.json:
         args.json.write_text(json.dumps(result, indent=2, default=float) + "\n")
     return 0

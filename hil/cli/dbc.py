@@ -81,6 +81,24 @@ def run_load(args: argparse.Namespace) -> int:
             + (", lockstep" if args.lockstep else "")
         )
         print(format_table(rows, bitrate=args.bitrate, markdown=args.markdown))
+        # Both framings: the nodes send either (`--fd` on both selects CAN FD frames of the same layouts).
+        data_bitrate = args.data_bitrate or 2_000_000
+        other = load_table(
+            codec,
+            bitrate=args.bitrate,
+            control_period_s=args.period,
+            fd=not args.fd,
+            data_bitrate=args.data_bitrate if args.fd else data_bitrate,
+            lockstep=args.lockstep,
+        )
+        print(
+            (
+                "the same frames as classic CAN"
+                if args.fd
+                else f"the same frames as CAN FD (nodes' --fd), data {data_bitrate} bit/s"
+            )
+            + f": {100 * total_load(other):.3f}%"
+        )
     if args.check and total > LOAD_LIMIT:
         print(f"hil dbc load: worst-case load {total:.1%} exceeds {LOAD_LIMIT:.0%}", file=sys.stderr)
         return 1

@@ -1,0 +1,87 @@
+"""The lockstep loop over CAN FD frames on a real vcan0 (``--fd`` on both nodes) equals the offline sim,
+as the classic one does (``test_two_process_loop``); the controller's bus log shows the frames were FD."""
+
+from __future__ import annotations
+
+import json
+import signal
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hil.wire.buslog import iter_log
+from tests.vcan.test_two_process_loop import (
+    TIMEOUT_S,
+    _no_process_outlives_its_test,  # noqa: F401 - the autouse fixture: no node outlives the test
+    announce,
+    controller,
+    emulator,
+    finish,
+    read_csv,
+)
+
+pytestmark = [pytest.mark.vcan, pytest.mark.timeout(3 * TIMEOUT_S)]
+
+
+def test_lockstep_over_fd_frames_equals_the_offline_sim(vcan_channel: str, tmp_path: Path) -> None:
+    from hil.control.registry import design_law, settings_for_law
+    from hil.reference import from_command
+    from hil.scenario import load_scenario
+    from hil.sim import run_closed_loop
+    from hil.wire.inprocess import WireImage
+    from plant_emulator.model import Plant
+    from plant_emulator.sensors import SensorModel
+
+    mtu = Path(f"/sys/class/net/{vcan_channel}/mtu").read_text().strip()
+    print(f"[vcan tier] {vcan_channel} mtu {mtu} (72: it carries CAN FD frames)")
+    assert mtu == "72"
+    log = tmp_path / "controller-bus.log"
+    emu = emulator(vcan_channel, tmp_path, "--lockstep", "--idle-exit", "30", "--fd")
+    ctrl = controller(
+        vcan_channel,
+        tmp_path,
+        "--lockstep",
+        "--fd",
+        "--scenario",
+        "paper",
+        "--startup-timeout",
+        "120",
+        "--log",
+        str(log),
+        design="paper-lockstep",
+    )
+    announce(vcan_channel, emulator=emu.pid, controller=ctrl.pid)
+    sc = load_scenario("paper")
+    wire = WireImage()
+    law = design_law("paper", sc.params, sc.control_period_s, settings_for_law("paper")).law
+    sim = run_closed_loop(
+        Plant(sc.params, faults=sc.faults),
+        law,
+        from_command(sc.command, sc.duration_s),
+        duration_s=sc.duration_s,
+        control_period_s=sc.control_period_s,
+        measure=SensorModel(sc.params, sc.sensors, sc.seed, faults=sc.faults).measure,
+        measurement_filter=wire.measurement,
+        command_filter=wire.command,
+    )
+    finish(ctrl, "controller")
+    emu.send_signal(signal.SIGTERM)
+    finish(emu, "emulator")
+    assert ctrl.returncode == 0
+    summary = json.loads((tmp_path / "controller-summary.json").read_text())
+    assert summary["ticks"] == 500 and summary["frames"]["bad_crc"] == 0
+
+    frames = list(iter_log(log))
+    sent, received = [m for m in frames if not m.is_rx], [m for m in frames if m.is_rx]
+    assert len(sent) >= 1000 and len(received) >= 1000
+    assert all(m.is_fd for m in frames), "a classic frame crossed the FD run"
+
+    truth = read_csv(tmp_path / "truth.csv")
+    n = len(truth["t"])
+    assert n == 500
+    np.testing.assert_allclose(truth["theta"], sim.theta[:n], rtol=0, atol=1e-12)
+    for i in range(3):
+        np.testing.assert_allclose(truth[f"F{i + 1}"], sim.force[:n, i], rtol=0, atol=1e-6)
+        np.testing.assert_allclose(truth[f"i{i + 1}"], sim.current[:n, i], rtol=0, atol=1e-12)
+    print(f"[vcan tier] lockstep over CAN FD: {n} ticks equal to hil sim, {len(frames)} FD frames logged")
