@@ -24,6 +24,7 @@ import importlib.util
 import io
 import math
 import os
+import re
 import threading
 import time
 from collections import deque
@@ -153,14 +154,30 @@ class BusLogStats:
         return text
 
 
-def _copy(msg: can.Message, is_rx: bool, timestamp: float, channel: str | None) -> can.Message:
+_INTERFACE_NAME = re.compile(r"^[a-z]*can\d{1,3}$|^\d{1,3}$")
+
+
+def log_channel(channel: object, default: str) -> str | int:
+    """The channel a log records for a frame: the interface's (``can0``, ``vcan0``, ``1``), else ``default``.
+
+    The formats number channels (ASC, BLF, TRC take the digits at the end of the name): the in-process
+    bus's ``hil-run-<pid>`` would become channel <pid>, past BLF's 16 bits.
+    """
+    if isinstance(channel, int) and 0 <= channel < 1000:
+        return channel
+    if isinstance(channel, str) and _INTERFACE_NAME.match(channel):
+        return channel
+    return default
+
+
+def _copy(msg: can.Message, is_rx: bool, timestamp: float, channel: str | int) -> can.Message:
     return can.Message(
         timestamp=timestamp,
         arbitration_id=msg.arbitration_id,
         is_extended_id=msg.is_extended_id,
         is_remote_frame=msg.is_remote_frame,
         is_error_frame=msg.is_error_frame,
-        channel=msg.channel if msg.channel is not None else channel,
+        channel=channel,
         dlc=msg.dlc,
         data=msg.data,
         is_fd=msg.is_fd,
@@ -248,7 +265,8 @@ class BusLogger:
         self._write_queued()
 
     def _write_queued(self) -> None:
-        queue, writer, channel = self._queue, self._writer, self.channel
+        queue, writer, default = self._queue, self._writer, self.channel
+        channels: dict[object, str | int] = {}
         n = 0
         while queue:
             msg, is_rx, stamp = queue.popleft()
@@ -256,8 +274,11 @@ class BusLogger:
                 self._unwritten += 1
                 continue
             try:
+                channel = channels.get(msg.channel)
+                if channel is None:
+                    channel = channels[msg.channel] = log_channel(msg.channel, default)
                 writer.on_message_received(_copy(msg, is_rx, stamp if math.isfinite(stamp) else 0.0, channel))
-            except (OSError, ValueError) as exc:  # disk full, closed file: count the rest, never raise
+            except Exception as exc:  # disk full, a closed file, a writer's own error: count the rest, never raise
                 self.error = f"{type(exc).__name__}: {exc}"
                 self._unwritten += 1
                 continue

@@ -101,3 +101,14 @@ def test_mf4_is_written_when_asammdf_is_installed_and_refused_clearly_when_not(t
     back = list(iter_log(path))
     assert [bytes(m.data) for m in back] == [bytes(m.data) for m, _ in frames]
     assert [m.is_rx for m in back] == [rx for _, rx in frames]
+
+
+@pytest.mark.parametrize("suffix", [".log", ".asc", ".blf", ".trc"])
+def test_the_in_process_buses_channel_name_is_logged_as_the_default_channel(tmp_path: Path, suffix: str) -> None:
+    # The formats number channels by the name's last digits: hil-run-<pid> would be channel <pid> (BLF: 16 bits).
+    logger = BusLogger(tmp_path / f"bus{suffix}")
+    logger.rx(can.Message(timestamp=time.time(), arbitration_id=0x100, data=b"\x01", channel="hil-run-4194303"))
+    stats = logger.close()
+    assert stats.error is None and stats.written == 1
+    (back,) = iter_log(tmp_path / f"bus{suffix}")
+    assert back.channel in ("can0", 0, 1)  # the formats' first channel
