@@ -136,3 +136,34 @@ def test_a_killed_node_leaves_a_log_that_reads_back_to_its_last_flushed_frame(tm
     assert not any(m.is_rx for m in frames)  # the emulator alone: everything it logged, it sent
     stamps = np.array([m.timestamp for m in frames])
     assert np.all(np.diff(stamps) >= 0)
+
+
+def test_replay_rebuilds_the_health_monitors_events_from_the_frames(tmp_path: Path) -> None:
+    from hil.faults import FaultSet, SilentChannel
+    from hil.replay import replay_to_rerun
+    from hil.runtime.health import HealthState
+    from hil.telemetry import controller_schema, load_recording, parse_rerun_spec
+
+    rig = make_rig(tmp_path, lockstep=True, duration_s=0.3, faults=FaultSet.of(SilentChannel(channel=1, start_s=0.1)))
+    logger = BusLogger(tmp_path / "ctrl.asc")
+    rig.controller.log_bus(logger)
+    try:
+        rig.run_lockstep()
+    finally:
+        for bus in rig.buses:
+            bus.shutdown()
+    logger.close()
+    live = rig.controller.summary.health_events
+    assert any(e.new is HealthState.FAILED and e.channel == 2 for e in live)
+    rrd = tmp_path / "replay.rrd"
+    summary = replay_to_rerun(read_log(tmp_path / "ctrl.asc"), parse_rerun_spec(f"save:{rrd}"))
+    assert [(e.tick, e.channel, e.old, e.new) for e in summary.health_events] == [
+        (e.tick, e.channel, e.old, e.new) for e in live
+    ]
+    recording = load_recording(rrd)
+    events = [t for t in recording.texts if t.entity_path == "/events/controller"]
+    assert [t.text for t in events] == [e.format() for e in live]
+    assert [t.tick for t in events] == [e.tick for e in live]
+    _, health = recording.series(controller_schema(), "health_2")
+    assert health[-1] == HealthState.FAILED and health[0] == HealthState.OK
+    assert summary.by_cause["ok"] == summary.frames  # every frame of the log was classified, none rejected
