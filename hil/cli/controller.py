@@ -68,6 +68,13 @@ def add_controller_arguments(parser: argparse.ArgumentParser) -> None:
         help="wait this long for the actuators' first feedback (lockstep: reset answer)",
     )
     parser.add_argument(
+        "--lockstep-timeout",
+        type=float,
+        default=2.0,
+        metavar="S",
+        help="lockstep: stop when the emulator has not answered a step for this long (default 2 s)",
+    )
+    parser.add_argument(
         "--auto-readmit", action="store_true", help="re-admit a recovered channel automatically (default: stays failed)"
     )
     rt = parser.add_argument_group("real-time hygiene (each optional, reported at start)")
@@ -142,6 +149,7 @@ def controller_config(args: argparse.Namespace, setup: RigSetup) -> ControllerCo
         duration_s=setup.duration_s,
         spin_s=args.spin_us * 1e-6,
         startup_timeout_s=args.startup_timeout,
+        lockstep_timeout_s=getattr(args, "lockstep_timeout", 2.0),
         health=HealthSettings(
             timeout_ticks=args.failed_after, implausible_count=args.implausible_after, auto_readmit=args.auto_readmit
         ),

@@ -47,6 +47,10 @@ def test_lockstep_over_fd_frames_equals_the_offline_sim(vcan_channel: str, tmp_p
         "paper",
         "--startup-timeout",
         "120",
+        # The FD frames go through python-can's send, slower in the emulated VM; a loaded host stalled the
+        # VM for over the default 2 s once (a run stopped at tick 108): lockstep waits, it never races.
+        "--lockstep-timeout",
+        "60",
         "--log",
         str(log),
         design="paper-lockstep",
