@@ -108,3 +108,29 @@ def test_hil_replay_of_an_unknown_format_exits_2_with_one_line(tmp_path: Path) -
     assert result.stderr.strip().splitlines() == [
         f"hil replay: {path}: unknown bus log format '.xyz'; known: .log, .asc, .blf, .trc, .csv, .mf4"
     ]
+
+
+def test_a_node_given_a_log_name_of_unknown_format_refuses_to_start_in_one_line(tmp_path: Path) -> None:
+    result = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "plant_emulator",
+            "-i",
+            "virtual",
+            "--rerun",
+            "none",
+            "--run-dir",
+            str(tmp_path),
+            "--log",
+            str(tmp_path / "bus.pcap"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert result.returncode == 2
+    assert result.stderr.strip().splitlines() == [
+        f"plant-emulator: --log: {tmp_path / 'bus.pcap'}: unknown bus log format '.pcap'; known: "
+        ".log, .asc, .blf, .trc, .csv, .mf4"
+    ]
