@@ -381,11 +381,53 @@ class _BadInputError(Exception):
     """Raised inside a counting file; turned into a LogReadError with the position."""
 
 
+_ASC_TRIGGER = re.compile(r"^begin\s+triggerblock\s+\w+\s+(.*?\d\d:\d\d:\d\d)\.(\d{1,3})(\s.*)$", re.IGNORECASE)
+
+
+def asc_start_time(path: Path) -> float | None:
+    """The time of an ASC log's first frame [s since the epoch], from its ``Begin Triggerblock`` line.
+
+    python-can writes that line's milliseconds without leading zeros (``12:00:01.51`` for 51 ms) and
+    reads them as a fraction (510 ms): its absolute stamps were up to 0.9 s off. Here fewer than three
+    digits are milliseconds, as python-can wrote them (CANoe always writes three). None: no such line.
+    """
+    with open(path, "rb") as file:
+        for _, raw in zip(range(64), file, strict=False):
+            match = _ASC_TRIGGER.match(raw.decode("utf-8", "replace").strip())
+            if match:
+                head, millis, tail = match.groups()
+                text = f"{head}.{int(millis):03d}{tail}"
+                try:
+                    return float(can.io.ASCReader._datetime_to_timestamp(text))
+                except ValueError:
+                    return None
+    return None
+
+
+class _ShiftedASC:
+    """python-can's ASC reader on relative stamps, shifted to the first frame's time."""
+
+    def __init__(self, file: Any, start_s: float) -> None:
+        self._reader = can.io.ASCReader(file, relative_timestamp=True)
+        self._start_s = start_s
+
+    def __iter__(self) -> Iterator[can.Message]:
+        for msg in self._reader:
+            msg.timestamp += self._start_s
+            yield msg
+
+    def stop(self) -> None:
+        self._reader.stop()
+
+
 def _reader(fmt: LogFormat, path: Path, file: Any) -> Any:
     if fmt.suffix == ".log":
         return can.io.CanutilsLogReader(file)
     if fmt.suffix == ".asc":
-        return can.io.ASCReader(file, relative_timestamp=False)  # the header's start time: absolute stamps
+        start = asc_start_time(path)
+        if start is not None:
+            return _ShiftedASC(file, start)
+        return can.io.ASCReader(file, relative_timestamp=False)  # the header's date: absolute stamps
     if fmt.suffix == ".blf":
         return can.io.BLFReader(file)
     if fmt.suffix == ".trc":

@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import importlib.util
+import math
 import time
 from pathlib import Path
 
 import can
+import numpy as np
 import pytest
 
 from hil.wire.buslog import LOG_FORMATS, BusLogger, LogFormatError, iter_log, log_format
@@ -53,8 +55,10 @@ def test_each_format_round_trips_frames_timestamps_and_directions(tmp_path: Path
     after = time.time()
     back = list(iter_log(path))
     assert len(back) == len(frames)
-    # ASC keeps the start time to the millisecond in its header and every frame to the microsecond after it.
-    base_tolerance = 1e-3 if suffix == ".asc" else 1.5e-6
+    # ASC keeps the start time to the millisecond in its header and every frame to the microsecond after it;
+    # a microsecond each way, and float64's quarter microsecond at today's epoch seconds.
+    stamp_tolerance = 2.5e-6
+    base_tolerance = 1e-3 if suffix == ".asc" else stamp_tolerance
     first_rx = next(i for i, (_, rx) in enumerate(frames) if rx)
     offset = back[first_rx].timestamp - frames[first_rx][0].timestamp
     assert abs(offset) <= base_tolerance
@@ -68,7 +72,7 @@ def test_each_format_round_trips_frames_timestamps_and_directions(tmp_path: Path
         else:
             assert got.is_rx  # python-can's CSV has no direction column: everything reads back as received
         if is_rx:  # a received frame keeps its own stamp
-            assert got.timestamp - offset == pytest.approx(sent.timestamp, abs=1.5e-6)
+            assert got.timestamp - offset == pytest.approx(sent.timestamp, abs=stamp_tolerance)
         else:  # a sent frame is stamped when the node sent it
             assert before - base_tolerance <= got.timestamp <= after + base_tolerance
 
@@ -112,3 +116,15 @@ def test_the_in_process_buses_channel_name_is_logged_as_the_default_channel(tmp_
     assert stats.error is None and stats.written == 1
     (back,) = iter_log(tmp_path / f"bus{suffix}")
     assert back.channel in ("can0", 0, 1)  # the formats' first channel
+
+
+def test_an_asc_log_starting_in_the_first_tenth_of_a_second_reads_back_its_absolute_times(tmp_path: Path) -> None:
+    # python-can writes the header's milliseconds unpadded (".51" for 51 ms) and reads ".51" as 510 ms.
+    start = math.floor(time.time()) - 5 + 0.051
+    logger = BusLogger(tmp_path / "bus.asc")
+    for i in range(3):
+        logger.rx(can.Message(timestamp=start + 0.01 * i, arbitration_id=0x110, data=bytes([i])))
+    logger.close()
+    assert ".51 " in (tmp_path / "bus.asc").read_text()  # python-can's header, as it writes it
+    back = [m.timestamp for m in iter_log(tmp_path / "bus.asc")]
+    np.testing.assert_allclose(back, [start, start + 0.01, start + 0.02], rtol=0, atol=1e-3)
