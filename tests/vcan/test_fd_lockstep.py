@@ -30,6 +30,7 @@ def test_lockstep_over_fd_frames_equals_the_offline_sim(vcan_channel: str, tmp_p
     from hil.scenario import load_scenario
     from hil.sim import run_closed_loop
     from hil.wire.inprocess import WireImage
+    from plant_emulator.latency import default_latency_substeps
     from plant_emulator.model import Plant
     from plant_emulator.sensors import SensorModel
 
@@ -68,6 +69,7 @@ def test_lockstep_over_fd_frames_equals_the_offline_sim(vcan_channel: str, tmp_p
         measure=SensorModel(sc.params, sc.sensors, sc.seed, faults=sc.faults).measure,
         measurement_filter=wire.measurement,
         command_filter=wire.command,
+        command_latency_substeps=default_latency_substeps(),  # the emulator's default, as the classic test's
     )
     finish(ctrl, "controller")
     emu.send_signal(signal.SIGTERM)
