@@ -46,6 +46,8 @@ def test_lockstep_over_fd_frames_equals_the_offline_sim(vcan_channel: str, tmp_p
         "--fd",
         "--scenario",
         "paper",
+        "--law",
+        "paper",
         "--startup-timeout",
         "120",
         # The FD frames go through python-can's send, slower in the emulated VM; a loaded host stalled the
