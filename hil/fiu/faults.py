@@ -139,6 +139,12 @@ class BusFault:
     def _check(self) -> None:
         """The kind's own checks (raise :class:`FaultSpecError`)."""
 
+    def _require_count(self, field: str) -> None:
+        """Raise :class:`FaultSpecError` unless the field ``field`` is an integer >= 1 (a bool is not)."""
+        value = getattr(self, field)
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise FaultSpecError(f"{self.kind}.{field} must be an integer >= 1, got {value!r}")
+
     def is_active(self, t_s: float) -> bool:
         """True when ``start_s <= t_s < end_s``."""
         return self.start_s <= t_s and (self.end_s is None or t_s < self.end_s)
@@ -162,8 +168,7 @@ class Drop(BusFault):
     period_s: float | None = None
 
     def _check(self) -> None:
-        if isinstance(self.count, bool) or not isinstance(self.count, int) or self.count < 1:
-            raise FaultSpecError(f"drop.count must be an integer >= 1, got {self.count!r}")
+        self._require_count("count")
         if self.period_s is not None and not (math.isfinite(self.period_s) and self.period_s > 0):
             raise FaultSpecError(f"drop.period_s must be > 0 s, got {self.period_s!r}")
 
@@ -201,8 +206,7 @@ class Reorder(BusFault):
     """A held frame leaves after this long even when no later frame came [s]."""
 
     def _check(self) -> None:
-        if isinstance(self.depth, bool) or not isinstance(self.depth, int) or self.depth < 1:
-            raise FaultSpecError(f"reorder.depth must be an integer >= 1, got {self.depth!r}")
+        self._require_count("depth")
         if not (math.isfinite(self.max_hold_s) and self.max_hold_s > 0):
             raise FaultSpecError(f"reorder.max_hold_s must be > 0 s, got {self.max_hold_s!r}")
 
@@ -218,8 +222,7 @@ class Duplicate(BusFault):
     copies: int = 1
 
     def _check(self) -> None:
-        if isinstance(self.copies, bool) or not isinstance(self.copies, int) or self.copies < 1:
-            raise FaultSpecError(f"duplicate.copies must be an integer >= 1, got {self.copies!r}")
+        self._require_count("copies")
 
     def action(self, wire: Wire, rng: np.random.Generator, log: Log) -> Action:
         return _DuplicateAction(self, rng, log)
@@ -240,8 +243,7 @@ class Replay(BusFault):
     replace: bool = False
 
     def _check(self) -> None:
-        if isinstance(self.lag_frames, bool) or not isinstance(self.lag_frames, int) or self.lag_frames < 1:
-            raise FaultSpecError(f"replay.lag_frames must be an integer >= 1, got {self.lag_frames!r}")
+        self._require_count("lag_frames")
 
     def action(self, wire: Wire, rng: np.random.Generator, log: Log) -> Action:
         return _ReplayAction(self, rng, log)
@@ -257,8 +259,7 @@ class BitFlip(BusFault):
     positions: tuple[int, ...] = ()
 
     def _check(self) -> None:
-        if isinstance(self.bits, bool) or not isinstance(self.bits, int) or self.bits < 1:
-            raise FaultSpecError(f"bit_flip.bits must be an integer >= 1, got {self.bits!r}")
+        self._require_count("bits")
         for p in self.positions:
             if isinstance(p, bool) or not isinstance(p, int) or not 0 <= p < 8 * MAX_CLASSIC_LENGTH:
                 raise FaultSpecError(f"bit_flip.positions must be integers 0..63, got {p!r}")
