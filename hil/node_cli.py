@@ -250,3 +250,42 @@ def close_bus_log(logger: Any) -> str | None:
     if logger is None:
         return None
     return "  " + str(logger.close().format())
+
+
+def open_node_bus(args: argparse.Namespace, run_dir: Path, default_log_name: str) -> tuple[Any, Any]:
+    """The node's bus (``--interface``/``--channel``, the in-process bus by default) and its started bus log.
+
+    Raises
+    ------
+    SetupError
+        For a ``--log`` file that cannot be written or whose format is unknown.
+    hil.wire.bus.BusUnavailableError
+        If the bus cannot be opened.
+    """
+    from hil.wire.bus import open_bus
+
+    log_path = bus_log_path(args, run_dir, default_log_name)
+    bus = open_bus(args, default_interface="virtual", default_channel="rudder-hil")
+    try:
+        bus_log = open_bus_log(log_path)
+    except SetupError:
+        bus.shutdown()
+        raise
+    return bus, bus_log
+
+
+def report_node_run(
+    args: argparse.Namespace, summary_text: str, log_line: str | None, stats: Any, summary: dict[str, Any]
+) -> None:
+    """Print a node's end of run (summary, bus log, telemetry counts); write ``--summary-json``."""
+    print(summary_text, flush=True)
+    if log_line:
+        print(log_line, flush=True)
+    print(
+        "  telemetry: off (--rerun none)"
+        if args.rerun.disabled
+        else f"  telemetry: rows sent {stats.rows_sent}, dropped {stats.rows_dropped}",
+        flush=True,
+    )
+    if args.summary_json:
+        write_json(args.summary_json, summary)

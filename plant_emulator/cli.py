@@ -14,18 +14,17 @@ from hil.node_cli import (
     add_log_argument,
     add_run_dir_argument,
     add_scenario_arguments,
-    bus_log_path,
     close_bus_log,
     fail,
     install_stop_handlers,
     make_run_dir,
-    open_bus_log,
+    open_node_bus,
+    report_node_run,
     resolve_scenario,
     start_telemetry,
-    write_json,
 )
 from hil.telemetry.sinks import add_rerun_argument
-from hil.wire.bus import BusUnavailableError, add_bus_arguments, open_bus
+from hil.wire.bus import BusUnavailableError, add_bus_arguments
 from plant_emulator.latency import add_command_latency_argument, resolve_command_latency
 from plant_emulator.model import ModelError, Plant
 from plant_emulator.node import EmulatorConfig, EmulatorNode, EmulatorSummary
@@ -125,14 +124,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
     run_dir = make_run_dir(args, f"{scenario.name}-plant")
     try:
-        log_path = bus_log_path(args, run_dir, PLANT_LOG_NAME)
-        bus = open_bus(args, default_interface="virtual", default_channel="rudder-hil")
+        bus, bus_log = open_node_bus(args, run_dir, PLANT_LOG_NAME)
     except (SetupError, BusUnavailableError) as exc:
-        return fail("plant-emulator", exc)
-    try:
-        bus_log = open_bus_log(log_path)
-    except SetupError as exc:
-        bus.shutdown()
         return fail("plant-emulator", exc)
     truth = None if args.no_truth else TruthWriter(args.truth or run_dir / "truth.csv")
     buffer, publisher = start_telemetry(args, "plant", run_dir, "plant.rrd")
@@ -177,17 +170,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         stats = publisher.close()
         bus.shutdown()
         log_line = close_bus_log(bus_log)
-    print(summary.format(), flush=True)
-    if log_line:
-        print(log_line, flush=True)
-    print(
-        "  telemetry: off (--rerun none)"
-        if args.rerun.disabled
-        else f"  telemetry: rows sent {stats.rows_sent}, dropped {stats.rows_dropped}",
-        flush=True,
-    )
-    if args.summary_json:
-        write_json(args.summary_json, summary_dict(summary))
+    report_node_run(args, summary.format(), log_line, stats, summary_dict(summary))
     return 0
 
 

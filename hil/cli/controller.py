@@ -21,11 +21,10 @@ from hil.cli.common import (
     make_run_dir,
     resolve,
     start_telemetry,
-    write_json,
 )
-from hil.node_cli import add_log_argument, bus_log_path, close_bus_log, open_bus_log
+from hil.node_cli import add_log_argument, close_bus_log, open_node_bus, report_node_run
 from hil.telemetry.sinks import add_rerun_argument
-from hil.wire.bus import BusUnavailableError, add_bus_arguments, open_bus
+from hil.wire.bus import BusUnavailableError, add_bus_arguments
 
 if TYPE_CHECKING:
     from hil.runtime.controller_node import ControllerConfig, ControllerSummary
@@ -173,17 +172,8 @@ def run(args: argparse.Namespace) -> int:
     period = setup.control_period_s
     run_dir = make_run_dir(args, f"{scenario.name}-controller")
     try:
-        log_path = bus_log_path(args, run_dir, CONTROLLER_LOG_NAME)
-    except SetupError as exc:
-        return fail("hil controller", exc)
-    try:
-        bus = open_bus(args, default_interface="virtual", default_channel="rudder-hil")
-    except BusUnavailableError as exc:
-        return fail("hil controller", exc)
-    try:
-        bus_log = open_bus_log(log_path)
-    except SetupError as exc:
-        bus.shutdown()
+        bus, bus_log = open_node_bus(args, run_dir, CONTROLLER_LOG_NAME)
+    except (SetupError, BusUnavailableError) as exc:
         return fail("hil controller", exc)
     buffer, publisher = start_telemetry(args, "controller", run_dir, "controller.rrd")
     node = ControllerNode(
@@ -220,15 +210,5 @@ def run(args: argparse.Namespace) -> int:
         stats = publisher.close()
         bus.shutdown()
         log_line = close_bus_log(bus_log)
-    print(summary.format(), flush=True)
-    if log_line:
-        print(log_line, flush=True)
-    print(
-        "  telemetry: off (--rerun none)"
-        if args.rerun.disabled
-        else f"  telemetry: rows sent {stats.rows_sent}, dropped {stats.rows_dropped}",
-        flush=True,
-    )
-    if args.summary_json:
-        write_json(args.summary_json, summary_dict(summary))
+    report_node_run(args, summary.format(), log_line, stats, summary_dict(summary))
     return 0
