@@ -71,7 +71,7 @@ import tomllib
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, fields
 from pathlib import Path
-from typing import Any, cast
+from typing import Any, ClassVar, cast, overload
 
 from hil.faults import (
     FAULT_TYPES,
@@ -255,13 +255,18 @@ def checked_number(value: Any, *, minimum: float | None = None, positive: bool =
 
 
 class _Table:
-    """One TOML table being read: typed getters, and a check that nothing is left over."""
+    """One TOML table being read: typed getters, and a check that nothing is left over.
+
+    Errors are :attr:`error_type` (a fault file's reader raises its own subclass).
+    """
+
+    error_type: ClassVar[type[ScenarioError]] = ScenarioError
 
     def __init__(self, file: str, path: str, data: Any):
         self.file = file
         self.path = path
         if not isinstance(data, dict):
-            raise ScenarioError(file, path, f"must be a table, got {type(data).__name__}")
+            raise self.error_type(file, path, f"must be a table, got {type(data).__name__}")
         self.data: dict[str, Any] = data
         self.used: set[str] = set()
 
@@ -269,7 +274,7 @@ class _Table:
         return f"{self.path}.{name}" if self.path else name
 
     def error(self, name: str, reason: str) -> ScenarioError:
-        return ScenarioError(self.file, self.key(name), reason)
+        return self.error_type(self.file, self.key(name), reason)
 
     def has(self, name: str) -> bool:
         return name in self.data
@@ -277,6 +282,22 @@ class _Table:
     def raw(self, name: str) -> Any:
         self.used.add(name)
         return self.data[name]
+
+    @overload
+    def number(
+        self, name: str, default: float, *, required: bool = False, minimum: float | None = None, positive: bool = False
+    ) -> float: ...
+
+    @overload
+    def number(
+        self,
+        name: str,
+        default: None = None,
+        *,
+        required: bool = False,
+        minimum: float | None = None,
+        positive: bool = False,
+    ) -> float | None: ...
 
     def number(
         self,
@@ -311,7 +332,7 @@ class _Table:
             raise self.error(name, f"must be a string, got {type(value).__name__} {value!r}")
         return value
 
-    def integer(self, name: str, default: int, *, minimum: int | None = None) -> int:
+    def integer(self, name: str, default: int, *, minimum: int | None = None, maximum: int | None = None) -> int:
         if name not in self.data:
             return default
         value = self.raw(name)
@@ -319,6 +340,8 @@ class _Table:
             raise self.error(name, f"must be an integer, got {type(value).__name__} {value!r}")
         if minimum is not None and value < minimum:
             raise self.error(name, f"must be >= {minimum}, got {value}")
+        if maximum is not None and value > maximum:
+            raise self.error(name, f"must be <= {maximum}, got {value}")
         return value
 
     def channel(self, name: str = "channel", *, required: bool = True) -> int | None:
@@ -335,7 +358,7 @@ class _Table:
     def sub(self, name: str) -> _Table | None:
         if name not in self.data:
             return None
-        return _Table(self.file, self.key(name), self.raw(name))
+        return type(self)(self.file, self.key(name), self.raw(name))
 
     def finish(self, context: str = "") -> None:
         """Reject keys nobody read (``context`` says for what, e.g. "command kind step")."""

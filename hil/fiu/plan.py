@@ -50,7 +50,8 @@ from hil.fiu.faults import (
     Silence,
     Wire,
 )
-from hil.scenario import ScenarioError, checked_number
+from hil.scenario import ScenarioError
+from hil.scenario import _Table as _ScenarioTable
 from hil.wire.codec import UnknownMessageError
 
 HARNESS_MESSAGES: tuple[str, ...] = ("SimStep", "SimAck")
@@ -89,50 +90,10 @@ class FaultPlan:
     source: str = "<plan>"
 
 
-class _Table:
-    """One TOML table being read: typed getters naming the key in every error, and no key left unread."""
+class _Table(_ScenarioTable):
+    """One TOML table of a fault file: the scenario reader's typed getters, raising :class:`FaultFileError`."""
 
-    def __init__(self, file: str, path: str, data: Any) -> None:
-        if not isinstance(data, dict):
-            raise FaultFileError(file, path, f"must be a table, got {type(data).__name__}")
-        self.file, self.path, self.data = file, path, data
-        self.used: set[str] = set()
-
-    def error(self, name: str, reason: str) -> FaultFileError:
-        return FaultFileError(self.file, f"{self.path}.{name}" if self.path else name, reason)
-
-    def has(self, name: str) -> bool:
-        return name in self.data
-
-    def raw(self, name: str) -> Any:
-        self.used.add(name)
-        return self.data[name]
-
-    def number(self, name: str, default: float | None, *, minimum: float | None = None, positive: bool = False) -> Any:
-        if name not in self.data:
-            return default
-        try:
-            return checked_number(self.raw(name), minimum=minimum, positive=positive)
-        except ValueError as exc:
-            raise self.error(name, str(exc)) from None
-
-    def required_number(self, name: str, *, minimum: float | None = None, positive: bool = False) -> float:
-        if name not in self.data:
-            raise self.error(name, "is required")
-        value: float = self.number(name, None, minimum=minimum, positive=positive)
-        return value
-
-    def integer(self, name: str, default: int, *, minimum: int | None = None, maximum: int | None = None) -> int:
-        if name not in self.data:
-            return default
-        value = self.raw(name)
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise self.error(name, f"must be an integer, got {type(value).__name__} {value!r}")
-        if minimum is not None and value < minimum:
-            raise self.error(name, f"must be >= {minimum}, got {value}")
-        if maximum is not None and value > maximum:
-            raise self.error(name, f"must be <= {maximum}, got {value}")
-        return value
+    error_type = FaultFileError
 
     def boolean(self, name: str, default: bool) -> bool:
         if name not in self.data:
@@ -140,14 +101,6 @@ class _Table:
         value = self.raw(name)
         if not isinstance(value, bool):
             raise self.error(name, f"must be true or false, got {type(value).__name__} {value!r}")
-        return value
-
-    def string(self, name: str, default: str | None = None) -> str | None:
-        if name not in self.data:
-            return default
-        value = self.raw(name)
-        if not isinstance(value, str):
-            raise self.error(name, f"must be a string, got {type(value).__name__} {value!r}")
         return value
 
     def int_list(self, name: str, *, minimum: int, maximum: int) -> tuple[int, ...]:
@@ -158,12 +111,6 @@ class _Table:
             if not minimum <= v <= maximum:
                 raise self.error(name, f"values must be in {minimum}..{maximum}, got {v}")
         return tuple(value)
-
-    def finish(self, context: str) -> None:
-        unknown = sorted(set(self.data) - self.used)
-        if unknown:
-            also = f" (also unknown: {', '.join(unknown[1:])})" if unknown[1:] else ""
-            raise self.error(unknown[0], f"unknown key for {context}{also}")
 
 
 def _targets(t: _Table, wire: Wire) -> frozenset[int]:
@@ -266,7 +213,7 @@ def _read_masquerade(t: _Table, common: dict[str, Any], wire: Wire) -> BusFault:
     if t.has("values"):
         table = _Table(t.file, f"{t.path}.values", t.raw("values"))
         for name in list(table.data):
-            values.append((name, table.required_number(name)))
+            values.append((name, table.req_number(name)))
         table.finish("masquerade values")
         if not values:
             raise t.error("values", "must set at least one signal")
