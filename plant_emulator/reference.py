@@ -65,31 +65,28 @@ def plant_substeps(
     sq1, sq2, sq3 = sqrt_nominal
     sqrt = math.sqrt
     dot = np.dot
-    if restart:
-        # no previous correction yet: start with a zero slope (exponential Euler)
-        p1, p2, p3, x1, x2, x3 = (read0 if cur == 0 else read1).tolist()
+
+    def correction(read: FloatArray) -> tuple[float, float, float]:
+        """The three channels' orifice corrections ``g`` from the row of (pressures, spool positions)."""
+        p1, p2, p3, x1, x2, x3 = read.tolist()
         h1 = ps1 - p1 if x1 >= 0.0 else ps1 + p1
         h2 = ps2 - p2 if x2 >= 0.0 else ps2 + p2
         h3 = ps3 - p3 if x3 >= 0.0 else ps3 + p3
-        g = (
+        return (
             x1 * (sqrt(h1) - sq1) if h1 > 0.0 else -x1 * sq1,
             x2 * (sqrt(h2) - sq2) if h2 > 0.0 else -x2 * sq2,
             x3 * (sqrt(h3) - sq3) if h3 > 0.0 else -x3 * sq3,
         )
+
+    if restart:
+        # no previous correction yet: start with a zero slope (exponential Euler)
+        g = correction(read0 if cur == 0 else read1)
         slot_a[:] = g
         slot_b[:] = g
     for _ in range(n):
         # orifice correction g_n = xv (sqrt(max(0, Ps - sgn(xv) P)) - sqrt(Ps_nom)),
         # Q_n - KQx_n xv_n = K_v,n g_n (K_v is in the matrices)
-        p1, p2, p3, x1, x2, x3 = (read0 if cur == 0 else read1).tolist()
-        h1 = ps1 - p1 if x1 >= 0.0 else ps1 + p1
-        h2 = ps2 - p2 if x2 >= 0.0 else ps2 + p2
-        h3 = ps3 - p3 if x3 >= 0.0 else ps3 + p3
-        g = (
-            x1 * (sqrt(h1) - sq1) if h1 > 0.0 else -x1 * sq1,
-            x2 * (sqrt(h2) - sq2) if h2 > 0.0 else -x2 * sq2,
-            x3 * (sqrt(h3) - sq3) if h3 > 0.0 else -x3 * sq3,
-        )
+        g = correction(read0 if cur == 0 else read1)
         if cur == 0:
             slot_a[:] = g
             dot(step_a, row0, out=z1)
