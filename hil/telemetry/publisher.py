@@ -38,6 +38,7 @@ from hil.telemetry.stream import APPLICATION_ID, PublisherStats
 
 if TYPE_CHECKING:
     from hil.telemetry.core import PublisherCore
+    from hil.telemetry.worker import WorkerConfig
 
 #: How long the publisher process gets from its spawn to be up (import Rerun, open its sinks) [s]:
 #: past it the publisher is reported late (once), and :meth:`TelemetryPublisher.close` stops it.
@@ -196,34 +197,6 @@ class TelemetryPublisher:
         self._watcher: threading.Thread | None = None
         self._spawned_at = time.monotonic()
         schemas = tuple(blueprint_schemas) if blueprint_schemas is not None else None
-        if mode == "thread":
-            from hil.telemetry.core import PublisherCore
-
-            self._core = PublisherCore(
-                self.buffers,
-                self.events,
-                self.sinks,
-                recording_id=self.recording_id,
-                event_source=self.event_source,
-                blueprint_schemas=schemas,
-                wall_time=wall_time,
-                yield_between_entities=yield_between_entities,
-                application_id=application_id,
-            )
-        else:
-            self._spawn_worker(schemas, wall_time, yield_between_entities, application_id, worker_nice)
-        atexit.register(self.close)
-
-    # -- the publisher process -------------------------------------------------------------
-
-    def _spawn_worker(
-        self,
-        schemas: tuple[TelemetrySchema, ...] | None,
-        wall_time: bool,
-        yield_between_entities: bool,
-        application_id: str,
-        nice: int,
-    ) -> None:
         from hil.telemetry.worker import WorkerConfig
 
         config = WorkerConfig(
@@ -238,8 +211,17 @@ class TelemetryPublisher:
             application_id=application_id,
             period_s=self.period_s,
             parent_pid=os.getpid(),
-            nice=nice,
+            nice=worker_nice,
         )
+        if mode == "thread":
+            self._core = config.make_core()
+        else:
+            self._spawn_worker(config)
+        atexit.register(self.close)
+
+    # -- the publisher process -------------------------------------------------------------
+
+    def _spawn_worker(self, config: WorkerConfig) -> None:
         # A fresh interpreter (as multiprocessing's "spawn") that inherits none of this
         # process's threads or locks, and never re-runs this process's main script.
         ours, theirs = socket.socketpair()

@@ -34,11 +34,15 @@ import traceback
 from dataclasses import dataclass
 from multiprocessing.connection import Connection
 from types import FrameType
+from typing import TYPE_CHECKING
 
 from hil.telemetry.buffer import TickBuffer
 from hil.telemetry.events import EventQueue
 from hil.telemetry.schema import TelemetrySchema
 from hil.telemetry.sinks import RerunSinkSpec
+
+if TYPE_CHECKING:
+    from hil.telemetry.core import PublisherCore
 
 _log = logging.getLogger(__name__)
 
@@ -83,6 +87,22 @@ class WorkerConfig:
     parent_pid: int
     nice: int = 10
 
+    def make_core(self) -> PublisherCore:
+        """The core that publishes these buffers and events (in the worker, or in the publisher's thread)."""
+        from hil.telemetry.core import PublisherCore
+
+        return PublisherCore(
+            self.buffers,
+            self.events,
+            self.sinks,
+            recording_id=self.recording_id,
+            event_source=self.event_source,
+            blueprint_schemas=self.blueprint_schemas,
+            wall_time=self.wall_time,
+            yield_between_entities=self.yield_between_entities,
+            application_id=self.application_id,
+        )
+
 
 def run_worker(config: WorkerConfig, conn: Connection) -> None:
     """Serve one publisher until it is closed, its parent disappears, or SIGTERM."""
@@ -98,19 +118,7 @@ def run_worker(config: WorkerConfig, conn: Connection) -> None:
         with contextlib.suppress(OSError):
             os.nice(config.nice)
     try:
-        from hil.telemetry.core import PublisherCore
-
-        core = PublisherCore(
-            config.buffers,
-            config.events,
-            config.sinks,
-            recording_id=config.recording_id,
-            event_source=config.event_source,
-            blueprint_schemas=config.blueprint_schemas,
-            wall_time=config.wall_time,
-            yield_between_entities=config.yield_between_entities,
-            application_id=config.application_id,
-        )
+        core = config.make_core()
     except Exception:
         _send(conn, ("failed", traceback.format_exc()))
         return
