@@ -17,6 +17,7 @@ import json
 import signal
 import sys
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -289,3 +290,30 @@ def report_node_run(
     )
     if args.summary_json:
         write_json(args.summary_json, summary)
+
+
+def prepare_node(node: Any, args: argparse.Namespace, bus_log: Any) -> None:
+    """Attach the bus log, switch to CAN FD frames for ``--fd`` and let SIGINT/SIGTERM stop the node."""
+    if bus_log is not None:
+        node.log_bus(bus_log)
+    if getattr(args, "fd", False):
+        node.use_fd()
+    install_stop_handlers(node)
+
+
+def whole_number_type(noun: str, minimum: int, least: str) -> Callable[[str], int]:
+    """An argparse type for a count of ``noun`` >= ``minimum`` (a bad value is a usage error, not a traceback).
+
+    ``least`` is the lower bound as the error says it (``"1 tick"``, ``"0 substeps"``).
+    """
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a whole number of {noun}, got {text!r}") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"must be >= {least}, got {value}")
+        return value
+
+    return parse

@@ -16,9 +16,9 @@ from hil.node_cli import (
     add_scenario_arguments,
     close_bus_log,
     fail,
-    install_stop_handlers,
     make_run_dir,
     open_node_bus,
+    prepare_node,
     report_node_run,
     resolve_scenario,
     start_telemetry,
@@ -147,11 +147,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         events=publisher.events,
         log=lambda line: print(line, file=sys.stderr, flush=True),
     )
-    if bus_log is not None:
-        node.log_bus(bus_log)
-    if getattr(args, "fd", False):
-        node.use_fd()
-    install_stop_handlers(node)
+    prepare_node(node, args, bus_log)
     if args.substep != 1e-4:
         print(
             f"plant-emulator: substep {args.substep * 1e6:g} us instead of 100 us: accuracy as in docs/model.md "

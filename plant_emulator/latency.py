@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import math
 
+from hil.node_cli import whole_number_type
 from hil.params import DEFAULT_COMMAND_LATENCY_S
 
 #: The plant's default integration substep [s].
@@ -29,15 +30,8 @@ def default_latency_substeps(substep_s: float = DEFAULT_SUBSTEP_S) -> int:
     return latency_substeps(DEFAULT_COMMAND_LATENCY_S, substep_s)
 
 
-def _substeps(text: str) -> int:
-    """A count of substeps >= 0 (argparse type: a bad value is a usage error, not a traceback)."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number of substeps, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0 substeps, got {value}")
-    return value
+_substeps = whole_number_type("substeps", 0, "0 substeps")
+"""A count of substeps >= 0 (argparse type)."""
 
 
 def add_command_latency_argument(parser: argparse.ArgumentParser | argparse._ArgumentGroup, *, what: str) -> None:

@@ -17,12 +17,18 @@ from hil.cli.common import (
     add_run_dir_argument,
     add_scenario_arguments,
     fail,
-    install_stop_handlers,
     make_run_dir,
     resolve,
     start_telemetry,
 )
-from hil.node_cli import add_log_argument, close_bus_log, open_node_bus, report_node_run
+from hil.node_cli import (
+    add_log_argument,
+    close_bus_log,
+    open_node_bus,
+    prepare_node,
+    report_node_run,
+    whole_number_type,
+)
 from hil.telemetry.sinks import add_rerun_argument
 from hil.wire.bus import BusUnavailableError, add_bus_arguments
 
@@ -30,15 +36,8 @@ if TYPE_CHECKING:
     from hil.runtime.controller_node import ControllerConfig, ControllerSummary
 
 
-def _ticks(text: str) -> int:
-    """A count of ticks >= 1 (argparse type: a bad value is a usage error, not a traceback)."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number of ticks, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1 tick, got {value}")
-    return value
+_ticks = whole_number_type("ticks", 1, "1 tick")
+"""A count of ticks >= 1 (argparse type)."""
 
 
 def add_controller_arguments(parser: argparse.ArgumentParser) -> None:
@@ -186,11 +185,7 @@ def run(args: argparse.Namespace) -> int:
         events=publisher.events,
         log=lambda line: print(line, file=sys.stderr, flush=True),
     )
-    if bus_log is not None:
-        node.log_bus(bus_log)
-    if getattr(args, "fd", False):
-        node.use_fd()
-    install_stop_handlers(node)
+    prepare_node(node, args, bus_log)
     sys.setswitchinterval(2e-4)  # the publisher thread must not hold the GIL across a tick
     hygiene = apply_hygiene(
         freeze_gc=not args.no_gc_freeze, fifo_priority=args.fifo, cpu=args.cpu, lock_memory=args.mlockall
