@@ -415,6 +415,16 @@ def _pyplot() -> Any:
 CHANNEL_COLOURS = ("tab:blue", "tab:orange", "tab:green")
 
 
+def _panel_grid(plt: Any, n: int, panel_height_in: float) -> tuple[Any, Any]:
+    """A figure of ``n`` panels 6 in wide, in two columns (one for a single panel); the unused panel hidden."""
+    cols = 2 if n > 1 else 1
+    rows = math.ceil(n / cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(6.0 * cols, panel_height_in * rows), squeeze=False)
+    for ax in list(axes.flat)[n:]:
+        ax.set_visible(False)
+    return fig, axes
+
+
 def _save(plt: Any, fig: Any, path: str | Path, dpi: int = 110) -> Path:
     """Lay out ``fig``, write it to ``path`` as PNG and close it; the path written."""
     fig.tight_layout()
@@ -523,10 +533,7 @@ def plot_library_spread(comparisons: Sequence[Comparison], path: str | Path) -> 
     from hil.metrics import force_spread
 
     plt = _pyplot()
-    n = len(comparisons)
-    cols = 2 if n > 1 else 1
-    rows = math.ceil(n / cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(6.0 * cols, 2.8 * rows), squeeze=False)
+    fig, axes = _panel_grid(plt, len(comparisons), 2.8)
     for ax, comp in zip(axes.flat, comparisons, strict=False):
         for run in comp.runs:
             if run.result is None:
@@ -539,8 +546,6 @@ def plot_library_spread(comparisons: Sequence[Comparison], path: str | Path) -> 
         ax.set_xlabel("t (s)", fontsize=8)
         ax.set_ylabel("spread (N)", fontsize=8)
         ax.grid(True, alpha=0.3)
-    for ax in list(axes.flat)[n:]:
-        ax.set_visible(False)
     handles, labels = axes[0][0].get_legend_handles_labels()
     if handles:
         fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=9)

@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from hil.analysis.compare import _pyplot, design_for, run_law
+from hil.analysis.compare import _panel_grid, _pyplot, design_for, run_law
 from hil.analysis.tables import markdown_table
 from hil.control.design import DesignError
 from hil.control.settings import SettingsError
@@ -223,10 +223,7 @@ def run_sweeps(
 def plot_sweeps(results: Sequence[SweepResult], path: str | Path) -> Path:
     """One panel per sweep: peak and final force spread against the value; refused values as red crosses."""
     plt = _pyplot()
-    n = len(results)
-    cols = 2 if n > 1 else 1
-    rows = math.ceil(n / cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(6.0 * cols, 3.6 * rows), squeeze=False)
+    fig, axes = _panel_grid(plt, len(results), 3.6)
     for ax, res in zip(axes.flat, results, strict=False):
         ok = [p for p in res.points if p.metrics is not None]
         bad = [p for p in res.points if p.metrics is None]
@@ -251,8 +248,6 @@ def plot_sweeps(results: Sequence[SweepResult], path: str | Path) -> Path:
         ax.set_title(res.spec.label or res.spec.key, fontsize=8)
         ax.grid(True, alpha=0.3, which="both")
         ax.legend(fontsize=8)
-    for ax in list(axes.flat)[n:]:
-        ax.set_visible(False)
     fig.suptitle(
         f"Sensitivity, law {results[0].spec.law if results else ''}, scenario {results[0].scenario if results else ''}"
     )
