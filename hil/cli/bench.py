@@ -473,14 +473,10 @@ def merge_timing(into: LoopTiming, part: LoopTiming) -> None:
     into.overruns += part.overruns
     into.skipped_ticks += part.skipped_ticks
     for name in ("lateness", "compute", "io", "telemetry", "telemetry_push"):
-        a, b = getattr(into, name), getattr(part, name)
-        if a.max_us != b.max_us:
-            raise ValueError(f"{name}: histograms of different ranges ({a.max_us} and {b.max_us} us)")
-        # LatencyHistogram has no merge of its own; its bins are one list of counts per 1 us.
-        a._bins = [x + y for x, y in zip(a._bins, b._bins, strict=True)]
-        a.count += b.count
-        a.total_s += b.total_s
-        a.max_s = max(a.max_s, b.max_s)
+        try:
+            getattr(into, name).merge(getattr(part, name))
+        except ValueError as exc:
+            raise ValueError(f"{name}: {exc}") from None
 
 
 def floor_ratios(rig: LoopTiming, floor: LoopTiming) -> dict[str, Any]:
