@@ -17,6 +17,7 @@ import json
 import signal
 import sys
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -250,3 +251,69 @@ def close_bus_log(logger: Any) -> str | None:
     if logger is None:
         return None
     return "  " + str(logger.close().format())
+
+
+def open_node_bus(args: argparse.Namespace, run_dir: Path, default_log_name: str) -> tuple[Any, Any]:
+    """The node's bus (``--interface``/``--channel``, the in-process bus by default) and its started bus log.
+
+    Raises
+    ------
+    SetupError
+        For a ``--log`` file that cannot be written or whose format is unknown.
+    hil.wire.bus.BusUnavailableError
+        If the bus cannot be opened.
+    """
+    from hil.wire.bus import open_bus
+
+    log_path = bus_log_path(args, run_dir, default_log_name)
+    bus = open_bus(args, default_interface="virtual", default_channel="rudder-hil")
+    try:
+        bus_log = open_bus_log(log_path)
+    except SetupError:
+        bus.shutdown()
+        raise
+    return bus, bus_log
+
+
+def report_node_run(
+    args: argparse.Namespace, summary_text: str, log_line: str | None, stats: Any, summary: dict[str, Any]
+) -> None:
+    """Print a node's end of run (summary, bus log, telemetry counts); write ``--summary-json``."""
+    print(summary_text, flush=True)
+    if log_line:
+        print(log_line, flush=True)
+    print(
+        "  telemetry: off (--rerun none)"
+        if args.rerun.disabled
+        else f"  telemetry: rows sent {stats.rows_sent}, dropped {stats.rows_dropped}",
+        flush=True,
+    )
+    if args.summary_json:
+        write_json(args.summary_json, summary)
+
+
+def prepare_node(node: Any, args: argparse.Namespace, bus_log: Any) -> None:
+    """Attach the bus log, switch to CAN FD frames for ``--fd`` and let SIGINT/SIGTERM stop the node."""
+    if bus_log is not None:
+        node.log_bus(bus_log)
+    if getattr(args, "fd", False):
+        node.use_fd()
+    install_stop_handlers(node)
+
+
+def whole_number_type(noun: str, minimum: int, least: str) -> Callable[[str], int]:
+    """An argparse type for a count of ``noun`` >= ``minimum`` (a bad value is a usage error, not a traceback).
+
+    ``least`` is the lower bound as the error says it (``"1 tick"``, ``"0 substeps"``).
+    """
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a whole number of {noun}, got {text!r}") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"must be >= {least}, got {value}")
+        return value
+
+    return parse

@@ -17,29 +17,27 @@ from hil.cli.common import (
     add_run_dir_argument,
     add_scenario_arguments,
     fail,
-    install_stop_handlers,
     make_run_dir,
     resolve,
     start_telemetry,
-    write_json,
 )
-from hil.node_cli import add_log_argument, bus_log_path, close_bus_log, open_bus_log
+from hil.node_cli import (
+    add_log_argument,
+    close_bus_log,
+    open_node_bus,
+    prepare_node,
+    report_node_run,
+    whole_number_type,
+)
 from hil.telemetry.sinks import add_rerun_argument
-from hil.wire.bus import BusUnavailableError, add_bus_arguments, open_bus
+from hil.wire.bus import BusUnavailableError, add_bus_arguments
 
 if TYPE_CHECKING:
     from hil.runtime.controller_node import ControllerConfig, ControllerSummary
 
 
-def _ticks(text: str) -> int:
-    """A count of ticks >= 1 (argparse type: a bad value is a usage error, not a traceback)."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number of ticks, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1 tick, got {value}")
-    return value
+_ticks = whole_number_type("ticks", 1, "1 tick")
+"""A count of ticks >= 1 (argparse type)."""
 
 
 def add_controller_arguments(parser: argparse.ArgumentParser) -> None:
@@ -173,17 +171,8 @@ def run(args: argparse.Namespace) -> int:
     period = setup.control_period_s
     run_dir = make_run_dir(args, f"{scenario.name}-controller")
     try:
-        log_path = bus_log_path(args, run_dir, CONTROLLER_LOG_NAME)
-    except SetupError as exc:
-        return fail("hil controller", exc)
-    try:
-        bus = open_bus(args, default_interface="virtual", default_channel="rudder-hil")
-    except BusUnavailableError as exc:
-        return fail("hil controller", exc)
-    try:
-        bus_log = open_bus_log(log_path)
-    except SetupError as exc:
-        bus.shutdown()
+        bus, bus_log = open_node_bus(args, run_dir, CONTROLLER_LOG_NAME)
+    except (SetupError, BusUnavailableError) as exc:
         return fail("hil controller", exc)
     buffer, publisher = start_telemetry(args, "controller", run_dir, "controller.rrd")
     node = ControllerNode(
@@ -196,11 +185,7 @@ def run(args: argparse.Namespace) -> int:
         events=publisher.events,
         log=lambda line: print(line, file=sys.stderr, flush=True),
     )
-    if bus_log is not None:
-        node.log_bus(bus_log)
-    if getattr(args, "fd", False):
-        node.use_fd()
-    install_stop_handlers(node)
+    prepare_node(node, args, bus_log)
     sys.setswitchinterval(2e-4)  # the publisher thread must not hold the GIL across a tick
     hygiene = apply_hygiene(
         freeze_gc=not args.no_gc_freeze, fifo_priority=args.fifo, cpu=args.cpu, lock_memory=args.mlockall
@@ -220,15 +205,5 @@ def run(args: argparse.Namespace) -> int:
         stats = publisher.close()
         bus.shutdown()
         log_line = close_bus_log(bus_log)
-    print(summary.format(), flush=True)
-    if log_line:
-        print(log_line, flush=True)
-    print(
-        "  telemetry: off (--rerun none)"
-        if args.rerun.disabled
-        else f"  telemetry: rows sent {stats.rows_sent}, dropped {stats.rows_dropped}",
-        flush=True,
-    )
-    if args.summary_json:
-        write_json(args.summary_json, summary_dict(summary))
+    report_node_run(args, summary.format(), log_line, stats, summary_dict(summary))
     return 0
