@@ -8,6 +8,11 @@ real hardware.  The plants of all rigs are stepped together by
 :func:`hil.sim.run_closed_loop` (signals not due are NaN) and ideal sensors.  Unlike that
 loop, no health monitor runs here: every channel stays in the law's use.
 
+Every law runs with the realtime rig's command latency (default
+:data:`hil.params.DEFAULT_COMMAND_LATENCY_S`, the latency the laws' default gains are designed
+and checked for): period ``k`` holds the previous command over its first ``L`` plant substeps,
+as :func:`hil.sim.run_closed_loop` with ``command_latency_substeps=L`` does.
+
 A rig counts as *stable* when its state stays finite, the rudder ends within
 ``STABLE_BAND`` of the step (mean over the last 5 %), and in the last 10 % it moves by
 less than that band (no sustained oscillation).
@@ -30,7 +35,13 @@ from hil.analysis.tables import markdown_table
 from hil.control.design import ControllerDesign, DesignError
 from hil.control.registry import LAW_NAMES, design_law, make_law, settings_for_law
 from hil.metrics import compute_metrics
-from hil.params import N_CHANNELS, ChannelParameters, RigParameters, RudderParameters
+from hil.params import (
+    DEFAULT_COMMAND_LATENCY_S,
+    N_CHANNELS,
+    ChannelParameters,
+    RigParameters,
+    RudderParameters,
+)
 from hil.reference import Reference, Step
 from hil.sim import feedback_schedule
 
@@ -127,6 +138,7 @@ def run_batch(
     control_period_s: float,
     faults: Sequence[Any] | None = None,
     measures: Sequence[Callable[[Any, float], Any] | None] | None = None,
+    command_latency_s: float = DEFAULT_COMMAND_LATENCY_S,
 ) -> BatchRun:
     """Closed loop of one law on every rig of ``rigs`` (plants in one :class:`BatchPlant`).
 
@@ -138,13 +150,21 @@ def run_batch(
         One per rig: ``measure(state, t) -> Measurement`` (a sensor model with its sensor
         faults, as in :func:`hil.sim.run_closed_loop`); ``None`` entries, or no sequence,
         give the law the plant's true state (the fast path).
+    command_latency_s : float
+        Command latency [s], a whole number of plant substeps shorter than the period: the
+        batch equivalent of :func:`hil.sim.run_closed_loop`'s ``command_latency_substeps``
+        (``test_batch_loop_matches_single_rig_loop``).
+
+    Raises
+    ------
+    plant_emulator.model.ModelError
+        If the latency is not a whole number of substeps (from :class:`BatchPlant`), or
+        not shorter than the control period (at the first step).
     """
     from plant_emulator.batch import BatchPlant
 
     n_rigs = len(rigs)
-    # hil.sim's loop applies each command from the period's first substep: the same here (latency 0),
-    # so the batch loop stays equal to the single-rig loop (test_batch_loop_matches_single_rig_loop).
-    plant = BatchPlant(rigs, faults=faults, command_latency_s=0.0)
+    plant = BatchPlant(rigs, faults=faults, command_latency_s=command_latency_s)
     measured = [j for j in range(n_rigs) if measures is not None and measures[j] is not None]
     laws = [make_law(law_name, design) for _ in range(n_rigs)]
     for law in laws:
@@ -265,6 +285,8 @@ class MonteCarloResult:
     duration_s: float
     step_rad: float
     laws: list[LawSpread]
+    command_latency_s: float = DEFAULT_COMMAND_LATENCY_S
+    """Latency [s] of the plants' commands and of the laws' designs."""
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready, with the tolerances and the per-rig peak spreads."""
@@ -273,6 +295,7 @@ class MonteCarloResult:
             "seed": self.seed,
             "duration_s": self.duration_s,
             "step_rad": self.step_rad,
+            "command_latency_s": self.command_latency_s,
             "channel_tolerances": CHANNEL_TOLERANCES,
             "rudder_tolerances": RUDDER_TOLERANCES,
             "stable_band": STABLE_BAND,
@@ -324,19 +347,33 @@ def monte_carlo(
     step_rad: float = 0.05,
     control_period_s: float = 1e-3,
     seed: int = 1,
+    command_latency_s: float = DEFAULT_COMMAND_LATENCY_S,
 ) -> MonteCarloResult:
-    """Run every law on the same ``n_rigs`` drawn rigs (:func:`draw_rigs`) for a ``step_rad`` step."""
+    """Run every law on the same ``n_rigs`` drawn rigs (:func:`draw_rigs`) for a ``step_rad`` step.
+
+    Each law is designed and checked for ``command_latency_s`` [s] (the setting of the same name)
+    and its plants apply commands with that latency, so design and plant agree.
+    """
     rigs = draw_rigs(n_rigs, seed)
     nominal = RigParameters.paper()
     reference = Step(step_rad, 0.0)
     out = []
     for law in laws:
         try:
-            design = design_law(law, nominal, control_period_s, settings_for_law(law)).design
+            settings = settings_for_law(law, {"command_latency_s": command_latency_s})
+            design = design_law(law, nominal, control_period_s, settings).design
         except DesignError as exc:
             out.append(LawSpread(law, n_rigs, 0, np.array([]), np.array([]), np.array([]), refused=str(exc)))
             continue
-        run = run_batch(law, design, rigs, reference, duration_s=duration_s, control_period_s=control_period_s)
+        run = run_batch(
+            law,
+            design,
+            rigs,
+            reference,
+            duration_s=duration_s,
+            control_period_s=control_period_s,
+            command_latency_s=command_latency_s,
+        )
         peak = np.full(n_rigs, np.nan)
         final = np.full(n_rigs, np.nan)
         settle = np.full(n_rigs, np.nan)
@@ -350,7 +387,7 @@ def monte_carlo(
             final[j] = m["final_force_spread_N"]
             settle[j] = m["settling_time_s"] if m["settling_time_s"] is not None else np.nan
         out.append(LawSpread(law, n_rigs, n_stable, peak, final, settle))
-    return MonteCarloResult(n_rigs, seed, duration_s, step_rad, out)
+    return MonteCarloResult(n_rigs, seed, duration_s, step_rad, out, command_latency_s)
 
 
 def plot_monte_carlo(result: MonteCarloResult, path: str | Path) -> Path:

@@ -17,7 +17,7 @@ from hil.analysis.montecarlo import (
     run_batch,
 )
 from hil.control.registry import design_law, settings_for_law
-from hil.params import ChannelParameters, RigParameters, RudderParameters
+from hil.params import DEFAULT_COMMAND_LATENCY_S, ChannelParameters, RigParameters, RudderParameters
 from hil.reference import Step
 from hil.sim import run_scenario
 
@@ -37,12 +37,28 @@ def test_draws_stay_within_tolerances_and_repeat() -> None:
     assert draw_rigs(30, seed=4) != rigs
 
 
-def test_batch_loop_matches_single_rig_loop() -> None:
-    design = design_law("paper", RigParameters.paper(), 1e-3, settings_for_law("paper")).design
-    single, _ = run_scenario("paper", "paper", duration_s=0.03, design=design)
+SUBSTEP_S = 1e-4
+"""The plant substep of both loops (BatchPlant's and Plant's default)."""
+
+
+@pytest.mark.parametrize(
+    ("law", "latency_substeps"),
+    [("paper", 0), ("paper", 4), ("force-eq", 4), ("lqr", 4), ("paper", 7)],
+)
+def test_batch_loop_matches_single_rig_loop(law: str, latency_substeps: int) -> None:
+    latency_s = latency_substeps * SUBSTEP_S
+    settings = settings_for_law(law, {"command_latency_s": latency_s})
+    design = design_law(law, RigParameters.paper(), 1e-3, settings).design
+    single, _ = run_scenario("paper", law, duration_s=0.03, design=design, command_latency_substeps=latency_substeps)
     other = RigParameters.paper().with_channel(0, kqx=2.5)
     batch = run_batch(
-        "paper", design, [RigParameters.paper(), other], Step(0.05, 0.0), duration_s=0.03, control_period_s=1e-3
+        law,
+        design,
+        [RigParameters.paper(), other],
+        Step(0.05, 0.0),
+        duration_s=0.03,
+        control_period_s=1e-3,
+        command_latency_s=latency_s,
     )
     assert batch.force.shape == (2, single.t.size, 3)
     np.testing.assert_allclose(batch.force[0], single.force, atol=1e-6 * np.abs(single.force).max())
@@ -74,3 +90,22 @@ def test_summary_percentiles_over_stable_rigs() -> None:
     assert m["peak_force_spread_N"]["p95"] == pytest.approx(95.05)
     assert m["peak_force_spread_N"]["max"] == pytest.approx(100.0)
     assert dataclasses.asdict(s)["law"] == "x"
+
+
+def test_latency_changes_the_batch_run() -> None:
+    """The latency reaches the plants: the same law and rigs run differently at 0 and at 400 us."""
+    design = design_law("paper", RigParameters.paper(), 1e-3, settings_for_law("paper")).design
+    runs = [
+        run_batch(
+            "paper",
+            design,
+            [RigParameters.paper()],
+            Step(0.05, 0.0),
+            duration_s=0.02,
+            control_period_s=1e-3,
+            command_latency_s=latency_s,
+        )
+        for latency_s in (0.0, DEFAULT_COMMAND_LATENCY_S)
+    ]
+    # the first sample after the step: the delayed plant has had 0.4 ms less of the first command
+    assert np.abs(runs[0].force[0, 1:] - runs[1].force[0, 1:]).max() > 1.0

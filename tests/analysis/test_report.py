@@ -6,6 +6,8 @@ import json
 import math
 from pathlib import Path
 
+import pytest
+
 from hil.analysis.report import flatten, long_run_section, machine_info, sensitivity_section, vcan_section
 from hil.analysis.sensitivity import SweepPoint, SweepResult, SweepSpec, sweep
 from hil.analysis.tables import fmt, markdown_table, write_json
@@ -105,3 +107,48 @@ def test_sensitivity_text_is_computed_from_the_sweeps(tmp_path: Path) -> None:
     assert "from 4000 N at 0 to 700 N at k_deflection = 500" in text
     assert "accepts here is 500" in text and "refused" in text and ": 2000." in text
     assert "](img/s.png)" in text
+
+
+def test_replace_section_rewrites_one_section_only() -> None:
+    from hil.analysis.report import MONTECARLO_HEADING, replace_section
+
+    doc = (
+        "# R\n\n## 3. Sweeps\n\nold three\n\n"
+        "## 4. Monte Carlo robustness\n\nold four\nmore\n\n## 5. Benchmarks\n\nfive\n"
+    )
+    new = replace_section(doc, MONTECARLO_HEADING, "new four\n")
+    assert "old four" not in new and "more" not in new and "new four" in new
+    assert new.split("## 4.")[0] == doc.split("## 4.")[0]  # before: untouched
+    assert new.endswith("## 5. Benchmarks\n\nfive\n")  # after: untouched
+    assert replace_section(new, MONTECARLO_HEADING, "new four\n") == new  # idempotent
+    last = replace_section("## 4. Monte Carlo robustness\n\nold\n", MONTECARLO_HEADING, "tail")
+    assert last.endswith("tail\n") and "old" not in last  # the last section runs to the end
+    with pytest.raises(ValueError, match="Monte Carlo"):
+        replace_section("# R\n## 5. Benchmarks\n", MONTECARLO_HEADING, "x")
+
+
+def test_steal_share_from_tick_counts() -> None:
+    from hil.analysis.report import cpu_ticks, steal_share
+
+    assert steal_share((10, 1000), (40, 2000)) == 0.03
+    assert steal_share((0, 0), (0, 0)) is None  # unknown (no /proc/stat): not 0 %
+    steal, total = cpu_ticks()
+    assert 0 <= steal <= total
+
+
+def test_montecarlo_section_states_latency_machine_and_floor(tmp_path: Path) -> None:
+    import numpy as np
+
+    from hil.analysis.montecarlo import LawSpread, MonteCarloResult
+    from hil.analysis.report import MonteCarloRun, montecarlo_section
+
+    ok = LawSpread("paper", 4, 4, np.array([1.0, 2.0, 3.0, 4.0]), np.zeros(4), np.full(4, 0.1))
+    shaky = LawSpread("none", 4, 3, np.array([1.0, 2.0, 3.0, np.nan]), np.zeros(4), np.full(4, 0.1))
+    result = MonteCarloResult(4, 7, 0.5, 0.05, [ok], command_latency_s=400e-6)
+    run = MonteCarloRun(result, 1.5, "Some CPU", 2, 0.125)
+    text = montecarlo_section(run, tmp_path / "f.png", tmp_path / "r.md", "the command")
+    assert "`the command`" in text and "400 us" in text and "Some CPU" in text and "12.5 %" in text
+    assert "| paper | 4/4 |" in text and "Floor met" in text
+    result.laws.append(shaky)
+    text = montecarlo_section(run, tmp_path / "f.png", tmp_path / "r.md")
+    assert "**not met**" in text and "`none` (3/4)" in text
