@@ -138,7 +138,7 @@ def run_batch(
     control_period_s: float,
     faults: Sequence[Any] | None = None,
     measures: Sequence[Callable[[Any, float], Any] | None] | None = None,
-    command_latency_s: float = DEFAULT_COMMAND_LATENCY_S,
+    command_latency_s: float = 0.0,
 ) -> BatchRun:
     """Closed loop of one law on every rig of ``rigs`` (plants in one :class:`BatchPlant`).
 
@@ -153,7 +153,9 @@ def run_batch(
     command_latency_s : float
         Command latency [s], a whole number of plant substeps shorter than the period: the
         batch equivalent of :func:`hil.sim.run_closed_loop`'s ``command_latency_substeps``
-        (``test_batch_loop_matches_single_rig_loop``).
+        (``test_batch_loop_matches_single_rig_loop``). The default, 0, is that loop's default, so a
+        caller that runs both loops with their defaults compares like with like;
+        :func:`monte_carlo` passes the realtime latency.
 
     Raises
     ------
