@@ -173,6 +173,8 @@ def run_batch_spec(batch: BatchSpec, fault_cols: list[str] | None = None) -> dic
                 s.sim.reference,
                 duration_s=s.sim.duration_s,
                 control_period_s=s.sim.control_period_s,
+                # The plant applies each command at the latency the law was designed for, as the rig does.
+                command_latency_s=s.design.settings.command_latency_s,
             )
             for i, j in enumerate(together):
                 diverged = bool(res.diverged[i])
@@ -450,6 +452,7 @@ def _run_alone(
     ``(SimResult or None, diverged, stable, metrics)``."""
     from hil.control.registry import make_law
     from hil.sim import SimError, run_closed_loop
+    from plant_emulator.latency import latency_substeps
     from plant_emulator.model import Plant
 
     assert s.design is not None
@@ -466,6 +469,7 @@ def _run_alone(
             measure=model.measure if model is not None else None,
             scenario_name=run.scenario,
             on_tick=lost,
+            command_latency_substeps=latency_substeps(s.design.settings.command_latency_s, plant.substep_s),
         )
     except SimError:
         return None, True, False, dict.fromkeys(RESULT_METRIC_NAMES)
