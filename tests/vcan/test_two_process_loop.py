@@ -58,6 +58,10 @@ VM_REALTIME_EMULATOR = (
     "--forever",
     "--failsafe-ticks",
     str(VM_FAILSAFE_TICKS),
+    # The realtime tests record the bus with a can.logger process of their own; the node's log writer
+    # thread would format every frame in Python beside the tick, on the VM's two emulated CPUs.
+    "--log",
+    "none",
 )
 VM_REALTIME_CONTROLLER = (
     "--period",
@@ -77,6 +81,8 @@ VM_REALTIME_CONTROLLER = (
     # designed for a command latency of one period, as tools/run_vcan_tier.py saves it (TIER_DESIGNS)
     "--set",
     "command_latency_s=0.02",
+    "--log",
+    "none",
 )
 
 
