@@ -116,6 +116,14 @@ class SharedArrays:
         specs, size = _layout(arrays)
         name = f"{prefix}_{secrets.token_hex(6)}"
         segment = _Segment(name=name, create=True, size=size)
+        # The mapping holds the memory; the descriptor is not needed once mapped. Left open it would keep
+        # an unlinked segment's memory after the last view is gone: numpy views make SharedMemory.close()
+        # fail with BufferError before it closes the descriptor, so it never did (a test session held
+        # hundreds of such segments, 18 GB).
+        fd: int = getattr(segment, "_fd", -1)  # CPython's POSIX SharedMemory keeps it as ``_fd``
+        if fd >= 0:
+            os.close(fd)
+            setattr(segment, "_fd", -1)  # noqa: B010 (a private attribute typeshed does not declare)
         buf = segment.buf
         assert buf is not None
         # Touch every page now, so the tick never takes a first-touch page fault in the ring.

@@ -177,3 +177,27 @@ def test_event_queue_keeps_exactly_capacity_across_wraps() -> None:
     assert all(e.level is EventLevel.ERROR for e in taken)
     assert q.dropped_total == 6
     assert q.posted == 23
+
+
+def test_a_dropped_segment_leaves_no_descriptor_holding_its_memory() -> None:
+    """Unlinked and unreferenced, a segment is gone: no open descriptor keeps its memory (a test session
+    once held hundreds of them, 18 GB of shared memory, until the machine ran out)."""
+    import gc
+    import os
+    from pathlib import Path
+
+    from hil.telemetry.shm import SharedArrays
+
+    def open_segments(prefix: str) -> list[str]:
+        fds = Path("/proc/self/fd")
+        return [t for t in (os.readlink(fds / f) for f in os.listdir(fds) if (fds / f).exists()) if prefix in t]
+
+    prefix = f"hil_leaktest_{os.getpid()}"
+    shared = SharedArrays.create(prefix, {"values": ("<f8", (1024, 8))})
+    view = shared.arrays["values"]
+    view[:] = 1.0  # views outlive close() attempts: the case that leaked
+    shared.unlink()
+    assert len(open_segments(prefix)) <= 1, "one descriptor at most: the mapping's own, while it is used"
+    del shared, view
+    gc.collect()
+    assert open_segments(prefix) == []
