@@ -234,6 +234,26 @@ def test_hil_design_saves_what_the_controller_asks_for(cli_saved: Path) -> None:
     assert design.settings.command_latency_s == DEFAULT_COMMAND_LATENCY_S and len(design.coupled) == 14
 
 
+def _controller_with_design(design: Path, run_dir: Path, *argv: str) -> int:
+    """``hil controller --law paper --design DESIGN`` on an in-process bus with ``argv`` added; its exit code."""
+    bus = ["-i", "virtual", "-c", "design-file-test"]
+    return main(
+        [
+            "controller",
+            *bus,
+            "--law",
+            "paper",
+            "--rerun",
+            "none",
+            "--run-dir",
+            str(run_dir),
+            "--design",
+            str(design),
+            *argv,
+        ]
+    )
+
+
 @pytest.mark.parametrize(
     ("argv", "match"),
     [
@@ -251,24 +271,7 @@ def test_hil_design_saves_what_the_controller_asks_for(cli_saved: Path) -> None:
 def test_hil_controller_refuses_a_design_file_that_does_not_match_in_one_line(
     cli_saved: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str], argv: list[str], match: str
 ) -> None:
-    code = main(
-        [
-            "controller",
-            "-i",
-            "virtual",
-            "-c",
-            "design-file-test",
-            "--law",
-            "paper",
-            "--rerun",
-            "none",
-            "--run-dir",
-            str(tmp_path),
-            "--design",
-            str(cli_saved),
-            *argv,
-        ]
-    )
+    code = _controller_with_design(cli_saved, tmp_path, *argv)
     err = capsys.readouterr().err
     assert code == 2
     assert len(err.strip().splitlines()) == 1, err
@@ -294,23 +297,7 @@ def test_hil_controller_refuses_a_broken_design_file_in_one_line(
     match: str,
 ) -> None:
     broken = make(cli_saved, tmp_path / "broken.npz")
-    code = main(
-        [
-            "controller",
-            "-i",
-            "virtual",
-            "-c",
-            "design-file-test",
-            "--law",
-            "paper",
-            "--rerun",
-            "none",
-            "--run-dir",
-            str(tmp_path),
-            "--design",
-            str(broken),
-        ]
-    )
+    code = _controller_with_design(broken, tmp_path)
     err = capsys.readouterr().err
     assert code == 2 and len(err.strip().splitlines()) == 1, err
     assert err.startswith(f"hil controller: --design {broken}: ") and match in err, err
