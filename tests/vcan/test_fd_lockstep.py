@@ -18,6 +18,7 @@ from tests.vcan.test_two_process_loop import (
     controller,
     emulator,
     finish,
+    offline_sim_on_the_wire,
     read_csv,
 )
 
@@ -25,15 +26,6 @@ pytestmark = [pytest.mark.vcan, pytest.mark.timeout(3 * TIMEOUT_S)]
 
 
 def test_lockstep_over_fd_frames_equals_the_offline_sim(vcan_channel: str, tmp_path: Path) -> None:
-    from hil.control.registry import design_law, settings_for_law
-    from hil.reference import from_command
-    from hil.scenario import load_scenario
-    from hil.sim import run_closed_loop
-    from hil.wire.inprocess import WireImage
-    from plant_emulator.latency import default_latency_substeps
-    from plant_emulator.model import Plant
-    from plant_emulator.sensors import SensorModel
-
     mtu = Path(f"/sys/class/net/{vcan_channel}/mtu").read_text().strip()
     print(f"[vcan tier] {vcan_channel} mtu {mtu} (72: it carries CAN FD frames)")
     assert mtu == "72"
@@ -59,20 +51,7 @@ def test_lockstep_over_fd_frames_equals_the_offline_sim(vcan_channel: str, tmp_p
         design="paper-lockstep",
     )
     announce(vcan_channel, emulator=emu.pid, controller=ctrl.pid)
-    sc = load_scenario("paper")
-    wire = WireImage()
-    law = design_law("paper", sc.params, sc.control_period_s, settings_for_law("paper")).law
-    sim = run_closed_loop(
-        Plant(sc.params, faults=sc.faults),
-        law,
-        from_command(sc.command, sc.duration_s),
-        duration_s=sc.duration_s,
-        control_period_s=sc.control_period_s,
-        measure=SensorModel(sc.params, sc.sensors, sc.seed, faults=sc.faults).measure,
-        measurement_filter=wire.measurement,
-        command_filter=wire.command,
-        command_latency_substeps=default_latency_substeps(),  # the emulator's default, as the classic test's
-    )
+    sim = offline_sim_on_the_wire()
     finish(ctrl, "controller")
     emu.send_signal(signal.SIGTERM)
     finish(emu, "emulator")

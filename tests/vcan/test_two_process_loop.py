@@ -23,12 +23,15 @@ import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pytest
 
 from hil.vcan.forked import ForkedProcess, fork_python
+
+if TYPE_CHECKING:
+    from hil.sim import SimResult
 
 #: Python in the software-emulated VM is 5-25x slower than on the host (imports alone take tens of
 #: seconds on a loaded machine): our own timeouts print the processes' output, pytest's is the backstop.
@@ -201,7 +204,9 @@ def read_csv(path: Path) -> dict[str, np.ndarray]:
     return {k: np.array([float(r[k]) for r in rows]) for k in rows[0]}
 
 
-def test_lockstep_over_vcan_equals_the_offline_sim_with_quantisation(vcan_channel: str, tmp_path: Path) -> None:
+def offline_sim_on_the_wire() -> SimResult:
+    """``hil sim`` of the ``paper`` scenario with law ``paper``, the codec's quantisation applied in process
+    and the emulator's default command latency: what a lockstep run over the bus must equal."""
     from hil.control.registry import design_law, settings_for_law
     from hil.reference import from_command
     from hil.scenario import load_scenario
@@ -210,6 +215,25 @@ def test_lockstep_over_vcan_equals_the_offline_sim_with_quantisation(vcan_channe
     from plant_emulator.latency import default_latency_substeps
     from plant_emulator.model import Plant
     from plant_emulator.sensors import SensorModel
+
+    sc = load_scenario("paper")
+    wire = WireImage()
+    law = design_law("paper", sc.params, sc.control_period_s, settings_for_law("paper")).law
+    sim = run_closed_loop(
+        Plant(sc.params, faults=sc.faults),
+        law,
+        from_command(sc.command, sc.duration_s),
+        duration_s=sc.duration_s,
+        control_period_s=sc.control_period_s,
+        measure=SensorModel(sc.params, sc.sensors, sc.seed, faults=sc.faults).measure,
+        measurement_filter=wire.measurement,
+        command_filter=wire.command,
+        command_latency_substeps=default_latency_substeps(),
+    )
+    return sim
+
+
+def test_lockstep_over_vcan_equals_the_offline_sim_with_quantisation(vcan_channel: str, tmp_path: Path) -> None:
 
     emu = emulator(vcan_channel, tmp_path, "--lockstep", "--idle-exit", "30")  # the default command latency
     ctrl = controller(
@@ -226,20 +250,7 @@ def test_lockstep_over_vcan_equals_the_offline_sim_with_quantisation(vcan_channe
     )
     announce(vcan_channel, emulator=emu.pid, controller=ctrl.pid)
     # The offline sim while the two nodes run (this process would only wait for them; the VM has two CPUs).
-    sc = load_scenario("paper")
-    wire = WireImage()
-    law = design_law("paper", sc.params, sc.control_period_s, settings_for_law("paper")).law
-    sim = run_closed_loop(
-        Plant(sc.params, faults=sc.faults),
-        law,
-        from_command(sc.command, sc.duration_s),
-        duration_s=sc.duration_s,
-        control_period_s=sc.control_period_s,
-        measure=SensorModel(sc.params, sc.sensors, sc.seed, faults=sc.faults).measure,
-        measurement_filter=wire.measurement,
-        command_filter=wire.command,
-        command_latency_substeps=default_latency_substeps(),
-    )
+    sim = offline_sim_on_the_wire()
     finish(ctrl, "controller")
     emu.send_signal(signal.SIGTERM)
     finish(emu, "emulator")
