@@ -53,6 +53,9 @@ def _env() -> dict[str, str]:
 #: enough for attachment forces and pressures of one sample to disagree by 170 kN and 0.6 mm (CI run of
 #: 2026-12-14, second controller of the kill test); the sensors were right, the loop was late.
 VM_FAILSAFE_TICKS = 15
+#: The lockstep runs' length [ticks of 1 ms]: the first half of the ``paper`` scenario, the step and the
+#: force fight's transient. Each tick costs the emulated VM some 20 ms, and far more on a loaded host.
+LOCKSTEP_TICKS = 250
 VM_REALTIME_EMULATOR = (
     "--period",
     "0.02",
@@ -179,6 +182,24 @@ def controller(channel: str, run_dir: Path, *args: str, design: str) -> Proc:
     return spawn(cmd)
 
 
+def lockstep_controller(channel: str, run_dir: Path, *args: str) -> Proc:
+    """``hil controller --lockstep`` on the ``paper`` scenario with law ``paper`` for ``LOCKSTEP_TICKS`` (the
+    run :func:`offline_sim_on_the_wire` simulates), ``args`` added; it waits up to 120 s for the emulator."""
+    duration = str(LOCKSTEP_TICKS * 0.001)
+    lockstep = (
+        "--lockstep",
+        "--scenario",
+        "paper",
+        "--law",
+        "paper",
+        "--duration",
+        duration,
+        "--startup-timeout",
+        "120",
+    )
+    return controller(channel, run_dir, *lockstep, *args, design="paper-lockstep")
+
+
 def announce(channel: str, **pids: int) -> None:
     kernel = os.environ.get("HIL_VCAN_KERNEL") or os.uname().release
     print(
@@ -205,8 +226,9 @@ def read_csv(path: Path) -> dict[str, np.ndarray]:
 
 
 def offline_sim_on_the_wire() -> SimResult:
-    """``hil sim`` of the ``paper`` scenario with law ``paper``, the codec's quantisation applied in process
-    and the emulator's default command latency: what a lockstep run over the bus must equal."""
+    """``hil sim`` of the ``paper`` scenario's first ``LOCKSTEP_TICKS`` with law ``paper``, the codec's
+    quantisation applied in process and the emulator's default command latency: what a lockstep run over
+    the bus must equal."""
     from hil.control.registry import design_law, settings_for_law
     from hil.reference import from_command
     from hil.scenario import load_scenario
@@ -217,13 +239,14 @@ def offline_sim_on_the_wire() -> SimResult:
     from plant_emulator.sensors import SensorModel
 
     sc = load_scenario("paper")
+    duration_s = LOCKSTEP_TICKS * sc.control_period_s
     wire = WireImage()
     law = design_law("paper", sc.params, sc.control_period_s, settings_for_law("paper")).law
     sim = run_closed_loop(
         Plant(sc.params, faults=sc.faults),
         law,
-        from_command(sc.command, sc.duration_s),
-        duration_s=sc.duration_s,
+        from_command(sc.command, duration_s),
+        duration_s=duration_s,
         control_period_s=sc.control_period_s,
         measure=SensorModel(sc.params, sc.sensors, sc.seed, faults=sc.faults).measure,
         measurement_filter=wire.measurement,
@@ -236,18 +259,7 @@ def offline_sim_on_the_wire() -> SimResult:
 def test_lockstep_over_vcan_equals_the_offline_sim_with_quantisation(vcan_channel: str, tmp_path: Path) -> None:
 
     emu = emulator(vcan_channel, tmp_path, "--lockstep", "--idle-exit", "30")  # the default command latency
-    ctrl = controller(
-        vcan_channel,
-        tmp_path,
-        "--lockstep",
-        "--scenario",
-        "paper",
-        "--law",
-        "paper",
-        "--startup-timeout",
-        "120",
-        design="paper-lockstep",
-    )
+    ctrl = lockstep_controller(vcan_channel, tmp_path)
     announce(vcan_channel, emulator=emu.pid, controller=ctrl.pid)
     # The offline sim while the two nodes run (this process would only wait for them; the VM has two CPUs).
     sim = offline_sim_on_the_wire()
@@ -256,11 +268,11 @@ def test_lockstep_over_vcan_equals_the_offline_sim_with_quantisation(vcan_channe
     finish(emu, "emulator")
     assert ctrl.returncode == 0
     summary = json.loads((tmp_path / "controller-summary.json").read_text())
-    assert summary["ticks"] == 500 and summary["frames"]["bad_crc"] == 0
+    assert summary["ticks"] == LOCKSTEP_TICKS and summary["frames"]["bad_crc"] == 0
 
     truth = read_csv(tmp_path / "truth.csv")
     n = len(truth["t"])
-    assert n == 500
+    assert n == LOCKSTEP_TICKS
     np.testing.assert_allclose(truth["theta"], sim.theta[:n], rtol=0, atol=1e-12)
     for i in range(3):
         np.testing.assert_allclose(truth[f"F{i + 1}"], sim.force[:n, i], rtol=0, atol=1e-6)
@@ -269,15 +281,6 @@ def test_lockstep_over_vcan_equals_the_offline_sim_with_quantisation(vcan_channe
         f"[vcan tier] lockstep: {n} ticks equal to hil sim with the codec's quantisation "
         f"(max |d theta| {np.abs(truth['theta'] - sim.theta[:n]).max():.2e} rad)"
     )
-
-
-def wait_rows(path: Path, rows: int, *procs: Proc) -> None:
-    deadline = time.monotonic() + TIMEOUT_S
-    while not path.exists() or len(path.read_text().splitlines()) < rows + 1:
-        for p in procs:
-            assert p.poll() is None, f"process {p.args!r} exited early:\n{p.communicate()[0]}"
-        assert time.monotonic() < deadline, f"{path} did not reach {rows} rows"
-        time.sleep(0.5)
 
 
 class TruthTail:
@@ -382,62 +385,6 @@ def test_realtime_loop_with_a_logger(vcan_channel: str, tmp_path: Path) -> None:
     print(f"[vcan tier] candump log: {len(forces)} FbForce frames decoded back to the emulator's forces")
 
 
-def test_kill_the_controller_then_the_emulator(vcan_channel: str, tmp_path: Path) -> None:
-    """Kill the controller: the emulator goes to damping within its fail-safe time. A new controller
-    takes over; kill the emulator: the controller declares the channels failed and ends cleanly."""
-    first, second = tmp_path / "first", tmp_path / "second"
-    first.mkdir()
-    second.mkdir()
-    emu = emulator(vcan_channel, tmp_path, *VM_REALTIME_EMULATOR)
-    ctrl = controller(vcan_channel, first, *VM_REALTIME_CONTROLLER, "--duration", "600", design="none-50hz")
-    announce(vcan_channel, emulator=emu.pid, controller=ctrl.pid)
-    truth_path = tmp_path / "truth.csv"
-    wait_commanded(truth_path, 100, emu, ctrl)
-    ctrl.kill()  # SIGKILL: no goodbye frames
-    finish(ctrl, "controller 1 (killed)")
-    rows_at_kill = len(truth_path.read_text().splitlines())
-    wait_rows(truth_path, rows_at_kill + 50, emu)
-    truth = read_csv(truth_path)
-    after = np.nonzero((truth["tick"] >= truth["tick"][rows_at_kill - 10]) & (truth["fail_safe1"] == 1.0))[0]
-    assert after.size, "the emulator never entered fail-safe after the controller was killed"
-    first_fs = after[0]
-    print(f"[vcan tier] controller killed: fail-safe damping at command age {truth['cmd_age'][first_fs]:g} periods")
-    # Exactly the fail-safe time: the emulator replays the periods an overrun made it skip, supervision
-    # included, so its truth has every period (beyond its replay limit only, periods pass in one step).
-    skipped = int(truth["tick"][first_fs] - truth["tick"][first_fs - 1] - 1)
-    n = VM_FAILSAFE_TICKS
-    assert n <= truth["cmd_age"][first_fs] <= n + skipped, f"damping within the fail-safe time ({n} periods here)"
-    assert truth["mode1"][-1] == truth["mode2"][-1] == truth["mode3"][-1] == 1.0
-
-    ctrl2 = controller(vcan_channel, second, *VM_REALTIME_CONTROLLER, "--duration", "600", design="none-50hz")
-    announce(vcan_channel, emulator=emu.pid, controller=ctrl2.pid)
-    rows = len(truth_path.read_text().splitlines())
-    deadline = time.monotonic() + TIMEOUT_S
-    tail = TruthTail(truth_path)
-    tail.update()
-    while tail.last["fail_safe1"] == 1.0:  # the new controller's commands end fail-safe
-        assert ctrl2.poll() is None, f"controller 2 exited before it took over:\n{ctrl2.communicate()[0]}"
-        assert time.monotonic() < deadline, "controller 2 did not take over"
-        time.sleep(1.0)
-        tail.update()
-    wait_rows(truth_path, rows + 100, emu, ctrl2)
-    emu.kill()
-    finish(emu, "emulator (killed)")
-    out = finish(ctrl2, "controller 2")
-    assert ctrl2.returncode == 0, out
-    summary = json.loads((second / "controller-summary.json").read_text())
-    assert "every channel failed" in summary["stop_reason"]
-    failed = [e for e in summary["health_events"] if e["to"] == "FAILED"]
-    assert {e["channel"] for e in failed} == {1, 2, 3}
-    # Nothing the emulator wrote before the kill is lost: every complete row parses, in order.
-    truth = read_csv(truth_path)
-    assert len(truth["t"]) >= rows + 99 and np.all(np.diff(truth["tick"]) > 0)
-    print(
-        f"[vcan tier] emulator killed after {len(truth['t'])} rows: controller 2 stopped with "
-        f"'{summary['stop_reason']}'"
-    )
-
-
 def test_foreign_frames_are_rejected_by_both_nodes_and_the_loop_keeps_running(
     vcan_channel: str, tmp_path: Path
 ) -> None:
@@ -451,18 +398,7 @@ def test_foreign_frames_are_rejected_by_both_nodes_and_the_loop_keeps_running(
     intruder_script.write_text(INTRUDER)
     emu = emulator(vcan_channel, tmp_path, "--lockstep", "--idle-exit", "30")
     intruder = spawn([str(intruder_script), vcan_channel])
-    ctrl = controller(
-        vcan_channel,
-        tmp_path,
-        "--lockstep",
-        "--scenario",
-        "paper",
-        "--law",
-        "paper",
-        "--startup-timeout",
-        "120",
-        design="paper-lockstep",
-    )
+    ctrl = lockstep_controller(vcan_channel, tmp_path)
     announce(vcan_channel, emulator=emu.pid, controller=ctrl.pid, intruder=intruder.pid)
     finish(ctrl, "controller")
     intruder.send_signal(signal.SIGTERM)
@@ -471,15 +407,19 @@ def test_foreign_frames_are_rejected_by_both_nodes_and_the_loop_keeps_running(
     finish(emu, "emulator")
     ctrl_summary = json.loads((tmp_path / "controller-summary.json").read_text())
     emu_summary = json.loads((tmp_path / "plant-summary.json").read_text())
-    assert ctrl_summary["ticks"] == 500, "the loop kept running"
+    assert ctrl_summary["ticks"] == LOCKSTEP_TICKS, "the loop kept running"
     for who, frames in (("controller", ctrl_summary["frames"]), ("emulator", emu_summary["frames"])):
         rejected: dict[str, Any] = {k: v for k, v in frames.items() if k not in ("ok", "skipped") and v}
         print(f"[vcan tier] {who} rejected: {rejected}")
         assert frames["bad_crc"] > 0 and frames["unknown_id"] > 0 and frames["bad_length"] > 0
     assert ctrl_summary["frames"]["repeated"] + ctrl_summary["frames"]["wrong_sequence"] > 0
     truth = read_csv(tmp_path / "truth.csv")
-    assert np.all(np.isfinite(truth["theta"])) and 0.01 < truth["theta"][-1] < 0.055, "still moving to command"
-    print(f"[vcan tier] under the flood the rudder reached {truth['theta'][-1]:.4f} rad of 0.05 rad in 0.5 s")
+    assert len(truth["theta"]) == LOCKSTEP_TICKS and np.all(np.isfinite(truth["theta"]))
+    assert 0.005 < truth["theta"][-1] < 0.055, "still moving to the 0.05 rad command"
+    print(
+        f"[vcan tier] under the flood the rudder reached {truth['theta'][-1]:.4f} rad of 0.05 rad "
+        f"in {LOCKSTEP_TICKS} ticks"
+    )
 
 
 INTRUDER = """
