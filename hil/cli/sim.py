@@ -7,7 +7,7 @@ import dataclasses
 import json
 import sys
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from hil.control.design import DesignError
 from hil.control.registry import LAW_NAMES, UnknownLawError
@@ -39,6 +39,12 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     parser.add_argument("--csv", type=Path, default=None, help="write the sampled signals here")
     parser.add_argument("--metrics", type=Path, default=None, help="write the metrics JSON here")
     parser.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a controller setting")
+    parser.add_argument(
+        "--wire",
+        action="store_true",
+        help="the controller sees every feedback value and the actuators every current at its DBC resolution, "
+        "as on the rig's bus (the lockstep rig equals this bit for bit); default: ideal values",
+    )
     from plant_emulator.latency import add_command_latency_argument
 
     add_command_latency_argument(parser, what="as the realtime rig applies commands")
@@ -54,6 +60,12 @@ def run(args: argparse.Namespace) -> int:
     from plant_emulator.latency import resolve_command_latency
 
     recorder = _Recorder.start(args)
+    filters: dict[str, Any] = {}
+    if args.wire:
+        from hil.wire.inprocess import WireImage
+
+        image = WireImage()
+        filters = {"measurement_filter": image.measurement, "command_filter": image.command}
     try:
         scenario = _scenario_at_period(args.scenario, args.period)
         result, _ = run_scenario(
@@ -63,6 +75,7 @@ def run(args: argparse.Namespace) -> int:
             overrides=parse_assignments(args.set),
             on_tick=recorder.on_tick if recorder is not None else None,
             command_latency_substeps=resolve_command_latency(args.command_latency),
+            **filters,
         )
     except (DesignError, SettingsError, UnknownLawError, SimError, ScenarioError) as exc:
         print(f"hil sim: {exc}", file=sys.stderr)
