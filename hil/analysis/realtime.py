@@ -1,0 +1,423 @@
+"""Section 1b of docs/results.md: the realtime rig against ``hil sim``, per law, measured side by side.
+
+For every law the ``paper`` scenario runs
+
+* offline, ``hil sim`` at the default command latency, with ideal feedback (the values as the plant
+  has them) and with ``--wire`` (every feedback value quantised to its DBC resolution, every current
+  to the command's: what the controller of the rig decodes; the lockstep rig equals it bit for bit);
+* offline with ``--wire`` at every latency of the rig's measured range (1 to 9 substeps), since on the
+  rig the latency varies from command to command;
+* on the realtime rig, ``hil run`` over the in-process bus (a subprocess each, the way a user runs it),
+  ``rounds`` times, the laws alternating within each round so that every law meets the same minutes of
+  the shared host. Each run's load average and CPU steal are recorded beside its numbers.
+
+The peak force spread of a rig run comes from its truth CSV, the same metric as the simulation's
+(:func:`hil.metrics.force_spread`).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import statistics
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hil.analysis.tables import fmt, markdown_table
+from hil.metrics import force_spread
+
+SCENARIO = "paper"
+
+RIG_LATENCY_RANGE_SUBSTEPS: tuple[int, ...] = tuple(range(1, 10))
+"""The command latencies the realtime rig sees, in 100 us substeps (p50 200 us, p99 up to 900 us)."""
+
+FLOOR_FRACTION = 0.15
+"""Issue 13's floor: the rig's peak spread within 15 % of ``hil sim`` at the same latency."""
+
+WIRE_SENSITIVE_FRACTION = 0.05
+"""A law whose offline spread moves by more than this with the wire's resolution is named in the section."""
+
+HEADING = "### 1b. The realtime rig against `hil sim` (commands applied on arrival)"
+
+
+@dataclass(frozen=True)
+class RigRun:
+    """One realtime ``hil run`` and the host conditions it ran in.
+
+    Attributes
+    ----------
+    law : str
+    peak_spread_N : float
+        Peak force spread over the run's truth rows [N].
+    rows : int
+        Truth rows written (ticks an overrun passed with the held command leave none).
+    latency_p50_us, latency_p99_us : float
+        Command latency the emulator measured (feedback sample -> applied at the plant) [us].
+    held_ticks : int
+        Periods passed with the held command after overruns.
+    load_1min : float
+        Load average at the start of the run.
+    steal : float or None
+        Share of CPU time stolen by the hypervisor during the run.
+    """
+
+    law: str
+    peak_spread_N: float
+    rows: int
+    latency_p50_us: float
+    latency_p99_us: float
+    held_ticks: int
+    load_1min: float
+    steal: float | None
+
+
+@dataclass
+class LawComparison:
+    """One law: the offline numbers and the rig runs."""
+
+    law: str
+    sim_ideal_N: float
+    sim_wire_N: float
+    sim_wire_range_N: tuple[float, float]
+    sim_ideal_range_N: tuple[float, float] = (math.nan, math.nan)
+    rig: list[RigRun] = field(default_factory=list)
+
+    @property
+    def on_time(self) -> list[RigRun]:
+        """The runs no host stall made hold a command over skipped periods (all runs if there is none)."""
+        runs = [r for r in self.rig if r.held_ticks == 0]
+        return runs or list(self.rig)
+
+    @property
+    def rig_median_N(self) -> float:
+        """Median peak spread of the :attr:`on_time` runs [N] (NaN without runs)."""
+        runs = self.on_time
+        return statistics.median(r.peak_spread_N for r in runs) if runs else math.nan
+
+    def deviation(self, reference_N: float) -> float:
+        """``rig median / reference - 1``."""
+        return self.rig_median_N / reference_N - 1.0
+
+    def worst_deviation(self, reference_N: float) -> float:
+        """The :attr:`on_time` run farthest from ``reference_N``, as ``run / reference - 1`` (NaN without runs)."""
+        runs = self.on_time
+        if not runs:
+            return math.nan
+        return max((r.peak_spread_N / reference_N - 1.0 for r in runs), key=abs)
+
+
+def peak_spread_of_truth(path: Path) -> tuple[float, int]:
+    """``(peak force spread [N], rows)`` of a truth CSV (columns ``F1..F3``).
+
+    Raises
+    ------
+    ValueError
+        If the file has no rows or no force columns.
+    """
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    if not rows or "F1" not in rows[0]:
+        raise ValueError(f"{path}: no truth rows with forces F1..F3")
+    force = np.array([[float(r[f"F{i}"]) for i in (1, 2, 3)] for r in rows])
+    return float(force_spread(force).max()), len(rows)
+
+
+def load_1min() -> float:
+    """The host's 1-minute load average (NaN where unknown)."""
+    try:
+        return os.getloadavg()[0]
+    except OSError:
+        return math.nan
+
+
+def run_rig(law: str, run_dir: Path, *, duration_s: float | None = None) -> RigRun:
+    """One realtime ``hil run`` of ``law`` on the in-process bus, no telemetry, no bus log.
+
+    Raises
+    ------
+    RuntimeError
+        If the run fails (its output is in the message).
+    """
+    from hil.analysis.report import cpu_ticks, steal_share
+
+    cmd = [sys.executable, "-m", "hil", "run", "--scenario", SCENARIO, "--law", law, "--rerun", "none"]
+    cmd += ["--viewer", "no", "--log", "none", "--run-dir", str(run_dir)]
+    if duration_s is not None:
+        cmd += ["--duration", str(duration_s)]
+    load, ticks0 = load_1min(), cpu_ticks()
+    proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    steal = steal_share(ticks0, cpu_ticks())
+    if proc.returncode != 0:
+        raise RuntimeError(
+            f"hil run --law {law} failed ({proc.returncode}): {proc.stdout[-2000:]}{proc.stderr[-2000:]}"
+        )
+    peak, rows = peak_spread_of_truth(run_dir / "truth.csv")
+    plant = json.loads((run_dir / "plant-summary.json").read_text())
+    latency = plant.get("command_latency_us") or {}
+    return RigRun(
+        law,
+        peak,
+        rows,
+        float(latency.get("p50", math.nan)),
+        float(latency.get("p99", math.nan)),
+        int(plant.get("held_ticks", 0)),
+        load,
+        steal,
+    )
+
+
+def sim_peak_spread(law: str, latency_substeps: int, *, wire: bool) -> float:
+    """``hil sim --scenario paper --law LAW --command-latency L [--wire]``: its peak force spread [N]."""
+    from hil.sim import run_scenario
+    from hil.wire.inprocess import WireImage
+
+    filters: dict[str, Any] = {}
+    if wire:
+        image = WireImage()
+        filters = {"measurement_filter": image.measurement, "command_filter": image.command}
+    result, _ = run_scenario(SCENARIO, law, command_latency_substeps=latency_substeps, **filters)
+    return float(result.metrics()["peak_force_spread_N"])
+
+
+def compare_rig_and_sim(
+    laws: Sequence[str],
+    rounds: int,
+    run_root: Path,
+    *,
+    default_latency_substeps: int,
+    log: Callable[[str], None] = print,
+) -> list[LawComparison]:
+    """The offline numbers of every law, then ``rounds`` rounds of one realtime run per law."""
+    comps = []
+    for law in laws:
+        ranged = [sim_peak_spread(law, n, wire=True) for n in RIG_LATENCY_RANGE_SUBSTEPS]
+        ideal = [sim_peak_spread(law, n, wire=False) for n in RIG_LATENCY_RANGE_SUBSTEPS]
+        comps.append(
+            LawComparison(
+                law,
+                sim_peak_spread(law, default_latency_substeps, wire=False),
+                sim_peak_spread(law, default_latency_substeps, wire=True),
+                (min(ranged), max(ranged)),
+                (min(ideal), max(ideal)),
+            )
+        )
+        log(f"{law}: hil sim {comps[-1].sim_ideal_N:.0f} N, --wire {comps[-1].sim_wire_N:.0f} N")
+    for k in range(rounds):
+        for comp in comps:
+            run = run_rig(comp.law, run_root / f"{comp.law}-{k}")
+            comp.rig.append(run)
+            log(f"round {k}: {comp.law}: rig {run.peak_spread_N:.0f} N, load {run.load_1min:.2f}")
+    return comps
+
+
+def _pct(x: float) -> str:
+    return "-" if not math.isfinite(x) else f"{x * 100:+.1f} %"
+
+
+def section_markdown(
+    comps: Sequence[LawComparison],
+    *,
+    command: str,
+    date: str,
+    cpu_model: str,
+    cores: int | None,
+    latency_us: float,
+) -> str:
+    """The 1b subsection: how it was made, the table, the floor stated against both simulations, the finding."""
+    runs = [r for c in comps for r in c.rig]
+    loads = [r.load_1min for r in runs if math.isfinite(r.load_1min)]
+    steals = [r.steal for r in runs if r.steal is not None]
+    load_text = f"{min(loads):.2f}-{max(loads):.2f}" if loads else "unknown"
+    steal_text = f"{min(steals) * 100:.1f}-{max(steals) * 100:.1f} %" if steals else "unknown"
+    n_rounds = max((len(c.rig) for c in comps), default=0)
+    lines = [
+        f"Generated by `{command}` on {date}: for each law `hil sim --scenario paper --law LAW` at the default "
+        f"command latency ({latency_us:g} us), with ideal feedback and with `--wire` (each feedback value "
+        "quantised to its DBC resolution, as the rig's controller decodes it; the lockstep rig equals this bit for "
+        "bit), `--wire` at every latency of the rig's range (100-900 us), and "
+        f"{n_rounds} realtime runs `hil run --scenario paper --law LAW --rerun none` (both nodes in one process over "
+        "the in-process bus, 0.5 s, the emulator applying every command at the plant substep after its arrival), "
+        "the laws alternating within each round. Peak force spread from the run's truth CSV, the same metric as "
+        f"the sim's. Same scenario, seed, prefilter (20 ms) and gains. {cpu_model}, {cores} cores shared with other "
+        f"jobs, load average {load_text} at the runs' starts, CPU steal {steal_text} during them. A run in which a "
+        "host stall made the nodes pass periods with the held command is counted in the last columns and left out "
+        "of the median (unless every run of the law had one).\n",
+    ]
+    header = [
+        "law",
+        "rig on time: median [min-max] (N)",
+        "`hil sim` (N)",
+        "`hil sim`, 100-900 us (N)",
+        "`hil sim --wire` (N)",
+        "`--wire`, 100-900 us (N)",
+        "rig vs sim",
+        "rig vs `--wire`",
+        "worst run vs `--wire`",
+        "latency p50 / p99 (us)",
+        "runs on time / runs",
+        "held periods (largest spread, N)",
+    ]
+    rows = []
+    for c in comps:
+        on_time = c.on_time
+        peaks = [r.peak_spread_N for r in on_time]
+        rig = f"{c.rig_median_N:.0f} [{min(peaks):.0f}-{max(peaks):.0f}]" if peaks else "-"
+        p50 = statistics.median(r.latency_p50_us for r in on_time) if on_time else math.nan
+        p99 = max(r.latency_p99_us for r in on_time) if on_time else math.nan
+        stalled = [r for r in c.rig if r.held_ticks]
+        held = f"{sum(r.held_ticks for r in stalled)} ({max(r.peak_spread_N for r in stalled):.0f})" if stalled else "0"
+        rows.append(
+            [
+                f"`{c.law}`",
+                rig,
+                f"{c.sim_ideal_N:.0f}",
+                f"{c.sim_ideal_range_N[0]:.0f}-{c.sim_ideal_range_N[1]:.0f}",
+                f"{c.sim_wire_N:.0f}",
+                f"{c.sim_wire_range_N[0]:.0f}-{c.sim_wire_range_N[1]:.0f}",
+                _pct(c.deviation(c.sim_ideal_N)),
+                _pct(c.deviation(c.sim_wire_N)),
+                _pct(c.worst_deviation(c.sim_wire_N)),
+                f"{fmt(p50, 3)} / {fmt(p99, 3)}",
+                f"{sum(1 for r in c.rig if not r.held_ticks)} / {len(c.rig)}",
+                held,
+            ]
+        )
+    lines.append(markdown_table(header, rows))
+    for label, key in (("`hil sim`", "sim_ideal_N"), ("`hil sim --wire`", "sim_wire_N")):
+        out = [c.law for c in comps if c.rig and abs(c.deviation(getattr(c, key))) > FLOOR_FRACTION]
+        verdict = (
+            "every law's rig median within 15 %" if not out else "outside 15 %: " + ", ".join(f"`{x}`" for x in out)
+        )
+        lines.append(f"* Against {label}: {verdict}.")
+    wire_bound = [
+        f"`{c.law}` ({_pct(c.sim_wire_N / c.sim_ideal_N - 1.0)})"
+        for c in comps
+        if abs(c.sim_wire_N / c.sim_ideal_N - 1.0) > WIRE_SENSITIVE_FRACTION
+    ]
+    res = wire_resolutions()
+    by_law = {c.law: c for c in comps}
+    diag = by_law.get("paper-diag")
+    latency_text = (
+        f" The latency itself is not the cause: with ideal feedback `paper-diag` stays within "
+        f"{diag.sim_ideal_range_N[0]:.0f}-{diag.sim_ideal_range_N[1]:.0f} N over the rig's whole latency range."
+        if diag is not None and math.isfinite(diag.sim_ideal_range_N[0])
+        else ""
+    )
+    lines.append(
+        "* Laws whose offline spread moves by more than 5 % when the feedback has the wire's resolution: "
+        + (", ".join(wire_bound) if wire_bound else "none")
+        + f". The piston positions travel at {res['position_m'] * 1e6:g} um resolution (`FbPosition`), which is "
+        f"{res['position_m'] * res['stiffness_N_m']:.0f} N of attachment force at the rig's "
+        f"{res['stiffness_N_m']:.3g} N/m stiffness, while the spreads the laws reach are a few hundred N: a law "
+        "that synchronises the measured positions (`paper-diag`) is fed the quantisation, and its peak then depends "
+        "on which side of a step each sample falls (the `--wire` range over the latencies). The laws that "
+        f"synchronise the deflection or the force see it through the force signal ({res['force_N']:g} N, "
+        f"{res['force_N'] / res['stiffness_N_m'] * 1e6:.2g} um) and do not move." + latency_text + "\n"
+    )
+    return "\n".join(lines)
+
+
+def wire_resolutions() -> dict[str, float]:
+    """The DBC's resolution of the position and force feedback and the paper rig's attachment stiffness (SI)."""
+    from hil.params import RigParameters
+    from hil.wire.codec import FrameCodec
+
+    codec = FrameCodec()
+    return {
+        "position_m": codec.spec("FbPosition").signal("Position1").resolution,
+        "force_N": codec.spec("FbForce").signal("Force1").resolution,
+        "stiffness_N_m": RigParameters.paper().channels[0].stiffness,
+    }
+
+
+def replace_subsection(markdown: str, heading: str, body: str) -> str:
+    """``markdown`` with the subsection under ``heading`` (a ``### `` line) replaced by ``body``, up to the next
+    ``## `` or ``### `` heading.
+
+    Raises
+    ------
+    ValueError
+        If ``heading`` is not a line of ``markdown``.
+    """
+    lines = markdown.split("\n")
+    try:
+        start = lines.index(heading)
+    except ValueError:
+        raise ValueError(f"no line {heading!r} in the report") from None
+    end = next((i for i in range(start + 1, len(lines)) if lines[i].startswith(("## ", "### "))), len(lines))
+    return "\n".join([*lines[: start + 1], "", body.rstrip("\n"), "", *lines[end:]])
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m hil.analysis.realtime [--rounds N] [--out PATH]``: measure, rewrite section 1b alone."""
+    import argparse
+    import datetime as _dt
+
+    from hil.analysis.report import machine_info
+    from hil.analysis.tables import write_json
+    from hil.control.registry import LAW_NAMES
+    from plant_emulator.latency import DEFAULT_SUBSTEP_S, default_latency_substeps
+
+    parser = argparse.ArgumentParser(prog="python -m hil.analysis.realtime", description=main.__doc__)
+    parser.add_argument("--rounds", type=int, default=3, help="realtime runs per law (default 3)")
+    parser.add_argument("--laws", default=",".join(LAW_NAMES), help="comma-separated laws (default: all)")
+    parser.add_argument("--out", type=Path, default=Path("docs/results.md"), help="report to rewrite")
+    parser.add_argument("--run-root", type=Path, default=Path("runs/realtime-vs-sim"), help="the runs' logs")
+    parser.add_argument("--data-dir", type=Path, default=Path("runs/results"), help="raw JSON")
+    args = parser.parse_args(argv)
+    if args.rounds < 1:
+        parser.error("--rounds must be >= 1")
+    laws = [law for law in args.laws.split(",") if law]
+    unknown = [law for law in laws if law not in LAW_NAMES]
+    if unknown:
+        parser.error(f"unknown laws {unknown}; known: {', '.join(LAW_NAMES)}")
+    default_substeps = default_latency_substeps()
+    info = machine_info()
+    started = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
+    comps = compare_rig_and_sim(laws, args.rounds, args.run_root, default_latency_substeps=default_substeps)
+    command = f"python -m hil.analysis.realtime --rounds {args.rounds}"
+    body = section_markdown(
+        comps,
+        command=command,
+        date=started,
+        cpu_model=str(info["cpu_model"]),
+        cores=info["cores"],
+        latency_us=default_substeps * DEFAULT_SUBSTEP_S * 1e6,
+    )
+    args.data_dir.mkdir(parents=True, exist_ok=True)
+    write_json(
+        args.data_dir / "realtime-vs-sim.json",
+        {
+            "date": started,
+            "generated": _dt.datetime.now(_dt.UTC).isoformat(),
+            "machine": info,
+            "laws": [
+                {
+                    "law": c.law,
+                    "sim_ideal_N": c.sim_ideal_N,
+                    "sim_wire_N": c.sim_wire_N,
+                    "sim_wire_range_N": list(c.sim_wire_range_N),
+                    "sim_ideal_range_N": list(c.sim_ideal_range_N),
+                    "rig": [r.__dict__ for r in c.rig],
+                }
+                for c in comps
+            ],
+        },
+    )
+    args.out.write_text(replace_subsection(args.out.read_text(), HEADING, body))
+    print(body)
+    print(f"rewrote section 1b of {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
