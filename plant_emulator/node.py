@@ -554,6 +554,20 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
         self._sample = None
         self._sent_sample_s = self._sent_before_sample_s = math.nan
         self._sent_at_s = math.inf
+        self._warm_mode_changes()
+
+    def _warm_mode_changes(self) -> None:
+        """Put the channels in fail-safe damping now, having passed once through the modes its exit visits.
+
+        Tick 0's supervision would set damping and the first valid commands set active again, one channel at
+        a time; every combination of modes the plant has not seen costs it a matrix exponential (tick 0 took
+        21 ms on a loaded 2-core host, 0.4 ms on a calm one), so the first commands missed their periods and
+        the first periods of a run passed with the held fail-safe command. Before the clock starts it costs
+        nothing; lockstep resets the plant to active afterwards.
+        """
+        for mode in (ChannelMode.DAMPING, ChannelMode.ACTIVE, ChannelMode.DAMPING):
+            for i in range(N_CHANNELS):
+                self.plant.set_mode(i, mode)
 
     def start_realtime(self, *, replay_overruns: bool = True) -> None:
         """Prepare the realtime tick, for a runner that brings its own clock.
