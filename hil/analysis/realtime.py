@@ -18,6 +18,7 @@ The peak force spread of a rig run comes from its truth CSV, the same metric as 
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import math
 import os
@@ -32,6 +33,7 @@ from typing import Any
 
 import numpy as np
 
+from hil.analysis.compare import PAPER_FAMILY
 from hil.analysis.tables import fmt, markdown_table
 from hil.metrics import force_spread
 
@@ -271,11 +273,14 @@ def section_markdown(
         "`--wire`, 100-900 us (N)",
         "rig vs sim",
         "rig vs `--wire`",
+        "ratio vs `none`: rig / sim",
         "worst run vs `--wire`",
         "latency p50 / p99 (us)",
         "runs on time / runs",
         "held periods (largest spread, N)",
     ]
+    by_law = {c.law: c for c in comps}
+    base = by_law.get("none")
     rows = []
     for c in comps:
         on_time = c.on_time
@@ -295,6 +300,9 @@ def section_markdown(
                 f"{c.sim_wire_range_N[0]:.0f}-{c.sim_wire_range_N[1]:.0f}",
                 _pct(c.deviation(c.sim_ideal_N)),
                 _pct(c.deviation(c.sim_wire_N)),
+                "-"
+                if base is None
+                else f"{fmt(base.rig_median_N / c.rig_median_N, 3)} / {fmt(base.sim_ideal_N / c.sim_ideal_N, 3)}",
                 _pct(c.worst_deviation(c.sim_wire_N)),
                 f"{fmt(p50, 3)} / {fmt(p99, 3)}",
                 f"{sum(1 for r in c.rig if not r.held_ticks)} / {len(c.rig)}",
@@ -308,17 +316,33 @@ def section_markdown(
             "every law's rig median within 15 %" if not out else "outside 15 %: " + ", ".join(f"`{x}`" for x in out)
         )
         lines.append(f"* Against {label}: {verdict}.")
+    if base is not None and len(comps) > 1:
+        others = [c for c in comps if c.law != "none" and c.rig]
+        best = min(others, key=lambda c: c.rig_median_N, default=None)
+        family = [c for c in others if c.law in PAPER_FAMILY]
+        best_family = min(family, key=lambda c: c.rig_median_N, default=None)
+        if best is not None:
+            lines.append(
+                f"* Realtime rig, ratio of the peak spread against `none`: best law `{best.law}` "
+                f"{fmt(base.rig_median_N / best.rig_median_N, 3)}x"
+                + (
+                    f", best of the paper's family `{best_family.law}` "
+                    f"{fmt(base.rig_median_N / best_family.rig_median_N, 3)}x."
+                    if best_family is not None
+                    else "."
+                )
+            )
     wire_bound = [
         f"`{c.law}` ({_pct(c.sim_wire_N / c.sim_ideal_N - 1.0)})"
         for c in comps
         if abs(c.sim_wire_N / c.sim_ideal_N - 1.0) > WIRE_SENSITIVE_FRACTION
     ]
     res = wire_resolutions()
-    by_law = {c.law: c for c in comps}
     diag = by_law.get("paper-diag")
     latency_text = (
         f" The latency itself is not the cause: with ideal feedback `paper-diag` stays within "
-        f"{diag.sim_ideal_range_N[0]:.0f}-{diag.sim_ideal_range_N[1]:.0f} N over the rig's whole latency range."
+        f"{diag.sim_ideal_range_N[0]:.0f}-{diag.sim_ideal_range_N[1]:.0f} N over the rig's whole latency range "
+        "(docs/controller.md, section 5c, has every hypothesis measured)."
         if diag is not None and math.isfinite(diag.sim_ideal_range_N[0])
         else ""
     )
@@ -367,6 +391,59 @@ def replace_subsection(markdown: str, heading: str, body: str) -> str:
     return "\n".join([*lines[: start + 1], "", body.rstrip("\n"), "", *lines[end:]])
 
 
+def comparisons_to_json(comps: Sequence[LawComparison]) -> list[dict[str, Any]]:
+    """The ``laws`` list of ``realtime-vs-sim.json`` (read back by :func:`comparisons_from_json`)."""
+    return [
+        {
+            "law": c.law,
+            "sim_ideal_N": c.sim_ideal_N,
+            "sim_wire_N": c.sim_wire_N,
+            "sim_wire_range_N": list(c.sim_wire_range_N),
+            "sim_ideal_range_N": list(c.sim_ideal_range_N),
+            "rig": [dataclasses.asdict(r) for r in c.rig],
+        }
+        for c in comps
+    ]
+
+
+def comparisons_from_json(data: dict[str, Any]) -> list[LawComparison]:
+    """The comparisons a run wrote to ``realtime-vs-sim.json`` (to re-render the section without rerunning).
+
+    Raises
+    ------
+    KeyError, TypeError, ValueError
+        If ``data`` is not such a file's content.
+    """
+    comps = []
+    for entry in data["laws"]:
+        wire_lo, wire_hi = entry["sim_wire_range_N"]
+        ideal_lo, ideal_hi = entry.get("sim_ideal_range_N") or (math.nan, math.nan)
+        rig = [
+            RigRun(
+                str(r["law"]),
+                float(r["peak_spread_N"]),
+                int(r["rows"]),
+                float(r["latency_p50_us"]),
+                float(r["latency_p99_us"]),
+                int(r["held_ticks"]),
+                math.nan if r["load_1min"] is None else float(r["load_1min"]),
+                None if r["steal"] is None else float(r["steal"]),
+            )
+            for r in entry["rig"]
+        ]
+        comps.append(
+            LawComparison(
+                str(entry["law"]),
+                float(entry["sim_ideal_N"]),
+                float(entry["sim_wire_N"]),
+                (float(wire_lo), float(wire_hi)),
+                (float(ideal_lo), float(ideal_hi)),
+                rig,
+            )
+        )
+    return comps
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m hil.analysis.realtime [--rounds N] [--out PATH]``: measure, rewrite section 1b alone."""
     import argparse
@@ -384,6 +461,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--fifo", type=int, default=None, metavar="PRIO", help="hil run --fifo PRIO (needs root)")
     parser.add_argument("--run-root", type=Path, default=Path("runs/realtime-vs-sim"), help="the runs' logs")
     parser.add_argument("--data-dir", type=Path, default=Path("runs/results"), help="raw JSON")
+    parser.add_argument(
+        "--from-json", action="store_true", help="re-render the section from DATA_DIR/realtime-vs-sim.json, no runs"
+    )
     args = parser.parse_args(argv)
     if args.rounds < 1:
         parser.error("--rounds must be >= 1")
@@ -392,13 +472,34 @@ def main(argv: Sequence[str] | None = None) -> int:
     if unknown:
         parser.error(f"unknown laws {unknown}; known: {', '.join(LAW_NAMES)}")
     default_substeps = default_latency_substeps()
-    info = machine_info()
-    started = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
-    comps = compare_rig_and_sim(
-        laws, args.rounds, args.run_root, default_latency_substeps=default_substeps, fifo=args.fifo
-    )
     rig_flags = "" if args.fifo is None else f" --fifo {args.fifo}"
-    command = f"python -m hil.analysis.realtime --rounds {args.rounds}{rig_flags}"
+    json_path = args.data_dir / "realtime-vs-sim.json"
+    if args.from_json:
+        try:
+            data = json.loads(json_path.read_text())
+            comps = comparisons_from_json(data)
+            info, started = dict(data["machine"]), str(data["date"])
+        except (OSError, json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
+            parser.error(f"--from-json: cannot read {json_path}: {exc!r}")
+        command = str(data.get("command") or f"python -m hil.analysis.realtime --rounds {args.rounds}{rig_flags}")
+    else:
+        info = machine_info()
+        started = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
+        comps = compare_rig_and_sim(
+            laws, args.rounds, args.run_root, default_latency_substeps=default_substeps, fifo=args.fifo
+        )
+        command = f"python -m hil.analysis.realtime --rounds {args.rounds}{rig_flags}"
+        args.data_dir.mkdir(parents=True, exist_ok=True)
+        write_json(
+            json_path,
+            {
+                "date": started,
+                "generated": _dt.datetime.now(_dt.UTC).isoformat(),
+                "command": command,
+                "machine": info,
+                "laws": comparisons_to_json(comps),
+            },
+        )
     body = section_markdown(
         comps,
         command=command,
@@ -407,26 +508,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         cores=info["cores"],
         latency_us=default_substeps * DEFAULT_SUBSTEP_S * 1e6,
         rig_flags=rig_flags,
-    )
-    args.data_dir.mkdir(parents=True, exist_ok=True)
-    write_json(
-        args.data_dir / "realtime-vs-sim.json",
-        {
-            "date": started,
-            "generated": _dt.datetime.now(_dt.UTC).isoformat(),
-            "machine": info,
-            "laws": [
-                {
-                    "law": c.law,
-                    "sim_ideal_N": c.sim_ideal_N,
-                    "sim_wire_N": c.sim_wire_N,
-                    "sim_wire_range_N": list(c.sim_wire_range_N),
-                    "sim_ideal_range_N": list(c.sim_ideal_range_N),
-                    "rig": [r.__dict__ for r in c.rig],
-                }
-                for c in comps
-            ],
-        },
     )
     args.out.write_text(replace_subsection(args.out.read_text(), HEADING, body))
     print(body)

@@ -94,3 +94,22 @@ def test_hil_sim_wire_flag_quantises(tmp_path: Path) -> None:
         assert hil_main(args) == 0
         spreads.append(json.loads(metrics.read_text())["peak_force_spread_N"])
     assert spreads[0] != spreads[1]
+
+
+def test_the_json_a_run_writes_reads_back_to_the_same_section(tmp_path: Path) -> None:
+    from hil.analysis.realtime import comparisons_from_json, comparisons_to_json
+    from hil.analysis.tables import write_json
+
+    comps = [
+        LawComparison("none", 4231.0, 4231.0, (4224.0, 4242.0), (4224.0, 4240.0), [_run("none", 4229.0)]),
+        LawComparison("paper-diag", 795.0, 874.0, (804.0, 1081.0), (784.0, 842.0), [_run("paper-diag", 900.0, 2)]),
+    ]
+    path = tmp_path / "realtime-vs-sim.json"
+    write_json(path, {"laws": comparisons_to_json(comps)})
+    back = comparisons_from_json(json.loads(path.read_text()))
+    texts = [
+        section_markdown(c, command="c", date="d", cpu_model="cpu", cores=2, latency_us=400.0) for c in (back, comps)
+    ]
+    assert texts[0] == texts[1]
+    with pytest.raises(KeyError):
+        comparisons_from_json({"runs": []})
