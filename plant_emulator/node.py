@@ -43,6 +43,7 @@ import numpy as np
 from hil.params import N_CHANNELS
 from hil.rig.clock import LatencyHistogram, TickTiming
 from hil.rig.frames import (
+    CURRENT_COMMANDS,
     FEEDBACK_ORDER,
     MODE_ACTIVE,
     MODE_DAMPING,
@@ -291,7 +292,7 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
             frame = take(msg)
             if frame is not None:
                 accept(frame, msg.timestamp)
-                if place and frame[0] == "CmdCurrent":
+                if place and frame[0] in CURRENT_COMMANDS:
                     self._arrive(msg.timestamp, period_start_s, frame[1])  # type: ignore[arg-type]
         self.summary.rx_budget_exhausted += 1
 
@@ -458,6 +459,11 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
             elif name == "FbPosition":
                 position = m.position_m.tolist()
                 values = _silence(position, silent) if silent else position
+            elif name == "FbForcePositionFd":  # the CAN FD layout: FbForce's values, then FbPosition's
+                force, position = m.force_N.tolist(), m.position_m.tolist()
+                if silent:
+                    force, position = _silence(force, silent), _silence(position, silent)
+                values = force + fail_safe + position
             elif name == "FbRudder":
                 values = [m.rudder_angle_rad, m.rudder_rate_rad_s]
             elif name == "FbPressure":

@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from hil.wire import protocol_doc
-from hil.wire.busload import format_table, load_table, total_load
+from hil.wire.busload import DEFAULT_DATA_BITRATE, format_comparison, frames_per_tick, load_table, total_load
 from hil.wire.codec import FrameCodec
 from hil.wire.database import DatabaseError, dbc_path
 
@@ -24,10 +24,19 @@ def register(subparsers: Any) -> None:
     sub = parser.add_subparsers(dest="dbc_command", metavar="ACTION")
     sub.required = True
 
-    load = sub.add_parser("load", help="worst-case bus load of the cyclic schedule, per message and total")
-    load.add_argument("-b", "--bitrate", type=int, default=1_000_000, help="nominal bitrate [bit/s]")
-    load.add_argument("--fd", action="store_true", help="send the same frames as CAN FD frames")
-    load.add_argument("--data-bitrate", type=int, default=None, help="CAN FD data-phase bitrate [bit/s]")
+    load = sub.add_parser(
+        "load", help="worst-case bus load of the cyclic schedule, classic and CAN FD layouts side by side"
+    )
+    load.add_argument("-b", "--bitrate", type=int, default=1_000_000, help="nominal (arbitration) bitrate [bit/s]")
+    load.add_argument(
+        "--fd", action="store_true", help="--check and the JSON total judge the CAN FD layout (default: classic)"
+    )
+    load.add_argument(
+        "--data-bitrate",
+        type=int,
+        default=None,
+        help=f"CAN FD data-phase bitrate [bit/s] (default {DEFAULT_DATA_BITRATE})",
+    )
     load.add_argument("--period", type=float, default=1e-3, help="control period [s] (default 0.001)")
     load.add_argument("--lockstep", action="store_true", help="include the lockstep simulation frames")
     load.add_argument("--markdown", action="store_true", help="print a markdown table")
@@ -48,59 +57,58 @@ def _codec(args: argparse.Namespace) -> FrameCodec:
 
 
 def run_load(args: argparse.Namespace) -> int:
+    data_bitrate = args.data_bitrate or DEFAULT_DATA_BITRATE
     try:
         codec = _codec(args)
-        rows = load_table(
-            codec,
-            bitrate=args.bitrate,
-            control_period_s=args.period,
-            fd=args.fd,
-            data_bitrate=args.data_bitrate,
-            lockstep=args.lockstep,
-        )
+        tables = {
+            fd: load_table(
+                codec,
+                bitrate=args.bitrate,
+                control_period_s=args.period,
+                fd=fd,
+                data_bitrate=data_bitrate,
+                lockstep=args.lockstep,
+            )
+            for fd in (False, True)
+        }
     except (DatabaseError, ValueError) as exc:
         print(f"hil dbc load: {exc}", file=sys.stderr)
         return 2
-    total = total_load(rows)
+    judged = tables[args.fd]
+    total = total_load(judged)
     if args.json:
+        layouts = {
+            ("fd" if fd else "classic"): {
+                "total_load": total_load(rows),
+                "frames_per_tick": frames_per_tick(rows, args.period),
+                "rows": [asdict(r) for r in rows],
+            }
+            for fd, rows in tables.items()
+        }
         report = {
             "bitrate": args.bitrate,
             "fd": args.fd,
-            "data_bitrate": args.data_bitrate,
+            "data_bitrate": data_bitrate,
             "control_period_s": args.period,
             "total_load": total,
-            "rows": [asdict(r) for r in rows],
+            "rows": [asdict(r) for r in judged],
+            "layouts": layouts,
         }
         print(json.dumps(report, indent=2))
     else:
-        kind = "CAN FD" if args.fd else "classic CAN"
         print(
-            f"{kind}, {args.bitrate} bit/s"
-            + (f", data {args.data_bitrate} bit/s" if args.fd else "")
-            + f", control period {args.period * 1e3:g} ms"
-            + (", lockstep" if args.lockstep else "")
+            f"worst-case bus load, control period {args.period * 1e3:g} ms"
+            + (", lockstep frames included" if args.lockstep else "")
+            + f"; classic layout at {args.bitrate} bit/s; CAN FD layout (nodes' --fd) at {args.bitrate} bit/s "
+            f"arbitration, {data_bitrate} bit/s data"
         )
-        print(format_table(rows, bitrate=args.bitrate, markdown=args.markdown))
-        # Both framings: the nodes send either (`--fd` on both selects CAN FD frames of the same layouts).
-        data_bitrate = args.data_bitrate or 2_000_000
-        other = load_table(
-            codec,
-            bitrate=args.bitrate,
-            control_period_s=args.period,
-            fd=not args.fd,
-            data_bitrate=args.data_bitrate if args.fd else data_bitrate,
-            lockstep=args.lockstep,
-        )
-        print(
-            (
-                "the same frames as classic CAN"
-                if args.fd
-                else f"the same frames as CAN FD (nodes' --fd), data {data_bitrate} bit/s"
-            )
-            + f": {100 * total_load(other):.3f}%"
-        )
+        print(format_comparison(tables[False], tables[True], control_period_s=args.period, markdown=args.markdown))
     if args.check and total > LOAD_LIMIT:
-        print(f"hil dbc load: worst-case load {total:.1%} exceeds {LOAD_LIMIT:.0%}", file=sys.stderr)
+        layout = "CAN FD" if args.fd else "classic"
+        print(
+            f"hil dbc load: worst-case load of the {layout} layout {total:.1%} exceeds {LOAD_LIMIT:.0%}",
+            file=sys.stderr,
+        )
         return 1
     return 0
 

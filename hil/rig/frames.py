@@ -59,11 +59,22 @@ FEEDBACK_ORDER: dict[str, tuple[str, ...]] = {
     "FbRudder": ("RudderAngle", "RudderRate"),
     "FbPressure": PRESSURE_SIGNALS,
     "FbSpoolStatus": SPOOL_SIGNALS + MODE_SIGNALS + CMD_TIMEOUT_SIGNALS + SUPPLY_LOW_SIGNALS,
+    "FbForcePositionFd": FORCE_SIGNALS + FAILSAFE_SIGNALS + POSITION_SIGNALS,
 }
-"""The order of each feedback frame's values as the emulator packs them and the controller reads them."""
+"""The order of each feedback frame's values as the emulator packs them and the controller reads them
+(``FbForcePositionFd``, the CAN FD layout's: ``FbForce``'s values, then ``FbPosition``'s)."""
 
-COMMAND_ORDER: dict[str, tuple[str, ...]] = {"CmdCurrent": CURRENT_SIGNALS, "CmdMode": MODE_CMD_SIGNALS}
+COMMAND_ORDER: dict[str, tuple[str, ...]] = {
+    "CmdCurrent": CURRENT_SIGNALS,
+    "CmdMode": MODE_CMD_SIGNALS,
+    "CmdCurrentFd": CURRENT_SIGNALS,
+}
 """The order of each command frame's values, likewise."""
+
+CURRENT_COMMAND = {False: "CmdCurrent", True: "CmdCurrentFd"}
+"""The valve-current command message of each frame layout (False: classic, True: CAN FD)."""
+CURRENT_COMMANDS = frozenset(CURRENT_COMMAND.values())
+"""Every message that carries the valve-current commands (a node accepts either layout's)."""
 
 RxFrame = tuple[str, FloatArray, tuple[str, ...]]
 """An accepted frame: message name, its SI values (in :data:`FEEDBACK_ORDER` / :data:`COMMAND_ORDER`, else the
@@ -299,6 +310,12 @@ class Feedback:
         elif name == "FbPosition":
             self.position_m[:] = values
             self.position_time_s = timestamp_s
+        elif name == "FbForcePositionFd":  # the CAN FD layout: forces, fail-safe flags, positions of one sample
+            parts = self._parts.get(id(values)) or self._split(values)
+            self.force_N[:] = parts[0]
+            np.greater_equal(parts[1], 0.5, out=self.fail_safe)
+            self.position_m[:] = parts[2]
+            self.force_time_s = self.position_time_s = timestamp_s
         elif name == "FbRudder":
             self.rudder_angle_rad, self.rudder_rate_rad_s = values.tolist()
             self.rudder_time_s = timestamp_s
@@ -335,7 +352,7 @@ class Commands:
     def accept(self, frame: RxFrame, timestamp_s: float) -> bool:
         """Store an accepted command frame (from :meth:`RxPath.take`). False for other frames."""
         name, values, names = frame
-        if name == "CmdCurrent":  # values in COMMAND_ORDER
+        if name in CURRENT_COMMANDS:  # values in COMMAND_ORDER (either layout's frame)
             self.current_A[:] = values
             self.current_fresh = True
         elif name == "CmdMode":
@@ -363,19 +380,36 @@ class NodeTx:
         DBC node name, ``"CTRL"`` or ``"ACT"``.
     control_period_s : float
         Loop period [s].
+    fd : bool
+        The CAN FD frame layout instead of the classic one (see :meth:`use_layout`).
     """
 
     MAX_DUE_TABLE = 10_000
     """Longest schedule cycle (ticks) whose due lists are precomputed."""
 
-    def __init__(self, codec: FrameCodec, sender: str, control_period_s: float) -> None:
+    def __init__(self, codec: FrameCodec, sender: str, control_period_s: float, *, fd: bool = False) -> None:
         self.codec = codec
-        self.schedule = Schedule(codec, control_period_s)
+        self.sender = sender
+        self.fd = fd
+        """The CAN FD frame layout (:func:`hil.wire.schedule.layout_messages`) is the one sent."""
+        self.schedule = Schedule(codec, control_period_s, fd=fd)
         self.entries = self.schedule.for_sender(sender)
         self._encoders: dict[tuple[str, bool, tuple[str, ...] | None], MessageEncoder] = {}
         self._kernels: dict[str, FrameKernel] = {}
         self._due_entries: tuple[ScheduledMessage, ...] | None = None
         self._due_table: tuple[tuple[str, ...], ...] = ()
+
+    def use_layout(self, *, fd: bool) -> None:
+        """Send the CAN FD frame layout (``fd``) or the classic one from now on: the schedule's messages
+        change (the due table is rebuilt); the kernels made so far stay (one alive counter per message)."""
+        self.fd = fd
+        self.schedule = Schedule(self.codec, self.schedule.control_period_s, fd=fd)
+        self.entries = self.schedule.for_sender(self.sender)
+
+    @property
+    def current_command(self) -> str:
+        """The valve-current command message of this layout (``CmdCurrent``, or ``CmdCurrentFd``)."""
+        return CURRENT_COMMAND[self.fd]
 
     def _build_due_table(self) -> None:
         entries = self._due_entries = self.entries
@@ -455,7 +489,10 @@ def kernel_message(kernel: FrameKernel | EncoderKernel, values: FloatArray) -> c
             kernel.pack(values, data)  # raises the codec's error for the refused value
     else:
         data = kernel.frame(values)
-    return can.Message(arbitration_id=spec.frame_id, is_extended_id=spec.is_extended_id, data=data)
+    msg = can.Message(arbitration_id=spec.frame_id, is_extended_id=spec.is_extended_id, data=data)
+    if spec.is_fd:  # the DBC's frame format: CAN FD with bit-rate switching
+        msg.is_fd = msg.bitrate_switch = True
+    return msg
 
 
 def current_values(current_A: FloatArray) -> dict[str, float]:

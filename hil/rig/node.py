@@ -171,7 +171,7 @@ class RigNode(Generic[C, S]):
         self._hand_over: Callable[[int], None] | None = None
         self.bus_log: BusLogger | None = None
         self.fd = False
-        """Send every frame as a CAN FD frame with bit-rate switching (the DBC's layouts, FD framing)."""
+        """The DBC's CAN FD frame layout is the one sent (:meth:`use_fd`)."""
 
     def log_bus(self, logger: BusLogger) -> None:
         """From now on every frame this node sends or receives also goes to ``logger`` (one queue append each).
@@ -186,8 +186,12 @@ class RigNode(Generic[C, S]):
         self.bus = cast(can.BusABC, LoggedBus(self.bus, logger))  # recv/send logged, the rest passed through
 
     def use_fd(self, fd: bool = True) -> None:
-        """Send CAN FD frames (``--fd``): the bus must be opened for FD (SocketCAN: ``fd=True``, MTU 72)."""
+        """Send the DBC's CAN FD frame layout (``--fd``; :func:`hil.wire.schedule.layout_messages`), or the
+        classic one: its CAN FD messages go as CAN FD frames with bit-rate switching, the rest as classic
+        frames, so the bus must be opened for FD (SocketCAN: ``fd=True``, MTU 72). Either layout's frames
+        are received (a node reads both)."""
         self.fd = fd
+        self.tx.use_layout(fd=fd)
 
     # ------------------------------------------------------------------ what a node gives
     def tick(self, tt: TickTiming) -> bool:
@@ -289,8 +293,6 @@ class RigNode(Generic[C, S]):
         return False
 
     def _send(self, msg: can.Message) -> None:
-        if self.fd:
-            msg.is_fd = msg.bitrate_switch = True
         try:
             self.io.send(msg)
         except can.CanError as exc:  # a full TX queue must not kill the loop; it is counted

@@ -210,7 +210,7 @@ class ControllerNode(RigNode[ControllerConfig, ControllerSummary]):
     ) -> None:
         config = config or ControllerConfig()
         super().__init__(bus, config, ControllerSummary(), sender="CTRL", codec=codec, log=log)
-        self._current_kernel = self.tx.kernel("CmdCurrent")  # the tick's one every-period frame, compiled
+        self._current_kernel = self.tx.kernel(self.tx.current_command)  # the tick's one every-period frame
         self.law = law
         self.params = params
         self.reference = reference
@@ -227,6 +227,10 @@ class ControllerNode(RigNode[ControllerConfig, ControllerSummary]):
         self._all_failed_limit: int | None = None
         self._all_failed_for = 0
         self._feedback_seen_s = math.nan  # bus clock: the last force feedback before tick 0
+
+    def use_fd(self, fd: bool = True) -> None:
+        super().use_fd(fd)
+        self._current_kernel = self.tx.kernel(self.tx.current_command)  # CmdCurrentFd in the FD layout
 
     # ------------------------------------------------------------------ control
     def readmit(self, channel: int) -> None:

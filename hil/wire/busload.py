@@ -7,10 +7,14 @@ stuffing): a classic frame with an 11-bit identifier and ``n`` data bytes takes
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 from hil.wire.codec import FrameCodec
 from hil.wire.schedule import Schedule
+
+DEFAULT_DATA_BITRATE = 2_000_000
+"""CAN FD data-phase bitrate the rig's FD layout is budgeted at [bit/s] (1 Mbit/s arbitration)."""
 
 CLASSIC_HEADER_SFF_BITS = 19  # SOF, 11-bit ID, RTR, IDE, r0, DLC
 CLASSIC_HEADER_EFF_BITS = 39
@@ -77,6 +81,8 @@ class LoadRow:
     time_per_frame_s: float
     load: float
     """Fraction of the bus time (0..1)."""
+    is_fd: bool = False
+    """Sent as a CAN FD frame (``bits`` then counts both phases; ``time_per_frame_s`` each at its rate)."""
 
 
 def load_table(
@@ -88,14 +94,18 @@ def load_table(
     data_bitrate: int | None = None,
     lockstep: bool = False,
 ) -> list[LoadRow]:
-    """Worst-case load of every cyclic message at ``bitrate`` [bit/s].
+    """Worst-case load of every cyclic message of one frame layout at ``bitrate`` [bit/s].
 
+    ``fd``: the CAN FD layout (:func:`hil.wire.schedule.layout_messages`), its FD messages with the data
+    phase at ``data_bitrate`` (default :data:`DEFAULT_DATA_BITRATE`), its classic ones at ``bitrate``.
     With ``lockstep`` the lockstep-only simulation frames are added once per tick.
     """
     if bitrate <= 0:
         raise ValueError(f"bitrate must be > 0, got {bitrate}")
+    if data_bitrate is not None and data_bitrate <= 0:
+        raise ValueError(f"data bitrate must be > 0, got {data_bitrate}")
     codec = codec or FrameCodec()
-    schedule = Schedule(codec, control_period_s)
+    schedule = Schedule(codec, control_period_s, fd=fd)
     rows: list[LoadRow] = []
     periods = {e.name: e.period_ticks * control_period_s for e in schedule.entries}
     if lockstep:
@@ -104,10 +114,10 @@ def load_table(
                 periods[spec.name] = control_period_s
     for name, period in periods.items():
         spec = codec.spec(name)
-        if fd:
+        if spec.is_fd:
             nominal, data = fd_frame_bits(spec.length, extended=spec.is_extended_id)
             bits = nominal + data
-            seconds = nominal / bitrate + data / (data_bitrate or bitrate)
+            seconds = nominal / bitrate + data / (data_bitrate or DEFAULT_DATA_BITRATE)
         else:
             bits = classic_frame_bits(spec.length, extended=spec.is_extended_id)
             seconds = bits / bitrate
@@ -123,6 +133,7 @@ def load_table(
                 bits,
                 seconds,
                 seconds * rate,
+                spec.is_fd,
             )
         )
     rows.sort(key=lambda r: r.frame_id)
@@ -134,8 +145,22 @@ def total_load(rows: list[LoadRow]) -> float:
     return sum(r.load for r in rows)
 
 
+def frames_per_tick(rows: list[LoadRow], control_period_s: float) -> float:
+    """Mean number of frames on the bus per control period."""
+    return sum(r.frames_per_s for r in rows) * control_period_s
+
+
+def _table(head: tuple[str, ...], body: Sequence[tuple[str, ...]], *, markdown: bool, left: int) -> list[str]:
+    if markdown:
+        lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+        return lines + ["| " + " | ".join(row) + " |" for row in body]
+    widths = [max(len(row[i]) for row in [head, *body]) for i in range(len(head))]
+    fmt = "  ".join(f"{{:<{w}}}" if i < left else f"{{:>{w}}}" for i, w in enumerate(widths))
+    return [fmt.format(*row).rstrip() for row in [head, *body]]
+
+
 def format_table(rows: list[LoadRow], *, bitrate: int, markdown: bool = False) -> str:
-    """The load table as aligned text or markdown."""
+    """The load table of one layout as aligned text or markdown."""
     head = ("message", "id", "sender", "bytes", "period ms", "frames/s", "bits", "load %")
     body = [
         (
@@ -151,12 +176,69 @@ def format_table(rows: list[LoadRow], *, bitrate: int, markdown: bool = False) -
         for r in rows
     ]
     total = ("total", "", "", "", "", f"{sum(r.frames_per_s for r in rows):.0f}", "", f"{100 * total_load(rows):.3f}")
-    if markdown:
-        lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-        lines += ["| " + " | ".join(row) + " |" for row in [*body, total]]
-        return "\n".join(lines)
-    widths = [max(len(row[i]) for row in [head, *body, total]) for i in range(len(head))]
-    fmt = "  ".join(f"{{:<{w}}}" if i < 3 else f"{{:>{w}}}" for i, w in enumerate(widths))
-    out = [fmt.format(*head)] + [fmt.format(*row) for row in body] + [fmt.format(*total)]
-    out.append(f"(worst-case bit stuffing, {bitrate} bit/s)")
+    out = _table(head, [*body, total], markdown=markdown, left=3)
+    if not markdown:
+        out.append(f"(worst-case bit stuffing, {bitrate} bit/s)")
     return "\n".join(out)
+
+
+def format_comparison(
+    classic: list[LoadRow],
+    fd: list[LoadRow],
+    *,
+    control_period_s: float,
+    markdown: bool = False,
+) -> str:
+    """Both layouts side by side: per message its bytes, wire time and load in each (blank: not sent in
+    that layout), then the frames per tick and the total load of each."""
+    by_name = {r.name: r for r in classic} | {r.name: r for r in fd}
+    classic_of = {r.name: r for r in classic}
+    fd_of = {r.name: r for r in fd}
+    head = (
+        "message",
+        "id",
+        "sender",
+        "period ms",
+        "classic bytes",
+        "classic us",
+        "classic load %",
+        "FD bytes",
+        "FD us",
+        "FD load %",
+    )
+
+    def cells(row: LoadRow | None) -> tuple[str, str, str]:
+        if row is None:
+            return ("-", "-", "-")
+        kind = " FD" if row.is_fd else ""
+        return (f"{row.length}{kind}", f"{row.time_per_frame_s * 1e6:.1f}", f"{100 * row.load:.3f}")
+
+    body = [
+        (
+            r.name,
+            f"0x{r.frame_id:03X}",
+            r.sender,
+            f"{r.period_s * 1e3:g}",
+            *cells(classic_of.get(r.name)),
+            *cells(fd_of.get(r.name)),
+        )
+        for r in sorted(by_name.values(), key=lambda r: r.frame_id)
+    ]
+    body.append(
+        (
+            "frames per tick",
+            "",
+            "",
+            "",
+            "",
+            "",
+            f"{frames_per_tick(classic, control_period_s):.2f}",
+            "",
+            "",
+            f"{frames_per_tick(fd, control_period_s):.2f}",
+        )
+    )
+    body.append(
+        ("total load %", "", "", "", "", "", f"{100 * total_load(classic):.3f}", "", "", f"{100 * total_load(fd):.3f}")
+    )
+    return "\n".join(_table(head, body, markdown=markdown, left=3))

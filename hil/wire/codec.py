@@ -138,6 +138,8 @@ class MessageSpec:
     counter_signal: str | None
     signals: tuple[SignalSpec, ...]
     """Signals the application fills and reads (CRC and counter excluded)."""
+    is_fd: bool = False
+    """Sent as a CAN FD frame with bit-rate switching (the DBC's ``VFrameFormat`` is ``StandardCAN_FD``)."""
 
     @property
     def protected(self) -> bool:
@@ -278,6 +280,7 @@ def message_specs(database: Database) -> dict[str, MessageSpec]:
             crc_signal=crc_name if data_id is not None else None,
             counter_signal=counter_name if data_id is not None else None,
             signals=tuple(_signal_spec(s) for s in message.signals if s.name not in (crc_name, counter_name)),
+            is_fd=bool(message.is_fd),
         )
     return specs
 
@@ -416,6 +419,8 @@ class MessageEncoder:
         message: can.Message = cls(
             arbitration_id=spec.frame_id, is_extended_id=spec.is_extended_id, data=self.frame(values)
         )
+        if spec.is_fd:  # the DBC's frame format: CAN FD with bit-rate switching
+            message.is_fd = message.bitrate_switch = True
         return message
 
 
@@ -519,6 +524,8 @@ class FrameCodec:
             arbitration_id=spec.frame_id,
             is_extended_id=spec.is_extended_id,
             data=self.encode(name, values, clip=clip),
+            is_fd=spec.is_fd,
+            bitrate_switch=spec.is_fd,
         )
 
     def encoder(self, name: str, *, clip: bool = True, order: Sequence[str] | None = None) -> MessageEncoder:

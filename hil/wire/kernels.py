@@ -24,7 +24,8 @@ The Profile 1 CRC here is written from docs/protocol.md: CRC-8, polynomial 0x1D,
 value 0x00, no final XOR, over the data ID's low byte, its high byte, then bytes 1..n-1.
 
 Only what the rig's DBC uses is compiled: little-endian, non-multiplexed messages of at
-most 8 bytes, with the Profile 1 header (CRC in byte 0, counter in bits 8..11) when they
+most 64 bytes (CAN FD; up to 8 bytes in one 64-bit word, longer ones in one word per 8
+bytes), with the Profile 1 header (CRC in byte 0, counter in bits 8..11) when they
 carry an ``E2EDataID``. Anything else is refused with a :class:`ValueError` when the
 :class:`FrameKernel` is made, so the node keeps the codec for it.
 """
@@ -71,8 +72,11 @@ UNPACK_BAD_OUT_LENGTH = -1
 
 COUNTER_MODULUS = e2e.COUNTER_MODULUS
 _COUNTER_INVALID = 15
-MAX_LENGTH = 8
-"""Longest payload compiled [bytes]: the fields are packed in one 64-bit word."""
+MAX_LENGTH = 64
+"""Longest payload compiled [bytes]: a CAN FD frame's."""
+WORD_LENGTH = 8
+"""Payloads up to this long [bytes] (every classic frame) are packed in one 64-bit word; longer ones in one
+word per 8 bytes."""
 
 
 def _crc_table() -> npt.NDArray[np.uint8]:
@@ -97,6 +101,26 @@ def p01_crc(data: Any, length: int, data_id: int) -> int:
     for index in range(1, length):
         crc = np.int64(CRC_TABLE[crc ^ np.int64(data[index])])
     return int(crc)
+
+
+@jit.kernel
+def _quantised(int_layout: Any, float_layout: Any, i: int, value: float, clip: bool) -> tuple[bool, np.int64]:
+    """``(ok, raw)``: the raw value of signal ``i`` for ``value`` [SI]; ok False when it cannot be encoded
+    (NaN without an SNA value, or out of range when not clipping)."""
+    scale = float_layout[i, F_SCALE]
+    offset = float_layout[i, F_OFFSET]
+    if float_layout[i, F_LOW] <= value <= float_layout[i, F_HIGH]:  # False for NaN
+        raw = np.int64(round((value - offset) / scale))
+    elif np.isnan(value):
+        if int_layout[i, I_HAS_SNA] == 0:
+            return False, np.int64(0)
+        return True, np.int64(int_layout[i, I_SNA_RAW])  # the SNA value is a raw value already
+    else:
+        if not clip:
+            return False, np.int64(0)
+        value = min(max(value, float_layout[i, F_MINIMUM]), float_layout[i, F_MAXIMUM])
+        raw = np.int64(round((value - offset) / scale))
+    return True, min(max(raw, int_layout[i, I_RAW_MIN]), int_layout[i, I_RAW_MAX])
 
 
 @jit.kernel
@@ -127,25 +151,14 @@ def pack_frame(int_layout: Any, float_layout: Any, state: Any, values: Any, out:
     length = state[S_LENGTH]
     if len(out) < length:
         return PACK_BAD_OUT_LENGTH
+    if length > WORD_LENGTH:
+        return _pack_wide(int_layout, float_layout, state, values, out)
     clip = state[S_CLIP] != 0
     word = np.int64(0)
     for i in range(n):
-        value = values[i]
-        scale = float_layout[i, F_SCALE]
-        offset = float_layout[i, F_OFFSET]
-        if float_layout[i, F_LOW] <= value <= float_layout[i, F_HIGH]:  # False for NaN
-            raw = np.int64(round((value - offset) / scale))
-        elif np.isnan(value):
-            if int_layout[i, I_HAS_SNA] == 0:
-                return i
-            raw = int_layout[i, I_SNA_RAW]
-        else:
-            if not clip:
-                return i
-            value = min(max(value, float_layout[i, F_MINIMUM]), float_layout[i, F_MAXIMUM])
-            raw = np.int64(round((value - offset) / scale))
-        if not np.isnan(values[i]):  # the SNA value is a raw value already
-            raw = min(max(raw, int_layout[i, I_RAW_MIN]), int_layout[i, I_RAW_MAX])
+        ok, raw = _quantised(int_layout, float_layout, i, values[i], clip)
+        if not ok:
+            return i
         mask = (np.int64(1) << int_layout[i, I_LENGTH]) - 1
         word |= (raw & mask) << int_layout[i, I_START]
     data_id = state[S_DATA_ID]
@@ -155,6 +168,37 @@ def pack_frame(int_layout: Any, float_layout: Any, state: Any, values: Any, out:
         word |= counter << 8  # the counter's bits 8..11; the CRC's byte 0 packs as 0
     for index in range(length):
         out[index] = (word >> (8 * index)) & 0xFF
+    if data_id >= 0:
+        out[0] = p01_crc(out, length, data_id)
+    return PACK_OK
+
+
+@jit.kernel
+def _pack_wide(int_layout: Any, float_layout: Any, state: Any, values: Any, out: Any) -> int:
+    """:func:`pack_frame` of a payload longer than 8 bytes (CAN FD): the fields in one 64-bit word per 8 bytes,
+    a field that crosses a word boundary split between the two."""
+    n = int_layout.shape[0]
+    length = state[S_LENGTH]
+    clip = state[S_CLIP] != 0
+    words = np.zeros((length + 7) // 8, dtype=np.int64)
+    for i in range(n):
+        ok, raw = _quantised(int_layout, float_layout, i, values[i], clip)
+        if not ok:
+            return i
+        bits = int_layout[i, I_LENGTH]
+        field = raw & ((np.int64(1) << bits) - 1)
+        start = int_layout[i, I_START]
+        w, shift = start >> 6, start & 63
+        words[w] |= field << shift  # bits beyond the word's 64 drop out: they go to the next word
+        if shift + bits > 64:
+            words[w + 1] |= field >> (64 - shift)
+    data_id = state[S_DATA_ID]
+    if data_id >= 0:
+        counter = state[S_TX_COUNTER]
+        state[S_TX_COUNTER] = (counter + 1) % COUNTER_MODULUS
+        words[0] |= counter << 8  # the counter's bits 8..11; the CRC's byte 0 packs as 0
+    for index in range(length):
+        out[index] = (words[index >> 3] >> (8 * (index & 7))) & 0xFF
     if data_id >= 0:
         out[0] = p01_crc(out, length, data_id)
     return PACK_OK
@@ -211,19 +255,48 @@ def unpack_frame(int_layout: Any, float_layout: Any, state: Any, data: Any, out:
                 status = SKIPPED
                 state[S_RX_LOST] = delta - 1
         state[S_RX_LAST] = counter
+    if length > WORD_LENGTH:
+        _unpack_wide(int_layout, float_layout, length, data, out)
+        return status
     word = np.int64(0)
     for index in range(length):
         word |= np.int64(data[index]) << (8 * index)
     for i in range(n):
         bits = int_layout[i, I_LENGTH]
         raw = (word >> int_layout[i, I_START]) & ((np.int64(1) << bits) - 1)
-        if int_layout[i, I_SIGNED] != 0 and (raw >> (bits - 1)) != 0:
-            raw -= np.int64(1) << bits
-        if int_layout[i, I_HAS_SNA] != 0 and raw == int_layout[i, I_SNA_RAW]:
-            out[i] = np.nan
-        else:
-            out[i] = raw * float_layout[i, F_SCALE] + float_layout[i, F_OFFSET]
+        _store(int_layout, float_layout, i, raw, out)
     return status
+
+
+@jit.kernel
+def _store(int_layout: Any, float_layout: Any, i: int, raw: int, out: Any) -> None:
+    """``out[i]``: signal ``i``'s SI value of the field ``raw`` (its bits, unsigned), NaN for SNA."""
+    bits = int_layout[i, I_LENGTH]
+    if int_layout[i, I_SIGNED] != 0 and (raw >> (bits - 1)) != 0:
+        raw -= np.int64(1) << bits
+    if int_layout[i, I_HAS_SNA] != 0 and raw == int_layout[i, I_SNA_RAW]:
+        out[i] = np.nan
+    else:
+        out[i] = raw * float_layout[i, F_SCALE] + float_layout[i, F_OFFSET]
+
+
+@jit.kernel
+def _unpack_wide(int_layout: Any, float_layout: Any, length: int, data: Any, out: Any) -> None:
+    """The signals of a payload longer than 8 bytes (CAN FD), one 64-bit word per 8 bytes (see :func:`_pack_wide`)."""
+    words = np.zeros((length + 7) // 8, dtype=np.int64)
+    for index in range(length):
+        words[index >> 3] |= np.int64(data[index]) << (8 * (index & 7))
+    for i in range(int_layout.shape[0]):
+        bits = int_layout[i, I_LENGTH]
+        start = int_layout[i, I_START]
+        w, shift = start >> 6, start & 63
+        low = 64 - shift  # bits of the field in word w (or more)
+        if bits <= low:
+            raw = (words[w] >> shift) & ((np.int64(1) << bits) - 1)
+        else:
+            raw = (words[w] >> shift) & ((np.int64(1) << low) - 1)
+            raw |= (words[w + 1] & ((np.int64(1) << (bits - low)) - 1)) << low
+        _store(int_layout, float_layout, i, raw, out)
 
 
 def _layout_error(spec: MessageSpec, why: str) -> ValueError:

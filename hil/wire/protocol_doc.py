@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from hil.wire.busload import format_table, load_table, total_load
+from hil.wire.busload import DEFAULT_DATA_BITRATE, format_comparison, frames_per_tick, load_table, total_load
 from hil.wire.codec import FrameCodec
 
 INTRO = """\
@@ -11,7 +11,8 @@ INTRO = """\
 *Generated from `dbc/rudder_hil.dbc` by `hil dbc doc -o docs/protocol.md`; a test fails when
 this file is out of date. Do not edit by hand: edit the DBC.*
 
-One classic CAN bus at 1 Mbit/s carries the 1 kHz control loop between two nodes:
+One classic CAN bus at 1 Mbit/s (or a CAN FD bus, with `--fd` on both nodes: see the CAN FD
+layout below) carries the 1 kHz control loop between two nodes:
 **CTRL** (the controller, `hil controller`) and **ACT** (the actuator electronics of the
 three EHA channels and the rudder RVDT: the real hardware, or `plant-emulator`).
 All identifiers are standard (11-bit). All signals are little-endian (Intel); values are SI
@@ -27,6 +28,37 @@ for the three forces, one for the three piston positions. Slower quantities (rud
 angle and rate, pressures, spool positions and status) run at 250 Hz and 100 Hz, phased so
 that they do not pile onto the same tick. A channel whose electronics fall silent sends
 the *SNA* raw value (the most negative) in its slot of the grouped frames.
+
+## The CAN FD layout (`--fd` on both nodes)
+
+The DBC holds a second frame layout for a CAN FD bus (1 Mbit/s arbitration, 2 Mbit/s data
+phase with bit-rate switching). Its messages carry `VFrameFormat` = `StandardCAN_FD`
+(cantools: `Message.is_fd`) and have the same signals, scalings, ranges and SNA values as the
+classic messages they replace, so a receiver decodes the very same numbers:
+
+| CAN FD message | replaces (classic) | bytes | cycle |
+|---|---|---|---|
+| `CmdCurrentFd` 0x102 | `CmdCurrent` 0x100 | 8 | 1 ms |
+| `FbForcePositionFd` 0x112 | `FbForce` 0x110 and `FbPosition` 0x111 | 16 | 1 ms |
+
+A CAN FD message replaces every classic message whose application signals it carries, and
+only those (`hil.wire.schedule.layout_messages`); every other message stays a classic frame
+on the FD bus. Only quantities sampled on the same ticks share a frame: forces and positions
+are every-tick samples, so they travel together; the rudder (250 Hz, phase 1), pressures
+(250 Hz, phase 3) and spool status (100 Hz, phase 2) keep their own rates and phases, because
+the sample schedule is what `hil sim` models (a lockstep run over either layout equals it to the
+bit). One frame for all feedback (32 bytes, every tick) would send the slow quantities 4 to 10
+times as often, change what the controller sees when, and cost about as much bus time
+(212.5 us a tick against 130 + 0.25 x 115 + 0.25 x 125 + 0.1 x 135 = 203.5 us). `CmdMode` stays
+classic and separate: it is sent at once on a change and every 10 ms, not every tick, and costs
+0.85%. The heartbeats (100 ms) and the lockstep frames (`SimStep` / `SimAck`, not on a real rig)
+carry no every-tick data. Frames per tick and load of both layouts: the bus-load table below.
+
+E2E on the longer frames is the same Profile 1 scheme (next section): CRC in byte 0 over the
+data ID's low byte, its high byte, then **every other byte of the frame, 1..n-1** (bytes 1..15
+of the 16-byte `FbForcePositionFd`), alive counter in bits 0-3 of byte 1, with a data ID of its
+own per message (`CmdCurrentFd` 0x0A11, `FbForcePositionFd` 0x0B11: a frame of one message
+never passes the check of another). A node receives either layout's frames.
 
 ## End-to-end protection (AUTOSAR E2E Profile 1 style)
 
@@ -87,7 +119,8 @@ def _message_section(codec: FrameCodec, name: str) -> list[str]:
         "",
         f"{cantools_msg.comment or ''}".strip(),
         "",
-        f"- sender: {', '.join(spec.senders)}; length {spec.length} bytes; cycle {period}"
+        f"- sender: {', '.join(spec.senders)}; {'CAN FD, ' if spec.is_fd else ''}length {spec.length} bytes; "
+        f"cycle {period}"
         + (f" (phase {spec.start_delay_s * 1e3:g} ms)" if spec.start_delay_s else "")
         + f"; send type {spec.send_type}",
         f"- E2E data ID: 0x{spec.data_id:04X}" if spec.data_id is not None else "- no E2E protection",
@@ -110,15 +143,23 @@ def render(codec: FrameCodec | None = None) -> str:
     """The whole protocol document as markdown."""
     codec = codec or FrameCodec()
     rows = load_table(codec)
-    fd_rows = load_table(codec, fd=True, data_bitrate=2_000_000)
+    fd_rows = load_table(codec, fd=True, data_bitrate=DEFAULT_DATA_BITRATE)
     lines = [INTRO, "## Bus load (worst case, 1 kHz schedule)", ""]
-    lines.append(f"Classic CAN, 1 Mbit/s: **{100 * total_load(rows):.2f}%** (design rule: at most 50%).")
-    lines += ["", format_table(rows, bitrate=1_000_000, markdown=True), ""]
     lines.append(
-        f"The same frames as CAN FD, 1 Mbit/s arbitration, 2 Mbit/s data: "
-        f"**{100 * total_load(fd_rows):.2f}%**. Reproduce with `hil dbc load [--fd --data-bitrate 2000000]`."
+        f"Classic layout, 1 Mbit/s: **{100 * total_load(rows):.2f}%** (design rule: at most 50%); CAN FD "
+        f"layout, 1 Mbit/s arbitration, {DEFAULT_DATA_BITRATE // 1_000_000} Mbit/s data: "
+        f"**{100 * total_load(fd_rows):.2f}%**. Per message its bytes, worst-case time on the wire [us] and "
+        "load in each layout (`-`: not sent in that layout). Reproduce with `hil dbc load --markdown`."
     )
-    lines += ["", "## Messages", ""]
+    lines += ["", format_comparison(rows, fd_rows, control_period_s=1e-3, markdown=True), ""]
+    slow = {fd: total_load(load_table(codec, bitrate=500_000, fd=fd)) for fd in (False, True)}
+    lines.append(
+        f"The CAN FD layout sends {frames_per_tick(fd_rows, 1e-3):.2f} frames a tick instead of "
+        f"{frames_per_tick(rows, 1e-3):.2f}, and fits a 500 kbit/s arbitration rate ({100 * slow[True]:.2f}%) "
+        f"where the classic layout does not ({100 * slow[False]:.2f}%: `hil dbc load -b 500000`)."
+    )
+    lines.append("")
+    lines += ["## Messages", ""]
     for spec in sorted(codec.specs.values(), key=lambda s: s.frame_id):
         lines += _message_section(codec, spec.name)
     return "\n".join(lines).rstrip() + "\n"

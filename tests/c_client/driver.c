@@ -55,6 +55,17 @@ static void print_raw_or_sna(const char *name, double value, long raw, long sna)
 #define FB_POSITION(V, S) S(fb_position, position1, "Position1", RUDDER_HIL_FB_POSITION_POSITION1_SNA_CHOICE) \
     S(fb_position, position2, "Position2", RUDDER_HIL_FB_POSITION_POSITION2_SNA_CHOICE) \
     S(fb_position, position3, "Position3", RUDDER_HIL_FB_POSITION_POSITION3_SNA_CHOICE)
+#define CMD_CURRENT_FD(V, S) V(cmd_current_fd, valve_current1, "ValveCurrent1") \
+    V(cmd_current_fd, valve_current2, "ValveCurrent2") V(cmd_current_fd, valve_current3, "ValveCurrent3")
+#define FB_FORCE_POSITION_FD(V, S) \
+    S(fb_force_position_fd, force1, "Force1", RUDDER_HIL_FB_FORCE_POSITION_FD_FORCE1_SNA_CHOICE) \
+    S(fb_force_position_fd, force2, "Force2", RUDDER_HIL_FB_FORCE_POSITION_FD_FORCE2_SNA_CHOICE) \
+    S(fb_force_position_fd, force3, "Force3", RUDDER_HIL_FB_FORCE_POSITION_FD_FORCE3_SNA_CHOICE) \
+    V(fb_force_position_fd, fail_safe1, "FailSafe1") V(fb_force_position_fd, fail_safe2, "FailSafe2") \
+    V(fb_force_position_fd, fail_safe3, "FailSafe3") \
+    S(fb_force_position_fd, position1, "Position1", RUDDER_HIL_FB_FORCE_POSITION_FD_POSITION1_SNA_CHOICE) \
+    S(fb_force_position_fd, position2, "Position2", RUDDER_HIL_FB_FORCE_POSITION_FD_POSITION2_SNA_CHOICE) \
+    S(fb_force_position_fd, position3, "Position3", RUDDER_HIL_FB_FORCE_POSITION_FD_POSITION3_SNA_CHOICE)
 #define FB_RUDDER(V, S) S(fb_rudder, rudder_angle, "RudderAngle", RUDDER_HIL_FB_RUDDER_RUDDER_ANGLE_SNA_CHOICE) \
     S(fb_rudder, rudder_rate, "RudderRate", RUDDER_HIL_FB_RUDDER_RUDDER_RATE_SNA_CHOICE)
 #define FB_PRESSURE(V, S) \
@@ -150,8 +161,10 @@ static void decode_frame(long index, unsigned long frame_id, const uint8_t *data
     switch (frame_id) {
         MESSAGE(cmd_current, CMD_CURRENT, "CmdCurrent", CMD_CURRENT)
         MESSAGE(cmd_mode, CMD_MODE, "CmdMode", CMD_MODE)
+        MESSAGE(cmd_current_fd, CMD_CURRENT_FD, "CmdCurrentFd", CMD_CURRENT_FD)
         MESSAGE(fb_force, FB_FORCE, "FbForce", FB_FORCE)
         MESSAGE(fb_position, FB_POSITION, "FbPosition", FB_POSITION)
+        MESSAGE(fb_force_position_fd, FB_FORCE_POSITION_FD, "FbForcePositionFd", FB_FORCE_POSITION_FD)
         MESSAGE(fb_rudder, FB_RUDDER, "FbRudder", FB_RUDDER)
         MESSAGE(fb_pressure, FB_PRESSURE, "FbPressure", FB_PRESSURE)
         MESSAGE(fb_spool_status, FB_SPOOL_STATUS, "FbSpoolStatus", FB_SPOOL_STATUS)
@@ -179,9 +192,14 @@ static int decode_log(void)
         *hash = '\0';
         unsigned long frame_id = strtoul(frame, NULL, 16);
         const char *hex = hash + 1;
-        if (*hex == 'R' || *hex == '#') { /* remote frame, or CAN FD */
+        if (*hex == 'R') { /* remote frame */
             printf("%ld - not_data -1\n", index++);
             continue;
+        }
+        if (*hex == '#') { /* CAN FD: ID##<flags nibble><data> */
+            if (!hex[1])
+                continue;
+            hex += 2;
         }
         uint8_t data[64];
         size_t size = 0;

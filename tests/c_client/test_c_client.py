@@ -128,7 +128,14 @@ def write_rig_log(path: Path, rounds: int, seed: int) -> None:
             for frame in frames:
                 stamp += 1e-4
                 log.on_message_received(
-                    can.Message(timestamp=stamp, arbitration_id=spec.frame_id, is_extended_id=False, data=frame)
+                    can.Message(
+                        timestamp=stamp,
+                        arbitration_id=spec.frame_id,
+                        is_extended_id=False,
+                        data=frame,
+                        is_fd=spec.is_fd,  # candump's ID##<flags><data> for the CAN FD layout's frames
+                        bitrate_switch=spec.is_fd,
+                    )
                 )
     log.on_message_received(
         can.Message(timestamp=stamp + 1e-4, arbitration_id=0x3FF, is_extended_id=False, data=b"\x01\x02")

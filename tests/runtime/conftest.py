@@ -74,6 +74,7 @@ def make_rig(
     health: HealthSettings | None = None,
     seed: int = 1,
     command_latency_substeps: int = 0,
+    fd: bool = False,
 ) -> Rig:
     params = params or RigParameters.paper()
     channel = f"rt-test-{next(_channels)}"
@@ -101,6 +102,9 @@ def make_rig(
         ControllerConfig(lockstep=lockstep, duration_s=duration_s, spin_s=0.0, health=health or HealthSettings()),
         log=lambda s: None,
     )
+    if fd:  # both nodes on the DBC's CAN FD frame layout (--fd)
+        controller.use_fd()
+        emulator.use_fd()
     return Rig(controller, emulator, buses, truth)
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+from collections import Counter
 from pathlib import Path
 from typing import Any
 
@@ -12,7 +13,9 @@ import pytest
 from hil.params import RigParameters
 from hil.reference import Step
 from hil.sim import run_closed_loop
+from hil.wire.codec import FrameCodec
 from hil.wire.inprocess import WireImage
+from hil.wire.schedule import layout_messages
 from plant_emulator.model import Plant
 from plant_emulator.sensors import SensorConfig, SensorModel
 
@@ -42,10 +45,23 @@ def simulate_like_the_wire(law_name: str, duration_s: float, reference: Any, com
     )
 
 
-def test_lockstep_over_the_bus_equals_sim_with_quantisation(rigs: Any) -> None:
+@pytest.mark.parametrize("fd", [False, True], ids=["classic", "fd"])
+def test_lockstep_over_the_bus_equals_sim_with_quantisation(rigs: Any, fd: bool) -> None:
+    """Either frame layout (``--fd``: the DBC's CAN FD frames, fewer per tick, the same scalings and
+    schedule) gives the very trajectory of the offline loop with the wire's quantisation."""
     reference = Step(0.05, 0.01)
-    rig = rigs(duration_s=0.25, reference=reference)
+    rig = rigs(duration_s=0.25, reference=reference, fd=fd)
+    sniffer = rig.extra_bus()  # every frame of the run, as a third node on the bus sees it
     rig.run_lockstep()
+    codec = FrameCodec()
+    sent: Counter[str] = Counter()
+    while (msg := sniffer.recv(0)) is not None:
+        spec = codec.spec_by_id(msg.arbitration_id)
+        assert spec is not None and msg.is_fd == spec.is_fd, f"{msg}: not in the DBC's frame format"
+        sent[spec.name] += 1
+    assert set(sent) <= set(layout_messages(codec, fd=fd))
+    every_tick = {"CmdCurrentFd", "FbForcePositionFd"} if fd else {"CmdCurrent", "FbForce", "FbPosition"}
+    assert all(sent[name] >= 250 for name in every_tick), sent
     wire = read_truth(rig.truth_path)
     sim = simulate_like_the_wire("paper", 0.25, reference)
     n = len(wire["t"])
