@@ -16,11 +16,11 @@ Three uses of one reading of the log (:func:`read_log`, any format of :mod:`hil.
 * :func:`play` sends the log onto a bus with its original timing, as ``can.player`` does
   (python-can's :class:`can.MessageSync`), optionally faster or slower.
 
-A controller tick of a log is the frames the controller received before one ``CmdCurrent``
-(the one frame it sends every tick) and that command: the split needs no direction flags, so
-a tap's log (``hil monitor``, candump) works as well as a node's own. Lockstep logs number
-their ticks by the ``SimStep`` after each command; realtime logs by the commands' times
-(periods a stalled controller skipped included).
+A controller tick of a log is the frames the controller received before one ``CmdCurrent`` (the one
+frame it sends every tick; ``CmdCurrentFd`` in a log of the CAN FD layout) and that command: the
+split needs no direction flags, so a tap's log (``hil monitor``, candump) works as well as a node's
+own. Lockstep logs number their ticks by the ``SimStep`` after each command; realtime logs by the
+commands' times (periods a stalled controller skipped included).
 """
 
 from __future__ import annotations
@@ -38,7 +38,7 @@ from numpy.typing import NDArray
 
 from hil.params import N_CHANNELS, RigParameters
 from hil.rig.clock import TickTiming
-from hil.rig.frames import CURRENT_SIGNALS, Feedback, RxFrame
+from hil.rig.frames import CURRENT_COMMAND, CURRENT_COMMANDS, CURRENT_SIGNALS, Feedback, RxFrame
 from hil.wire.buslog import LogReadError, iter_log, open_writer
 from hil.wire.codec import FrameCodec
 from hil.wire.kernels import RX_STATUSES, SKIPPED, KernelReceiver
@@ -48,8 +48,9 @@ if TYPE_CHECKING:
     from hil.runtime.controller_node import ControllerNode
     from hil.runtime.health import HealthEvent, HealthSettings
 
-COMMAND_MESSAGE = "CmdCurrent"
-"""The frame the controller sends once every tick: it closes a tick of the log."""
+COMMAND_MESSAGES = tuple(sorted(CURRENT_COMMANDS))
+"""The frame the controller sends once every tick, in either frame layout (``CmdCurrent``, or
+``CmdCurrentFd`` with ``--fd``): it closes a tick of the log."""
 CONTROLLER = "CTRL"
 
 
@@ -104,7 +105,7 @@ class LogTick:
 
 def split_ticks(frames: Sequence[can.Message], codec: FrameCodec, control_period_s: float) -> list[LogTick]:
     """The log's controller ticks (see the module docstring); frames after the last command are left out."""
-    command_id = codec.spec(COMMAND_MESSAGE).frame_id
+    command_ids = _command_ids(codec)
     step_id = codec.spec("SimStep").frame_id
     controller_ids = {s.frame_id for s in codec.specs.values() if CONTROLLER in s.senders}
     step_layout = codec.database.get_message_by_name("SimStep")
@@ -113,7 +114,7 @@ def split_ticks(frames: Sequence[can.Message], codec: FrameCodec, control_period
     lockstep = any(m.arbitration_id == step_id for m in frames)
     first_time: float | None = None
     for msg in frames:
-        if msg.arbitration_id == command_id and not msg.is_error_frame and not msg.is_remote_frame:
+        if msg.arbitration_id in command_ids and not msg.is_error_frame and not msg.is_remote_frame:
             if first_time is None:
                 first_time = float(msg.timestamp)
             if lockstep:
@@ -136,6 +137,19 @@ def split_ticks(frames: Sequence[can.Message], codec: FrameCodec, control_period
         else:
             pending.append(msg)
     return ticks
+
+
+def _command_ids(codec: FrameCodec) -> set[int]:
+    return {codec.spec(name).frame_id for name in COMMAND_MESSAGES}
+
+
+def _command_currents(codec: FrameCodec, msg: can.Message) -> NDArray[np.float64]:
+    """The valve currents [A] of a command frame of either layout (raises when it does not decode)."""
+    spec = codec.spec_by_id(msg.arbitration_id)
+    if spec is None or spec.name not in CURRENT_COMMANDS:
+        raise ValueError(f"frame 0x{msg.arbitration_id:X} is not a current command")
+    values = _signal_values(codec.database.get_message_by_name(spec.name), msg.data)
+    return np.array([float(values[s]) for s in CURRENT_SIGNALS])
 
 
 def _signal_values(message: Any, data: bytes | bytearray) -> dict[str, float]:
@@ -275,7 +289,6 @@ def replay_to_rerun(
     currents = row[schema.contiguous([f"current_{n}" for n in range(1, N_CHANNELS + 1)])]
     health_view = row[schema.contiguous([f"health_{n}" for n in range(1, N_CHANNELS + 1)])]
     health_view[:] = monitor.states
-    command_layout = codec.database.get_message_by_name(COMMAND_MESSAGE)
     ticks = split_ticks(log.frames, codec, control_period_s)
     t0 = float(log.frames[0].timestamp) if log.frames else 0.0
     for msg in log.frames:  # every frame of the log, in its order, whoever sent it
@@ -293,8 +306,7 @@ def replay_to_rerun(
                         controller_view.reset()
             monitor.update(lt.tick, fb)
             try:
-                values = _signal_values(command_layout, lt.command.data)
-                currents[:] = [float(values[s]) for s in CURRENT_SIGNALS]
+                currents[:] = _command_currents(codec, lt.command)
             except Exception:  # a command frame that does not decode: no command this tick
                 currents[:] = np.nan
             else:
@@ -475,20 +487,21 @@ def replay_controller(
         health=health or HealthSettings(),
     )
     node = ControllerNode(bus, law, params, reference, config, codec=FrameCodec(codec.database), log=lambda s: None)
+    fd_command_id = codec.spec(CURRENT_COMMAND[True]).frame_id
+    if any(lt.command.arbitration_id == fd_command_id for lt in ticks):
+        node.use_fd()  # a log of the CAN FD layout: the replayed controller sends that layout's commands
     try:
         node.run_ticks(_LogClock(node, ticks, bus))
     finally:
         node.finish()
         bus.shutdown()
-    command_id = codec.spec(COMMAND_MESSAGE).frame_id
-    layout = codec.database.get_message_by_name(COMMAND_MESSAGE)
-    resolution = float(layout.get_signal_by_name(CURRENT_SIGNALS[0]).scale)
+    command_ids = _command_ids(codec)
+    resolution = codec.spec(node.tx.current_command).signal(CURRENT_SIGNALS[0]).resolution
 
     def currents(msg: can.Message) -> NDArray[np.float64]:
-        values = _signal_values(layout, msg.data)
-        return np.array([float(values[s]) for s in CURRENT_SIGNALS])
+        return _command_currents(codec, msg)
 
-    replayed = [msg for _, msg in bus.sent if msg.arbitration_id == command_id]
+    replayed = [msg for _, msg in bus.sent if msg.arbitration_id in command_ids]
     differing: list[tuple[int, NDArray[np.float64]]] = []
     max_abs = np.zeros(N_CHANNELS)
     n = min(len(replayed), len(ticks))

@@ -72,7 +72,9 @@ def register(subparsers: Any) -> None:
     )
     add_log_argument(parser, CONTROLLER_LOG_NAME)
     parser.add_argument(
-        "--fd", action="store_true", help="both nodes send CAN FD frames (vcan0: the VM's vcan0 takes them, mtu 72)"
+        "--fd",
+        action="store_true",
+        help="both nodes send the DBC's CAN FD frame layout (docs/protocol.md; vcan0: the VM's vcan0 takes it, mtu 72)",
     )
     add_rerun_argument(parser)
     parser.set_defaults(func=run)

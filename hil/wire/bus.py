@@ -30,6 +30,13 @@ def add_bus_arguments(parser: argparse.ArgumentParser, *, prefix: str | None = N
     """Add python-can's bus options plus ``--can-config`` / ``--can-context`` to ``parser``."""
     can.cli.add_bus_arguments(parser, prefix=prefix, group_title="CAN bus (python-can conventions)")
     dash = f"--{prefix}-" if prefix else "--"
+    fd_dest = f"{prefix}_fd" if prefix else "fd"
+    for action in parser._actions:  # python-can's text says nothing of what a rig node does with it
+        if action.dest == fd_dest:
+            action.help = (
+                "open the bus for CAN FD; a node (hil controller, plant-emulator, hil run) then sends the "
+                "DBC's CAN FD frame layout (docs/protocol.md)"
+            )
     for option, metavar, help_text in (
         ("can-config", "FILE", "python-can configuration file (default: python-can's search path)"),
         ("can-context", "NAME", "section of the python-can configuration file to use"),

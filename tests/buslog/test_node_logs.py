@@ -12,11 +12,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pytest
 
 from hil.params import RigParameters
 from hil.replay import read_log, replay_controller, split_ticks
 from hil.wire.buslog import BusLogger, LogReadError, iter_log
 from hil.wire.codec import FrameCodec
+from hil.wire.schedule import layout_messages
 from tests.runtime.conftest import law, make_rig
 
 
@@ -54,8 +56,10 @@ def test_each_node_logs_what_it_sent_and_received_with_directions(tmp_path: Path
     assert len(received_by_emu) >= len(sent_by_ctrl) - 2  # the controller's last damping frames may not be read
 
 
-def test_controller_replay_of_a_lockstep_log_reproduces_its_commands(tmp_path: Path) -> None:
-    _, ctrl, _ = _logged_lockstep_run(tmp_path, ".blf")
+@pytest.mark.parametrize("fd", [False, True], ids=["classic", "fd"])
+def test_controller_replay_of_a_lockstep_log_reproduces_its_commands(tmp_path: Path, fd: bool) -> None:
+    """A log of either frame layout: the replayed controller sends that layout's command frame."""
+    _, ctrl, _ = _logged_lockstep_run(tmp_path, ".blf", fd=fd)
     log = read_log(ctrl.path)
     assert log.error is None
     ticks = split_ticks(log.frames, FrameCodec(), 1e-3)
@@ -70,8 +74,10 @@ def test_controller_replay_of_a_lockstep_log_reproduces_its_commands(tmp_path: P
     assert comparison.ticks == 200 and comparison.unmatched == 0
     assert comparison.identical, comparison.format()
     assert comparison.max_abs_diff_A.max() <= comparison.resolution_A / 2
-    replayed = [m for m in iter_log(tmp_path / "replayed.log") if m.arbitration_id == 0x100]
+    command_id = FrameCodec().spec("CmdCurrentFd" if fd else "CmdCurrent").frame_id
+    replayed = [m for m in iter_log(tmp_path / "replayed.log") if m.arbitration_id == command_id]
     assert len(replayed) == 200 and not any(m.is_rx for m in replayed)
+    assert all(m.is_fd == fd for m in replayed)
 
 
 def test_controller_replay_with_another_reference_reports_the_ticks_that_differ(tmp_path: Path) -> None:
@@ -91,7 +97,12 @@ def test_fd_frames_carry_the_same_loop_as_classic_ones(tmp_path: Path) -> None:
     classic, _, _ = _logged_lockstep_run(tmp_path / "classic")
     fd, ctrl, _ = _logged_lockstep_run(tmp_path / "fd", fd=True)
     frames = list(iter_log(ctrl.path))
-    assert frames and all(m.is_fd for m in frames)  # both directions went as CAN FD frames
+    codec = FrameCodec()
+    names = {codec.spec_by_id(m.arbitration_id).name for m in frames}  # type: ignore[union-attr]
+    # Both directions in the DBC's CAN FD layout: its FD messages as FD frames, the rest classic.
+    assert names == set(layout_messages(codec, fd=True))
+    assert all(m.is_fd == codec.spec_by_id(m.arbitration_id).is_fd for m in frames)  # type: ignore[union-attr]
+    assert {m.is_fd for m in frames if not m.is_rx} == {m.is_fd for m in frames if m.is_rx} == {False, True}
     truth = [np.loadtxt(rig.truth_path, delimiter=",", skiprows=1) for rig in (classic, fd)]
     np.testing.assert_array_equal(truth[0], truth[1])
 

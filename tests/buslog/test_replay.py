@@ -14,15 +14,17 @@ import pytest
 from hil.replay import LogContents, play
 from hil.telemetry import controller_schema, load_recording
 from hil.telemetry.schema import FEEDBACK_SERIES, FRAME_CAUSES
+from hil.wire.buslog import iter_log
 
 #: What a live controller records that crosses the bus (the rest, law internals and loop timing, does not).
 BUS_SERIES = (*FEEDBACK_SERIES, "rudder_measured", *(f"frames_{c}" for c in FRAME_CAUSES), "health_1", "health_2")
 CURRENTS = ("current_1", "current_2", "current_3")
 
 
-@pytest.fixture(scope="module")
-def live_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    run_dir = tmp_path_factory.mktemp("live")
+@pytest.fixture(scope="module", params=["classic", "fd"])
+def live_run(tmp_path_factory: pytest.TempPathFactory, request: pytest.FixtureRequest) -> Path:
+    """A ``hil run``'s folder, in the classic frame layout or the CAN FD one (``--fd``): its log replays alike."""
+    run_dir = tmp_path_factory.mktemp(f"live-{request.param}")
     result = subprocess.run(
         [
             sys.executable,
@@ -39,6 +41,7 @@ def live_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
             "no",
             "--transport",
             "virtual",
+            *(["--fd"] if request.param == "fd" else []),
         ],
         capture_output=True,
         text=True,
@@ -46,6 +49,8 @@ def live_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     )
     assert result.returncode == 0, result.stdout + result.stderr
     assert (run_dir / "controller-bus.log").stat().st_size > 0  # a run folder holds its bus log by default
+    fd_frames = [m.is_fd for m in iter_log(run_dir / "controller-bus.log")]
+    assert any(fd_frames) == (request.param == "fd"), "the log is not of the run's frame layout"
     return run_dir
 
 

@@ -1,16 +1,24 @@
-"""The lockstep loop over CAN FD frames on a real vcan0 (``--fd`` on both nodes) equals the offline sim,
-as the classic one does (``test_two_process_loop``); the controller's bus log shows the frames were FD."""
+"""The lockstep loop over the DBC's CAN FD frame layout on a real vcan0 (``--fd`` on both nodes) equals the
+offline sim, as the classic one does (``test_two_process_loop``); the controller's bus log shows the layout:
+the CAN FD messages as CAN FD frames with bit-rate switching, the classic messages they replace absent.
+
+200 ticks (the paper step is at t = 0: the run passes through it and its settling), not the scenario's 500:
+the tier must stay cheap on a busy CI machine (500 ticks took 73 s in the VM under load).
+"""
 
 from __future__ import annotations
 
 import json
 import signal
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from hil.wire.buslog import iter_log
+from hil.wire.codec import FrameCodec
+from hil.wire.schedule import fd_replaced, layout_messages
 from tests.vcan.test_two_process_loop import (
     TIMEOUT_S,
     _no_process_outlives_its_test,  # noqa: F401 - the autouse fixture: no node outlives the test
@@ -23,6 +31,8 @@ from tests.vcan.test_two_process_loop import (
 )
 
 pytestmark = [pytest.mark.vcan, pytest.mark.timeout(3 * TIMEOUT_S)]
+
+TICKS = 200
 
 
 def test_lockstep_over_fd_frames_equals_the_offline_sim(vcan_channel: str, tmp_path: Path) -> None:
@@ -40,6 +50,8 @@ def test_lockstep_over_fd_frames_equals_the_offline_sim(vcan_channel: str, tmp_p
         "paper",
         "--law",
         "paper",
+        "--duration",
+        f"{TICKS * 1e-3:g}",
         "--startup-timeout",
         "120",
         # The FD frames go through python-can's send, slower in the emulated VM; a loaded host stalled the
@@ -57,18 +69,31 @@ def test_lockstep_over_fd_frames_equals_the_offline_sim(vcan_channel: str, tmp_p
     finish(emu, "emulator")
     assert ctrl.returncode == 0
     summary = json.loads((tmp_path / "controller-summary.json").read_text())
-    assert summary["ticks"] == 500 and summary["frames"]["bad_crc"] == 0
+    assert summary["ticks"] == TICKS and summary["frames"]["bad_crc"] == 0
 
+    codec = FrameCodec()
     frames = list(iter_log(log))
-    sent, received = [m for m in frames if not m.is_rx], [m for m in frames if m.is_rx]
-    assert len(sent) >= 1000 and len(received) >= 1000
-    assert all(m.is_fd for m in frames), "a classic frame crossed the FD run"
+    by_name: Counter[str] = Counter()
+    for msg in frames:
+        spec = codec.spec_by_id(msg.arbitration_id)
+        assert spec is not None, f"{msg}: not in the DBC"
+        kind = "a CAN FD" if msg.is_fd else "a classic"
+        assert msg.is_fd == spec.is_fd, f"{spec.name} crossed the FD run as {kind} frame"
+        by_name[spec.name] += 1
+    assert set(by_name) <= set(layout_messages(codec, fd=True)), by_name
+    assert not set(by_name) & set(fd_replaced(codec)), "a classic message the FD layout replaces was sent"
+    assert by_name["CmdCurrentFd"] >= TICKS and by_name["FbForcePositionFd"] >= TICKS, by_name
 
     truth = read_csv(tmp_path / "truth.csv")
     n = len(truth["t"])
-    assert n == 500
-    np.testing.assert_allclose(truth["theta"], sim.theta[:n], rtol=0, atol=1e-12)
+    assert n == TICKS
+    np.testing.assert_array_equal(truth["theta"], sim.theta[:n])
     for i in range(3):
         np.testing.assert_allclose(truth[f"F{i + 1}"], sim.force[:n, i], rtol=0, atol=1e-6)
-        np.testing.assert_allclose(truth[f"i{i + 1}"], sim.current[:n, i], rtol=0, atol=1e-12)
-    print(f"[vcan tier] lockstep over CAN FD: {n} ticks equal to hil sim, {len(frames)} FD frames logged")
+        np.testing.assert_array_equal(truth[f"i{i + 1}"], sim.current[:n, i])
+    fd_frames = sum(by_name[name] for name in by_name if codec.spec(name).is_fd)
+    print(
+        f"[vcan tier] lockstep over the CAN FD layout: {n} ticks equal to hil sim "
+        f"(max |d theta| {np.abs(truth['theta'] - sim.theta[:n]).max():.2e} rad), "
+        f"{len(frames)} frames logged, {fd_frames} of them CAN FD"
+    )

@@ -11,7 +11,7 @@ import pytest
 
 from hil.cli import main
 from hil.wire import protocol_doc
-from hil.wire.busload import classic_frame_bits, fd_frame_bits, load_table, stuffed, total_load
+from hil.wire.busload import classic_frame_bits, fd_frame_bits, frames_per_tick, load_table, stuffed, total_load
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -50,6 +50,44 @@ def test_hil_dbc_load_cli_checks_and_prints_json(capsys: pytest.CaptureFixture[s
     assert report["total_load"] == pytest.approx(total_load(load_table()))
     assert main(["dbc", "load", "--check", "-b", "500000"]) == 1, "at 500 kbit/s the schedule does not fit"
     assert main(["dbc", "load", "--fd", "--data-bitrate", "2000000"]) == 0
+    capsys.readouterr()
+    # The CAN FD layout fits 500 kbit/s arbitration (2 Mbit/s data) where the classic one does not.
+    assert main(["dbc", "load", "--check", "--fd", "-b", "500000"]) == 0
+    capsys.readouterr()
+    assert main(["dbc", "load", "--json", "--fd"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["total_load"] == pytest.approx(report["layouts"]["fd"]["total_load"])
+    assert report["total_load"] == pytest.approx(total_load(load_table(fd=True)))
+
+
+def test_the_fd_layout_takes_fewer_frames_and_less_of_the_bus() -> None:
+    classic, fd = load_table(), load_table(fd=True, data_bitrate=2_000_000)
+    assert frames_per_tick(fd, 1e-3) == pytest.approx(frames_per_tick(classic, 1e-3) - 1)  # 2 frames -> 1
+    assert total_load(fd) < total_load(classic)
+    rows = {r.name: r for r in fd}
+    assert "FbForce" not in rows and rows["FbForcePositionFd"].is_fd and not rows["FbRudder"].is_fd
+    nominal, data = fd_frame_bits(16)
+    assert rows["FbForcePositionFd"].time_per_frame_s == pytest.approx(nominal / 1e6 + data / 2e6)
+    # Classic frames of the FD layout stay at the arbitration rate: slower data phase, same load.
+    assert rows["FbRudder"].load == {r.name: r for r in classic}["FbRudder"].load
+
+
+def test_hil_dbc_load_shows_both_layouts_side_by_side(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["dbc", "load"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    head = lines[1].split()
+    assert head[:4] == ["message", "id", "sender", "period"]
+    assert "classic" in head and "FD" in head
+    by_first = {line.split()[0]: line.split() for line in lines[2:] if line.split()}
+    assert by_first["CmdCurrent"][-3:] == ["-", "-", "-"]  # not sent in the FD layout
+    assert by_first["FbForcePositionFd"][4:7] == ["-", "-", "-"]  # not sent in the classic layout
+    classic, fd = load_table(), load_table(fd=True)
+    totals = next(line for line in lines if line.startswith("total load")).split()
+    assert float(totals[-2]) == pytest.approx(100 * total_load(classic), abs=1e-3)
+    assert float(totals[-1]) == pytest.approx(100 * total_load(fd), abs=1e-3)
+    per_tick = next(line for line in lines if line.startswith("frames per tick")).split()
+    assert float(per_tick[-2]) == pytest.approx(frames_per_tick(classic, 1e-3), abs=0.01)
+    assert float(per_tick[-1]) == pytest.approx(frames_per_tick(fd, 1e-3), abs=0.01)
 
 
 def test_protocol_document_is_current() -> None:
