@@ -30,8 +30,9 @@ from hil import jit
 from hil.wire.codec import FrameCodec
 from hil.wire.kernels import OK, PACK_OK, FrameKernel, KernelReceiver, pack_frame, unpack_frame
 
-MESSAGES = ("CmdCurrent", "FbForce", "FbPosition", "FbSpoolStatus")
-"""The three 1 kHz frames and the one with the most signals."""
+MESSAGES = ("CmdCurrent", "FbForce", "FbPosition", "FbSpoolStatus", "CmdCurrentFd", "FbForcePositionFd")
+"""The three 1 kHz frames of the classic layout, the one with the most signals, and the two 1 kHz frames of the
+CAN FD layout (the 16-byte one on the kernels' wide path)."""
 
 
 @jit.kernel
@@ -166,7 +167,7 @@ def format_table(results: dict[str, dict[str, float]], *, best: bool = False) ->
     rounds land on quiet and busy moments; the fastest is the cost of the work itself).
     """
     head = (
-        f"{'message':<14} {'encoder':>8} {'k.pack':>7} {'x':>5} {'in-jit':>7} {'x':>5}   "
+        f"{'message':<18} {'encoder':>8} {'k.pack':>7} {'x':>5} {'in-jit':>7} {'x':>5}   "
         f"{'decode_msg':>10} {'k.unpack':>8} {'x':>5} {'in-jit':>7} {'x':>5}"
     )
     lines = [head]
@@ -176,7 +177,7 @@ def format_table(results: dict[str, dict[str, float]], *, best: bool = False) ->
         name = key.removeprefix("_min ")
         enc, dec = row["encoder_us"], row["decode_message_us"]
         lines.append(
-            f"{name:<14} {enc:>8.3f} {row['kernel_pack_us']:>7.3f} {enc / row['kernel_pack_us']:>5.1f} "
+            f"{name:<18} {enc:>8.3f} {row['kernel_pack_us']:>7.3f} {enc / row['kernel_pack_us']:>5.1f} "
             f"{row['compiled_pack_us']:>7.3f} {enc / row['compiled_pack_us']:>5.0f}   "
             f"{dec:>10.3f} {row['kernel_unpack_us']:>8.3f} {dec / row['kernel_unpack_us']:>5.1f} "
             f"{row['compiled_unpack_us']:>7.3f} {dec / row['compiled_unpack_us']:>5.0f}"

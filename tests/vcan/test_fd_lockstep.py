@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import signal
+import time
 from collections import Counter
 from pathlib import Path
 
@@ -63,8 +64,11 @@ def test_lockstep_over_fd_frames_equals_the_offline_sim(vcan_channel: str, tmp_p
         design="paper-lockstep",
     )
     announce(vcan_channel, emulator=emu.pid, controller=ctrl.pid)
-    sim = offline_sim_on_the_wire()
+    started = time.monotonic()
+    sim = offline_sim_on_the_wire(TICKS * 1e-3)
+    sim_s = time.monotonic() - started
     finish(ctrl, "controller")
+    nodes_s = time.monotonic() - started
     emu.send_signal(signal.SIGTERM)
     finish(emu, "emulator")
     assert ctrl.returncode == 0
@@ -95,5 +99,6 @@ def test_lockstep_over_fd_frames_equals_the_offline_sim(vcan_channel: str, tmp_p
     print(
         f"[vcan tier] lockstep over the CAN FD layout: {n} ticks equal to hil sim "
         f"(max |d theta| {np.abs(truth['theta'] - sim.theta[:n]).max():.2e} rad), "
-        f"{len(frames)} frames logged, {fd_frames} of them CAN FD"
+        f"{len(frames)} frames logged, {fd_frames} of them CAN FD; offline sim {sim_s:.1f} s, "
+        f"controller done after {nodes_s:.1f} s"
     )

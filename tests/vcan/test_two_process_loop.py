@@ -204,10 +204,14 @@ def read_csv(path: Path) -> dict[str, np.ndarray]:
     return {k: np.array([float(r[k]) for r in rows]) for k in rows[0]}
 
 
-def offline_sim_on_the_wire() -> SimResult:
+def offline_sim_on_the_wire(duration_s: float | None = None) -> SimResult:
     """``hil sim`` of the ``paper`` scenario with law ``paper``, the codec's quantisation applied in process
-    and the emulator's default command latency: what a lockstep run over the bus must equal."""
-    from hil.control.registry import design_law, settings_for_law
+    and the emulator's default command latency: what a lockstep run over the bus must equal.
+
+    ``duration_s``: the run's first seconds only (default the scenario's). The design is the one the tier
+    saved for the controller (``design_args``) when there is one: designing again cost the VM tens of seconds.
+    """
+    from hil.control.registry import design_law, saved_law, settings_for_law
     from hil.reference import from_command
     from hil.scenario import load_scenario
     from hil.sim import run_closed_loop
@@ -218,12 +222,18 @@ def offline_sim_on_the_wire() -> SimResult:
 
     sc = load_scenario("paper")
     wire = WireImage()
-    law = design_law("paper", sc.params, sc.control_period_s, settings_for_law("paper")).law
+    settings = settings_for_law("paper")
+    saved = design_args("paper-lockstep")
+    law = (
+        saved_law(Path(saved[1]), "paper", sc.params, sc.control_period_s, settings)
+        if saved
+        else design_law("paper", sc.params, sc.control_period_s, settings)
+    ).law
     sim = run_closed_loop(
         Plant(sc.params, faults=sc.faults),
         law,
         from_command(sc.command, sc.duration_s),
-        duration_s=sc.duration_s,
+        duration_s=sc.duration_s if duration_s is None else duration_s,
         control_period_s=sc.control_period_s,
         measure=SensorModel(sc.params, sc.sensors, sc.seed, faults=sc.faults).measure,
         measurement_filter=wire.measurement,
