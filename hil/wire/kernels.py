@@ -155,10 +155,24 @@ def pack_frame(int_layout: Any, float_layout: Any, state: Any, values: Any, out:
         return _pack_wide(int_layout, float_layout, state, values, out)
     clip = state[S_CLIP] != 0
     word = np.int64(0)
+    # The quantisation of _quantised, written out: a call per signal made this loop 2-4x slower (measured).
     for i in range(n):
-        ok, raw = _quantised(int_layout, float_layout, i, values[i], clip)
-        if not ok:
-            return i
+        value = values[i]
+        scale = float_layout[i, F_SCALE]
+        offset = float_layout[i, F_OFFSET]
+        if float_layout[i, F_LOW] <= value <= float_layout[i, F_HIGH]:  # False for NaN
+            raw = np.int64(round((value - offset) / scale))
+        elif np.isnan(value):
+            if int_layout[i, I_HAS_SNA] == 0:
+                return i
+            raw = int_layout[i, I_SNA_RAW]
+        else:
+            if not clip:
+                return i
+            value = min(max(value, float_layout[i, F_MINIMUM]), float_layout[i, F_MAXIMUM])
+            raw = np.int64(round((value - offset) / scale))
+        if not np.isnan(values[i]):  # the SNA value is a raw value already
+            raw = min(max(raw, int_layout[i, I_RAW_MIN]), int_layout[i, I_RAW_MAX])
         mask = (np.int64(1) << int_layout[i, I_LENGTH]) - 1
         word |= (raw & mask) << int_layout[i, I_START]
     data_id = state[S_DATA_ID]
@@ -261,10 +275,15 @@ def unpack_frame(int_layout: Any, float_layout: Any, state: Any, data: Any, out:
     word = np.int64(0)
     for index in range(length):
         word |= np.int64(data[index]) << (8 * index)
-    for i in range(n):
+    for i in range(n):  # _store written out, as in pack_frame
         bits = int_layout[i, I_LENGTH]
         raw = (word >> int_layout[i, I_START]) & ((np.int64(1) << bits) - 1)
-        _store(int_layout, float_layout, i, raw, out)
+        if int_layout[i, I_SIGNED] != 0 and (raw >> (bits - 1)) != 0:
+            raw -= np.int64(1) << bits
+        if int_layout[i, I_HAS_SNA] != 0 and raw == int_layout[i, I_SNA_RAW]:
+            out[i] = np.nan
+        else:
+            out[i] = raw * float_layout[i, F_SCALE] + float_layout[i, F_OFFSET]
     return status
 
 
