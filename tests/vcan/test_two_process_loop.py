@@ -225,11 +225,15 @@ def read_csv(path: Path) -> dict[str, np.ndarray]:
     return {k: np.array([float(r[k]) for r in rows]) for k in rows[0]}
 
 
-def offline_sim_on_the_wire() -> SimResult:
-    """``hil sim`` of the ``paper`` scenario's first ``LOCKSTEP_TICKS`` with law ``paper``, the codec's
-    quantisation applied in process and the emulator's default command latency: what a lockstep run over
-    the bus must equal."""
-    from hil.control.registry import design_law, settings_for_law
+def offline_sim_on_the_wire(duration_s: float | None = None) -> SimResult:
+    """``hil sim`` of the ``paper`` scenario with law ``paper``, the codec's quantisation applied in process
+    and the emulator's default command latency: what a lockstep run over the bus must equal.
+
+    ``duration_s``: the run's first seconds only (default ``LOCKSTEP_TICKS`` periods). The design is the one
+    the tier saved for the controller (``design_args``) when there is one: designing again cost the VM tens
+    of seconds.
+    """
+    from hil.control.registry import design_law, saved_law, settings_for_law
     from hil.reference import from_command
     from hil.scenario import load_scenario
     from hil.sim import run_closed_loop
@@ -239,9 +243,16 @@ def offline_sim_on_the_wire() -> SimResult:
     from plant_emulator.sensors import SensorModel
 
     sc = load_scenario("paper")
-    duration_s = LOCKSTEP_TICKS * sc.control_period_s
+    if duration_s is None:
+        duration_s = LOCKSTEP_TICKS * sc.control_period_s
     wire = WireImage()
-    law = design_law("paper", sc.params, sc.control_period_s, settings_for_law("paper")).law
+    settings = settings_for_law("paper")
+    saved = design_args("paper-lockstep")
+    law = (
+        saved_law(Path(saved[1]), "paper", sc.params, sc.control_period_s, settings)
+        if saved
+        else design_law("paper", sc.params, sc.control_period_s, settings)
+    ).law
     sim = run_closed_loop(
         Plant(sc.params, faults=sc.faults),
         law,
