@@ -354,18 +354,175 @@ def run_campaign(
         if on_batch is not None:
             on_batch(result["batch"], summary)
 
+    wire_writer = WireResults(out_dir, keep=resume)
+    wire_todo = [t for t in wire_tasks(campaign) if t.key not in wire_writer.done]
+
+    def record_wire(result: dict[str, Any]) -> None:
+        wire_writer.write(result)
+        summary.compute_s += result["wall_s"]
+        summary.workers_seen.add(result["worker"])
+
     if scheduler is None and not workers:
         t0 = time.perf_counter()
         try:
             for b in todo:
                 record(run_batch_spec(b, fault_cols))
+            for task in wire_todo:
+                record_wire(run_wire_task(task))
         finally:
             summary.wall_s = time.perf_counter() - t0
     else:
         _run_on_dask(
-            todo, fault_cols, record, summary, workers=workers, scheduler=scheduler, say=say, on_started=bar.restart
+            todo,
+            fault_cols,
+            record,
+            summary,
+            workers=workers,
+            scheduler=scheduler,
+            say=say,
+            on_started=bar.restart,
+            wire=(wire_todo, record_wire),
         )
     return summary
+
+
+# --------------------------------------------------------------------------- runs on the wire
+
+
+WIRE_RESULTS = "wire_rows.json"
+"""The runs on the wire of a campaign (bus faults, node kills, the E2E flood), by task key, in its folder."""
+
+
+@dataclass(frozen=True)
+class WireTask:
+    """One run on the wire: ``kind`` is ``bus`` (one bus fault case, or the fault-free lockstep run), ``kill``
+    (every node kill of the campaign) or ``e2e`` (one direction of the E2E residual flood)."""
+
+    key: str
+    kind: str
+    scenario: str
+    law: str
+    duration_s: float
+    case: Any = None  # hil.campaign.bus_runs.BusCase, for a bus task (None: fault-free)
+    victims: tuple[str, ...] = ()
+    kills: int = 0
+    target: str = ""
+    frames: int = 0
+    frames_per_tick: int = 48
+
+
+def wire_tasks(campaign: Campaign) -> list[WireTask]:
+    """The campaign's runs on the wire, per scenario and law; the E2E flood's most expensive first."""
+    tasks: list[WireTask] = []
+    duration = campaign.duration_s or 0.6
+    for scenario in campaign.scenarios:
+        for law in campaign.laws:
+            if campaign.e2e_residual_frames:
+                for target in ("FbForce", "CmdCurrent"):
+                    tasks.append(
+                        WireTask(
+                            f"e2e/{law}/{Path(scenario).stem}/{target}",
+                            "e2e",
+                            scenario,
+                            law,
+                            duration,
+                            target=target,
+                            frames=campaign.e2e_residual_frames,
+                            frames_per_tick=campaign.e2e_residual_frames_per_tick,
+                        )
+                    )
+            if campaign.node_kill_victims:
+                tasks.append(
+                    WireTask(
+                        f"kill/{law}/{Path(scenario).stem}",
+                        "kill",
+                        scenario,
+                        law,
+                        duration,
+                        victims=campaign.node_kill_victims,
+                        kills=campaign.node_kills,
+                    )
+                )
+            if campaign.bus_faults:
+                base = f"bus/{law}/{Path(scenario).stem}"
+                tasks.append(WireTask(f"{base}/fault-free", "bus", scenario, law, duration))
+                tasks += [
+                    WireTask(f"{base}/{c.name}", "bus", scenario, law, duration, case=c) for c in campaign.bus_faults
+                ]
+    return tasks
+
+
+def run_wire_task(task: WireTask) -> dict[str, Any]:
+    """Run one :class:`WireTask`; ``{"key", "kind", "rows", "wall_s", "worker"}``."""
+    t0 = time.perf_counter()
+    rows: list[dict[str, Any]]
+    if task.kind == "bus":
+        from hil.campaign.bus_runs import run_bus_case
+
+        rows = [run_bus_case(task.case, scenario_ref=task.scenario, law=task.law, duration_s=task.duration_s)]
+    elif task.kind == "kill":
+        from hil.campaign.node_kill import run_node_kills
+
+        rows = run_node_kills(task.victims, task.kills, scenario_ref=task.scenario, law=task.law)
+    elif task.kind == "e2e":
+        from hil.campaign.e2e_residual import run_e2e_residual
+
+        rows = [
+            run_e2e_residual(
+                task.frames,
+                target=task.target,
+                frames_per_tick=task.frames_per_tick,
+                scenario_ref=task.scenario,
+                law=task.law,
+            )
+        ]
+    else:
+        raise ValueError(f"unknown wire task kind {task.kind!r}")
+    return {
+        "key": task.key,
+        "kind": task.kind,
+        "rows": rows,
+        "wall_s": time.perf_counter() - t0,
+        "worker": _worker_name(),
+    }
+
+
+class WireResults:
+    """The wire runs' results of a campaign folder (:data:`WIRE_RESULTS`): JSON, rewritten whole after each
+    result (tens of rows), so an interrupted campaign keeps what it finished and a resumed one skips it."""
+
+    def __init__(self, out_dir: str | Path, *, keep: bool = True) -> None:
+        self.path = Path(out_dir) / WIRE_RESULTS
+        self.results: dict[str, dict[str, Any]] = read_wire_results(out_dir) if keep else {}
+
+    @property
+    def done(self) -> set[str]:
+        return set(self.results)
+
+    def write(self, result: dict[str, Any]) -> None:
+        import json
+
+        self.results[result["key"]] = result
+        tmp = self.path.with_suffix(".tmp")
+        tmp.write_text(json.dumps(self.results, indent=1, default=_json_default))
+        tmp.replace(self.path)
+
+
+def _json_default(value: Any) -> Any:
+    if hasattr(value, "item"):  # numpy scalars
+        return value.item()
+    raise TypeError(f"not JSON-serialisable: {type(value).__name__}")
+
+
+def read_wire_results(out_dir: str | Path) -> dict[str, dict[str, Any]]:
+    """The wire runs' results of a campaign folder by task key (empty when it has none)."""
+    import json
+
+    path = Path(out_dir) / WIRE_RESULTS
+    if not path.exists():
+        return {}
+    data: dict[str, dict[str, Any]] = json.loads(path.read_text())
+    return data
 
 
 def _run_on_dask(
@@ -378,6 +535,7 @@ def _run_on_dask(
     scheduler: str | None,
     say: Callable[[str], None],
     on_started: Callable[[], None],
+    wire: tuple[list[WireTask], Callable[[dict[str, Any]], None]] = ([], lambda r: None),
 ) -> None:
     # distributed has no type hints: its objects are Any here
     import distributed
@@ -407,13 +565,22 @@ def _run_on_dask(
         on_started()
         tag = uuid.uuid4().hex[:8]  # task keys of this call: unique on a shared scheduler
         t0 = time.perf_counter()
-        futures = [
+        wire_tasks_, record_wire = wire
+        # the wire runs first: the E2E floods are the longest tasks, started while the batches fill the rest
+        wire_futures = {
+            client.submit(run_wire_task, t, pure=False, key=f"campaign-wire-{i}-{tag}"): t
+            for i, t in enumerate(wire_tasks_)
+        }
+        futures = list(wire_futures) + [
             client.submit(run_batch_spec, b, fault_cols, pure=False, key=f"campaign-batch-{b.index}-{tag}")
             for b in todo
         ]
         try:
             for fut in as_completed(futures):
-                record(fut.result())
+                if fut in wire_futures:
+                    record_wire(fut.result())
+                else:
+                    record(fut.result())
                 fut.release()
         except BaseException:
             client.cancel(futures)
@@ -537,4 +704,17 @@ def replay_run(campaign: Campaign, key: str) -> tuple[Any, dict[str, Any]]:
     return result, {"run_key": key, **metrics, "stable": stable, "verdict": verdict, "reasons": reasons}
 
 
-__all__ = ["LOOPBACK", "CampaignSummary", "judge", "replay_run", "run_batch_spec", "run_campaign"]
+__all__ = [
+    "LOOPBACK",
+    "WIRE_RESULTS",
+    "CampaignSummary",
+    "WireResults",
+    "WireTask",
+    "judge",
+    "read_wire_results",
+    "replay_run",
+    "run_batch_spec",
+    "run_campaign",
+    "run_wire_task",
+    "wire_tasks",
+]

@@ -36,6 +36,20 @@ Layout (SI units, the unit is in the key name)::
     bias = { min = 5e-6, max = 20e-6 }   # any number may be a uniform range, drawn per run
     start_s = 0.1
 
+    [[bus_fault]]                        # a bus fault case of `hil fiu` (run in lockstep, see hil.campaign.bus_runs)
+    name = "drop-FbForce"                # required; then one fault file [[fault]] table's keys (docs/fiu.md)
+    kind = "drop"
+    message = "FbForce"
+    start_s = 0.2
+
+    [node_kill]                          # node kills (hil.campaign.node_kill)
+    victims = ["controller", "emulator"]
+    kills = 5                            # per victim, at seeded ticks
+
+    [e2e_residual]                       # the E2E profile's residual risk, measured (hil.campaign.e2e_residual)
+    frames = 1000000                     # random payloads on a feedback ID, and as many on a command ID
+    frames_per_tick = 48
+
     [criteria]                           # pass/fail per run
     stable = true                        # hil.analysis.montecarlo.rig_stable
     max_peak_force_spread_N = 20000.0    # max_<metric> / min_<metric> of hil.metrics.compute_metrics
@@ -194,6 +208,14 @@ class Campaign:
     criteria: Mapping[str, float | bool]
     duration_s: float | None = None
     batch_size: int = DEFAULT_BATCH_SIZE
+    bus_faults: tuple[Any, ...] = ()
+    """:class:`hil.campaign.bus_runs.BusCase` of each ``[[bus_fault]]`` (with them: a fault-free lockstep run)."""
+    node_kill_victims: tuple[str, ...] = ()
+    node_kills: int = 0
+    """Kills per victim (``[node_kill]``)."""
+    e2e_residual_frames: int = 0
+    """Random frames per direction of the E2E residual flood (``[e2e_residual]``; 0: none)."""
+    e2e_residual_frames_per_tick: int = 48
 
     @property
     def text_sha256(self) -> str:
@@ -452,6 +474,9 @@ def parse_campaign(text: str, *, source: str = "<string>", base_dir: Path | None
         "draws",
         "fault",
         "criteria",
+        "bus_fault",
+        "node_kill",
+        "e2e_residual",
     }
     r.finish("", data, known)
     default_name = Path(source).stem if source and not source.startswith("<") else "campaign"
@@ -483,6 +508,9 @@ def parse_campaign(text: str, *, source: str = "<string>", base_dir: Path | None
     draws, ch_tol, rud_tol = _draws(r, data.get("draws"))
     faults = _faults(r, data.get("fault"))
     criteria = _criteria(r, data.get("criteria"))
+    bus_faults = _bus_faults(r, data.get("bus_fault"))
+    victims, kills = _node_kill(r, data.get("node_kill"))
+    residual_frames, residual_per_tick = _e2e_residual(r, data.get("e2e_residual"))
     return Campaign(
         name=name,
         description=description,
@@ -498,7 +526,63 @@ def parse_campaign(text: str, *, source: str = "<string>", base_dir: Path | None
         criteria=criteria,
         duration_s=duration,
         batch_size=batch_size,
+        bus_faults=bus_faults,
+        node_kill_victims=victims,
+        node_kills=kills,
+        e2e_residual_frames=residual_frames,
+        e2e_residual_frames_per_tick=residual_per_tick,
     )
+
+
+def _bus_faults(r: _Reader, data: Any) -> tuple[Any, ...]:
+    """Each ``[[bus_fault]]`` read by the fault files' own reader (its error names the campaign file and key)."""
+    if data is None:
+        return ()
+    if not isinstance(data, list) or not all(isinstance(t, dict) for t in data):
+        raise r.error("bus_fault", "must be an array of tables ([[bus_fault]])")
+    from hil.campaign.bus_runs import read_bus_case
+    from hil.fiu.faults import Wire
+    from hil.fiu.plan import FaultFileError
+
+    wire = Wire()
+    cases: list[Any] = []
+    for i, table in enumerate(data):
+        key = f"bus_fault[{i + 1}]"
+        try:
+            case = read_bus_case(r.file, key, table, wire)
+        except FaultFileError as exc:
+            raise r.error(exc.key, exc.reason) from None
+        if any(c.name == case.name for c in cases):
+            raise r.error(f"{key}.name", f"{case.name!r} is used twice")
+        cases.append(case)
+    return tuple(cases)
+
+
+NODE_KILL_VICTIMS: tuple[str, ...] = ("controller", "emulator")
+
+
+def _node_kill(r: _Reader, data: Any) -> tuple[tuple[str, ...], int]:
+    if data is None:
+        return (), 0
+    table = r.table("node_kill", data)
+    r.finish("node_kill", table, {"victims", "kills"})
+    victims = r.string_list("node_kill.victims", table.get("victims", list(NODE_KILL_VICTIMS)))
+    for i, v in enumerate(victims):
+        if v not in NODE_KILL_VICTIMS:
+            raise r.error(f"node_kill.victims[{i + 1}]", f"must be one of {', '.join(NODE_KILL_VICTIMS)}, got {v!r}")
+    return victims, r.integer("node_kill.kills", table.get("kills", 5), minimum=1)
+
+
+def _e2e_residual(r: _Reader, data: Any) -> tuple[int, int]:
+    if data is None:
+        return 0, 48
+    table = r.table("e2e_residual", data)
+    r.finish("e2e_residual", table, {"frames", "frames_per_tick"})
+    frames = r.integer("e2e_residual.frames", table.get("frames", 1_000_000), minimum=1)
+    per_tick = r.integer("e2e_residual.frames_per_tick", table.get("frames_per_tick", 48), minimum=1)
+    if per_tick > 48:
+        raise r.error("e2e_residual.frames_per_tick", f"must be <= 48 (a tick reads 64 frames at most), got {per_tick}")
+    return frames, per_tick
 
 
 def packaged_campaigns() -> tuple[str, ...]:
