@@ -292,9 +292,21 @@ FAULT_CLASSES: dict[str, str] = {
 }
 """Fault class of each scenario fault kind in the matrix (``sensor_*`` kinds are "sensor", ``none`` the baseline)."""
 
-BUS_FAULT_KINDS: tuple[str, ...] = ()
-"""Bus fault kinds of ``hil fiu``, class "bus", once campaign runs can schedule them: their rows join the matrix as
-any other (the place the matrix keeps for them is a row saying they were not run)."""
+BUS_FAULT_KINDS: tuple[str, ...] = (
+    "drop",
+    "delay",
+    "reorder",
+    "duplicate",
+    "replay",
+    "bit_flip",
+    "masquerade",
+    "dlc",
+    "id_swap",
+    "flood",
+    "silence",
+)
+"""Bus fault kinds of ``hil fiu`` (:data:`hil.fiu.faults.FAULT_TYPES`), class "bus": a campaign's ``[[bus_fault]]``
+cases, run in lockstep (:mod:`hil.campaign.bus_runs`), in the matrix's bus table (:func:`bus_matrix`)."""
 
 NOT_RUN: tuple[tuple[str, str, str], ...] = (
     (
@@ -302,9 +314,10 @@ NOT_RUN: tuple[tuple[str, str, str], ...] = (
         "drop, delay, reorder, replay, bit flip, masquerade, DLC change, ID swap, flood, silence/restart",
         "hil fiu",
     ),
-    ("node", "actuator node killed (SIGKILL) and restarted", "the two-process vcan0 tier"),
+    ("node", "controller or emulator killed and restarted", "the kill/restart tier"),
 )
-"""Fault classes the matrix names but this campaign does not run: ``(class, faults, where they are measured)``."""
+"""Fault classes the matrix names when a campaign does not run them: ``(class, faults, where they are measured)``;
+left out of the table of a campaign that runs them (``[[bus_fault]]``, ``[node_kill]``)."""
 
 # The monitor behind each reason of hil.runtime.health, with the check's feedback group (its rate sets the
 # confirmation time: implausible_count checks, each on a fresh frame of that group).
@@ -356,7 +369,7 @@ def _channel_of(row: dict[str, Any]) -> str:
     return str(int(ch)) if ch is not None else ("rudder" if row.get("fault_sensor") else "-")
 
 
-def fault_matrix(rows: Sequence[dict[str, Any]]) -> str:
+def fault_matrix(rows: Sequence[dict[str, Any]], *, run_here: Sequence[str] = ()) -> str:
     """The fault matrix of a campaign's rows (one law and scenario expected; one row per fault case), Markdown.
 
     Per row: class, fault case, channel, detected or not (an undetected fault is marked as a finding), the
@@ -417,6 +430,8 @@ def fault_matrix(rows: Sequence[dict[str, Any]]) -> str:
             body.append([cls, r["fault"], _channel_of(r), "**no** (finding)", "-", "-", "-", "ignored", *cost])
             undetected.append(r)
     for cls, what, where in NOT_RUN:
+        if cls in run_here:
+            continue
         body.append([cls, what, "-", "not run here", "-", "-", "-", "-", f"see {where}", "-", "-"])
     header = [
         "class",
@@ -463,6 +478,200 @@ def _undetected_findings(rows: Sequence[dict[str, Any]], baseline: dict[str, Any
     return out
 
 
+# --------------------------------------------------------------------------- the rows on the wire
+
+
+def _mrad(x: float | None) -> str:
+    return f"{x * 1e3:.2f}" if x is not None else "-"
+
+
+def _kn(x: float | None) -> str:
+    return f"{x * 1e-3:.1f}" if x is not None else "-"
+
+
+def bus_matrix(rows: Sequence[dict[str, Any]]) -> tuple[str, list[str]]:
+    """The bus rows of the fault matrix (rows of :func:`hil.campaign.bus_runs.bus_row`, the fault-free one
+    first): Markdown table and the findings (undetected faults, detections outside the 3-tick budget,
+    faults only counted)."""
+    from hil.campaign.bus_runs import DETECTION_BUDGET_TICKS
+
+    body: list[list[Any]] = []
+    findings: list[str] = []
+    baseline = next((r for r in rows if r["kind"] == "none"), None)
+    base_spread = baseline["peak_force_spread_N"] if baseline is not None else None
+    for r in sorted(rows, key=lambda r: (r["kind"] != "none", r["fault"])):
+        sent, delivered, read = r["frames_sent"], r["frames_delivered"], r["frames_read"]
+        dropped = f"{delivered['feedback'] - sent['feedback']:+d} / {delivered['commands'] - sent['commands']:+d}"
+        unread = f"{delivered['feedback'] - read['feedback']} / {delivered['commands'] - read['commands']}"
+        truth = f"{r['truth_rows']} / {r['controller_ticks']}"
+        costs = [_mrad(r["tracking_max_rad"]), _kn(r["peak_force_spread_N"]), dropped, unread, truth]
+        if r["kind"] == "none":
+            body.append(["baseline", "fault-free (lockstep)", "-", "-", "-", "-", "-", "-", *costs])
+            continue
+        latency = r["latency_ticks"]
+        limit = r.get("budget_ticks", DETECTION_BUDGET_TICKS)
+        if latency is None:
+            budget = f"- ({limit})"
+        elif latency <= limit:
+            budget = f"yes ({limit})"
+        else:
+            budget = f"**MISS** ({limit})"
+            findings.append(
+                f"`{r['fault']}`: first seen {latency} ticks after the fault's first action, by {r['monitor']} "
+                f"(budget {limit})."
+            )
+        if "run ended early" in r["action"]:
+            findings.append(
+                f"`{r['fault']}`: the lockstep run ended at tick {r['controller_ticks']} ({r['stop_reason']}): "
+                "the fault took the lockstep handshake with it, so its costs are not measured here."
+            )
+        spread = r["peak_force_spread_N"]
+        if (
+            spread is not None
+            and base_spread
+            and spread > 5 * base_spread
+            and not r["channels_failed"]
+            and r["failsafe_tick"] is None
+        ):
+            findings.append(
+                f"`{r['fault']}`: no channel failed, but the peak force spread reached {_kn(spread)} kN "
+                f"(fault-free {_kn(base_spread)} kN): {r['action']}."
+            )
+        if r["detected"].startswith("**no**"):
+            findings.append(
+                f"`{r['fault']}` ({r['kind']} on {r['target']}): not detected; worst tracking error "
+                f"{_mrad(r['tracking_max_rad'])} mrad, peak force spread {_kn(r['peak_force_spread_N'])} kN."
+            )
+        elif r["detected"] == "counted only":
+            findings.append(f"`{r['fault']}`: only counted as lost frames (E2E gap), no channel judged.")
+        body.append(
+            [
+                "bus",
+                r["fault"],
+                r["target"],
+                r["detected"],
+                r["monitor"],
+                f"{latency:.0f}" if latency is not None else "-",
+                budget,
+                r["action"],
+                *costs,
+            ]
+        )
+    header = [
+        "class",
+        "fault",
+        "frames",
+        "detected",
+        "monitor (first)",
+        "latency (ticks)",
+        "within budget (ticks)",
+        "action",
+        "worst tracking error (mrad)",
+        "peak force spread (kN)",
+        "frames delivered - sent (fb / cmd)",
+        "delivered, not read (fb / cmd)",
+        "truth rows / ticks",
+    ]
+    return markdown_table(header, body), findings
+
+
+def node_kill_table(rows: Sequence[dict[str, Any]]) -> str:
+    """The node-kill rows (:func:`hil.campaign.node_kill.run_node_kills`), Markdown."""
+    body = []
+    for r in rows:
+        lat = r["latency_ticks"]
+        missing = r["emulator_ticks"] - r["truth_rows"]
+        body.append(
+            [
+                "node",
+                f"{r['victim']} killed x{r['kills']}",
+                r["state"],
+                f"{min(lat)}..{max(lat)}" if lat else "-",
+                r["budget_ticks"],
+                "yes" if r["within_budget"] else "**MISS**",
+                f"{min(r['refused_per_restart'])}..{max(r['refused_per_restart'])}",
+                f"{min(r['whole_again_ticks'])}..{max(r['whole_again_ticks'])}",
+                f"{r['truth_rows']} / {r['emulator_ticks']} in {r['truth_files']} files ({missing} missing)",
+            ]
+        )
+    return markdown_table(
+        [
+            "class",
+            "fault",
+            "the peer's documented state",
+            "latency (ticks)",
+            "budget (ticks)",
+            "within budget",
+            "frames refused per restart",
+            "ticks until whole again",
+            "truth rows / emulator ticks",
+        ],
+        body,
+    )
+
+
+def e2e_residual_table(rows: Sequence[dict[str, Any]]) -> str:
+    """The E2E residual flood (:func:`hil.campaign.e2e_residual.run_e2e_residual`), measured beside expected."""
+    body = []
+    for r in rows:
+        st = r["by_status"]
+        n = r["frames"]
+        crc = r["crc_pass_rig"]
+        failed = ", ".join(f"{k}: {v}" for k, v in sorted(r["channels_failed_by_reason"].items())) or "none"
+        reaction = (
+            f"channels failed {sum(r['channels_failed_by_reason'].values())} times ({failed}); "
+            f"{r['ticks_not_all_healthy']} of {r['ticks']} ticks with a channel not OK; "
+            f"emulator fail-safe entries {r['emulator_failsafe_entries']}; "
+            f"worst tracking error {r['worst_tracking_error_rad'] * 1e3:.2f} mrad"
+        )
+        body.append(
+            [
+                f"{r['target']} into the {r['receiver']}",
+                f"{n:,}",
+                f"{crc:,} (library: {r['crc_pass_reference']:,}; of them counter 15: {r['crc_pass_counter_15']})",
+                f"{n / 256:,.0f}",
+                f"{r['accepted']:,} (ok {st.get('ok', 0)}, skipped {st.get('skipped', 0)}; "
+                f"{r.get('accepted_on_resync', 0)} while resynchronising)",
+                f"{crc * 3 / 16:,.0f}",
+                f"repeated {st.get('repeated', 0)}, wrong sequence {st.get('wrong_sequence', 0)}",
+                ", ".join(f"{k} {v}" for k, v in r["genuine_rejected"].items()) or "0",
+                reaction,
+            ]
+        )
+    return markdown_table(
+        [
+            "flood",
+            "random frames",
+            "passed the CRC (rig)",
+            "expected (1/256)",
+            "accepted as valid values",
+            "expected (3/16 of CRC passes)",
+            "passed the CRC, refused by the counter",
+            "genuine frames refused after them",
+            "what the rig did",
+        ],
+        body,
+    )
+
+
+def _design_line(scenario: str, law: str) -> str:
+    """Law, gains, prefilter and command latency the campaign designed (the same design for every row)."""
+    from hil.campaign.execute import _setup
+
+    s = _setup(scenario, law, None)
+    if s.design is None:
+        return f"Law `{law}`: design refused ({s.refused})."
+    st = s.design.settings
+    k = f"k = diag({', '.join(f'{v:g}' for v in st.k_per_state)})" if st.k_per_state else f"k_s = {st.k_s:g}"
+    h = "h from the parameter bound" if st.h_from_bound else f"h = {st.h:g} A"
+    prefilter = f"{st.reference_tau_s * 1e3:g} ms first-order prefilter" if st.reference_tau_s else "no prefilter"
+    return (
+        f"Law `{law}` ({k}, {h}, boundary layer {st.boundary_layer:g}, integrator pole "
+        f"{st.integrator_pole_rad_s:g} rad/s, spool pole {st.spool_pole_rad_s:g} rad/s, {prefilter}, "
+        f"current limit {st.current_limit_A:g} A), command latency {st.command_latency_s * 1e6:.0f} us."
+    )
+
+
 FAULT_MATRIX_HEADING = "Fault matrix"
 
 
@@ -478,7 +687,9 @@ def replace_section(text: str, heading: str, body: str) -> str:
 
 
 def fault_matrix_section(out_dir: str | Path, how: str = "") -> str:
-    """The "Fault matrix" section of docs/results.md from a campaign results folder (``how``: how it was run)."""
+    """The "Fault matrix" section of docs/results.md from a campaign results folder (``how``: how it was run):
+    the scenario rows (offline), then the campaign's runs on the wire: bus faults, node kills, the E2E flood."""
+    from hil.campaign.execute import read_wire_results
     from hil.campaign.results import load_results_campaign
 
     out = Path(out_dir)
@@ -486,24 +697,96 @@ def fault_matrix_section(out_dir: str | Path, how: str = "") -> str:
     rows = read_rows(out)
     if not rows or all(r.get("feedback_lost_ticks") is None for r in rows):
         raise CampaignError(str(out), "", "no runs with the health monitor's metrics (run a fault matrix campaign)")
-    workers = sorted({r["worker"] for r in rows})
-    compute = sum(r["wall_s"] for r in rows)
+    wire = read_wire_results(out)
+    bus_rows = [row for k, v in sorted(wire.items()) if v["kind"] == "bus" for row in v["rows"]]
+    kill_rows = [row for k, v in sorted(wire.items()) if v["kind"] == "kill" for row in v["rows"]]
+    e2e_rows = [row for k, v in sorted(wire.items()) if v["kind"] == "e2e" for row in v["rows"]]
+    workers = sorted({r["worker"] for r in rows} | {v["worker"] for v in wire.values()})
+    compute = sum(r["wall_s"] for r in rows) + sum(v["wall_s"] for v in wire.values())
     where = "a Dask cluster" if any(str(w).startswith("tcp://") for w in workers) else "this process"
+    run_here = (["bus"] if bus_rows else []) + (["node"] if kill_rows else [])
     lines = [
         f"Made by `hil campaign run {campaign.name} --out {out}` ({len(workers)} worker(s) of {where}) and "
         f"`hil campaign report {out} --results-md <this file>`. {how}".rstrip()
         + "\n",
-        f"Campaign `{campaign.name}`: {campaign.description}. {len(rows)} runs, law {', '.join(campaign.laws)}, "
-        f"scenario {', '.join(campaign.scenarios)} ({campaign.duration_s} s), {compute:.1f} s of compute.\n",
+        f"Campaign `{campaign.name}`: {campaign.description}. {len(rows)} scenario runs"
+        + (f", {len(bus_rows)} lockstep bus runs" if bus_rows else "")
+        + (f", {sum(r['kills'] for r in kill_rows)} node kills" if kill_rows else "")
+        + (f", {sum(r['frames'] for r in e2e_rows):,} random frames" if e2e_rows else "")
+        + f"; law {', '.join(campaign.laws)}, scenario {', '.join(campaign.scenarios)} ({campaign.duration_s} s), "
+        f"{compute:.1f} s of compute.\n",
+        " ".join(_design_line(sc, law) for sc in campaign.scenarios[:1] for law in campaign.laws) + "\n",
+        "### Actuator, sensor and channel-node faults\n",
         "Offline (`hil.sim.run_closed_loop`, the rig's `ChannelHealthMonitor` on the DBC's feedback schedule, "
         "1 kHz): the latency counts ticks from the fault's start to the first failed channel; the confirmation is "
         "the monitor's own (`HealthSettings`: feedback timeout, or `implausible_count` checks on the check's "
         "feedback frames); a latency above it is the time the fault took to push the check over its threshold. "
         "Tracking error and force spread are over the fault's window. Feedback lost counts ticks on which a "
-        "channel's force or position did not reach the controller (offline there are no frames or logs to lose; "
-        "frame and log losses are measured with `hil fiu` and the kill/restart tier).\n",
-        fault_matrix(rows),
+        "channel's force or position did not reach the controller (offline there are no frames or logs to lose: "
+        "those are counted in the bus and node-kill tables below).\n",
+        fault_matrix(rows, run_here=run_here),
     ]
+    if bus_rows:
+        table, findings = bus_matrix(bus_rows)
+        lines += [
+            "### Bus faults (`hil fiu`, lockstep)\n",
+            "Each `[[bus_fault]]` of the campaign is one `hil fiu` fault on the frame path of a lockstep run in one "
+            "process (`hil.campaign.bus_runs`: controller and emulator on two in-process channels, the gateway "
+            "between them on the lockstep clock, so each case is reproducible to the frame). Detection is the "
+            "first tick, from the gateway's first action of the fault, at which the rig noticed it: a receiver "
+            "classified a frame as not `ok` (the check named), the controller's health monitor moved a channel out "
+            "of OK (suspect or failed), or the emulator went to fail-safe. Feedback crosses the gateway in one "
+            "tick (feedback of tick k+1 passes in its tick k: 1 is its earliest latency), commands in the tick "
+            "they are sent (0). The budget (issue 15): a lost, late or corrupted frame stream detected within 3 "
+            "ticks; a fault that passes E2E (a value masquerade) is a plausibility monitor's, within its "
+            "confirmation (as in the table above) + 1 tick across the gateway. Costs are from the fault's start "
+            "(0.2 s) to the end of the run. The rig packs the three channels into one frame per message, so a "
+            "frame fault hits every channel's feedback at once; the per-channel rows are the force masquerades. "
+            "Frames: delivered by the gateway - sent by the node (feedback / commands: a drop removes, a "
+            "duplicate or a flood adds); "
+            "delivered, not read = the frames the receiving node never classified (the fault-free run's 1 command "
+            "is the controller's goodbye `CmdMode`, sent after the emulator's last tick).\n",
+            table,
+        ]
+        if findings:
+            lines.append("Findings on the bus:\n\n" + "".join(f"* {f}\n" for f in findings))
+    if kill_rows:
+        lines += [
+            "### Node kills\n",
+            "`hil.campaign.node_kill`: both nodes on one in-process channel, their own tick bodies driven tick by "
+            "tick; a kill abandons a node between two ticks (no goodbye frame, no `finish`, its truth file as it "
+            "was: what the peer sees of a SIGKILL), at seeded ticks 50..400 apart, then a fresh node restarts "
+            "(fresh E2E counters). Latency: ticks from the last frame of the killed node to the peer's documented "
+            "state (docs/architecture.md: the emulator's fail-safe after `failsafe_ticks`, the controller's "
+            "feedback timeout after `timeout_ticks`, every channel commanded to damping). The vcan0 tier "
+            "(`tests/vcan/test_kill_restart.py`) kills real processes with SIGKILL. Truth rows: each emulator's "
+            "file, read back after its kill, against the ticks it ran (the period open at the kill has no row: it "
+            "is written when the next tick closes it).\n",
+            node_kill_table(kill_rows),
+        ]
+    if e2e_rows:
+        lines += [
+            "### E2E residual risk, measured\n",
+            "`hil.campaign.e2e_residual`: random 8-byte payloads under one protected identifier, "
+            f"{e2e_rows[0]['frames_per_tick']} before each tick, into the closed loop (both nodes' own ticks back "
+            "to back, the controller's health monitor with `auto_readmit`, so it keeps judging after a failure). "
+            "Expected: a random CRC byte is right 1 time in 256; a counter 15 is refused (Profile 1 counts 0..14), "
+            "and of the others 3 of 16 nibble values are 1..3 ahead of the receiver's last (accepted: ok, or "
+            "skipped), if the receiver is in step. It is not always: a CRC-valid random frame with a counter "
+            "too far ahead is refused as a wrong sequence and resets the receiver, and whichever CRC-valid frame "
+            "comes next is accepted whatever its counter (counted apart: while resynchronising). The CRC passes "
+            "are counted twice: by the rig's compiled kernels (a counter 15 added back) "
+            "and by the `autosar-e2e` library on the same payloads. Random feedback frames also carry random "
+            "fail-safe flags (FbForce's `FailSafe1..3`): the controller's status monitor fails a channel on "
+            "those at once.\n",
+            e2e_residual_table(e2e_rows),
+        ]
+        for r in e2e_rows:
+            if r["target"] == "FbForce":
+                lines.append(
+                    f"Of the {r['accepted']:,} random FbForce frames accepted, {r['accepted_with_fail_safe_flag']:,} "
+                    "carried a fail-safe flag set.\n"
+                )
     return "\n".join(lines)
 
 
