@@ -50,8 +50,10 @@ class ResidualRxPath(RxPath):
         self.by_status: dict[str, int] = {s.value: 0 for s in RX_STATUSES}
         self.accepted_values: list[tuple[str, list[float]]] = []
         self.accepted_on_resync = 0
-        """Random frames accepted while the receiver had no last counter (after a wrong sequence): any counter
-        passes then."""
+        """Random frames accepted while the receiver had no last counter (after a wrong sequence): any valid
+        counter passes then."""
+        self.valid_on_resync = 0
+        """Random frames with a right CRC and a valid counter (0..14) that came while the receiver resynchronised."""
 
     def take(self, msg: can.Message) -> RxFrame | None:
         entry = self._by_id.get(msg.arbitration_id)
@@ -63,6 +65,8 @@ class ResidualRxPath(RxPath):
             if frame is not None:
                 self.accepted_values.append((frame[0], [float(v) for v in frame[1]]))
                 self.accepted_on_resync += resync
+            if resync and RX_STATUSES[code].value not in ("bad_crc", "bad_length"):
+                self.valid_on_resync += 1
         return frame
 
     def drain(
@@ -215,8 +219,10 @@ def run_e2e_residual(
         "by_status": by_status,
         "accepted": accepted,
         "accepted_on_resync": rx.accepted_on_resync,
+        "valid_on_resync": rx.valid_on_resync,
         "expected_crc_pass": sent / 256,
-        "expected_accepted": sent / 256 * 3 / 16,
+        # in step, 3 of the 15 valid counters are 1..3 ahead of the receiver's last: about 1 in 5
+        "expected_accepted_in_step": (crc_pass_reference - int(counter_15) - rx.valid_on_resync) * 3 / 15,
         "accepted_with_fail_safe_flag": fail_safe_flags,
         "health_events": len(events),
         "channels_failed_by_reason": failed_by,

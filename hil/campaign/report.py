@@ -532,6 +532,7 @@ def bus_matrix(rows: Sequence[dict[str, Any]]) -> tuple[str, list[str]]:
             and spread > 5 * base_spread
             and not r["channels_failed"]
             and r["failsafe_tick"] is None
+            and not r["detected"].startswith("**no**")
         ):
             findings.append(
                 f"`{r['fault']}`: no channel failed, but the peak force spread reached {_kn(spread)} kN "
@@ -617,10 +618,13 @@ def e2e_residual_table(rows: Sequence[dict[str, Any]]) -> str:
         st = r["by_status"]
         n = r["frames"]
         crc = r["crc_pass_rig"]
+        valid = crc - r["crc_pass_counter_15"]
+        in_step = valid - r["valid_on_resync"]
+        accepted_in_step = r["accepted"] - r["accepted_on_resync"]
         failed = ", ".join(f"{k}: {v}" for k, v in sorted(r["channels_failed_by_reason"].items())) or "none"
         reaction = (
             f"channels failed {sum(r['channels_failed_by_reason'].values())} times ({failed}); "
-            f"{r['ticks_not_all_healthy']} of {r['ticks']} ticks with a channel not OK; "
+            f"{r['ticks_not_all_healthy']:,} of {r['ticks']:,} ticks with a channel not OK; "
             f"emulator fail-safe entries {r['emulator_failsafe_entries']}; "
             f"worst tracking error {r['worst_tracking_error_rad'] * 1e3:.2f} mrad"
         )
@@ -628,11 +632,11 @@ def e2e_residual_table(rows: Sequence[dict[str, Any]]) -> str:
             [
                 f"{r['target']} into the {r['receiver']}",
                 f"{n:,}",
-                f"{crc:,} (library: {r['crc_pass_reference']:,}; of them counter 15: {r['crc_pass_counter_15']})",
-                f"{n / 256:,.0f}",
-                f"{r['accepted']:,} (ok {st.get('ok', 0)}, skipped {st.get('skipped', 0)}; "
-                f"{r.get('accepted_on_resync', 0)} while resynchronising)",
-                f"{crc * 3 / 16:,.0f}",
+                f"{crc:,} (autosar-e2e: {r['crc_pass_reference']:,}); expected {n / 256:,.0f}",
+                f"{r['crc_pass_counter_15']} (expected {crc / 16:.0f})",
+                f"{accepted_in_step:,} of {in_step:,} (expected {in_step * 3 / 15:,.0f})",
+                f"{r['accepted_on_resync']:,} of {r['valid_on_resync']:,}",
+                f"{r['accepted']:,} (ok {st.get('ok', 0)}, skipped {st.get('skipped', 0)})",
                 f"repeated {st.get('repeated', 0)}, wrong sequence {st.get('wrong_sequence', 0)}",
                 ", ".join(f"{k} {v}" for k, v in r["genuine_rejected"].items()) or "0",
                 reaction,
@@ -642,11 +646,12 @@ def e2e_residual_table(rows: Sequence[dict[str, Any]]) -> str:
         [
             "flood",
             "random frames",
-            "passed the CRC (rig)",
-            "expected (1/256)",
-            "accepted as valid values",
-            "expected (3/16 of CRC passes)",
-            "passed the CRC, refused by the counter",
+            "CRC right (1/256)",
+            "of them counter 15, refused (1/16)",
+            "accepted, receiver in step (3/15 of the valid counters)",
+            "accepted while resynchronising (all)",
+            "accepted in all (values used)",
+            "CRC right, refused by the counter",
             "genuine frames refused after them",
             "what the rig did",
         ],
@@ -771,8 +776,8 @@ def fault_matrix_section(out_dir: str | Path, how: str = "") -> str:
             f"{e2e_rows[0]['frames_per_tick']} before each tick, into the closed loop (both nodes' own ticks back "
             "to back, the controller's health monitor with `auto_readmit`, so it keeps judging after a failure). "
             "Expected: a random CRC byte is right 1 time in 256; a counter 15 is refused (Profile 1 counts 0..14), "
-            "and of the others 3 of 16 nibble values are 1..3 ahead of the receiver's last (accepted: ok, or "
-            "skipped), if the receiver is in step. It is not always: a CRC-valid random frame with a counter "
+            "and of the 15 valid counters 3 are 1..3 ahead of the receiver's last (accepted: ok, or skipped): "
+            "1 in 5, if the receiver is in step. It is not always: a CRC-valid random frame with a counter "
             "too far ahead is refused as a wrong sequence and resets the receiver, and whichever CRC-valid frame "
             "comes next is accepted whatever its counter (counted apart: while resynchronising). The CRC passes "
             "are counted twice: by the rig's compiled kernels (a counter 15 added back) "
@@ -781,11 +786,29 @@ def fault_matrix_section(out_dir: str | Path, how: str = "") -> str:
             "those at once.\n",
             e2e_residual_table(e2e_rows),
         ]
+        base = next((r for r in bus_rows if r["kind"] == "none"), None)
+        base_text = (
+            f" (fault-free lockstep run: {_mrad(base['tracking_max_rad'])} mrad)"
+            if base is not None and base["tracking_max_rad"] is not None
+            else ""
+        )
         for r in e2e_rows:
-            if r["target"] == "FbForce":
+            failures = sum(r["channels_failed_by_reason"].values())
+            reasons = ", ".join(f"'{k}': {v}" for k, v in sorted(r["channels_failed_by_reason"].items()))
+            if r["receiver"] == "controller":
                 lines.append(
-                    f"Of the {r['accepted']:,} random FbForce frames accepted, {r['accepted_with_fail_safe_flag']:,} "
-                    "carried a fail-safe flag set.\n"
+                    f"Of the {r['accepted']:,} random {r['target']} frames the controller accepted, "
+                    f"{r['accepted_with_fail_safe_flag']:,} carried at least one fail-safe flag; its channels failed "
+                    f"{failures:,} times over the flood ({reasons or 'none'}); worst tracking error "
+                    f"{r['worst_tracking_error_rad'] * 1e3:.2f} mrad{base_text}.\n"
+                )
+            else:
+                lines.append(
+                    f"Finding: the emulator judges commands by E2E only. It took the {r['accepted']:,} random "
+                    f"{r['target']} frames it accepted as valid commands, and nothing on either node flagged them "
+                    f"({failures} channel failures, {r['emulator_failsafe_entries']} fail-safe entries); the "
+                    f"rudder's worst tracking error over the flood was {r['worst_tracking_error_rad'] * 1e3:.2f} "
+                    f"mrad{base_text}.\n"
                 )
     return "\n".join(lines)
 
