@@ -396,7 +396,8 @@ WIRE_RESULTS = "wire_rows.json"
 @dataclass(frozen=True)
 class WireTask:
     """One run on the wire: ``kind`` is ``bus`` (one bus fault case, or the fault-free lockstep run), ``kill``
-    (every node kill of the campaign) or ``e2e`` (one direction of the E2E residual flood)."""
+    (every node kill of the campaign), ``kill-process`` (a real ``hil run`` SIGKILLed) or ``e2e`` (one direction
+    of the E2E residual flood)."""
 
     key: str
     kind: str
@@ -431,6 +432,8 @@ def wire_tasks(campaign: Campaign) -> list[WireTask]:
                             frames_per_tick=campaign.e2e_residual_frames_per_tick,
                         )
                     )
+            if campaign.process_kill and scenario == campaign.scenarios[0] and law == campaign.laws[0]:
+                tasks.append(WireTask("kill-process/hil-run", "kill-process", scenario, law, duration))
             if campaign.node_kill_victims:
                 tasks.append(
                     WireTask(
@@ -464,6 +467,13 @@ def run_wire_task(task: WireTask) -> dict[str, Any]:
         from hil.campaign.node_kill import run_node_kills
 
         rows = run_node_kills(task.victims, task.kills, scenario_ref=task.scenario, law=task.law)
+    elif task.kind == "kill-process":
+        import tempfile
+
+        from hil.campaign.node_kill import run_process_kill
+
+        with tempfile.TemporaryDirectory(prefix="hil-process-kill-") as tmp:
+            rows = [run_process_kill(Path(tmp))]
     elif task.kind == "e2e":
         from hil.campaign.e2e_residual import run_e2e_residual
 

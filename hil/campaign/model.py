@@ -45,6 +45,7 @@ Layout (SI units, the unit is in the key name)::
     [node_kill]                          # node kills (hil.campaign.node_kill)
     victims = ["controller", "emulator"]
     kills = 5                            # per victim, at seeded ticks
+    process_kill = true                  # also SIGKILL a real `hil run` and read its logs back
 
     [e2e_residual]                       # the E2E profile's residual risk, measured (hil.campaign.e2e_residual)
     frames = 1000000                     # random payloads on a feedback ID, and as many on a command ID
@@ -213,6 +214,8 @@ class Campaign:
     node_kill_victims: tuple[str, ...] = ()
     node_kills: int = 0
     """Kills per victim (``[node_kill]``)."""
+    process_kill: bool = False
+    """Also SIGKILL a real ``hil run`` process and read its logs back (``[node_kill] process_kill``)."""
     e2e_residual_frames: int = 0
     """Random frames per direction of the E2E residual flood (``[e2e_residual]``; 0: none)."""
     e2e_residual_frames_per_tick: int = 48
@@ -509,7 +512,7 @@ def parse_campaign(text: str, *, source: str = "<string>", base_dir: Path | None
     faults = _faults(r, data.get("fault"))
     criteria = _criteria(r, data.get("criteria"))
     bus_faults = _bus_faults(r, data.get("bus_fault"))
-    victims, kills = _node_kill(r, data.get("node_kill"))
+    victims, kills, process_kill = _node_kill(r, data.get("node_kill"))
     residual_frames, residual_per_tick = _e2e_residual(r, data.get("e2e_residual"))
     return Campaign(
         name=name,
@@ -529,6 +532,7 @@ def parse_campaign(text: str, *, source: str = "<string>", base_dir: Path | None
         bus_faults=bus_faults,
         node_kill_victims=victims,
         node_kills=kills,
+        process_kill=process_kill,
         e2e_residual_frames=residual_frames,
         e2e_residual_frames_per_tick=residual_per_tick,
     )
@@ -561,16 +565,19 @@ def _bus_faults(r: _Reader, data: Any) -> tuple[Any, ...]:
 NODE_KILL_VICTIMS: tuple[str, ...] = ("controller", "emulator")
 
 
-def _node_kill(r: _Reader, data: Any) -> tuple[tuple[str, ...], int]:
+def _node_kill(r: _Reader, data: Any) -> tuple[tuple[str, ...], int, bool]:
     if data is None:
-        return (), 0
+        return (), 0, False
     table = r.table("node_kill", data)
-    r.finish("node_kill", table, {"victims", "kills"})
+    r.finish("node_kill", table, {"victims", "kills", "process_kill"})
+    process_kill = table.get("process_kill", False)
+    if not isinstance(process_kill, bool):
+        raise r.error("node_kill.process_kill", f"must be true or false, got {process_kill!r}")
     victims = r.string_list("node_kill.victims", table.get("victims", list(NODE_KILL_VICTIMS)))
     for i, v in enumerate(victims):
         if v not in NODE_KILL_VICTIMS:
             raise r.error(f"node_kill.victims[{i + 1}]", f"must be one of {', '.join(NODE_KILL_VICTIMS)}, got {v!r}")
-    return victims, r.integer("node_kill.kills", table.get("kills", 5), minimum=1)
+    return victims, r.integer("node_kill.kills", table.get("kills", 5), minimum=1), process_kill
 
 
 def _e2e_residual(r: _Reader, data: Any) -> tuple[int, int]:

@@ -18,6 +18,7 @@ each emulator wrote against the ticks it ran.
 from __future__ import annotations
 
 import csv
+import itertools
 import tempfile
 import time
 import uuid
@@ -260,4 +261,82 @@ def _kill_emulator(rig: _Rig, seen: dict[str, list[int]]) -> None:
     seen["refused"].append(_rejected(ctrl) - before)
 
 
-__all__ = ["NodeKillError", "run_node_kills"]
+def run_process_kill(work_dir: Path, *, rows_before_kill: int = 500, start_timeout_s: float = 180.0) -> dict[str, Any]:
+    """SIGKILL a real ``hil run`` (both nodes in one process, telemetry to ``.rrd`` files) once its truth CSV
+    has ``rows_before_kill`` rows; what its logs hold afterwards.
+
+    Both nodes die at once, so no peer reacts: this row measures what a SIGKILL costs the logs (the truth
+    CSV, written row by row, and the two recordings, drained by their telemetry workers once the parent
+    is gone), against the rows the truth file had when the signal was sent.
+
+    Raises
+    ------
+    NodeKillError
+        ``hil run`` ended or did not get going before the kill.
+    """
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    import psutil
+
+    from hil.telemetry import load_recording
+
+    run_dir = work_dir / "run"
+    truth_path = run_dir / "truth.csv"
+    command = [sys.executable, "-m", "hil", "run", "--transport", "virtual", "--viewer", "no"]
+    proc = subprocess.Popen(
+        [*command, "--duration", "120", "--run-dir", str(run_dir)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        cwd=work_dir,
+    )
+    workers: list[Any] = []
+    try:
+        deadline = time.monotonic() + start_timeout_s
+        while not (truth_path.exists() and len(truth_path.read_bytes().splitlines()) > rows_before_kill):
+            if proc.poll() is not None:
+                raise NodeKillError(f"hil run ended before the kill: {proc.communicate()[0][-2000:]}")
+            if time.monotonic() > deadline:
+                raise NodeKillError(f"hil run wrote no {rows_before_kill} truth rows within {start_timeout_s:g} s")
+            time.sleep(0.05)
+        workers = [p for p in psutil.Process(proc.pid).children() if "hil.telemetry.worker" in " ".join(p.cmdline())]
+        rows_at_kill = len(truth_path.read_bytes().splitlines()) - 1
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    psutil.wait_procs(workers, timeout=60)  # they see the parent gone, drain and flush on their own
+    rows_after = _truth_rows(truth_path)
+    with open(truth_path, newline="") as f:
+        ticks = [int(float(r["tick"])) for r in csv.DictReader(f) if r.get("tick")]
+    recordings: dict[str, int | None] = {}
+    unreadable: dict[str, str] = {}
+    for name, source in (("controller.rrd", "controller"), ("plant.rrd", "plant")):
+        try:
+            rec = load_recording(run_dir / name)
+        except (OSError, ValueError) as exc:  # unreadable: that is the finding
+            recordings[name] = None
+            unreadable[name] = str(exc)
+            continue
+        series = [s.ticks for path, s in rec.scalars.items() if path.endswith(f"/{source}")]
+        recordings[name] = max(int(t.max()) for t in series) if series else None
+    return {
+        "victim": "hil run (both nodes, one process): SIGKILL",
+        "returncode": proc.returncode,
+        "truth_rows_at_kill": rows_at_kill,
+        "truth_rows_readable": rows_after,
+        "truth_last_tick": ticks[-1] if ticks else None,
+        "truth_ticks_increasing": all(b > a for a, b in itertools.pairwise(ticks)),
+        # the realtime loop on a loaded host skips ticks (overruns): those have no row
+        "truth_tick_gaps": sum(1 for a, b in itertools.pairwise(ticks) if b > a + 1),
+        "recordings_last_tick": recordings,
+        "recordings_unreadable": unreadable,
+    }
+
+
+__all__ = ["NodeKillError", "run_node_kills", "run_process_kill"]

@@ -705,6 +705,7 @@ def fault_matrix_section(out_dir: str | Path, how: str = "") -> str:
     wire = read_wire_results(out)
     bus_rows = [row for k, v in sorted(wire.items()) if v["kind"] == "bus" for row in v["rows"]]
     kill_rows = [row for k, v in sorted(wire.items()) if v["kind"] == "kill" for row in v["rows"]]
+    process_rows = [row for k, v in sorted(wire.items()) if v["kind"] == "kill-process" for row in v["rows"]]
     e2e_rows = [row for k, v in sorted(wire.items()) if v["kind"] == "e2e" for row in v["rows"]]
     workers = sorted({r["worker"] for r in rows} | {v["worker"] for v in wire.values()})
     compute = sum(r["wall_s"] for r in rows) + sum(v["wall_s"] for v in wire.values())
@@ -769,6 +770,21 @@ def fault_matrix_section(out_dir: str | Path, how: str = "") -> str:
             "is written when the next tick closes it).\n",
             node_kill_table(kill_rows),
         ]
+        for p in process_rows:
+            rec = p["recordings_last_tick"]
+            lines.append(
+                f"A real process: `hil run` (both nodes in one process, realtime, telemetry to `.rrd` files) "
+                f"SIGKILLed once its truth CSV had {p['truth_rows_at_kill']} rows (exit {p['returncode']}). "
+                f"Read back afterwards: the truth CSV {p['truth_rows_readable']} complete rows to tick "
+                f"{p['truth_last_tick']}, ticks "
+                + ("increasing" if p["truth_ticks_increasing"] else "**not increasing**")
+                + f" ({p['truth_tick_gaps']} gaps: ticks the realtime loop skipped on this loaded host have no row); "
+                + ", ".join(
+                    f"`{name}` readable to tick {tick}" if tick is not None else f"`{name}` **unreadable**"
+                    for name, tick in rec.items()
+                )
+                + ". Both nodes die together, so no peer reacts: the reaction times are the in-process kills above.\n"
+            )
     if e2e_rows:
         lines += [
             "### E2E residual risk, measured\n",
