@@ -22,7 +22,7 @@ import itertools
 import tempfile
 import threading
 import uuid
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -30,18 +30,13 @@ from typing import Any
 import can
 import numpy as np
 
-from hil.fiu.faults import BusFault, Wire
+from hil.campaign.bus_cases import DETECTION_BUDGET_TICKS, BusCase, read_bus_case
 from hil.fiu.gateway import BusGateway, FaultEventLog, GatewaySummary
 from hil.fiu.injector import FaultInjector
-from hil.fiu.plan import FaultFileError, FaultPlan
-from hil.fiu.plan import _read_fault as _read_fiu_fault
-from hil.fiu.plan import _Table as _FiuTable
+from hil.fiu.plan import FaultPlan
 from hil.rig.frames import RxFrame, RxPath
 from hil.runtime.health import HealthSettings, HealthState
 from hil.wire.kernels import OK, RX_STATUSES
-
-DETECTION_BUDGET_TICKS = 3
-"""Issue 15's budget: a lost, late or corrupted frame stream detected within 3 ticks at 1 kHz."""
 
 _channels = itertools.count()
 
@@ -60,7 +55,7 @@ _CHECK_OF_STATUS: dict[str, str] = {
 
 def _plausibility_confirmations() -> tuple[tuple[str, str, int], ...]:
     """``(reason prefix, monitor name, confirmation ticks)`` of the health monitor's plausibility checks."""
-    from hil.campaign.report import _MONITORS, confirmation_ticks
+    from hil.campaign.monitors import _MONITORS, confirmation_ticks
 
     return tuple(
         (prefix, name, confirmation_ticks(group, status=name.startswith("actuator status")))
@@ -113,59 +108,6 @@ class RecordingRxPath(RxPath):
         return read
 
 
-@dataclass(frozen=True)
-class BusCase:
-    """One bus fault case of a campaign: a name and the ``hil fiu`` fault(s) it applies.
-
-    Attributes
-    ----------
-    name : str
-    faults : tuple of BusFault
-        Read by the fault files' reader (:mod:`hil.fiu.plan`), times in s of the lockstep clock.
-    target : str
-        The messages it acts on, for the table (``FbForce``, ``CmdCurrent``...).
-    kind : str
-        The first fault's kind.
-    seed : int
-        Seed of the faults' random draws.
-    """
-
-    name: str
-    faults: tuple[BusFault, ...]
-    target: str
-    kind: str
-    seed: int = 0
-
-    @property
-    def start_s(self) -> float:
-        return min(f.start_s for f in self.faults)
-
-
-def read_bus_case(source: str, key: str, table: Mapping[str, Any], wire: Wire | None = None) -> BusCase:
-    """A campaign's ``[[bus_fault]]`` table: ``name``, optional ``seed``, then one fiu fault's keys.
-
-    Raises
-    ------
-    FaultFileError
-        A key the fault files' reader refuses (names the source and the key).
-    """
-    data = dict(table)
-    name = data.pop("name", None)
-    if not isinstance(name, str) or not name or "@" in name:
-        raise FaultFileError(source, f"{key}.name", f"is required: a name without '@', got {name!r}")
-    seed = data.pop("seed", 0)
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise FaultFileError(source, f"{key}.seed", f"must be an integer >= 0, got {seed!r}")
-    wire = wire or Wire()
-    fault = _read_fiu_fault(_FiuTable(source, key, data), wire)
-    if fault.kind == "flood":
-        target = f"id 0x{getattr(fault, 'flood_id', 0):X} onto {'/'.join(s.value for s in getattr(fault, 'sides', ()))}"
-    else:
-        names = sorted(wire.by_id[i].name if i in wire.by_id else f"0x{i:X}" for i in fault.targets)
-        target = ", ".join(names)
-    return BusCase(name, (fault,), target, fault.kind, seed)
-
-
 @dataclass
 class LockstepRun:
     """What one lockstep run with bus faults left: both nodes, the gateway's events and counts, the truth."""
@@ -204,7 +146,7 @@ def run_lockstep_faulted(
 ) -> LockstepRun:
     """Run the controller, the emulator and the gateway (lockstep clock, ``plan``'s faults) in one process.
 
-    The law is designed as the campaign designs it (:func:`hil.campaign.execute._setup`: the scenario's
+    The law is designed as the campaign designs it (:func:`hil.campaign.setup.rig_setup`: the scenario's
     parameters and settings, the rig's command latency), and the emulator applies each command at that
     latency (``command_latency_substeps``), as ``hil sim`` and the scenario rows do.
 
@@ -223,7 +165,7 @@ def run_lockstep_faulted(
     """
     import time
 
-    from hil.campaign.execute import _setup
+    from hil.campaign.setup import rig_setup as _setup
     from hil.control.registry import make_law
     from hil.runtime.controller_node import ControllerConfig, ControllerNode
     from hil.wire.loopback import LoopbackBus
@@ -342,7 +284,7 @@ def bus_row(case: BusCase | None, run: LockstepRun, *, start_s: float) -> dict[s
     fail-safe. The latency counts ticks from that first action (a frame crosses in one tick: feedback of
     tick k+1 passes the gateway in its tick k). Costs are over ``start_s`` to the end of the run.
     """
-    from hil.campaign.report import _monitor
+    from hil.campaign.monitors import _monitor
 
     period = run.period_s
     events = run.events

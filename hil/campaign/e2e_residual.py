@@ -115,7 +115,7 @@ def run_e2e_residual(
         classification of the flood), ``accepted``, the expected counts, and what the nodes did
         (health events by reason and state, fail-safe entries, worst tracking error).
     """
-    from hil.campaign.execute import _setup
+    from hil.campaign.setup import rig_setup as _setup
     from hil.control.registry import make_law
     from hil.rig.node import warm_up_kernels
     from hil.runtime.controller_node import ControllerConfig, ControllerNode

@@ -12,7 +12,6 @@ retried batch neither loses nor duplicates a row.
 
 from __future__ import annotations
 
-import dataclasses
 import importlib
 import math
 import sys
@@ -20,7 +19,6 @@ import time
 import uuid
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from functools import lru_cache
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -28,6 +26,7 @@ from hil.analysis.montecarlo import rig_stable, run_batch
 from hil.campaign.model import HEALTH_METRIC_NAMES, METRIC_NAMES, RESULT_METRIC_NAMES, Campaign, CampaignError
 from hil.campaign.plan import BatchSpec, Plan, RunSpec, build_plan
 from hil.campaign.results import ResultsWriter, fault_parameter_columns, parameter_columns
+from hil.campaign.setup import RigSetup, rig_setup
 from hil.metrics import compute_metrics
 
 LOOPBACK = "127.0.0.1"
@@ -36,31 +35,9 @@ LOOPBACK = "127.0.0.1"
 # --------------------------------------------------------------------------- one batch
 
 
-@dataclass(frozen=True)
-class _Setup:
-    scenario: Any  # hil.scenario.Scenario, duration as the campaign runs it
-    sim: Any  # hil.sim.SimSetup
-    design: Any  # ControllerDesign, or None when refused
-    refused: str | None
-
-
-@lru_cache(maxsize=64)
-def _setup(scenario_ref: str, law: str, duration_s: float | None) -> _Setup:
-    """Scenario, resolved setup and checked design of one (scenario, law): once per worker process."""
-    from hil.control.design import DesignError
-    from hil.control.registry import design_law, settings_for_law
-    from hil.scenario import load_scenario
-    from hil.sim import resolve_scenario
-
-    sc = load_scenario(scenario_ref)
-    if duration_s is not None:
-        sc = dataclasses.replace(sc, duration_s=duration_s)
-    sim = resolve_scenario(sc)
-    try:
-        design = design_law(law, sim.params, sim.control_period_s, settings_for_law(law, sim.law_settings)).design
-    except DesignError as exc:
-        return _Setup(sc, sim, None, f"design refused: {exc}")
-    return _Setup(sc, sim, design, None)
+# The (scenario, law) set-up is hil.campaign.setup's: the runs on the wire share it.
+_Setup = RigSetup
+_setup = rig_setup
 
 
 def fault_set(scenario: Any, run: RunSpec) -> Any:

@@ -544,7 +544,7 @@ def _bus_faults(r: _Reader, data: Any) -> tuple[Any, ...]:
         return ()
     if not isinstance(data, list) or not all(isinstance(t, dict) for t in data):
         raise r.error("bus_fault", "must be an array of tables ([[bus_fault]])")
-    from hil.campaign.bus_runs import read_bus_case
+    from hil.campaign.bus_cases import read_bus_case
     from hil.fiu.faults import Wire
     from hil.fiu.plan import FaultFileError
 

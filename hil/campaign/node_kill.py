@@ -55,7 +55,7 @@ class _Rig:
     dead: list[Any] = field(default_factory=list)
 
     def __post_init__(self) -> None:
-        from hil.campaign.execute import _setup
+        from hil.campaign.setup import rig_setup as _setup
 
         s = _setup(self.scenario_ref, self.law, None)
         if s.design is None:

@@ -20,6 +20,7 @@ import numpy as np
 
 from hil.analysis.tables import markdown_table
 from hil.campaign.model import CampaignError
+from hil.campaign.monitors import _monitor
 from hil.campaign.results import load_results_campaign, read_rows
 
 REPORT = "report.md"
@@ -319,18 +320,6 @@ NOT_RUN: tuple[tuple[str, str, str], ...] = (
 """Fault classes the matrix names when a campaign does not run them: ``(class, faults, where they are measured)``;
 left out of the table of a campaign that runs them (``[[bus_fault]]``, ``[node_kill]``)."""
 
-# The monitor behind each reason of hil.runtime.health, with the check's feedback group (its rate sets the
-# confirmation time: implausible_count checks, each on a fresh frame of that group).
-_MONITORS: tuple[tuple[str, str, str], ...] = (
-    ("no valid feedback", "feedback timeout", ""),
-    ("implausible: position/angle/force disagree", "kinematic vote x = r theta + F/K", "position"),
-    ("implausible: force and pressure disagree", "load path F = A P", "pressure"),
-    ("implausible: spool does not follow the current", "servo valve: spool within k i", "spool"),
-    ("actuator reports low supply pressure", "actuator status: supply low", "spool"),
-    ("actuator reports fail-safe", "actuator status: fail-safe", "force"),
-    ("actuator stays in fail-safe", "actuator status: fail-safe", "force"),
-)
-
 
 def fault_class(kind: str) -> str:
     """The matrix's class of a fault kind: actuator, sensor, node, bus, or baseline (``none``)."""
@@ -339,29 +328,6 @@ def fault_class(kind: str) -> str:
     if kind in BUS_FAULT_KINDS:
         return "bus"
     return "sensor" if kind.startswith("sensor_") else FAULT_CLASSES.get(kind, "other")
-
-
-def confirmation_ticks(monitor_group: str, *, status: bool = False, control_period_s: float = 1e-3) -> int:
-    """Ticks a monitor needs to confirm a fault once its check fails on every frame: the feedback timeout's
-    ``timeout_ticks`` (no group), one frame of the group for a status flag, else ``implausible_count`` frames of
-    the check's feedback group (periods from the DBC schedule)."""
-    from hil.runtime.health import HealthSettings
-    from hil.wire.schedule import feedback_period_ticks
-
-    s = HealthSettings()
-    if not monitor_group:
-        return s.timeout_ticks
-    period = feedback_period_ticks(control_period_s)[monitor_group]
-    return period if status else s.implausible_count * period
-
-
-def _monitor(reason: str) -> tuple[str, int | None]:
-    """(monitor name, confirmation ticks) of a ``"channel N: <health event reason>"``."""
-    text = reason.partition(": ")[2]
-    for prefix, name, group in _MONITORS:
-        if text.startswith(prefix):
-            return name, confirmation_ticks(group, status=name.startswith("actuator status"))
-    return text or "-", None
 
 
 def _channel_of(row: dict[str, Any]) -> str:
@@ -493,7 +459,7 @@ def bus_matrix(rows: Sequence[dict[str, Any]]) -> tuple[str, list[str]]:
     """The bus rows of the fault matrix (rows of :func:`hil.campaign.bus_runs.bus_row`, the fault-free one
     first): Markdown table and the findings (undetected faults, detections outside the 3-tick budget,
     faults only counted)."""
-    from hil.campaign.bus_runs import DETECTION_BUDGET_TICKS
+    from hil.campaign.bus_cases import DETECTION_BUDGET_TICKS
 
     body: list[list[Any]] = []
     findings: list[str] = []
@@ -661,9 +627,9 @@ def e2e_residual_table(rows: Sequence[dict[str, Any]]) -> str:
 
 def _design_line(scenario: str, law: str) -> str:
     """Law, gains, prefilter and command latency the campaign designed (the same design for every row)."""
-    from hil.campaign.execute import _setup
+    from hil.campaign.setup import rig_setup
 
-    s = _setup(scenario, law, None)
+    s = rig_setup(scenario, law, None)
     if s.design is None:
         return f"Law `{law}`: design refused ({s.refused})."
     st = s.design.settings
