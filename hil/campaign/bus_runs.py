@@ -11,7 +11,7 @@ bus rows reproducible.
 Each node reads through a :class:`RecordingRxPath`: its own receive path, whose classification
 is unchanged, noting the tick of every frame it did not take as ``ok``. With the controller's
 health events and the emulator's truth file (its fail-safe columns) that is what a bus row needs:
-which check saw the fault first, how many ticks after the gateway's first action, and what the
+which check saw the fault first, how many ticks after the fault's start, and what the
 rig did about it (:func:`bus_row`).
 """
 
@@ -278,11 +278,11 @@ def _first(values: Sequence[tuple[int, str, str]]) -> tuple[int, str, str] | Non
 def bus_row(case: BusCase | None, run: LockstepRun, *, start_s: float) -> dict[str, Any]:
     """The fault matrix row of one lockstep run (``case`` None: the fault-free run, measured from ``start_s``).
 
-    Detection is the first tick, at or after the gateway's first action of the fault, at which the rig
-    noticed it: a receiver counted a frame as not ``ok`` (which check: :data:`_CHECK_OF_STATUS`), the
+    Detection is the first tick, from the fault's start (or its first logged action, when that is earlier),
+    at which the rig noticed it: a receiver counted a frame as not ``ok`` (which check: :data:`_CHECK_OF_STATUS`), the
     controller's health monitor moved a channel out of OK (its reason), or the emulator went to
-    fail-safe. The latency counts ticks from that first action (a frame crosses in one tick: feedback of
-    tick k+1 passes the gateway in its tick k). Costs are over ``start_s`` to the end of the run.
+    fail-safe. The latency counts ticks from there (a frame crosses in one tick: feedback of tick k+1
+    passes the gateway in its tick k). Costs are over ``start_s`` to the end of the run.
     """
     from hil.campaign.monitors import _monitor
 
@@ -290,9 +290,11 @@ def bus_row(case: BusCase | None, run: LockstepRun, *, start_s: float) -> dict[s
     events = run.events
     first_event = min((e["tick"] for e in events), default=None)
     start_tick = round(start_s / period)
-    since = first_event if first_event is not None else start_tick
+    # A fault touches its first frame at its start; some log that later (a reorder logs the overtaking frame,
+    # not the hold): what the rig noticed counts from the earlier of the two.
+    since = start_tick if first_event is None else min(first_event, start_tick)
     ctrl, emu = run.controller, run.emulator
-    # (tick, monitor, what it did) of everything the rig noticed from the fault's first action on
+    # (tick, monitor, what it did) of everything the rig noticed from the fault's start on
     noticed: list[tuple[int, str, str]] = []
     rejected = {"controller": 0, "emulator": 0}
     lost_counted = {"controller": 0, "emulator": 0}
@@ -322,7 +324,7 @@ def bus_row(case: BusCase | None, run: LockstepRun, *, start_s: float) -> dict[s
             noticed.append((failsafe_tick, "emulator: command timeout (fail-safe)", "failsafe"))
     failed = [e for e in health if e.new is HealthState.FAILED]
     first = _first(noticed) if case is not None else None
-    latency = None if first is None or first_event is None else first[0] - first_event
+    latency = None if first is None or first_event is None else first[0] - since
     # A plausibility monitor has its own documented confirmation (checks on its feedback group's frames); the
     # frame-stream budget is issue 15's. Both + 1 for feedback: the frame's tick across the gateway.
     budget = DETECTION_BUDGET_TICKS

@@ -483,7 +483,7 @@ def bus_matrix(rows: Sequence[dict[str, Any]]) -> tuple[str, list[str]]:
         else:
             budget = f"**MISS** ({limit})"
             findings.append(
-                f"`{r['fault']}`: first seen {latency} ticks after the fault's first action, by {r['monitor']} "
+                f"`{r['fault']}`: first seen {latency} ticks after the fault's start, by {r['monitor']} "
                 f"(budget {limit})."
             )
         if "run ended early" in r["action"]:
@@ -705,7 +705,8 @@ def fault_matrix_section(out_dir: str | Path, how: str = "") -> str:
             "Each `[[bus_fault]]` of the campaign is one `hil fiu` fault on the frame path of a lockstep run in one "
             "process (`hil.campaign.bus_runs`: controller and emulator on two in-process channels, the gateway "
             "between them on the lockstep clock, so each case is reproducible to the frame). Detection is the "
-            "first tick, from the gateway's first action of the fault, at which the rig noticed it: a receiver "
+            "first tick, from the fault's start (a reorder logs its first action a tick later, when a "
+            "frame overtakes the one it holds), at which the rig noticed it: a receiver "
             "classified a frame as not `ok` (the check named), the controller's health monitor moved a channel out "
             "of OK (suspect or failed), or the emulator went to fail-safe. Feedback crosses the gateway in one "
             "tick (feedback of tick k+1 passes in its tick k: 1 is its earliest latency), commands in the tick "
