@@ -766,7 +766,9 @@ def fault_matrix_section(out_dir: str | Path, how: str = "") -> str:
             "are counted twice: by the rig's compiled kernels (a counter 15 added back) "
             "and by the `autosar-e2e` library on the same payloads. Random feedback frames also carry random "
             "fail-safe flags (FbForce's `FailSafe1..3`): the controller's status monitor fails a channel on "
-            "those at once.\n",
+            "those at once. The payloads are seeded, so the frame counts repeat to the frame; the nodes' ticks "
+            "stamp frames with the wall clock (the emulator applies a command from its receive time), so the "
+            "failures and the tracking error vary by a few per cent between runs.\n",
             e2e_residual_table(e2e_rows),
         ]
         base = next((r for r in bus_rows if r["kind"] == "none"), None)
