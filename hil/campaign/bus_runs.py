@@ -36,6 +36,7 @@ from hil.fiu.injector import FaultInjector
 from hil.fiu.plan import FaultPlan
 from hil.rig.frames import RxFrame, RxPath
 from hil.runtime.health import HealthSettings, HealthState
+from hil.wire.buslog import BusLogger
 from hil.wire.kernels import OK, RX_STATUSES
 
 _channels = itertools.count()
@@ -135,6 +136,12 @@ def _read_truth(path: Path) -> tuple[dict[str, np.ndarray], int]:
     return {k: np.array([float(r[k]) for r in complete]) for k in complete[0]}, len(rows)
 
 
+def _frames_in_log(path: Path) -> int:
+    """Frames a bus log file reads back (python-can's reader of its format)."""
+    with can.LogReader(path) as reader:
+        return sum(1 for _ in reader)
+
+
 def run_lockstep_faulted(
     plan: FaultPlan,
     *,
@@ -226,6 +233,10 @@ def run_lockstep_faulted(
             ),
             log=lambda line: None,
         )
+        # each node logs every frame it sends and reads (candump text, as `--log` writes it), read back below
+        logs = {"controller": BusLogger(work_dir / "controller.log"), "emulator": BusLogger(work_dir / "emulator.log")}
+        controller.log_bus(logs["controller"])
+        emulator.log_bus(logs["emulator"])
         ctrl_rx = RecordingRxPath(controller.codec, lambda: int(controller.summary.timing.ticks))
         emu_rx = RecordingRxPath(emulator.codec, lambda: int(emulator.summary.timing.ticks))
         controller.rx, emulator.rx = ctrl_rx, emu_rx
@@ -246,7 +257,9 @@ def run_lockstep_faulted(
                 gateway.log.close()
             for bus in (ctrl_bus, gw_ctrl, emu_bus, gw_emu):
                 bus.shutdown()
+            log_stats = {name: log.close() for name, log in logs.items()}
         wall_s = time.perf_counter() - started
+        logged = {name: _frames_in_log(stats.path) for name, stats in log_stats.items()}
         if not summaries:
             raise RuntimeError(f"the gateway of {plan.source} did not finish within 10 s of the run's end")
         import json
@@ -265,6 +278,10 @@ def run_lockstep_faulted(
             period_s,
             s.sim.reference,
             wall_s,
+            extra={
+                "logged": logged,
+                "log_dropped": {name: stats.dropped for name, stats in log_stats.items()},
+            },
         )
     finally:
         if tmp is not None:
@@ -406,6 +423,9 @@ def bus_row(case: BusCase | None, run: LockstepRun, *, start_s: float) -> dict[s
         "frames_sent": {"feedback": sent_fb, "commands": sent_cmd},
         "frames_delivered": {"feedback": delivered_fb, "commands": delivered_cmd},
         "frames_read": {"feedback": read_fb, "commands": read_cmd},
+        # what each node's bus log holds, read back, against what it sent and read
+        "logged": run.extra.get("logged", {}),
+        "log_expected": {"controller": sent_cmd + read_fb, "emulator": sent_fb + read_cmd},
         "controller_frames": {k.value: int(v) for k, v in ctrl.codec.counts.items() if v},
         "emulator_frames": {k.value: int(v) for k, v in emu.codec.counts.items() if v},
         "stop_reason": ctrl.summary.stop_reason,

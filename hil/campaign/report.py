@@ -470,7 +470,11 @@ def bus_matrix(rows: Sequence[dict[str, Any]]) -> tuple[str, list[str]]:
         dropped = f"{delivered['feedback'] - sent['feedback']:+d} / {delivered['commands'] - sent['commands']:+d}"
         unread = f"{delivered['feedback'] - read['feedback']} / {delivered['commands'] - read['commands']}"
         truth = f"{r['truth_rows']} / {r['controller_ticks']}"
-        costs = [_mrad(r["tracking_max_rad"]), _kn(r["peak_force_spread_N"]), dropped, unread, truth]
+        logged, expected = r.get("logged", {}), r.get("log_expected", {})
+        logs = " · ".join(f"{logged.get(n, '-')} / {expected.get(n, '-')}" for n in ("controller", "emulator"))
+        if logged and logged != expected:
+            findings.append(f"`{r['fault']}`: a bus log lost frames ({logs}).")
+        costs = [_mrad(r["tracking_max_rad"]), _kn(r["peak_force_spread_N"]), dropped, unread, logs, truth]
         if r["kind"] == "none":
             body.append(["baseline", "fault-free (lockstep)", "-", "-", "-", "-", "-", "-", *costs])
             continue
@@ -537,6 +541,7 @@ def bus_matrix(rows: Sequence[dict[str, Any]]) -> tuple[str, list[str]]:
         "peak force spread (kN)",
         "frames delivered - sent (fb / cmd)",
         "delivered, not read (fb / cmd)",
+        "bus log frames / sent + read (controller · emulator)",
         "truth rows / ticks",
     ]
     return markdown_table(header, body), findings
@@ -718,7 +723,9 @@ def fault_matrix_section(out_dir: str | Path, how: str = "") -> str:
             "Frames: delivered by the gateway - sent by the node (feedback / commands: a drop removes, a "
             "duplicate or a flood adds); "
             "delivered, not read = the frames the receiving node never classified (the fault-free run's 1 command "
-            "is the controller's goodbye `CmdMode`, sent after the emulator's last tick).\n",
+            "frame was delivered after the emulator's last read); bus log frames = what each "
+            "node's bus log (candump text, as `--log` writes it) reads back, against the frames it sent and read, "
+            "the lockstep handshake included.\n",
             table,
         ]
         if findings:

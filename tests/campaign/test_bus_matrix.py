@@ -53,6 +53,7 @@ def test_a_burst_of_lost_force_frames_is_detected_by_the_feedback_timeout_within
     # the frames the fault took are the only ones missing: 3 force frames, nothing lost by the rig
     assert row["frames_sent"]["feedback"] - row["frames_delivered"]["feedback"] == 3
     assert row["frames_delivered"]["feedback"] == row["frames_read"]["feedback"]
+    assert row["logged"] == row["log_expected"], "each node's bus log reads back every frame it sent and read"
     assert row["truth_rows"] == row["controller_ticks"] == 300
 
 
