@@ -47,8 +47,9 @@ lint: $(STAMP)
 	$(BIN)/mypy
 	$(BIN)/lint-imports --no-cache
 
+## One worker per CPU; a module's tests stay on one worker, so its fixtures (a recorded run, a cluster) are made once.
 test-host: $(STAMP)
-	$(BIN)/python -m pytest -m "not vcan"
+	$(BIN)/python -m pytest -m "not vcan" -n logical --dist loadscope
 
 ## Two real processes on a real SocketCAN vcan0: natively where the kernel has it, else in a small VM.
 ## Under CI=true a tier that cannot run is a failure; elsewhere it says why and skips. Prints each part's time.

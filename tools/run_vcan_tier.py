@@ -134,7 +134,8 @@ def main(argv: list[str]) -> int:
         ", ".join(designs) if designs else "none (hil design has no --save yet: the controllers design in the VM)",
     )
 
-    # No hypothesis plugin: the tier does not use it, and loading it cost some 25 s of the VM's start-up.
+    # No hypothesis or xdist plugin: the tier uses neither (it runs one test at a time, its nodes are the
+    # parallel part), and loading hypothesis cost some 25 s of the VM's start-up.
     pytest = [
         sys.executable,
         "-m",
@@ -143,6 +144,8 @@ def main(argv: list[str]) -> int:
         "no:cacheprovider",
         "-p",
         "no:hypothesispytest",
+        "-p",
+        "no:xdist",
         "-m",
         "vcan",
         "-rA",
