@@ -124,6 +124,16 @@ def test_a_publisher_killed_mid_run_costs_only_the_rows_after_its_death(tmp_path
 HIL_RUN = [sys.executable, "-m", "hil", "run", "--transport", "virtual", "--viewer", "no"]
 
 
+def recording_has_rows(folder: Path, proc: subprocess.Popen[str], min_bytes: int = 100_000) -> bool:
+    """Whether a ``.rrd`` file in ``folder`` passed ``min_bytes`` while ``proc`` still ran: rows, not only the
+    header and blueprint a worker writes when it gets ready (about 1 kB; a second of rows is some 600 kB)."""
+    while proc.poll() is None:
+        if any(path.stat().st_size > min_bytes for path in folder.glob("*.rrd")):
+            return proc.poll() is None
+        time.sleep(0.05)
+    return False
+
+
 def _telemetry_line(stdout: str) -> tuple[list[dict[str, int]], list[dict[str, int]]]:
     match = re.search(r"telemetry: rows sent (\[.*?\]), dropped (\[.*?\])", stdout)
     assert match, stdout
@@ -135,7 +145,7 @@ def test_hil_run_ends_on_time_with_one_publisher_never_ready_and_one_killed(tmp_
     env = dict(os.environ)
     pid_file = stall_first_worker(tmp_path, env)
     run_dir = tmp_path / "run"
-    duration_s = 3.0
+    duration_s = 5.0
     proc = subprocess.Popen(
         [*HIL_RUN, "--duration", str(duration_s), "--run-dir", str(run_dir)],
         stdout=subprocess.PIPE,
@@ -159,7 +169,9 @@ def test_hil_run_ends_on_time_with_one_publisher_never_ready_and_one_killed(tmp_
             if "hil.telemetry.worker" in " ".join(p.cmdline()) and p.pid != stalled
         ]
         assert len(workers) == 1, workers
-        time.sleep(1.0)  # mid-run: the loop is running, the live worker has been draining
+        # Mid-run, once the live worker has been draining rows (the stalled one writes no recording). Not a
+        # fixed sleep: on a loaded host a worker took over a second to get ready and write its first rows.
+        assert recording_has_rows(run_dir, proc), "no recording got rows while the run lasted"
         workers[0].send_signal(signal.SIGKILL)
         out, err = proc.communicate(timeout=120)
     finally:
