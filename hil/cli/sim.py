@@ -45,6 +45,12 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         help="the controller sees every feedback value and the actuators every current at its DBC resolution, "
         "as on the rig's bus (the lockstep rig equals this bit for bit); default: ideal values",
     )
+    parser.add_argument(
+        "--fd",
+        action="store_true",
+        help="with --wire: the resolutions of the CAN FD frame layout (the nodes' --fd: piston positions at "
+        "0.1 um in FbForcePositionFd, not FbPosition's 1 um); default: the classic layout's",
+    )
     from plant_emulator.latency import add_command_latency_argument
 
     add_command_latency_argument(parser, what="as the realtime rig applies commands")
@@ -59,12 +65,15 @@ def run(args: argparse.Namespace) -> int:
     from hil.sim import SimError, run_scenario
     from plant_emulator.latency import resolve_command_latency
 
+    if args.fd and not args.wire:
+        print("hil sim: --fd selects the wire's frame layout: it needs --wire", file=sys.stderr)
+        return 2
     recorder = _Recorder.start(args)
     filters: dict[str, Any] = {}
     if args.wire:
         from hil.wire.inprocess import WireImage
 
-        image = WireImage()
+        image = WireImage(fd=args.fd)
         filters = {"measurement_filter": image.measurement, "command_filter": image.command}
     try:
         scenario = _scenario_at_period(args.scenario, args.period)

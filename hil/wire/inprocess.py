@@ -2,7 +2,9 @@
 
 An offline simulation that uses :class:`WireImage` as its measurement and command
 filters sees exactly the numbers a node decodes from the bus: each value quantised to
-its signal's resolution and clipped to its DBC range. Together with the schedule (which
+its signal's resolution and clipped to its DBC range, in the frame layout the nodes use
+(classic, or the CAN FD layout of ``--fd``, whose ``FbForcePositionFd`` carries the piston
+positions at a finer resolution than ``FbPosition``). Together with the schedule (which
 ``hil.sim`` applies) this is all the wire adds in lockstep mode, which the vcan0 tier
 checks by comparing a two-process lockstep run with ``hil sim``.
 """
@@ -16,26 +18,43 @@ import numpy as np
 from numpy.typing import NDArray
 
 from hil.wire.codec import FrameCodec, SignalSpec
+from hil.wire.schedule import layout_carrier
 
 FloatArray = NDArray[np.float64]
 
 
-def _signals(codec: FrameCodec, message: str, prefix: str) -> tuple[SignalSpec, ...]:
-    return tuple(codec.spec(message).signal(f"{prefix}{n}") for n in (1, 2, 3))
+def _signals(codec: FrameCodec, fd: bool, prefix: str) -> tuple[SignalSpec, ...]:
+    names = tuple(f"{prefix}{n}" for n in (1, 2, 3))
+    return tuple(codec.spec(layout_carrier(codec, name, fd=fd)).signal(name) for name in names)
 
 
 class WireImage:
-    """Quantisation and clipping of the rig's signals, from the DBC."""
+    """Quantisation and clipping of the rig's signals, from the DBC, in one frame layout.
 
-    def __init__(self, codec: FrameCodec | None = None) -> None:
+    Parameters
+    ----------
+    codec : FrameCodec, optional
+        Source of the signal specs (default: the rig's DBC).
+    fd : bool
+        The CAN FD layout's signals (the nodes' ``--fd``) instead of the classic ones: each value is
+        quantised as the message that carries it in that layout (:func:`hil.wire.schedule.layout_carrier`).
+    """
+
+    def __init__(self, codec: FrameCodec | None = None, *, fd: bool = False) -> None:
         codec = codec or FrameCodec()
-        self._force = _signals(codec, "FbForce", "Force")
-        self._position = _signals(codec, "FbPosition", "Position")
-        self._pressure = _signals(codec, "FbPressure", "LoadPressure")
-        self._spool = _signals(codec, "FbSpoolStatus", "SpoolPosition")
-        self._current = _signals(codec, "CmdCurrent", "ValveCurrent")
-        self._angle = codec.spec("FbRudder").signal("RudderAngle")
-        self._rate = codec.spec("FbRudder").signal("RudderRate")
+        self.fd = fd
+        self._force = _signals(codec, fd, "Force")
+        self._position = _signals(codec, fd, "Position")
+        self._pressure = _signals(codec, fd, "LoadPressure")
+        self._spool = _signals(codec, fd, "SpoolPosition")
+        self._current = _signals(codec, fd, "ValveCurrent")
+        self._angle = codec.spec(layout_carrier(codec, "RudderAngle", fd=fd)).signal("RudderAngle")
+        self._rate = codec.spec(layout_carrier(codec, "RudderRate", fd=fd)).signal("RudderRate")
+
+    @property
+    def position_resolution_m(self) -> float:
+        """Resolution of the piston positions in this layout [m]."""
+        return self._position[0].resolution
 
     @staticmethod
     def _q(signals: tuple[SignalSpec, ...], values: FloatArray) -> FloatArray:

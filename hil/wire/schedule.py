@@ -9,7 +9,9 @@ Two frame layouts share the DBC (:func:`layout_messages`): the classic one (defa
 (the nodes' ``--fd``). A CAN FD message (``VFrameFormat`` ``StandardCAN_FD``) is sent only in the FD
 layout, and there it replaces every classic message whose application signals it carries (all of them):
 ``CmdCurrentFd`` replaces ``CmdCurrent``, ``FbForcePositionFd`` replaces ``FbForce`` and ``FbPosition``.
-Every other message is in both layouts, as a classic frame.
+Every other message is in both layouts, as a classic frame. A replacing message may carry a signal at
+another scaling than the classic one (``FbForcePositionFd``'s positions: 0.1 um, ``FbPosition``'s: 1 um):
+:func:`layout_carrier` names the message whose scaling a layout's nodes decode.
 """
 
 from __future__ import annotations
@@ -58,6 +60,23 @@ def layout_messages(codec: FrameCodec, *, fd: bool = False) -> tuple[str, ...]:
         return tuple(spec.name for spec in codec.specs.values() if not spec.is_fd)
     replaced = fd_replaced(codec)
     return tuple(name for name in codec.specs if name not in replaced)
+
+
+def layout_carrier(codec: FrameCodec, signal: str, *, fd: bool = False) -> str:
+    """The message of one frame layout (:func:`layout_messages`) that carries ``signal``.
+
+    Raises
+    ------
+    KeyError
+        If no message of the layout, or more than one, carries ``signal``.
+    """
+    carriers = [
+        name for name in layout_messages(codec, fd=fd) if any(sig.name == signal for sig in codec.spec(name).signals)
+    ]
+    if len(carriers) != 1:
+        layout = "CAN FD" if fd else "classic"
+        raise KeyError(f"signal {signal!r} is carried by {len(carriers)} messages of the {layout} layout: {carriers}")
+    return carriers[0]
 
 
 @dataclass(frozen=True, slots=True)

@@ -4,6 +4,7 @@ frames are counted rejections."""
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Iterator
 
@@ -48,17 +49,69 @@ def test_each_fd_message_replaces_the_classic_messages_whose_signals_it_carries(
     assert classic & fd >= {"CmdMode", "FbRudder", "FbPressure", "FbSpoolStatus", "SimStep", "SimAck"}
 
 
+FINER_IN_FD = {"FbForcePositionFd": {"Position1", "Position2", "Position3"}}
+"""The FD signals the CAN FD layout carries at a finer resolution than the classic message they replace."""
+
+
 @pytest.mark.parametrize("fd_name", FD_MESSAGES)
-def test_fd_signals_have_the_scalings_of_the_classic_signals_they_replace(fd_name: str) -> None:
-    """So the offline sim's wire quantisation (taken from the classic messages) holds for the FD layout."""
+def test_fd_signals_have_the_classic_scalings_but_the_finer_positions(fd_name: str) -> None:
+    """Every FD signal decodes as the classic one it replaces (scale, offset, range, raw range, SNA), except
+    the piston positions: 0.1 um where FbPosition has 1 um, over the same range, the most negative raw value
+    SNA as in every measured signal."""
     classic = [CODEC.spec(name) for name, by in fd_replaced(CODEC).items() if by == fd_name]
     fd_spec = CODEC.spec(fd_name)
     classic_signals = {sig.name: sig for spec in classic for sig in spec.signals}
     assert {sig.name for sig in fd_spec.signals} == set(classic_signals)
+    finer = FINER_IN_FD.get(fd_name, set())
     for sig in fd_spec.signals:
-        assert sig == classic_signals[sig.name], sig.name  # scale, offset, range, raw range, SNA
+        old = classic_signals[sig.name]
+        if sig.name not in finer:
+            assert sig == old, sig.name
+            continue
+        assert sig.resolution == pytest.approx(1e-7, rel=1e-12) and old.resolution == pytest.approx(1e-6, rel=1e-12)
+        assert (sig.minimum, sig.maximum, sig.offset, sig.unit) == (old.minimum, old.maximum, old.offset, old.unit)
+        assert sig.raw_min == sig.sna_raw == -(1 << 19) and sig.raw_max == (1 << 19) - 1  # 20 bits
+        assert sig.raw_min * sig.scale <= sig.minimum and sig.raw_max * sig.scale >= sig.maximum  # +/- 50 mm fits
     assert fd_spec.data_id is not None
     assert fd_spec.data_id not in {spec.data_id for spec in CODEC.specs.values() if spec.name != fd_name}
+
+
+def test_the_fine_positions_fit_the_16_byte_frame_with_its_header_and_the_forces() -> None:
+    """0.1 um needs no longer frame: header, forces, flags and three 20-bit positions end at bit 124 of 128,
+    no two fields overlapping (cantools' reading of the DBC)."""
+    db = cantools.database.load_file(str(dbc_path()))
+    assert isinstance(db, Database)
+    message = db.get_message_by_name("FbForcePositionFd")
+    fields = sorted((sig.start, sig.start + sig.length) for sig in message.signals)  # little-endian: bit ranges
+    assert message.length == 16 and fields[-1][1] == 124
+    assert all(end <= start for (_, end), (start, _) in itertools.pairwise(fields)), fields
+    assert {sig.name: sig.length for sig in message.signals if sig.name.startswith("Position")} == {
+        "Position1": 20,
+        "Position2": 20,
+        "Position3": 20,
+    }
+
+
+def test_a_sub_micrometre_position_survives_the_fd_frame_and_not_the_classic_one() -> None:
+    """The codec and the compiled kernels both carry 0.1 um in FbForcePositionFd; FbPosition rounds to 1 um."""
+    position = {"Position1": 1.23456e-3, "Position2": -0.0498766, "Position3": 3.3e-7}
+    values = position | {f"Force{n}": 1234.0 for n in (1, 2, 3)} | {f"FailSafe{n}": 0.0 for n in (1, 2, 3)}
+    tx, rx = FrameCodec(), FrameCodec()
+    msg = tx.encode_message("FbForcePositionFd", values)
+    result = rx.decode_message(msg)
+    assert result.status is RxStatus.OK and result.values is not None
+    got = [result.values[name] for name in position]
+    np.testing.assert_allclose(got, [1.2346e-3, -0.0498766, 3e-7], rtol=0, atol=1e-12)
+    kernel = FrameKernel(FrameCodec(), "FbForcePositionFd")
+    assert bytes(kernel.frame(np.array([values[n] for n in kernel.names]))) == bytes(msg.data)
+    out = np.zeros(len(kernel.names))
+    assert RX_STATUSES[FrameKernel(FrameCodec(), "FbForcePositionFd").unpack(msg.data, out)] is RxStatus.OK
+    np.testing.assert_array_equal([out[kernel.names.index(name)] for name in position], got)
+    classic = rx.decode_message(tx.encode_message("FbPosition", position))
+    assert classic.status is RxStatus.OK and classic.values is not None
+    np.testing.assert_allclose(
+        [classic.values[name] for name in position], [1.235e-3, -0.049877, 0.0], rtol=0, atol=1e-12
+    )
 
 
 def _signals_due(schedule: Schedule, tick: int) -> dict[str, set[str]]:
