@@ -26,11 +26,14 @@ def read_truth(path: Path) -> dict[str, np.ndarray]:
     return {k: np.array([float(r[k]) for r in rows]) for k in rows[0]}
 
 
-def simulate_like_the_wire(law_name: str, duration_s: float, reference: Any, command_latency_substeps: int = 0) -> Any:
+def simulate_like_the_wire(
+    law_name: str, duration_s: float, reference: Any, command_latency_substeps: int = 0, *, fd: bool = False
+) -> Any:
+    """The offline loop with the wire's quantisation of one frame layout (``fd``: the CAN FD layout's)."""
     from tests.runtime.conftest import law
 
     params = RigParameters.paper()
-    wire = WireImage()
+    wire = WireImage(fd=fd)
     sensors = SensorModel(params, SensorConfig.ideal(), 1)
     return run_closed_loop(
         Plant(params),
@@ -47,8 +50,9 @@ def simulate_like_the_wire(law_name: str, duration_s: float, reference: Any, com
 
 @pytest.mark.parametrize("fd", [False, True], ids=["classic", "fd"])
 def test_lockstep_over_the_bus_equals_sim_with_quantisation(rigs: Any, fd: bool) -> None:
-    """Either frame layout (``--fd``: the DBC's CAN FD frames, fewer per tick, the same scalings and
-    schedule) gives the very trajectory of the offline loop with the wire's quantisation."""
+    """Either frame layout (``--fd``: the DBC's CAN FD frames, fewer per tick, the same schedule, the piston
+    positions at 0.1 um) gives the very trajectory of the offline loop with that layout's quantisation; and
+    the other layout's quantisation does not (the FD positions reach the loop)."""
     reference = Step(0.05, 0.01)
     rig = rigs(duration_s=0.25, reference=reference, fd=fd)
     sniffer = rig.extra_bus()  # every frame of the run, as a third node on the bus sees it
@@ -63,13 +67,15 @@ def test_lockstep_over_the_bus_equals_sim_with_quantisation(rigs: Any, fd: bool)
     every_tick = {"CmdCurrentFd", "FbForcePositionFd"} if fd else {"CmdCurrent", "FbForce", "FbPosition"}
     assert all(sent[name] >= 250 for name in every_tick), sent
     wire = read_truth(rig.truth_path)
-    sim = simulate_like_the_wire("paper", 0.25, reference)
+    sim = simulate_like_the_wire("paper", 0.25, reference, fd=fd)
     n = len(wire["t"])
     assert n == 250
     np.testing.assert_allclose(wire["theta"], sim.theta[:n], rtol=0, atol=1e-12)
     for i in range(3):
         np.testing.assert_allclose(wire[f"F{i + 1}"], sim.force[:n, i], rtol=0, atol=1e-6)
         np.testing.assert_allclose(wire[f"i{i + 1}"], sim.current[:n, i], rtol=0, atol=1e-12)
+    other = simulate_like_the_wire("paper", 0.25, reference, fd=not fd)
+    assert np.abs(wire["i1"] - other.current[:n, 0]).max() > 1e-7
 
 
 def test_without_quantisation_the_sim_differs(rigs: Any) -> None:

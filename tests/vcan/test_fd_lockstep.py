@@ -1,6 +1,8 @@
 """The lockstep loop over the DBC's CAN FD frame layout on a real vcan0 (``--fd`` on both nodes) equals the
 offline sim, as the classic one does (``test_two_process_loop``); the controller's bus log shows the layout:
 the CAN FD messages as CAN FD frames with bit-rate switching, the classic messages they replace absent.
+The offline sim is ``hil sim --wire --fd``: the FD layout's quantisation (piston positions at 0.1 um, not
+FbPosition's 1 um), which the run's positions must carry for the two to agree.
 
 ``LOCKSTEP_TICKS`` ticks (the paper step is at t = 0: the run passes through it and its settling), not the
 scenario's 500: the tier must stay cheap on a busy CI machine (500 ticks took 73 s in the VM under load).
@@ -56,7 +58,7 @@ def test_lockstep_over_fd_frames_equals_the_offline_sim(vcan_channel: str, tmp_p
     )
     announce(vcan_channel, emulator=emu.pid, controller=ctrl.pid)
     started = time.monotonic()
-    sim = offline_sim_on_the_wire(TICKS * 1e-3)
+    sim = offline_sim_on_the_wire(TICKS * 1e-3, fd=True)  # the FD layout's quantisation: 0.1 um positions
     sim_s = time.monotonic() - started
     finish(ctrl, "controller")
     nodes_s = time.monotonic() - started

@@ -225,9 +225,12 @@ def read_csv(path: Path) -> dict[str, np.ndarray]:
     return {k: np.array([float(r[k]) for r in rows]) for k in rows[0]}
 
 
-def offline_sim_on_the_wire(duration_s: float | None = None) -> SimResult:
+def offline_sim_on_the_wire(duration_s: float | None = None, *, fd: bool = False) -> SimResult:
     """``hil sim`` of the ``paper`` scenario with law ``paper``, the codec's quantisation applied in process
     and the emulator's default command latency: what a lockstep run over the bus must equal.
+
+    ``fd``: the quantisation of the CAN FD frame layout (``hil sim --wire --fd``: the positions at 0.1 um),
+    what a run of the nodes with ``--fd`` must equal.
 
     ``duration_s``: the run's first seconds only (default ``LOCKSTEP_TICKS`` periods). The design is the one
     the tier saved for the controller (``design_args``) when there is one: designing again cost the VM tens
@@ -245,7 +248,7 @@ def offline_sim_on_the_wire(duration_s: float | None = None) -> SimResult:
     sc = load_scenario("paper")
     if duration_s is None:
         duration_s = LOCKSTEP_TICKS * sc.control_period_s
-    wire = WireImage()
+    wire = WireImage(fd=fd)
     settings = settings_for_law("paper")
     saved = design_args("paper-lockstep")
     law = (
