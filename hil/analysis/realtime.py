@@ -7,9 +7,13 @@ For every law the ``paper`` scenario runs
   to the command's: what the controller of the rig decodes; the lockstep rig equals it bit for bit);
 * offline with ``--wire`` at every latency of the rig's measured range (1 to 9 substeps), since on the
   rig the latency varies from command to command;
+* the same two ``--wire`` numbers with ``--fd``: the quantisation of the CAN FD frame layout, whose
+  ``FbForcePositionFd`` carries the piston positions at 0.1 um where the classic ``FbPosition`` has 1 um;
 * on the realtime rig, ``hil run`` over the in-process bus (a subprocess each, the way a user runs it),
   ``rounds`` times, the laws alternating within each round so that every law meets the same minutes of
-  the shared host. Each run's load average and CPU steal are recorded beside its numbers.
+  the shared host. Each run's load average and CPU steal are recorded beside its numbers. For the laws
+  named in ``fd_laws`` each classic run is followed by one ``hil run --fd`` (both nodes on the CAN FD
+  layout), so that the two layouts alternate too.
 
 The peak force spread of a rig run comes from its truth CSV, the same metric as the simulation's
 (:func:`hil.metrics.force_spread`).
@@ -80,11 +84,18 @@ class RigRun:
     held_ticks: int
     load_1min: float
     steal: float | None
+    fd: bool = False
+    """The run's frame layout: the CAN FD one (``hil run --fd``), else classic."""
+
+
+def _on_time(runs: Sequence[RigRun]) -> list[RigRun]:
+    """The runs no host stall made hold a command over skipped periods (all runs if there is none)."""
+    return [r for r in runs if r.held_ticks == 0] or list(runs)
 
 
 @dataclass
 class LawComparison:
-    """One law: the offline numbers and the rig runs."""
+    """One law: the offline numbers and the rig runs (classic layout; ``*_fd``: the CAN FD layout's)."""
 
     law: str
     sim_ideal_N: float
@@ -92,12 +103,19 @@ class LawComparison:
     sim_wire_range_N: tuple[float, float]
     sim_ideal_range_N: tuple[float, float] = (math.nan, math.nan)
     rig: list[RigRun] = field(default_factory=list)
+    sim_wire_fd_N: float = math.nan
+    sim_wire_fd_range_N: tuple[float, float] = (math.nan, math.nan)
+    rig_fd: list[RigRun] = field(default_factory=list)
 
     @property
     def on_time(self) -> list[RigRun]:
-        """The runs no host stall made hold a command over skipped periods (all runs if there is none)."""
-        runs = [r for r in self.rig if r.held_ticks == 0]
-        return runs or list(self.rig)
+        """The classic runs no host stall made hold a command over skipped periods (all if there is none)."""
+        return _on_time(self.rig)
+
+    @property
+    def on_time_fd(self) -> list[RigRun]:
+        """The same of the CAN FD layout's runs."""
+        return _on_time(self.rig_fd)
 
     @property
     def rig_median_N(self) -> float:
@@ -141,9 +159,11 @@ def load_1min() -> float:
         return math.nan
 
 
-def run_rig(law: str, run_dir: Path, *, duration_s: float | None = None, fifo: int | None = None) -> RigRun:
+def run_rig(
+    law: str, run_dir: Path, *, duration_s: float | None = None, fifo: int | None = None, fd: bool = False
+) -> RigRun:
     """One realtime ``hil run`` of ``law`` on the in-process bus, no telemetry, no bus log
-    (``fifo``: its ``--fifo`` SCHED_FIFO priority).
+    (``fifo``: its ``--fifo`` SCHED_FIFO priority; ``fd``: ``--fd``, the CAN FD frame layout).
 
     Raises
     ------
@@ -158,6 +178,8 @@ def run_rig(law: str, run_dir: Path, *, duration_s: float | None = None, fifo: i
         cmd += ["--duration", str(duration_s)]
     if fifo is not None:
         cmd += ["--fifo", str(fifo)]
+    if fd:
+        cmd.append("--fd")
     load, ticks0 = load_1min(), cpu_ticks()
     proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
     steal = steal_share(ticks0, cpu_ticks())
@@ -177,17 +199,26 @@ def run_rig(law: str, run_dir: Path, *, duration_s: float | None = None, fifo: i
         int(plant.get("held_ticks", 0)),
         load,
         steal,
+        fd,
     )
 
 
-def sim_peak_spread(law: str, latency_substeps: int, *, wire: bool) -> float:
-    """``hil sim --scenario paper --law LAW --command-latency L [--wire]``: its peak force spread [N]."""
+def sim_peak_spread(law: str, latency_substeps: int, *, wire: bool, fd: bool = False) -> float:
+    """``hil sim --scenario paper --law LAW --command-latency L [--wire [--fd]]``: its peak force spread [N].
+
+    Raises
+    ------
+    ValueError
+        If ``fd`` is asked without ``wire`` (the layout is the wire's).
+    """
     from hil.sim import run_scenario
     from hil.wire.inprocess import WireImage
 
+    if fd and not wire:
+        raise ValueError("fd selects the wire's frame layout: it needs wire")
     filters: dict[str, Any] = {}
     if wire:
-        image = WireImage()
+        image = WireImage(fd=fd)
         filters = {"measurement_filter": image.measurement, "command_filter": image.command}
     result, _ = run_scenario(SCENARIO, law, command_latency_substeps=latency_substeps, **filters)
     return float(result.metrics()["peak_force_spread_N"])
@@ -200,13 +231,16 @@ def compare_rig_and_sim(
     *,
     default_latency_substeps: int,
     fifo: int | None = None,
+    fd_laws: Sequence[str] = (),
     log: Callable[[str], None] = print,
 ) -> list[LawComparison]:
-    """The offline numbers of every law, then ``rounds`` rounds of one realtime run per law."""
+    """The offline numbers of every law (both layouts' ``--wire``), then ``rounds`` rounds of one realtime run
+    per law, each law of ``fd_laws`` followed by its ``--fd`` run."""
     comps = []
     for law in laws:
         ranged = [sim_peak_spread(law, n, wire=True) for n in RIG_LATENCY_RANGE_SUBSTEPS]
         ideal = [sim_peak_spread(law, n, wire=False) for n in RIG_LATENCY_RANGE_SUBSTEPS]
+        ranged_fd = [sim_peak_spread(law, n, wire=True, fd=True) for n in RIG_LATENCY_RANGE_SUBSTEPS]
         comps.append(
             LawComparison(
                 law,
@@ -214,14 +248,19 @@ def compare_rig_and_sim(
                 sim_peak_spread(law, default_latency_substeps, wire=True),
                 (min(ranged), max(ranged)),
                 (min(ideal), max(ideal)),
+                sim_wire_fd_N=sim_peak_spread(law, default_latency_substeps, wire=True, fd=True),
+                sim_wire_fd_range_N=(min(ranged_fd), max(ranged_fd)),
             )
         )
-        log(f"{law}: hil sim {comps[-1].sim_ideal_N:.0f} N, --wire {comps[-1].sim_wire_N:.0f} N")
+        c = comps[-1]
+        log(f"{law}: hil sim {c.sim_ideal_N:.0f} N, --wire {c.sim_wire_N:.0f} N, --wire --fd {c.sim_wire_fd_N:.0f} N")
     for k in range(rounds):
         for comp in comps:
-            run = run_rig(comp.law, run_root / f"{comp.law}-{k}", fifo=fifo)
-            comp.rig.append(run)
-            log(f"round {k}: {comp.law}: rig {run.peak_spread_N:.0f} N, load {run.load_1min:.2f}")
+            for fd in (False, True) if comp.law in fd_laws else (False,):
+                run = run_rig(comp.law, run_root / f"{comp.law}-{'fd-' if fd else ''}{k}", fifo=fifo, fd=fd)
+                (comp.rig_fd if fd else comp.rig).append(run)
+                layout = "--fd" if fd else "classic"
+                log(f"round {k}: {comp.law} {layout}: rig {run.peak_spread_N:.0f} N, load {run.load_1min:.2f}")
     return comps
 
 
@@ -239,8 +278,9 @@ def section_markdown(
     latency_us: float,
     rig_flags: str = "",
 ) -> str:
-    """The 1b subsection: how it was made, the table, the floor stated against both simulations, the finding."""
-    runs = [r for c in comps for r in c.rig]
+    """The 1b subsection: how it was made, the table, the floor stated against both simulations, the finding,
+    then (when the comparisons have them) the CAN FD layout's numbers (:func:`layout_markdown`)."""
+    runs = [r for c in comps for r in (*c.rig, *c.rig_fd)]
     loads = [r.load_1min for r in runs if math.isfinite(r.load_1min)]
     steals = [r.steal for r in runs if r.steal is not None]
     load_text = f"{min(loads):.2f}-{max(loads):.2f}" if loads else "unknown"
@@ -357,18 +397,146 @@ def section_markdown(
         f"synchronise the deflection or the force see it through the force signal ({res['force_N']:g} N, "
         f"{res['force_N'] / res['stiffness_N_m'] * 1e6:.2g} um) and do not move." + latency_text + "\n"
     )
+    if any(math.isfinite(c.sim_wire_fd_N) for c in comps):
+        lines.append(layout_markdown(comps, latency_us=latency_us, rig_flags=rig_flags))
     return "\n".join(lines)
 
 
-def wire_resolutions() -> dict[str, float]:
-    """The DBC's resolution of the position and force feedback and the paper rig's attachment stiffness (SI)."""
+STATE_NAMES = ("theta", "theta_dot", "x", "x_dot", "p", "spool")
+"""The states of model (7), in the order of ``ControllerSettings.k_per_state``."""
+
+
+def law_gains(law: str) -> str:
+    """The settings in which ``law``'s defaults differ from those of ``none`` (its own gains), as text."""
+    from hil.control.registry import settings_for_law
+
+    base, own = settings_for_law("none"), settings_for_law(law)
+    parts = []
+    for name in ("k_s", "k_deflection"):
+        if getattr(own, name) != getattr(base, name):
+            parts.append(f"{name} = {getattr(own, name):g}")
+    if own.k_per_state != base.k_per_state:
+        parts += [f"k_{s} = {k:g}" for s, k in zip(STATE_NAMES, own.k_per_state, strict=True) if k]
+    return ", ".join(parts) or "defaults"
+
+
+def law_prefilter(law: str) -> str:
+    """The time constant of ``law``'s reference prefilter (its reference model), as text."""
+    from hil.control.registry import settings_for_law
+
+    return f"{settings_for_law(law).reference_tau_s * 1e3:g} ms"
+
+
+def _rig_cells(runs: Sequence[RigRun]) -> list[str]:
+    on_time = _on_time(runs)
+    if not on_time:
+        return ["-", "-", "-"]
+    peaks = [r.peak_spread_N for r in on_time]
+    p50 = statistics.median(r.latency_p50_us for r in on_time)
+    p99 = max(r.latency_p99_us for r in on_time)
+    return [
+        f"{statistics.median(peaks):.0f} [{min(peaks):.0f}-{max(peaks):.0f}]",
+        f"{sum(1 for r in runs if not r.held_ticks)} / {len(runs)}",
+        f"{fmt(p50, 3)} / {fmt(p99, 3)}",
+    ]
+
+
+def layout_markdown(comps: Sequence[LawComparison], *, latency_us: float, rig_flags: str = "") -> str:
+    """The CAN FD layout against the classic one: ``hil sim --wire [--fd]`` for every law, and the realtime
+    runs of the laws that ran both layouts (``hil run [--fd]``, alternating), one row per law and layout."""
+    res, res_fd = wire_resolutions(), wire_resolutions(fd=True)
+    with_fd_runs = [c.law for c in comps if c.rig_fd]
+    runs = [r for c in comps if c.rig_fd for r in (*c.rig, *c.rig_fd)]
+    loads = [r.load_1min for r in runs if math.isfinite(r.load_1min)]
+    steals = [r.steal for r in runs if r.steal is not None]
+    conditions = (
+        f" Their runs: load average {min(loads):.2f}-{max(loads):.2f}, CPU steal "
+        + (f"{min(steals) * 100:.1f}-{max(steals) * 100:.1f} %." if steals else "unknown.")
+        if loads
+        else ""
+    )
+    lines = [
+        " ".join(
+            [
+                "**The CAN FD layout (`--fd`).** Its `FbForcePositionFd` carries the piston positions at",
+                f"{res_fd['position_m'] * 1e6:g} um (`FbPosition`: {res['position_m'] * 1e6:g} um), in the same 16",
+                "bytes. `hil sim --wire --fd` quantises as that layout (the lockstep rig over FD frames equals it",
+                "bit for bit); the realtime runs `hil run --scenario paper --law LAW --rerun none" + rig_flags,
+                "[--fd]` alternate the two layouts within each round"
+                + (" (laws " + ", ".join(f"`{x}`" for x in with_fd_runs) + ")." if with_fd_runs else "."),
+                "Gains: each law's defaults, its own entries named; prefilter: its reference model; latency:",
+                f"the sims' default ({latency_us:g} us) and the rig's range, the rig's as measured."
+                + conditions
+                + "\n",
+            ]
+        )
+    ]
+    header = [
+        "law",
+        "gains",
+        "prefilter",
+        "layout",
+        f"`hil sim --wire`, {latency_us:g} us (N)",
+        "`--wire`, 100-900 us (N)",
+        "rig on time: median [min-max] (N)",
+        "rig runs on time / runs",
+        "rig latency p50 / p99 (us)",
+    ]
+    rows = []
+    for c in comps:
+        gains, prefilter = law_gains(c.law), law_prefilter(c.law)
+        for layout, wire_N, wire_range, rig in (
+            ("classic", c.sim_wire_N, c.sim_wire_range_N, c.rig if c.rig_fd else []),
+            ("CAN FD", c.sim_wire_fd_N, c.sim_wire_fd_range_N, c.rig_fd),
+        ):
+            rows.append(
+                [
+                    f"`{c.law}`",
+                    gains,
+                    prefilter,
+                    layout,
+                    f"{wire_N:.0f}",
+                    f"{wire_range[0]:.0f}-{wire_range[1]:.0f}",
+                    *_rig_cells(rig),
+                ]
+            )
+    lines.append(markdown_table(header, rows))
+    moved = [
+        f"`{c.law}` {c.sim_wire_N:.0f} -> {c.sim_wire_fd_N:.0f} N ({_pct(c.sim_wire_fd_N / c.sim_wire_N - 1.0)}), "
+        f"range {c.sim_wire_range_N[0]:.0f}-{c.sim_wire_range_N[1]:.0f} -> "
+        f"{c.sim_wire_fd_range_N[0]:.0f}-{c.sim_wire_fd_range_N[1]:.0f} N"
+        for c in comps
+        if math.isfinite(c.sim_wire_fd_N) and abs(c.sim_wire_fd_N / c.sim_wire_N - 1.0) > WIRE_SENSITIVE_FRACTION
+    ]
+    lines.append(
+        "* Laws whose `--wire` spread moves by more than 5 % with the FD layout's positions: "
+        + ("; ".join(moved) if moved else "none")
+        + "."
+    )
+    for c in comps:
+        if c.rig_fd and c.rig:
+            classic, fd = _on_time(c.rig), _on_time(c.rig_fd)
+            m_classic = statistics.median(r.peak_spread_N for r in classic)
+            m_fd = statistics.median(r.peak_spread_N for r in fd)
+            lines.append(
+                f"* Realtime rig, `{c.law}`: median {m_classic:.0f} N classic, {m_fd:.0f} N over CAN FD "
+                f"({_pct(m_fd / m_classic - 1.0)}); against `hil sim` ({c.sim_ideal_N:.0f} N) "
+                f"{_pct(m_classic / c.sim_ideal_N - 1.0)} and {_pct(m_fd / c.sim_ideal_N - 1.0)}."
+            )
+    return "\n".join(lines) + "\n"
+
+
+def wire_resolutions(*, fd: bool = False) -> dict[str, float]:
+    """The DBC's resolution of the position and force feedback in one frame layout (``fd``: the CAN FD one)
+    and the paper rig's attachment stiffness (SI)."""
     from hil.params import RigParameters
     from hil.wire.codec import FrameCodec
+    from hil.wire.schedule import layout_carrier
 
     codec = FrameCodec()
     return {
-        "position_m": codec.spec("FbPosition").signal("Position1").resolution,
-        "force_N": codec.spec("FbForce").signal("Force1").resolution,
+        "position_m": codec.spec(layout_carrier(codec, "Position1", fd=fd)).signal("Position1").resolution,
+        "force_N": codec.spec(layout_carrier(codec, "Force1", fd=fd)).signal("Force1").resolution,
         "stiffness_N_m": RigParameters.paper().channels[0].stiffness,
     }
 
@@ -401,9 +569,26 @@ def comparisons_to_json(comps: Sequence[LawComparison]) -> list[dict[str, Any]]:
             "sim_wire_range_N": list(c.sim_wire_range_N),
             "sim_ideal_range_N": list(c.sim_ideal_range_N),
             "rig": [dataclasses.asdict(r) for r in c.rig],
+            "sim_wire_fd_N": c.sim_wire_fd_N,
+            "sim_wire_fd_range_N": list(c.sim_wire_fd_range_N),
+            "rig_fd": [dataclasses.asdict(r) for r in c.rig_fd],
         }
         for c in comps
     ]
+
+
+def _rig_run_from_json(r: dict[str, Any]) -> RigRun:
+    return RigRun(
+        str(r["law"]),
+        float(r["peak_spread_N"]),
+        int(r["rows"]),
+        float(r["latency_p50_us"]),
+        float(r["latency_p99_us"]),
+        int(r["held_ticks"]),
+        math.nan if r["load_1min"] is None else float(r["load_1min"]),
+        None if r["steal"] is None else float(r["steal"]),
+        bool(r.get("fd", False)),
+    )
 
 
 def comparisons_from_json(data: dict[str, Any]) -> list[LawComparison]:
@@ -418,19 +603,8 @@ def comparisons_from_json(data: dict[str, Any]) -> list[LawComparison]:
     for entry in data["laws"]:
         wire_lo, wire_hi = entry["sim_wire_range_N"]
         ideal_lo, ideal_hi = entry.get("sim_ideal_range_N") or (math.nan, math.nan)
-        rig = [
-            RigRun(
-                str(r["law"]),
-                float(r["peak_spread_N"]),
-                int(r["rows"]),
-                float(r["latency_p50_us"]),
-                float(r["latency_p99_us"]),
-                int(r["held_ticks"]),
-                math.nan if r["load_1min"] is None else float(r["load_1min"]),
-                None if r["steal"] is None else float(r["steal"]),
-            )
-            for r in entry["rig"]
-        ]
+        fd_lo, fd_hi = entry.get("sim_wire_fd_range_N") or (math.nan, math.nan)  # a file of before --fd
+        fd_N = entry.get("sim_wire_fd_N")
         comps.append(
             LawComparison(
                 str(entry["law"]),
@@ -438,7 +612,10 @@ def comparisons_from_json(data: dict[str, Any]) -> list[LawComparison]:
                 float(entry["sim_wire_N"]),
                 (float(wire_lo), float(wire_hi)),
                 (float(ideal_lo), float(ideal_hi)),
-                rig,
+                [_rig_run_from_json(r) for r in entry["rig"]],
+                math.nan if fd_N is None else float(fd_N),
+                (math.nan if fd_lo is None else float(fd_lo), math.nan if fd_hi is None else float(fd_hi)),
+                [_rig_run_from_json(r) for r in entry.get("rig_fd", [])],
             )
         )
     return comps
@@ -459,6 +636,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--laws", default=",".join(LAW_NAMES), help="comma-separated laws (default: all)")
     parser.add_argument("--out", type=Path, default=Path("docs/results.md"), help="report to rewrite")
     parser.add_argument("--fifo", type=int, default=None, metavar="PRIO", help="hil run --fifo PRIO (needs root)")
+    parser.add_argument(
+        "--fd-laws",
+        default="paper-diag",
+        help="comma-separated laws whose classic rig runs each alternate with a `hil run --fd` run "
+        "(default: paper-diag; empty: none)",
+    )
     parser.add_argument("--run-root", type=Path, default=Path("runs/realtime-vs-sim"), help="the runs' logs")
     parser.add_argument("--data-dir", type=Path, default=Path("runs/results"), help="raw JSON")
     parser.add_argument(
@@ -468,7 +651,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.rounds < 1:
         parser.error("--rounds must be >= 1")
     laws = [law for law in args.laws.split(",") if law]
-    unknown = [law for law in laws if law not in LAW_NAMES]
+    fd_laws = [law for law in args.fd_laws.split(",") if law]
+    unknown = [law for law in (*laws, *fd_laws) if law not in LAW_NAMES]
     if unknown:
         parser.error(f"unknown laws {unknown}; known: {', '.join(LAW_NAMES)}")
     default_substeps = default_latency_substeps()
@@ -486,9 +670,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         info = machine_info()
         started = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
         comps = compare_rig_and_sim(
-            laws, args.rounds, args.run_root, default_latency_substeps=default_substeps, fifo=args.fifo
+            laws,
+            args.rounds,
+            args.run_root,
+            default_latency_substeps=default_substeps,
+            fifo=args.fifo,
+            fd_laws=fd_laws,
         )
-        command = f"python -m hil.analysis.realtime --rounds {args.rounds}{rig_flags}"
+        fd_flag = f" --fd-laws {','.join(fd_laws)}" if fd_laws else " --fd-laws ''"
+        command = f"python -m hil.analysis.realtime --rounds {args.rounds}{rig_flags}{fd_flag}"
         args.data_dir.mkdir(parents=True, exist_ok=True)
         write_json(
             json_path,

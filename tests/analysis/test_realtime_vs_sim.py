@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import math
 from pathlib import Path
 
 import pytest
@@ -113,3 +115,65 @@ def test_the_json_a_run_writes_reads_back_to_the_same_section(tmp_path: Path) ->
     assert texts[0] == texts[1]
     with pytest.raises(KeyError):
         comparisons_from_json({"runs": []})
+
+
+def test_the_fd_layouts_positions_bring_paper_diag_back_to_its_ideal_feedback_spread() -> None:
+    """``hil sim --wire --fd`` (0.1 um positions in FbForcePositionFd): paper-diag within 2 % of its ideal
+    feedback spread, where the classic layout's 1 um puts it 5 % or more above; ``fd`` needs ``wire``."""
+    ideal, classic, fd = (
+        sim_peak_spread("paper-diag", 4, wire=w, fd=f) for w, f in ((False, False), (True, False), (True, True))
+    )
+    assert classic > 1.05 * ideal
+    assert abs(fd / ideal - 1.0) < 0.02
+    with pytest.raises(ValueError, match="needs wire"):
+        sim_peak_spread("paper-diag", 4, wire=False, fd=True)
+
+
+def _fd_comparisons() -> list[LawComparison]:
+    diag = LawComparison(
+        "paper-diag",
+        795.0,
+        874.0,
+        (804.0, 1081.0),
+        (784.0, 842.0),
+        [_run("paper-diag", 900.0), _run("paper-diag", 880.0)],
+        802.0,
+        (784.0, 854.0),
+        [
+            dataclasses.replace(_run("paper-diag", 810.0), fd=True),
+            dataclasses.replace(_run("paper-diag", 5e4, 9), fd=True),
+        ],
+    )
+    defl = LawComparison("deflection", 824.0, 824.0, (815.0, 875.0), (815.0, 869.0), [_run("deflection", 827.0)])
+    defl.sim_wire_fd_N, defl.sim_wire_fd_range_N = 824.0, (815.0, 875.0)
+    return [diag, defl]
+
+
+def test_the_fd_table_has_a_row_per_law_and_layout_and_the_rig_of_the_laws_run_both() -> None:
+    text = section_markdown(_fd_comparisons(), command="c", date="d", cpu_model="cpu", cores=2, latency_us=400.0)
+    rows = [line for line in text.splitlines() if line.startswith("| `")]
+    fd_rows = [r for r in rows if "| classic |" in r or "| CAN FD |" in r]
+    assert len(fd_rows) == 4
+    diag_classic, diag_fd, defl_classic, defl_fd = fd_rows
+    assert "| k_x = 425 | 20 ms | classic | 874 | 804-1081 | 890 [880-900] | 2 / 2 |" in diag_classic
+    assert "| CAN FD | 802 | 784-854 | 810 [810-810] | 1 / 2 |" in diag_fd  # the stalled run left out
+    assert "| k_deflection = 425 |" in defl_classic and defl_classic.endswith("| - | - | - |")  # no FD runs
+    assert "| CAN FD | 824 | 815-875 | - | - | - |" in defl_fd
+    assert "`paper-diag` 874 -> 802 N (-8.2 %)" in text and "`deflection` 874" not in text
+    assert "`paper-diag`: median 890 N classic, 810 N over CAN FD (-9.0 %)" in text
+    assert "0.1 um (`FbPosition`: 1 um)" in text
+
+
+def test_the_fd_numbers_survive_the_json_and_an_older_file_has_none(tmp_path: Path) -> None:
+    from hil.analysis.realtime import comparisons_from_json, comparisons_to_json
+
+    comps = _fd_comparisons()
+    data = json.loads(json.dumps({"laws": comparisons_to_json(comps)}))
+    back = comparisons_from_json(data)
+    assert back == comps
+    for entry in data["laws"]:
+        del entry["sim_wire_fd_N"], entry["sim_wire_fd_range_N"], entry["rig_fd"]
+    old = comparisons_from_json(data)
+    assert all(math.isnan(c.sim_wire_fd_N) and not c.rig_fd for c in old)
+    text = section_markdown(old, command="c", date="d", cpu_model="cpu", cores=2, latency_us=400.0)
+    assert "CAN FD" not in text
