@@ -33,8 +33,13 @@ the *SNA* raw value (the most negative) in its slot of the grouped frames.
 
 The DBC holds a second frame layout for a CAN FD bus (1 Mbit/s arbitration, 2 Mbit/s data
 phase with bit-rate switching). Its messages carry `VFrameFormat` = `StandardCAN_FD`
-(cantools: `Message.is_fd`) and have the same signals, scalings, ranges and SNA values as the
-classic messages they replace, so a receiver decodes the very same numbers:
+(cantools: `Message.is_fd`) and carry the signals of the classic messages they replace, with the
+same names, ranges and scalings, except the piston positions: `FbForcePositionFd` carries them at
+0.1 um (20 bits over +/- 50 mm, SNA -524288) where `FbPosition` has 1 um (17 bits), in the same
+16 bytes (its last field ends at bit 124), so the FD layout's worst-case load is unchanged (a 20-byte
+frame would take 152.5 us instead of 130, 24 bytes 172.5 us). One 1 um step is 400 N of attachment
+force at the rig's 4e8 N/m, which a law that synchronises the measured positions feeds on
+(docs/results.md section 1b); `hil sim --wire --fd` quantises as this layout does:
 
 | CAN FD message | replaces (classic) | bytes | cycle |
 |---|---|---|---|
@@ -46,9 +51,9 @@ only those (`hil.wire.schedule.layout_messages`); every other message stays a cl
 on the FD bus. Only quantities sampled on the same ticks share a frame: forces and positions
 are every-tick samples, so they travel together; the rudder (250 Hz, phase 1), pressures
 (250 Hz, phase 3) and spool status (100 Hz, phase 2) keep their own rates and phases, because
-the sample schedule is what `hil sim` models (a lockstep run over either layout equals it to the
-bit). One frame for all feedback (32 bytes, every tick) would send the slow quantities 4 to 10
-times as often, change what the controller sees when, and cost about as much bus time
+the sample schedule is what `hil sim` models (a lockstep run over either layout equals it, with
+that layout's quantisation, to the bit). One frame for all feedback (32 bytes, every tick) would
+send the slow quantities 4 to 10 times as often, change what the controller sees when, and cost about as much bus time
 (212.5 us a tick against 130 + 0.25 x 115 + 0.25 x 125 + 0.1 x 135 = 203.5 us). `CmdMode` stays
 classic and separate: it is sent at once on a change and every 10 ms, not every tick, and costs
 0.85%. The heartbeats (100 ms) and the lockstep frames (`SimStep` / `SimAck`, not on a real rig)
