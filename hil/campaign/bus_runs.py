@@ -97,16 +97,7 @@ class RecordingRxPath(RxPath):
     def drain(
         self, poll: Callable[[], can.Message | None], accept: Callable[[RxFrame, float], bool], budget: int
     ) -> int:
-        read = 0
-        while read < budget:
-            msg = poll()
-            if msg is None:
-                break
-            read += 1
-            frame = self.take(msg)
-            if frame is not None:
-                accept(frame, msg.timestamp)
-        return read
+        return self.drain_each(poll, accept, budget)  # through take: every frame seen here
 
 
 @dataclass

@@ -170,9 +170,33 @@ class RxPath:
                     pending[code] = 0
         return read
 
+    def drain_each(
+        self, poll: Callable[[], can.Message | None], accept: Callable[[RxFrame, float], bool], budget: int
+    ) -> int:
+        """:meth:`drain` frame by frame through :meth:`take`: for a subclass that watches each frame (its
+        ``take`` or ``_classify`` overridden), which the counted-once fast path of :meth:`drain` bypasses."""
+        return drain_frame_by_frame(self.take, poll, accept, budget)
+
     def reset_receiver(self) -> None:
         """Forget every alive counter: the next frame of each message is 'initial' (E2E)."""
         self.receiver.reset_receiver()
+
+
+def drain_frame_by_frame(
+    take: Callable[[can.Message], RxFrame | None],
+    poll: Callable[[], can.Message | None],
+    accept: Callable[[RxFrame, float], bool],
+    budget: int,
+) -> int:
+    """:func:`drain` with ``take`` classifying and counting each frame; returns the frames read."""
+    for read in range(budget):
+        msg = poll()
+        if msg is None:
+            return read
+        frame = take(msg)
+        if frame is not None:
+            accept(frame, msg.timestamp)
+    return budget
 
 
 class ReferenceRxPath:
@@ -209,14 +233,7 @@ class ReferenceRxPath:
         self, poll: Callable[[], can.Message | None], accept: Callable[[RxFrame, float], bool], budget: int
     ) -> int:
         """:func:`drain` over :meth:`take`, frame by frame."""
-        for read in range(budget):
-            msg = poll()
-            if msg is None:
-                return read
-            frame = self.take(msg)
-            if frame is not None:
-                accept(frame, msg.timestamp)
-        return budget
+        return drain_frame_by_frame(self.take, poll, accept, budget)
 
     def reset_receiver(self) -> None:
         """Forget every alive counter: the next frame of each message is 'initial' (E2E)."""
