@@ -150,6 +150,8 @@ class GatewaySummary:
     """Delayed frames still held when the run ended (never sent)."""
     last_tick: int = 0
     stop_reason: str = ""
+    idle_faults: list[str] = field(default_factory=list)
+    """Faults that acted on no frame in the run (``FaultInjector.idle_faults``): a plan that did nothing."""
 
     def as_dict(self) -> dict[str, Any]:
         return {
@@ -161,6 +163,7 @@ class GatewaySummary:
             "held_at_end": self.held_at_end,
             "last_tick": self.last_tick,
             "stop_reason": self.stop_reason,
+            "idle_faults": self.idle_faults,
         }
 
     def format(self) -> str:
@@ -169,6 +172,7 @@ class GatewaySummary:
             f"fiu: frames in {self.received}, out {self.released}; actions: {acts}; events {self.events}, "
             f"bus write errors {self.tx_errors}, held at end {self.held_at_end}, last tick {self.last_tick}"
             + (f"; {self.stop_reason}" if self.stop_reason else "")
+            + (f"\nfiu: faults that acted on no frame: {'; '.join(self.idle_faults)}" if self.idle_faults else "")
         )
 
 
@@ -181,6 +185,7 @@ def _summary(injector: FaultInjector, log: FaultEventLog | None, tx_errors: int,
         tx_errors=tx_errors,
         held_at_end=injector.pending,
         last_tick=tick,
+        idle_faults=injector.idle_faults(),
     )
 
 

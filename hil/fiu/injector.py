@@ -98,6 +98,8 @@ class FaultInjector:
         self._events: list[InjectedEvent] = []
         self.counts: dict[str, int] = {}
         """Actions done, by action name."""
+        self.acted = [0] * len(self.faults)
+        """Actions done, by fault (in plan order)."""
         self.received = dict.fromkeys(Side, 0)
         """Frames that came in from each side."""
         self.released = dict.fromkeys(Side, 0)
@@ -116,6 +118,7 @@ class FaultInjector:
 
         def log(action: str, frame: Frame | None, detail: Any) -> None:
             self.counts[action] = self.counts.get(action, 0) + 1
+            self.acted[number - 1] += 1
             frame_id = None if frame is None else frame.arbitration_id
             spec = None if frame_id is None else by_id.get(frame_id)
             self._events.append(
@@ -199,6 +202,19 @@ class FaultInjector:
     def pending(self) -> int:
         """Frames held (delayed) and not released yet."""
         return len(self._pending)
+
+    def idle_faults(self) -> list[str]:
+        """The faults that have not acted on a single frame yet, as ``"#N kind on NAMES"`` (plan order).
+
+        At the end of a run, a fault whose window passed with no frame of its targets on the bus (a
+        classic message named on a bus running the CAN FD layout, a window after the run's end)."""
+        by_id = self.wire.by_id
+        idle = []
+        for number, (fault, acted) in enumerate(zip(self.faults, self.acted, strict=True), start=1):
+            if not acted:
+                names = sorted(by_id[i].name if i in by_id else f"0x{i:X}" for i in fault.targets)
+                idle.append(f"#{number} {fault.kind} on {', '.join(names) or 'every frame'}")
+        return idle
 
     def take_events(self) -> list[InjectedEvent]:
         """The events recorded since the last call."""

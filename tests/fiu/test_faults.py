@@ -129,6 +129,15 @@ def test_untargeted_frames_pass_a_fault() -> None:
     assert [f for _, _, f in out] == frames
 
 
+def test_a_fault_that_never_met_a_frame_of_its_targets_is_named_idle() -> None:
+    """An FbPosition fault on a stream of FbForce frames (as a classic message's fault on a CAN FD bus)
+    did nothing: the injector names it; the FbForce fault that dropped a frame is not named."""
+    faults = [Drop(targets(FORCE), start_s=0.005), BitFlip(targets(POSITION)), Drop(targets(FORCE), start_s=1.0)]
+    _, injector = run(faults, force_stream(20))
+    assert injector.acted == [1, 0, 0]
+    assert injector.idle_faults() == ["#2 bit_flip on FbPosition", "#3 drop on FbForce"]
+
+
 def test_delay_holds_each_frame_to_the_first_tick_at_or_after_its_release() -> None:
     out, _ = run([Delay(targets(FORCE), start_s=0.0, end_s=0.010, delay_s=0.0025)], force_stream(20))
     ticks = [t for t, _, _ in out]
