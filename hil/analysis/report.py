@@ -258,7 +258,8 @@ def paper_section(comp: _compare.Comparison, figures: dict[str, Path], out: Path
     lines = [
         f"Scenario `paper` ({comp.description}), {comp.duration_s:g} s simulated per law, offline closed loop "
         f"(`hil compare`: same laws and plant as the rig, no CAN), the plant applying every command "
-        f"{latency * 1e6:g} us after its sample (the rig's command latency, which every design is checked for). "
+        f"{latency * 1e6:g} us after its sample (the rig's command latency, which every design is checked for), "
+        "ideal feedback (not quantised to the DBC's resolution: section 1b has `hil sim --wire` and the rig). "
         "Each law runs with the 20 ms command prefilter and without it.\n",
         f"* **The paper's law as written** (`paper`, scalar `k`): peak force spread {fmt(peak.get('paper'))} N "
         f"against {fmt(peak.get('none'))} N without synchronisation, ratio {fmt(comp.ratio('paper'), 3)}: "
