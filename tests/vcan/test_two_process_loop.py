@@ -398,6 +398,19 @@ def test_realtime_loop_with_a_logger(vcan_channel: str, tmp_path: Path) -> None:
         assert np.any(np.all(np.abs(sent - row) <= 5.0 + 1e-6, axis=1)), f"logged forces {row} never sent"
     print(f"[vcan tier] candump log: {len(forces)} FbForce frames decoded back to the emulator's forces")
 
+    # Where the VM's limit is, in the same run: a loop on the rig's clock and deadlines that does no work
+    # (``hil bench loop``'s floor), at this test's 50 Hz and at 250 Hz and 1 kHz. Printed, not asserted:
+    # rates belong to benchmarks; this says how much of the period the emulated CPU leaves to a tick.
+    from hil.cli.bench import bare_loop
+
+    for period_s in (0.02, 0.004, 0.001):
+        floor = bare_loop(period_s, 1.0, spin_s=0.0)
+        print(
+            f"[vcan tier] bare-loop floor at {1 / period_s:g} Hz: {floor.ticks} ticks, {floor.overruns} overruns, "
+            f"wake lateness p50 {floor.lateness.percentile_s(50) * 1e6:.0f} us, "
+            f"p99 {floor.lateness.percentile_s(99) * 1e6:.0f} us"
+        )
+
 
 def test_foreign_frames_are_rejected_by_both_nodes_and_the_loop_keeps_running(
     vcan_channel: str, tmp_path: Path
