@@ -41,7 +41,11 @@ class NodeKillError(RuntimeError):
 
 
 @dataclass
-class _Rig:
+class KillRig:
+    """Both nodes of scenario ``scenario_ref`` with ``law`` on one in-process channel, ticked by hand; either
+    can be abandoned (:meth:`kill`) and a fresh one started. Each emulator writes its truth CSV into
+    ``work_dir`` (``emulators``: node and path, in start order)."""
+
     scenario_ref: str
     law: str
     work_dir: Path
@@ -122,13 +126,17 @@ class _Rig:
         """One period: the emulator's tick, then the controller's (as ``hil run`` co-schedules them)."""
         if self.emulator is not None:
             emu = self.emulator
-            emu.realtime_tick(TickTiming(emu.summary.ticks, time.perf_counter(), 0.0, 0))
+            # The period's deadline is now (perf_counter): every frame sent so far belongs to it.
+            if not emu.realtime_tick(TickTiming(emu.summary.ticks, time.perf_counter(), 0.0, 0)):
+                raise NodeKillError(f"the emulator ended its run at tick {emu.summary.ticks}")
         if self.controller is not None:
             period = self.setup.sim.control_period_s
-            self.controller.realtime_tick(TickTiming(self.ctrl_tick, self.ctrl_tick * period, 0.0, 0))
+            if not self.controller.realtime_tick(TickTiming(self.ctrl_tick, self.ctrl_tick * period, 0.0, 0)):
+                raise NodeKillError(f"the controller ended its run at tick {self.ctrl_tick}")
             self.ctrl_tick += 1
 
     def run_until(self, condition: Any, limit: int, what: str) -> int:
+        """Tick until ``condition()``; returns the ticks it took (:class:`NodeKillError` past ``limit``)."""
         for n in range(1, limit + 1):
             self.tick()
             if condition():
@@ -144,7 +152,8 @@ class _Rig:
                 node.truth.close()
 
 
-def _rejected(node: Any) -> int:
+def rejected(node: Any) -> int:
+    """Frames ``node`` refused as a repeated or out-of-sequence counter (what a peer's restart costs)."""
     return sum(int(node.codec.counts[s]) for s in REJECTED_SEQUENCE)
 
 
@@ -179,7 +188,7 @@ def run_node_kills(
     seen: dict[str, dict[str, list[int]]] = {v: {"latency": [], "refused": [], "whole": []} for v in victims}
     started = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="hil-node-kill-") as tmp:
-        rig = _Rig(scenario_ref, law, Path(tmp), health, failsafe_ticks)
+        rig = KillRig(scenario_ref, law, Path(tmp), health, failsafe_ticks)
         try:
             emu, ctrl = rig.start_emulator(), rig.start_controller()
             rig.run_until(lambda: not emu.fail_safe.any() and bool(ctrl.monitor.healthy.all()), 200, "start-up")
@@ -227,22 +236,22 @@ def run_node_kills(
     return out
 
 
-def _kill_controller(rig: _Rig, seen: dict[str, list[int]]) -> None:
+def _kill_controller(rig: KillRig, seen: dict[str, list[int]]) -> None:
     emu, ctrl = rig.emulator, rig.controller
     assert emu is not None and ctrl is not None
     killed_at = int(emu.summary.ticks)  # its last command is applied in the emulator's next tick
     rig.kill(ctrl)
     rig.run_until(lambda: bool(emu.fail_safe.all()), 50, "fail-safe after the controller's kill")
     seen["latency"].append(int(emu.summary.ticks) - 1 - killed_at)
-    before = _rejected(emu)
+    before = rejected(emu)
     rig.start_controller()
     seen["whole"].append(rig.run_until(lambda: not emu.fail_safe.any(), 50, "the restarted controller's commands"))
-    seen["refused"].append(_rejected(emu) - before)
+    seen["refused"].append(rejected(emu) - before)
     new = rig.controller
     rig.run_until(lambda: bool(new.monitor.healthy.all()), 200, "the restarted controller's channels")
 
 
-def _kill_emulator(rig: _Rig, seen: dict[str, list[int]]) -> None:
+def _kill_emulator(rig: KillRig, seen: dict[str, list[int]]) -> None:
     emu, ctrl = rig.emulator, rig.controller
     assert emu is not None and ctrl is not None
     last_feedback = rig.ctrl_tick - 1  # the controller's tick of this period read the emulator's last frames
@@ -252,13 +261,13 @@ def _kill_emulator(rig: _Rig, seen: dict[str, list[int]]) -> None:
     seen["latency"].append(max(e.tick for e in failed) - last_feedback)
     if list(ctrl._modes) != [MODE_DAMPING] * 3:
         raise NodeKillError("the controller did not command damping on its failed channels")
-    before = _rejected(ctrl)
+    before = rejected(ctrl)
     rig.start_emulator()
     budget = ctrl.config.health.recovery_ticks + ctrl.config.health.readmit_ticks + 50
     seen["whole"].append(
         rig.run_until(lambda: all(s == HealthState.OK for s in ctrl.monitor.states), budget, "re-admission")
     )
-    seen["refused"].append(_rejected(ctrl) - before)
+    seen["refused"].append(rejected(ctrl) - before)
 
 
 def run_process_kill(work_dir: Path, *, rows_before_kill: int = 500, start_timeout_s: float = 180.0) -> dict[str, Any]:
@@ -339,4 +348,4 @@ def run_process_kill(work_dir: Path, *, rows_before_kill: int = 500, start_timeo
     }
 
 
-__all__ = ["NodeKillError", "run_node_kills", "run_process_kill"]
+__all__ = ["KillRig", "NodeKillError", "rejected", "run_node_kills", "run_process_kill"]

@@ -1,7 +1,8 @@
 """Kill and restart on the host (issue 15, item 5): 20 seeded kills of each node, and a real SIGKILL.
 
 The host has no SocketCAN and no other bus between two processes that stays on the machine, so
-the 20 kills per node run in one process, on the in-process bus, with the nodes' own tick bodies
+the 20 kills per node run in one process (``hil.campaign.node_kill.KillRig``, the fault matrix's
+rig: scenario ``paper``, law ``paper``), on the in-process bus, with the nodes' own tick bodies
 driven tick by tick (no wall clock: every budget is checked to the tick). A "kill" abandons a node
 between two ticks: no goodbye frame, no ``finish``, its truth file left as it was, which is what
 its peer sees of a SIGKILL; a "restart" is a fresh node (fresh E2E counters, plant at rest) on a
@@ -32,117 +33,24 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Callable
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import psutil
 
-from hil.control.registry import design_law, make_law, settings_for_law
-from hil.params import RigParameters
-from hil.rig.clock import TickTiming
+from hil.campaign.node_kill import KillRig, rejected
 from hil.rig.frames import MODE_ACTIVE, MODE_DAMPING
-from hil.runtime.controller_node import ControllerConfig, ControllerNode
 from hil.runtime.health import HealthSettings, HealthState
-from hil.wire.codec import RxStatus
-from hil.wire.loopback import LoopbackBus
-from plant_emulator.model import Plant
-from plant_emulator.node import EmulatorConfig, EmulatorNode
-from plant_emulator.sensors import SensorConfig, SensorModel
-from plant_emulator.truth import TruthWriter
+from plant_emulator.node import EmulatorNode
 
 KILLS_PER_NODE = 20
 SEED = 20261217
-PERIOD_S = 1e-3
 FAILSAFE_TICKS = 3
 HEALTH = HealthSettings(auto_readmit=True)
 #: Protected messages each node sends (a restart may cost one rejected frame of each: its new counter).
 CONTROLLER_PROTECTED = ("CmdCurrent", "CmdMode", "HeartbeatCtrl")
 EMULATOR_PROTECTED = ("FbForce", "FbPosition", "FbRudder", "FbPressure", "FbSpoolStatus", "HeartbeatAct")
-REJECTED_SEQUENCE = (RxStatus.REPEATED, RxStatus.WRONG_SEQUENCE)
 HIL_RUN = (sys.executable, "-m", "hil", "run", "--transport", "virtual", "--viewer", "no")
-
-
-@dataclass
-class InProcessRig:
-    """Both nodes on one in-process channel, ticked by hand; either can be abandoned and replaced."""
-
-    tmp_path: Path
-    params: RigParameters = field(default_factory=RigParameters.paper)
-    channel: str = "kill-restart"
-    controller: ControllerNode | None = None
-    emulator: EmulatorNode | None = None
-    ctrl_tick: int = 0
-    truth_paths: list[Path] = field(default_factory=list)
-    _design: Any = None
-    _dead: list[Any] = field(default_factory=list)
-
-    def start_controller(self) -> ControllerNode:
-        if self._design is None:
-            settings = settings_for_law("paper")  # the rig's command latency, as every node
-            self._design = design_law("paper", self.params, PERIOD_S, settings).design
-        config = ControllerConfig(
-            control_period_s=PERIOD_S, duration_s=None, spin_s=0.0, health=HEALTH, stop_after_all_failed_s=None
-        )
-        node = ControllerNode(
-            LoopbackBus(self.channel),
-            make_law("paper", self._design),
-            self.params,
-            lambda t_s: 0.02,
-            config,
-            log=lambda line: None,
-        )
-        node.start_realtime()
-        self.controller, self.ctrl_tick = node, 0
-        return node
-
-    def start_emulator(self) -> EmulatorNode:
-        path = self.tmp_path / f"truth-{len(self.truth_paths)}.csv"
-        self.truth_paths.append(path)
-        node = EmulatorNode(
-            LoopbackBus(self.channel),
-            Plant(self.params),
-            SensorModel(self.params, SensorConfig.ideal(), len(self.truth_paths)),
-            EmulatorConfig(control_period_s=PERIOD_S, spin_s=0.0, failsafe_ticks=FAILSAFE_TICKS),
-            truth=TruthWriter(path),
-            log=lambda line: None,
-        )
-        node.start_realtime(replay_overruns=False)
-        self.emulator = node
-        return node
-
-    def kill(self, node: ControllerNode | EmulatorNode) -> None:
-        """Abandon ``node`` between ticks: it sends nothing more, nothing of it is finished or flushed."""
-        node.bus.shutdown()  # its socket is gone with the process: frames to it are dropped
-        self._dead.append(node)  # kept referenced: no finaliser closes its truth file
-        if node is self.controller:
-            self.controller = None
-        else:
-            self.emulator = None
-
-    def tick(self) -> None:
-        """One period: the emulator's tick, then the controller's (as ``hil run`` co-schedules them)."""
-        if self.emulator is not None:
-            emu = self.emulator
-            # The period's deadline is now (perf_counter): every frame sent so far belongs to it.
-            assert emu.realtime_tick(TickTiming(emu.summary.ticks, time.perf_counter(), 0.0, 0))
-        if self.controller is not None:
-            assert self.controller.realtime_tick(TickTiming(self.ctrl_tick, self.ctrl_tick * PERIOD_S, 0.0, 0))
-            self.ctrl_tick += 1
-
-    def run_until(self, condition: Callable[[], bool], limit: int, what: str) -> int:
-        """Tick until ``condition()``; returns the ticks it took (fails past ``limit``)."""
-        for n in range(1, limit + 1):
-            self.tick()
-            if condition():
-                return n
-        raise AssertionError(f"{what}: not within {limit} ticks")
-
-
-def rejected(node: ControllerNode | EmulatorNode) -> int:
-    return sum(node.codec.counts[s] for s in REJECTED_SEQUENCE)
 
 
 def emulator_in_failsafe(emu: EmulatorNode) -> bool:
@@ -157,7 +65,7 @@ def read_truth(path: Path) -> dict[str, np.ndarray]:
     return {k: np.array([float(r[k]) for r in complete]) for k in complete[0]}
 
 
-def kill_and_restart_the_controller(rig: InProcessRig, seen: dict[str, list[int]]) -> None:
+def kill_and_restart_the_controller(rig: KillRig, seen: dict[str, list[int]]) -> None:
     emu, ctrl = rig.emulator, rig.controller
     assert emu is not None and ctrl is not None
     killed_at = emu.summary.ticks
@@ -177,7 +85,7 @@ def kill_and_restart_the_controller(rig: InProcessRig, seen: dict[str, list[int]
     rig.run_until(lambda: bool(new.monitor.healthy.all()), 100, "the restarted controller's channels")
 
 
-def kill_and_restart_the_emulator(rig: InProcessRig, seen: dict[str, list[int]]) -> None:
+def kill_and_restart_the_emulator(rig: KillRig, seen: dict[str, list[int]]) -> None:
     emu, ctrl = rig.emulator, rig.controller
     assert emu is not None and ctrl is not None
     last_feedback = rig.ctrl_tick - 1  # the controller's tick of this period read the emulator's last frames
@@ -204,7 +112,7 @@ def test_twenty_kills_of_each_node_meet_the_budgets_resynchronise_and_lose_nothi
     rng = np.random.default_rng(SEED)
     victims = ["controller"] * KILLS_PER_NODE + ["emulator"] * KILLS_PER_NODE
     rng.shuffle(victims)
-    rig = InProcessRig(tmp_path)
+    rig = KillRig("paper", "paper", tmp_path, HEALTH, FAILSAFE_TICKS)
     emu, ctrl = rig.start_emulator(), rig.start_controller()
     rig.run_until(lambda: not emulator_in_failsafe(emu) and bool(ctrl.monitor.healthy.all()), 200, "start-up")
     seen: dict[str, list[int]] = {k: [] for k in ("failsafe", "commands", "failed", "readmitted", "refused")}
@@ -216,7 +124,7 @@ def test_twenty_kills_of_each_node_meet_the_budgets_resynchronise_and_lose_nothi
         else:
             kill_and_restart_the_emulator(rig, seen)
     # Nothing any emulator wrote is lost: each truth file parses to its last row, ticks in order.
-    for path in rig.truth_paths:
+    for _, path in rig.emulators:
         truth = read_truth(path)
         assert len(truth["tick"]) > 0 and np.all(np.diff(truth["tick"]) == 1), path
     assert len(seen["failsafe"]) == len(seen["failed"]) == KILLS_PER_NODE
@@ -227,7 +135,7 @@ def test_twenty_kills_of_each_node_meet_the_budgets_resynchronise_and_lose_nothi
         f"{KILLS_PER_NODE} emulator kills: channels failed after {span['failed']} ticks (budget "
         f"{HEALTH.timeout_ticks}), re-admitted after {span['readmitted']} ticks (budget "
         f"{HEALTH.recovery_ticks + HEALTH.readmit_ticks + 10}); frames refused per restart {span['refused']}; "
-        f"{len(rig.truth_paths)} truth files intact"
+        f"{len(rig.emulators)} truth files intact"
     )
 
 
