@@ -11,33 +11,24 @@ from __future__ import annotations
 import json
 import os
 import signal
-import subprocess
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import pytest
 
 from hil.vcan import native_vcan_available
-from hil.vcan.forked import ForkedProcess, fork_python
+from tests.vcan.test_two_process_loop import (
+    TIMEOUT_S,
+    _no_process_outlives_its_test,  # noqa: F401 - the autouse fixture: no node outlives the test
+    controller,
+    emulator,
+    finish,
+    spawn,
+)
 
-TIMEOUT_S = 600.0
 EMULATOR_CHANNEL = "vcan1"
 FEEDBACK = {"FbForce", "FbPosition", "FbRudder", "FbPressure", "FbSpoolStatus", "HeartbeatAct"}
 pytestmark = [pytest.mark.vcan, pytest.mark.timeout(3 * TIMEOUT_S)]
-
-_SPAWNED: list[ForkedProcess] = []
-
-
-@pytest.fixture(autouse=True)
-def _no_process_outlives_its_test(preloaded: dict[str, float]) -> Iterator[None]:
-    yield
-    while _SPAWNED:
-        proc = _SPAWNED.pop()
-        if proc.poll() is None:
-            print(f"[vcan tier] killing leftover process {proc.pid}")
-            proc.kill()
-            proc.communicate()
 
 
 @pytest.fixture
@@ -49,29 +40,6 @@ def emulator_channel() -> str:
             pytest.fail(f"CI=true and {reason}", pytrace=False)
         pytest.skip(reason)
     return EMULATOR_CHANNEL
-
-
-def spawn(args: list[str]) -> ForkedProcess:
-    proc = fork_python(args, env={**os.environ, "PYTHONDONTWRITEBYTECODE": "1", "PYTHONUNBUFFERED": "1"})
-    _SPAWNED.append(proc)
-    return proc
-
-
-def finish(proc: ForkedProcess, name: str, timeout: float = TIMEOUT_S) -> str:
-    try:
-        out, _ = proc.communicate(timeout=timeout)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        out, _ = proc.communicate()
-        raise AssertionError(f"{name} did not finish within {timeout:g} s:\n{out}") from None
-    print(f"----- {name} (exit {proc.returncode}) -----\n{out}")
-    return out
-
-
-def design_args(name: str) -> list[str]:
-    folder = os.environ.get("HIL_VCAN_DESIGN_DIR")
-    path = Path(folder, f"{name}.npz") if folder else None
-    return ["--design", str(path)] if path is not None and path.is_file() else []
 
 
 def injected(events: list[dict[str, Any]], action: str, messages: set[str]) -> int:
@@ -116,49 +84,18 @@ def test_hil_fiu_between_vcan0_and_vcan1_both_nodes_count_and_survive(
             emulator_channel,
         ]
     )
-    emu = spawn(
-        [
-            "-m",
-            "plant_emulator",
-            "-i",
-            "socketcan",
-            "-c",
-            emulator_channel,
-            "--lockstep",
-            "--idle-exit",
-            "30",
-            "--run-dir",
-            str(tmp_path),
-            "--rerun",
-            "none",
-            "--summary-json",
-            str(tmp_path / "plant-summary.json"),
-        ]
-    )
-    ctrl = spawn(
-        [
-            "-m",
-            "hil",
-            "controller",
-            "-i",
-            "socketcan",
-            "-c",
-            vcan_channel,
-            "--lockstep",
-            "--scenario",
-            "paper",
-            "--law",
-            "paper",
-            "--startup-timeout",
-            "120",
-            "--run-dir",
-            str(tmp_path),
-            "--rerun",
-            "none",
-            "--summary-json",
-            str(tmp_path / "controller-summary.json"),
-            *design_args("paper-lockstep"),
-        ]
+    emu = emulator(emulator_channel, tmp_path, "--lockstep", "--idle-exit", "30")
+    ctrl = controller(
+        vcan_channel,
+        tmp_path,
+        "--lockstep",
+        "--scenario",
+        "paper",
+        "--law",
+        "paper",
+        "--startup-timeout",
+        "120",
+        design="paper-lockstep",
     )
     kernel = os.environ.get("HIL_VCAN_KERNEL") or os.uname().release
     print(
