@@ -23,6 +23,7 @@ from hil.node_cli import (
     resolve_scenario,
     start_telemetry,
 )
+from hil.rig.hygiene import add_realtime_arguments, apply_hygiene, release_gc
 from hil.telemetry.sinks import add_rerun_argument
 from hil.wire.bus import BusUnavailableError, add_bus_arguments
 from plant_emulator.latency import add_command_latency_argument, resolve_command_latency
@@ -64,6 +65,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--summary-json", type=Path, default=None, help="write the end-of-run summary here")
     add_log_argument(parser, PLANT_LOG_NAME)
     add_rerun_argument(parser)
+    add_realtime_arguments(parser)
     return parser
 
 
@@ -155,14 +157,20 @@ def main(argv: Sequence[str] | None = None) -> int:
             file=sys.stderr,
             flush=True,
         )
+    # After the publisher has started: its process keeps normal scheduling and the collector.
+    hygiene = apply_hygiene(
+        freeze_gc=not args.no_gc_freeze, fifo_priority=args.fifo, cpu=args.cpu, lock_memory=args.mlockall
+    )
     print(
         f"plant-emulator: {bus.channel_info}, scenario {scenario.name}, "
         f"{'lockstep' if args.lockstep else 'realtime'} at {1 / period:g} Hz, logs in {run_dir}",
         flush=True,
     )
+    print(f"  real-time hygiene: {hygiene.format()}", flush=True)
     try:
         summary = node.run()
     finally:
+        release_gc()
         stats = publisher.close()
         bus.shutdown()
         log_line = close_bus_log(bus_log)

@@ -83,7 +83,7 @@ def test_a_forbidden_import_breaks_its_contract(tmp_path: Path) -> None:
             return can
         """,
     )
-    _append(root, "hil.rig.clock", "from hil.runtime import hygiene as _hygiene")
+    _append(root, "hil.rig.clock", "from hil.runtime import health as _health")
     _append(root, "hil.params", "from hil.rig import clock as _clock")
     _append(root, "hil.sim", "from hil.cli import results as _results")
     _append(root, "hil.scenario", "from hil.wire import e2e as _e2e")  # a sideways import: the bands only

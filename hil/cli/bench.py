@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from hil.rig.clock import FixedRateClock, LatencyHistogram, LoopTiming
+from hil.rig.hygiene import AUTO, fifo_request
 
 
 def register(subparsers: Any) -> None:
@@ -81,10 +82,11 @@ def register(subparsers: Any) -> None:
     loop.add_argument("--json", type=Path, default=None, help="also write the results here")
     loop.add_argument(
         "--fifo",
-        type=int,
-        default=None,
+        type=fifo_request,
+        default=AUTO,
         metavar="PRIO",
-        help="run the loop under SCHED_FIFO at this priority (needs root; reported)",
+        help="the loop's scheduling, rig and bare loop alike: SCHED_FIFO at this priority 1..99, 'off' for normal "
+        "scheduling, or 'auto' (default): as the nodes, SCHED_FIFO where permitted (reported)",
     )
     loop.add_argument("--cpu", type=int, default=None, help="pin the loop to this CPU (reported)")
     loop.set_defaults(func=run_loop)
@@ -138,8 +140,8 @@ def run_loop(args: argparse.Namespace) -> int:
 
     from hil.control.registry import design_law, settings_for_law
     from hil.reference import from_command
+    from hil.rig.hygiene import apply_hygiene, release_gc
     from hil.runtime.controller_node import ControllerConfig, ControllerNode
-    from hil.runtime.hygiene import apply_hygiene, release_gc
     from hil.runtime.together import run_together
     from hil.scenario import load_scenario
     from plant_emulator.model import Plant

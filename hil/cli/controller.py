@@ -1,7 +1,7 @@
 """``hil controller``: the controller node on a CAN bus (python-can CLI conventions).
 
-The node, the law and real-time hygiene are imported in :func:`run`: ``hil controller --help``
-builds its parser without them.
+The node and the law are imported in :func:`run`: ``hil controller --help`` builds its parser
+without them (the real-time options come from :mod:`hil.rig.hygiene`, which imports nothing heavy).
 """
 
 from __future__ import annotations
@@ -29,6 +29,7 @@ from hil.node_cli import (
     report_node_run,
     whole_number_type,
 )
+from hil.rig.hygiene import add_realtime_arguments
 from hil.telemetry.sinks import add_rerun_argument
 from hil.wire.bus import BusUnavailableError, add_bus_arguments
 
@@ -75,11 +76,7 @@ def add_controller_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--auto-readmit", action="store_true", help="re-admit a recovered channel automatically (default: stays failed)"
     )
-    rt = parser.add_argument_group("real-time hygiene (each optional, reported at start)")
-    rt.add_argument("--no-gc-freeze", action="store_true", help="leave the garbage collector running in the loop")
-    rt.add_argument("--fifo", type=int, default=None, metavar="PRIO", help="SCHED_FIFO priority (needs root)")
-    rt.add_argument("--cpu", type=int, default=None, help="pin to this CPU")
-    rt.add_argument("--mlockall", action="store_true", help="lock the process's memory")
+    rt = add_realtime_arguments(parser)
     rt.add_argument("--spin-us", type=float, default=200.0, help="spin this long before each deadline [us]")
     parser.add_argument("--summary-json", type=Path, default=None, help="write the end-of-run summary here")
     parser.add_argument(
@@ -155,8 +152,8 @@ def controller_config(args: argparse.Namespace, setup: RigSetup) -> ControllerCo
 
 
 def run(args: argparse.Namespace) -> int:
+    from hil.rig.hygiene import apply_hygiene, release_gc
     from hil.runtime.controller_node import ControllerNode
-    from hil.runtime.hygiene import apply_hygiene, release_gc
 
     try:
         setup = resolve(args)

@@ -36,6 +36,7 @@ from hil.cli.common import (
 )
 from hil.cli.controller import CONTROLLER_LOG_NAME, add_controller_arguments, controller_config, summary_dict
 from hil.node_cli import add_log_argument, bus_log_path, close_bus_log, open_bus_log
+from hil.rig.hygiene import hygiene_argv
 from hil.telemetry.sinks import add_rerun_argument, new_recording_id
 from hil.vcan import native_vcan_available
 
@@ -143,7 +144,7 @@ def _forwarded(args: argparse.Namespace) -> list[str]:
         out.append("--lockstep")
     if getattr(args, "fd", False):
         out.append("--fd")
-    return out
+    return out + hygiene_argv(args)  # each node's process applies them to its own loop
 
 
 def _child_rerun_spec(spec: Any) -> str:
@@ -378,8 +379,8 @@ def _run_two_processes(args: argparse.Namespace, name: str, run_dir: Path) -> in
 
 def _run_in_process(args: argparse.Namespace, setup: RigSetup, run_dir: Path) -> int:
     from hil.cli.common import start_telemetry
+    from hil.rig.hygiene import apply_hygiene, release_gc
     from hil.runtime.controller_node import ControllerNode
-    from hil.runtime.hygiene import apply_hygiene, release_gc
     from hil.runtime.together import run_together
     from hil.wire.loopback import LoopbackBus
     from plant_emulator.cli import plant_and_sensors
