@@ -118,7 +118,9 @@ def test_a_publisher_killed_mid_run_costs_only_the_rows_after_its_death(tmp_path
     stats = pub.close()
     assert "killed by SIGKILL" in stats.failure
     assert stats.rows_sent == {"controller": 100} and stats.rows_dropped == {"controller": 50}
-    assert len(warnings) == 1 and "killed by SIGKILL" in warnings[0], warnings
+    # Once for the death; on a loaded host the worker may also have been slow to start (said apart).
+    assert [w for w in warnings if "not up after" not in w] == [w for w in warnings if "killed by SIGKILL" in w]
+    assert sum("killed by SIGKILL" in w for w in warnings) == 1, warnings
 
 
 HIL_RUN = [sys.executable, "-m", "hil", "run", "--transport", "virtual", "--viewer", "no"]

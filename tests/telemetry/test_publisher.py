@@ -207,7 +207,9 @@ def test_a_publisher_process_that_cannot_open_its_sink_is_reported(tmp_path: Pat
     assert stats.errors >= 1
     assert "failed to start" in stats.failure
     assert stats.rows_sent == {"controller": 0} and stats.rows_dropped == {"controller": 10}
-    assert len(warnings) == 1 and "failed to start" in warnings[0]
+    # Once for the failure; on a loaded host the worker may also have been slow to start (said apart).
+    assert [w for w in warnings if "not up after" not in w] == [w for w in warnings if "failed to start" in w]
+    assert sum("failed to start" in w for w in warnings) == 1, warnings
     assert not (Path("/dev/shm") / buf.shm_name).exists()
 
 
