@@ -25,7 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from hil.rig.clock import FixedRateClock, LatencyHistogram, LoopTiming
-from hil.rig.hygiene import AUTO, fifo_request
+from hil.rig.hygiene import add_scheduling_arguments
 
 
 def register(subparsers: Any) -> None:
@@ -80,15 +80,7 @@ def register(subparsers: Any) -> None:
     )
     loop.add_argument("--memory-every", type=float, default=10.0, help="sample RSS every S seconds")
     loop.add_argument("--json", type=Path, default=None, help="also write the results here")
-    loop.add_argument(
-        "--fifo",
-        type=fifo_request,
-        default=AUTO,
-        metavar="PRIO",
-        help="the loop's scheduling, rig and bare loop alike: SCHED_FIFO at this priority 1..99, 'off' for normal "
-        "scheduling, or 'auto' (default): as the nodes, SCHED_FIFO where permitted (reported)",
-    )
-    loop.add_argument("--cpu", type=int, default=None, help="pin the loop to this CPU (reported)")
+    add_scheduling_arguments(loop)  # the rig and the bare loop alike
     loop.set_defaults(func=run_loop)
     codec = sub.add_parser("codec", help="codec encode/decode cost")
     codec.add_argument("--json", type=Path, default=None)

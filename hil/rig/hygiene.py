@@ -127,11 +127,9 @@ def fifo_request(text: str) -> FifoRequest:
     return priority
 
 
-def add_realtime_arguments(parser: argparse.ArgumentParser) -> argparse._ArgumentGroup:
-    """The real-time hygiene options of a node's loop (each applied before the clock starts, reported)."""
-    rt = parser.add_argument_group("real-time hygiene (each optional, reported at start)")
-    rt.add_argument("--no-gc-freeze", action="store_true", help="leave the garbage collector running in the loop")
-    rt.add_argument(
+def add_scheduling_arguments(parser: argparse.ArgumentParser | argparse._ArgumentGroup) -> None:
+    """``--fifo`` and ``--cpu``: how a loop is scheduled (the nodes' and ``hil bench loop``'s alike)."""
+    parser.add_argument(
         "--fifo",
         type=fifo_request,
         default=AUTO,
@@ -139,7 +137,14 @@ def add_realtime_arguments(parser: argparse.ArgumentParser) -> argparse._Argumen
         help=f"SCHED_FIFO priority 1..99 of the loop, 'off' for normal scheduling, or 'auto' (default): "
         f"{DEFAULT_FIFO_PRIORITY} where the process may (root, or an rtprio limit), else normal, said at start",
     )
-    rt.add_argument("--cpu", type=int, default=None, help="pin to this CPU")
+    parser.add_argument("--cpu", type=int, default=None, help="pin the loop to this CPU (reported)")
+
+
+def add_realtime_arguments(parser: argparse.ArgumentParser) -> argparse._ArgumentGroup:
+    """The real-time hygiene options of a node's loop (each applied before the clock starts, reported)."""
+    rt = parser.add_argument_group("real-time hygiene (each optional, reported at start)")
+    rt.add_argument("--no-gc-freeze", action="store_true", help="leave the garbage collector running in the loop")
+    add_scheduling_arguments(rt)
     rt.add_argument("--mlockall", action="store_true", help="lock the process's memory")
     return rt
 
