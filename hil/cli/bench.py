@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from hil.rig.clock import FixedRateClock, LatencyHistogram, LoopTiming
+from hil.rig.hygiene import add_scheduling_arguments
 
 
 def register(subparsers: Any) -> None:
@@ -79,14 +80,7 @@ def register(subparsers: Any) -> None:
     )
     loop.add_argument("--memory-every", type=float, default=10.0, help="sample RSS every S seconds")
     loop.add_argument("--json", type=Path, default=None, help="also write the results here")
-    loop.add_argument(
-        "--fifo",
-        type=int,
-        default=None,
-        metavar="PRIO",
-        help="run the loop under SCHED_FIFO at this priority (needs root; reported)",
-    )
-    loop.add_argument("--cpu", type=int, default=None, help="pin the loop to this CPU (reported)")
+    add_scheduling_arguments(loop)  # the rig and the bare loop alike
     loop.set_defaults(func=run_loop)
     codec = sub.add_parser("codec", help="codec encode/decode cost")
     codec.add_argument("--json", type=Path, default=None)
@@ -138,8 +132,8 @@ def run_loop(args: argparse.Namespace) -> int:
 
     from hil.control.registry import design_law, settings_for_law
     from hil.reference import from_command
+    from hil.rig.hygiene import apply_hygiene, release_gc
     from hil.runtime.controller_node import ControllerConfig, ControllerNode
-    from hil.runtime.hygiene import apply_hygiene, release_gc
     from hil.runtime.together import run_together
     from hil.scenario import load_scenario
     from plant_emulator.model import Plant
