@@ -150,8 +150,8 @@ class BusFault:
         return self.start_s <= t_s and (self.end_s is None or t_s < self.end_s)
 
     def action(self, wire: Wire, rng: np.random.Generator, log: Log) -> Action:
-        """This fault's action for one run."""
-        raise NotImplementedError
+        """This fault's action for one run (an instance of its kind's :data:`ACTION_TYPES` class)."""
+        return ACTION_TYPES[type(self)](self, rng, log, wire)
 
 
 @dataclass(frozen=True)
@@ -172,9 +172,6 @@ class Drop(BusFault):
         if self.period_s is not None and not (math.isfinite(self.period_s) and self.period_s > 0):
             raise FaultSpecError(f"drop.period_s must be > 0 s, got {self.period_s!r}")
 
-    def action(self, wire: Wire, rng: np.random.Generator, log: Log) -> Action:
-        return _DropAction(self, rng, log)
-
 
 @dataclass(frozen=True)
 class Delay(BusFault):
@@ -192,9 +189,6 @@ class Delay(BusFault):
         if self.delay_s == 0.0 and self.jitter_s == 0.0:
             raise FaultSpecError("delay: delay_s or jitter_s must be > 0")
 
-    def action(self, wire: Wire, rng: np.random.Generator, log: Log) -> Action:
-        return _DelayAction(self, rng, log)
-
 
 @dataclass(frozen=True)
 class Reorder(BusFault):
@@ -210,9 +204,6 @@ class Reorder(BusFault):
         if not (math.isfinite(self.max_hold_s) and self.max_hold_s > 0):
             raise FaultSpecError(f"reorder.max_hold_s must be > 0 s, got {self.max_hold_s!r}")
 
-    def action(self, wire: Wire, rng: np.random.Generator, log: Log) -> Action:
-        return _ReorderAction(self, rng, log)
-
 
 @dataclass(frozen=True)
 class Duplicate(BusFault):
@@ -223,9 +214,6 @@ class Duplicate(BusFault):
 
     def _check(self) -> None:
         self._require_count("copies")
-
-    def action(self, wire: Wire, rng: np.random.Generator, log: Log) -> Action:
-        return _DuplicateAction(self, rng, log)
 
 
 @dataclass(frozen=True)
@@ -245,9 +233,6 @@ class Replay(BusFault):
     def _check(self) -> None:
         self._require_count("lag_frames")
 
-    def action(self, wire: Wire, rng: np.random.Generator, log: Log) -> Action:
-        return _ReplayAction(self, rng, log)
-
 
 @dataclass(frozen=True)
 class BitFlip(BusFault):
@@ -263,9 +248,6 @@ class BitFlip(BusFault):
         for p in self.positions:
             if isinstance(p, bool) or not isinstance(p, int) or not 0 <= p < 8 * MAX_CLASSIC_LENGTH:
                 raise FaultSpecError(f"bit_flip.positions must be integers 0..63, got {p!r}")
-
-    def action(self, wire: Wire, rng: np.random.Generator, log: Log) -> Action:
-        return _BitFlipAction(self, rng, log)
 
 
 @dataclass(frozen=True)
@@ -289,9 +271,6 @@ class Masquerade(BusFault):
         if self.data_id is not None and not 0 <= self.data_id <= 0xFFFF:
             raise FaultSpecError(f"masquerade.data_id must be in 0..65535, got {self.data_id!r}")
 
-    def action(self, wire: Wire, rng: np.random.Generator, log: Log) -> Action:
-        return _MasqueradeAction(self, rng, log, wire)
-
 
 @dataclass(frozen=True)
 class DlcChange(BusFault):
@@ -306,9 +285,6 @@ class DlcChange(BusFault):
         if not 0 <= self.length <= MAX_CLASSIC_LENGTH:
             raise FaultSpecError(f"dlc.length must be in 0..{MAX_CLASSIC_LENGTH}, got {self.length}")
 
-    def action(self, wire: Wire, rng: np.random.Generator, log: Log) -> Action:
-        return _DlcAction(self, rng, log)
-
 
 @dataclass(frozen=True)
 class IdSwap(BusFault):
@@ -320,9 +296,6 @@ class IdSwap(BusFault):
     def _check(self) -> None:
         if not 0 <= self.to_id <= 0x1FFFFFFF:
             raise FaultSpecError(f"id_swap.to_id must be a CAN identifier, got {self.to_id!r}")
-
-    def action(self, wire: Wire, rng: np.random.Generator, log: Log) -> Action:
-        return _IdSwapAction(self, rng, log)
 
 
 @dataclass(frozen=True)
@@ -350,9 +323,6 @@ class Flood(BusFault):
         if not self.sides:
             raise FaultSpecError("flood.side must name at least one side")
 
-    def action(self, wire: Wire, rng: np.random.Generator, log: Log) -> Action:
-        return _FloodAction(self, rng, log)
-
 
 @dataclass(frozen=True)
 class Silence(BusFault):
@@ -362,9 +332,6 @@ class Silence(BusFault):
 
     kind: ClassVar[str] = "silence"
     restart: bool = True
-
-    def action(self, wire: Wire, rng: np.random.Generator, log: Log) -> Action:
-        return _SilenceAction(self, rng, log, wire)
 
 
 FAULT_TYPES: dict[str, type[BusFault]] = {
@@ -395,10 +362,11 @@ class Action:
     has_timer: ClassVar[bool] = False
     """:meth:`on_time` and :meth:`next_due_s` do something (a held frame, a flood)."""
 
-    def __init__(self, spec: BusFault, rng: np.random.Generator, log: Log) -> None:
+    def __init__(self, spec: BusFault, rng: np.random.Generator, log: Log, wire: Wire) -> None:
         self.spec = spec
         self.rng = rng
         self.log = log
+        self.wire = wire
         self.every_frame = False
         """:meth:`on_frame` wants every frame, not only its targets' (a flood that starves the bus)."""
 
@@ -429,8 +397,8 @@ class Action:
 class _DropAction(Action):
     spec: Drop
 
-    def __init__(self, spec: Drop, rng: np.random.Generator, log: Log) -> None:
-        super().__init__(spec, rng, log)
+    def __init__(self, spec: Drop, rng: np.random.Generator, log: Log, wire: Wire) -> None:
+        super().__init__(spec, rng, log, wire)
         self._armed_period: dict[int, int] = {}
         self._remaining: dict[int, int] = {}
 
@@ -459,8 +427,8 @@ class _DropAction(Action):
 class _DelayAction(Action):
     spec: Delay
 
-    def __init__(self, spec: Delay, rng: np.random.Generator, log: Log) -> None:
-        super().__init__(spec, rng, log)
+    def __init__(self, spec: Delay, rng: np.random.Generator, log: Log, wire: Wire) -> None:
+        super().__init__(spec, rng, log, wire)
         self._last_release: dict[int, float] = {}
         self._latest_release = -math.inf
 
@@ -490,8 +458,8 @@ class _ReorderAction(Action):
     spec: Reorder
     has_timer = True
 
-    def __init__(self, spec: Reorder, rng: np.random.Generator, log: Log) -> None:
-        super().__init__(spec, rng, log)
+    def __init__(self, spec: Reorder, rng: np.random.Generator, log: Log, wire: Wire) -> None:
+        super().__init__(spec, rng, log, wire)
         self._held: dict[int, tuple[Routed, int, float]] = {}  # id -> (frame, later frames passed, held since)
 
     def idle(self, t_s: float) -> bool:
@@ -542,8 +510,8 @@ class _DuplicateAction(Action):
 class _ReplayAction(Action):
     spec: Replay
 
-    def __init__(self, spec: Replay, rng: np.random.Generator, log: Log) -> None:
-        super().__init__(spec, rng, log)
+    def __init__(self, spec: Replay, rng: np.random.Generator, log: Log, wire: Wire) -> None:
+        super().__init__(spec, rng, log, wire)
         self._history: dict[int, deque[Frame]] = {}
 
     def idle(self, t_s: float) -> bool:
@@ -590,8 +558,7 @@ class _MasqueradeAction(Action):
     spec: Masquerade
 
     def __init__(self, spec: Masquerade, rng: np.random.Generator, log: Log, wire: Wire) -> None:
-        super().__init__(spec, rng, log)
-        self.wire = wire
+        super().__init__(spec, rng, log, wire)
         for frame_id in spec.targets:
             msg = wire.by_id.get(frame_id)
             if msg is None or msg.data_id is None:
@@ -648,8 +615,8 @@ class _FloodAction(Action):
     spec: Flood
     has_timer = True
 
-    def __init__(self, spec: Flood, rng: np.random.Generator, log: Log) -> None:
-        super().__init__(spec, rng, log)
+    def __init__(self, spec: Flood, rng: np.random.Generator, log: Log, wire: Wire) -> None:
+        super().__init__(spec, rng, log, wire)
         self._sent = 0  # frames sent so far (on each side)
         self._frame = Frame(spec.flood_id, spec.payload)
         self.every_frame = spec.starve  # a starving flood reads every frame on its sides
@@ -702,8 +669,7 @@ class _SilenceAction(Action):
     spec: Silence
 
     def __init__(self, spec: Silence, rng: np.random.Generator, log: Log, wire: Wire) -> None:
-        super().__init__(spec, rng, log)
-        self.wire = wire
+        super().__init__(spec, rng, log, wire)
         self._restarted: dict[int, _Restart] = {}
 
     def idle(self, t_s: float) -> bool:
@@ -733,3 +699,19 @@ class _SilenceAction(Action):
             restart.first = False
             self.log("restart", frame, {"counter": new_counter})
         return [Routed(item.to, frame.replace(data=_protect(frame.data, msg.data_id, new_counter)), item.release_s)]
+
+
+ACTION_TYPES: dict[type[BusFault], type[Action]] = {
+    Drop: _DropAction,
+    Delay: _DelayAction,
+    Reorder: _ReorderAction,
+    Duplicate: _DuplicateAction,
+    Replay: _ReplayAction,
+    BitFlip: _BitFlipAction,
+    Masquerade: _MasqueradeAction,
+    DlcChange: _DlcAction,
+    IdSwap: _IdSwapAction,
+    Flood: _FloodAction,
+    Silence: _SilenceAction,
+}
+"""The action each fault kind makes for a run (:meth:`BusFault.action`)."""
