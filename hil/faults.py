@@ -31,7 +31,7 @@ import enum
 import math
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field, fields
-from typing import Any, ClassVar, Union
+from typing import Any, ClassVar, Union, get_args
 
 import numpy as np
 import numpy.typing as npt
@@ -141,6 +141,11 @@ def _check_number(kind: str, name: str, value: object, minimum: float | None, po
         raise FaultError(f"{kind}.{name} must be > 0, got {value}")
     if minimum is not None and value < minimum:
         raise FaultError(f"{kind}.{name} must be >= {minimum}, got {value}")
+
+
+def _ramp_fraction(t_s: float, start_s: float, ramp_s: float) -> float:
+    """How far a linear ramp from ``start_s`` lasting ``ramp_s`` [s] has come at ``t_s``: 0 to 1 (0 s: a step)."""
+    return 1.0 if ramp_s == 0.0 else min(1.0, max(0.0, (t_s - start_s) / ramp_s))
 
 
 def _check_channel(kind: str, channel: object) -> None:
@@ -254,7 +259,7 @@ class HardOver(ChannelFault):
     ramp_s: float = number(0.0, minimum=0.0)
 
     def null_bias_A(self, t_s: float) -> float:
-        fraction = 1.0 if self.ramp_s == 0.0 else min(1.0, max(0.0, (t_s - self.start_s) / self.ramp_s))
+        fraction = _ramp_fraction(t_s, self.start_s, self.ramp_s)
         return float(self.current_A) * fraction
 
 
@@ -319,7 +324,7 @@ class SupplyPressureLoss(ChannelFault):
 
     def pressure_Pa(self, t_s: float, nominal_Pa: float) -> float:
         """Supply pressure [Pa] at ``t_s`` given the nominal one (assumes active)."""
-        fraction = 1.0 if self.ramp_s == 0.0 else min(1.0, max(0.0, (t_s - self.start_s) / self.ramp_s))
+        fraction = _ramp_fraction(t_s, self.start_s, self.ramp_s)
         return nominal_Pa + (self.final_pressure_Pa - nominal_Pa) * fraction
 
 
@@ -599,7 +604,7 @@ class SensorSpike(SensorFault):
         return (SensorEffect.OFFSET, self.amplitude) if self.in_spike(t_s) else None
 
 
-Fault = Union[  # noqa: UP007
+PlantFault = Union[  # noqa: UP007 -- its members are read at run time (FAULT_TYPES)
     ValveNullBias,
     HardOver,
     OscillatoryFailure,
@@ -607,9 +612,9 @@ Fault = Union[  # noqa: UP007
     SupplyPressureLoss,
     SpuriousDamping,
     SilentChannel,
-    ConstantLoad,
-    SineLoad,
-    TableLoad,
+]
+"""A fault of the plant or of a channel's node."""
+SensorFaultType = Union[  # noqa: UP007 -- its members are read at run time (FAULT_TYPES)
     SensorBias,
     SensorDrift,
     SensorNoise,
@@ -617,23 +622,12 @@ Fault = Union[  # noqa: UP007
     SensorGain,
     SensorSpike,
 ]
-FAULT_TYPES: tuple[type[TimedFault], ...] = (
-    ValveNullBias,
-    HardOver,
-    OscillatoryFailure,
-    ValveJam,
-    SupplyPressureLoss,
-    SpuriousDamping,
-    SilentChannel,
-    SensorBias,
-    SensorDrift,
-    SensorNoise,
-    SensorStuck,
-    SensorGain,
-    SensorSpike,
-)
+"""A fault of one sensor."""
+Fault = Union[PlantFault, LoadTorque, SensorFaultType]  # noqa: UP007
+"""Anything a :class:`FaultSet` holds."""
+FAULT_TYPES: tuple[type[TimedFault], ...] = get_args(PlantFault) + get_args(SensorFaultType)
 """The fault types of a scenario's ``[[fault]]`` tables, by their ``KIND``."""
-LOAD_TYPES: tuple[type[LoadProfile], ...] = (ConstantLoad, SineLoad, TableLoad)
+LOAD_TYPES: tuple[type[LoadProfile], ...] = get_args(LoadTorque)
 """The load types of a scenario's ``[[load]]`` tables."""
 
 
