@@ -68,7 +68,7 @@ import dataclasses
 import importlib.resources
 import math
 import tomllib
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any, ClassVar, cast, overload
@@ -99,8 +99,8 @@ LOAD_KINDS: tuple[str, ...] = tuple(_LOAD_OF_KIND)
 """The ``kind`` of a ``[[load]]`` table (``step`` is ``constant`` starting at ``start_s``)."""
 
 
-class ScenarioError(ValueError):
-    """A scenario file that cannot be used.
+class RigFileError(ValueError):
+    """A file of the rig's TOML formats (scenario, campaign, fault file) that cannot be used (a base).
 
     Attributes
     ----------
@@ -116,8 +116,11 @@ class ScenarioError(ValueError):
         self.file = file
         self.key = key
         self.reason = reason
-        where = f"{file}: {key}: " if key else f"{file}: "
-        super().__init__(where + reason)
+        super().__init__(f"{file}: {key}: {reason}" if key else f"{file}: {reason}")
+
+
+class ScenarioError(RigFileError):
+    """A scenario file that cannot be used: ``file``, dotted ``key`` (``plant.channel[2].kqx``) and ``reason``."""
 
 
 # --------------------------------------------------------------------------- dataclasses
@@ -660,13 +663,14 @@ def parse_scenario(text: str, *, source: str = "<string>", base_dir: Path | None
 
 
 def read_source(
-    path_or_name: str | Path, folder: str, error: Callable[[str, str, str], Exception]
+    path_or_name: str | Path, folder: str, error: type[RigFileError], what: str | None = None
 ) -> tuple[str, str, Path | None]:
     """The text of a file, or of a TOML file packaged in ``hil/<folder>`` by name: ``(text, source, base_dir)``.
 
     Anything with a ``/`` or ending in ``.toml`` is a path; ``source`` names it in errors (a packaged one as
     ``package:hil/<folder>/<name>.toml``), ``base_dir`` is the folder relative paths in it start from (None for
-    a packaged file).  ``error(file, key, reason)`` makes the reader's own error type.
+    a packaged file).  ``error`` is the reader's own error type; ``what`` names the kind of file in it (default:
+``folder`` without its plural ``s``).
     """
     text_path = str(path_or_name)
     if isinstance(path_or_name, Path) or "/" in text_path or text_path.endswith(".toml"):
@@ -678,7 +682,7 @@ def read_source(
     resource = importlib.resources.files("hil") / folder / f"{text_path}.toml"
     if not resource.is_file():
         known = ", ".join(packaged_names(folder))
-        raise error(text_path, "", f"no packaged {folder[:-1]} of that name (known: {known})")
+        raise error(text_path, "", f"no packaged {what or folder[:-1]} of that name (known: {known})")
     return resource.read_text(encoding="utf-8"), f"package:hil/{folder}/{text_path}.toml", None
 
 

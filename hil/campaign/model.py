@@ -72,6 +72,7 @@ from typing import Any
 
 from hil.params import N_CHANNELS, ChannelParameters, RudderParameters
 from hil.scenario import (  # the scenario files' rules: both formats read alike
+    RigFileError,
     checked_number,
     packaged_names,
     read_source,
@@ -122,24 +123,8 @@ UNSUPPORTED_FAULTS: dict[str, str] = {}
 """Fault kinds a campaign refuses, with the reason (none since faulted runs run with the health monitor)."""
 
 
-class CampaignError(ValueError):
-    """A campaign file that cannot be used.
-
-    Attributes
-    ----------
-    file : str
-        The file (or packaged name).
-    key : str
-        Dotted key path, e.g. ``fault[2].bias`` (empty for the whole file).
-    reason : str
-        What is wrong.
-    """
-
-    def __init__(self, file: str, key: str, reason: str):
-        self.file = file
-        self.key = key
-        self.reason = reason
-        super().__init__(f"{file}: {key}: {reason}" if key else f"{file}: {reason}")
+class CampaignError(RigFileError):
+    """A campaign file that cannot be used: ``file``, dotted ``key`` (``fault[2].bias``) and ``reason``."""
 
 
 @dataclass(frozen=True)

@@ -50,7 +50,7 @@ from hil.fiu.faults import (
     Silence,
     Wire,
 )
-from hil.scenario import ScenarioError
+from hil.scenario import ScenarioError, packaged_names, read_source
 from hil.scenario import _Table as _ScenarioTable
 from hil.wire.codec import UnknownMessageError
 
@@ -364,27 +364,10 @@ def load_fault_plan(path: str | Path, *, wire: Wire | None = None) -> FaultPlan:
     FaultFileError
         File missing or unreadable, or any key invalid.
     """
-    text_path = str(path)
-    if isinstance(path, Path) or "/" in text_path or text_path.endswith(".toml"):
-        try:
-            text = Path(path).read_text(encoding="utf-8")
-        except OSError as exc:
-            raise FaultFileError(text_path, "", f"cannot read: {exc.strerror or exc}") from None
-        return parse_fault_plan(text, source=text_path, wire=wire)
-    import importlib.resources
-
-    resource = importlib.resources.files("hil") / "fiu_faults" / f"{text_path}.toml"
-    if not resource.is_file():
-        known = ", ".join(packaged_fault_plans())
-        raise FaultFileError(text_path, "", f"no packaged fault file of that name (known: {known})")
-    return parse_fault_plan(
-        resource.read_text(encoding="utf-8"), source=f"package:hil/fiu_faults/{text_path}.toml", wire=wire
-    )
+    text, source, _ = read_source(path, "fiu_faults", FaultFileError, what="fault file")
+    return parse_fault_plan(text, source=source, wire=wire)
 
 
 def packaged_fault_plans() -> tuple[str, ...]:
     """Names of the fault files shipped in ``hil/fiu_faults``."""
-    import importlib.resources
-
-    folder = importlib.resources.files("hil") / "fiu_faults"
-    return tuple(sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".toml")))
+    return packaged_names("fiu_faults")
