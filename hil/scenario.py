@@ -670,7 +670,7 @@ def read_source(
     Anything with a ``/`` or ending in ``.toml`` is a path; ``source`` names it in errors (a packaged one as
     ``package:hil/<folder>/<name>.toml``), ``base_dir`` is the folder relative paths in it start from (None for
     a packaged file).  ``error`` is the reader's own error type; ``what`` names the kind of file in it (default:
-``folder`` without its plural ``s``).
+    ``folder`` without its plural ``s``).
     """
     text_path = str(path_or_name)
     if isinstance(path_or_name, Path) or "/" in text_path or text_path.endswith(".toml"):
