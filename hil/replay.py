@@ -39,7 +39,7 @@ from numpy.typing import NDArray
 from hil.params import N_CHANNELS, RigParameters
 from hil.rig.clock import TickTiming
 from hil.rig.frames import CURRENT_COMMAND, CURRENT_COMMANDS, CURRENT_SIGNALS, Feedback, RxFrame
-from hil.wire.buslog import LogReadError, iter_log, open_writer
+from hil.wire.buslog import LogReadError, copy_frame, iter_log, open_writer
 from hil.wire.codec import FrameCodec
 from hil.wire.kernels import RX_STATUSES, SKIPPED, KernelReceiver
 
@@ -557,19 +557,8 @@ def play(
 
     def timed() -> Iterable[can.Message]:
         for msg in frames:
-            yield can.Message(
-                timestamp=t0 + (float(msg.timestamp) - t0) / speed,
-                arbitration_id=msg.arbitration_id,
-                is_extended_id=msg.is_extended_id,
-                is_remote_frame=msg.is_remote_frame,
-                is_error_frame=msg.is_error_frame,
-                dlc=msg.dlc,
-                data=msg.data,
-                is_fd=msg.is_fd,
-                bitrate_switch=msg.bitrate_switch,
-                error_state_indicator=msg.error_state_indicator,
-                check=False,
-            )
+            # no channel: the frame goes to the bus it is played on, not to the log's interface
+            yield copy_frame(msg, timestamp=t0 + (float(msg.timestamp) - t0) / speed)
 
     sent = failed = 0
     started = time.perf_counter()

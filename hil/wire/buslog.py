@@ -170,7 +170,10 @@ def log_channel(channel: object, default: str) -> str | int:
     return default
 
 
-def _copy(msg: can.Message, is_rx: bool, timestamp: float, channel: str | int) -> can.Message:
+def copy_frame(
+    msg: can.Message, *, timestamp: float, channel: str | int | None = None, is_rx: bool = True
+) -> can.Message:
+    """``msg`` with another timestamp [s], channel and direction (the frame itself, flags and data, unchanged)."""
     return can.Message(
         timestamp=timestamp,
         arbitration_id=msg.arbitration_id,
@@ -277,7 +280,8 @@ class BusLogger:
                 channel = channels.get(msg.channel)
                 if channel is None:
                     channel = channels[msg.channel] = log_channel(msg.channel, default)
-                writer.on_message_received(_copy(msg, is_rx, stamp if math.isfinite(stamp) else 0.0, channel))
+                stamp = stamp if math.isfinite(stamp) else 0.0
+                writer.on_message_received(copy_frame(msg, timestamp=stamp, channel=channel, is_rx=is_rx))
             except Exception as exc:  # disk full, a closed file, a writer's own error: count the rest, never raise
                 self.error = f"{type(exc).__name__}: {exc}"
                 self._unwritten += 1
