@@ -149,15 +149,7 @@ class SweepResult:
             "base": dict(self.spec.base),
             "scenario": self.scenario,
             "duration_s": self.duration_s,
-            "points": [
-                {
-                    "value": p.value,
-                    "metrics": p.metrics,
-                    "refused": p.refused,
-                    "slowest_pole_rad_s": p.slowest_pole_rad_s,
-                }
-                for p in self.points
-            ],
+            "points": [dataclasses.asdict(p) for p in self.points],
         }
 
     def markdown(self) -> str:

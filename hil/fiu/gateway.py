@@ -27,7 +27,7 @@ import queue
 import threading
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import IO, Any, Protocol
 
@@ -154,17 +154,8 @@ class GatewaySummary:
     """Faults that acted on no frame in the run (``FaultInjector.idle_faults``): a plan that did nothing."""
 
     def as_dict(self) -> dict[str, Any]:
-        return {
-            "received": self.received,
-            "released": self.released,
-            "actions": self.actions,
-            "events": self.events,
-            "tx_errors": self.tx_errors,
-            "held_at_end": self.held_at_end,
-            "last_tick": self.last_tick,
-            "stop_reason": self.stop_reason,
-            "idle_faults": self.idle_faults,
-        }
+        """Every field, JSON-ready."""
+        return asdict(self)
 
     def format(self) -> str:
         acts = ", ".join(f"{k} {v}" for k, v in sorted(self.actions.items())) or "none"

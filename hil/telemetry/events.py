@@ -147,14 +147,10 @@ class EventQueue:
 
         Parameters
         ----------
-        tick : int
-            Tick at which it happened.
-        time_s : float
-            Loop / simulation time [s].
+        tick, time_s, level : int, float, EventLevel
+            As the :class:`Event` attributes of those names (tick, loop time [s], severity).
         text : str
             The message (cut to :attr:`text_bytes` bytes of UTF-8).
-        level : EventLevel
-            Severity.
         """
         data = _fit(str(text), self.text_bytes)
         code = _LEVEL_CODE[level]
