@@ -23,10 +23,9 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from numpy.typing import NDArray
 
 from hil.control.design import ChannelDesign, ControllerDesign
-from hil.control.kernels import (
+from hil.control.kernels import (  # the law's buffers are the kernel's arguments: its array types too
     CONST_H,
     CONST_KI,
     CONST_KP,
@@ -50,15 +49,14 @@ from hil.control.kernels import (
     SW_STARTED,
     SW_SYNC,
     SW_WAS,
+    BoolArray,
+    FloatArray,
     design_views,
     law_step,
     law_step_from,
 )
 from hil.control.model import IDX_P, IDX_SPOOL, IDX_THETA, IDX_THETA_DOT, IDX_X, N_STATES
 from hil.params import N_CHANNELS
-
-FloatArray = NDArray[np.float64]
-BoolArray = NDArray[np.bool_]
 
 
 def _nan3() -> FloatArray:
@@ -258,15 +256,18 @@ class ControlLaw:
             blocks["errors"][index] = errors
         blocks["stiffness"][:] = self._stiffness
         blocks["area"][:] = self._area
-        consts = blocks["consts"]
-        consts[CONST_LEVER] = self._lever
-        consts[CONST_PREFILTER] = self._prefilter_gain
-        consts[CONST_H] = self.h_A
-        consts[CONST_PHI] = self._boundary_layer
-        consts[CONST_KP] = self._kp_force
-        consts[CONST_KI] = self._ki_force
-        consts[CONST_LIMIT] = self.current_limit_A
-        consts[CONST_PERIOD] = self.period_s
+        consts = {
+            CONST_LEVER: self._lever,
+            CONST_PREFILTER: self._prefilter_gain,
+            CONST_H: self.h_A,
+            CONST_PHI: self._boundary_layer,
+            CONST_KP: self._kp_force,
+            CONST_KI: self._ki_force,
+            CONST_LIMIT: self.current_limit_A,
+            CONST_PERIOD: self.period_s,
+        }
+        for index, value in consts.items():
+            blocks["consts"][index] = value
         self._switches[SW_SYNC] = self.sync
         self._switches[SW_FORCE_EQ] = self.force_eq
         self._switches[SW_INTEGRATING] = self._integrating

@@ -43,11 +43,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numpy.typing import NDArray
 
 from hil.control.design import ControllerDesign, DesignError
 from hil.control.laws import ControlLaw, LawInputs, LawOutputs
-from hil.control.lqr_kernel import (
+from hil.control.lqr_kernel import (  # the law's buffers are the kernel's arguments: its array types too
     C_K_VALVE,
     C_LEVER,
     C_LIMIT,
@@ -56,6 +55,8 @@ from hil.control.lqr_kernel import (
     C_STIFFNESS,
     C_WHOLE,
     N_CONSTS,
+    BoolArray,
+    FloatArray,
     lqr_tick,
 )
 from hil.control.model import (
@@ -69,9 +70,6 @@ from hil.control.model import (
     state_scale,
 )
 from hil.params import N_CHANNELS, RigParameters
-
-FloatArray = NDArray[np.float64]
-BoolArray = NDArray[np.bool_]
 
 N_COUPLED = 2 + 4 * N_CHANNELS
 """States of the coupled plant with every channel: ``[theta, theta_dot, (x, x_dot, p, spool) x 3]``."""
