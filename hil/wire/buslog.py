@@ -20,6 +20,7 @@ line (text formats) or byte offset (BLF) and the reason, after every frame read 
 
 from __future__ import annotations
 
+import copy
 import importlib.util
 import io
 import math
@@ -174,21 +175,9 @@ def copy_frame(
     msg: can.Message, *, timestamp: float, channel: str | int | None = None, is_rx: bool = True
 ) -> can.Message:
     """``msg`` with another timestamp [s], channel and direction (the frame itself, flags and data, unchanged)."""
-    return can.Message(
-        timestamp=timestamp,
-        arbitration_id=msg.arbitration_id,
-        is_extended_id=msg.is_extended_id,
-        is_remote_frame=msg.is_remote_frame,
-        is_error_frame=msg.is_error_frame,
-        channel=channel,
-        dlc=msg.dlc,
-        data=msg.data,
-        is_fd=msg.is_fd,
-        is_rx=is_rx,
-        bitrate_switch=msg.bitrate_switch,
-        error_state_indicator=msg.error_state_indicator,
-        check=False,
-    )
+    frame = copy.copy(msg)  # python-can's copy: every field of the frame
+    frame.timestamp, frame.channel, frame.is_rx = timestamp, channel, is_rx
+    return frame
 
 
 class BusLogger:
