@@ -24,6 +24,7 @@ import timeit
 from pathlib import Path
 from typing import Any
 
+from hil.cli.common import add_scheduling_arguments
 from hil.rig.clock import FixedRateClock, LatencyHistogram, LoopTiming
 
 
@@ -79,14 +80,7 @@ def register(subparsers: Any) -> None:
     )
     loop.add_argument("--memory-every", type=float, default=10.0, help="sample RSS every S seconds")
     loop.add_argument("--json", type=Path, default=None, help="also write the results here")
-    loop.add_argument(
-        "--fifo",
-        type=int,
-        default=None,
-        metavar="PRIO",
-        help="run the loop under SCHED_FIFO at this priority (needs root; reported)",
-    )
-    loop.add_argument("--cpu", type=int, default=None, help="pin the loop to this CPU (reported)")
+    add_scheduling_arguments(loop)
     loop.set_defaults(func=run_loop)
     codec = sub.add_parser("codec", help="codec encode/decode cost")
     codec.add_argument("--json", type=Path, default=None)

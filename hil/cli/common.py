@@ -39,6 +39,7 @@ __all__ = [
     "SetupError",
     "add_run_dir_argument",
     "add_scenario_arguments",
+    "add_scheduling_arguments",
     "fail",
     "install_stop_handlers",
     "make_run_dir",
@@ -67,6 +68,18 @@ def add_scenario_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="KEY=VALUE",
         help="controller setting override, repeatable (see `hil design --help-settings`)",
     )
+
+
+def add_scheduling_arguments(parser: argparse.ArgumentParser | argparse._ArgumentGroup) -> None:
+    """``--fifo PRIO`` and ``--cpu N``: how the loop is scheduled (:func:`hil.runtime.hygiene.apply_hygiene`)."""
+    parser.add_argument(
+        "--fifo",
+        type=int,
+        default=None,
+        metavar="PRIO",
+        help="run the loop under SCHED_FIFO at this priority (needs root; reported)",
+    )
+    parser.add_argument("--cpu", type=int, default=None, help="pin the loop to this CPU (reported)")
 
 
 def parse_settings(items: list[str]) -> dict[str, str]:

@@ -16,6 +16,7 @@ from hil.cli.common import (
     SetupError,
     add_run_dir_argument,
     add_scenario_arguments,
+    add_scheduling_arguments,
     fail,
     make_run_dir,
     resolve,
@@ -77,8 +78,7 @@ def add_controller_arguments(parser: argparse.ArgumentParser) -> None:
     )
     rt = parser.add_argument_group("real-time hygiene (each optional, reported at start)")
     rt.add_argument("--no-gc-freeze", action="store_true", help="leave the garbage collector running in the loop")
-    rt.add_argument("--fifo", type=int, default=None, metavar="PRIO", help="SCHED_FIFO priority (needs root)")
-    rt.add_argument("--cpu", type=int, default=None, help="pin to this CPU")
+    add_scheduling_arguments(rt)
     rt.add_argument("--mlockall", action="store_true", help="lock the process's memory")
     rt.add_argument("--spin-us", type=float, default=200.0, help="spin this long before each deadline [us]")
     parser.add_argument("--summary-json", type=Path, default=None, help="write the end-of-run summary here")
