@@ -20,6 +20,7 @@ line (text formats) or byte offset (BLF) and the reason, after every frame read 
 
 from __future__ import annotations
 
+import copy
 import importlib.util
 import io
 import math
@@ -170,22 +171,13 @@ def log_channel(channel: object, default: str) -> str | int:
     return default
 
 
-def _copy(msg: can.Message, is_rx: bool, timestamp: float, channel: str | int) -> can.Message:
-    return can.Message(
-        timestamp=timestamp,
-        arbitration_id=msg.arbitration_id,
-        is_extended_id=msg.is_extended_id,
-        is_remote_frame=msg.is_remote_frame,
-        is_error_frame=msg.is_error_frame,
-        channel=channel,
-        dlc=msg.dlc,
-        data=msg.data,
-        is_fd=msg.is_fd,
-        is_rx=is_rx,
-        bitrate_switch=msg.bitrate_switch,
-        error_state_indicator=msg.error_state_indicator,
-        check=False,
-    )
+def copy_frame(
+    msg: can.Message, *, timestamp: float, channel: str | int | None = None, is_rx: bool = True
+) -> can.Message:
+    """``msg`` with another timestamp [s], channel and direction (the frame itself, flags and data, unchanged)."""
+    frame = copy.copy(msg)  # python-can's copy: every field of the frame
+    frame.timestamp, frame.channel, frame.is_rx = timestamp, channel, is_rx
+    return frame
 
 
 class BusLogger:
@@ -277,7 +269,8 @@ class BusLogger:
                 channel = channels.get(msg.channel)
                 if channel is None:
                     channel = channels[msg.channel] = log_channel(msg.channel, default)
-                writer.on_message_received(_copy(msg, is_rx, stamp if math.isfinite(stamp) else 0.0, channel))
+                stamp = stamp if math.isfinite(stamp) else 0.0
+                writer.on_message_received(copy_frame(msg, timestamp=stamp, channel=channel, is_rx=is_rx))
             except Exception as exc:  # disk full, a closed file, a writer's own error: count the rest, never raise
                 self.error = f"{type(exc).__name__}: {exc}"
                 self._unwritten += 1
