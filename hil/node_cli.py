@@ -292,6 +292,29 @@ def report_node_run(
         write_json(args.summary_json, summary)
 
 
+def run_and_report(
+    node: Any,
+    args: argparse.Namespace,
+    *,
+    bus: Any,
+    bus_log: Any,
+    publisher: Any,
+    summary_dict: Callable[[Any], dict[str, Any]],
+    after_loop: Callable[[], None],
+) -> int:
+    """Run a node until it stops; whatever ends it, call ``after_loop`` (undo the loop's hygiene), close
+    the publisher, the bus and the bus log; then :func:`report_node_run`. Returns the exit status 0."""
+    try:
+        summary = node.run()
+    finally:
+        after_loop()
+        stats = publisher.close()
+        bus.shutdown()
+        log_line = close_bus_log(bus_log)
+    report_node_run(args, summary.format(), log_line, stats, summary_dict(summary))
+    return 0
+
+
 def prepare_node(node: Any, args: argparse.Namespace, bus_log: Any) -> None:
     """Attach the bus log, switch to CAN FD frames for ``--fd`` and let SIGINT/SIGTERM stop the node."""
     if bus_log is not None:

@@ -14,16 +14,15 @@ from hil.node_cli import (
     add_log_argument,
     add_run_dir_argument,
     add_scenario_arguments,
-    close_bus_log,
     fail,
     make_run_dir,
     open_node_bus,
     prepare_node,
-    report_node_run,
     resolve_scenario,
+    run_and_report,
     start_telemetry,
 )
-from hil.rig.hygiene import add_realtime_arguments, apply_hygiene, release_gc
+from hil.rig.hygiene import add_realtime_arguments, apply_realtime_options, release_gc
 from hil.telemetry.sinks import add_rerun_argument
 from hil.wire.bus import BusUnavailableError, add_bus_arguments
 from plant_emulator.latency import add_command_latency_argument, resolve_command_latency
@@ -157,25 +156,16 @@ def main(argv: Sequence[str] | None = None) -> int:
             file=sys.stderr,
             flush=True,
         )
-    # After the publisher has started: its process keeps normal scheduling and the collector.
-    hygiene = apply_hygiene(
-        freeze_gc=not args.no_gc_freeze, fifo_priority=args.fifo, cpu=args.cpu, lock_memory=args.mlockall
-    )
     print(
         f"plant-emulator: {bus.channel_info}, scenario {scenario.name}, "
         f"{'lockstep' if args.lockstep else 'realtime'} at {1 / period:g} Hz, logs in {run_dir}",
         flush=True,
     )
-    print(f"  real-time hygiene: {hygiene.format()}", flush=True)
-    try:
-        summary = node.run()
-    finally:
-        release_gc()
-        stats = publisher.close()
-        bus.shutdown()
-        log_line = close_bus_log(bus_log)
-    report_node_run(args, summary.format(), log_line, stats, summary_dict(summary))
-    return 0
+    # After the publisher has started: its process keeps normal scheduling and the collector.
+    apply_realtime_options(args)
+    return run_and_report(
+        node, args, bus=bus, bus_log=bus_log, publisher=publisher, summary_dict=summary_dict, after_loop=release_gc
+    )
 
 
 if __name__ == "__main__":

@@ -23,10 +23,9 @@ from hil.cli.common import (
 )
 from hil.node_cli import (
     add_log_argument,
-    close_bus_log,
     open_node_bus,
     prepare_node,
-    report_node_run,
+    run_and_report,
     whole_number_type,
 )
 from hil.rig.hygiene import add_realtime_arguments
@@ -152,7 +151,7 @@ def controller_config(args: argparse.Namespace, setup: RigSetup) -> ControllerCo
 
 
 def run(args: argparse.Namespace) -> int:
-    from hil.rig.hygiene import apply_hygiene, release_gc
+    from hil.rig.hygiene import apply_realtime_options, release_gc
     from hil.runtime.controller_node import ControllerNode
 
     try:
@@ -184,9 +183,6 @@ def run(args: argparse.Namespace) -> int:
     )
     prepare_node(node, args, bus_log)
     sys.setswitchinterval(2e-4)  # the publisher thread must not hold the GIL across a tick
-    hygiene = apply_hygiene(
-        freeze_gc=not args.no_gc_freeze, fifo_priority=args.fifo, cpu=args.cpu, lock_memory=args.mlockall
-    )
     print(
         f"hil controller: {bus.channel_info}, scenario {scenario.name}, law {setup.law_name}, "
         f"{'lockstep' if args.lockstep else 'realtime'} at {1 / period:g} Hz"
@@ -194,13 +190,7 @@ def run(args: argparse.Namespace) -> int:
         + f", logs in {run_dir}",
         flush=True,
     )
-    print(f"  real-time hygiene: {hygiene.format()}", flush=True)
-    try:
-        summary = node.run()
-    finally:
-        release_gc()
-        stats = publisher.close()
-        bus.shutdown()
-        log_line = close_bus_log(bus_log)
-    report_node_run(args, summary.format(), log_line, stats, summary_dict(summary))
-    return 0
+    apply_realtime_options(args)
+    return run_and_report(
+        node, args, bus=bus, bus_log=bus_log, publisher=publisher, summary_dict=summary_dict, after_loop=release_gc
+    )

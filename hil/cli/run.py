@@ -379,7 +379,7 @@ def _run_two_processes(args: argparse.Namespace, name: str, run_dir: Path) -> in
 
 def _run_in_process(args: argparse.Namespace, setup: RigSetup, run_dir: Path) -> int:
     from hil.cli.common import start_telemetry
-    from hil.rig.hygiene import apply_hygiene, release_gc
+    from hil.rig.hygiene import apply_realtime_options, release_gc
     from hil.runtime.controller_node import ControllerNode
     from hil.runtime.together import run_together
     from hil.wire.loopback import LoopbackBus
@@ -462,15 +462,12 @@ def _run_in_process(args: argparse.Namespace, setup: RigSetup, run_dir: Path) ->
         emulator.use_fd()
     install_stop_handlers(controller, emulator)
     sys.setswitchinterval(2e-4)
-    hygiene = apply_hygiene(
-        freeze_gc=not args.no_gc_freeze, fifo_priority=args.fifo, cpu=args.cpu, lock_memory=args.mlockall
-    )
     print(
         f"hil run: scenario {scenario.name}, law {setup.law_name}, realtime at {1 / period:g} Hz on the in-process "
         f"bus, {setup.duration_s:g} s; logs in {run_dir}",
         flush=True,
     )
-    print(f"  real-time hygiene: {hygiene.format()}", flush=True)
+    apply_realtime_options(args)
     try:
         run_together(controller, emulator, spin_s=args.spin_us * 1e-6, gateway=None if fiu is None else fiu.gateway)
     finally:

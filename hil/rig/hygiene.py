@@ -105,6 +105,16 @@ def apply_hygiene(
     return report
 
 
+def apply_realtime_options(args: argparse.Namespace) -> HygieneReport:
+    """:func:`apply_hygiene` with the options of :func:`add_realtime_arguments`, and say what it did
+    (one line ``  real-time hygiene: ...`` on stdout, under the node's start line)."""
+    report = apply_hygiene(
+        freeze_gc=not args.no_gc_freeze, fifo_priority=args.fifo, cpu=args.cpu, lock_memory=args.mlockall
+    )
+    print(f"  real-time hygiene: {report.format()}", flush=True)
+    return report
+
+
 def release_gc() -> None:
     """Undo the GC part of :func:`apply_hygiene`."""
     gc.enable()
