@@ -111,11 +111,13 @@ class BatchPlant:
             raise ModelError(f"threads must be a whole number >= 1, got {threads!r}")
         self._workers = threads
         if faults is None or isinstance(faults, FaultSet):
-            self.faults: list[FaultSet] = [faults or FaultSet()] * self.n_rigs
+            self._faults: list[FaultSet] = [faults or FaultSet()] * self.n_rigs
         else:
             if len(faults) != self.n_rigs:
                 raise ModelError(f"faults must have one entry per rig ({self.n_rigs}), got {len(faults)}")
-            self.faults = [f or FaultSet() for f in faults]
+            self._faults = [f or FaultSet() for f in faults]
+        # The rigs that have faults (kept by set_faults): a step looks at these only, not at every rig's set.
+        self._faulted = {k for k, fs in enumerate(self._faults) if fs.faults}
         chans = [p.channels for p in self.params_list]
         self._nominal_supply = np.ascontiguousarray(np.array([[c.supply_pressure for c in ch] for ch in chans]).T)
         self._sqrt_nominal = np.ascontiguousarray(np.sqrt(self._nominal_supply))
@@ -138,8 +140,8 @@ class BatchPlant:
         self._held_A = np.zeros((N_CHANNELS, n))  # the currents of the last step, applied during the latency
         for k in range(n):
             torque = 0.0
-            if self.faults[k].faults:
-                inputs = self.faults[k].plant_inputs(0.0, self._nominal_supply[:, k])
+            if self._faults[k].faults:
+                inputs = self._faults[k].plant_inputs(0.0, self._nominal_supply[:, k])
                 torque = inputs.load_torque_Nm
                 self._supply[:, k] = inputs.supply_pressure_Pa
                 self._jammed[k] = inputs.jammed
@@ -239,9 +241,18 @@ class BatchPlant:
         self._modes[rig][channel] = mode
         self._rebuild_matrices()
 
+    @property
+    def faults(self) -> tuple[FaultSet, ...]:
+        """The fault set of every rig (read-only: replace one with :meth:`set_faults`)."""
+        return tuple(self._faults)
+
     def set_faults(self, rig: int, faults: FaultSet) -> None:
         """Replace the fault set of ``rig`` (takes effect at the next step)."""
-        self.faults[rig] = faults
+        self._faults[rig] = faults
+        if faults.faults:
+            self._faulted.add(rig)
+        else:
+            self._faulted.discard(rig)
 
     # -- matrices ------------------------------------------------------------------------
     def _rebuild_matrices(self) -> None:
@@ -282,10 +293,10 @@ class BatchPlant:
         t = self.time_s
         changed = False
         # only rigs that have faults, or had fault effects to clear, cost anything
-        todo = sorted({k for k, fs in enumerate(self.faults) if fs.faults} | self._affected)
-        self._affected = {k for k in todo if self.faults[k].faults}
+        todo = sorted(self._faulted | self._affected)
+        self._affected = set(self._faulted)
         for k in todo:
-            fs = self.faults[k]
+            fs = self._faults[k]
             if not fs.faults:
                 if any(self._jammed[k]) or self._torque[k] != 0.0 or self._null_bias[:, k].any():
                     self._jammed[k] = (False,) * N_CHANNELS
