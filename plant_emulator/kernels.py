@@ -396,6 +396,152 @@ def sensor_readings(
         out[i] = out[i] + offset[i] + s * noise[i]
 
 
+# The emulator's sample of a tick (:func:`emulator_sample`) ------------------------------------------
+
+#: Offsets in the ``out`` array of :func:`emulator_sample`: the state sampled (14, order of
+#: ``hil.params.STATE_NAMES``), the attachment forces ``K (x - r theta)`` [N] (3), the 14 sensor
+#: readings (order of ``plant_emulator.sensors``), then the feedback frames' values (``FB_*``).
+OUT_STATE = 0
+OUT_FORCE = 14
+OUT_READINGS = 17
+OUT_FEEDBACK = 31
+#: Offsets of each feedback frame's values in the feedback block, in ``hil.rig.frames.FEEDBACK_ORDER``.
+FB_FORCE = 0  # Force1..3, FailSafe1..3
+FB_POSITION = 6  # Position1..3
+FB_RUDDER = 9  # RudderAngle, RudderRate
+FB_PRESSURE = 11  # LoadPressure1..3
+FB_SPOOL_STATUS = 14  # SpoolPosition1..3, ChannelMode1..3, CmdTimeout1..3, SupplyLow1..3
+FB_FORCE_POSITION_FD = 26  # Force1..3, FailSafe1..3, Position1..3
+FB_SIZE = 35
+OUT_SIZE = OUT_FEEDBACK + FB_SIZE
+#: Offsets in the ``ctx`` array of :func:`emulator_sample` (what the node decides, changed seldom).
+CTX_FAIL_SAFE = 0  # 1.0 for a channel in fail-safe damping (3)
+CTX_MODE = 3  # DBC raw mode each channel runs (3)
+CTX_SILENT = 6  # 1.0 for a channel whose bus node a fault silences (3): its samples go as SNA
+CTX_SUPPLY_LOW_PA = 9  # SupplyLowN is set below this supply pressure [Pa]
+CTX_STIFFNESS = 10  # attachment stiffness K of each channel [N/m] (3)
+CTX_LEVER = 13  # lever arm r [m]
+CTX_SIZE = 14
+#: Rows of the ``sensor`` array of :func:`emulator_sample`: ``SPEC_*`` rows, then the tick's noise
+#: draws, then the stuck sensors (state ``STUCK_*`` and the value they repeat).
+SENSOR_NOISE = 4
+SENSOR_STUCK = 5
+SENSOR_STUCK_VALUE = 6
+SENSOR_ROWS = 7
+#: States of a sensor in the ``SENSOR_STUCK`` row.
+STUCK_NO, STUCK_HOLD, STUCK_NOW = 0.0, 1.0, 2.0
+
+
+@kernel
+def feedback_values(readings: FloatArray, supply_Pa: FloatArray, ctx: FloatArray, fb: FloatArray) -> None:
+    """The feedback frames' values (``FB_*`` blocks of ``fb``) from the 14 sensor ``readings``.
+
+    A silent channel's samples are NaN (SNA on the wire); fail-safe, command-timeout and supply-low
+    flags are 1.0 or 0.0, modes the DBC's raw values (``ctx``, layout ``CTX_*``); ``supply_Pa``: the
+    supply pressure of each channel [Pa].
+    """
+    for c in range(3):
+        silent = ctx[CTX_SILENT + c] != 0.0
+        force = math.nan if silent else readings[c]
+        position = math.nan if silent else readings[3 + c]
+        fail_safe = ctx[CTX_FAIL_SAFE + c]
+        fb[FB_FORCE + c] = force
+        fb[FB_FORCE + 3 + c] = fail_safe
+        fb[FB_POSITION + c] = position
+        fb[FB_PRESSURE + c] = math.nan if silent else readings[6 + c]
+        fb[FB_SPOOL_STATUS + c] = math.nan if silent else readings[9 + c]
+        fb[FB_SPOOL_STATUS + 3 + c] = ctx[CTX_MODE + c]
+        fb[FB_SPOOL_STATUS + 6 + c] = fail_safe
+        fb[FB_SPOOL_STATUS + 9 + c] = 1.0 if supply_Pa[c] < ctx[CTX_SUPPLY_LOW_PA] else 0.0
+        fb[FB_FORCE_POSITION_FD + c] = force
+        fb[FB_FORCE_POSITION_FD + 3 + c] = fail_safe
+        fb[FB_FORCE_POSITION_FD + 6 + c] = position
+    fb[FB_RUDDER] = readings[12]
+    fb[FB_RUDDER + 1] = readings[13]
+
+
+@kernel
+def emulator_sample(
+    buf: FloatArray,
+    cur: int,
+    io: FloatArray,
+    ctx: FloatArray,
+    sensor: FloatArray,
+    fault_ids: IntArray,
+    fault_value: FloatArray,
+    n_faults: int,
+    t_s: float,
+    measure: bool,
+    out: FloatArray,
+    row_state: FloatArray,
+) -> None:
+    """The plant emulator's sample of tick k in one call: the state at ``t_k``, its forces and, with
+    ``measure``, the sensor readings and the feedback frames' values (:class:`~plant_emulator.node.EmulatorNode`).
+
+    The same IEEE operations in the same order as :func:`plant_emulator.reference.emulator_sample`
+    (the specification): the forces of :class:`~plant_emulator.model.PlantState`, the readings of
+    :func:`sensor_readings`, the values of :func:`feedback_values`.
+
+    Parameters
+    ----------
+    buf : ndarray, shape (42,)
+        The plant's ping-pong buffer; ``cur`` the row holding the state (0 or 1).
+    io : ndarray, shape (IO_SIZE,)
+        The plant's inputs (``IO_*``: the supply pressure is read).
+    ctx : ndarray, shape (CTX_SIZE,)
+        Fail-safe flags, raw modes, silent channels, supply-low threshold, stiffness and lever (``CTX_*``).
+    sensor : ndarray, shape (SENSOR_ROWS, 14)
+        Bias, drift per second, variance, ``sqrt(variance)``, this tick's standard normal draws, stuck
+        state (``STUCK_*``) and stuck value of each sensor. A sensor ``STUCK_NOW`` reads once, keeps that
+        value in its stuck value row and becomes ``STUCK_HOLD``; one ``STUCK_HOLD`` repeats it.
+    fault_ids, fault_value, n_faults
+        The active offset and variance faults, as :func:`sensor_readings` takes them.
+    t_s : float
+        Time of the sample [s].
+    measure : bool
+        Read the sensors and fill the feedback values (False: the state and forces only, no noise used).
+    out : ndarray, shape (OUT_SIZE,)
+        Written at ``OUT_*``.
+    row_state : ndarray, shape (14,)
+        Also receives the state (the telemetry row's raw state).
+    """
+    z0 = 0 if cur == 0 else 28
+    for i in range(_NZ):
+        v = buf[z0 + i]
+        out[OUT_STATE + i] = v
+        row_state[i] = v
+    theta = buf[z0]
+    lever = ctx[CTX_LEVER]
+    for c in range(3):
+        out[OUT_FORCE + c] = ctx[CTX_STIFFNESS + c] * (buf[z0 + 2 + c] - lever * theta)
+    if not measure:
+        return
+    rd = out[OUT_READINGS : OUT_READINGS + 14]
+    sensor_readings(
+        out[OUT_FORCE : OUT_FORCE + 3],
+        buf[z0 + 2 : z0 + 5],
+        buf[z0 + 8 : z0 + 11],
+        buf[z0 + 11 : z0 + 14],
+        theta,
+        buf[z0 + 1],
+        t_s,
+        sensor,
+        sensor[SENSOR_NOISE],
+        fault_ids,
+        fault_value,
+        n_faults,
+        rd,
+    )
+    for i in range(14):
+        state = sensor[SENSOR_STUCK, i]
+        if state == STUCK_NOW:
+            sensor[SENSOR_STUCK_VALUE, i] = rd[i]
+            sensor[SENSOR_STUCK, i] = STUCK_HOLD
+        elif state == STUCK_HOLD:
+            rd[i] = sensor[SENSOR_STUCK_VALUE, i]
+    feedback_values(rd, io[IO_SUPPLY : IO_SUPPLY + 3], ctx, out[OUT_FEEDBACK:])
+
+
 _compiled = False
 
 
@@ -465,4 +611,19 @@ def warm_up() -> None:
         2,
         np.empty(14),
     )
+    for measure in (True, False):
+        emulator_sample(
+            np.zeros(42),
+            1,
+            io,
+            np.zeros(CTX_SIZE),
+            np.zeros((SENSOR_ROWS, 14)),
+            np.stack([kinds, np.zeros(2, dtype=np.int64)]),
+            np.zeros(2),
+            0,
+            0.0,
+            measure,
+            np.zeros(OUT_SIZE),
+            np.zeros(14),
+        )
     _compiled = True

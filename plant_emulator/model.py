@@ -54,6 +54,7 @@ from .kernels import (
     IO_SQRT_NOMINAL,
     IO_SUPPLY,
     IO_TORQUE,
+    emulator_sample,
     ensure_compiled,
     plant_step,
     plant_step_switching,
@@ -419,6 +420,10 @@ class Plant:
     ``docs/model.md`` and ``python -m plant_emulator.bench``.
     """
 
+    sample_kernel = staticmethod(emulator_sample)
+    """What samples this plant for a node (:func:`plant_emulator.kernels.emulator_sample`; the reference
+    plant's is its numpy specification)."""
+
     def __init__(self, params: RigParameters, *, substep_s: float = 1e-4, faults: FaultSet | None = None):
         if not (isinstance(substep_s, (int, float)) and 0.0 < substep_s <= MAX_SUBSTEP_S):
             raise ModelError(f"substep_s must be in (0, {MAX_SUBSTEP_S:g}] s, got {substep_s!r}")
@@ -438,6 +443,8 @@ class Plant:
         self._stiffness = np.array([c.stiffness for c in chans])
         self._lever = params.rudder.lever_arm
         self._modes: list[ChannelMode] = [ChannelMode.ACTIVE] * N_CHANNELS
+        self.mode_version = 0
+        """Changes whenever the modes the channels run (:attr:`running_modes`) may have changed."""
         self.reset()
 
     # -- state ---------------------------------------------------------------------------
@@ -452,7 +459,12 @@ class Plant:
         #   row 1 = buf[18:42] = [g_a (3), g_b (3), u (4), z (14)]   newest correction in g_b
         # A substep reads one row's z and writes the other's (no copies) and writes the
         # new correction once: it is "newest" for this row, "previous" for the next.
-        buf = np.zeros(PP_SIZE)
+        # One buffer for the plant's life (a node binds it once), zeroed on a reset.
+        buf = getattr(self, "_buf", None)
+        if buf is None:
+            buf = np.zeros(PP_SIZE)
+        else:
+            buf.fill(0.0)
         self._buf = buf
         self._rows = (buf[PP_ROWS[0]], buf[PP_ROWS[1]])
         self._z_views = (buf[PP_Z[0]], buf[PP_Z[1]])
@@ -541,6 +553,12 @@ class Plant:
         """Channel modes as commanded (``state.mode``: as the channels run them, see ``SpuriousDamping``)."""
         return tuple(self._modes)
 
+    @property
+    def running_modes(self) -> tuple[ChannelMode, ...]:
+        """The modes the channels run (``state.mode``): the commanded ones, DAMPING where a fault holds a
+        channel there. :attr:`mode_version` says when to read them again."""
+        return self._effective_modes()
+
     def _effective_modes(self) -> tuple[ChannelMode, ...]:
         """The modes the channels run: the commanded ones, but DAMPING where a fault holds a channel there."""
         if not any(self._damped):
@@ -562,6 +580,7 @@ class Plant:
 
     # -- stepping ------------------------------------------------------------------------
     def _update_config(self) -> None:
+        self.mode_version += 1
         config = channel_config(self._effective_modes(), self._jammed)
         if config != self._config:
             self._config = config
@@ -686,6 +705,57 @@ class Plant:
             )
         self._history_valid = True
         self._substeps += n
+
+    def bind_segments(self, currents_A: FloatArray, switch_substeps: IntArray, duration_s: float) -> None:
+        """Check once the preallocated arrays :meth:`step_bound` steps with (a node's, every period).
+
+        Parameters are those of :meth:`step_switching`, the arrays as long as the most segments wanted.
+
+        Raises
+        ------
+        ModelError
+            On arrays of the wrong type or shape, or a duration not a whole number of substeps.
+        """
+        if not (
+            type(currents_A) is np.ndarray
+            and type(switch_substeps) is np.ndarray
+            and currents_A.dtype == np.float64
+            and switch_substeps.dtype == np.int64
+            and currents_A.ndim == 2
+            and currents_A.shape[1] == N_CHANNELS
+            and switch_substeps.ndim == 1
+            and 1 <= len(switch_substeps) <= len(currents_A)
+        ):
+            raise ModelError(
+                "bind_segments needs currents_A float64 (m, 3) and switch_substeps int64 (<= m,), got "
+                f"{getattr(currents_A, 'shape', None)}, {getattr(switch_substeps, 'dtype', None)} "
+                f"{getattr(switch_substeps, 'shape', None)}"
+            )
+        self._bound = (currents_A, switch_substeps, self.n_substeps(duration_s))
+
+    def step_bound(self, n_segments: int) -> None:
+        """:meth:`step_switching` over the arrays of :meth:`bind_segments` and their first ``n_segments``
+        rows (the same bits), without checking the arrays again.
+
+        Raises
+        ------
+        ModelError
+            If nothing is bound, ``n_segments`` is out of range, or the segments are invalid (starts out of
+            order or range, a current not finite).
+        """
+        currents_A, starts, n = self._bound
+        if not 1 <= n_segments <= len(starts):
+            raise ModelError(f"n_segments must be in 1..{len(starts)}, got {n_segments}")
+        self._apply_faults()
+        if not self._advance_switching(n, not self._history_valid, currents_A, starts, n_segments):
+            raise ModelError(
+                f"switch substeps must start at 0, not decrease and stay below {n}, and the currents be finite; "
+                f"got {starts[:n_segments].tolist()}, {currents_A[:n_segments].tolist()}"
+            )
+        self._history_valid = True
+        self._substeps += n
+
+    _bound: tuple[FloatArray, IntArray, int] = (np.zeros((1, N_CHANNELS)), np.zeros(0, dtype=np.int64), 0)
 
     def _advance_switching(
         self, n: int, restart: bool, currents_A: FloatArray, starts: IntArray, n_segments: int

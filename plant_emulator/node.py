@@ -58,8 +58,27 @@ from hil.rig.frames import (
 from hil.rig.node import LockstepFollower, NodeClock, NodeSummary, RealtimeClock, RigNode
 from hil.wire.codec import FrameCodec
 from hil.wire.kernels import FrameKernel
-from plant_emulator.model import ChannelMode, Plant, PlantState
-from plant_emulator.sensors import Measurement, SensorModel
+from plant_emulator.kernels import (
+    CTX_FAIL_SAFE,
+    CTX_LEVER,
+    CTX_MODE,
+    CTX_SILENT,
+    CTX_SIZE,
+    CTX_STIFFNESS,
+    CTX_SUPPLY_LOW_PA,
+    FB_FORCE,
+    FB_FORCE_POSITION_FD,
+    FB_POSITION,
+    FB_PRESSURE,
+    FB_RUDDER,
+    FB_SPOOL_STATUS,
+    OUT_FEEDBACK,
+    OUT_FORCE,
+    OUT_SIZE,
+    OUT_STATE,
+)
+from plant_emulator.model import N_STATES, ChannelMode, Plant
+from plant_emulator.sensors import SensorModel, true_values
 from plant_emulator.truth import TruthWriter
 
 if TYPE_CHECKING:
@@ -72,14 +91,18 @@ FAULT_NONE, FAULT_LOCKSTEP_TIMEOUT, FAULT_COMMAND_TIMEOUT = 0, 1, 2
 
 _MODE_OF_RAW = {MODE_ACTIVE: ChannelMode.ACTIVE, MODE_DAMPING: ChannelMode.DAMPING, MODE_OFF: ChannelMode.OFF}
 _RAW_OF_MODE = {v: k for k, v in _MODE_OF_RAW.items()}
+_ALL_DAMPING = [MODE_DAMPING] * N_CHANNELS
 
 
-def _silence(values: list[float], silent: frozenset[int]) -> list[float]:
-    """``values`` (one per channel) with the silent channels' entries NaN (sent as SNA)."""
-    for i in silent:
-        if 0 <= i < N_CHANNELS:
-            values[i] = math.nan
-    return values
+_FEEDBACK_AT = {
+    "FbForce": FB_FORCE,
+    "FbPosition": FB_POSITION,
+    "FbRudder": FB_RUDDER,
+    "FbPressure": FB_PRESSURE,
+    "FbSpoolStatus": FB_SPOOL_STATUS,
+    "FbForcePositionFd": FB_FORCE_POSITION_FD,
+}
+"""Where each feedback frame's values start in the sample's feedback block (``plant_emulator.kernels.FB_*``)."""
 
 
 @dataclass(frozen=True)
@@ -236,18 +259,36 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
         self.telemetry = telemetry
         self.events = events
         self.fail_safe = np.zeros(N_CHANNELS, dtype=bool)
+        """Channels in fail-safe damping (all or none); changed through :meth:`_set_fail_safe` only."""
+        self._failsafe_on = False
+        self._modes_set: list[int] = []  # the raw modes the supervision last set, at the plant's mode_version
+        self._modes_set_version = -1
         self.applied_current_A = np.zeros(N_CHANNELS)
         self._last_command_tick = 0
         self._ticks_done = 0
         self._fault_code = FAULT_NONE
         self._next_frame: can.Message | None = None  # read during a replay, due in a later period
-        # One compiled transmit path per feedback frame and a buffer for its values, in FEEDBACK_ORDER.
+        # The tick's sample, written by one compiled call (plant.sample_kernel, layout OUT_* of
+        # plant_emulator.kernels): state, forces, readings and the feedback frames' values; what the node
+        # decides that the call reads (fail-safe, modes, silent channels, constants) is in _ctx.
+        self._out = np.zeros(OUT_SIZE)
+        self._sample_kernel = plant.sample_kernel
+        ctx = self._ctx = np.zeros(CTX_SIZE)
+        ctx[CTX_STIFFNESS : CTX_STIFFNESS + N_CHANNELS] = [c.stiffness for c in plant.params.channels]
+        ctx[CTX_LEVER] = plant.params.rudder.lever_arm
+        ctx[CTX_SUPPLY_LOW_PA] = self.config.supply_low_Pa
+        self._stiffness = ctx[CTX_STIFFNESS : CTX_STIFFNESS + N_CHANNELS].copy()
+        self._mode_version = -1  # the plant's mode_version the raw modes in _ctx are of
+        self._raw_modes: tuple[int, ...] = ()
+        self._silent: frozenset[int] = frozenset()
+        # One compiled transmit path per feedback frame and its values (a view of the sample), FEEDBACK_ORDER.
+        feedback = self._out[OUT_FEEDBACK:]
         self._feedback_tx: dict[str, tuple[FrameKernel, FloatArray]] = {
-            name: (self.tx.kernel(name), np.zeros(len(order))) for name, order in FEEDBACK_ORDER.items()
+            name: (self.tx.kernel(name), feedback[_FEEDBACK_AT[name] : _FEEDBACK_AT[name] + len(order)])
+            for name, order in FEEDBACK_ORDER.items()
         }
-        self._modes_seen: tuple[ChannelMode, ...] = ()
-        self._raw_seen: list[int] = []
         self._row: np.ndarray | None = None
+        self._state_view = np.zeros(N_STATES)  # the telemetry row's raw state (a scratch row without telemetry)
         self._substep_s = plant.substep_s
         self._period_substeps = plant.n_substeps(self.config.control_period_s)
         if self.config.command_latency_substeps >= self._period_substeps:
@@ -262,7 +303,11 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
         self._switch_at = np.zeros(n_max, dtype=np.int64)
         self._n_segments = 1
         self._period_current = np.zeros(N_CHANNELS)  # the current a period ended with (truth, telemetry)
-        self._sample: PlantState | None = None  # the state sampled at the last tick: its period's truth row
+        plant.bind_segments(self._segments, self._switch_at, self.config.control_period_s)
+        # The sample of the last tick (its period's truth row): state and forces in _out, and these.
+        self._has_sample = False
+        self._sample_time_s = self._sample_torque_Nm = 0.0
+        self._sample_modes: tuple[int, ...] = ()
         self._latency_s = math.nan  # of the last command placed in the period being closed
         # The last two feedback samples sent (bus clock: the sample's tick time, when the frames went).
         self._sent_sample_s = self._sent_before_sample_s = math.nan
@@ -307,7 +352,7 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
         the period's end), and its latency measured from the last feedback sample sent before it."""
         h, n = self._substep_s, self._period_substeps
         at = min(max(0, math.ceil((received_s - period_start_s) / h - 1e-9)), n)
-        if self.fail_safe[0]:
+        if self._failsafe_on:
             return  # fail-safe holds the valves centred for the period: the command only counts as fresh
         sample_s = self._sent_sample_s if received_s >= self._sent_at_s else self._sent_before_sample_s
         if sample_s == sample_s:
@@ -329,13 +374,13 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
         placed in it, its truth row, then the supervision of period ``tick``. False at the run length
         or when it is the ``last`` (the period is integrated, the tick is not run)."""
         if tick > 0:
-            if self.fail_safe[0]:  # valves centred over the whole period, whatever arrived in it
+            if self._failsafe_on:  # valves centred over the whole period, whatever arrived in it
                 self._segments[0] = 0.0
                 self._n_segments = 1
             n = self._n_segments
             np.copyto(self._period_current, self._segments[n - 1])
             # One segment is a plain step to the bit; the switching step's checks are compiled (cheaper).
-            self.plant.step_switching(self._segments, self._switch_at, self.config.control_period_s, n)
+            self.plant.step_bound(n)
             self._record(tick - 1)
         fresh = self.commands.take_fresh()
         if last or self.reached_duration(tick):
@@ -371,7 +416,7 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
             if not self._close_period(tick):
                 s.replayed_ticks += replayed
                 return False
-            self._take_sample(self.plant.state)  # for the period's truth row: no frames sent
+            self._sample_now(math.nan, measure=False)  # for the period's truth row: no frames sent
             self._ticks_done += 1
             replayed += 1
         s.replayed_ticks += replayed
@@ -391,7 +436,7 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
             # looked at (on one clock with the controller the stall was the host's, and the controller
             # held its command over it too); supervision goes on from the next period's frames.
             self._last_command_tick += held
-            self._sample = None  # the period before the next tick starts at a tick not run: no row
+            self._has_sample = False  # the period before the next tick starts at a tick not run: no row
         return True
 
     def _event(self, tick: int, text: str, error: bool = False) -> None:
@@ -410,90 +455,100 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
             self._last_command_tick = tick
             s.last_valid_command_tick = tick
         missing = tick - self._last_command_tick
-        fail_safe: list[bool] = self.fail_safe.tolist()
-        in_failsafe = any(fail_safe)
+        in_failsafe = self._failsafe_on
         if not in_failsafe and missing >= self.config.failsafe_ticks:
-            self.fail_safe[:] = True
-            fail_safe = self.fail_safe.tolist()
+            self._set_fail_safe(True)
             self._fault_code = FAULT_COMMAND_TIMEOUT
             s.failsafe_entries += 1
             if s.first_failsafe_tick is None:
                 s.first_failsafe_tick = tick
             self._event(tick, f"no valid command for {missing} periods: all channels to fail-safe damping", error=True)
         elif in_failsafe and fresh:
-            self.fail_safe[:] = False
-            fail_safe = self.fail_safe.tolist()
+            self._set_fail_safe(False)
             self._fault_code = FAULT_NONE
             s.failsafe_exits += 1
             self._event(tick, "valid commands again: leaving fail-safe")
-        commanded = self.commands.mode.tolist()
-        modes = self.plant.modes  # read once: set_mode(i) changes channel i only
-        for i in range(N_CHANNELS):
-            raw = MODE_DAMPING if fail_safe[i] else int(commanded[i])
-            mode = _MODE_OF_RAW.get(raw, ChannelMode.DAMPING)
-            if modes[i] is not mode:
-                self.plant.set_mode(i, mode)
-        if any(fail_safe):
+        plant = self.plant
+        raw: list[int] = _ALL_DAMPING if self._failsafe_on else self.commands.mode.tolist()
+        if raw != self._modes_set or plant.mode_version != self._modes_set_version:  # seldom: modes change
+            modes = plant.modes  # read once: set_mode(i) changes channel i only
+            for i in range(N_CHANNELS):
+                mode = _MODE_OF_RAW.get(int(raw[i]), ChannelMode.DAMPING)
+                if modes[i] is not mode:
+                    plant.set_mode(i, mode)
+            self._modes_set, self._modes_set_version = raw, plant.mode_version
+        if self._failsafe_on:
             self.applied_current_A[:] = 0.0
         else:
             np.copyto(self.applied_current_A, self.commands.current_A)
 
-    def _raw_modes(self, modes: tuple[ChannelMode, ...]) -> list[int]:
-        """DBC raw values of ``modes`` (a new list; remembered, since modes seldom change)."""
-        if modes != self._modes_seen:  # compares the members by identity first: cheap
-            self._modes_seen, self._raw_seen = modes, [_RAW_OF_MODE[mode] for mode in modes]
-        return list(self._raw_seen)
+    def _set_fail_safe(self, on: bool) -> None:
+        """Every channel into fail-safe damping (``on``) or out of it, for the supervision and the feedback."""
+        self._failsafe_on = on
+        self.fail_safe[:] = on
+        self._ctx[CTX_FAIL_SAFE : CTX_FAIL_SAFE + N_CHANNELS] = 1.0 if on else 0.0
 
-    def _send_feedback(self, tick: int, m: Measurement, state: PlantState) -> None:
+    def _refresh_modes(self) -> None:
+        """The DBC raw values of the modes the channels run, into the sample's context (after a change)."""
+        self._mode_version = self.plant.mode_version
+        self._raw_modes = tuple(_RAW_OF_MODE[mode] for mode in self.plant.running_modes)
+        self._ctx[CTX_MODE : CTX_MODE + N_CHANNELS] = self._raw_modes
+
+    def _refresh_silent(self) -> None:
+        """The channels the faults silence now, into the sample's context (only while faults are set)."""
+        silent = self.plant.silent_channels() if self.plant.faults.faults else frozenset()
+        if silent != self._silent:
+            self._silent = silent
+            self._ctx[CTX_SILENT : CTX_SILENT + N_CHANNELS] = [float(i in silent) for i in range(N_CHANNELS)]
+
+    def _true_values(self) -> FloatArray:
+        """The sensors' true values now (for the sensor faults that depend on them)."""
+        return true_values(self.plant.state_vector(), self._stiffness, float(self._ctx[CTX_LEVER]))
+
+    def _sample_now(self, t_s: float, *, measure: bool) -> None:
+        """Sample the plant now (tick k's state, its period's truth row) in one compiled call; with ``measure``
+        also read the sensors at ``t_s`` [s] and fill the feedback frames' values."""
+        plant, sensors = self.plant, self.sensors
+        if plant.mode_version != self._mode_version:
+            self._refresh_modes()
+        n_faults = 0
+        if measure:
+            if self._silent or plant.faults.faults:
+                self._refresh_silent()
+            n_faults = sensors.prepare_sample(t_s, self._true_values)
+        self._sample_kernel(
+            plant._buf,
+            plant._cur,
+            plant._io,
+            self._ctx,
+            sensors._sensor,
+            sensors._fault_ids,
+            sensors._fault_value,
+            n_faults,
+            t_s,
+            measure,
+            self._out,
+            self._state_view,
+        )
+        if sensors.capturing:
+            sensors.after_sample()
+        self._has_sample = True
+        self._sample_time_s, self._sample_torque_Nm = plant.time_s, plant._torque
+        self._sample_modes = self._raw_modes
+
+    def _send_feedback(self, tick: int) -> None:
+        """Send the feedback frames due at tick ``tick``, from the values the tick's sample wrote."""
         due = self.tx.due(tick)
         if not due:
             return
-        silent = self.plant.silent_channels()
-        fail_safe: list[bool] = self.fail_safe.tolist()  # the encoder sends them as 0.0/1.0
-        feedback_tx = self._feedback_tx
+        feedback_tx, send = self._feedback_tx, self._send
         for name in due:
-            # Values in FEEDBACK_ORDER; a silent channel's samples are NaN (SNA on the wire).
-            if name == "FbForce":
-                force = m.force_N.tolist()
-                values = (_silence(force, silent) if silent else force) + fail_safe
-            elif name == "FbPosition":
-                position = m.position_m.tolist()
-                values = _silence(position, silent) if silent else position
-            elif name == "FbForcePositionFd":  # the CAN FD layout: FbForce's values, then FbPosition's
-                force, position = m.force_N.tolist(), m.position_m.tolist()
-                if silent:
-                    force, position = _silence(force, silent), _silence(position, silent)
-                values = force + fail_safe + position
-            elif name == "FbRudder":
-                values = [m.rudder_angle_rad, m.rudder_rate_rad_s]
-            elif name == "FbPressure":
-                pressure = m.pressure_Pa.tolist()
-                values = _silence(pressure, silent) if silent else pressure
-            elif name == "FbSpoolStatus":
-                spool = m.spool_m.tolist()
-                low = self.config.supply_low_Pa
-                values = (
-                    (_silence(spool, silent) if silent else spool)
-                    + self._raw_modes(state.mode)
-                    + fail_safe
-                    + [p < low for p in state.supply_pressure_Pa.tolist()]
-                )
+            entry = feedback_tx.get(name)
+            if entry is not None:
+                send(kernel_message(entry[0], entry[1]))
             elif name == "HeartbeatAct":
-                node_state = NODE_DEGRADED if (any(fail_safe) or self._fault_code) else NODE_RUN
-                self._send(self.tx.message(name, heartbeat_values("Act", node_state, self._fault_code, self.codec)))
-                continue
-            else:
-                continue
-            kernel, buffer = feedback_tx[name]
-            buffer[:] = values
-            self._send(kernel_message(kernel, buffer))
-
-    def _take_sample(self, state: PlantState) -> None:
-        """``state`` (the plant's now, t_k) is the sample of tick k: its truth row is written when period k
-        is closed; the telemetry row's raw state is copied now (the plant moves on before the row goes)."""
-        self._sample = state
-        if self._row is not None:
-            self.plant.copy_state_into(self._state_view)
+                node_state = NODE_DEGRADED if (self._failsafe_on or self._fault_code) else NODE_RUN
+                send(self.tx.message(name, heartbeat_values("Act", node_state, self._fault_code, self.codec)))
 
     def _sample_and_send(self, tick: int, sample_s: float = math.nan) -> None:
         """Read the sensors at t_k and send the feedback frames due at tick k.
@@ -501,21 +556,28 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
         ``sample_s``: the tick's time on the bus clock, from which the latency of the commands that
         arrive after these frames is measured (NaN in lockstep, whose latency is fixed).
         """
-        state = self.plant.state
-        self._take_sample(state)
-        self._send_feedback(tick, self.sensors.measure(state, tick * self.config.control_period_s), state)
+        self._sample_now(tick * self.config.control_period_s, measure=True)
+        self._send_feedback(tick)
         self._sent_before_sample_s = self._sent_sample_s
         self._sent_sample_s, self._sent_at_s = sample_s, time.time()
 
     def _record(self, tick: int) -> None:
         """Truth row and telemetry of period ``tick`` once it is integrated: the state sampled at its start,
         the current it ended with, modes and fail-safe of the period, the command latency seen in it."""
-        state = self._sample
-        if state is None:
+        if not self._has_sample:
             return
-        modes = self._raw_modes(state.mode)
+        modes = self._sample_modes
         if self.truth is not None:
-            self.truth.write(tick, state, self._period_current, modes, self.fail_safe, tick - self._last_command_tick)
+            self.truth.write_sample(
+                tick,
+                self._sample_time_s,
+                self._out[OUT_STATE : OUT_FORCE + N_CHANNELS],
+                self._period_current,
+                modes,
+                self.fail_safe,
+                self._sample_torque_Nm,
+                tick - self._last_command_tick,
+            )
         if self.telemetry is not None and self._row is not None:
             c1, c2, c3 = self._period_current.tolist()
             m1, m2, m3 = modes
@@ -532,7 +594,7 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
         row[schema.input_slice("stiffness")] = [c.stiffness for c in self.plant.params.channels]
         row[schema.input_slice("lever")] = self.plant.params.rudder.lever_arm
         self._row = row
-        self._state_view = row[schema.input_slice("state")]
+        self._state_view = row[schema.input_slice("state")]  # the sample writes the state here
         self._tick_pack = schema.packer(PLANT_TICK_SERIES, row)
 
     # ------------------------------------------------------------------ the run
@@ -554,10 +616,11 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
         self._total = self._ticks_total()
         self._skipped_past_end = 0
         self._ticks_done = 0
-        self.fail_safe[:] = True
+        self._set_fail_safe(True)
+        self._ctx[CTX_SUPPLY_LOW_PA] = cfg.supply_low_Pa
         self.applied_current_A[:] = 0.0
         self._last_command_tick = -cfg.failsafe_ticks
-        self._sample = None
+        self._has_sample = False
         self._sent_sample_s = self._sent_before_sample_s = math.nan
         self._sent_at_s = math.inf
         self._warm_mode_changes()
@@ -589,7 +652,7 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
     def _lockstep_reset(self) -> None:
         """A lockstep reset: plant, commands and supervision to tick 0, then tick 0's feedback."""
         self.plant.reset()
-        self.fail_safe[:] = False
+        self._set_fail_safe(False)
         self.applied_current_A[:] = 0.0
         self.commands = Commands()
         self._last_command_tick = 0
@@ -680,13 +743,15 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
         self._apply_commands(tick, fresh)
         latency = self.config.command_latency_substeps
         np.copyto(self._period_current, self.applied_current_A)
-        if latency == 0 or self.fail_safe[0]:
-            self.plant.step(self._period_current, self.config.control_period_s)
+        if latency == 0 or self._failsafe_on:  # one segment: plant.step's bits
+            np.copyto(previous, self._period_current)
+            self._switch_at[0] = 0
+            self.plant.step_bound(1)
         else:
             np.copyto(self._segments[1], self._period_current)
             self._switch_at[0], self._switch_at[1] = 0, latency
-            self.plant.step_switching(self._segments, self._switch_at, self.config.control_period_s, 2)
-        if fresh and not self.fail_safe[0]:
+            self.plant.step_bound(2)
+        if fresh and not self._failsafe_on:
             self._latency_s = latency * self._substep_s
             self.summary.command_latency.add(self._latency_s)
         self._record(tick)

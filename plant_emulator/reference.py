@@ -20,13 +20,47 @@ from hil.params import N_CHANNELS, RigParameters
 
 from .batch import BatchPlant
 from .faults import SensorEffect
+from .kernels import (
+    CTX_FAIL_SAFE,
+    CTX_LEVER,
+    CTX_MODE,
+    CTX_SILENT,
+    CTX_STIFFNESS,
+    CTX_SUPPLY_LOW_PA,
+    FAULT_OFFSET,
+    FB_FORCE,
+    FB_FORCE_POSITION_FD,
+    FB_POSITION,
+    FB_PRESSURE,
+    FB_RUDDER,
+    FB_SPOOL_STATUS,
+    IO_SUPPLY,
+    OUT_FEEDBACK,
+    OUT_FORCE,
+    OUT_READINGS,
+    OUT_STATE,
+    SENSOR_NOISE,
+    SENSOR_STUCK,
+    SENSOR_STUCK_VALUE,
+    SPEC_BIAS,
+    SPEC_DRIFT,
+    SPEC_VARIANCE,
+    STUCK_HOLD,
+    STUCK_NOW,
+    IntArray,
+)
 from .model import (
     N_STATES,
+    POSITION,
     PP_READ,
     PP_ROWS,
     PP_SLOT_A,
     PP_SLOT_B,
     PP_Z,
+    PRESSURE,
+    SPOOL,
+    THETA,
+    THETA_DOT,
     FloatArray,
     Plant,
     RigConfig,
@@ -183,7 +217,9 @@ def batch_substeps(
 
 
 class ReferencePlant(Plant):
-    """:class:`~plant_emulator.model.Plant` stepped by the numpy loop :func:`plant_substeps`."""
+    """:class:`~plant_emulator.model.Plant` stepped by the numpy loop :func:`plant_substeps`, sampled by the
+    numpy :func:`emulator_sample` (an :class:`~plant_emulator.node.EmulatorNode` on it runs the readable
+    reference of every compiled part of its tick)."""
 
     def _advance(self, n: int, restart: bool, c1: float, c2: float, c3: float) -> None:
         b1, b2, b3 = self._null_bias
@@ -284,3 +320,69 @@ def measure(model: SensorModel, state: PlantState, t_s: float) -> Measurement:
         float(reading[12]),
         float(reading[13]),
     )
+
+
+def emulator_sample(
+    buf: FloatArray,
+    cur: int,
+    io: FloatArray,
+    ctx: FloatArray,
+    sensor: FloatArray,
+    fault_ids: IntArray,
+    fault_value: FloatArray,
+    n_faults: int,
+    t_s: float,
+    measure: bool,
+    out: FloatArray,
+    row_state: FloatArray,
+) -> None:
+    """:func:`plant_emulator.kernels.emulator_sample` in numpy, its specification (same arguments).
+
+    The state of row ``cur``; the forces ``K (x - r theta)`` as :class:`~plant_emulator.model.PlantState`
+    computes them; with ``measure`` the readings ``(true + offset) + sqrt(variance) noise`` of
+    :func:`measure` (stuck sensors from the ``sensor`` array's rows), then each feedback frame's values
+    in ``hil.rig.frames.FEEDBACK_ORDER``, a silent channel's samples NaN.
+    """
+    z = buf[PP_Z[cur]]
+    out[OUT_STATE : OUT_STATE + N_STATES] = z
+    row_state[:] = z
+    force = ctx[CTX_STIFFNESS : CTX_STIFFNESS + N_CHANNELS] * (z[POSITION] - ctx[CTX_LEVER] * z[THETA])
+    out[OUT_FORCE : OUT_FORCE + N_CHANNELS] = force
+    if not measure:
+        return
+    true = np.concatenate([force, z[POSITION], z[PRESSURE], z[SPOOL], z[[THETA, THETA_DOT]]])
+    offset = sensor[SPEC_BIAS] + sensor[SPEC_DRIFT] * t_s
+    variance = sensor[SPEC_VARIANCE].copy()
+    for f in range(n_faults):
+        kind, i = fault_ids[:, f].tolist()
+        if kind == FAULT_OFFSET:
+            offset[i] += fault_value[f]
+        else:
+            variance[i] += fault_value[f]
+    reading = true + offset + np.sqrt(variance) * sensor[SENSOR_NOISE]
+    newly_stuck = sensor[SENSOR_STUCK] == STUCK_NOW
+    sensor[SENSOR_STUCK_VALUE, newly_stuck] = reading[newly_stuck]
+    sensor[SENSOR_STUCK, newly_stuck] = STUCK_HOLD
+    held = sensor[SENSOR_STUCK] == STUCK_HOLD
+    reading[held] = sensor[SENSOR_STUCK_VALUE, held]
+    out[OUT_READINGS : OUT_READINGS + N_SENSORS] = reading
+    silent = ctx[CTX_SILENT : CTX_SILENT + N_CHANNELS] != 0.0
+    fail_safe = ctx[CTX_FAIL_SAFE : CTX_FAIL_SAFE + N_CHANNELS]
+
+    def sampled(first: int) -> FloatArray:
+        """The three channels' readings from sensor ``first`` on, a silent channel's NaN (SNA)."""
+        return np.where(silent, math.nan, reading[first : first + N_CHANNELS])
+
+    supply_low = (io[IO_SUPPLY : IO_SUPPLY + N_CHANNELS] < ctx[CTX_SUPPLY_LOW_PA]).astype(float)
+    fb = out[OUT_FEEDBACK:]
+    frames = {
+        FB_FORCE: [sampled(0), fail_safe],
+        FB_POSITION: [sampled(3)],
+        FB_RUDDER: [reading[12:14]],
+        FB_PRESSURE: [sampled(6)],
+        FB_SPOOL_STATUS: [sampled(9), ctx[CTX_MODE : CTX_MODE + N_CHANNELS], fail_safe, supply_low],
+        FB_FORCE_POSITION_FD: [sampled(0), fail_safe, sampled(3)],
+    }
+    for start, parts in frames.items():
+        values = np.concatenate(parts)
+        fb[start : start + len(values)] = values

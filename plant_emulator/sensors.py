@@ -12,6 +12,7 @@ reproducible from its seed).  No quantisation here: the CAN codec quantises.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -20,10 +21,22 @@ import numpy.typing as npt
 from hil.faults import SensorConfig as SensorConfig  # the scenario's sensor settings, re-exported
 from hil.faults import SensorConfigError as SensorConfigError
 from hil.faults import SensorSpec as SensorSpec
-from hil.params import N_CHANNELS, RigParameters
+from hil.params import N_CHANNELS, POSITION, THETA, RigParameters
 
 from .faults import CHANNEL_SENSORS, RUDDER_SENSORS, SENSOR_NAMES, FaultSet, SensorEffect
-from .kernels import FAULT_OFFSET, FAULT_VARIANCE, ensure_compiled, sensor_readings
+from .kernels import (
+    FAULT_OFFSET,
+    FAULT_VARIANCE,
+    SENSOR_NOISE,
+    SENSOR_ROWS,
+    SENSOR_STUCK,
+    SENSOR_STUCK_VALUE,
+    STUCK_HOLD,
+    STUCK_NO,
+    STUCK_NOW,
+    ensure_compiled,
+    sensor_readings,
+)
 from .model import PlantState
 
 FloatArray = npt.NDArray[np.float64]
@@ -68,6 +81,14 @@ def true_value(state: PlantState, index: int) -> float:
     return float(state.theta_rad if index == 12 else state.theta_dot_rad_s)
 
 
+def true_values(z: FloatArray, stiffness_N_m: FloatArray, lever_m: float) -> FloatArray:
+    """The 14 true values of the sensors (flat order) of state vector ``z``, forces as
+    :class:`~plant_emulator.model.PlantState` computes them (the same bits)."""
+    force = stiffness_N_m * (z[POSITION] - lever_m * z[THETA])
+    true: FloatArray = np.concatenate([force, z[2:5], z[8:11], z[11:14], z[0:2]])
+    return true
+
+
 class SensorModel:
     """Turns plant states into sensor readings.
 
@@ -101,8 +122,14 @@ class SensorModel:
             self._drift[span] = spec.drift_per_s
             self._std[span] = spec.noise_std
         self._stuck: dict[int, float] = {}
-        # rows bias, drift, variance, sigma (SPEC_* of plant_emulator.kernels), one kernel argument
-        self._spec = np.stack([self._bias, self._drift, self._std**2, np.sqrt(self._std**2)])
+        # rows bias, drift, variance, sigma (SPEC_* of plant_emulator.kernels), then the rows of a node's
+        # sample (a tick's noise draws, stuck state and value: SENSOR_*), one kernel argument
+        self._sensor = np.zeros((SENSOR_ROWS, N_SENSORS))
+        self._spec = self._sensor[:4]
+        self._spec[:] = np.stack([self._bias, self._drift, self._std**2, np.sqrt(self._std**2)])
+        self._noise = self._sensor[SENSOR_NOISE]
+        self.capturing = False
+        """A sensor stuck in this tick's :meth:`prepare_sample`: call :meth:`after_sample` after the kernel."""
         # active sensor faults of one reading, in order, for the kernel: (kind, sensor index), value
         self._fault_ids = np.zeros((2, 8), dtype=np.int64)
         self._fault_value = np.zeros(8)
@@ -117,25 +144,8 @@ class SensorModel:
         """
         t_s = float(t_s)
         noise = self._rng.standard_normal(N_SENSORS)
-        stuck_now: set[int] = set()
-        n_faults = 0
-        active = self.faults.sensor_faults(t_s) if self.faults.faults else ()
-        if len(active) > len(self._fault_value):
-            self._fault_ids = np.zeros((2, 2 * len(active)), dtype=np.int64)
-            self._fault_value = np.zeros(2 * len(active))
+        n_faults, stuck_now = self._gather_faults(t_s, lambda i: true_value(state, i))
         ids, values = self._fault_ids, self._fault_value
-        for f in active:
-            i = _index(f.sensor, f.channel)
-            effect = f.effect(t_s, true_value(state, i))
-            if effect is None:
-                continue
-            what, value = effect
-            if what is SensorEffect.STUCK:
-                stuck_now.add(i)
-                continue
-            kind = FAULT_OFFSET if what is SensorEffect.OFFSET else FAULT_VARIANCE
-            ids[0, n_faults], ids[1, n_faults], values[n_faults] = kind, i, value
-            n_faults += 1
         reading = np.empty(N_SENSORS)
         sensor_readings(
             state.force_N,
@@ -169,6 +179,64 @@ class SensorModel:
             rudder_angle_rad=float(reading[12]),
             rudder_rate_rad_s=float(reading[13]),
         )
+
+    def _gather_faults(self, t_s: float, true_of: Callable[[int], float]) -> tuple[int, set[int]]:
+        """The sensor faults active at ``t_s``, in order, into the kernel's fault arrays (their number) and
+        the stuck sensors; ``true_of(i)`` is the true value of sensor ``i``."""
+        stuck_now: set[int] = set()
+        n_faults = 0
+        active = self.faults.sensor_faults(t_s) if self.faults.faults else ()
+        if len(active) > len(self._fault_value):
+            self._fault_ids = np.zeros((2, 2 * len(active)), dtype=np.int64)
+            self._fault_value = np.zeros(2 * len(active))
+        ids, values = self._fault_ids, self._fault_value
+        for f in active:
+            i = _index(f.sensor, f.channel)
+            effect = f.effect(t_s, true_of(i))
+            if effect is None:
+                continue
+            what, value = effect
+            if what is SensorEffect.STUCK:
+                stuck_now.add(i)
+                continue
+            kind = FAULT_OFFSET if what is SensorEffect.OFFSET else FAULT_VARIANCE
+            ids[0, n_faults], ids[1, n_faults], values[n_faults] = kind, i, value
+            n_faults += 1
+        return n_faults, stuck_now
+
+    def prepare_sample(self, t_s: float, true_of: Callable[[], FloatArray]) -> int:
+        """Before a node's :func:`~plant_emulator.kernels.emulator_sample` at ``t_s`` [s]: this reading's
+        14 noise draws into the noise row (the draws :meth:`measure` makes), the active faults into the
+        fault arrays, the stuck state of each sensor into its rows. Returns the number of faults.
+
+        ``true_of()`` gives the 14 true values (:func:`true_values`); it is called only while faults act.
+        """
+        self._rng.standard_normal(out=self._noise)
+        if not self.faults.faults and not self._stuck:
+            return 0  # no fault: the stuck row is all STUCK_NO (cleared when the last one ended)
+        true = true_of()
+        n_faults, stuck_now = self._gather_faults(t_s, lambda i: float(true[i]))
+        stuck_row, stuck_value = self._sensor[SENSOR_STUCK], self._sensor[SENSOR_STUCK_VALUE]
+        for i in list(self._stuck):
+            if i not in stuck_now:
+                del self._stuck[i]  # fault over: the sensor reads again
+        stuck_row.fill(STUCK_NO)
+        for i in stuck_now:
+            if i in self._stuck:
+                stuck_row[i], stuck_value[i] = STUCK_HOLD, self._stuck[i]
+            else:
+                stuck_row[i] = STUCK_NOW
+                self.capturing = True
+        return n_faults
+
+    def after_sample(self) -> None:
+        """After the kernel of a :meth:`prepare_sample` that set :attr:`capturing`: remember the values the
+        newly stuck sensors gave (they repeat them)."""
+        stuck_row, stuck_value = self._sensor[SENSOR_STUCK], self._sensor[SENSOR_STUCK_VALUE]
+        for i in np.flatnonzero(stuck_row == STUCK_HOLD).tolist():
+            if i not in self._stuck:
+                self._stuck[i] = float(stuck_value[i])
+        self.capturing = False
 
 
 __all__ = [

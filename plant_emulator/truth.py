@@ -116,6 +116,28 @@ class TruthWriter:
         self._put(line.encode("ascii"))
         self.rows += 1
 
+    def write_sample(
+        self,
+        tick: int,
+        time_s: float,
+        state_and_force: npt.NDArray[np.float64],
+        current_A: npt.NDArray[np.float64],
+        modes: Sequence[int],
+        fail_safe: npt.NDArray[np.bool_],
+        external_torque_Nm: float,
+        command_age: int = 0,
+    ) -> None:
+        """:meth:`write`'s row (the same text) from a node's sample: the state vector sampled at ``tick``
+        (order ``hil.params.STATE_NAMES``) followed by its three attachment forces [N], 17 values."""
+        floats = [time_s, *state_and_force.tolist(), *current_A.tolist()]
+        flags = ",".join(["1" if f else "0" for f in fail_safe.tolist()])
+        line = (
+            f"{tick},{','.join(map(repr, floats))},{','.join([str(m) for m in modes])},{flags},"
+            f"{float(external_torque_Nm)!r},{command_age}\n"
+        )
+        self._put(line.encode("ascii"))
+        self.rows += 1
+
     def close(self) -> None:
         if not self._file.closed:
             self._file.close()

@@ -38,6 +38,7 @@ from plant_emulator.faults import (
     SineLoad,
     SupplyPressureLoss,
 )
+from plant_emulator.kernels import CTX_FAIL_SAFE, IO_SUPPLY, OUT_FEEDBACK, OUT_READINGS, feedback_values
 from plant_emulator.model import (
     POSITION,
     PRESSURE,
@@ -216,6 +217,9 @@ def test_sensor_readings_are_the_reference_bits() -> None:
 
 @pytest.mark.parametrize("period", [1e-3, 0.02])
 def test_feedback_frames_are_the_reference_bytes(period: float) -> None:
+    """The node's one-call sample (readings, feedback values) then its frames: the reference readings of
+    the plant's snapshot, encoded by the codec from dicts by signal name, byte for byte."""
+
     class CaptureBus:
         def __init__(self) -> None:
             self.sent: list[bytes] = []
@@ -236,15 +240,27 @@ def test_feedback_frames_are_the_reference_bytes(period: float) -> None:
         EmulatorConfig(control_period_s=period, supply_low_Pa=8e6),
         log=lambda s: None,
     )
+    ref_sensors = SensorModel(params, CONFIG, 3, faults=FAULTS)
     reference = FrameCodec()
     sent_frames = 0
     for tick in range(240 if period < 0.01 else 40):
-        node.fail_safe[:] = [(tick >> i) & 1 == 1 for i in range(N_CHANNELS)]
+        # per-channel flags the node itself never sets (it sets all or none): the kernel copies each channel's
+        flags = [(tick >> i) & 1 == 1 for i in range(N_CHANNELS)]
+        node.fail_safe[:] = flags
+        node._ctx[CTX_FAIL_SAFE : CTX_FAIL_SAFE + N_CHANNELS] = flags
+        node._failsafe_on = any(flags)
         node._fault_code = (tick // 50) % 3
         if tick % 11 == 5:
             plant.set_mode(tick % 3, [ChannelMode.OFF, ChannelMode.DAMPING, ChannelMode.ACTIVE][tick % 3])
         state = plant.state
-        m = node.sensors.measure(state, tick * period)
+        node._sample_now(tick * period, measure=True)
+        m = reference_measure(ref_sensors, state, tick * period)
+        readings = node._out[OUT_READINGS : OUT_READINGS + N_SENSORS]
+        assert bits(readings) == bits(
+            np.concatenate(
+                [m.force_N, m.position_m, m.pressure_Pa, m.spool_m, [m.rudder_angle_rad, m.rudder_rate_rad_s]]
+            )
+        ), tick
         if tick % 9 == 4:  # out of range (clipped) and NaN samples
             m = Measurement(
                 m.t_s,
@@ -255,7 +271,11 @@ def test_feedback_frames_are_the_reference_bytes(period: float) -> None:
                 3.0,
                 math.nan,
             )
-        node._send_feedback(tick, m, state)
+            readings[:] = np.concatenate(
+                [m.force_N, m.position_m, m.pressure_Pa, m.spool_m, [m.rudder_angle_rad, m.rudder_rate_rad_s]]
+            )
+            feedback_values(readings, plant._io[IO_SUPPLY : IO_SUPPLY + 3], node._ctx, node._out[OUT_FEEDBACK:])
+        node._send_feedback(tick)
         expected = reference_feedback(reference, node, tick, m, state)
         assert bus.sent[sent_frames:] == expected, tick
         sent_frames = len(bus.sent)
