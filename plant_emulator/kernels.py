@@ -422,12 +422,14 @@ CTX_SUPPLY_LOW_PA = 9  # SupplyLowN is set below this supply pressure [Pa]
 CTX_STIFFNESS = 10  # attachment stiffness K of each channel [N/m] (3)
 CTX_LEVER = 13  # lever arm r [m]
 CTX_SIZE = 14
-#: Rows of the ``sensor`` array of :func:`emulator_sample`: ``SPEC_*`` rows, then the tick's noise
-#: draws, then the stuck sensors (state ``STUCK_*`` and the value they repeat).
-SENSOR_NOISE = 4
-SENSOR_STUCK = 5
-SENSOR_STUCK_VALUE = 6
-SENSOR_ROWS = 7
+#: Rows of the ``sensor`` array of :func:`emulator_sample`: ``SPEC_*`` rows, the stuck sensors (state
+#: ``STUCK_*`` and the value they repeat), then a block of ``NOISE_BLOCK`` readings' noise draws (drawn
+#: ahead in one call: the generator gives the same numbers in one call as in many).
+SENSOR_STUCK = 4
+SENSOR_STUCK_VALUE = 5
+SENSOR_NOISE = 6
+NOISE_BLOCK = 64
+SENSOR_ROWS = SENSOR_NOISE + NOISE_BLOCK
 #: States of a sensor in the ``SENSOR_STUCK`` row.
 STUCK_NO, STUCK_HOLD, STUCK_NOW = 0.0, 1.0, 2.0
 
@@ -471,7 +473,7 @@ def emulator_sample(
     fault_value: FloatArray,
     n_faults: int,
     t_s: float,
-    measure: bool,
+    noise_row: int,
     out: FloatArray,
     row_state: FloatArray,
 ) -> None:
@@ -491,15 +493,16 @@ def emulator_sample(
     ctx : ndarray, shape (CTX_SIZE,)
         Fail-safe flags, raw modes, silent channels, supply-low threshold, stiffness and lever (``CTX_*``).
     sensor : ndarray, shape (SENSOR_ROWS, 14)
-        Bias, drift per second, variance, ``sqrt(variance)``, this tick's standard normal draws, stuck
-        state (``STUCK_*``) and stuck value of each sensor. A sensor ``STUCK_NOW`` reads once, keeps that
+        Bias, drift per second, variance, ``sqrt(variance)``, stuck state (``STUCK_*``) and stuck value of
+        each sensor, then the noise block (``SENSOR_*`` rows). A sensor ``STUCK_NOW`` reads once, keeps that
         value in its stuck value row and becomes ``STUCK_HOLD``; one ``STUCK_HOLD`` repeats it.
     fault_ids, fault_value, n_faults
         The active offset and variance faults, as :func:`sensor_readings` takes them.
     t_s : float
         Time of the sample [s].
-    measure : bool
-        Read the sensors and fill the feedback values (False: the state and forces only, no noise used).
+    noise_row : int
+        Row of ``sensor`` holding this reading's standard normal draws; negative: no reading, the state
+        and forces only (no noise used, readings and feedback values left as they were).
     out : ndarray, shape (OUT_SIZE,)
         Written at ``OUT_*``.
     row_state : ndarray, shape (14,)
@@ -514,7 +517,7 @@ def emulator_sample(
     lever = ctx[CTX_LEVER]
     for c in range(3):
         out[OUT_FORCE + c] = ctx[CTX_STIFFNESS + c] * (buf[z0 + 2 + c] - lever * theta)
-    if not measure:
+    if noise_row < 0:
         return
     rd = out[OUT_READINGS : OUT_READINGS + 14]
     sensor_readings(
@@ -526,7 +529,7 @@ def emulator_sample(
         buf[z0 + 1],
         t_s,
         sensor,
-        sensor[SENSOR_NOISE],
+        sensor[noise_row],
         fault_ids,
         fault_value,
         n_faults,
@@ -540,6 +543,40 @@ def emulator_sample(
         elif state == STUCK_HOLD:
             rd[i] = sensor[SENSOR_STUCK_VALUE, i]
     feedback_values(rd, io[IO_SUPPLY : IO_SUPPLY + 3], ctx, out[OUT_FEEDBACK:])
+
+
+@kernel
+def emulator_tick(
+    buf: FloatArray,
+    cur: int,
+    n: int,
+    mats_t: FloatArray,
+    io: FloatArray,
+    restart: bool,
+    currents_A: FloatArray,
+    starts: IntArray,
+    n_segments: int,
+    ctx: FloatArray,
+    sensor: FloatArray,
+    fault_ids: IntArray,
+    fault_value: FloatArray,
+    n_faults: int,
+    t_s: float,
+    noise_row: int,
+    out: FloatArray,
+    row_state: FloatArray,
+) -> int:
+    """A plant emulator's tick in one call: the period :func:`plant_step_switching`, then
+    :func:`emulator_sample` at its end (the bits of the two calls one after the other).
+
+    Parameters are those of the two kernels. Returns the row holding the new state, or ``-1`` with
+    nothing stepped and nothing sampled if the segments are invalid (see :func:`plant_step_switching`).
+    """
+    cur = plant_step_switching(buf, cur, n, mats_t, io, restart, currents_A, starts, n_segments)
+    if cur < 0:
+        return -1
+    emulator_sample(buf, cur, io, ctx, sensor, fault_ids, fault_value, n_faults, t_s, noise_row, out, row_state)
+    return cur
 
 
 _compiled = False
@@ -611,7 +648,27 @@ def warm_up() -> None:
         2,
         np.empty(14),
     )
-    for measure in (True, False):
+    emulator_tick(
+        np.zeros(42),
+        0,
+        2,
+        np.zeros((2, 24, 14)),
+        io,
+        False,
+        np.zeros((2, 3)),
+        np.array([0, 1], dtype=np.int64),
+        2,
+        np.zeros(CTX_SIZE),
+        np.zeros((SENSOR_ROWS, 14)),
+        np.stack([kinds, np.zeros(2, dtype=np.int64)]),
+        np.zeros(2),
+        0,
+        0.0,
+        SENSOR_NOISE,
+        np.zeros(OUT_SIZE),
+        np.zeros(14),
+    )
+    for noise_row in (SENSOR_NOISE, -1):
         emulator_sample(
             np.zeros(42),
             1,
@@ -622,7 +679,7 @@ def warm_up() -> None:
             np.zeros(2),
             0,
             0.0,
-            measure,
+            noise_row,
             np.zeros(OUT_SIZE),
             np.zeros(14),
         )

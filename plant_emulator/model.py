@@ -55,6 +55,7 @@ from .kernels import (
     IO_SUPPLY,
     IO_TORQUE,
     emulator_sample,
+    emulator_tick,
     ensure_compiled,
     plant_step,
     plant_step_switching,
@@ -748,14 +749,97 @@ class Plant:
             raise ModelError(f"n_segments must be in 1..{len(starts)}, got {n_segments}")
         self._apply_faults()
         if not self._advance_switching(n, not self._history_valid, currents_A, starts, n_segments):
-            raise ModelError(
-                f"switch substeps must start at 0, not decrease and stay below {n}, and the currents be finite; "
-                f"got {starts[:n_segments].tolist()}, {currents_A[:n_segments].tolist()}"
-            )
+            self._refuse_segments(n, n_segments)
         self._history_valid = True
         self._substeps += n
 
     _bound: tuple[FloatArray, IntArray, int] = (np.zeros((1, N_CHANNELS)), np.zeros(0, dtype=np.int64), 0)
+
+    def open_bound_step(self) -> float:
+        """Start a :meth:`step_bound` that :meth:`step_bound_and_sample` completes, for a caller that changes
+        modes in between (a node's supervision of the next period): the faults are evaluated now, at the
+        step's start, and the step runs on the configuration of now, whatever ``set_mode`` does before it.
+
+        Returns
+        -------
+        float
+            The time at the end of the step [s] (the time of the sample).
+        """
+        self._apply_faults()
+        self._opened = (self._mats_t, self._step_a, self._step_b, not self._history_valid, self._config)
+        return (self._substeps + self._bound[2]) * self.substep_s
+
+    def step_bound_and_sample(
+        self,
+        n_segments: int,
+        ctx: FloatArray,
+        sensor: FloatArray,
+        fault_ids: IntArray,
+        fault_value: FloatArray,
+        n_faults: int,
+        t_s: float,
+        noise_row: int,
+        out: FloatArray,
+        row_state: FloatArray,
+    ) -> None:
+        """The step :meth:`open_bound_step` opened (:meth:`step_bound`'s bits), then the node's sample at
+        its end, in one compiled call (:func:`plant_emulator.kernels.emulator_tick`; the sample's arguments
+        are :func:`~plant_emulator.kernels.emulator_sample`'s).
+
+        Raises
+        ------
+        ModelError
+            If ``n_segments`` is out of range or the segments are invalid (nothing stepped nor sampled).
+        """
+        mats_t, _, _, restart, config = self._opened
+        currents_A, starts, n = self._bound
+        if not 1 <= n_segments <= len(starts):
+            raise ModelError(f"n_segments must be in 1..{len(starts)}, got {n_segments}")
+        cur = emulator_tick(
+            self._buf,
+            self._cur,
+            n,
+            mats_t,
+            self._io,
+            restart,
+            currents_A,
+            starts,
+            n_segments,
+            ctx,
+            sensor,
+            fault_ids,
+            fault_value,
+            n_faults,
+            t_s,
+            noise_row,
+            out,
+            row_state,
+        )
+        if cur < 0:
+            self._refuse_segments(n, n_segments)
+        self._cur = cur
+        self._close_opened_step(config, n)
+
+    def _refuse_segments(self, n: int, n_segments: int) -> None:
+        currents_A, starts, _ = self._bound
+        raise ModelError(
+            f"switch substeps must start at 0, not decrease and stay below {n}, and the currents be finite; "
+            f"got {starts[:n_segments].tolist()}, {currents_A[:n_segments].tolist()}"
+        )
+
+    def _close_opened_step(self, config: RigConfig, n: int) -> None:
+        # A mode change since open_bound_step restarts the correction's history at the next step, as
+        # it would have after a step_bound; otherwise the history is now valid.
+        self._history_valid = self._config is config
+        self._substeps += n
+
+    _opened: tuple[FloatArray, FloatArray, FloatArray, bool, RigConfig] = (
+        np.zeros((2, 24, N_STATES)),
+        np.zeros((N_STATES, 24)),
+        np.zeros((N_STATES, 24)),
+        True,
+        (),
+    )
 
     def _advance_switching(
         self, n: int, restart: bool, currents_A: FloatArray, starts: IntArray, n_segments: int

@@ -287,6 +287,7 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
             name: (self.tx.kernel(name), feedback[_FEEDBACK_AT[name] : _FEEDBACK_AT[name] + len(order)])
             for name, order in FEEDBACK_ORDER.items()
         }
+        self._fused = True  # the realtime tick's one-call step and sample (False: two calls, the plain order)
         self._row: np.ndarray | None = None
         self._state_view = np.zeros(N_STATES)  # the telemetry row's raw state (a scratch row without telemetry)
         self._substep_s = plant.substep_s
@@ -369,23 +370,62 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
         self._switch_at[i] = at
         self._n_segments = i + 1
 
-    def _close_period(self, tick: int, *, last: bool = False) -> bool:
+    def _close_period(self, tick: int, *, last: bool = False, sample: bool = False) -> bool:
         """Tick ``tick``'s work once its frames are in: period ``tick - 1`` integrated with the commands
-        placed in it, its truth row, then the supervision of period ``tick``. False at the run length
-        or when it is the ``last`` (the period is integrated, the tick is not run)."""
+        placed in it, its truth row, then the supervision of period ``tick``; with ``sample`` also the
+        tick's sample, sensors read (:meth:`_sample_now`). False at the run length or when it is the
+        ``last`` (the period is integrated, the tick is not run, nothing sampled).
+
+        Where it can, one compiled call integrates the period and takes the sample
+        (:meth:`~plant_emulator.model.Plant.step_bound_and_sample`): the period's row is written before
+        (it is of the sample taken at its start) and the supervision decides before the call what the
+        sample reports, the plant stepping the period on the modes it started with. While a sensor fault
+        acts the readings need the true state after the step first: two calls then, in the plain order.
+        """
+        n = 0
         if tick > 0:
             if self._failsafe_on:  # valves centred over the whole period, whatever arrived in it
                 self._segments[0] = 0.0
                 self._n_segments = 1
             n = self._n_segments
             np.copyto(self._period_current, self._segments[n - 1])
-            # One segment is a plain step to the bit; the switching step's checks are compiled (cheaper).
-            self.plant.step_bound(n)
-            self._record(tick - 1)
         fresh = self.commands.take_fresh()
-        if last or self.reached_duration(tick):
-            return False
+        end = last or self.reached_duration(tick)
+        sensors, sample_t_s = self.sensors, tick * self.config.control_period_s
+        if n == 0 or end or not sample or not self._fused or sensors.faults_act(sample_t_s):
+            if n:
+                self.plant.step_bound(n)
+                self._record(tick - 1)
+            if end:
+                return False
+            self._apply_commands(tick, fresh)
+            if sample:
+                self._sample_now(sample_t_s, measure=True)
+            return True
+        self._record(tick - 1)
+        plant = self.plant
+        sample_time_s = plant.open_bound_step()
         self._apply_commands(tick, fresh)
+        if plant.mode_version != self._mode_version:
+            self._refresh_modes()
+        if self._silent or plant.faults.faults:
+            self._refresh_silent(sample_time_s)
+        _, noise_row = sensors.prepare_sample(sample_t_s, self._true_values)
+        plant.step_bound_and_sample(
+            n,
+            self._ctx,
+            sensors._sensor,
+            sensors._fault_ids,
+            sensors._fault_value,
+            0,
+            sample_t_s,
+            noise_row,
+            self._out,
+            self._state_view,
+        )
+        self._has_sample = True
+        self._sample_time_s, self._sample_torque_Nm = sample_time_s, plant._torque
+        self._sample_modes = self._raw_modes
         return True
 
     def _replay_skipped(self, tt: TickTiming) -> bool:
@@ -494,9 +534,14 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
         self._raw_modes = tuple(_RAW_OF_MODE[mode] for mode in self.plant.running_modes)
         self._ctx[CTX_MODE : CTX_MODE + N_CHANNELS] = self._raw_modes
 
-    def _refresh_silent(self) -> None:
-        """The channels the faults silence now, into the sample's context (only while faults are set)."""
-        silent = self.plant.silent_channels() if self.plant.faults.faults else frozenset()
+    def _refresh_silent(self, at_s: float | None = None) -> None:
+        """The channels the faults silence at ``at_s`` [s] (default now), into the sample's context (only
+        while faults are set)."""
+        faults = self.plant.faults
+        if not faults.faults:
+            silent: frozenset[int] = frozenset()
+        else:
+            silent = faults.silent_channels(self.plant.time_s if at_s is None else at_s)
         if silent != self._silent:
             self._silent = silent
             self._ctx[CTX_SILENT : CTX_SILENT + N_CHANNELS] = [float(i in silent) for i in range(N_CHANNELS)]
@@ -511,11 +556,11 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
         plant, sensors = self.plant, self.sensors
         if plant.mode_version != self._mode_version:
             self._refresh_modes()
-        n_faults = 0
+        n_faults, noise_row = 0, -1
         if measure:
             if self._silent or plant.faults.faults:
                 self._refresh_silent()
-            n_faults = sensors.prepare_sample(t_s, self._true_values)
+            n_faults, noise_row = sensors.prepare_sample(t_s, self._true_values)
         self._sample_kernel(
             plant._buf,
             plant._cur,
@@ -526,7 +571,7 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
             sensors._fault_value,
             n_faults,
             t_s,
-            measure,
+            noise_row,
             self._out,
             self._state_view,
         )
@@ -714,10 +759,12 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
         if self._reads_frames:
             self._drain(deadline, deadline - period if tick > 0 else None)
         t1 = perf()
-        if not self._close_period(tick):
+        if not self._close_period(tick, sample=True):
             s.ticks = self._ticks_done
             return self._run_length_reached(tt)
-        self._sample_and_send(tick, deadline)
+        self._send_feedback(tick)
+        self._sent_before_sample_s = self._sent_sample_s
+        self._sent_sample_s, self._sent_at_s = deadline, time.time()
         t2 = perf()
         self._ticks_done += 1
         self._account(tt.lateness_s, (t1 - t0) + tt.waited_s, t2 - t1)

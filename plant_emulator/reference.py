@@ -39,7 +39,6 @@ from .kernels import (
     OUT_FORCE,
     OUT_READINGS,
     OUT_STATE,
-    SENSOR_NOISE,
     SENSOR_STUCK,
     SENSOR_STUCK_VALUE,
     SPEC_BIAS,
@@ -62,6 +61,7 @@ from .model import (
     THETA,
     THETA_DOT,
     FloatArray,
+    ModelError,
     Plant,
     RigConfig,
     discretise,
@@ -258,6 +258,49 @@ class ReferencePlant(Plant):
             restart = False
         return True
 
+    def step_bound_and_sample(
+        self,
+        n_segments: int,
+        ctx: FloatArray,
+        sensor: FloatArray,
+        fault_ids: IntArray,
+        fault_value: FloatArray,
+        n_faults: int,
+        t_s: float,
+        noise_row: int,
+        out: FloatArray,
+        row_state: FloatArray,
+    ) -> None:
+        """The opened step by :meth:`_advance_switching` on the matrices it opened with, then the numpy
+        :func:`emulator_sample`."""
+        _, step_a, step_b, restart, config = self._opened
+        currents_A, starts, n = self._bound
+        if not 1 <= n_segments <= len(starts):
+            raise ModelError(f"n_segments must be in 1..{len(starts)}, got {n_segments}")
+        now = self._step_a, self._step_b
+        self._step_a, self._step_b = step_a, step_b
+        try:
+            stepped = self._advance_switching(n, restart, currents_A, starts, n_segments)
+        finally:
+            self._step_a, self._step_b = now
+        if not stepped:
+            self._refuse_segments(n, n_segments)
+        self._close_opened_step(config, n)
+        emulator_sample(
+            self._buf,
+            self._cur,
+            self._io,
+            ctx,
+            sensor,
+            fault_ids,
+            fault_value,
+            n_faults,
+            t_s,
+            noise_row,
+            out,
+            row_state,
+        )
+
 
 class ReferenceBatchPlant(BatchPlant):
     """:class:`~plant_emulator.batch.BatchPlant` stepped by the numpy loop :func:`batch_substeps`."""
@@ -287,7 +330,7 @@ def measure(model: SensorModel, state: PlantState, t_s: float) -> Measurement:
     true[9:12] = state.spool_m
     true[12] = state.theta_rad
     true[13] = state.theta_dot_rad_s
-    noise = model._rng.standard_normal(N_SENSORS)
+    noise = model.next_noise()
     offset = model._bias + model._drift * t_s
     variance = model._std**2
     stuck_now: set[int] = set()
@@ -332,14 +375,14 @@ def emulator_sample(
     fault_value: FloatArray,
     n_faults: int,
     t_s: float,
-    measure: bool,
+    noise_row: int,
     out: FloatArray,
     row_state: FloatArray,
 ) -> None:
     """:func:`plant_emulator.kernels.emulator_sample` in numpy, its specification (same arguments).
 
     The state of row ``cur``; the forces ``K (x - r theta)`` as :class:`~plant_emulator.model.PlantState`
-    computes them; with ``measure`` the readings ``(true + offset) + sqrt(variance) noise`` of
+    computes them; with a ``noise_row`` (>= 0) the readings ``(true + offset) + sqrt(variance) noise`` of
     :func:`measure` (stuck sensors from the ``sensor`` array's rows), then each feedback frame's values
     in ``hil.rig.frames.FEEDBACK_ORDER``, a silent channel's samples NaN.
     """
@@ -348,7 +391,7 @@ def emulator_sample(
     row_state[:] = z
     force = ctx[CTX_STIFFNESS : CTX_STIFFNESS + N_CHANNELS] * (z[POSITION] - ctx[CTX_LEVER] * z[THETA])
     out[OUT_FORCE : OUT_FORCE + N_CHANNELS] = force
-    if not measure:
+    if noise_row < 0:
         return
     true = np.concatenate([force, z[POSITION], z[PRESSURE], z[SPOOL], z[[THETA, THETA_DOT]]])
     offset = sensor[SPEC_BIAS] + sensor[SPEC_DRIFT] * t_s
@@ -359,7 +402,7 @@ def emulator_sample(
             offset[i] += fault_value[f]
         else:
             variance[i] += fault_value[f]
-    reading = true + offset + np.sqrt(variance) * sensor[SENSOR_NOISE]
+    reading = true + offset + np.sqrt(variance) * sensor[noise_row]
     newly_stuck = sensor[SENSOR_STUCK] == STUCK_NOW
     sensor[SENSOR_STUCK_VALUE, newly_stuck] = reading[newly_stuck]
     sensor[SENSOR_STUCK, newly_stuck] = STUCK_HOLD

@@ -127,7 +127,7 @@ class SensorModel:
         self._sensor = np.zeros((SENSOR_ROWS, N_SENSORS))
         self._spec = self._sensor[:4]
         self._spec[:] = np.stack([self._bias, self._drift, self._std**2, np.sqrt(self._std**2)])
-        self._noise = self._sensor[SENSOR_NOISE]
+        self._noise_row = SENSOR_ROWS  # the next reading's row of the noise block: drawn when it is past the end
         self.capturing = False
         """A sensor stuck in this tick's :meth:`prepare_sample`: call :meth:`after_sample` after the kernel."""
         # active sensor faults of one reading, in order, for the kernel: (kind, sensor index), value
@@ -143,7 +143,7 @@ class SensorModel:
         bits); a stuck sensor then repeats the value it gave when it stuck.
         """
         t_s = float(t_s)
-        noise = self._rng.standard_normal(N_SENSORS)
+        noise = self.next_noise()
         n_faults, stuck_now = self._gather_faults(t_s, lambda i: true_value(state, i))
         ids, values = self._fault_ids, self._fault_value
         reading = np.empty(N_SENSORS)
@@ -204,18 +204,60 @@ class SensorModel:
             n_faults += 1
         return n_faults, stuck_now
 
-    def prepare_sample(self, t_s: float, true_of: Callable[[], FloatArray]) -> int:
-        """Before a node's :func:`~plant_emulator.kernels.emulator_sample` at ``t_s`` [s]: this reading's
-        14 noise draws into the noise row (the draws :meth:`measure` makes), the active faults into the
-        fault arrays, the stuck state of each sensor into its rows. Returns the number of faults.
+    def faults_act(self, t_s: float) -> bool:
+        """A sensor fault acts on a reading at ``t_s`` [s], or a sensor is still stuck: the reading then needs
+        the true values before the kernel (:meth:`prepare_sample`)."""
+        if self._stuck:
+            return True
+        faults = self.faults
+        if not faults.faults:
+            return False
+        if faults is not self._faults_seen:  # a new set: does it hold sensor faults at all?
+            self._faults_seen, self._sensor_faults = faults, bool(faults.all_sensor_faults)
+        return self._sensor_faults and bool(faults.sensor_faults(t_s))
 
-        ``true_of()`` gives the 14 true values (:func:`true_values`); it is called only while faults act.
+    _faults_seen: FaultSet | None = None
+    _sensor_faults = False
+
+    def _take_noise_row(self) -> int:
+        """The row of the noise block holding the next reading's 14 draws (the block is drawn again in one
+        call when used up: the generator's numbers are the same as 14 at a time)."""
+        row = self._noise_row
+        if row >= SENSOR_ROWS:
+            self._rng.standard_normal(out=self._sensor[SENSOR_NOISE:])
+            row = SENSOR_NOISE
+        self._noise_row = row + 1
+        return row
+
+    def next_noise(self) -> FloatArray:
+        """The next reading's 14 standard normal draws (a copy): every reading takes 14, whatever the
+        settings, so a run is reproducible from its seed."""
+        noise: FloatArray = self._sensor[self._take_noise_row()].copy()
+        return noise
+
+    def prepare_sample(self, t_s: float, true_of: Callable[[], FloatArray]) -> tuple[int, int]:
+        """Before a node's :func:`~plant_emulator.kernels.emulator_sample` at ``t_s`` [s]: the active faults
+        into the fault arrays, the stuck state of each sensor into its rows.
+
+        Returns the number of faults and the row of this reading's noise draws (the draws :meth:`measure`
+        would make). ``true_of()`` gives the 14 true values (:func:`true_values`); it is called only while
+        faults act.
         """
-        self._rng.standard_normal(out=self._noise)
+        row = self._noise_row
+        if row >= SENSOR_ROWS:
+            row = self._take_noise_row()
+        else:
+            self._noise_row = row + 1
         if not self.faults.faults and not self._stuck:
-            return 0  # no fault: the stuck row is all STUCK_NO (cleared when the last one ended)
-        true = true_of()
-        n_faults, stuck_now = self._gather_faults(t_s, lambda i: float(true[i]))
+            return 0, row  # no fault: the stuck row is all STUCK_NO (cleared when the last one ended)
+        true: list[FloatArray] = []  # computed at the first fault that needs it
+
+        def true_value_of(i: int) -> float:
+            if not true:
+                true.append(true_of())
+            return float(true[0][i])
+
+        n_faults, stuck_now = self._gather_faults(t_s, true_value_of)
         stuck_row, stuck_value = self._sensor[SENSOR_STUCK], self._sensor[SENSOR_STUCK_VALUE]
         for i in list(self._stuck):
             if i not in stuck_now:
@@ -227,7 +269,7 @@ class SensorModel:
             else:
                 stuck_row[i] = STUCK_NOW
                 self.capturing = True
-        return n_faults
+        return n_faults, row
 
     def after_sample(self) -> None:
         """After the kernel of a :meth:`prepare_sample` that set :attr:`capturing`: remember the values the

@@ -60,16 +60,33 @@ def rows(draw: st.DrawFn) -> Row:
 def test_rows_are_the_reference_text_and_on_disk_at_once(
     tmp_path_factory: pytest.TempPathFactory, cases: list[Row]
 ) -> None:
-    path = tmp_path_factory.mktemp("truth") / "truth.csv"
-    writer = TruthWriter(path)
+    folder = tmp_path_factory.mktemp("truth")
+    path, sample_path = folder / "truth.csv", folder / "from_samples.csv"
+    writer, sample_writer = TruthWriter(path), TruthWriter(sample_path)
     expected = ",".join(TRUTH_COLUMNS) + "\n"
     assert path.read_text() == expected
     for tick, state, current, modes, fail_safe, age in cases:
         writer.write(tick, state, current, modes, fail_safe, age)
+        # the node's form: the sampled state vector and forces in one array, modes a tuple of ints
+        vector = np.concatenate(
+            [
+                [state.theta_rad, state.theta_dot_rad_s],
+                state.position_m,
+                state.velocity_m_s,
+                state.load_pressure_Pa,
+                state.spool_m,
+                state.force_N,
+            ]
+        )
+        sample_writer.write_sample(
+            tick, state.time_s, vector, current, tuple(modes.tolist()), fail_safe, state.external_torque_Nm, age
+        )
         expected += reference_row(tick, state, current, modes, fail_safe, age)
         assert path.read_text() == expected  # nothing waits in a buffer (a killed emulator loses no row)
+        assert sample_path.read_text() == expected
     writer.close()
-    assert writer.rows == len(cases)
+    sample_writer.close()
+    assert writer.rows == sample_writer.rows == len(cases)
 
 
 def test_a_plant_trajectory_and_list_arguments(tmp_path: Path) -> None:
