@@ -421,7 +421,18 @@ CTX_SILENT = 6  # 1.0 for a channel whose bus node a fault silences (3): its sam
 CTX_SUPPLY_LOW_PA = 9  # SupplyLowN is set below this supply pressure [Pa]
 CTX_STIFFNESS = 10  # attachment stiffness K of each channel [N/m] (3)
 CTX_LEVER = 13  # lever arm r [m]
-CTX_SIZE = 14
+CTX_ROW_STATE = 14  # where in the node's work array (WORK_*) the sample also writes the state (telemetry)
+CTX_SIZE = 15
+#: The plant's memory passed to :func:`emulator_tick`: its ping-pong buffer, then its ``io`` array.
+MEM_BUF = 0
+MEM_IO = 42
+MEM_SIZE = MEM_IO + IO_SIZE
+#: A node's work array for :func:`emulator_tick`: the context, the sample (``OUT_*``), a scratch state
+#: (where the state goes without telemetry), then the node's telemetry row, if any.
+WORK_CTX = 0
+WORK_OUT = CTX_SIZE
+WORK_SCRATCH = WORK_OUT + OUT_SIZE
+WORK_ROW = WORK_SCRATCH + _NZ
 #: Rows of the ``sensor`` array of :func:`emulator_sample`: ``SPEC_*`` rows, the stuck sensors (state
 #: ``STUCK_*`` and the value they repeat), then a block of ``NOISE_BLOCK`` readings' noise draws (drawn
 #: ahead in one call: the generator gives the same numbers in one call as in many).
@@ -547,35 +558,49 @@ def emulator_sample(
 
 @kernel
 def emulator_tick(
-    buf: FloatArray,
+    mem: FloatArray,
     cur: int,
     n: int,
     mats_t: FloatArray,
-    io: FloatArray,
     restart: bool,
     currents_A: FloatArray,
     starts: IntArray,
     n_segments: int,
-    ctx: FloatArray,
+    work: FloatArray,
     sensor: FloatArray,
-    fault_ids: IntArray,
-    fault_value: FloatArray,
-    n_faults: int,
     t_s: float,
     noise_row: int,
-    out: FloatArray,
-    row_state: FloatArray,
 ) -> int:
     """A plant emulator's tick in one call: the period :func:`plant_step_switching`, then
-    :func:`emulator_sample` at its end (the bits of the two calls one after the other).
+    :func:`emulator_sample` at its end, no sensor fault acting (the bits of the two calls one after the other).
 
-    Parameters are those of the two kernels. Returns the row holding the new state, or ``-1`` with
-    nothing stepped and nothing sampled if the segments are invalid (see :func:`plant_step_switching`).
+    The arrays come packed (each array argument costs the call about 0.1 us to check and unpack): ``mem``
+    is the plant's buffer and ``io`` (``MEM_*``), ``work`` the node's context, sample and telemetry row
+    (``WORK_*``; the state also goes to ``work[ctx[CTX_ROW_STATE]:][:14]``). The other parameters are those
+    of the two kernels. Returns the row holding the new state, or ``-1`` with nothing stepped and nothing
+    sampled if the segments are invalid (see :func:`plant_step_switching`).
     """
+    buf, io = mem[MEM_BUF:MEM_IO], mem[MEM_IO:MEM_SIZE]
     cur = plant_step_switching(buf, cur, n, mats_t, io, restart, currents_A, starts, n_segments)
     if cur < 0:
         return -1
-    emulator_sample(buf, cur, io, ctx, sensor, fault_ids, fault_value, n_faults, t_s, noise_row, out, row_state)
+    ctx = work[WORK_CTX : WORK_CTX + CTX_SIZE]
+    row = int(ctx[CTX_ROW_STATE])
+    no_ids, no_values = np.zeros((2, 1), dtype=np.int64), np.zeros(1)
+    emulator_sample(
+        buf,
+        cur,
+        io,
+        ctx,
+        sensor,
+        no_ids,
+        no_values,
+        0,
+        t_s,
+        noise_row,
+        work[WORK_OUT : WORK_OUT + OUT_SIZE],
+        work[row : row + _NZ],
+    )
     return cur
 
 
@@ -648,25 +673,21 @@ def warm_up() -> None:
         2,
         np.empty(14),
     )
+    work = np.zeros(WORK_ROW)
+    work[WORK_CTX + CTX_ROW_STATE] = WORK_SCRATCH
     emulator_tick(
-        np.zeros(42),
+        np.zeros(MEM_SIZE),
         0,
         2,
         np.zeros((2, 24, 14)),
-        io,
         False,
         np.zeros((2, 3)),
         np.array([0, 1], dtype=np.int64),
         2,
-        np.zeros(CTX_SIZE),
+        work,
         np.zeros((SENSOR_ROWS, 14)),
-        np.stack([kinds, np.zeros(2, dtype=np.int64)]),
-        np.zeros(2),
-        0,
         0.0,
         SENSOR_NOISE,
-        np.zeros(OUT_SIZE),
-        np.zeros(14),
     )
     for noise_row in (SENSOR_NOISE, -1):
         emulator_sample(

@@ -50,10 +50,12 @@ from hil.params import VELOCITY as VELOCITY
 from .faults import FaultSet
 from .kernels import (
     IO_NULL_BIAS,
-    IO_SIZE,
     IO_SQRT_NOMINAL,
     IO_SUPPLY,
     IO_TORQUE,
+    MEM_BUF,
+    MEM_IO,
+    MEM_SIZE,
     emulator_sample,
     emulator_tick,
     ensure_compiled,
@@ -436,7 +438,9 @@ class Plant:
         self._sqrt_nominal = tuple(math.sqrt(c.supply_pressure) for c in chans)
         # What the kernel reads besides the currents (layout IO_* of plant_emulator.kernels), one array
         # so that a step passes few arguments (each costs dispatch time).
-        self._io = np.zeros(IO_SIZE)
+        # The ping-pong buffer and the io array in one block (one array argument for emulator_tick).
+        self._mem = np.zeros(MEM_SIZE)
+        self._io = self._mem[MEM_IO:MEM_SIZE]
         self._io[IO_SQRT_NOMINAL : IO_SQRT_NOMINAL + N_CHANNELS] = self._sqrt_nominal
         self._last_duration, self._last_n = -1.0, 0
         self._nominal_supply = np.array([c.supply_pressure for c in chans])
@@ -460,12 +464,9 @@ class Plant:
         #   row 1 = buf[18:42] = [g_a (3), g_b (3), u (4), z (14)]   newest correction in g_b
         # A substep reads one row's z and writes the other's (no copies) and writes the
         # new correction once: it is "newest" for this row, "previous" for the next.
-        # One buffer for the plant's life (a node binds it once), zeroed on a reset.
-        buf = getattr(self, "_buf", None)
-        if buf is None:
-            buf = np.zeros(PP_SIZE)
-        else:
-            buf.fill(0.0)
+        # One buffer for the plant's life (in _mem, which a node binds once), zeroed on a reset.
+        buf = self._mem[MEM_BUF : MEM_BUF + PP_SIZE]
+        buf.fill(0.0)
         self._buf = buf
         self._rows = (buf[PP_ROWS[0]], buf[PP_ROWS[1]])
         self._z_views = (buf[PP_Z[0]], buf[PP_Z[1]])
@@ -765,26 +766,17 @@ class Plant:
         float
             The time at the end of the step [s] (the time of the sample).
         """
-        self._apply_faults()
+        if self._fault_effects or self.faults.faults:
+            self._apply_faults()
         self._opened = (self._mats_t, self._step_a, self._step_b, not self._history_valid, self._config)
         return (self._substeps + self._bound[2]) * self.substep_s
 
     def step_bound_and_sample(
-        self,
-        n_segments: int,
-        ctx: FloatArray,
-        sensor: FloatArray,
-        fault_ids: IntArray,
-        fault_value: FloatArray,
-        n_faults: int,
-        t_s: float,
-        noise_row: int,
-        out: FloatArray,
-        row_state: FloatArray,
+        self, n_segments: int, work: FloatArray, sensor: FloatArray, t_s: float, noise_row: int
     ) -> None:
-        """The step :meth:`open_bound_step` opened (:meth:`step_bound`'s bits), then the node's sample at
-        its end, in one compiled call (:func:`plant_emulator.kernels.emulator_tick`; the sample's arguments
-        are :func:`~plant_emulator.kernels.emulator_sample`'s).
+        """The step :meth:`open_bound_step` opened (:meth:`step_bound`'s bits), then a node's sample at its
+        end with no sensor fault acting, in one compiled call (:func:`plant_emulator.kernels.emulator_tick`,
+        whose ``work``, ``sensor``, ``t_s`` and ``noise_row`` these are).
 
         Raises
         ------
@@ -796,29 +788,15 @@ class Plant:
         if not 1 <= n_segments <= len(starts):
             raise ModelError(f"n_segments must be in 1..{len(starts)}, got {n_segments}")
         cur = emulator_tick(
-            self._buf,
-            self._cur,
-            n,
-            mats_t,
-            self._io,
-            restart,
-            currents_A,
-            starts,
-            n_segments,
-            ctx,
-            sensor,
-            fault_ids,
-            fault_value,
-            n_faults,
-            t_s,
-            noise_row,
-            out,
-            row_state,
+            self._mem, self._cur, n, mats_t, restart, currents_A, starts, n_segments, work, sensor, t_s, noise_row
         )
         if cur < 0:
             self._refuse_segments(n, n_segments)
         self._cur = cur
-        self._close_opened_step(config, n)
+        # A mode change since open_bound_step restarts the correction's history at the next step, as
+        # it would have after a step_bound; otherwise the history is now valid.
+        self._history_valid = self._config is config
+        self._substeps += n
 
     def _refuse_segments(self, n: int, n_segments: int) -> None:
         currents_A, starts, _ = self._bound
@@ -826,12 +804,6 @@ class Plant:
             f"switch substeps must start at 0, not decrease and stay below {n}, and the currents be finite; "
             f"got {starts[:n_segments].tolist()}, {currents_A[:n_segments].tolist()}"
         )
-
-    def _close_opened_step(self, config: RigConfig, n: int) -> None:
-        # A mode change since open_bound_step restarts the correction's history at the next step, as
-        # it would have after a step_bound; otherwise the history is now valid.
-        self._history_valid = self._config is config
-        self._substeps += n
 
     _opened: tuple[FloatArray, FloatArray, FloatArray, bool, RigConfig] = (
         np.zeros((2, 24, N_STATES)),

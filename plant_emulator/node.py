@@ -62,6 +62,7 @@ from plant_emulator.kernels import (
     CTX_FAIL_SAFE,
     CTX_LEVER,
     CTX_MODE,
+    CTX_ROW_STATE,
     CTX_SILENT,
     CTX_SIZE,
     CTX_STIFFNESS,
@@ -76,6 +77,10 @@ from plant_emulator.kernels import (
     OUT_FORCE,
     OUT_SIZE,
     OUT_STATE,
+    WORK_CTX,
+    WORK_OUT,
+    WORK_ROW,
+    WORK_SCRATCH,
 )
 from plant_emulator.model import N_STATES, ChannelMode, Plant
 from plant_emulator.sensors import SensorModel, true_values
@@ -271,9 +276,13 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
         # The tick's sample, written by one compiled call (plant.sample_kernel, layout OUT_* of
         # plant_emulator.kernels): state, forces, readings and the feedback frames' values; what the node
         # decides that the call reads (fail-safe, modes, silent channels, constants) is in _ctx.
-        self._out = np.zeros(OUT_SIZE)
+        # All in one work array (layout WORK_*), with the telemetry row at its end: one argument of the call.
+        n_fields = 0 if telemetry is None else telemetry.schema.n_fields
+        self._work = np.zeros(WORK_ROW + n_fields)
+        self._out = self._work[WORK_OUT : WORK_OUT + OUT_SIZE]
         self._sample_kernel = plant.sample_kernel
-        ctx = self._ctx = np.zeros(CTX_SIZE)
+        ctx = self._ctx = self._work[WORK_CTX : WORK_CTX + CTX_SIZE]
+        ctx[CTX_ROW_STATE] = WORK_SCRATCH
         ctx[CTX_STIFFNESS : CTX_STIFFNESS + N_CHANNELS] = [c.stiffness for c in plant.params.channels]
         ctx[CTX_LEVER] = plant.params.rudder.lever_arm
         ctx[CTX_SUPPLY_LOW_PA] = self.config.supply_low_Pa
@@ -289,7 +298,7 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
         }
         self._fused = True  # the realtime tick's one-call step and sample (False: two calls, the plain order)
         self._row: np.ndarray | None = None
-        self._state_view = np.zeros(N_STATES)  # the telemetry row's raw state (a scratch row without telemetry)
+        self._state_view = self._work[WORK_SCRATCH : WORK_SCRATCH + N_STATES]  # the telemetry row's raw state
         self._substep_s = plant.substep_s
         self._period_substeps = plant.n_substeps(self.config.control_period_s)
         if self.config.command_latency_substeps >= self._period_substeps:
@@ -391,8 +400,11 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
             np.copyto(self._period_current, self._segments[n - 1])
         fresh = self.commands.take_fresh()
         end = last or self.reached_duration(tick)
-        sensors, sample_t_s = self.sensors, tick * self.config.control_period_s
-        if n == 0 or end or not sample or not self._fused or sensors.faults_act(sample_t_s):
+        sample_t_s = tick * self.config.control_period_s
+        noise_row = -1
+        if n and sample and self._fused and not end:
+            noise_row = self.sensors.quiet_noise_row(sample_t_s)
+        if noise_row < 0:
             if n:
                 self.plant.step_bound(n)
                 self._record(tick - 1)
@@ -410,19 +422,7 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
             self._refresh_modes()
         if self._silent or plant.faults.faults:
             self._refresh_silent(sample_time_s)
-        _, noise_row = sensors.prepare_sample(sample_t_s, self._true_values)
-        plant.step_bound_and_sample(
-            n,
-            self._ctx,
-            sensors._sensor,
-            sensors._fault_ids,
-            sensors._fault_value,
-            0,
-            sample_t_s,
-            noise_row,
-            self._out,
-            self._state_view,
-        )
+        plant.step_bound_and_sample(n, self._work, self.sensors._sensor, sample_t_s, noise_row)
         self._has_sample = True
         self._sample_time_s, self._sample_torque_Nm = sample_time_s, plant._torque
         self._sample_modes = self._raw_modes
@@ -635,11 +635,16 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
         (:class:`hil.telemetry.schema.PlantDerivation`), so a tick stores 22 numbers in two calls."""
         from hil.telemetry.schema import PLANT_TICK_SERIES
 
-        row = np.full(schema.n_fields, np.nan)
+        row = self._work[WORK_ROW : WORK_ROW + schema.n_fields]
+        row.fill(np.nan)
         row[schema.input_slice("stiffness")] = [c.stiffness for c in self.plant.params.channels]
         row[schema.input_slice("lever")] = self.plant.params.rudder.lever_arm
         self._row = row
-        self._state_view = row[schema.input_slice("state")]  # the sample writes the state here
+        state = schema.input_slice("state")
+        self._state_view = row[state]  # the sample writes the state here
+        self._ctx[CTX_ROW_STATE] = WORK_ROW + state.start
+        if state.stop - state.start != N_STATES or (state.step or 1) != 1:
+            raise ValueError(f"the telemetry row's state is {state}, not {N_STATES} contiguous columns")
         self._tick_pack = schema.packer(PLANT_TICK_SERIES, row)
 
     # ------------------------------------------------------------------ the run
@@ -692,6 +697,8 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
         if not replay_overruns:
             self.config = dataclasses.replace(self.config, max_replay_ticks=0)
         self._reads_frames, self._hand_over = True, None
+        # The runner's realtime_tick is the realtime body itself (tick() would only dispatch to it).
+        self.__dict__["realtime_tick"] = self._realtime_tick
         self.prepare()
 
     def _lockstep_reset(self) -> None:

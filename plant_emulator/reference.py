@@ -24,7 +24,9 @@ from .kernels import (
     CTX_FAIL_SAFE,
     CTX_LEVER,
     CTX_MODE,
+    CTX_ROW_STATE,
     CTX_SILENT,
+    CTX_SIZE,
     CTX_STIFFNESS,
     CTX_SUPPLY_LOW_PA,
     FAULT_OFFSET,
@@ -38,6 +40,7 @@ from .kernels import (
     OUT_FEEDBACK,
     OUT_FORCE,
     OUT_READINGS,
+    OUT_SIZE,
     OUT_STATE,
     SENSOR_STUCK,
     SENSOR_STUCK_VALUE,
@@ -46,6 +49,8 @@ from .kernels import (
     SPEC_VARIANCE,
     STUCK_HOLD,
     STUCK_NOW,
+    WORK_CTX,
+    WORK_OUT,
     IntArray,
 )
 from .model import (
@@ -259,20 +264,10 @@ class ReferencePlant(Plant):
         return True
 
     def step_bound_and_sample(
-        self,
-        n_segments: int,
-        ctx: FloatArray,
-        sensor: FloatArray,
-        fault_ids: IntArray,
-        fault_value: FloatArray,
-        n_faults: int,
-        t_s: float,
-        noise_row: int,
-        out: FloatArray,
-        row_state: FloatArray,
+        self, n_segments: int, work: FloatArray, sensor: FloatArray, t_s: float, noise_row: int
     ) -> None:
         """The opened step by :meth:`_advance_switching` on the matrices it opened with, then the numpy
-        :func:`emulator_sample`."""
+        :func:`emulator_sample` on the views of ``work`` (layout ``WORK_*``)."""
         _, step_a, step_b, restart, config = self._opened
         currents_A, starts, n = self._bound
         if not 1 <= n_segments <= len(starts):
@@ -285,20 +280,14 @@ class ReferencePlant(Plant):
             self._step_a, self._step_b = now
         if not stepped:
             self._refuse_segments(n, n_segments)
-        self._close_opened_step(config, n)
+        self._history_valid = self._config is config
+        self._substeps += n
+        ctx = work[WORK_CTX : WORK_CTX + CTX_SIZE]
+        row = int(ctx[CTX_ROW_STATE])
+        out, row_state = work[WORK_OUT : WORK_OUT + OUT_SIZE], work[row : row + N_STATES]
+        no_ids, no_values = np.zeros((2, 1), dtype=np.int64), np.zeros(1)
         emulator_sample(
-            self._buf,
-            self._cur,
-            self._io,
-            ctx,
-            sensor,
-            fault_ids,
-            fault_value,
-            n_faults,
-            t_s,
-            noise_row,
-            out,
-            row_state,
+            self._buf, self._cur, self._io, ctx, sensor, no_ids, no_values, 0, t_s, noise_row, out, row_state
         )
 
 

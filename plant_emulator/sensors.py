@@ -204,17 +204,23 @@ class SensorModel:
             n_faults += 1
         return n_faults, stuck_now
 
-    def faults_act(self, t_s: float) -> bool:
-        """A sensor fault acts on a reading at ``t_s`` [s], or a sensor is still stuck: the reading then needs
-        the true values before the kernel (:meth:`prepare_sample`)."""
+    def quiet_noise_row(self, t_s: float) -> int:
+        """For a reading at ``t_s`` [s] on which no sensor fault acts and no sensor is stuck: the row of its
+        noise draws (taken, as :meth:`prepare_sample` takes it). -1, nothing taken, if a fault acts: the
+        reading then needs the true values before the kernel (:meth:`prepare_sample`)."""
         if self._stuck:
-            return True
+            return -1
         faults = self.faults
-        if not faults.faults:
-            return False
-        if faults is not self._faults_seen:  # a new set: does it hold sensor faults at all?
-            self._faults_seen, self._sensor_faults = faults, bool(faults.all_sensor_faults)
-        return self._sensor_faults and bool(faults.sensor_faults(t_s))
+        if faults.faults:
+            if faults is not self._faults_seen:  # a new set: does it hold sensor faults at all?
+                self._faults_seen, self._sensor_faults = faults, bool(faults.all_sensor_faults)
+            if self._sensor_faults and faults.sensor_faults(t_s):
+                return -1
+        row = self._noise_row
+        if row >= SENSOR_ROWS:
+            return self._take_noise_row()
+        self._noise_row = row + 1
+        return row
 
     _faults_seen: FaultSet | None = None
     _sensor_faults = False
