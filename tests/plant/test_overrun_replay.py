@@ -13,7 +13,6 @@ so the schedule is exact however loaded the machine is.
 from __future__ import annotations
 
 import csv
-import time
 from collections import deque
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -26,6 +25,7 @@ import pytest
 from hil.params import RigParameters
 from hil.rig.clock import TickTiming
 from hil.wire.codec import FrameCodec
+from plant_emulator import node as emulator_node
 from plant_emulator.model import Plant
 from plant_emulator.node import EmulatorConfig, EmulatorNode
 from plant_emulator.sensors import SensorConfig, SensorModel
@@ -33,6 +33,32 @@ from plant_emulator.truth import TruthWriter
 
 PERIOD = 1e-3
 T0 = 1000.0  # tick 0's deadline, perf_counter clock [s]
+
+
+class ScriptedClock:
+    """The node's ``time`` module here: ``perf_counter`` reads ``now`` (the tick's deadline, set by the test)
+    and ``time`` is a fixed offset from it. The node maps bus receive times onto its deadlines with
+    ``time() - perf_counter()``; on real clocks that moves by whatever passes between the two reads
+    (tens of microseconds on a loaded host, enough to move a command to another substep)."""
+
+    wall_minus_perf = 1.7e9
+
+    def __init__(self) -> None:
+        self.now = T0
+
+    def perf_counter(self) -> float:
+        return self.now
+
+    def time(self) -> float:
+        return self.now + self.wall_minus_perf
+
+
+CLOCK = ScriptedClock()
+
+
+@pytest.fixture(autouse=True)
+def _scripted_time(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(emulator_node, "time", CLOCK)
 
 
 class ScriptedBus(can.BusABC):
@@ -44,7 +70,7 @@ class ScriptedBus(can.BusABC):
 
     def receive(self, msg: can.Message, perf_time_s: float) -> None:
         """Queue ``msg`` as received at ``perf_time_s`` (perf_counter clock; stamped in wall-clock time)."""
-        msg.timestamp = time.time() - time.perf_counter() + perf_time_s
+        msg.timestamp = CLOCK.wall_minus_perf + perf_time_s
         self.queue.append(msg)
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
@@ -98,8 +124,14 @@ def command(codec: FrameCodec, current_A: float) -> can.Message:
     return codec.encode_message("CmdCurrent", {f"ValveCurrent{n}": current_A for n in (1, 2, 3)})
 
 
+def run_tick(node: EmulatorNode, tt: TickTiming) -> bool:
+    """``node``'s realtime tick ``tt``, run at its deadline on the scripted clock."""
+    CLOCK.now = tt.deadline_s
+    return node.realtime_tick(tt)
+
+
 def tick(node: EmulatorNode, k: int, skipped: int = 0) -> None:
-    assert node.realtime_tick(TickTiming(k, T0 + k * PERIOD, 0.0, skipped))
+    assert run_tick(node, TickTiming(k, T0 + k * PERIOD, 0.0, skipped))
 
 
 def test_skipped_periods_get_the_commands_received_before_their_deadlines(tmp_path: Path) -> None:
@@ -186,7 +218,7 @@ def test_a_replay_takes_at_most_half_the_stall(tmp_path: Path) -> None:
 def test_a_replay_stops_at_the_run_length(tmp_path: Path) -> None:
     node, _, path = make_node(tmp_path, "duration", duration_s=3 * PERIOD, failsafe_ticks=100)
     tick(node, 0)
-    assert not node.realtime_tick(TickTiming(6, T0 + 6 * PERIOD, 0.0, 5)), "the run is over after tick 2"
+    assert not run_tick(node, TickTiming(6, T0 + 6 * PERIOD, 0.0, 5)), "the run is over after tick 2"
     assert [int(r["tick"]) for r in rows(path)] == [0, 1, 2]
     assert node.summary.replayed_ticks == 2 and node.summary.held_ticks == 0
 
@@ -196,7 +228,7 @@ def test_periods_held_past_the_run_length_are_not_played(tmp_path: Path) -> None
     node, _, path = make_node(tmp_path, "held-end", duration_s=3 * PERIOD, failsafe_ticks=100, max_replay_ticks=0)
     tick(node, 0)
     plant_time_s = node.plant.time_s
-    assert not node.realtime_tick(TickTiming(6, T0 + 6 * PERIOD, 0.0, 5)), "the run is over after tick 2"
+    assert not run_tick(node, TickTiming(6, T0 + 6 * PERIOD, 0.0, 5)), "the run is over after tick 2"
     assert node.summary.held_ticks == 2 and node.summary.ticks == 3
     assert node.plant.time_s - plant_time_s == pytest.approx(3 * PERIOD, abs=1e-12), "to the end, not past it"
     assert [int(r["tick"]) for r in rows(path)] == [0], "tick 0's period closes with its row, the held ones none"
@@ -205,17 +237,17 @@ def test_periods_held_past_the_run_length_are_not_played(tmp_path: Path) -> None
 def test_a_command_acts_from_the_substep_after_its_arrival(tmp_path: Path) -> None:
     """On time: the plant equals one stepped by hand with each command from the substep after its receive
     time (plain steps give the same bits), and the measured latency is that substep's time after the sample."""
-    t0 = time.perf_counter() + 100.0  # deadlines after the sends' wall-clock stamps: latencies are the scripted ones
+    t0 = T0 + 100.0
     node, bus, _ = make_node(tmp_path, "arrival", failsafe_ticks=100)
     codec = FrameCodec()
     bus.receive(command(codec, 0.01), t0 - 0.5 * PERIOD)
-    assert node.realtime_tick(TickTiming(0, t0, 0.0, 0))
+    assert run_tick(node, TickTiming(0, t0, 0.0, 0))
     bus.receive(command(codec, 0.03), t0 + 0.23 * PERIOD)  # substep 2.3: applied from substep 3
     bus.receive(command(codec, -0.02), t0 + 0.55 * PERIOD)  # substep 5.5: from substep 6
-    assert node.realtime_tick(TickTiming(1, t0 + PERIOD, 0.0, 0))
+    assert run_tick(node, TickTiming(1, t0 + PERIOD, 0.0, 0))
     bus.receive(command(codec, 0.015), t0 + 1.95 * PERIOD)  # substep 9.5: from the next period's start
-    assert node.realtime_tick(TickTiming(2, t0 + 2 * PERIOD, 0.0, 0))
-    assert node.realtime_tick(TickTiming(3, t0 + 3 * PERIOD, 0.0, 0))
+    assert run_tick(node, TickTiming(2, t0 + 2 * PERIOD, 0.0, 0))
+    assert run_tick(node, TickTiming(3, t0 + 3 * PERIOD, 0.0, 0))
     # The commands as the wire carries them (17-bit currents, 1e-5 A steps).
     by_hand = Plant(RigParameters.paper())
     h = by_hand.substep_s
