@@ -11,9 +11,19 @@ from pathlib import Path
 
 from hil.wire.codec import FrameCodec
 from plant_emulator.model import ChannelMode, _discretise_cached
-from tests.plant.test_overrun_replay import PERIOD, T0, _shut_the_buses, command, make_node, rows, tick
+from tests.plant.test_overrun_replay import (
+    PERIOD,
+    T0,
+    _scripted_time,
+    _shut_the_buses,
+    command,
+    make_node,
+    rows,
+    tick,
+)
 
-__all__ = ["_shut_the_buses"]  # the module's autouse fixture: the scripted buses are shut after each test
+# The module's autouse fixtures: the node on the scripted clock, the scripted buses shut after each test.
+__all__ = ["_scripted_time", "_shut_the_buses"]
 
 
 def test_the_plant_is_damped_before_tick_0_and_no_tick_computes_a_mode_change(tmp_path: Path) -> None:
