@@ -50,10 +50,14 @@ from hil.params import VELOCITY as VELOCITY
 from .faults import FaultSet
 from .kernels import (
     IO_NULL_BIAS,
-    IO_SIZE,
     IO_SQRT_NOMINAL,
     IO_SUPPLY,
     IO_TORQUE,
+    MEM_BUF,
+    MEM_IO,
+    MEM_SIZE,
+    emulator_sample,
+    emulator_tick,
     ensure_compiled,
     plant_step,
     plant_step_switching,
@@ -419,6 +423,10 @@ class Plant:
     ``docs/model.md`` and ``python -m plant_emulator.bench``.
     """
 
+    sample_kernel = staticmethod(emulator_sample)
+    """What samples this plant for a node (:func:`plant_emulator.kernels.emulator_sample`; the reference
+    plant's is its numpy specification)."""
+
     def __init__(self, params: RigParameters, *, substep_s: float = 1e-4, faults: FaultSet | None = None):
         if not (isinstance(substep_s, (int, float)) and 0.0 < substep_s <= MAX_SUBSTEP_S):
             raise ModelError(f"substep_s must be in (0, {MAX_SUBSTEP_S:g}] s, got {substep_s!r}")
@@ -430,7 +438,9 @@ class Plant:
         self._sqrt_nominal = tuple(math.sqrt(c.supply_pressure) for c in chans)
         # What the kernel reads besides the currents (layout IO_* of plant_emulator.kernels), one array
         # so that a step passes few arguments (each costs dispatch time).
-        self._io = np.zeros(IO_SIZE)
+        # The ping-pong buffer and the io array in one block (one array argument for emulator_tick).
+        self._mem = np.zeros(MEM_SIZE)
+        self._io = self._mem[MEM_IO:MEM_SIZE]
         self._io[IO_SQRT_NOMINAL : IO_SQRT_NOMINAL + N_CHANNELS] = self._sqrt_nominal
         self._last_duration, self._last_n = -1.0, 0
         self._nominal_supply = np.array([c.supply_pressure for c in chans])
@@ -438,6 +448,8 @@ class Plant:
         self._stiffness = np.array([c.stiffness for c in chans])
         self._lever = params.rudder.lever_arm
         self._modes: list[ChannelMode] = [ChannelMode.ACTIVE] * N_CHANNELS
+        self.mode_version = 0
+        """Changes whenever the modes the channels run (:attr:`running_modes`) may have changed."""
         self.reset()
 
     # -- state ---------------------------------------------------------------------------
@@ -452,7 +464,9 @@ class Plant:
         #   row 1 = buf[18:42] = [g_a (3), g_b (3), u (4), z (14)]   newest correction in g_b
         # A substep reads one row's z and writes the other's (no copies) and writes the
         # new correction once: it is "newest" for this row, "previous" for the next.
-        buf = np.zeros(PP_SIZE)
+        # One buffer for the plant's life (in _mem, which a node binds once), zeroed on a reset.
+        buf = self._mem[MEM_BUF : MEM_BUF + PP_SIZE]
+        buf.fill(0.0)
         self._buf = buf
         self._rows = (buf[PP_ROWS[0]], buf[PP_ROWS[1]])
         self._z_views = (buf[PP_Z[0]], buf[PP_Z[1]])
@@ -541,6 +555,12 @@ class Plant:
         """Channel modes as commanded (``state.mode``: as the channels run them, see ``SpuriousDamping``)."""
         return tuple(self._modes)
 
+    @property
+    def running_modes(self) -> tuple[ChannelMode, ...]:
+        """The modes the channels run (``state.mode``): the commanded ones, DAMPING where a fault holds a
+        channel there. :attr:`mode_version` says when to read them again."""
+        return self._effective_modes()
+
     def _effective_modes(self) -> tuple[ChannelMode, ...]:
         """The modes the channels run: the commanded ones, but DAMPING where a fault holds a channel there."""
         if not any(self._damped):
@@ -562,6 +582,7 @@ class Plant:
 
     # -- stepping ------------------------------------------------------------------------
     def _update_config(self) -> None:
+        self.mode_version += 1
         config = channel_config(self._effective_modes(), self._jammed)
         if config != self._config:
             self._config = config
@@ -686,6 +707,111 @@ class Plant:
             )
         self._history_valid = True
         self._substeps += n
+
+    def bind_segments(self, currents_A: FloatArray, switch_substeps: IntArray, duration_s: float) -> None:
+        """Check once the preallocated arrays :meth:`step_bound` steps with (a node's, every period).
+
+        Parameters are those of :meth:`step_switching`, the arrays as long as the most segments wanted.
+
+        Raises
+        ------
+        ModelError
+            On arrays of the wrong type or shape, or a duration not a whole number of substeps.
+        """
+        if not (
+            type(currents_A) is np.ndarray
+            and type(switch_substeps) is np.ndarray
+            and currents_A.dtype == np.float64
+            and switch_substeps.dtype == np.int64
+            and currents_A.ndim == 2
+            and currents_A.shape[1] == N_CHANNELS
+            and switch_substeps.ndim == 1
+            and 1 <= len(switch_substeps) <= len(currents_A)
+        ):
+            raise ModelError(
+                "bind_segments needs currents_A float64 (m, 3) and switch_substeps int64 (<= m,), got "
+                f"{getattr(currents_A, 'shape', None)}, {getattr(switch_substeps, 'dtype', None)} "
+                f"{getattr(switch_substeps, 'shape', None)}"
+            )
+        self._bound = (currents_A, switch_substeps, self.n_substeps(duration_s))
+
+    def step_bound(self, n_segments: int) -> None:
+        """:meth:`step_switching` over the arrays of :meth:`bind_segments` and their first ``n_segments``
+        rows (the same bits), without checking the arrays again.
+
+        Raises
+        ------
+        ModelError
+            If nothing is bound, ``n_segments`` is out of range, or the segments are invalid (starts out of
+            order or range, a current not finite).
+        """
+        currents_A, starts, n = self._bound
+        if not 1 <= n_segments <= len(starts):
+            raise ModelError(f"n_segments must be in 1..{len(starts)}, got {n_segments}")
+        self._apply_faults()
+        if not self._advance_switching(n, not self._history_valid, currents_A, starts, n_segments):
+            self._refuse_segments(n, n_segments)
+        self._history_valid = True
+        self._substeps += n
+
+    _bound: tuple[FloatArray, IntArray, int] = (np.zeros((1, N_CHANNELS)), np.zeros(0, dtype=np.int64), 0)
+
+    def open_bound_step(self) -> float:
+        """Start a :meth:`step_bound` that :meth:`step_bound_and_sample` completes, for a caller that changes
+        modes in between (a node's supervision of the next period): the faults are evaluated now, at the
+        step's start, and the step runs on the configuration of now, whatever ``set_mode`` does before it.
+
+        Returns
+        -------
+        float
+            The time at the end of the step [s] (the time of the sample).
+        """
+        if self._fault_effects or self.faults.faults:
+            self._apply_faults()
+        self._opened = (self._mats_t, self._step_a, self._step_b, not self._history_valid, self._config)
+        return (self._substeps + self._bound[2]) * self.substep_s
+
+    def step_bound_and_sample(
+        self, n_segments: int, work: FloatArray, sensor: FloatArray, t_s: float, noise_row: int
+    ) -> None:
+        """The step :meth:`open_bound_step` opened (:meth:`step_bound`'s bits), then a node's sample at its
+        end with no sensor fault acting, in one compiled call (:func:`plant_emulator.kernels.emulator_tick`,
+        whose ``work``, ``sensor``, ``t_s`` and ``noise_row`` these are).
+
+        Raises
+        ------
+        ModelError
+            If ``n_segments`` is out of range or the segments are invalid (nothing stepped nor sampled).
+        """
+        mats_t, _, _, restart, config = self._opened
+        currents_A, starts, n = self._bound
+        if not 1 <= n_segments <= len(starts):
+            raise ModelError(f"n_segments must be in 1..{len(starts)}, got {n_segments}")
+        cur = emulator_tick(
+            self._mem, self._cur, n, mats_t, restart, currents_A, starts, n_segments, work, sensor, t_s, noise_row
+        )
+        if cur < 0:
+            self._refuse_segments(n, n_segments)
+        self._cur = cur
+        # A mode change since open_bound_step restarts the correction's history at the next step, as
+        # it would have after a step_bound; otherwise the history is now valid.
+        self._history_valid = self._config is config
+        self._substeps += n
+
+    def _refuse_segments(self, n: int, n_segments: int) -> None:
+        currents_A, starts, _ = self._bound
+        raise ModelError(
+            f"switch substeps must start at 0, not decrease and stay below {n}, and the currents be finite; "
+            f"got {starts[:n_segments].tolist()}, {currents_A[:n_segments].tolist()}"
+        )
+
+    _opened: tuple[FloatArray, FloatArray, FloatArray, bool, RigConfig] = (
+        np.zeros((2, 24, N_STATES)),
+        np.zeros((N_STATES, 24)),
+        np.zeros((N_STATES, 24)),
+        True,
+        (),
+    )
 
     def _advance_switching(
         self, n: int, restart: bool, currents_A: FloatArray, starts: IntArray, n_segments: int
