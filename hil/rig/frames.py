@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import can
 import numpy as np
@@ -263,6 +264,27 @@ def _nan3() -> FloatArray:
     return np.full(N_CHANNELS, np.nan)
 
 
+def _block(*rows: NDArray[Any]) -> NDArray[Any]:
+    """``rows`` (each (3,), one dtype) as one C-contiguous (n, 3) array: a view when they already are
+    consecutive rows of one buffer, else a copy of them."""
+    first = rows[0]
+    itemsize = first.itemsize
+    address = first.__array_interface__["data"][0]
+    if all(
+        r.shape == (N_CHANNELS,)
+        and r.dtype == first.dtype
+        and r.strides == (itemsize,)
+        and r.__array_interface__["data"][0] == address + k * N_CHANNELS * itemsize
+        and (k == 0 or (r.base is not None and r.base is first.base))
+        for k, r in enumerate(rows)
+    ):
+        block: NDArray[Any] = np.lib.stride_tricks.as_strided(
+            first, shape=(len(rows), N_CHANNELS), strides=(N_CHANNELS * itemsize, itemsize)
+        )
+        return block
+    return np.array(rows, dtype=first.dtype)
+
+
 @dataclass
 class Feedback:
     """What the controller received during one tick (SI; NaN = not received this tick)."""
@@ -292,6 +314,18 @@ class Feedback:
     """Per value buffer (by ``id``; each entry's views keep their buffer alive, so an id is never reused
     while cached): its per-channel parts as views. A receive path reuses one buffer per message, and
     slicing it again for every frame cost about 0.5 us a slice."""
+    samples: FloatArray = field(init=False, repr=False, compare=False)
+    """``[force_N; position_m; pressure_Pa; spool_m]`` as one (4, 3) block: the four arrays are its rows, so
+    a compiled consumer (the health monitor) takes one array. Arrays given that are not rows of one block
+    (say, four separate arrays) are copied into a new one, and the attributes then name its rows."""
+    status: BoolArray = field(init=False, repr=False, compare=False)
+    """``[fail_safe; supply_low; command_timeout]`` as one (3, 3) bool block, likewise."""
+
+    def __post_init__(self) -> None:
+        self.samples = _block(self.force_N, self.position_m, self.pressure_Pa, self.spool_m)
+        self.force_N, self.position_m, self.pressure_Pa, self.spool_m = self.samples
+        self.status = _block(self.fail_safe, self.supply_low, self.command_timeout)
+        self.fail_safe, self.supply_low, self.command_timeout = self.status
 
     def _split(self, values: FloatArray) -> tuple[FloatArray, ...]:
         if len(self._parts) >= 64:  # buffers of many receive paths (tests): start again
@@ -302,10 +336,7 @@ class Feedback:
 
     def clear(self) -> None:
         """Start a new tick: samples become 'not received'; status bits are kept."""
-        self.force_N.fill(np.nan)
-        self.position_m.fill(np.nan)
-        self.pressure_Pa.fill(np.nan)
-        self.spool_m.fill(np.nan)
+        self.samples.fill(np.nan)
         self.rudder_angle_rad = math.nan
         self.rudder_rate_rad_s = math.nan
         self.force_time_s = self.position_time_s = self.rudder_time_s = self.pressure_time_s = math.nan

@@ -42,10 +42,12 @@ from __future__ import annotations
 import enum
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
+from hil.jit import kernel, register_warm_up
 from hil.params import N_CHANNELS, RigParameters
 from hil.rig.frames import Feedback
 
@@ -109,8 +111,13 @@ class HealthEvent:
 
 
 @dataclass
-class ChannelHealthMonitor:
-    """Per-channel health state machine (see module docstring)."""
+class ReferenceHealthMonitor:
+    """Per-channel health state machine (see module docstring), in readable Python.
+
+    The specification of :class:`ChannelHealthMonitor` (its compiled copy, which the rig runs):
+    ``tests/runtime/test_health_kernel.py`` holds the two to the same states, counters and events,
+    tick by tick, on random and on fault-scenario feedback.
+    """
 
     params: RigParameters
     settings: HealthSettings = field(default_factory=HealthSettings)
@@ -341,3 +348,468 @@ class ChannelHealthMonitor:
                     self._set(tick, i, HealthState.READMITTING, "feedback valid and channel re-enabled")
             self.healthy[i] = self.states[i] != _FAILED
         return self.healthy
+
+    # ------------------------------------------------------------------ what the controller's tick calls
+    def share_healthy(self, healthy: NDArray[np.bool_]) -> None:
+        """Keep the healthy mask in ``healthy`` (bool, (3,)) from now on, e.g. the law's input mask, so the
+        tick needs no copy of it; it takes the mask's present value."""
+        healthy[:] = self.healthy
+        self.healthy = healthy
+
+    def update_for_law(self, tick: int, fb: Feedback, law_samples: NDArray[np.float64]) -> NDArray[np.bool_]:
+        """:meth:`update`, and this tick's samples ``[force; position; pressure; spool]`` copied into
+        ``law_samples`` ((4, 3), the law's inputs). Returns the healthy mask."""
+        healthy = self.update(tick, fb)
+        np.copyto(law_samples[0], fb.force_N)
+        np.copyto(law_samples[1], fb.position_m)
+        np.copyto(law_samples[2], fb.pressure_Pa)
+        np.copyto(law_samples[3], fb.spool_m)
+        return healthy
+
+
+# ---------------------------------------------------------------------- the compiled monitor
+# Reason codes of the events the kernel writes (HealthEvent.reason is formatted from them in Python).
+(
+    R_FAIL_SAFE,
+    R_STAYS_FAIL_SAFE,
+    R_SUPPLY_LOW,
+    R_NO_FEEDBACK,
+    R_KINEMATICS,
+    R_LOAD,
+    R_VALVE,
+    R_READMITTED,
+    R_MISSING,
+    R_VALID_AGAIN,
+    R_RE_ENABLED,
+) = range(11)
+
+# The integer state, one flat int64 array (per-channel entries are 3 wide, the counts 3 x 3).
+I_STATE, I_LAST_VALID, I_GOOD_STREAK, I_IMPLAUSIBLE = 0, 3, 6, 9
+I_SINCE_READMIT, I_READMIT_REQUESTED, I_LEFT_FAIL_SAFE, I_FAIL_SAFE_TICKS = 18, 21, 24, 27
+I_KINEMATIC_SKIPPED, I_ANGLE_DISAGREEMENTS, I_LOAD_SKIPPED = 30, 31, 32
+I_TIMEOUT, I_IMPLAUSIBLE_COUNT, I_RECOVERY, I_READMIT_TICKS, I_AUTO_READMIT, I_GRACE, I_ENVELOPE = range(33, 40)
+N_INTS = 40
+"""Then the ring of the ticks of the last commands sent."""
+# The float state: settings and parameters, then each channel's evidence of each check (4 numbers), then
+# the ring of the last commands sent [A] (3 a command).
+F_POSITION_TOL, F_FORCE_TOL, F_SPOOL_TOL, F_SAME_SAMPLE_S, F_PERIOD_S, F_LEVER = range(6)
+F_AREA, F_STIFFNESS, F_VALVE_GAIN, F_EVIDENCE = 6, 9, 12, 15
+N_EVIDENCE = 4
+F_SCRATCH = F_EVIDENCE + N_CHANNELS * 3 * N_EVIDENCE
+"""The tick's residuals, voters, envelope low and high (3 each): scratch, so the kernel allocates nothing."""
+N_FLOATS = F_SCRATCH + 4 * N_CHANNELS
+N_EVENT = 4 + N_EVIDENCE
+"""An event row: channel index, old state, new state, reason code, its numbers."""
+
+
+@kernel
+def _set_state(ints: Any, events: Any, n: int, i: int, new: int, reason: int, a: float, b: float) -> int:
+    """``_set`` of the reference: channel ``i`` to ``new`` with an event row (numbers ``a``, ``b``); returns the
+    events written so far."""
+    old = ints[I_STATE + i]
+    if old == new:
+        return n
+    ints[I_STATE + i] = new
+    events[n, 0] = i
+    events[n, 1] = old
+    events[n, 2] = new
+    events[n, 3] = reason
+    events[n, 4] = a
+    events[n, 5] = b
+    return n + 1
+
+
+@kernel
+def _one_period(floats: Any, received_s: float, other_received_s: float) -> bool:
+    return not abs(received_s - other_received_s) > floats[F_SAME_SAMPLE_S]
+
+
+@kernel
+def health_update(
+    tick: int,
+    angle_rad: float,
+    rate_rad_s: float,
+    force_time_s: float,
+    position_time_s: float,
+    rudder_time_s: float,
+    pressure_time_s: float,
+    samples: Any,
+    status: Any,
+    ints: Any,
+    floats: Any,
+    events: Any,
+    law_samples: Any,
+    healthy: Any,
+) -> int:
+    """:meth:`ReferenceHealthMonitor.update` over flat arrays; returns the number of event rows written.
+
+    ``samples`` (4, 3) ``[force; position; pressure; spool]`` and ``status`` (>= 2, 3) bool ``[fail-safe;
+    supply low]`` are the tick's feedback; ``ints`` / ``floats`` the monitor's state (``I_*`` / ``F_*``
+    entries, then the command ring); ``events`` (3, :data:`N_EVENT`) receives the state changes; the
+    samples are copied into ``law_samples`` (4, 3) and the verdict into ``healthy`` (3,) bool.
+    """
+    nan = np.nan
+    size = ints.shape[0] - N_INTS
+    ring_ticks = ints[N_INTS:]
+    ring_current = floats[N_FLOATS:].reshape(size, N_CHANNELS)
+    for row in range(4):
+        for i in range(N_CHANNELS):
+            law_samples[row, i] = samples[row, i]
+    lever = floats[F_LEVER]
+    position_tol = floats[F_POSITION_TOL]
+    # --- the spool envelope, only on a tick with a spool sample
+    any_spool = False
+    for i in range(N_CHANNELS):
+        if samples[3, i] == samples[3, i]:
+            any_spool = True
+    have_envelope = False
+    residuals = floats[F_SCRATCH : F_SCRATCH + N_CHANNELS]
+    voters = floats[F_SCRATCH + N_CHANNELS : F_SCRATCH + 2 * N_CHANNELS]
+    low = floats[F_SCRATCH + 2 * N_CHANNELS : F_SCRATCH + 3 * N_CHANNELS]
+    high = floats[F_SCRATCH + 3 * N_CHANNELS : F_SCRATCH + 4 * N_CHANNELS]
+    if any_spool:
+        oldest = tick - ints[I_ENVELOPE]
+        recent = 0
+        for j in range(size):
+            if ring_ticks[j] >= oldest:
+                recent += 1
+        if recent >= size // 2:
+            have_envelope = True
+            for i in range(N_CHANNELS):
+                gain = floats[F_VALVE_GAIN + i]
+                lo = np.inf
+                hi = -np.inf
+                seen_nan = False
+                for j in range(size):
+                    if ring_ticks[j] >= oldest:
+                        v = ring_current[j, i] * gain
+                        if v != v:
+                            seen_nan = True
+                        else:
+                            lo = min(lo, v)
+                            hi = max(hi, v)
+                low[i] = nan if seen_nan else lo  # numpy's min and max propagate NaN
+                high[i] = nan if seen_nan else hi
+    # --- the kinematic residuals (ReferenceHealthMonitor._kinematic_residuals)
+    residuals[:] = nan
+    reference = nan  # NaN: judged against zero (the reference's None)
+    kin_tol = 0.0
+    if angle_rad == angle_rad:
+        n_voters = 0
+        for i in range(N_CHANNELS):
+            force, position = samples[0, i], samples[1, i]
+            if force == force and position == position:
+                residuals[i] = position - lever * angle_rad - force / floats[F_STIFFNESS + i]
+                if ints[I_STATE + i] != _FAILED:
+                    voters[n_voters] = residuals[i]
+                    n_voters += 1
+        one_sample = _one_period(floats, position_time_s, rudder_time_s) and _one_period(
+            floats, force_time_s, rudder_time_s
+        )
+        a = abs(position_time_s - rudder_time_s)
+        b = abs(force_time_s - rudder_time_s)
+        skew = b if b > a else a  # Python's max(a, b): NaN when a is
+        if skew != skew:
+            skew = floats[F_PERIOD_S]
+        travel = lever * abs(rate_rad_s) * skew if rate_rad_s == rate_rad_s else 0.0
+        travel_tol = position_tol + travel
+        if n_voters >= 2:
+            if not _one_period(floats, position_time_s, force_time_s):
+                ints[I_KINEMATIC_SKIPPED] += 1
+                residuals[:] = nan
+            else:
+                if n_voters >= 3:
+                    x, y, z = voters[0], voters[1], voters[2]
+                    reference = max(min(x, y), min(max(x, y), z))  # sorted(...)[1]
+                else:
+                    reference = voters[1] if abs(voters[1]) < abs(voters[0]) else voters[0]  # min(key=abs)
+                if one_sample and abs(reference) > travel_tol:
+                    ints[I_ANGLE_DISAGREEMENTS] += 1
+                kin_tol = position_tol
+        elif not one_sample:
+            judged = False
+            for i in range(N_CHANNELS):
+                if residuals[i] == residuals[i]:
+                    judged = True
+            if judged:
+                ints[I_KINEMATIC_SKIPPED] += 1
+            residuals[:] = nan
+        else:
+            kin_tol = travel_tol
+    judge_load = _one_period(floats, pressure_time_s, force_time_s)
+    if not judge_load:
+        for i in range(N_CHANNELS):
+            if samples[2, i] == samples[2, i]:
+                ints[I_LOAD_SKIPPED] += 1
+                break
+    # --- each channel's state machine
+    n_events = 0
+    spool_tol = floats[F_SPOOL_TOL]
+    for i in range(N_CHANNELS):
+        force, position = samples[0, i], samples[1, i]
+        state = ints[I_STATE + i]
+        bad = I_IMPLAUSIBLE + 3 * i
+        evidence = F_EVIDENCE + 3 * N_EVIDENCE * i
+        if force == force and position == position:
+            ints[I_LAST_VALID + i] = tick
+            ints[I_GOOD_STREAK + i] += 1
+            residual = residuals[i]
+            if residual == residual:
+                off = abs(residual - (0.0 if reference != reference else reference))
+                if off > kin_tol:
+                    ints[bad] += 1
+                    floats[evidence] = residual
+                    floats[evidence + 1] = off
+                    floats[evidence + 2] = reference
+                    floats[evidence + 3] = kin_tol
+                else:
+                    ints[bad] = 0
+            pressure = samples[2, i]
+            if pressure == pressure and judge_load:
+                mismatch = abs(force - floats[F_AREA + i] * pressure)
+                if mismatch > floats[F_FORCE_TOL]:
+                    ints[bad + 1] += 1
+                    floats[evidence + N_EVIDENCE] = mismatch
+                else:
+                    ints[bad + 1] = 0
+            spool = samples[3, i]
+            if have_envelope and spool == spool:
+                outside = spool < low[i] - spool_tol or spool > high[i] + spool_tol
+                if outside and state != _FAILED:
+                    ints[bad + 2] += 1
+                    floats[evidence + 2 * N_EVIDENCE] = spool
+                    floats[evidence + 2 * N_EVIDENCE + 1] = low[i]
+                    floats[evidence + 2 * N_EVIDENCE + 2] = high[i]
+                else:
+                    ints[bad + 2] = 0
+            if ints[bad] or ints[bad + 1] or ints[bad + 2]:
+                ints[I_GOOD_STREAK + i] = 0
+        else:
+            ints[I_GOOD_STREAK + i] = 0
+        missing = tick - ints[I_LAST_VALID + i]
+        fail_safe = status[0, i]
+        supply_low = status[1, i]
+        if state != _FAILED:
+            worst = max(ints[bad], max(ints[bad + 1], ints[bad + 2]))
+            if force == force and not ints[I_LEFT_FAIL_SAFE + i]:
+                if fail_safe:
+                    ints[I_FAIL_SAFE_TICKS + i] += 1
+                else:
+                    ints[I_LEFT_FAIL_SAFE + i] = 1
+            if fail_safe and ints[I_LEFT_FAIL_SAFE + i]:
+                n_events = _set_state(ints, events, n_events, i, _FAILED, R_FAIL_SAFE, nan, nan)
+            elif fail_safe and ints[I_FAIL_SAFE_TICKS + i] > ints[I_GRACE]:
+                n_events = _set_state(
+                    ints, events, n_events, i, _FAILED, R_STAYS_FAIL_SAFE, float(ints[I_FAIL_SAFE_TICKS + i]), nan
+                )
+            elif supply_low:
+                n_events = _set_state(ints, events, n_events, i, _FAILED, R_SUPPLY_LOW, nan, nan)
+            elif missing >= ints[I_TIMEOUT]:
+                n_events = _set_state(ints, events, n_events, i, _FAILED, R_NO_FEEDBACK, float(missing), nan)
+            elif worst >= ints[I_IMPLAUSIBLE_COUNT]:
+                check = 0 if ints[bad] == worst else (1 if ints[bad + 1] == worst else 2)
+                written = _set_state(ints, events, n_events, i, _FAILED, R_KINEMATICS + check, nan, nan)
+                if written > n_events:  # the check's evidence, for the event's text
+                    for k in range(N_EVIDENCE):
+                        events[n_events, 4 + k] = floats[evidence + check * N_EVIDENCE + k]
+                n_events = written
+            elif state == _READMITTING:
+                ints[I_SINCE_READMIT + i] += 1
+                if ints[I_SINCE_READMIT + i] >= ints[I_READMIT_TICKS]:
+                    n_events = _set_state(ints, events, n_events, i, _OK, R_READMITTED, nan, nan)
+            elif missing > 0:
+                if state != _SUSPECT:
+                    n_events = _set_state(ints, events, n_events, i, _SUSPECT, R_MISSING, nan, nan)
+            elif state != _OK:
+                n_events = _set_state(ints, events, n_events, i, _OK, R_VALID_AGAIN, nan, nan)
+        else:
+            recovered = ints[I_GOOD_STREAK + i] >= ints[I_RECOVERY] and not (fail_safe or supply_low)
+            if recovered and (ints[I_AUTO_READMIT] or ints[I_READMIT_REQUESTED + i]):
+                ints[I_READMIT_REQUESTED + i] = 0
+                ints[I_SINCE_READMIT + i] = 0
+                ints[bad] = 0
+                ints[bad + 1] = 0
+                ints[bad + 2] = 0
+                n_events = _set_state(ints, events, n_events, i, _READMITTING, R_RE_ENABLED, nan, nan)
+        healthy[i] = ints[I_STATE + i] != _FAILED
+    return n_events
+
+
+def _event_reason(reason: int, numbers: list[float], settings: HealthSettings) -> str:
+    """The text of a compiled event: the reference's reason strings, formatted from the kernel's numbers."""
+    if reason == R_FAIL_SAFE:
+        return "actuator reports fail-safe damping"
+    if reason == R_STAYS_FAIL_SAFE:
+        return f"actuator stays in fail-safe damping ({int(numbers[0])} ticks of feedback since start)"
+    if reason == R_SUPPLY_LOW:
+        return "actuator reports low supply pressure"
+    if reason == R_NO_FEEDBACK:
+        return f"no valid feedback for {int(numbers[0])} ticks"
+    if reason == R_KINEMATICS:
+        residual, off, reference, tolerance = numbers
+        evidence = (
+            f"|x - r theta - F/K| = {_mm(abs(residual))} mm > {_mm(tolerance)} mm"
+            if reference != reference
+            else f"x - r theta - F/K = {_mm(residual)} mm, {_mm(off)} mm from the channels' "
+            f"{_mm(reference)} mm > {_mm(tolerance)} mm"
+        )
+        return f"implausible: position/angle/force disagree ({evidence})"
+    if reason == R_LOAD:
+        evidence = f"|F - A P| = {numbers[0] * 1e-3:.3g} kN > {settings.force_tolerance_N * 1e-3:.3g} kN"
+        return f"implausible: force and pressure disagree ({evidence})"
+    if reason == R_VALVE:
+        spool, low, high = numbers[:3]
+        evidence = f"spool {spool * 1e3:.3g} mm outside [{low * 1e3:.3g}, {high * 1e3:.3g}] mm"
+        return f"implausible: spool does not follow the current ({evidence})"
+    if reason == R_READMITTED:
+        return "re-admission complete"
+    if reason == R_MISSING:
+        return "feedback missing this tick"
+    if reason == R_VALID_AGAIN:
+        return "feedback valid again"
+    if reason == R_RE_ENABLED:
+        return "feedback valid and channel re-enabled"
+    raise ValueError(f"unknown health event reason code {reason}")
+
+
+@dataclass
+class ChannelHealthMonitor:
+    """Per-channel health state machine (see module docstring): the rig's, compiled.
+
+    :meth:`update` is one call of :func:`health_update` over the monitor's two flat state arrays;
+    :class:`ReferenceHealthMonitor` is the readable specification it is held to (same interface,
+    same states, counters and events). Events are formatted in Python, only when there are some.
+    """
+
+    params: RigParameters
+    settings: HealthSettings = field(default_factory=HealthSettings)
+    control_period_s: float = 1e-3
+
+    def __post_init__(self) -> None:
+        s, channels = self.settings, self.params.channels
+        tau = max(c.tau_valve for c in channels)
+        self._envelope_ticks = max(4, math.ceil(4.0 * tau / self.control_period_s))
+        size = 2 * self._envelope_ticks
+        self._ints = np.zeros(N_INTS + size, dtype=np.int64)
+        self._floats = np.zeros(N_FLOATS + size * N_CHANNELS)
+        ints, floats = self._ints, self._floats
+        ints[I_TIMEOUT], ints[I_IMPLAUSIBLE_COUNT] = s.timeout_ticks, s.implausible_count
+        ints[I_RECOVERY], ints[I_READMIT_TICKS] = s.recovery_ticks, s.readmit_ticks
+        ints[I_AUTO_READMIT], ints[I_GRACE], ints[I_ENVELOPE] = (
+            s.auto_readmit,
+            s.startup_grace_ticks,
+            self._envelope_ticks,
+        )
+        floats[F_POSITION_TOL], floats[F_FORCE_TOL], floats[F_SPOOL_TOL] = (
+            s.position_tolerance_m,
+            s.force_tolerance_N,
+            s.spool_tolerance_m,
+        )
+        floats[F_SAME_SAMPLE_S] = s.same_sample_fraction * self.control_period_s
+        floats[F_PERIOD_S] = self.control_period_s
+        floats[F_LEVER] = self.params.rudder.lever_arm
+        floats[F_AREA : F_AREA + N_CHANNELS] = [c.area for c in channels]
+        floats[F_STIFFNESS : F_STIFFNESS + N_CHANNELS] = [c.stiffness for c in channels]
+        floats[F_VALVE_GAIN : F_VALVE_GAIN + N_CHANNELS] = [c.k_valve for c in channels]
+        floats[F_EVIDENCE:N_FLOATS] = np.nan
+        self._states = ints[I_STATE : I_STATE + N_CHANNELS]
+        self._states[:] = HealthState.OK
+        self._cmd_ticks = ints[N_INTS:]  # ring of the last commands sent
+        self._cmd_ticks[:] = -(10**9)
+        self._cmd_current = floats[N_FLOATS:].reshape(size, N_CHANNELS)
+        self.healthy: NDArray[np.bool_] = np.ones(N_CHANNELS, dtype=bool)
+        self.events: list[HealthEvent] = []
+        self._event_rows = np.zeros((N_CHANNELS, N_EVENT))
+        self._scratch_samples = np.zeros((4, N_CHANNELS))
+        self._same_sample_s = float(floats[F_SAME_SAMPLE_S])
+
+    @property
+    def states(self) -> NDArray[np.int64]:
+        """:class:`HealthState` of each channel (a view of the state the kernel updates)."""
+        return self._states
+
+    @property
+    def kinematic_checks_skipped(self) -> int:
+        """Ticks whose position and force frames (or, with fewer than two channels to compare, angle frame)
+        came from different periods: not judged."""
+        return int(self._ints[I_KINEMATIC_SKIPPED])
+
+    @property
+    def angle_disagreements(self) -> int:
+        """Ticks whose rudder angle disagreed with every channel's position and force alike (one sample)."""
+        return int(self._ints[I_ANGLE_DISAGREEMENTS])
+
+    @property
+    def load_checks_skipped(self) -> int:
+        """Ticks whose force and pressure frames came from different periods: not judged."""
+        return int(self._ints[I_LOAD_SKIPPED])
+
+    def start(self, tick: int = 0) -> None:
+        """(Re)start supervision at ``tick``: every channel counts as seen then, and in its start-up
+        fail-safe until it reports otherwise."""
+        ints = self._ints
+        ints[I_LAST_VALID : I_LAST_VALID + N_CHANNELS] = tick
+        ints[I_LEFT_FAIL_SAFE : I_LEFT_FAIL_SAFE + N_CHANNELS] = 0
+        ints[I_FAIL_SAFE_TICKS : I_FAIL_SAFE_TICKS + N_CHANNELS] = 0
+
+    def readmit(self, channel: int) -> None:
+        """Operator re-enable of ``channel`` (1-based): re-admitted once its feedback is good."""
+        self._ints[I_READMIT_REQUESTED + channel - 1] = 1
+
+    def note_command(self, tick: int, current_A: NDArray[np.float64]) -> None:
+        """Record the current command sent at ``tick`` (for the servo-valve check)."""
+        slot = tick % self._cmd_ticks.size
+        self._cmd_ticks[slot] = tick
+        self._cmd_current[slot] = current_A
+
+    def share_healthy(self, healthy: NDArray[np.bool_]) -> None:
+        """Keep the healthy mask in ``healthy`` (bool, (3,)) from now on, e.g. the law's input mask, so the
+        tick needs no copy of it; it takes the mask's present value."""
+        if healthy.shape != (N_CHANNELS,) or healthy.dtype != np.bool_:
+            raise ValueError(
+                f"the healthy mask must be a bool array of shape ({N_CHANNELS},), got {healthy.dtype} {healthy.shape}"
+            )
+        healthy[:] = self.healthy
+        self.healthy = healthy
+
+    def update(self, tick: int, fb: Feedback) -> NDArray[np.bool_]:
+        """Advance to ``tick`` with the feedback received during it; returns the healthy mask."""
+        return self.update_for_law(tick, fb, self._scratch_samples)
+
+    def update_for_law(self, tick: int, fb: Feedback, law_samples: NDArray[np.float64]) -> NDArray[np.bool_]:
+        """:meth:`update`, and this tick's samples ``[force; position; pressure; spool]`` copied into
+        ``law_samples`` ((4, 3) float64, the law's inputs), in the same compiled call. Returns the healthy mask."""
+        n = health_update(
+            tick,
+            fb.rudder_angle_rad,
+            fb.rudder_rate_rad_s,
+            fb.force_time_s,
+            fb.position_time_s,
+            fb.rudder_time_s,
+            fb.pressure_time_s,
+            fb.samples,
+            fb.status,
+            self._ints,
+            self._floats,
+            self._event_rows,
+            law_samples,
+            self.healthy,
+        )
+        if n:
+            self._post(tick, n)
+        return self.healthy
+
+    def _post(self, tick: int, n: int) -> None:
+        """The kernel's event rows as :class:`HealthEvent` (formatted only now: events are rare)."""
+        for row in self._event_rows[:n].tolist():
+            i, old, new, reason = (int(x) for x in row[:4])
+            text = _event_reason(reason, row[4:], self.settings)
+            self.events.append(HealthEvent(tick, i + 1, HealthState(old), HealthState(new), text))
+
+
+@register_warm_up(__name__)
+def _warm_up() -> None:
+    """Compile the monitor's kernel for the arrays the nodes pass."""
+    monitor = ChannelHealthMonitor(RigParameters.paper())
+    monitor.start(0)
+    monitor.update(0, Feedback())
