@@ -8,7 +8,8 @@ without a clock, under ``valgrind --tool=callgrind``, twice:
 * ``compiled``: the nodes as the rig runs them (numba kernels for the law, the frames, the plant
   and the sensors);
 * ``reference``: the same nodes with every compiled part swapped for the readable reference it is
-  tested against: ``law.step_reference``, the codec's receive path (:class:`hil.rig.frames.ReferenceRxPath`)
+  tested against: ``law.step_reference``, :class:`hil.runtime.health.ReferenceHealthMonitor`, the codec's
+  receive path (:class:`hil.rig.frames.ReferenceRxPath`)
   and transmit path (:class:`hil.rig.frames.EncoderKernel`), :class:`plant_emulator.reference.ReferencePlant`
   and :func:`plant_emulator.reference.measure`.
 
@@ -58,6 +59,7 @@ def _build_rig(variant: str) -> tuple[Any, Any]:
     from hil.control.registry import design_law, settings_for_law
     from hil.rig.frames import COMMAND_ORDER, FEEDBACK_ORDER, EncoderKernel, ReferenceRxPath
     from hil.runtime.controller_node import ControllerConfig, ControllerNode
+    from hil.runtime.health import ReferenceHealthMonitor
     from hil.scenario import load_scenario
     from hil.telemetry import TickBuffer, controller_schema, plant_schema
     from hil.wire.kernels import FrameKernel
@@ -95,6 +97,9 @@ def _build_rig(variant: str) -> tuple[Any, Any]:
     )
     if variant == "reference":
         law.step = law.step_reference  # type: ignore[method-assign]
+        monitor = ReferenceHealthMonitor(scenario.params, controller.config.health, period)
+        monitor.share_healthy(controller.inputs.healthy)
+        controller.monitor = monitor
         emulator.sensors.measure = functools.partial(plant_reference.measure, emulator.sensors)  # type: ignore[method-assign]
         orders = {**FEEDBACK_ORDER, **COMMAND_ORDER}
         for node in (controller, emulator):

@@ -162,6 +162,27 @@ class LoopTiming:
     def new(cls) -> LoopTiming:
         return cls(LatencyHistogram(), LatencyHistogram(), LatencyHistogram(), LatencyHistogram())
 
+    def add_tick(self, lateness_s: float, io_s: float, compute_s: float, telemetry_s: float, push_s: float) -> None:
+        """Count one tick and its spans [s] (``push_s`` NaN: no telemetry push): :meth:`LatencyHistogram.add`
+        of each, written out here, since five calls a tick were the clock's whole cost in a profile."""
+        self.ticks += 1
+        for h, seconds in (
+            (self.lateness, lateness_s),
+            (self.io, io_s),
+            (self.compute, compute_s),
+            (self.telemetry, telemetry_s),
+            (self.telemetry_push, push_s),
+        ):
+            if seconds != seconds:
+                continue
+            us = int(seconds * 1e6)
+            top = h.max_us
+            h._bins[us if 0 <= us <= top else (0 if us < 0 else top + 1)] += 1
+            h.count += 1
+            h.total_s += seconds
+            if seconds > h.max_s:
+                h.max_s = seconds
+
     def summary(self) -> dict[str, object]:
         return {
             "ticks": self.ticks,

@@ -264,7 +264,7 @@ def _nan3() -> FloatArray:
     return np.full(N_CHANNELS, np.nan)
 
 
-def _block(*rows: NDArray[Any]) -> NDArray[Any]:
+def rows_block(*rows: NDArray[Any]) -> NDArray[Any]:
     """``rows`` (each (3,), one dtype) as one C-contiguous (n, 3) array: a view when they already are
     consecutive rows of one buffer, else a copy of them."""
     first = rows[0]
@@ -322,9 +322,9 @@ class Feedback:
     """``[fail_safe; supply_low; command_timeout]`` as one (3, 3) bool block, likewise."""
 
     def __post_init__(self) -> None:
-        self.samples = _block(self.force_N, self.position_m, self.pressure_Pa, self.spool_m)
+        self.samples = rows_block(self.force_N, self.position_m, self.pressure_Pa, self.spool_m)
         self.force_N, self.position_m, self.pressure_Pa, self.spool_m = self.samples
-        self.status = _block(self.fail_safe, self.supply_low, self.command_timeout)
+        self.status = rows_block(self.fail_safe, self.supply_low, self.command_timeout)
         self.fail_safe, self.supply_low, self.command_timeout = self.status
 
     def _split(self, values: FloatArray) -> tuple[FloatArray, ...]:
@@ -476,6 +476,18 @@ class NodeTx:
         if table:  # the schedule repeats every len(table) ticks
             return list(table[tick % len(table)])
         return [e.name for e in self.entries if e.due(tick)]
+
+    def due_flags(self, names: Sequence[str]) -> tuple[tuple[bool, ...], ...]:
+        """Per tick of the schedule's cycle (tick ``k`` at ``k % len``): whether each of ``names`` is due, so a
+        tick looks its sends up in one index; empty when the cycle is too long to tabulate
+        (:meth:`due_flags_of` then)."""
+        self.due(0)  # (re)builds the due table
+        return tuple(tuple(name in due for name in names) for due in self._due_table)
+
+    def due_flags_of(self, tick: int, names: Sequence[str]) -> tuple[bool, ...]:
+        """Whether each of ``names`` is due on ``tick``."""
+        due = self.due(tick)
+        return tuple(name in due for name in names)
 
     def encoder(self, name: str, *, clip: bool = True, order: Sequence[str] | None = None) -> MessageEncoder:
         """The compiled encoder of ``name`` on this node's codec (made once, then cached).

@@ -35,6 +35,7 @@ from hil.rig.frames import (
     heartbeat_values,
     kernel_message,
     mode_values,
+    rows_block,
 )
 from hil.rig.node import (
     LockstepLeader,
@@ -45,7 +46,13 @@ from hil.rig.node import (
     RigNode,
     StartupTimeoutError,
 )
-from hil.runtime.health import ChannelHealthMonitor, HealthEvent, HealthSettings, HealthState
+from hil.runtime.health import (
+    ChannelHealthMonitor,
+    HealthEvent,
+    HealthSettings,
+    HealthState,
+    ReferenceHealthMonitor,
+)
 from hil.wire.codec import FrameCodec
 
 if TYPE_CHECKING:
@@ -106,6 +113,9 @@ class ControllerConfig:
 #: Most frames read (and dropped) before tick 0; a bus that never runs dry is caught by the tick's budget.
 STALE_FLUSH_LIMIT = 100_000
 
+
+_SCHEDULED = ("CmdMode", "HeartbeatCtrl")
+"""The controller's messages sent on the schedule's ticks (the current command goes every tick)."""
 
 #: Health events the printed summary lists (all of them are in the summary JSON).
 MAX_EVENTS_LISTED = 20
@@ -214,12 +224,23 @@ class ControllerNode(RigNode[ControllerConfig, ControllerSummary]):
         self.law = law
         self.params = params
         self.reference = reference
-        self.monitor = ChannelHealthMonitor(params, config.health, config.control_period_s)
+        self.monitor: ChannelHealthMonitor | ReferenceHealthMonitor = ChannelHealthMonitor(
+            params, config.health, config.control_period_s
+        )
         self.feedback = Feedback()
-        self.inputs = LawInputs()
+        # The law's own inputs, filled in place: its step then takes them as they are (no copy into its buffers).
+        self.inputs: LawInputs = law.inputs
+        self.monitor.share_healthy(self.inputs.healthy)
+        self._law_samples = rows_block(
+            self.inputs.force_N, self.inputs.position_m, self.inputs.pressure_Pa, self.inputs.spool_m
+        )
+        if not np.shares_memory(self._law_samples, self.inputs.force_N):
+            raise ValueError(f"law {law.name!r}: its input samples are not rows of one (4, 3) buffer")
         self.telemetry = telemetry
         self.events = events
         self._modes = np.full(N_CHANNELS, MODE_ACTIVE, dtype=np.int64)
+        self._modes_for = [True] * N_CHANNELS  # the healthy mask the modes were made for
+        self._due_flags = self.tx.due_flags(_SCHEDULED)
         self._events_seen = 0
         self._row: np.ndarray | None = None
         if telemetry is not None:
@@ -231,44 +252,41 @@ class ControllerNode(RigNode[ControllerConfig, ControllerSummary]):
     def use_fd(self, fd: bool = True) -> None:
         super().use_fd(fd)
         self._current_kernel = self.tx.kernel(self.tx.current_command)  # CmdCurrentFd in the FD layout
+        self._due_flags = self.tx.due_flags(_SCHEDULED)
 
     # ------------------------------------------------------------------ control
     def readmit(self, channel: int) -> None:
         self.monitor.readmit(channel)
 
-    def _drain(self) -> None:
-        # What a flood leaves over waits for the next tick; the health monitor sees any loss.
-        budget = self.config.max_rx_per_tick
-        if drain(self.io.poll, self.rx, self.feedback.accept, budget) == budget:
-            self.summary.rx_budget_exhausted += 1
-
     def _compute(self, tick: int, t_s: float) -> LawOutputs:
+        """Health and law: the monitor's one compiled call (which also fills the law's samples and its
+        healthy mask, shared with the monitor), then the law's."""
         fb, inp = self.feedback, self.inputs
-        healthy = self.monitor.update(tick, fb)
+        self.monitor.update_for_law(tick, fb, self._law_samples)
         inp.theta_ref_rad = self.reference(t_s)
-        np.copyto(inp.force_N, fb.force_N)
-        np.copyto(inp.position_m, fb.position_m)
-        np.copyto(inp.pressure_Pa, fb.pressure_Pa)
-        np.copyto(inp.spool_m, fb.spool_m)
         inp.rudder_angle_rad = fb.rudder_angle_rad
         inp.rudder_rate_rad_s = fb.rudder_rate_rad_s
-        np.copyto(inp.healthy, healthy)
         return self.law.step(inp)
 
-    def _send_commands(self, tick: int, out: LawOutputs) -> None:
+    def _send_commands(self, tick: int, out: LawOutputs) -> list[bool]:
+        """The tick's commands; returns the healthy mask they were made for, as a list."""
         self._send(kernel_message(self._current_kernel, out.current_A))
         self.monitor.note_command(tick, out.current_A)
         # Three channels: Python lists, not np.where + np.array_equal (2.3 us a tick, measured).
-        desired = [MODE_ACTIVE if ok else MODE_DAMPING for ok in self.monitor.healthy.tolist()]
-        changed = desired != self._modes.tolist()
-        if changed:
-            self._modes[:] = desired
-        due = self.tx.due(tick)
-        if changed or "CmdMode" in due:
+        healthy: list[bool] = self.inputs.healthy.tolist()
+        flags = self._due_flags
+        mode_due, heartbeat_due = flags[tick % len(flags)] if flags else self.tx.due_flags_of(tick, _SCHEDULED)
+        if healthy != self._modes_for:  # the modes follow the mask: a new mask, new modes
+            self._modes_for = healthy
+            self._modes[:] = [MODE_ACTIVE if ok else MODE_DAMPING for ok in healthy]
+            mode_due = True
+        if mode_due:
             self._send(self.tx.message("CmdMode", mode_values(self._modes)))
-        if "HeartbeatCtrl" in due:
-            state = NODE_RUN if self.monitor.healthy.all() else NODE_DEGRADED
+        if heartbeat_due:
+            state = NODE_RUN if all(healthy) else NODE_DEGRADED
             self._send(self.tx.message("HeartbeatCtrl", heartbeat_values("Ctrl", state, 0, self.codec)))
+        return healthy
+
 
     def _post_events(self, tick: int, t_s: float) -> None:
         events = self.monitor.events
@@ -406,36 +424,42 @@ class ControllerNode(RigNode[ControllerConfig, ControllerSummary]):
         and takes the period over (``SimStep(k)``) once the commands are sent. Returns False when
         the run should end.
         """
-        cfg, s, perf = self.config, self.summary, time.perf_counter
+        perf = time.perf_counter
         tick = tt.tick
-        if self.reached_duration(tick):
+        total = self._total
+        if total is not None and tick >= total:
             return self._run_length_reached(tt)
-        t_s = tick * cfg.control_period_s
+        t_s = tick * self.config.control_period_s
         t0 = perf()
         if self._reads_frames:
             self.feedback.clear()
-            self._drain()
+            # What a flood leaves over waits for the next tick; the health monitor sees any loss.
+            budget = self.config.max_rx_per_tick
+            if self.rx.drain(self.io.poll, self.feedback.accept, budget) == budget:
+                self.summary.rx_budget_exhausted += 1
         t1 = perf()
         out = self._compute(tick, t_s)
         t2 = perf()
-        self._send_commands(tick, out)
+        healthy = self._send_commands(tick, out)
         hand_over = self._hand_over
         if hand_over is not None:
             hand_over(tick)
         t3 = perf()
         io_s = (t1 - t0) + (t3 - t2) + tt.waited_s
-        self._post_events(tick, t_s)
+        if self._events_seen < len(self.monitor.events):
+            self._post_events(tick, t_s)
         push_start = self._push_telemetry(tick, t_s, tt.lateness_s, t2 - t1, io_s)
         t4 = perf()
-        timing = s.timing
-        if push_start == push_start:
-            timing.telemetry_push.add(t4 - push_start)
-        timing.telemetry.add(t4 - t3)
-        self._account(tt.lateness_s, io_s, t2 - t1)
-        s.ticks = timing.ticks
-        self._all_failed_for = self._all_failed_for + 1 if not self.monitor.healthy.any() else 0
-        if self._all_failed_limit is not None and self._all_failed_for >= self._all_failed_limit:
-            s.stop_reason = f"every channel failed for {cfg.stop_after_all_failed_s:g} s (actuators lost?)"
+        s = self.summary
+        s.timing.add_tick(tt.lateness_s, io_s, t2 - t1, t4 - t3, t4 - push_start)
+        s.ticks = s.timing.ticks
+        if True in healthy:
+            self._all_failed_for = 0
+            return True
+        self._all_failed_for += 1
+        limit = self._all_failed_limit
+        if limit is not None and self._all_failed_for >= limit:
+            s.stop_reason = f"every channel failed for {self.config.stop_after_all_failed_s:g} s (actuators lost?)"
             return False
         return True
 
