@@ -231,6 +231,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--warm", type=int, default=200, help="ticks run first, not counted (default 200)")
     parser.add_argument("--cpu-name", default="haswell", help="NUMBA_CPU_NAME under valgrind (default haswell)")
     parser.add_argument("--json", type=Path, default=None, help="also write the results here")
+    parser.add_argument(
+        "--keep", type=Path, default=None, help="copy callgrind's output files here (for callgrind_annotate)"
+    )
     parser.add_argument("--child", choices=(*VARIANTS, "empty"), default=None, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.ticks < 1 or args.warm < 0:
@@ -264,6 +267,10 @@ def main(argv: list[str] | None = None) -> int:
                 "emulator_instructions_per_tick": (emu - empty_emu) / args.ticks,
                 "valgrind_wall_s": wall,
             }
+        if args.keep is not None:
+            args.keep.mkdir(parents=True, exist_ok=True)
+            for out in out_dir.glob("callgrind.*.out"):
+                shutil.copy(out, args.keep / out.name)
     ratio = {
         node: results["reference"][f"{node}_instructions_per_tick"]
         / results["compiled"][f"{node}_instructions_per_tick"]

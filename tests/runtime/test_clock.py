@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import math
 import time
 from typing import Any
 
 import numpy as np
 import pytest
 
-from hil.rig.clock import FixedRateClock, LatencyHistogram
+from hil.rig.clock import FixedRateClock, LatencyHistogram, LoopTiming
 
 
 def test_histogram_percentiles_match_numpy_to_one_bin() -> None:
@@ -95,3 +96,24 @@ def test_merged_histograms_hold_both_sets_of_samples() -> None:
     assert a.percentile_s(50) == pytest.approx(300e-6) and a.percentile_s(100) == pytest.approx(900e-6)
     with pytest.raises(ValueError, match="different ranges"):
         a.merge(LatencyHistogram(max_us=10))
+
+
+def test_add_tick_counts_as_one_add_per_histogram() -> None:
+    """The tick's one call gives each histogram what its own ``add`` gives (a NaN push: no push)."""
+    rng = np.random.default_rng(7)
+    fused, one_by_one = LoopTiming.new(), LoopTiming.new()
+    for k in range(2000):
+        spans = rng.exponential(30e-6, 5)
+        spans[0] -= 20e-6  # some negative lateness
+        spans[1] *= 1 + 3000 * (k % 500 == 0)  # some beyond the histogram's range
+        push = math.nan if k % 3 == 0 else float(spans[4])
+        fused.add_tick(*spans[:4].tolist(), push)
+        one_by_one.ticks += 1
+        for h, x in zip(
+            (one_by_one.lateness, one_by_one.io, one_by_one.compute, one_by_one.telemetry), spans[:4].tolist()
+        ):
+            h.add(x)
+        if push == push:
+            one_by_one.telemetry_push.add(push)
+    assert fused.summary() == one_by_one.summary()
+    assert fused.telemetry_push.count == 1333
