@@ -110,7 +110,9 @@ def test_add_tick_counts_as_one_add_per_histogram() -> None:
         fused.add_tick(*spans[:4].tolist(), push)
         one_by_one.ticks += 1
         for h, x in zip(
-            (one_by_one.lateness, one_by_one.io, one_by_one.compute, one_by_one.telemetry), spans[:4].tolist()
+            (one_by_one.lateness, one_by_one.io, one_by_one.compute, one_by_one.telemetry),
+            spans[:4].tolist(),
+            strict=True,
         ):
             h.add(x)
         if push == push:
