@@ -16,6 +16,7 @@ import can
 import numpy as np
 from numpy.typing import NDArray
 
+from hil import jit
 from hil.params import N_CHANNELS
 from hil.wire.codec import FrameCodec, MessageEncoder, RxStatus
 from hil.wire.kernels import (
@@ -23,7 +24,9 @@ from hil.wire.kernels import (
     NOT_DATA,
     PACK_OK,
     RX_STATUSES,
+    S_LENGTH,
     SKIPPED,
+    STATE_SIZE,
     UNKNOWN_ID,
     FrameKernel,
     KernelReceiver,
@@ -82,8 +85,108 @@ RxFrame = tuple[str, FloatArray, tuple[str, ...]]
 DBC's order; a buffer the next frame of the same identifier overwrites) and the signal of each value."""
 
 
+FB_ANGLE, FB_RATE, FB_FORCE_TIME, FB_POSITION_TIME, FB_RUDDER_TIME, FB_PRESSURE_TIME = range(6)
+"""Entries of :attr:`Feedback.scalars`."""
+N_FB_SCALARS = 6
+
+
 _RxEntry = tuple[NDArray[np.int64], FloatArray, NDArray[np.int64], FloatArray, bool, RxFrame]
 """One identifier's receive data in :class:`RxPath`: layouts, state, value buffer, extended, its frame."""
+
+# Where a feedback frame's values go in a Feedback, for the compiled receive (receive_feedback).
+TO_NOWHERE, TO_SAMPLE, TO_STATUS, TO_SCALAR = -1, 0, 1, 2
+"""A value's destination: none, ``Feedback.samples`` (flat index), ``Feedback.status`` (flat index, value >= 0.5),
+``Feedback.scalars``."""
+_SAMPLE_ROWS = {"Force": 0, "Position": 1, "LoadPressure": 2}
+_STATUS_ROWS = {"FailSafe": 0}
+FEEDBACK_TIMES: dict[str, tuple[int, ...]] = {
+    "FbForce": (FB_FORCE_TIME,),
+    "FbPosition": (FB_POSITION_TIME,),
+    "FbRudder": (FB_RUDDER_TIME,),
+    "FbPressure": (FB_PRESSURE_TIME,),
+    "FbForcePositionFd": (FB_FORCE_TIME, FB_POSITION_TIME),
+}
+"""The feedback frames received by the compiled path, and the receive-time entries of ``Feedback.scalars`` each
+sets; the others (FbSpoolStatus, heartbeats, SimAck) go through :meth:`Feedback.accept`."""
+
+
+def _route(signal: str) -> tuple[int, int]:
+    """``(TO_*, index)`` of a feedback signal's value in a :class:`Feedback`."""
+    if signal == "RudderAngle":
+        return TO_SCALAR, FB_ANGLE
+    if signal == "RudderRate":
+        return TO_SCALAR, FB_RATE
+    stem, channel = signal.rstrip("0123456789"), signal[len(signal.rstrip("0123456789")) :]
+    if stem in _SAMPLE_ROWS:
+        return TO_SAMPLE, _SAMPLE_ROWS[stem] * N_CHANNELS + int(channel) - 1
+    if stem in _STATUS_ROWS:
+        return TO_STATUS, _STATUS_ROWS[stem] * N_CHANNELS + int(channel) - 1
+    return TO_NOWHERE, 0
+
+
+# One message's receive data as two flat arrays (one array a compiled call receives costs a type check).
+M_N, M_TIME_A, M_TIME_B, M_ROUTE = STATE_SIZE, STATE_SIZE + 1, STATE_SIZE + 2, STATE_SIZE + 3
+"""``msg_ints``: the kernel state (``S_*``), the number of values, two receive-time entries (-1: none), then a
+``(TO_*, index)`` pair per value, then the integer layout (7 a value). ``msg_floats``: the float layout (6 a
+value), then the values."""
+
+
+@jit.kernel
+def receive_feedback(msg_ints: Any, msg_floats: Any, data: Any, timestamp_s: float, fb_arrays: Any) -> int:
+    """:func:`~hil.wire.kernels.unpack_frame` of one feedback frame, and for an accepted one its values stored in
+    the :class:`Feedback` as :meth:`Feedback.accept` stores them; returns the status code.
+
+    ``fb_arrays`` is ``(samples, status, scalars)`` of the Feedback.
+    """
+    samples, status, scalars = fb_arrays
+    n = msg_ints[M_N]
+    layout = M_ROUTE + 2 * n
+    values = msg_floats[6 * n : 7 * n]
+    code: int = unpack_frame(
+        msg_ints[layout : layout + 7 * n].reshape(n, 7),
+        msg_floats[: 6 * n].reshape(n, 6),
+        msg_ints[:STATE_SIZE],
+        data,
+        values,
+    )
+    if code < 0 or code > SKIPPED:
+        return code
+    for i in range(n):
+        to, index = msg_ints[M_ROUTE + 2 * i], msg_ints[M_ROUTE + 2 * i + 1]
+        if to == TO_SAMPLE:
+            samples[index // N_CHANNELS, index % N_CHANNELS] = values[i]
+        elif to == TO_STATUS:
+            status[index // N_CHANNELS, index % N_CHANNELS] = values[i] >= 0.5
+        elif to == TO_SCALAR:
+            scalars[index] = values[i]
+    if msg_ints[M_TIME_A] >= 0:
+        scalars[msg_ints[M_TIME_A]] = timestamp_s
+    if msg_ints[M_TIME_B] >= 0:
+        scalars[msg_ints[M_TIME_B]] = timestamp_s
+    return code
+
+
+def _restack(
+    kernel: FrameKernel, values: FloatArray, times: tuple[int, ...], routes: list[tuple[int, int]]
+) -> tuple[NDArray[np.int64], FloatArray]:
+    """``kernel``'s layouts, state and ``values`` moved into one int and one float array (the kernel's and the
+    receiver's attributes then view them, so every other path sees the same state and values)."""
+    n = len(kernel.names)
+    msg_ints = np.zeros(M_ROUTE + 2 * n + 7 * n, dtype=np.int64)
+    msg_ints[:STATE_SIZE] = kernel.state
+    msg_ints[M_N] = n
+    msg_ints[M_TIME_A] = times[0] if times else -1
+    msg_ints[M_TIME_B] = times[1] if len(times) > 1 else -1
+    msg_ints[M_ROUTE : M_ROUTE + 2 * n] = np.array(routes, dtype=np.int64).reshape(-1)
+    layout = M_ROUTE + 2 * n
+    msg_ints[layout:] = kernel.int_layout.reshape(-1)
+    msg_floats = np.zeros(7 * n)
+    msg_floats[: 6 * n] = kernel.float_layout.reshape(-1)
+    msg_floats[6 * n :] = values
+    kernel.state = msg_ints[:STATE_SIZE]
+    kernel.int_layout = msg_ints[layout:].reshape(n, 7)
+    kernel.float_layout = msg_floats[: 6 * n].reshape(n, 6)
+    return msg_ints, msg_floats
 
 
 class RxPath:
@@ -96,13 +199,23 @@ class RxPath:
     receiver's ``counts``: this path counts in the codec's only.
     """
 
-    __slots__ = ("_by_id", "_counts", "_frames", "_pending", "receiver")
+    __slots__ = ("_by_id", "_counts", "_fb_by_id", "_frames", "_pending", "receiver")
 
     def __init__(self, codec: FrameCodec) -> None:
         self.receiver = KernelReceiver(codec, orders={**FEEDBACK_ORDER, **COMMAND_ORDER})
         self._counts = codec.counts
         if tuple(self._counts) != RX_STATUSES:
             raise ValueError("the codec's counts are not in the kernels' status order")
+        # The feedback frames the compiled path stores (drain_feedback): each message's data as two arrays.
+        self._fb_by_id: dict[int, tuple[NDArray[np.int64], FloatArray, bool]] = {}
+        for frame_id, kernel in self.receiver.by_id.items():
+            times = FEEDBACK_TIMES.get(kernel.spec.name)
+            if times is None:
+                continue
+            routes = [_route(name) for name in kernel.names]
+            msg_ints, msg_floats = _restack(kernel, self.receiver.values[frame_id], times, routes)
+            self.receiver.values[frame_id] = msg_floats[6 * len(kernel.names) :]
+            self._fb_by_id[frame_id] = (msg_ints, msg_floats, kernel.spec.is_extended_id)
         self._frames: dict[int, RxFrame] = {
             frame_id: (kernel.spec.name, self.receiver.values[frame_id], kernel.names)
             for frame_id, kernel in self.receiver.by_id.items()
@@ -163,6 +276,38 @@ class RxPath:
                 pending[code] += 1
                 if code <= SKIPPED:
                     accept(entry[5], msg.timestamp)
+        finally:
+            counts = self._counts
+            for code, n in enumerate(pending):
+                if n:
+                    counts[RX_STATUSES[code]] += n
+                    pending[code] = 0
+        return read
+
+    def drain_feedback(self, poll: Callable[[], can.Message | None], fb: Feedback, budget: int) -> int:
+        """:meth:`drain` into ``fb`` (``accept`` is ``fb.accept``): the every-tick feedback frames are classified
+        and stored by one compiled call each (:func:`receive_feedback`), the rest as :meth:`drain` does."""
+        fb_by_id, pending, accept = self._fb_by_id, self._pending, fb.accept
+        fb_arrays = (fb.samples, fb.status, fb.scalars)
+        read = 0
+        try:
+            while read < budget:
+                msg = poll()
+                if msg is None:
+                    break
+                read += 1
+                routed = fb_by_id.get(msg.arbitration_id)
+                if (
+                    routed is not None
+                    and routed[2] == msg.is_extended_id
+                    and not (msg.is_error_frame or msg.is_remote_frame)
+                ):
+                    pending[receive_feedback(routed[0], routed[1], msg.data, msg.timestamp, fb_arrays)] += 1
+                    continue
+                code, frame = self._classify(msg)
+                pending[code] += 1
+                if frame is not None:
+                    accept(frame, msg.timestamp)
         finally:
             counts = self._counts
             for code, n in enumerate(pending):
@@ -236,6 +381,10 @@ class ReferenceRxPath:
         """:func:`drain` over :meth:`take`, frame by frame."""
         return drain_frame_by_frame(self.take, poll, accept, budget)
 
+    def drain_feedback(self, poll: Callable[[], can.Message | None], fb: Feedback, budget: int) -> int:
+        """:meth:`drain` into ``fb`` (the interface of :meth:`RxPath.drain_feedback`)."""
+        return drain_frame_by_frame(self.take, poll, fb.accept, budget)
+
     def reset_receiver(self) -> None:
         """Forget every alive counter: the next frame of each message is 'initial' (E2E)."""
         self._codec.reset_receiver()
@@ -293,16 +442,6 @@ class Feedback:
     position_m: FloatArray = field(default_factory=_nan3)
     pressure_Pa: FloatArray = field(default_factory=_nan3)
     spool_m: FloatArray = field(default_factory=_nan3)
-    rudder_angle_rad: float = math.nan
-    rudder_rate_rad_s: float = math.nan
-    force_time_s: float = math.nan
-    """Receive time of this tick's FbForce frame [s] (bus clock; NaN: none)."""
-    position_time_s: float = math.nan
-    """Receive time of this tick's FbPosition frame [s]."""
-    rudder_time_s: float = math.nan
-    """Receive time of this tick's FbRudder frame [s]."""
-    pressure_time_s: float = math.nan
-    """Receive time of this tick's FbPressure frame [s]."""
     fail_safe: BoolArray = field(default_factory=lambda: np.zeros(N_CHANNELS, dtype=bool))
     mode: NDArray[np.int64] = field(default_factory=lambda: np.zeros(N_CHANNELS, dtype=np.int64))
     supply_low: BoolArray = field(default_factory=lambda: np.zeros(N_CHANNELS, dtype=bool))
@@ -320,12 +459,71 @@ class Feedback:
     (say, four separate arrays) are copied into a new one, and the attributes then name its rows."""
     status: BoolArray = field(init=False, repr=False, compare=False)
     """``[fail_safe; supply_low; command_timeout]`` as one (3, 3) bool block, likewise."""
+    scalars: FloatArray = field(init=False, repr=False, compare=False)
+    """The tick's scalars, one array (``FB_*`` entries): rudder angle [rad] and rate [rad/s], the receive times of
+    its FbForce, FbPosition, FbRudder and FbPressure frames [s] (bus clock); NaN: not received. The properties
+    below name them."""
 
     def __post_init__(self) -> None:
         self.samples = rows_block(self.force_N, self.position_m, self.pressure_Pa, self.spool_m)
         self.force_N, self.position_m, self.pressure_Pa, self.spool_m = self.samples
         self.status = rows_block(self.fail_safe, self.supply_low, self.command_timeout)
         self.fail_safe, self.supply_low, self.command_timeout = self.status
+        self.scalars = np.full(N_FB_SCALARS, np.nan)
+
+    @property
+    def rudder_angle_rad(self) -> float:
+        """Rudder angle [rad] (NaN: not received this tick)."""
+        return float(self.scalars[FB_ANGLE])
+
+    @rudder_angle_rad.setter
+    def rudder_angle_rad(self, value: float) -> None:
+        self.scalars[FB_ANGLE] = value
+
+    @property
+    def rudder_rate_rad_s(self) -> float:
+        """Rudder rate [rad/s] (NaN: not received this tick)."""
+        return float(self.scalars[FB_RATE])
+
+    @rudder_rate_rad_s.setter
+    def rudder_rate_rad_s(self, value: float) -> None:
+        self.scalars[FB_RATE] = value
+
+    @property
+    def force_time_s(self) -> float:
+        """Receive time of this tick's FbForce frame [s] (bus clock; NaN: none)."""
+        return float(self.scalars[FB_FORCE_TIME])
+
+    @force_time_s.setter
+    def force_time_s(self, value: float) -> None:
+        self.scalars[FB_FORCE_TIME] = value
+
+    @property
+    def position_time_s(self) -> float:
+        """Receive time of this tick's FbPosition frame [s]."""
+        return float(self.scalars[FB_POSITION_TIME])
+
+    @position_time_s.setter
+    def position_time_s(self, value: float) -> None:
+        self.scalars[FB_POSITION_TIME] = value
+
+    @property
+    def rudder_time_s(self) -> float:
+        """Receive time of this tick's FbRudder frame [s]."""
+        return float(self.scalars[FB_RUDDER_TIME])
+
+    @rudder_time_s.setter
+    def rudder_time_s(self, value: float) -> None:
+        self.scalars[FB_RUDDER_TIME] = value
+
+    @property
+    def pressure_time_s(self) -> float:
+        """Receive time of this tick's FbPressure frame [s]."""
+        return float(self.scalars[FB_PRESSURE_TIME])
+
+    @pressure_time_s.setter
+    def pressure_time_s(self, value: float) -> None:
+        self.scalars[FB_PRESSURE_TIME] = value
 
     def _split(self, values: FloatArray) -> tuple[FloatArray, ...]:
         if len(self._parts) >= 64:  # buffers of many receive paths (tests): start again
@@ -337,9 +535,7 @@ class Feedback:
     def clear(self) -> None:
         """Start a new tick: samples become 'not received'; status bits are kept."""
         self.samples.fill(np.nan)
-        self.rudder_angle_rad = math.nan
-        self.rudder_rate_rad_s = math.nan
-        self.force_time_s = self.position_time_s = self.rudder_time_s = self.pressure_time_s = math.nan
+        self.scalars.fill(np.nan)
         self.actuator_heartbeat = None
         self.sim_ack_tick = None
         self.sim_ack_values = None
@@ -577,3 +773,17 @@ def heartbeat_values(prefix: str, state: int, fault_code: int, codec: FrameCodec
         f"{prefix}RejectedLength": float(c[RxStatus.BAD_LENGTH] % 1024),
         f"{prefix}RejectedUnknownId": float((c[RxStatus.UNKNOWN_ID] + c[RxStatus.ID_TYPE_MISMATCH]) % 1024),
     }
+
+
+@jit.register_warm_up(__name__)
+def _warm_up() -> None:
+    """Compile the feedback receive for the payload types the buses give (bytearray, bytes)."""
+    codec = FrameCodec()
+    rx = RxPath(codec)
+    fb = Feedback()
+    fb_arrays = (fb.samples, fb.status, fb.scalars)
+    for msg_ints, msg_floats, _ in rx._fb_by_id.values():
+        data = bytearray(int(msg_ints[S_LENGTH]))
+        receive_feedback(msg_ints.copy(), msg_floats.copy(), data, 0.0, fb_arrays)
+        receive_feedback(msg_ints.copy(), msg_floats.copy(), bytes(data), 0.0, fb_arrays)
+        break

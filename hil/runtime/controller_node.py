@@ -435,7 +435,7 @@ class ControllerNode(RigNode[ControllerConfig, ControllerSummary]):
             self.feedback.clear()
             # What a flood leaves over waits for the next tick; the health monitor sees any loss.
             budget = self.config.max_rx_per_tick
-            if self.rx.drain(self.io.poll, self.feedback.accept, budget) == budget:
+            if self.rx.drain_feedback(self.io.poll, self.feedback, budget) == budget:
                 self.summary.rx_budget_exhausted += 1
         t1 = perf()
         out = self._compute(tick, t_s)

@@ -49,7 +49,15 @@ from numpy.typing import NDArray
 
 from hil.jit import kernel, register_warm_up
 from hil.params import N_CHANNELS, RigParameters
-from hil.rig.frames import Feedback
+from hil.rig.frames import (
+    FB_ANGLE,
+    FB_FORCE_TIME,
+    FB_POSITION_TIME,
+    FB_PRESSURE_TIME,
+    FB_RATE,
+    FB_RUDDER_TIME,
+    Feedback,
+)
 
 
 class HealthState(enum.IntEnum):
@@ -397,9 +405,11 @@ F_AREA, F_STIFFNESS, F_VALVE_GAIN, F_EVIDENCE = 6, 9, 12, 15
 N_EVIDENCE = 4
 F_SCRATCH = F_EVIDENCE + N_CHANNELS * 3 * N_EVIDENCE
 """The tick's residuals, voters, envelope low and high (3 each): scratch, so the kernel allocates nothing."""
-N_FLOATS = F_SCRATCH + 4 * N_CHANNELS
 N_EVENT = 4 + N_EVIDENCE
 """An event row: channel index, old state, new state, reason code, its numbers."""
+F_EVENTS = F_SCRATCH + 4 * N_CHANNELS
+"""The tick's event rows (3 x :data:`N_EVENT`: a channel changes state at most once a tick)."""
+N_FLOATS = F_EVENTS + N_CHANNELS * N_EVENT
 
 
 @kernel
@@ -427,27 +437,26 @@ def _one_period(floats: Any, received_s: float, other_received_s: float) -> bool
 @kernel
 def health_update(
     tick: int,
-    angle_rad: float,
-    rate_rad_s: float,
-    force_time_s: float,
-    position_time_s: float,
-    rudder_time_s: float,
-    pressure_time_s: float,
+    scalars: Any,
     samples: Any,
     status: Any,
     ints: Any,
     floats: Any,
-    events: Any,
     law_samples: Any,
     healthy: Any,
 ) -> int:
     """:meth:`ReferenceHealthMonitor.update` over flat arrays; returns the number of event rows written.
 
+    ``scalars`` (:attr:`Feedback.scalars`: the rudder's angle and rate, the frames' receive times),
     ``samples`` (4, 3) ``[force; position; pressure; spool]`` and ``status`` (>= 2, 3) bool ``[fail-safe;
     supply low]`` are the tick's feedback; ``ints`` / ``floats`` the monitor's state (``I_*`` / ``F_*``
-    entries, then the command ring); ``events`` (3, :data:`N_EVENT`) receives the state changes; the
+    entries, then the command ring), the state changes written as event rows at ``F_EVENTS``; the
     samples are copied into ``law_samples`` (4, 3) and the verdict into ``healthy`` (3,) bool.
     """
+    events = floats[F_EVENTS:N_FLOATS].reshape(N_CHANNELS, N_EVENT)
+    angle_rad, rate_rad_s = scalars[FB_ANGLE], scalars[FB_RATE]
+    force_time_s, position_time_s = scalars[FB_FORCE_TIME], scalars[FB_POSITION_TIME]
+    rudder_time_s, pressure_time_s = scalars[FB_RUDDER_TIME], scalars[FB_PRESSURE_TIME]
     nan = np.nan
     size = ints.shape[0] - N_INTS
     ring_ticks = ints[N_INTS:]
@@ -711,7 +720,7 @@ class ChannelHealthMonitor:
         floats[F_AREA : F_AREA + N_CHANNELS] = [c.area for c in channels]
         floats[F_STIFFNESS : F_STIFFNESS + N_CHANNELS] = [c.stiffness for c in channels]
         floats[F_VALVE_GAIN : F_VALVE_GAIN + N_CHANNELS] = [c.k_valve for c in channels]
-        floats[F_EVIDENCE:N_FLOATS] = np.nan
+        floats[F_EVIDENCE:F_EVENTS] = np.nan
         self._states = ints[I_STATE : I_STATE + N_CHANNELS]
         self._states[:] = HealthState.OK
         self._cmd_ticks = ints[N_INTS:]  # ring of the last commands sent
@@ -719,7 +728,7 @@ class ChannelHealthMonitor:
         self._cmd_current = floats[N_FLOATS:].reshape(size, N_CHANNELS)
         self.healthy: NDArray[np.bool_] = np.ones(N_CHANNELS, dtype=bool)
         self.events: list[HealthEvent] = []
-        self._event_rows = np.zeros((N_CHANNELS, N_EVENT))
+        self._event_rows = floats[F_EVENTS:N_FLOATS].reshape(N_CHANNELS, N_EVENT)
         self._scratch_samples = np.zeros((4, N_CHANNELS))
         self._same_sample_s = float(floats[F_SAME_SAMPLE_S])
 
@@ -781,17 +790,11 @@ class ChannelHealthMonitor:
         ``law_samples`` ((4, 3) float64, the law's inputs), in the same compiled call. Returns the healthy mask."""
         n = health_update(
             tick,
-            fb.rudder_angle_rad,
-            fb.rudder_rate_rad_s,
-            fb.force_time_s,
-            fb.position_time_s,
-            fb.rudder_time_s,
-            fb.pressure_time_s,
+            fb.scalars,
             fb.samples,
             fb.status,
             self._ints,
             self._floats,
-            self._event_rows,
             law_samples,
             self.healthy,
         )

@@ -107,7 +107,8 @@ def test_add_tick_counts_as_one_add_per_histogram() -> None:
         spans[0] -= 20e-6  # some negative lateness
         spans[1] *= 1 + 3000 * (k % 500 == 0)  # some beyond the histogram's range
         push = math.nan if k % 3 == 0 else float(spans[4])
-        fused.add_tick(*spans[:4].tolist(), push)
+        lateness, io, compute, telemetry = spans[:4].tolist()
+        fused.add_tick(lateness, io, compute, telemetry, push)
         one_by_one.ticks += 1
         for h, x in zip(
             (one_by_one.lateness, one_by_one.io, one_by_one.compute, one_by_one.telemetry),

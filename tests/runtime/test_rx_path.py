@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import random
 from collections import deque
+from collections.abc import Callable
 
 import can
 import numpy as np
@@ -165,3 +166,47 @@ def test_the_readable_transmit_path_sends_the_kernels_bytes() -> None:
             values = np.linspace(-1e9, 1e9, len(order)) * (k % 3)  # clipped to the signals' ranges
             a, b = kernel_message(kernel, values), kernel_message(encoder, values)
             assert (a.arbitration_id, bytes(a.data)) == (b.arbitration_id, bytes(b.data)), (name, k)
+
+
+def _feedback_state(fb: Feedback) -> list[object]:
+    return [
+        fb.samples.tolist(),
+        fb.status.tolist(),
+        fb.scalars.tolist(),
+        fb.mode.tolist(),
+        fb.actuator_heartbeat,
+        fb.sim_ack_tick,
+        fb.sim_ack_values,
+    ]
+
+
+def _poller(frames: list[can.Message]) -> Callable[[], can.Message | None]:
+    queue = deque(frames)
+    return lambda: queue.popleft() if queue else None
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_drain_feedback_stores_what_accept_stores_and_counts_the_same(seed: int) -> None:
+    """The compiled feedback receive (one call a frame) against drain + Feedback.accept and the readable
+    path, in batches of a few frames as ticks read them, each batch on a cleared Feedback."""
+    frames = _frames(seed, 600)
+    codecs = {name: FrameCodec() for name in ("compiled", "accept", "reference")}
+    compiled, by_accept = RxPath(codecs["compiled"]), RxPath(codecs["accept"])
+    reference = ReferenceRxPath(codecs["reference"])
+    feedbacks = {name: Feedback() for name in codecs}
+    rnd = random.Random(seed)
+    batches_with_fused_frames = 0
+    while frames:
+        batch = frames[: rnd.randint(1, 6)]
+        frames = frames[len(batch) :]
+        for fb in feedbacks.values():
+            fb.clear()
+        assert compiled.drain_feedback(_poller(batch), feedbacks["compiled"], len(batch)) == len(batch)
+        assert by_accept.drain(_poller(batch), feedbacks["accept"].accept, len(batch)) == len(batch)
+        assert reference.drain_feedback(_poller(batch), feedbacks["reference"], len(batch)) == len(batch)
+        states = {name: _feedback_state(fb) for name, fb in feedbacks.items()}
+        np.testing.assert_equal(states["compiled"], states["accept"])  # NaN == NaN here
+        np.testing.assert_equal(states["compiled"], states["reference"])
+        batches_with_fused_frames += any(m.arbitration_id in compiled._fb_by_id for m in batch)
+    assert codecs["compiled"].counts == codecs["accept"].counts == codecs["reference"].counts
+    assert batches_with_fused_frames > 50
