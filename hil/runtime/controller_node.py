@@ -25,6 +25,8 @@ from hil.control.laws import ControlLaw, LawInputs, LawOutputs
 from hil.params import N_CHANNELS, RigParameters
 from hil.rig.clock import TickTiming, phased_deadline
 from hil.rig.frames import (
+    FB_ANGLE,
+    FB_RATE,
     MODE_ACTIVE,
     MODE_DAMPING,
     NODE_DEGRADED,
@@ -240,6 +242,7 @@ class ControllerNode(RigNode[ControllerConfig, ControllerSummary]):
         self.events = events
         self._modes = np.full(N_CHANNELS, MODE_ACTIVE, dtype=np.int64)
         self._modes_for = [True] * N_CHANNELS  # the healthy mask the modes were made for
+        self._sent_tick = -1  # the tick of the last current command sent (-1: none yet)
         self._due_flags = self.tx.due_flags(_SCHEDULED)
         self._events_seen = 0
         self._row: np.ndarray | None = None
@@ -262,16 +265,17 @@ class ControllerNode(RigNode[ControllerConfig, ControllerSummary]):
         """Health and law: the monitor's one compiled call (which also fills the law's samples and its
         healthy mask, shared with the monitor), then the law's."""
         fb, inp = self.feedback, self.inputs
-        self.monitor.update_for_law(tick, fb, self._law_samples)
+        # The last tick's command is noted in the same call (the law has not overwritten it yet).
+        self.monitor.update_for_law(tick, fb, self._law_samples, self._sent_tick, self.law.outputs.current_A)
         inp.theta_ref_rad = self.reference(t_s)
-        inp.rudder_angle_rad = fb.rudder_angle_rad
-        inp.rudder_rate_rad_s = fb.rudder_rate_rad_s
+        scalars = fb.scalars.tolist()
+        inp.rudder_angle_rad, inp.rudder_rate_rad_s = scalars[FB_ANGLE], scalars[FB_RATE]
         return self.law.step(inp)
 
     def _send_commands(self, tick: int, out: LawOutputs) -> list[bool]:
         """The tick's commands; returns the healthy mask they were made for, as a list."""
         self._send(kernel_message(self._current_kernel, out.current_A))
-        self.monitor.note_command(tick, out.current_A)
+        self._sent_tick = tick  # noted by the monitor at the next tick (update_for_law)
         # Three channels: Python lists, not np.where + np.array_equal (2.3 us a tick, measured).
         healthy: list[bool] = self.inputs.healthy.tolist()
         flags = self._due_flags
@@ -286,7 +290,6 @@ class ControllerNode(RigNode[ControllerConfig, ControllerSummary]):
             state = NODE_RUN if all(healthy) else NODE_DEGRADED
             self._send(self.tx.message("HeartbeatCtrl", heartbeat_values("Ctrl", state, 0, self.codec)))
         return healthy
-
 
     def _post_events(self, tick: int, t_s: float) -> None:
         events = self.monitor.events
@@ -337,7 +340,7 @@ class ControllerNode(RigNode[ControllerConfig, ControllerSummary]):
             return math.nan
         self._tick_pack(
             self.inputs.theta_ref_rad,
-            self.feedback.rudder_angle_rad,
+            self.inputs.rudder_angle_rad,  # the feedback's, this tick
             lateness_s,
             compute_s,
             io_s,

@@ -364,9 +364,19 @@ class ReferenceHealthMonitor:
         healthy[:] = self.healthy
         self.healthy = healthy
 
-    def update_for_law(self, tick: int, fb: Feedback, law_samples: NDArray[np.float64]) -> NDArray[np.bool_]:
-        """:meth:`update`, and this tick's samples ``[force; position; pressure; spool]`` copied into
-        ``law_samples`` ((4, 3), the law's inputs). Returns the healthy mask."""
+    def update_for_law(
+        self,
+        tick: int,
+        fb: Feedback,
+        law_samples: NDArray[np.float64],
+        sent_tick: int = -1,
+        sent_current_A: NDArray[np.float64] | None = None,
+    ) -> NDArray[np.bool_]:
+        """:meth:`note_command` of the command sent at ``sent_tick`` (none when it is < 0), then :meth:`update`,
+        and this tick's samples ``[force; position; pressure; spool]`` copied into ``law_samples`` ((4, 3), the
+        law's inputs). Returns the healthy mask."""
+        if sent_tick >= 0 and sent_current_A is not None:
+            self.note_command(sent_tick, sent_current_A)
         healthy = self.update(tick, fb)
         np.copyto(law_samples[0], fb.force_N)
         np.copyto(law_samples[1], fb.position_m)
@@ -437,12 +447,14 @@ def _one_period(floats: Any, received_s: float, other_received_s: float) -> bool
 @kernel
 def health_update(
     tick: int,
+    sent_tick: int,
     scalars: Any,
     samples: Any,
     status: Any,
     ints: Any,
     floats: Any,
     law_samples: Any,
+    sent_current: Any,
     healthy: Any,
 ) -> int:
     """:meth:`ReferenceHealthMonitor.update` over flat arrays; returns the number of event rows written.
@@ -451,7 +463,8 @@ def health_update(
     ``samples`` (4, 3) ``[force; position; pressure; spool]`` and ``status`` (>= 2, 3) bool ``[fail-safe;
     supply low]`` are the tick's feedback; ``ints`` / ``floats`` the monitor's state (``I_*`` / ``F_*``
     entries, then the command ring), the state changes written as event rows at ``F_EVENTS``; the
-    samples are copied into ``law_samples`` (4, 3) and the verdict into ``healthy`` (3,) bool.
+    samples are copied into ``law_samples`` (4, 3) and the verdict into ``healthy`` (3,) bool. First the
+    command ``sent_current`` [A] sent at ``sent_tick`` (>= 0; else none) is noted, as ``note_command`` does.
     """
     events = floats[F_EVENTS:N_FLOATS].reshape(N_CHANNELS, N_EVENT)
     angle_rad, rate_rad_s = scalars[FB_ANGLE], scalars[FB_RATE]
@@ -461,6 +474,11 @@ def health_update(
     size = ints.shape[0] - N_INTS
     ring_ticks = ints[N_INTS:]
     ring_current = floats[N_FLOATS:].reshape(size, N_CHANNELS)
+    if sent_tick >= 0:
+        slot = sent_tick % size
+        ring_ticks[slot] = sent_tick
+        for i in range(N_CHANNELS):
+            ring_current[slot, i] = sent_current[i]
     for row in range(4):
         for i in range(N_CHANNELS):
             law_samples[row, i] = samples[row, i]
@@ -730,6 +748,7 @@ class ChannelHealthMonitor:
         self.events: list[HealthEvent] = []
         self._event_rows = floats[F_EVENTS:N_FLOATS].reshape(N_CHANNELS, N_EVENT)
         self._scratch_samples = np.zeros((4, N_CHANNELS))
+        self._no_command = np.zeros(N_CHANNELS)
         self._same_sample_s = float(floats[F_SAME_SAMPLE_S])
 
     @property
@@ -785,17 +804,33 @@ class ChannelHealthMonitor:
         """Advance to ``tick`` with the feedback received during it; returns the healthy mask."""
         return self.update_for_law(tick, fb, self._scratch_samples)
 
-    def update_for_law(self, tick: int, fb: Feedback, law_samples: NDArray[np.float64]) -> NDArray[np.bool_]:
-        """:meth:`update`, and this tick's samples ``[force; position; pressure; spool]`` copied into
-        ``law_samples`` ((4, 3) float64, the law's inputs), in the same compiled call. Returns the healthy mask."""
+    def update_for_law(
+        self,
+        tick: int,
+        fb: Feedback,
+        law_samples: NDArray[np.float64],
+        sent_tick: int = -1,
+        sent_current_A: NDArray[np.float64] | None = None,
+    ) -> NDArray[np.bool_]:
+        """:meth:`note_command` of the command sent at ``sent_tick`` (none when it is < 0), then :meth:`update`,
+        and this tick's samples ``[force; position; pressure; spool]`` copied into ``law_samples`` ((4, 3)
+        float64, the law's inputs): one compiled call. Returns the healthy mask.
+
+        The controller notes each tick's command here, at the next tick, not after sending it: the ring is
+        read by the next update only, so it sees the same commands either way.
+        """
+        if sent_current_A is None:
+            sent_tick, sent_current_A = -1, self._no_command
         n = health_update(
             tick,
+            sent_tick,
             fb.scalars,
             fb.samples,
             fb.status,
             self._ints,
             self._floats,
             law_samples,
+            sent_current_A,
             self.healthy,
         )
         if n:

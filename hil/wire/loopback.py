@@ -18,6 +18,7 @@ from __future__ import annotations
 import threading
 import time
 from collections import deque
+from collections.abc import Callable
 from typing import Any, ClassVar
 
 import can
@@ -94,11 +95,8 @@ class LoopbackIO:
     """The loops' frame I/O on a :class:`LoopbackBus` without filters: its queue, read directly."""
 
     def __init__(self, bus: LoopbackBus) -> None:
-        self._send = bus.send
+        self.send: Callable[[can.Message], None] = bus.send  # the bus's own: no call level in between
         self._queue = bus.queue
-
-    def send(self, msg: can.Message) -> None:
-        self._send(msg)
 
     def poll(self) -> can.Message | None:
         queue = self._queue

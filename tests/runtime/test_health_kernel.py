@@ -112,19 +112,25 @@ def fault_steps(fault: str, ticks: int = 600) -> Iterator[Step]:
         yield fb, current, [2] if tick == 400 else []
 
 
-def assert_same_run(steps: Iterator[Step], settings: HealthSettings) -> tuple[ChannelHealthMonitor, int]:
-    """Both monitors through ``steps``; equal after every tick. Returns the compiled one and the ticks run."""
+def assert_same_run(
+    steps: Iterator[Step], settings: HealthSettings, *, notes_at_next_tick: bool = True
+) -> tuple[ChannelHealthMonitor, int]:
+    """Both monitors through ``steps``; equal after every tick. Returns the compiled one and the ticks run.
+
+    The reference notes each command after its tick; the compiled one, as the controller does, in the next
+    tick's ``update_for_law`` (or after its tick too, ``notes_at_next_tick`` False)."""
     compiled = ChannelHealthMonitor(PARAMS, settings, PERIOD_S)
     reference = ReferenceHealthMonitor(PARAMS, settings, PERIOD_S)
     law_samples = np.zeros((4, 3))
     for m in (compiled, reference):
         m.start(0)
     ticks = 0
+    sent_tick, sent = -1, np.zeros(3)
     for tick, (fb, current, readmit) in enumerate(steps):
         for channel in readmit:
             compiled.readmit(channel)
             reference.readmit(channel)
-        healthy = compiled.update_for_law(tick, fb, law_samples)
+        healthy = compiled.update_for_law(tick, fb, law_samples, sent_tick, sent)
         expected = reference.update(tick, fb).copy()
         np.testing.assert_array_equal(healthy, expected, err_msg=f"tick {tick}")
         np.testing.assert_array_equal(compiled.states, reference.states, err_msg=f"tick {tick}")
@@ -132,7 +138,10 @@ def assert_same_run(steps: Iterator[Step], settings: HealthSettings) -> tuple[Ch
         assert compiled.events == reference.events, tick
         counters = ("kinematic_checks_skipped", "angle_disagreements", "load_checks_skipped")
         assert [getattr(compiled, c) for c in counters] == [getattr(reference, c) for c in counters], tick
-        compiled.note_command(tick, current)
+        if notes_at_next_tick:
+            sent_tick, sent = tick, current
+        else:
+            compiled.note_command(tick, current)
         reference.note_command(tick, current)
         ticks += 1
     return compiled, ticks
@@ -148,7 +157,7 @@ SETTINGS: dict[str, HealthSettings] = {
 @pytest.mark.parametrize("settings", list(SETTINGS), ids=list(SETTINGS))
 @pytest.mark.parametrize("seed", range(8))
 def test_random_feedback_gives_the_references_states_and_events(seed: int, settings: str) -> None:
-    monitor, _ = assert_same_run(random_steps(seed, 3000), SETTINGS[settings])
+    monitor, _ = assert_same_run(random_steps(seed, 3000), SETTINGS[settings], notes_at_next_tick=seed % 2 == 0)
     # The run took the monitor through every state, so the comparison covered the state machine
     # (with a timeout of one tick a missing sample fails at once: no SUSPECT).
     seen = {e.new for e in monitor.events}
