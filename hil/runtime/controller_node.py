@@ -16,12 +16,14 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import can
 import numpy as np
 
-from hil.control.laws import ControlLaw, LawInputs, LawOutputs
+from hil import jit
+from hil.control.kernels import SW_HEALTHY, law_step
+from hil.control.laws import ControlLaw, LawInputs
 from hil.params import N_CHANNELS, RigParameters
 from hil.rig.clock import TickTiming, phased_deadline
 from hil.rig.frames import (
@@ -54,8 +56,10 @@ from hil.runtime.health import (
     HealthSettings,
     HealthState,
     ReferenceHealthMonitor,
+    health_update,
 )
 from hil.wire.codec import FrameCodec
+from hil.wire.kernels import PACK_OK, FrameKernel, pack_frame
 
 if TYPE_CHECKING:
     from hil.telemetry.buffer import TickBuffer
@@ -114,6 +118,61 @@ class ControllerConfig:
 
 #: Most frames read (and dropped) before tick 0; a bus that never runs dry is caught by the tick's budget.
 STALE_FLUSH_LIMIT = 100_000
+
+
+@jit.kernel
+def controller_step(
+    tick: int,
+    sent_tick: int,
+    theta_ref_rad: float,
+    fb_scalars: Any,
+    fb_samples: Any,
+    fb_status: Any,
+    health_ints: Any,
+    health_floats: Any,
+    law_samples: Any,
+    law_switches: Any,
+    law_state: Any,
+    law_design: Any,
+    law_tick_rows: Any,
+    law_out_rows: Any,
+    tx_int_layout: Any,
+    tx_float_layout: Any,
+    tx_state: Any,
+    payload: Any,
+) -> tuple[int, int, int]:
+    """The controller's compute in one compiled call: :func:`~hil.runtime.health.health_update` (noting the
+    command sent at ``sent_tick``, filling the law's samples and healthy mask), then
+    :func:`~hil.control.kernels.law_step`, then :func:`~hil.wire.kernels.pack_frame` of the current command
+    into ``payload``: the three kernels the composed tick calls one by one (:meth:`ControllerNode._compute`),
+    on the same arrays. Returns (events written, active channels, pack code).
+    """
+    healthy = law_switches[SW_HEALTHY : SW_HEALTHY + N_CHANNELS]
+    current = law_out_rows[0]  # the last tick's command until the law writes this tick's
+    n_events = health_update(
+        tick,
+        sent_tick,
+        fb_scalars,
+        fb_samples,
+        fb_status,
+        health_ints,
+        health_floats,
+        law_samples,
+        current,
+        healthy,
+    )
+    n_active = law_step(
+        theta_ref_rad,
+        fb_scalars[FB_RATE],
+        law_samples,
+        law_switches,
+        law_state,
+        law_design,
+        law_tick_rows,
+        law_out_rows,
+    )
+    code = pack_frame(tx_int_layout, tx_float_layout, tx_state, current, payload)
+    return n_events, n_active, code
 
 
 _SCHEDULED = ("CmdMode", "HeartbeatCtrl")
@@ -243,6 +302,10 @@ class ControllerNode(RigNode[ControllerConfig, ControllerSummary]):
         self._modes = np.full(N_CHANNELS, MODE_ACTIVE, dtype=np.int64)
         self._modes_for = [True] * N_CHANNELS  # the healthy mask the modes were made for
         self._sent_tick = -1  # the tick of the last current command sent (-1: none yet)
+        self._fused: tuple[Any, ...] | None = None  # controller_step's arrays (prepare)
+        self._step_kernel: Callable[..., tuple[int, int, int]] = controller_step
+        self._post_fused_events: Callable[[int, int], None] = lambda tick, n: None
+        self._payload_length = 0
         self._due_flags = self.tx.due_flags(_SCHEDULED)
         self._events_seen = 0
         self._row: np.ndarray | None = None
@@ -261,20 +324,75 @@ class ControllerNode(RigNode[ControllerConfig, ControllerSummary]):
     def readmit(self, channel: int) -> None:
         self.monitor.readmit(channel)
 
-    def _compute(self, tick: int, t_s: float) -> LawOutputs:
-        """Health and law: the monitor's one compiled call (which also fills the law's samples and its
-        healthy mask, shared with the monitor), then the law's."""
+    def _compute(self, tick: int, t_s: float) -> can.Message | None:
+        """Health, law and the current command's frame; returns the frame when it is packed here.
+
+        Fused (the rig's own monitor, law and transmit kernel): one compiled call,
+        :func:`controller_step`. Composed (any other monitor, law or transmit path, e.g. the readable
+        references of ``tools/callgrind_tick.py``): the monitor's call (which also fills the law's samples
+        and its healthy mask, shared with the monitor), then the law's; the frame is packed when it is sent.
+        """
         fb, inp = self.feedback, self.inputs
-        # The last tick's command is noted in the same call (the law has not overwritten it yet).
-        self.monitor.update_for_law(tick, fb, self._law_samples, self._sent_tick, self.law.outputs.current_A)
-        inp.theta_ref_rad = self.reference(t_s)
+        theta_ref = inp.theta_ref_rad = self.reference(t_s)
         scalars = fb.scalars.tolist()
         inp.rudder_angle_rad, inp.rudder_rate_rad_s = scalars[FB_ANGLE], scalars[FB_RATE]
-        return self.law.step(inp)
+        fused = self._fused
+        if fused is None:
+            # The last tick's command is noted in the same call (the law has not overwritten it yet).
+            self.monitor.update_for_law(tick, fb, self._law_samples, self._sent_tick, self.law.outputs.current_A)
+            self.law.step(inp)
+            return None
+        payload = bytearray(self._payload_length)
+        n_events, self.law.outputs.n_active, code = self._step_kernel(
+            tick, self._sent_tick, theta_ref, fb.scalars, fb.samples, fb.status, *fused, payload
+        )
+        if n_events:
+            self._post_fused_events(tick, n_events)
+        if code != PACK_OK:
+            self._current_kernel.pack(self.law.outputs.current_A, payload)  # raises the codec's error for it
+        return self._current_frame(payload)
 
-    def _send_commands(self, tick: int, out: LawOutputs) -> list[bool]:
-        """The tick's commands; returns the healthy mask they were made for, as a list."""
-        self._send(kernel_message(self._current_kernel, out.current_A))
+    def _current_frame(self, payload: bytearray) -> can.Message:
+        spec = self._current_kernel.spec
+        msg = can.Message(arbitration_id=spec.frame_id, is_extended_id=spec.is_extended_id, data=payload)
+        if spec.is_fd:  # the DBC's frame format: CAN FD with bit-rate switching
+            msg.is_fd = msg.bitrate_switch = True
+        return msg
+
+    def _fuse(self) -> tuple[Any, ...] | None:
+        """The arrays of :func:`controller_step` when the tick's parts are the compiled ones it fuses
+        (else None: the composed tick)."""
+        law, monitor, kernel = self.law, self.monitor, self._current_kernel
+        if not (
+            type(law) is ControlLaw
+            and "step" not in vars(law)
+            and type(monitor) is ChannelHealthMonitor
+            and type(kernel) is FrameKernel
+            and self.inputs is law.inputs
+        ):
+            return None
+        self._payload_length = kernel.spec.length
+        self._post_fused_events = monitor.post_events
+        return (
+            *monitor.kernel_state(),
+            self._law_samples,
+            # ControlLaw.step's own arrays (its fast path calls law_step with them and nothing else).
+            law._switches,
+            law._state,
+            law._design,
+            law._tick_rows,
+            law._out_rows,
+            kernel.int_layout,
+            kernel.float_layout,
+            kernel.state,
+        )
+
+    def _send_commands(self, tick: int, current: can.Message | None) -> list[bool]:
+        """The tick's commands (``current``: the current command's frame, if packed already); returns the
+        healthy mask they were made for, as a list."""
+        if current is None:
+            current = kernel_message(self._current_kernel, self.law.outputs.current_A)
+        self._send(current)
         self._sent_tick = tick  # noted by the monitor at the next tick (update_for_law)
         # Three channels: Python lists, not np.where + np.array_equal (2.3 us a tick, measured).
         healthy: list[bool] = self.inputs.healthy.tolist()
@@ -377,8 +495,10 @@ class ControllerNode(RigNode[ControllerConfig, ControllerSummary]):
         return phased_deadline(arrived, phase, self.config.control_period_s, now)
 
     def prepare(self) -> None:
-        """Tick 0 next: supervision starts, run length and the all-failed limit from the config."""
+        """Tick 0 next: supervision starts, run length and the all-failed limit from the config; the
+        tick fused when its parts are the compiled ones."""
         self.monitor.start(0)
+        self._fused = self._fuse()
         self._total = self._ticks_total()
         self._skipped_past_end = 0
         # Lockstep plays a scenario to its end, as `hil sim` does (their results are compared); only a
@@ -441,9 +561,9 @@ class ControllerNode(RigNode[ControllerConfig, ControllerSummary]):
             if self.rx.drain_feedback(self.io.poll, self.feedback, budget) == budget:
                 self.summary.rx_budget_exhausted += 1
         t1 = perf()
-        out = self._compute(tick, t_s)
+        current = self._compute(tick, t_s)
         t2 = perf()
-        healthy = self._send_commands(tick, out)
+        healthy = self._send_commands(tick, current)
         hand_over = self._hand_over
         if hand_over is not None:
             hand_over(tick)
@@ -485,3 +605,35 @@ class ControllerNode(RigNode[ControllerConfig, ControllerSummary]):
         s.load_checks_skipped = self.monitor.load_checks_skipped
         if isinstance(self.clock, LockstepLeader):
             s.lockstep_retries = self.clock.retries
+
+
+@jit.register_warm_up(__name__)
+def _warm_up() -> None:
+    """Compile (or load) :func:`controller_step` for the argument types a node passes, without running it on
+    arrays that are not a node's (it indexes them by the layouts of their owners)."""
+    import numba
+
+    f64, i64 = np.float64, np.int64
+    args = (
+        0,
+        0,
+        0.0,
+        np.zeros(6),
+        np.zeros((4, N_CHANNELS)),
+        np.zeros((3, N_CHANNELS), dtype=bool),
+        np.zeros(4, dtype=i64),
+        np.zeros(4, dtype=f64),
+        np.zeros((4, N_CHANNELS)),
+        np.zeros(4, dtype=bool),
+        np.zeros(4),
+        np.zeros(4),
+        np.zeros((2, 2)),
+        np.zeros((2, 2)),
+        np.zeros((1, 7), dtype=i64),
+        np.zeros((1, 6)),
+        np.zeros(8, dtype=i64),
+        bytearray(8),
+    )
+    dispatcher: Any = controller_step  # a numba dispatcher: compile() types without a call
+    typeof: Any = numba.typeof
+    dispatcher.compile(tuple(typeof(a) for a in args))

@@ -834,11 +834,17 @@ class ChannelHealthMonitor:
             self.healthy,
         )
         if n:
-            self._post(tick, n)
+            self.post_events(tick, n)
         return self.healthy
 
-    def _post(self, tick: int, n: int) -> None:
-        """The kernel's event rows as :class:`HealthEvent` (formatted only now: events are rare)."""
+    def kernel_state(self) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+        """The two state arrays :func:`health_update` takes (for a caller that fuses it into its own kernel,
+        which then calls :meth:`post_events`)."""
+        return self._ints, self._floats
+
+    def post_events(self, tick: int, n: int) -> None:
+        """The ``n`` event rows :func:`health_update` wrote at ``tick``, as :class:`HealthEvent` (formatted only
+        now: events are rare)."""
         for row in self._event_rows[:n].tolist():
             i, old, new, reason = (int(x) for x in row[:4])
             text = _event_reason(reason, row[4:], self.settings)
