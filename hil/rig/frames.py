@@ -199,13 +199,19 @@ class RxPath:
     receiver's ``counts``: this path counts in the codec's only.
     """
 
-    __slots__ = ("_by_id", "_counts", "_fb_by_id", "_frames", "_pending", "receiver")
+    __slots__ = ("_by_id", "_counts", "_fb_by_id", "_frames", "_pending", "_watched", "receiver")
 
     def __init__(self, codec: FrameCodec) -> None:
         self.receiver = KernelReceiver(codec, orders={**FEEDBACK_ORDER, **COMMAND_ORDER})
         self._counts = codec.counts
         if tuple(self._counts) != RX_STATUSES:
             raise ValueError("the codec's counts are not in the kernels' status order")
+        # A subclass that watches each frame (take, _classify or drain overridden) gets them all through its
+        # own path: drain_feedback then is its drain.
+        kind = type(self)
+        self._watched = (
+            kind.take is not RxPath.take or kind._classify is not RxPath._classify or kind.drain is not RxPath.drain
+        )
         # The feedback frames the compiled path stores (drain_feedback): each message's data as two arrays.
         self._fb_by_id: dict[int, tuple[NDArray[np.int64], FloatArray, bool]] = {}
         for frame_id, kernel in self.receiver.by_id.items():
@@ -286,7 +292,10 @@ class RxPath:
 
     def drain_feedback(self, poll: Callable[[], can.Message | None], fb: Feedback, budget: int) -> int:
         """:meth:`drain` into ``fb`` (``accept`` is ``fb.accept``): the every-tick feedback frames are classified
-        and stored by one compiled call each (:func:`receive_feedback`), the rest as :meth:`drain` does."""
+        and stored by one compiled call each (:func:`receive_feedback`), the rest as :meth:`drain` does. A
+        subclass that overrides ``take``, ``_classify`` or ``drain`` (to watch every frame) gets its ``drain``."""
+        if self._watched:
+            return self.drain(poll, fb.accept, budget)
         fb_by_id, pending, accept = self._fb_by_id, self._pending, fb.accept
         fb_arrays = (fb.samples, fb.status, fb.scalars)
         read = 0

@@ -210,3 +210,25 @@ def test_drain_feedback_stores_what_accept_stores_and_counts_the_same(seed: int)
         batches_with_fused_frames += any(m.arbitration_id in compiled._fb_by_id for m in batch)
     assert codecs["compiled"].counts == codecs["accept"].counts == codecs["reference"].counts
     assert batches_with_fused_frames > 50
+
+
+def test_a_subclass_that_watches_every_frame_sees_them_through_drain_feedback() -> None:
+    """A receive path that overrides ``take`` (campaigns tally every frame there) is not bypassed."""
+    seen: list[int] = []
+
+    class Watching(RxPath):
+        def take(self, msg: can.Message) -> RxFrame | None:
+            seen.append(msg.arbitration_id)
+            return super().take(msg)
+
+        def drain(
+            self, poll: Callable[[], can.Message | None], accept: Callable[[RxFrame, float], bool], budget: int
+        ) -> int:
+            return self.drain_each(poll, accept, budget)
+
+    frames = _frames(3, 50)
+    fb, plain_fb = Feedback(), Feedback()
+    assert Watching(FrameCodec()).drain_feedback(_poller(frames), fb, 100) == 50
+    assert seen == [m.arbitration_id for m in frames]
+    RxPath(FrameCodec()).drain_feedback(_poller(frames), plain_fb, 100)
+    np.testing.assert_equal(_feedback_state(fb), _feedback_state(plain_fb))
