@@ -27,7 +27,7 @@ The compiled code runs under valgrind for a CPU valgrind can emulate (``NUMBA_CP
 
 Usage::
 
-    python tools/callgrind_tick.py [--ticks 400] [--warm 200] [--json OUT]
+    python tools/callgrind_tick.py [--ticks 400] [--warm 200] [--json OUT] [--keep DIR]
 """
 
 from __future__ import annotations
