@@ -8,7 +8,8 @@ without a clock, under ``valgrind --tool=callgrind``, twice:
 * ``compiled``: the nodes as the rig runs them (numba kernels for the law, the frames, the plant
   and the sensors);
 * ``reference``: the same nodes with every compiled part swapped for the readable reference it is
-  tested against: ``law.step_reference``, the codec's receive path (:class:`hil.rig.frames.ReferenceRxPath`)
+  tested against: ``law.step_reference``, :class:`hil.runtime.health.ReferenceHealthMonitor`, the codec's
+  receive path (:class:`hil.rig.frames.ReferenceRxPath`)
   and transmit path (:class:`hil.rig.frames.EncoderKernel`), :class:`plant_emulator.reference.ReferencePlant`
   and :func:`plant_emulator.reference.measure`.
 
@@ -26,7 +27,7 @@ The compiled code runs under valgrind for a CPU valgrind can emulate (``NUMBA_CP
 
 Usage::
 
-    python tools/callgrind_tick.py [--ticks 400] [--warm 200] [--json OUT]
+    python tools/callgrind_tick.py [--ticks 400] [--warm 200] [--json OUT] [--keep DIR]
 """
 
 from __future__ import annotations
@@ -58,6 +59,7 @@ def _build_rig(variant: str) -> tuple[Any, Any]:
     from hil.control.registry import design_law, settings_for_law
     from hil.rig.frames import COMMAND_ORDER, FEEDBACK_ORDER, EncoderKernel, ReferenceRxPath
     from hil.runtime.controller_node import ControllerConfig, ControllerNode
+    from hil.runtime.health import ReferenceHealthMonitor
     from hil.scenario import load_scenario
     from hil.telemetry import TickBuffer, controller_schema, plant_schema
     from hil.wire.kernels import FrameKernel
@@ -95,6 +97,9 @@ def _build_rig(variant: str) -> tuple[Any, Any]:
     )
     if variant == "reference":
         law.step = law.step_reference  # type: ignore[method-assign]
+        monitor = ReferenceHealthMonitor(scenario.params, controller.config.health, period)
+        monitor.share_healthy(controller.inputs.healthy)
+        controller.monitor = monitor
         emulator.sensors.measure = functools.partial(plant_reference.measure, emulator.sensors)  # type: ignore[method-assign]
         orders = {**FEEDBACK_ORDER, **COMMAND_ORDER}
         for node in (controller, emulator):
@@ -226,6 +231,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--warm", type=int, default=200, help="ticks run first, not counted (default 200)")
     parser.add_argument("--cpu-name", default="haswell", help="NUMBA_CPU_NAME under valgrind (default haswell)")
     parser.add_argument("--json", type=Path, default=None, help="also write the results here")
+    parser.add_argument(
+        "--keep", type=Path, default=None, help="copy callgrind's output files here (for callgrind_annotate)"
+    )
     parser.add_argument("--child", choices=(*VARIANTS, "empty"), default=None, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.ticks < 1 or args.warm < 0:
@@ -259,6 +267,10 @@ def main(argv: list[str] | None = None) -> int:
                 "emulator_instructions_per_tick": (emu - empty_emu) / args.ticks,
                 "valgrind_wall_s": wall,
             }
+        if args.keep is not None:
+            args.keep.mkdir(parents=True, exist_ok=True)
+            for out in out_dir.glob("callgrind.*.out"):
+                shutil.copy(out, args.keep / out.name)
     ratio = {
         node: results["reference"][f"{node}_instructions_per_tick"]
         / results["compiled"][f"{node}_instructions_per_tick"]

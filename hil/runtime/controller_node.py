@@ -16,15 +16,19 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import can
 import numpy as np
 
-from hil.control.laws import ControlLaw, LawInputs, LawOutputs
+from hil import jit
+from hil.control.kernels import SW_HEALTHY, law_step
+from hil.control.laws import ControlLaw, LawInputs
 from hil.params import N_CHANNELS, RigParameters
 from hil.rig.clock import TickTiming, phased_deadline
 from hil.rig.frames import (
+    FB_ANGLE,
+    FB_RATE,
     MODE_ACTIVE,
     MODE_DAMPING,
     NODE_DEGRADED,
@@ -35,6 +39,7 @@ from hil.rig.frames import (
     heartbeat_values,
     kernel_message,
     mode_values,
+    rows_block,
 )
 from hil.rig.node import (
     LockstepLeader,
@@ -45,8 +50,16 @@ from hil.rig.node import (
     RigNode,
     StartupTimeoutError,
 )
-from hil.runtime.health import ChannelHealthMonitor, HealthEvent, HealthSettings, HealthState
+from hil.runtime.health import (
+    ChannelHealthMonitor,
+    HealthEvent,
+    HealthSettings,
+    HealthState,
+    ReferenceHealthMonitor,
+    health_update,
+)
 from hil.wire.codec import FrameCodec
+from hil.wire.kernels import PACK_OK, FrameKernel, pack_frame
 
 if TYPE_CHECKING:
     from hil.telemetry.buffer import TickBuffer
@@ -106,6 +119,64 @@ class ControllerConfig:
 #: Most frames read (and dropped) before tick 0; a bus that never runs dry is caught by the tick's budget.
 STALE_FLUSH_LIMIT = 100_000
 
+
+@jit.kernel
+def controller_step(
+    tick: int,
+    sent_tick: int,
+    theta_ref_rad: float,
+    fb_scalars: Any,
+    fb_samples: Any,
+    fb_status: Any,
+    health_ints: Any,
+    health_floats: Any,
+    law_samples: Any,
+    law_switches: Any,
+    law_state: Any,
+    law_design: Any,
+    law_tick_rows: Any,
+    law_out_rows: Any,
+    tx_int_layout: Any,
+    tx_float_layout: Any,
+    tx_state: Any,
+    payload: Any,
+) -> tuple[int, int, int]:
+    """The controller's compute in one compiled call: :func:`~hil.runtime.health.health_update` (noting the
+    command sent at ``sent_tick``, filling the law's samples and healthy mask), then
+    :func:`~hil.control.kernels.law_step`, then :func:`~hil.wire.kernels.pack_frame` of the current command
+    into ``payload``: the three kernels the composed tick calls one by one (:meth:`ControllerNode._compute`),
+    on the same arrays. Returns (events written, active channels, pack code).
+    """
+    healthy = law_switches[SW_HEALTHY : SW_HEALTHY + N_CHANNELS]
+    current = law_out_rows[0]  # the last tick's command until the law writes this tick's
+    n_events = health_update(
+        tick,
+        sent_tick,
+        fb_scalars,
+        fb_samples,
+        fb_status,
+        health_ints,
+        health_floats,
+        law_samples,
+        current,
+        healthy,
+    )
+    n_active = law_step(
+        theta_ref_rad,
+        fb_scalars[FB_RATE],
+        law_samples,
+        law_switches,
+        law_state,
+        law_design,
+        law_tick_rows,
+        law_out_rows,
+    )
+    code = pack_frame(tx_int_layout, tx_float_layout, tx_state, current, payload)
+    return n_events, n_active, code
+
+
+_SCHEDULED = ("CmdMode", "HeartbeatCtrl")
+"""The controller's messages sent on the schedule's ticks (the current command goes every tick)."""
 
 #: Health events the printed summary lists (all of them are in the summary JSON).
 MAX_EVENTS_LISTED = 20
@@ -214,12 +285,28 @@ class ControllerNode(RigNode[ControllerConfig, ControllerSummary]):
         self.law = law
         self.params = params
         self.reference = reference
-        self.monitor = ChannelHealthMonitor(params, config.health, config.control_period_s)
+        self.monitor: ChannelHealthMonitor | ReferenceHealthMonitor = ChannelHealthMonitor(
+            params, config.health, config.control_period_s
+        )
         self.feedback = Feedback()
-        self.inputs = LawInputs()
+        # The law's own inputs, filled in place: its step then takes them as they are (no copy into its buffers).
+        self.inputs: LawInputs = law.inputs
+        self.monitor.share_healthy(self.inputs.healthy)
+        self._law_samples = rows_block(
+            self.inputs.force_N, self.inputs.position_m, self.inputs.pressure_Pa, self.inputs.spool_m
+        )
+        if not np.shares_memory(self._law_samples, self.inputs.force_N):
+            raise ValueError(f"law {law.name!r}: its input samples are not rows of one (4, 3) buffer")
         self.telemetry = telemetry
         self.events = events
         self._modes = np.full(N_CHANNELS, MODE_ACTIVE, dtype=np.int64)
+        self._modes_for = [True] * N_CHANNELS  # the healthy mask the modes were made for
+        self._sent_tick = -1  # the tick of the last current command sent (-1: none yet)
+        self._fused: tuple[Any, ...] | None = None  # controller_step's arrays (prepare)
+        self._step_kernel: Callable[..., tuple[int, int, int]] = controller_step
+        self._post_fused_events: Callable[[int, int], None] = lambda tick, n: None
+        self._payload_length = 0
+        self._due_flags = self.tx.due_flags(_SCHEDULED)
         self._events_seen = 0
         self._row: np.ndarray | None = None
         if telemetry is not None:
@@ -231,44 +318,96 @@ class ControllerNode(RigNode[ControllerConfig, ControllerSummary]):
     def use_fd(self, fd: bool = True) -> None:
         super().use_fd(fd)
         self._current_kernel = self.tx.kernel(self.tx.current_command)  # CmdCurrentFd in the FD layout
+        self._due_flags = self.tx.due_flags(_SCHEDULED)
 
     # ------------------------------------------------------------------ control
     def readmit(self, channel: int) -> None:
         self.monitor.readmit(channel)
 
-    def _drain(self) -> None:
-        # What a flood leaves over waits for the next tick; the health monitor sees any loss.
-        budget = self.config.max_rx_per_tick
-        if drain(self.io.poll, self.rx, self.feedback.accept, budget) == budget:
-            self.summary.rx_budget_exhausted += 1
+    def _compute(self, tick: int, t_s: float) -> can.Message | None:
+        """Health, law and the current command's frame; returns the frame when it is packed here.
 
-    def _compute(self, tick: int, t_s: float) -> LawOutputs:
+        Fused (the rig's own monitor, law and transmit kernel): one compiled call,
+        :func:`controller_step`. Composed (any other monitor, law or transmit path, e.g. the readable
+        references of ``tools/callgrind_tick.py``): the monitor's call (which also fills the law's samples
+        and its healthy mask, shared with the monitor), then the law's; the frame is packed when it is sent.
+        """
         fb, inp = self.feedback, self.inputs
-        healthy = self.monitor.update(tick, fb)
-        inp.theta_ref_rad = self.reference(t_s)
-        np.copyto(inp.force_N, fb.force_N)
-        np.copyto(inp.position_m, fb.position_m)
-        np.copyto(inp.pressure_Pa, fb.pressure_Pa)
-        np.copyto(inp.spool_m, fb.spool_m)
-        inp.rudder_angle_rad = fb.rudder_angle_rad
-        inp.rudder_rate_rad_s = fb.rudder_rate_rad_s
-        np.copyto(inp.healthy, healthy)
-        return self.law.step(inp)
+        theta_ref = inp.theta_ref_rad = self.reference(t_s)
+        scalars = fb.scalars.tolist()
+        inp.rudder_angle_rad, inp.rudder_rate_rad_s = scalars[FB_ANGLE], scalars[FB_RATE]
+        fused = self._fused
+        if fused is None:
+            # The last tick's command is noted in the same call (the law has not overwritten it yet).
+            self.monitor.update_for_law(tick, fb, self._law_samples, self._sent_tick, self.law.outputs.current_A)
+            self.law.step(inp)
+            return None
+        payload = bytearray(self._payload_length)
+        n_events, self.law.outputs.n_active, code = self._step_kernel(
+            tick, self._sent_tick, theta_ref, fb.scalars, fb.samples, fb.status, *fused, payload
+        )
+        if n_events:
+            self._post_fused_events(tick, n_events)
+        if code != PACK_OK:
+            self._current_kernel.pack(self.law.outputs.current_A, payload)  # raises the codec's error for it
+        return self._current_frame(payload)
 
-    def _send_commands(self, tick: int, out: LawOutputs) -> None:
-        self._send(kernel_message(self._current_kernel, out.current_A))
-        self.monitor.note_command(tick, out.current_A)
+    def _current_frame(self, payload: bytearray) -> can.Message:
+        spec = self._current_kernel.spec
+        msg = can.Message(arbitration_id=spec.frame_id, is_extended_id=spec.is_extended_id, data=payload)
+        if spec.is_fd:  # the DBC's frame format: CAN FD with bit-rate switching
+            msg.is_fd = msg.bitrate_switch = True
+        return msg
+
+    def _fuse(self) -> tuple[Any, ...] | None:
+        """The arrays of :func:`controller_step` when the tick's parts are the compiled ones it fuses
+        (else None: the composed tick)."""
+        law, monitor, kernel = self.law, self.monitor, self._current_kernel
+        if not (
+            type(law) is ControlLaw
+            and "step" not in vars(law)
+            and type(monitor) is ChannelHealthMonitor
+            and type(kernel) is FrameKernel
+            and self.inputs is law.inputs
+        ):
+            return None
+        self._payload_length = kernel.spec.length
+        self._post_fused_events = monitor.post_events
+        return (
+            *monitor.kernel_state(),
+            self._law_samples,
+            # ControlLaw.step's own arrays (its fast path calls law_step with them and nothing else).
+            law._switches,
+            law._state,
+            law._design,
+            law._tick_rows,
+            law._out_rows,
+            kernel.int_layout,
+            kernel.float_layout,
+            kernel.state,
+        )
+
+    def _send_commands(self, tick: int, current: can.Message | None) -> list[bool]:
+        """The tick's commands (``current``: the current command's frame, if packed already); returns the
+        healthy mask they were made for, as a list."""
+        if current is None:
+            current = kernel_message(self._current_kernel, self.law.outputs.current_A)
+        self._send(current)
+        self._sent_tick = tick  # noted by the monitor at the next tick (update_for_law)
         # Three channels: Python lists, not np.where + np.array_equal (2.3 us a tick, measured).
-        desired = [MODE_ACTIVE if ok else MODE_DAMPING for ok in self.monitor.healthy.tolist()]
-        changed = desired != self._modes.tolist()
-        if changed:
-            self._modes[:] = desired
-        due = self.tx.due(tick)
-        if changed or "CmdMode" in due:
+        healthy: list[bool] = self.inputs.healthy.tolist()
+        flags = self._due_flags
+        mode_due, heartbeat_due = flags[tick % len(flags)] if flags else self.tx.due_flags_of(tick, _SCHEDULED)
+        if healthy != self._modes_for:  # the modes follow the mask: a new mask, new modes
+            self._modes_for = healthy
+            self._modes[:] = [MODE_ACTIVE if ok else MODE_DAMPING for ok in healthy]
+            mode_due = True
+        if mode_due:
             self._send(self.tx.message("CmdMode", mode_values(self._modes)))
-        if "HeartbeatCtrl" in due:
-            state = NODE_RUN if self.monitor.healthy.all() else NODE_DEGRADED
+        if heartbeat_due:
+            state = NODE_RUN if all(healthy) else NODE_DEGRADED
             self._send(self.tx.message("HeartbeatCtrl", heartbeat_values("Ctrl", state, 0, self.codec)))
+        return healthy
 
     def _post_events(self, tick: int, t_s: float) -> None:
         events = self.monitor.events
@@ -319,7 +458,7 @@ class ControllerNode(RigNode[ControllerConfig, ControllerSummary]):
             return math.nan
         self._tick_pack(
             self.inputs.theta_ref_rad,
-            self.feedback.rudder_angle_rad,
+            self.inputs.rudder_angle_rad,  # the feedback's, this tick
             lateness_s,
             compute_s,
             io_s,
@@ -356,8 +495,10 @@ class ControllerNode(RigNode[ControllerConfig, ControllerSummary]):
         return phased_deadline(arrived, phase, self.config.control_period_s, now)
 
     def prepare(self) -> None:
-        """Tick 0 next: supervision starts, run length and the all-failed limit from the config."""
+        """Tick 0 next: supervision starts, run length and the all-failed limit from the config; the
+        tick fused when its parts are the compiled ones."""
         self.monitor.start(0)
+        self._fused = self._fuse()
         self._total = self._ticks_total()
         self._skipped_past_end = 0
         # Lockstep plays a scenario to its end, as `hil sim` does (their results are compared); only a
@@ -406,36 +547,42 @@ class ControllerNode(RigNode[ControllerConfig, ControllerSummary]):
         and takes the period over (``SimStep(k)``) once the commands are sent. Returns False when
         the run should end.
         """
-        cfg, s, perf = self.config, self.summary, time.perf_counter
+        perf = time.perf_counter
         tick = tt.tick
-        if self.reached_duration(tick):
+        total = self._total
+        if total is not None and tick >= total:
             return self._run_length_reached(tt)
-        t_s = tick * cfg.control_period_s
+        t_s = tick * self.config.control_period_s
         t0 = perf()
         if self._reads_frames:
             self.feedback.clear()
-            self._drain()
+            # What a flood leaves over waits for the next tick; the health monitor sees any loss.
+            budget = self.config.max_rx_per_tick
+            if self.rx.drain_feedback(self.io.poll, self.feedback, budget) == budget:
+                self.summary.rx_budget_exhausted += 1
         t1 = perf()
-        out = self._compute(tick, t_s)
+        current = self._compute(tick, t_s)
         t2 = perf()
-        self._send_commands(tick, out)
+        healthy = self._send_commands(tick, current)
         hand_over = self._hand_over
         if hand_over is not None:
             hand_over(tick)
         t3 = perf()
         io_s = (t1 - t0) + (t3 - t2) + tt.waited_s
-        self._post_events(tick, t_s)
+        if self._events_seen < len(self.monitor.events):
+            self._post_events(tick, t_s)
         push_start = self._push_telemetry(tick, t_s, tt.lateness_s, t2 - t1, io_s)
         t4 = perf()
-        timing = s.timing
-        if push_start == push_start:
-            timing.telemetry_push.add(t4 - push_start)
-        timing.telemetry.add(t4 - t3)
-        self._account(tt.lateness_s, io_s, t2 - t1)
-        s.ticks = timing.ticks
-        self._all_failed_for = self._all_failed_for + 1 if not self.monitor.healthy.any() else 0
-        if self._all_failed_limit is not None and self._all_failed_for >= self._all_failed_limit:
-            s.stop_reason = f"every channel failed for {cfg.stop_after_all_failed_s:g} s (actuators lost?)"
+        s = self.summary
+        s.timing.add_tick(tt.lateness_s, io_s, t2 - t1, t4 - t3, t4 - push_start)
+        s.ticks = s.timing.ticks
+        if True in healthy:
+            self._all_failed_for = 0
+            return True
+        self._all_failed_for += 1
+        limit = self._all_failed_limit
+        if limit is not None and self._all_failed_for >= limit:
+            s.stop_reason = f"every channel failed for {self.config.stop_after_all_failed_s:g} s (actuators lost?)"
             return False
         return True
 
@@ -458,3 +605,35 @@ class ControllerNode(RigNode[ControllerConfig, ControllerSummary]):
         s.load_checks_skipped = self.monitor.load_checks_skipped
         if isinstance(self.clock, LockstepLeader):
             s.lockstep_retries = self.clock.retries
+
+
+@jit.register_warm_up(__name__)
+def _warm_up() -> None:
+    """Compile (or load) :func:`controller_step` for the argument types a node passes, without running it on
+    arrays that are not a node's (it indexes them by the layouts of their owners)."""
+    import numba
+
+    f64, i64 = np.float64, np.int64
+    args = (
+        0,
+        0,
+        0.0,
+        np.zeros(6),
+        np.zeros((4, N_CHANNELS)),
+        np.zeros((3, N_CHANNELS), dtype=bool),
+        np.zeros(4, dtype=i64),
+        np.zeros(4, dtype=f64),
+        np.zeros((4, N_CHANNELS)),
+        np.zeros(4, dtype=bool),
+        np.zeros(4),
+        np.zeros(4),
+        np.zeros((2, 2)),
+        np.zeros((2, 2)),
+        np.zeros((1, 7), dtype=i64),
+        np.zeros((1, 6)),
+        np.zeros(8, dtype=i64),
+        bytearray(8),
+    )
+    dispatcher: Any = controller_step  # a numba dispatcher: compile() types without a call
+    typeof: Any = numba.typeof
+    dispatcher.compile(tuple(typeof(a) for a in args))
