@@ -137,15 +137,15 @@ def child(variant: str, ticks: int, warm: int) -> None:
     gc.freeze()
     gc.disable()  # as the loop runs: no collector pause counted in a tick
     emulator_tick, controller_tick = emulator.realtime_tick, controller.realtime_tick
+    # The emulator's deadlines on the bus's clock, so the commands the controller sent in the tick
+    # before arrive inside its period (on deadlines k * period they all looked late: none was applied).
     for k in range(warm):
-        tt = TickTiming(k, k * period, 0.0, 0)
-        emulator_tick(tt)
-        controller_tick(tt)
+        emulator_tick(TickTiming(k, time.perf_counter(), 0.0, 0))
+        controller_tick(TickTiming(k, k * period, 0.0, 0))
     _handshake()
     for k in range(warm, warm + ticks):
-        tt = TickTiming(k, k * period, 0.0, 0)
-        math.prod(_once(emulator_tick, tt))
-        math.fsum(_once(controller_tick, tt))
+        math.prod(_once(emulator_tick, TickTiming(k, time.perf_counter(), 0.0, 0)))
+        math.fsum(_once(controller_tick, TickTiming(k, k * period, 0.0, 0)))
     print(
         f"{variant}: controller ticks {controller.summary.ticks}, emulator frames "
         f"{sum(emulator.codec.counts.values())} received, controller frames {sum(controller.codec.counts.values())}"
