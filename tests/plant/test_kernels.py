@@ -74,7 +74,10 @@ times = st.floats(0.0, 0.04)
 faults = st.one_of(
     st.builds(ValveJam, channels, start_s=times, end_s=st.none() | st.floats(0.045, 0.08)),
     st.builds(ValveNullBias, channels, st.floats(-0.05, 0.05), start_s=times),
-    st.builds(SupplyPressureLoss, channels, st.floats(0.0, 1.5e7), st.floats(0.0, 0.02), start_s=times),
+    # At least 1 MPa left: with none, the orifice head sits at zero, where its square root magnifies the
+    # last bit in which kernel and reference (two summation orders) differ, step after step (3.5e-10
+    # of scale after 47 steps). That case is test_total_supply_loss_agrees_step_by_step's.
+    st.builds(SupplyPressureLoss, channels, st.floats(1e6, 1.5e7), st.floats(0.0, 0.02), start_s=times),
     st.builds(ConstantLoad, st.floats(-6e3, 6e3), start_s=times),
     st.builds(SineLoad, st.floats(0.0, 3e3), st.floats(1.0, 80.0), start_s=times),
 )
@@ -115,6 +118,26 @@ def run_side_by_side(s: Scenario) -> None:
 @given(scenarios())
 def test_plant_kernel_follows_the_reference(s: Scenario) -> None:
     run_side_by_side(s)
+
+
+def test_total_supply_loss_agrees_step_by_step() -> None:
+    """Supply lost to 0 Pa under a null bias: each step from the same state agrees to TOLERANCE.
+
+    Run on, the two plants drift apart (the orifice head stays at zero, where its square root magnifies
+    rounding); from one state per step, what is compared is the arithmetic of a step.
+    """
+    params = RigParameters.paper()
+    faults = FaultSet.of(ValveNullBias(0, 0.03125, start_s=0.0), SupplyPressureLoss(0, 0.0, 0.0, start_s=0.0))
+    fast, ref = Plant(params, faults=faults), ReferencePlant(params, faults=faults)
+    currents = np.random.default_rng(7).normal(0.0, 0.02, (60, N_CHANNELS))
+    for k, current in enumerate(currents):
+        start = fast.state_vector()
+        ref.set_state_vector(start)
+        fast.set_state_vector(start)
+        fast.step(current, 1e-3)
+        ref.step(current, 1e-3)
+        assert_close(fast.state_vector(), ref.state_vector(), k)
+    assert ref.state.supply_pressure_Pa[0] == 0.0
 
 
 def test_saturated_orifice_follows_the_reference() -> None:
