@@ -13,7 +13,10 @@ frames, a bus with filters) goes through python-can unchanged: :func:`frame_io` 
 
 The frames on the wire are byte for byte those python-can would send
 (:func:`pack_classic_frame` equals its ``build_can_frame``, tested), and received
-Messages carry the same fields and kernel timestamp.
+Messages carry the same fields and kernel timestamp. They are filled slot by slot
+(in :meth:`RawSocketcanIO.poll`) instead of through ``can.Message.__init__``, whose argument
+handling was most of a read: 3.3 against 0.9 us on the host, and the guest runs it some
+40x slower, for each of the five feedback frames of a controller's tick.
 """
 
 from __future__ import annotations
@@ -34,6 +37,10 @@ _SO_TIMESTAMPNS = 35  # <asm-generic/socket.h>; python-can asks for it on every 
 _FRAME = struct.Struct("=IBBxB8s")  # struct can_frame: can_id, len, __pad, __res0, len8_dlc, data[8]
 _TIMESPEC = struct.Struct("@ll")
 _ANCILLARY_SIZE = socket.CMSG_SPACE(_TIMESPEC.size) if hasattr(socket, "CMSG_SPACE") else 32
+
+
+_Message = can.Message
+_new_message = can.Message.__new__  # a Message with no slot set: poll sets every one, as __init__ would
 
 
 class FrameIO(Protocol):
@@ -100,21 +107,20 @@ class RawSocketcanIO:
         if timestamp is None:  # no kernel stamp (not asked for on this socket): the receive time
             timestamp = time.time()
         extended = bool(can_id & CAN_EFF_FLAG)
-        dlc = len8_dlc if not fd and length == 8 and 8 < len8_dlc <= 15 else length
-        return can.Message(
-            timestamp=timestamp,
-            channel=self._channel,
-            arbitration_id=can_id & (0x1FFFFFFF if extended else 0x7FF),
-            is_extended_id=extended,
-            is_remote_frame=bool(can_id & CAN_RTR_FLAG),
-            is_error_frame=bool(can_id & CAN_ERR_FLAG),
-            is_fd=fd,
-            is_rx=not flags & socket.MSG_DONTROUTE,
-            bitrate_switch=bool(fd and frame[5] & 0x01),
-            error_state_indicator=bool(fd and frame[5] & 0x02),
-            dlc=dlc,
-            data=frame[8 : 8 + length],
-        )
+        msg = _new_message(_Message)
+        msg.timestamp = timestamp
+        msg.channel = self._channel
+        msg.arbitration_id = can_id & (0x1FFFFFFF if extended else 0x7FF)
+        msg.is_extended_id = extended
+        msg.is_remote_frame = bool(can_id & CAN_RTR_FLAG)
+        msg.is_error_frame = bool(can_id & CAN_ERR_FLAG)
+        msg.is_fd = fd
+        msg.is_rx = not flags & socket.MSG_DONTROUTE
+        msg.bitrate_switch = bool(fd and frame[5] & 0x01)
+        msg.error_state_indicator = bool(fd and frame[5] & 0x02)
+        msg.dlc = len8_dlc if not fd and length == 8 and 8 < len8_dlc <= 15 else length
+        msg.data = bytearray(frame[8 : 8 + length])  # what Message.__init__ makes of bytes
+        return msg
 
 
 def frame_io(bus: can.BusABC) -> FrameIO:

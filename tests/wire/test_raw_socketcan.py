@@ -66,6 +66,28 @@ def test_frames_come_back_as_python_can_would_read_them(pair: Any) -> None:
     assert rx.poll() is None
 
 
+def test_received_messages_have_every_field_python_can_would_give_them(pair: Any) -> None:
+    """The Messages are filled slot by slot, not through ``Message.__init__``: every slot is set, to the value
+    and type ``__init__`` gives it (data a bytearray: a compiled unpacker typed on bytes would recompile)."""
+    tx, rx, _ = pair
+    for msg in MESSAGES:
+        tx.send(msg)
+        got = rx.poll()
+        assert got is not None
+        expected = can.Message(
+            timestamp=got.timestamp,
+            channel="vcanX",
+            arbitration_id=msg.arbitration_id,
+            is_extended_id=msg.is_extended_id,
+            is_rx=True,
+            dlc=msg.dlc,
+            data=bytes(msg.data),
+        )
+        for slot in (name for name in can.Message.__slots__ if name != "__weakref__"):
+            value, want = getattr(got, slot), getattr(expected, slot)
+            assert (type(value), value) == (type(want), want), slot
+
+
 def test_a_full_queue_is_a_can_error_not_a_block(pair: Any) -> None:
     tx, _, _ = pair
     with pytest.raises(can.CanOperationError, match="Failed to transmit"):
