@@ -443,6 +443,21 @@ def rows_block(*rows: NDArray[Any]) -> NDArray[Any]:
     return np.array(rows, dtype=first.dtype)
 
 
+class _Scalar:
+    """A float attribute of :class:`Feedback` kept in its ``scalars`` array at ``index`` (the compiled
+    receive writes the array; Python reads and writes the named attribute)."""
+
+    def __init__(self, index: int, doc: str) -> None:
+        self.index = index
+        self.__doc__ = doc
+
+    def __get__(self, feedback: Feedback, owner: type | None = None) -> float:
+        return float(feedback.scalars[self.index])
+
+    def __set__(self, feedback: Feedback, value: float) -> None:
+        feedback.scalars[self.index] = value
+
+
 @dataclass
 class Feedback:
     """What the controller received during one tick (SI; NaN = not received this tick)."""
@@ -480,59 +495,12 @@ class Feedback:
         self.fail_safe, self.supply_low, self.command_timeout = self.status
         self.scalars = np.full(N_FB_SCALARS, np.nan)
 
-    @property
-    def rudder_angle_rad(self) -> float:
-        """Rudder angle [rad] (NaN: not received this tick)."""
-        return float(self.scalars[FB_ANGLE])
-
-    @rudder_angle_rad.setter
-    def rudder_angle_rad(self, value: float) -> None:
-        self.scalars[FB_ANGLE] = value
-
-    @property
-    def rudder_rate_rad_s(self) -> float:
-        """Rudder rate [rad/s] (NaN: not received this tick)."""
-        return float(self.scalars[FB_RATE])
-
-    @rudder_rate_rad_s.setter
-    def rudder_rate_rad_s(self, value: float) -> None:
-        self.scalars[FB_RATE] = value
-
-    @property
-    def force_time_s(self) -> float:
-        """Receive time of this tick's FbForce frame [s] (bus clock; NaN: none)."""
-        return float(self.scalars[FB_FORCE_TIME])
-
-    @force_time_s.setter
-    def force_time_s(self, value: float) -> None:
-        self.scalars[FB_FORCE_TIME] = value
-
-    @property
-    def position_time_s(self) -> float:
-        """Receive time of this tick's FbPosition frame [s]."""
-        return float(self.scalars[FB_POSITION_TIME])
-
-    @position_time_s.setter
-    def position_time_s(self, value: float) -> None:
-        self.scalars[FB_POSITION_TIME] = value
-
-    @property
-    def rudder_time_s(self) -> float:
-        """Receive time of this tick's FbRudder frame [s]."""
-        return float(self.scalars[FB_RUDDER_TIME])
-
-    @rudder_time_s.setter
-    def rudder_time_s(self, value: float) -> None:
-        self.scalars[FB_RUDDER_TIME] = value
-
-    @property
-    def pressure_time_s(self) -> float:
-        """Receive time of this tick's FbPressure frame [s]."""
-        return float(self.scalars[FB_PRESSURE_TIME])
-
-    @pressure_time_s.setter
-    def pressure_time_s(self, value: float) -> None:
-        self.scalars[FB_PRESSURE_TIME] = value
+    rudder_angle_rad = _Scalar(FB_ANGLE, "Rudder angle [rad] (NaN: not received this tick).")
+    rudder_rate_rad_s = _Scalar(FB_RATE, "Rudder rate [rad/s] (NaN: not received this tick).")
+    force_time_s = _Scalar(FB_FORCE_TIME, "Receive time of this tick's FbForce frame [s] (bus clock; NaN: none).")
+    position_time_s = _Scalar(FB_POSITION_TIME, "Receive time of this tick's FbPosition frame [s].")
+    rudder_time_s = _Scalar(FB_RUDDER_TIME, "Receive time of this tick's FbRudder frame [s].")
+    pressure_time_s = _Scalar(FB_PRESSURE_TIME, "Receive time of this tick's FbPressure frame [s].")
 
     def _split(self, values: FloatArray) -> tuple[FloatArray, ...]:
         if len(self._parts) >= 64:  # buffers of many receive paths (tests): start again
