@@ -402,6 +402,19 @@ def rest_state(params: RigParameters, theta0_rad: float = 0.0, load_torque_Nm: f
 # The plant -------------------------------------------------------------------------------
 
 
+def _segment_arrays(currents_A: object, switch_substeps: object) -> bool:
+    """Whether the segments of :meth:`Plant.step_switching` are the arrays its kernel takes: currents
+    float64 (m, 3), switch substeps int64 (the lengths are the caller's to check)."""
+    return (
+        type(currents_A) is np.ndarray
+        and type(switch_substeps) is np.ndarray
+        and currents_A.dtype == np.float64
+        and switch_substeps.dtype == np.int64
+        and currents_A.ndim == 2
+        and currents_A.shape[1] == N_CHANNELS
+    )
+
+
 class Plant:
     """One rig: three nonlinear EHAs on one rudder, with faults.
 
@@ -683,15 +696,7 @@ class Plant:
             On a bad shape, a non-finite current or switch substeps out of order or range.
         """
         m = len(switch_substeps) if n_segments is None else n_segments
-        if not (
-            type(currents_A) is np.ndarray
-            and type(switch_substeps) is np.ndarray
-            and currents_A.dtype == np.float64
-            and switch_substeps.dtype == np.int64
-            and currents_A.ndim == 2
-            and currents_A.shape[1] == N_CHANNELS
-            and 1 <= m <= min(len(currents_A), len(switch_substeps))
-        ):
+        if not (_segment_arrays(currents_A, switch_substeps) and 1 <= m <= min(len(currents_A), len(switch_substeps))):
             raise ModelError(
                 "step_switching needs currents_A float64 (m, 3) and switch_substeps int64 (m,) with m >= 1, got "
                 f"{getattr(currents_A, 'shape', None)}, {getattr(switch_substeps, 'dtype', None)} "
@@ -719,12 +724,7 @@ class Plant:
             On arrays of the wrong type or shape, or a duration not a whole number of substeps.
         """
         if not (
-            type(currents_A) is np.ndarray
-            and type(switch_substeps) is np.ndarray
-            and currents_A.dtype == np.float64
-            and switch_substeps.dtype == np.int64
-            and currents_A.ndim == 2
-            and currents_A.shape[1] == N_CHANNELS
+            _segment_arrays(currents_A, switch_substeps)
             and switch_substeps.ndim == 1
             and 1 <= len(switch_substeps) <= len(currents_A)
         ):
