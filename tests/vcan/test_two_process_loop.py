@@ -68,8 +68,15 @@ VM_REALTIME_EMULATOR = (
     # thread would format every frame in Python beside the tick, on the VM's two emulated CPUs.
     "--log",
     "none",
+    # Normal scheduling in the guest, as the tier ran before --fifo auto: its two CPUs are threads of the
+    # host's emulator, and with both nodes under SCHED_FIFO a busy host's CI failed the kill test (the
+    # emulator missed its commands, went to fail-safe, every channel failed and the controller ended).
+    "--fifo",
+    "off",
 )
 VM_REALTIME_CONTROLLER = (
+    "--fifo",
+    "off",
     "--period",
     "0.02",
     "--law",
