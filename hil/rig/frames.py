@@ -259,6 +259,14 @@ class RxPath:
         self._counts[RX_STATUSES[code]] += 1
         return frame
 
+    def _flush_counts(self) -> None:
+        """Add a drain's pending counts (by status code) to the codec's counts, once at its end."""
+        counts, pending = self._counts, self._pending
+        for code, n in enumerate(pending):
+            if n:
+                counts[RX_STATUSES[code]] += n
+                pending[code] = 0
+
     def drain(
         self, poll: Callable[[], can.Message | None], accept: Callable[[RxFrame, float], bool], budget: int
     ) -> int:
@@ -283,11 +291,7 @@ class RxPath:
                 if code <= SKIPPED:
                     accept(entry[5], msg.timestamp)
         finally:
-            counts = self._counts
-            for code, n in enumerate(pending):
-                if n:
-                    counts[RX_STATUSES[code]] += n
-                    pending[code] = 0
+            self._flush_counts()
         return read
 
     def drain_feedback(self, poll: Callable[[], can.Message | None], fb: Feedback, budget: int) -> int:
@@ -318,11 +322,7 @@ class RxPath:
                 if frame is not None:
                     accept(frame, msg.timestamp)
         finally:
-            counts = self._counts
-            for code, n in enumerate(pending):
-                if n:
-                    counts[RX_STATUSES[code]] += n
-                    pending[code] = 0
+            self._flush_counts()
         return read
 
     def drain_each(
