@@ -55,6 +55,8 @@ SEED = 20261217
 FAILED_AFTER = int(VM_REALTIME_CONTROLLER[VM_REALTIME_CONTROLLER.index("--failed-after") + 1])
 CONTROLLER = (*VM_REALTIME_CONTROLLER, "--duration", "3600")
 MODE_DAMPING = 1.0
+RESTART_SILENCE_S = 1.0
+"""Silence of one message longer than this [s] before a counter of 0 is a restart (a node takes seconds to start)."""
 
 
 def wait_for(tail: TruthTail, condition: object, what: str, *procs: Proc) -> None:
@@ -134,21 +136,26 @@ def last_frame_time(log_path: Path, frame_id: int, before_s: float = float("inf"
 
 
 def counter_restarts(log_path: Path, name: str) -> int:
-    """How often ``name``'s alive counter did not step by one in the candump log (a sender begun again)."""
+    """How often a sender of ``name`` began again in the candump log.
+
+    A sender begun again falls silent (it was killed, or it ended, and a new process had to start)
+    and then sends its alive counter from 0, the first value a fresh codec sends. Both are asked
+    for: a counter that merely fails to step by one would miss the restart whenever the killed
+    sender's last counter was 14 (0 follows 14 on a wrap too: one run in 15).
+    """
     import can
 
     from hil.wire.codec import FrameCodec
 
-    codec = FrameCodec()
-    spec = codec.spec(name)
-    previous, restarts = None, 0
+    spec = FrameCodec().spec(name)
+    previous_s, restarts = None, 0
     with can.LogReader(str(log_path)) as reader:
         for msg in reader:
             if msg.arbitration_id == spec.frame_id and len(msg.data) == spec.length:
                 counter = msg.data[1] & 0x0F
-                if previous is not None and counter != (previous + 1) % 15:
+                if previous_s is not None and msg.timestamp - previous_s > RESTART_SILENCE_S and counter == 0:
                     restarts += 1
-                previous = counter
+                previous_s = msg.timestamp
     return restarts
 
 
