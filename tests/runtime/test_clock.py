@@ -81,8 +81,11 @@ def test_the_controller_ticks_its_phase_after_the_actuators_feedback(rigs: Any) 
     t0 = clock.fixed_rate._t0
     phase, period = rig.controller.config.feedback_phase_s, rig.controller.config.control_period_s
     assert phase is not None and t0 > after_s
-    sent_s = t0 - phase - round((t0 - phase - after_s) / period) * period  # the send time it phased on
-    assert before_s - 1e-5 <= sent_s <= after_s + 1e-5, (before_s, sent_s, after_s)
+    # The force frame's receive time (bus clock, wall) on perf_counter, as the node converts it.
+    arrived_s = rig.controller.feedback.force_time_s - (time.time() - time.perf_counter())
+    assert before_s - 1e-4 <= arrived_s <= after_s + 1e-4, (before_s, arrived_s, after_s)
+    periods = (t0 - phase - arrived_s) / period  # tick 0 sits on the actuators' grid, a whole number of periods on
+    assert periods > -1e-3 and abs(periods - round(periods)) < 0.1, periods
 
 
 def test_merged_histograms_hold_both_sets_of_samples() -> None:
