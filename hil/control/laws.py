@@ -301,6 +301,17 @@ class ControlLaw:
         out.force_eq_A = out_rows[5]
 
     @property
+    def kernel_buffers(self) -> tuple[BoolArray, FloatArray, FloatArray, FloatArray, FloatArray]:
+        """The law's own arrays that :func:`~hil.control.kernels.law_step` takes after its samples, in its
+        order: ``(switches, state, design, tick_rows, out_rows)``.
+
+        For a caller that runs the law's tick inside a compiled call of its own (the controller node's
+        fused tick). The arrays are the law's state, not copies; the rows are replaced by
+        :meth:`bind_output_buffers`, so ask again after binding.
+        """
+        return (self._switches, self._state, self._design, self._tick_rows, self._out_rows)
+
+    @property
     def tick_rows(self) -> FloatArray:
         """This tick's rows ``[x_hat (3); x_M; e (3); Delta e (3); E (3)]``, shape (13, 6) (a view)."""
         return self._tick_rows
@@ -438,28 +449,13 @@ class ControlLaw:
             and inp.healthy is views[4]
         ):
             out.n_active = law_step(
-                float(inp.theta_ref_rad),
-                float(inp.rudder_rate_rad_s),
-                self._samples,
-                self._switches,
-                self._state,
-                self._design,
-                self._tick_rows,
-                self._out_rows,
+                float(inp.theta_ref_rad), float(inp.rudder_rate_rad_s), self._samples, *self.kernel_buffers
             )
         else:
             arrays = (inp.force_N, inp.position_m, inp.pressure_Pa, inp.spool_m, inp.healthy)
             self._reseat_inputs(inp)
             out.n_active = law_step_from(
-                float(inp.theta_ref_rad),
-                float(inp.rudder_rate_rad_s),
-                *arrays,
-                self._samples,
-                self._switches,
-                self._state,
-                self._design,
-                self._tick_rows,
-                self._out_rows,
+                float(inp.theta_ref_rad), float(inp.rudder_rate_rad_s), *arrays, self._samples, *self.kernel_buffers
             )
         return out
 

@@ -376,12 +376,7 @@ class ControllerNode(RigNode[ControllerConfig, ControllerSummary]):
         return (
             *monitor.kernel_state(),
             self._law_samples,
-            # ControlLaw.step's own arrays (its fast path calls law_step with them and nothing else).
-            law._switches,
-            law._state,
-            law._design,
-            law._tick_rows,
-            law._out_rows,
+            *law.kernel_buffers,  # what ControlLaw.step's fast path hands law_step after the samples
             kernel.int_layout,
             kernel.float_layout,
             kernel.state,
