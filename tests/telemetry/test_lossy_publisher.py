@@ -147,7 +147,9 @@ def test_hil_run_ends_on_time_with_one_publisher_never_ready_and_one_killed(tmp_
     env = dict(os.environ)
     pid_file = stall_first_worker(tmp_path, env)
     run_dir = tmp_path / "run"
-    duration_s = 5.0
+    # Long enough that the kill falls mid-run: on a busy CI host the live worker took some 5 s to write its
+    # first rows, and in a 5 s run it was killed after it had sent every row (nothing left to lose).
+    duration_s = 12.0
     proc = subprocess.Popen(
         [*HIL_RUN, "--duration", str(duration_s), "--run-dir", str(run_dir)],
         stdout=subprocess.PIPE,
