@@ -34,11 +34,9 @@ from dataclasses import dataclass, field, fields
 from typing import Any, ClassVar, Union, get_args
 
 import numpy as np
-import numpy.typing as npt
 
+from hil.arrays import FloatArray
 from hil.params import N_CHANNELS
-
-FloatArray = npt.NDArray[np.float64]
 
 #: Sensor quantities a sensor fault may target.  The first four have one
 #: sensor per channel; the rudder sensors are single (``channel`` must be ``None``).

@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-FloatArray = NDArray[np.float64]
+from hil.arrays import FloatArray
 
 SETTLING_BAND = 0.01
 """Settling band, fraction of the reference change."""

@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from hil.arrays import BoolArray, FloatArray
 from hil.control.design import ControllerDesign
 from hil.control.laws import ControlLaw, LawOutputs
 from hil.control.registry import design_law, make_law, settings_for_law
@@ -46,9 +47,6 @@ from hil.scenario import DEFAULT_LAW, Scenario, load_scenario
 from plant_emulator.model import ChannelMode, Plant, PlantState
 from plant_emulator.node import EmulatorConfig
 from plant_emulator.sensors import Measurement, SensorModel
-
-FloatArray = NDArray[np.float64]
-BoolArray = NDArray[np.bool_]
 
 MeasureFn = Callable[[PlantState, float], Measurement]
 """``measure(state, t_s) -> Measurement``: a sensor model."""

@@ -17,8 +17,8 @@ from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
-import numpy.typing as npt
 
+from hil.arrays import FloatArray, IntArray
 from hil.params import DEFAULT_COMMAND_LATENCY_S, N_CHANNELS, RigParameters
 
 from .faults import FaultSet
@@ -37,7 +37,6 @@ from .model import (
     THETA_DOT,
     VELOCITY,
     ChannelMode,
-    FloatArray,
     ModelError,
     PlantState,
     RigConfig,
@@ -46,9 +45,6 @@ from .model import (
     pingpong_matrices,
     rest_state,
 )
-
-IntArray = npt.NDArray[np.int64]
-BoolArray = npt.NDArray[np.bool_]
 
 
 class BatchPlant:

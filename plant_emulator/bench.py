@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 from scipy.integrate import solve_ivp
 
+from hil.arrays import FloatArray
 from hil.params import N_CHANNELS, RigParameters
 
 from .batch import PARALLEL_MIN_RIGS, BatchPlant
@@ -40,7 +41,6 @@ from .model import (
     STATE_SCALES,
     THETA,
     ChannelMode,
-    FloatArray,
     Plant,
     channel_config,
     derivatives,

@@ -30,10 +30,8 @@ import math
 import numpy as np
 import numpy.typing as npt
 
+from hil.arrays import FloatArray, IntArray
 from hil.jit import kernel, register_warm_up
-
-FloatArray = npt.NDArray[np.float64]
-IntArray = npt.NDArray[np.int64]
 
 #: Smallest group of rigs sharing one matrix that the batch kernel steps with one matrix product
 #: per substep; smaller groups go rig by rig. Measured per rig-substep (CPU time): rig by rig 83 ns,
@@ -134,12 +132,9 @@ def plant_step(
 
     Parameters
     ----------
-    buf : ndarray, shape (42,)
-        The ping-pong buffer (modified in place).
-    cur : int
-        Row holding the current state (0 or 1).
-    n : int
-        Substeps.
+    buf, cur, n
+        As for :func:`rig_substeps`: the ping-pong buffer (modified in place), the row of the
+        current state, the number of substeps.
     mats_t : ndarray, shape (2, 24, 14)
         Transposes of the two ping-pong substep matrices.
     io : ndarray, shape (IO_SIZE,)

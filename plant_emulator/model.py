@@ -33,8 +33,9 @@ from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
-import numpy.typing as npt
 from scipy.linalg import expm
+
+from hil.arrays import FloatArray, IntArray
 
 # The state layout lives in hil.params (telemetry derives series from it too); re-exported here.
 from hil.params import N_CHANNELS, RigParameters
@@ -62,9 +63,6 @@ from .kernels import (
     plant_step,
     plant_step_switching,
 )
-
-FloatArray = npt.NDArray[np.float64]
-IntArray = npt.NDArray[np.int64]
 
 #: Coarsest substep accepted [s]: small-signal errors stay near 1e-3 there (docs/model.md); a saturated
 #: orifice is wrong long before (use 100 us for that).

@@ -40,6 +40,7 @@ from typing import TYPE_CHECKING
 import can
 import numpy as np
 
+from hil.arrays import FloatArray
 from hil.params import N_CHANNELS
 from hil.rig.clock import LatencyHistogram, TickTiming
 from hil.rig.frames import (
@@ -51,7 +52,6 @@ from hil.rig.frames import (
     NODE_DEGRADED,
     NODE_RUN,
     Commands,
-    FloatArray,
     heartbeat_values,
     kernel_message,
 )

@@ -16,6 +16,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from hil.arrays import FloatArray, IntArray
 from hil.params import N_CHANNELS, RigParameters
 
 from .batch import BatchPlant
@@ -51,7 +52,6 @@ from .kernels import (
     STUCK_NOW,
     WORK_CTX,
     WORK_OUT,
-    IntArray,
 )
 from .model import (
     N_STATES,
@@ -65,7 +65,6 @@ from .model import (
     SPOOL,
     THETA,
     THETA_DOT,
-    FloatArray,
     ModelError,
     Plant,
     RigConfig,

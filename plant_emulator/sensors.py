@@ -16,8 +16,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-import numpy.typing as npt
 
+from hil.arrays import FloatArray
 from hil.faults import SensorConfig as SensorConfig  # the scenario's sensor settings, re-exported
 from hil.faults import SensorConfigError as SensorConfigError
 from hil.faults import SensorSpec as SensorSpec
@@ -38,8 +38,6 @@ from .kernels import (
     sensor_readings,
 )
 from .model import PlantState
-
-FloatArray = npt.NDArray[np.float64]
 
 # Index of each sensor in the flat 14-vector [force(3), position(3), pressure(3), spool(3), angle, rate].
 _OFFSET = {"force": 0, "position": 3, "pressure": 6, "spool": 9, "rudder_angle": 12, "rudder_rate": 13}

@@ -32,6 +32,7 @@ from numpy.typing import NDArray
 
 from hil.analysis.compare import _pyplot
 from hil.analysis.tables import markdown_table
+from hil.arrays import FloatArray
 from hil.control.design import ControllerDesign, DesignError
 from hil.control.registry import LAW_NAMES, design_law, make_law, settings_for_law
 from hil.metrics import compute_metrics
@@ -44,8 +45,6 @@ from hil.params import (
 )
 from hil.reference import Reference, Step
 from hil.sim import feedback_schedule
-
-FloatArray = NDArray[np.float64]
 
 CHANNEL_TOLERANCES: dict[str, float] = {
     "kqx": 0.05,

@@ -21,14 +21,12 @@ from collections.abc import Callable
 from typing import NamedTuple
 
 import numpy as np
-from numpy.typing import NDArray
 
+from hil.arrays import FloatArray
 from hil.control.design import ControllerDesign, CoupledCheck, DesignError
 from hil.control.laws import ControlLaw
 from hil.control.model import DelayedZoh, coupled_model, delayed_zoh
 from hil.params import N_CHANNELS, RigParameters
-
-FloatArray = NDArray[np.float64]
 
 LawFactory = Callable[[ControllerDesign], ControlLaw]
 """Builds the law to check (or to run) on a design."""

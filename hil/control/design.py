@@ -22,11 +22,11 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from hil.arrays import FloatArray
 from hil.control.model import IDX_THETA, N_STATES, ChannelModel, channel_matrices, channel_model, zoh
 from hil.control.settings import ControllerSettings
 from hil.params import N_CHANNELS, RigParameters
 
-FloatArray = NDArray[np.float64]
 ComplexArray = NDArray[np.complex128]
 
 

@@ -43,13 +43,10 @@ check (about 0.2 us here): the law's arrays are views into a few flat buffers.
 from __future__ import annotations
 
 import numpy as np
-from numpy.typing import NDArray
 
+from hil.arrays import BoolArray, FloatArray
 from hil.control.model import IDX_P, IDX_SPOOL, IDX_THETA, IDX_THETA_DOT, IDX_X, N_STATES
 from hil.jit import kernel, register_warm_up
-
-FloatArray = NDArray[np.float64]
-BoolArray = NDArray[np.bool_]
 
 CONST_LEVER, CONST_PREFILTER, CONST_H, CONST_PHI, CONST_KP, CONST_KI, CONST_LIMIT, CONST_PERIOD = range(8)
 N_CONSTS = 8

@@ -24,8 +24,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from hil.arrays import BoolArray, FloatArray
 from hil.control.design import ChannelDesign, ControllerDesign
-from hil.control.kernels import (  # the law's buffers are the kernel's arguments: its array types too
+from hil.control.kernels import (
     CONST_H,
     CONST_KI,
     CONST_KP,
@@ -49,8 +50,6 @@ from hil.control.kernels import (  # the law's buffers are the kernel's argument
     SW_STARTED,
     SW_SYNC,
     SW_WAS,
-    BoolArray,
-    FloatArray,
     design_views,
     law_step,
     law_step_from,

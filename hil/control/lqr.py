@@ -44,9 +44,10 @@ import math
 
 import numpy as np
 
+from hil.arrays import BoolArray, FloatArray
 from hil.control.design import ControllerDesign, DesignError
 from hil.control.laws import ControlLaw, LawInputs, LawOutputs
-from hil.control.lqr_kernel import (  # the law's buffers are the kernel's arguments: its array types too
+from hil.control.lqr_kernel import (
     C_K_VALVE,
     C_LEVER,
     C_LIMIT,
@@ -55,8 +56,6 @@ from hil.control.lqr_kernel import (  # the law's buffers are the kernel's argum
     C_STIFFNESS,
     C_WHOLE,
     N_CONSTS,
-    BoolArray,
-    FloatArray,
     lqr_tick,
 )
 from hil.control.model import (

@@ -14,12 +14,9 @@ stiffness (3) [N/m]]`` (:data:`N_CONSTS`); ``d`` and ``n_d`` as in
 from __future__ import annotations
 
 import numpy as np
-from numpy.typing import NDArray
 
+from hil.arrays import BoolArray, FloatArray
 from hil.jit import kernel, register_warm_up
-
-FloatArray = NDArray[np.float64]
-BoolArray = NDArray[np.bool_]
 
 C_LEVER, C_PREFILTER, C_K_VALVE, C_LIMIT, C_WHOLE, C_N_DELAY, C_STIFFNESS = 0, 1, 2, 3, 4, 5, 6
 N_CONSTS = 9

@@ -4,9 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.linalg
-from numpy.typing import NDArray
 
-FloatArray = NDArray[np.float64]
+from hil.arrays import FloatArray
 
 
 class LyapunovError(ValueError):

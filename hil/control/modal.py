@@ -12,9 +12,9 @@ import numpy as np
 import scipy.signal
 from numpy.typing import NDArray
 
+from hil.arrays import FloatArray
 from hil.control.model import ChannelModel
 
-FloatArray = NDArray[np.float64]
 ComplexArray = NDArray[np.complex128]
 
 

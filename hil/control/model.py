@@ -22,11 +22,9 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import NDArray
 
+from hil.arrays import FloatArray
 from hil.params import ChannelParameters, RigParameters, RudderParameters
-
-FloatArray = NDArray[np.float64]
 
 N_STATES = 6
 IDX_THETA, IDX_THETA_DOT, IDX_X, IDX_X_DOT, IDX_P, IDX_SPOOL = range(N_STATES)

@@ -22,10 +22,10 @@ import numpy as np
 import scipy.signal
 from numpy.typing import NDArray
 
+from hil.arrays import FloatArray
 from hil.control.modal import PBH_RCOND_MIN, PolePlacementError, pbh_rcond
 from hil.control.model import ChannelModel
 
-FloatArray = NDArray[np.float64]
 ComplexArray = NDArray[np.complex128]
 
 

@@ -26,9 +26,8 @@ Means are weighted by ``weights`` (``1/N_active`` on healthy channels, 0 elsewhe
 from __future__ import annotations
 
 import numpy as np
-from numpy.typing import NDArray
 
-FloatArray = NDArray[np.float64]
+from hil.arrays import FloatArray
 
 
 def switching_signal(sigma: FloatArray, boundary_layer: float, out: FloatArray) -> FloatArray:

@@ -17,6 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from hil import jit
+from hil.arrays import BoolArray, FloatArray
 from hil.params import N_CHANNELS
 from hil.wire.codec import FrameCodec, MessageEncoder, RxStatus
 from hil.wire.kernels import (
@@ -34,9 +35,6 @@ from hil.wire.kernels import (
     unpack_frame,
 )
 from hil.wire.schedule import Schedule, ScheduledMessage
-
-FloatArray = NDArray[np.float64]
-BoolArray = NDArray[np.bool_]
 
 CHANNELS = tuple(range(1, N_CHANNELS + 1))
 CURRENT_SIGNALS = tuple(f"ValveCurrent{n}" for n in CHANNELS)

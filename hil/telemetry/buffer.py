@@ -23,13 +23,10 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-import numpy.typing as npt
 
+from hil.arrays import FloatArray, IntArray
 from hil.telemetry.schema import TelemetrySchema
 from hil.telemetry.shm import ArraySpec, SharedArrays
-
-FloatArray = npt.NDArray[np.float64]
-IntArray = npt.NDArray[np.int64]
 
 # Header words (int64): the producer's word and the consumer's words sit on different cache lines.
 _WRITTEN = 0

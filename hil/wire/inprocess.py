@@ -15,12 +15,10 @@ import dataclasses
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
+from hil.arrays import FloatArray
 from hil.wire.codec import FrameCodec, SignalSpec
 from hil.wire.schedule import layout_carrier
-
-FloatArray = NDArray[np.float64]
 
 
 def _signals(codec: FrameCodec, fd: bool, prefix: str) -> tuple[SignalSpec, ...]:

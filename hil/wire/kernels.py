@@ -224,11 +224,9 @@ def unpack_frame(int_layout: Any, float_layout: Any, state: Any, data: Any, out:
 
     Parameters
     ----------
-    int_layout, float_layout : ndarray
-        The message's layout (see :class:`FrameKernel`), one row per value.
-    state : ndarray of int64
-        The message's constants and counters; the receive counter state is updated as
-        :class:`~hil.wire.e2e.CounterChecker` does, ``state[S_RX_COUNTER]`` and
+    int_layout, float_layout, state : ndarray
+        As for :func:`pack_frame`. Here the receive counter state in ``state`` is updated as
+        :class:`~hil.wire.e2e.CounterChecker` does, and ``state[S_RX_COUNTER]`` and
         ``state[S_RX_LOST]`` tell the frame's counter and the frames lost before it.
     data : uint8 buffer
         The payload as received (bytes, bytearray or ndarray).
