@@ -585,10 +585,14 @@ def packaged_campaigns() -> tuple[str, ...]:
 def load_campaign(path_or_name: str | Path) -> Campaign:
     """Load a campaign file, or a packaged campaign by name (``"smoke"``).
 
+    Every scenario the campaign names is loaded once here, so a campaign that would fail on its
+    first case fails before it starts.
+
     Raises
     ------
     CampaignError
-        File missing, not TOML, or any invalid key (names file, key and reason).
+        File missing, not TOML, any invalid key, or a named scenario that does not load (names the
+        file, the key and the reason; a scenario's own :class:`~hil.scenario.ScenarioError` is its cause).
     """
     text, source, base_dir = read_source(path_or_name, "campaigns", CampaignError)
     return parse_campaign(text, source=source, base_dir=base_dir)
