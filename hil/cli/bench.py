@@ -251,8 +251,7 @@ def run_loop(args: argparse.Namespace) -> int:
             merge_timing(rig_ctrl, controller.summary.timing)
             merge_timing(rig_emu, emulator.summary.timing)
             latency.merge(emulator.summary.command_latency)
-            gc.collect()  # the round's nodes, outside any timed loop (the collector is off inside)
-            gc.freeze()
+            collect_between_rounds()
             if args.bus_log is not None:  # the same round with the bus logged, right after: side by side
                 from hil.wire.buslog import BusLogger
 
@@ -260,8 +259,7 @@ def run_loop(args: argparse.Namespace) -> int:
                 logged, _ = rig_round(round_s, logger)
                 log_stats.append(logger.close())
                 merge_timing(logged_ctrl, logged.summary.timing)
-                gc.collect()
-                gc.freeze()
+                collect_between_rounds()
             if not args.no_floor:
                 merge_timing(floor, bare_loop(period, round_s))
     finally:
@@ -516,6 +514,19 @@ def law_step_cost(law: Any, calls: int = 2000, rounds: int = 5) -> dict[str, flo
             best[name] = min(best[name], (time.perf_counter() - t0) / calls * 1e6)
     law.reset()
     return {**best, "ratio": best["reference"] / best["kernel"]}
+
+
+def collect_between_rounds() -> None:
+    """Free the finished rounds' nodes, outside any timed loop (the collector is off inside a round).
+
+    Unfrozen first: ``gc.freeze`` moves every live object into a generation the collector never
+    looks at, so a round's nodes frozen while still referenced (the round just run) were never freed
+    once they became garbage: the RSS "growth after warm-up" this benchmark reported was those nodes,
+    about 1 MB a round (their timing histograms and buffers).
+    """
+    gc.unfreeze()
+    gc.collect()
+    gc.freeze()
 
 
 def _warm_handover_us(controller: Any, n: int = 5000) -> dict[str, float]:

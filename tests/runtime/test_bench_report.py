@@ -104,3 +104,31 @@ def test_bench_loop_reports_the_rig_the_floor_and_the_law_step_in_one_run(tmp_pa
     assert 0 < result["commands_applied"] <= result["emulator"]["ticks"]
     assert {"p50", "p99", "max"} <= set(result["command_latency_us"])
     assert 0 < result["command_latency_us"]["p50"] <= result["command_latency_us"]["max"]
+
+
+def test_a_finished_rounds_nodes_are_freed_between_rounds_though_they_were_frozen_alive() -> None:
+    """A round's nodes are still referenced when the collector is frozen after it; once the next round
+    replaces them they are garbage (in reference cycles) and must be freed, not kept for the whole run."""
+    import gc
+    import weakref
+
+    from hil.cli.bench import collect_between_rounds
+
+    class Node:
+        def __init__(self) -> None:
+            self.me = self  # a reference cycle, as the nodes' bound methods and views make
+            self.bins = [0] * 50_000
+
+    was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        node = Node()
+        alive = weakref.ref(node)
+        collect_between_rounds()  # after the round: node still referenced, so frozen
+        del node  # the next round's nodes replace it
+        collect_between_rounds()
+        assert alive() is None, "a finished round's nodes stay in memory"
+    finally:
+        gc.unfreeze()
+        if was_enabled:
+            gc.enable()
