@@ -68,6 +68,11 @@ class RxStatus(enum.Enum):
     DECODE_ERROR = "decode_error"
     """cantools could not unpack the payload: rejected."""
 
+    # Both nodes count every frame into dicts keyed by status; Enum's own __hash__ is Python code
+    # (hash of the name), a call per count. Members are singletons compared by identity, so the
+    # identity hash is consistent with equality, and it is a C slot.
+    __hash__ = object.__hash__
+
     @property
     def accepted(self) -> bool:
         """True when the frame's values may be used."""
