@@ -78,3 +78,23 @@ def test_a_reference_monitor_gets_the_composed_tick(rigs: Any) -> None:
     rig.controller.monitor = monitor
     rig.run_lockstep()
     assert rig.controller._fused is None and rig.controller.summary.ticks == 50
+
+
+@pytest.mark.parametrize("fd", [False, True], ids=["classic", "fd"])
+def test_the_command_frame_has_every_field_can_message_gives_it(rigs: Any, fd: bool) -> None:
+    """The fused tick's current-command frame is built slot by slot; every slot equals what
+    ``can.Message(arbitration_id=..., is_extended_id=..., data=...)`` with the DBC's frame format sets."""
+    import can
+
+    rig = rigs(duration_s=0.01)
+    rig.controller.use_fd(fd)
+    spec = rig.controller._current_kernel.spec
+    payload = bytearray(range(spec.length))
+    built = rig.controller._current_frame(payload)
+    expected = can.Message(arbitration_id=spec.frame_id, is_extended_id=spec.is_extended_id, data=payload)
+    expected.is_fd = expected.bitrate_switch = spec.is_fd
+    assert spec.is_fd == fd
+    for slot in can.Message.__slots__:
+        if slot != "__weakref__":
+            assert getattr(built, slot) == getattr(expected, slot), slot
+    assert built.data is payload and built.equals(expected, timestamp_delta=None)
