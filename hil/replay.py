@@ -198,6 +198,14 @@ def _is_reset_ack(frame: RxFrame) -> bool:
 
 
 # ---------------------------------------------------------------------------------------- to Rerun
+def _at_most(items: Sequence[Any], limit: int, line: Callable[[Any], str]) -> list[str]:
+    """The first ``limit`` of ``items`` as lines, and a last line that says how many more there were."""
+    lines = [line(item) for item in items[:limit]]
+    if len(items) > limit:
+        lines.append(f"    ... {len(items) - limit} more")
+    return lines
+
+
 @dataclass
 class ReplaySummary:
     """What :func:`replay_to_rerun` read and rebuilt."""
@@ -225,9 +233,7 @@ class ReplaySummary:
                 bad = {k: v for k, v in causes.items() if k not in ("ok", "skipped")}
                 lines.append(f"    {name:<{width}}  {sum(causes.values()):>8}  {bad or ''}".rstrip())
         lines.append(f"  health events (rebuilt from the frames): {len(self.health_events)}")
-        lines += [f"    {e.format()}" for e in self.health_events[:20]]
-        if len(self.health_events) > 20:
-            lines.append(f"    ... {len(self.health_events) - 20} more")
+        lines += _at_most(self.health_events, 20, lambda e: f"    {e.format()}")
         if self.recording:
             lines.append("  recording: " + ", ".join(str(p) for p in self.recording))
         if self.error is not None:
@@ -440,10 +446,11 @@ class CommandComparison:
         ]
         if self.unmatched:
             lines.append(f"  commands without a counterpart on the other side: {self.unmatched}")
-        for tick, diff in self.differing[:listed]:
-            lines.append(f"    tick {tick}: " + ", ".join(f"i{n + 1} {1e3 * d:+.3f} mA" for n, d in enumerate(diff)))
-        if len(self.differing) > listed:
-            lines.append(f"    ... {len(self.differing) - listed} more")
+        lines += _at_most(
+            self.differing,
+            listed,
+            lambda row: f"    tick {row[0]}: " + ", ".join(f"i{n + 1} {1e3 * d:+.3f} mA" for n, d in enumerate(row[1])),
+        )
         if self.commands_path is not None:
             lines.append(f"  commands it would have sent: {self.commands_path}")
         if self.log_error is not None:
