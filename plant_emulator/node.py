@@ -52,12 +52,13 @@ from hil.rig.frames import (
     NODE_RUN,
     Commands,
     FloatArray,
+    RxPath,
     heartbeat_values,
     kernel_message,
 )
 from hil.rig.node import LockstepFollower, NodeClock, NodeSummary, RealtimeClock, RigNode
 from hil.wire.codec import FrameCodec
-from hil.wire.kernels import FrameKernel
+from hil.wire.kernels import OK, PACK_OK, RX_STATUSES, SKIPPED, FrameKernel, pack_frame, unpack_frame
 from plant_emulator.kernels import (
     CTX_FAIL_SAFE,
     CTX_LEVER,
@@ -108,6 +109,14 @@ _FEEDBACK_AT = {
     "FbForcePositionFd": FB_FORCE_POSITION_FD,
 }
 """Where each feedback frame's values start in the sample's feedback block (``plant_emulator.kernels.FB_*``)."""
+
+_TxFrame = tuple[np.ndarray, np.ndarray, np.ndarray, FloatArray, int, int, bool, bool, FrameKernel]
+"""One feedback frame's compiled transmit, bound for the tick (:meth:`EmulatorNode._bind_tx_plan`): the kernel's
+int layout, float layout and state, the frame's values (a view of the sample), its length [bytes], identifier,
+extended and CAN FD flags, and the kernel (for the codec's error when a value is refused)."""
+
+_Message = can.Message
+_new_message = can.Message.__new__  # a Message with no slot set: _send_feedback sets every one
 
 
 @dataclass(frozen=True)
@@ -296,6 +305,10 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
             name: (self.tx.kernel(name), feedback[_FEEDBACK_AT[name] : _FEEDBACK_AT[name] + len(order)])
             for name, order in FEEDBACK_ORDER.items()
         }
+        # The frames of each tick of the schedule, bound from _feedback_tx at the first send after a layout
+        # change (_bind_tx_plan; a benchmark may swap _feedback_tx's kernels before the run).
+        self._tx_plan: tuple[tuple[tuple[_TxFrame, ...], bool], ...] | None = None
+        self._tx_plan_entries: object = None  # the schedule entries the plan is of
         self._fused = True  # the realtime tick's one-call step and sample (False: two calls, the plain order)
         self._row: np.ndarray | None = None
         self._state_view = self._work[WORK_SCRATCH : WORK_SCRATCH + N_STATES]  # the telemetry row's raw state
@@ -310,6 +323,7 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
         # segment per command, from the substep after its arrival (at most one per frame read).
         n_max = self.config.max_rx_per_tick + 1
         self._segments = np.zeros((n_max, N_CHANNELS))
+        self._segment0 = self._segments[0]  # a view, taken once
         self._switch_at = np.zeros(n_max, dtype=np.int64)
         self._n_segments = 1
         self._period_current = np.zeros(N_CHANNELS)  # the current a period ended with (truth, telemetry)
@@ -333,7 +347,59 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
         one is kept for the next call (a period must not see its successors' commands). With
         ``period_start_s`` (bus clock) each current command is also placed in the period being closed,
         at the substep after its receive time (:meth:`_arrive`).
+
+        On the node's own :class:`~hil.rig.frames.RxPath` each frame is classified by one compiled call
+        with the data :class:`~hil.rig.frames.RxPath` keeps per identifier (its ``_by_id``), as its own
+        ``drain`` does, and the accepted frames are counted once per call: the path's ``take`` goes
+        through two more call levels and counts each frame in the codec's enum-keyed dict (two
+        ``RxStatus.__hash__`` calls a frame). Another receive path (a subclass watching each frame, the
+        readable reference) gets every frame through its ``take``.
         """
+        if type(self.rx) is not RxPath:
+            self._drain_each(received_before_s, period_start_s)
+            return
+        accept, poll, by_id = self.commands.accept, self.io.poll, self.rx._by_id
+        place = period_start_s is not None
+        accepted = skipped = 0
+        try:
+            for _ in range(self.config.max_rx_per_tick):
+                msg = self._next_frame
+                if msg is None:
+                    msg = poll()
+                    if msg is None:
+                        return
+                received_s = msg.timestamp
+                if received_s >= received_before_s:
+                    self._next_frame = msg
+                    return
+                self._next_frame = None
+                entry = by_id.get(msg.arbitration_id)
+                if entry is None or entry[4] != msg.is_extended_id or msg.is_error_frame or msg.is_remote_frame:
+                    frame = self.rx.take(msg)  # a rejection (unknown identifier or type, no data), counted there
+                    if frame is not None:
+                        accept(frame, received_s)
+                    continue
+                code = unpack_frame(entry[0], entry[1], entry[2], msg.data, entry[3])
+                if code == OK:
+                    accepted += 1
+                elif code == SKIPPED:
+                    skipped += 1
+                else:
+                    self.codec.counts[RX_STATUSES[code]] += 1
+                    continue
+                frame = entry[5]
+                accept(frame, received_s)
+                if place and frame[0] in CURRENT_COMMANDS:
+                    self._arrive(received_s, period_start_s, frame[1])  # type: ignore[arg-type]
+            self.summary.rx_budget_exhausted += 1
+        finally:
+            if accepted:
+                self.codec.counts[RX_STATUSES[OK]] += accepted
+            if skipped:
+                self.codec.counts[RX_STATUSES[SKIPPED]] += skipped
+
+    def _drain_each(self, received_before_s: float, period_start_s: float | None) -> None:
+        """:meth:`_drain` through the receive path's ``take``, frame by frame (any receive path)."""
         accept, take, poll = self.commands.accept, self.rx.take, self.io.poll
         place = period_start_s is not None
         for _ in range(self.config.max_rx_per_tick):
@@ -353,7 +419,7 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
 
     def _begin_period(self) -> None:
         """The period being closed starts with the current held from the last one (segment 0)."""
-        np.copyto(self._segments[0], self.applied_current_A)
+        self._segment0[:] = self.applied_current_A  # slice assignment: np.copyto's dispatch costs twice as much
         self._n_segments = 1
 
     def _arrive(self, received_s: float, period_start_s: float, current_A: FloatArray) -> None:
@@ -394,12 +460,13 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
         n = 0
         if tick > 0:
             if self._failsafe_on:  # valves centred over the whole period, whatever arrived in it
-                self._segments[0] = 0.0
+                self._segment0[:] = 0.0
                 self._n_segments = 1
             n = self._n_segments
-            np.copyto(self._period_current, self._segments[n - 1])
+            self._period_current[:] = self._segments[n - 1]
         fresh = self.commands.take_fresh()
-        end = last or self.reached_duration(tick)
+        total = self._total
+        end = last or (total is not None and tick >= total)  # reached_duration, inline
         sample_t_s = tick * self.config.control_period_s
         noise_row = -1
         if n and sample and self._fused and not end:
@@ -520,7 +587,7 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
         if self._failsafe_on:
             self.applied_current_A[:] = 0.0
         else:
-            np.copyto(self.applied_current_A, self.commands.current_A)
+            self.applied_current_A[:] = self.commands.current_A
 
     def _set_fail_safe(self, on: bool) -> None:
         """Every channel into fail-safe damping (``on``) or out of it, for the supervision and the feedback."""
@@ -583,17 +650,89 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
 
     def _send_feedback(self, tick: int) -> None:
         """Send the feedback frames due at tick ``tick``, from the values the tick's sample wrote."""
-        due = self.tx.due(tick)
-        if not due:
+        if self._tx_plan_entries is not self.tx.entries:
+            self._bind_tx_plan()
+        plan = self._tx_plan
+        if plan is None:
+            self._send_feedback_each(tick)
             return
+        frames, heartbeat_due = plan[tick % len(plan)]
+        send = self.io.send
+        for int_layout, float_layout, state, values, length, frame_id, extended, fd, kernel in frames:
+            data = bytearray(length)
+            if pack_frame(int_layout, float_layout, state, values, data) != PACK_OK:
+                kernel.pack(values, data)  # raises the codec's error for the refused value
+            # The Message of can.Message(arbitration_id=frame_id, is_extended_id=extended, data=data), with
+            # is_fd and bitrate_switch for a CAN FD frame as kernel_message sets them, slot by slot: without
+            # Message.__init__'s keyword binding and checks, 0.5 against 1.4 us a frame here (2-3 a tick);
+            # hil.wire.raw_socketcan fills its received Messages the same way.
+            msg = _new_message(_Message)
+            msg.timestamp = 0.0
+            msg.arbitration_id = frame_id
+            msg.is_extended_id = extended
+            msg.is_remote_frame = msg.is_error_frame = msg.error_state_indicator = False
+            msg.channel = None
+            msg.is_fd = msg.bitrate_switch = fd
+            msg.is_rx = True
+            msg.data = data
+            msg.dlc = length
+            try:
+                send(msg)
+            except can.CanError as exc:  # counted, as RigNode._send counts it
+                self._send_failed(exc)
+        if heartbeat_due:
+            self._send_heartbeat()
+
+    def _bind_tx_plan(self) -> tuple[tuple[tuple[_TxFrame, ...], bool], ...] | None:
+        """The feedback frames of each tick of the schedule's cycle, bound for :meth:`_send_feedback` (None: the
+        schedule is too long to tabulate or a frame's transmit path is not a compiled kernel, and every tick
+        looks its frames up by name). Bound again when the layout changes (:meth:`~RigNode.use_fd`).
+
+        Each tick then packs each frame with one compiled call on arrays bound here, instead of a name lookup
+        and :func:`~hil.rig.frames.kernel_message`'s attribute walk per frame.
+        """
+        tx = self.tx
+        entries = tx.entries
+        self._tx_plan, self._tx_plan_entries = None, entries
+        cycle = math.lcm(*(e.period_ticks for e in entries))
+        if cycle > tx.MAX_DUE_TABLE:
+            return None
+        due_table = [tx.due(k) for k in range(cycle)]
+        if any("HeartbeatAct" in due[:-1] for due in due_table):
+            return None  # the plan sends the heartbeat after the tick's feedback frames, as the schedule orders them
+        bound: dict[str, _TxFrame] = {}
+        for name, (kernel, values) in self._feedback_tx.items():
+            if type(kernel) is not FrameKernel:
+                return None  # another transmit path (the readable encoder of a benchmark): frame by frame
+            spec = kernel.spec
+            bound[name] = (
+                kernel.int_layout,
+                kernel.float_layout,
+                kernel.state,
+                values,
+                spec.length,
+                spec.frame_id,
+                spec.is_extended_id,
+                spec.is_fd,
+                kernel,
+            )
+        plan = tuple((tuple(bound[n] for n in due if n in bound), "HeartbeatAct" in due) for due in due_table)
+        self._tx_plan = plan
+        return plan
+
+    def _send_feedback_each(self, tick: int) -> None:
+        """:meth:`_send_feedback` by name, frame by frame (any transmit path, any schedule)."""
         feedback_tx, send = self._feedback_tx, self._send
-        for name in due:
+        for name in self.tx.due(tick):
             entry = feedback_tx.get(name)
             if entry is not None:
                 send(kernel_message(entry[0], entry[1]))
             elif name == "HeartbeatAct":
-                node_state = NODE_DEGRADED if (self._failsafe_on or self._fault_code) else NODE_RUN
-                send(self.tx.message(name, heartbeat_values("Act", node_state, self._fault_code, self.codec)))
+                self._send_heartbeat()
+
+    def _send_heartbeat(self) -> None:
+        node_state = NODE_DEGRADED if (self._failsafe_on or self._fault_code) else NODE_RUN
+        self._send(self.tx.message("HeartbeatAct", heartbeat_values("Act", node_state, self._fault_code, self.codec)))
 
     def _sample_and_send(self, tick: int, sample_s: float = math.nan) -> None:
         """Read the sensors at t_k and send the feedback frames due at tick k.
@@ -762,7 +901,8 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
         t0 = perf()
         bus_minus_perf = time.time() - t0
         deadline = bus_minus_perf + tt.deadline_s  # tick k's deadline on the bus clock
-        self._begin_period()
+        self._segment0[:] = self.applied_current_A  # _begin_period, inline
+        self._n_segments = 1
         if self._reads_frames:
             self._drain(deadline, deadline - period if tick > 0 else None)
         t1 = perf()
@@ -774,7 +914,8 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
         self._sent_sample_s, self._sent_at_s = deadline, time.time()
         t2 = perf()
         self._ticks_done += 1
-        self._account(tt.lateness_s, (t1 - t0) + tt.waited_s, t2 - t1)
+        # LoopTiming.add_tick writes the three histogram adds out (NaN: the emulator hands no telemetry over).
+        s.timing.add_tick(tt.lateness_s, (t1 - t0) + tt.waited_s, t2 - t1, math.nan, math.nan)
         s.ticks = self._ticks_done
         return True
 

@@ -296,9 +296,13 @@ class RigNode(Generic[C, S]):
         try:
             self.io.send(msg)
         except can.CanError as exc:  # a full TX queue must not kill the loop; it is counted
-            n = self.summary.frames["tx_error"] = self.summary.frames.get("tx_error", 0) + 1
-            if n in (1, 10, 100, 1000):
-                self.log(f"{self.name}: send failed ({exc}); {n} so far")
+            self._send_failed(exc)
+
+    def _send_failed(self, exc: can.CanError) -> None:
+        """Count a send that failed (logged at the 1st, 10th, 100th and 1000th), for a tick that sends itself."""
+        n = self.summary.frames["tx_error"] = self.summary.frames.get("tx_error", 0) + 1
+        if n in (1, 10, 100, 1000):
+            self.log(f"{self.name}: send failed ({exc}); {n} so far")
 
     def _account(self, lateness_s: float, io_s: float, compute_s: float) -> None:
         """The tick's timing (outside its measured spans)."""
