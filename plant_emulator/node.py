@@ -35,11 +35,12 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import can
 import numpy as np
 
+from hil import jit
 from hil.params import N_CHANNELS
 from hil.rig.clock import LatencyHistogram, TickTiming
 from hil.rig.frames import (
@@ -58,7 +59,17 @@ from hil.rig.frames import (
 )
 from hil.rig.node import LockstepFollower, NodeClock, NodeSummary, RealtimeClock, RigNode
 from hil.wire.codec import FrameCodec
-from hil.wire.kernels import OK, PACK_OK, RX_STATUSES, SKIPPED, FrameKernel, pack_frame, unpack_frame
+from hil.wire.kernels import (
+    OK,
+    PACK_OK,
+    RX_STATUSES,
+    S_LENGTH,
+    SKIPPED,
+    STATE_SIZE,
+    FrameKernel,
+    pack_frame,
+    unpack_frame,
+)
 from plant_emulator.kernels import (
     CTX_FAIL_SAFE,
     CTX_LEVER,
@@ -110,13 +121,83 @@ _FEEDBACK_AT = {
 }
 """Where each feedback frame's values start in the sample's feedback block (``plant_emulator.kernels.FB_*``)."""
 
-_TxFrame = tuple[np.ndarray, np.ndarray, np.ndarray, FloatArray, int, int, bool, bool, FrameKernel]
-"""One feedback frame's compiled transmit, bound for the tick (:meth:`EmulatorNode._bind_tx_plan`): the kernel's
-int layout, float layout and state, the frame's values (a view of the sample), its length [bytes], identifier,
-extended and CAN FD flags, and the kernel (for the codec's error when a value is refused)."""
+# One feedback message's entries in the transmit directory (the first rows of tx_ints, TX_ROW a message).
+TX_LAYOUT, TX_N, TX_FLOATS, TX_STATE, TX_VALUES, TX_PAYLOAD = range(6)
+"""Offsets of its int layout (7 a value) and kernel state in ``tx_ints``, its number of values, the offset of its
+float layout (6 a value) in ``tx_floats``, of its values in the sample's feedback block and of its payload."""
+TX_ROW = 6
+
+
+@jit.kernel
+def pack_feedback(tx_ints: Any, tx_floats: Any, feedback: Any, due: Any, payload: Any) -> int:
+    """:func:`~hil.wire.kernels.pack_frame` of each message of ``due`` (indices into the directory of ``tx_ints``,
+    layout ``TX_*``), in that order, from its values in ``feedback`` into its bytes of ``payload``: the frames of a
+    tick in one compiled call instead of one per frame (each call's dispatch costs about 1 us here).
+
+    Returns
+    -------
+    int
+        :data:`~hil.wire.kernels.PACK_OK`, or the position in ``due`` of the first message refused (a value
+        it cannot encode): that message and those after it are not packed, their counters unchanged.
+    """
+    for k in range(due.shape[0]):
+        row = due[k] * TX_ROW
+        n = tx_ints[row + TX_N]
+        layout, floats, state = tx_ints[row + TX_LAYOUT], tx_ints[row + TX_FLOATS], tx_ints[row + TX_STATE]
+        values, start = tx_ints[row + TX_VALUES], tx_ints[row + TX_PAYLOAD]
+        code = pack_frame(
+            tx_ints[layout : layout + 7 * n].reshape(n, 7),
+            tx_floats[floats : floats + 6 * n].reshape(n, 6),
+            tx_ints[state : state + STATE_SIZE],
+            feedback[values : values + n],
+            payload[start : start + tx_ints[state + S_LENGTH]],
+        )
+        if code != PACK_OK:
+            return k
+    return PACK_OK
+
 
 _Message = can.Message
 _new_message = can.Message.__new__  # a Message with no slot set: _send_feedback sets every one
+
+_TxFrame = tuple[int, int, int, bool, bool, FrameKernel, FloatArray]
+"""One feedback frame of a tick, for :meth:`EmulatorNode._send_feedback`: its payload's offset in the node's
+payload buffer and its length [bytes], identifier, extended and CAN FD flags, and its kernel and values (for the
+codec's error when a value is refused)."""
+_TxTick = tuple[np.ndarray, tuple[_TxFrame, ...], bool]
+"""One tick of the schedule's cycle: the directory indices of its feedback frames (:func:`pack_feedback`'s
+``due``), the frames, and whether the heartbeat is due."""
+
+
+def _restack_feedback(
+    feedback_tx: dict[str, tuple[FrameKernel, FloatArray]],
+) -> tuple[np.ndarray, FloatArray, bytearray]:
+    """The feedback kernels' layouts and states moved into one int and one float array (layout ``TX_*``, a
+    directory row per message in ``feedback_tx``'s order, then the arrays), and a payload buffer for all of them.
+
+    Each kernel's ``int_layout``, ``float_layout`` and ``state`` then view the new arrays (the same values), so
+    its counter advances whichever path packs it. The values' offsets are the sample's (:data:`_FEEDBACK_AT`).
+    """
+    kernels = [kernel for kernel, _ in feedback_tx.values()]
+    n_values = [len(kernel.names) for kernel in kernels]
+    tx_ints = np.zeros(TX_ROW * len(kernels) + sum(7 * n + STATE_SIZE for n in n_values), dtype=np.int64)
+    tx_floats = np.zeros(sum(6 * n for n in n_values))
+    at_int, at_float, at_payload = TX_ROW * len(kernels), 0, 0
+    for index, (name, kernel, n) in enumerate(zip(feedback_tx, kernels, n_values, strict=True)):
+        row = tx_ints[index * TX_ROW : (index + 1) * TX_ROW]
+        row[TX_N], row[TX_VALUES], row[TX_PAYLOAD] = n, _FEEDBACK_AT[name], at_payload
+        row[TX_LAYOUT], row[TX_STATE] = at_int, at_int + 7 * n
+        row[TX_FLOATS] = at_float
+        tx_ints[at_int : at_int + 7 * n] = kernel.int_layout.reshape(-1)
+        tx_ints[at_int + 7 * n : at_int + 7 * n + STATE_SIZE] = kernel.state
+        tx_floats[at_float : at_float + 6 * n] = kernel.float_layout.reshape(-1)
+        kernel.int_layout = tx_ints[at_int : at_int + 7 * n].reshape(n, 7)
+        kernel.state = tx_ints[at_int + 7 * n : at_int + 7 * n + STATE_SIZE]
+        kernel.float_layout = tx_floats[at_float : at_float + 6 * n].reshape(n, 6)
+        at_int += 7 * n + STATE_SIZE
+        at_float += 6 * n
+        at_payload += kernel.spec.length
+    return tx_ints, tx_floats, bytearray(at_payload)
 
 
 @dataclass(frozen=True)
@@ -305,9 +386,15 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
             name: (self.tx.kernel(name), feedback[_FEEDBACK_AT[name] : _FEEDBACK_AT[name] + len(order)])
             for name, order in FEEDBACK_ORDER.items()
         }
+        # Their layouts and counters in two arrays and their payloads in one buffer, for one compiled call that packs
+        # a tick's frames (pack_feedback; the kernels' attributes then view these arrays, as RxPath's do).
+        self._feedback = feedback
+        self._restacked = {name: kernel for name, (kernel, _) in self._feedback_tx.items()}
+        self._tx_ints, self._tx_floats, self._payload = _restack_feedback(self._feedback_tx)
+        self._payload_u8 = np.frombuffer(self._payload, dtype=np.uint8)  # the kernel's view of the buffer
         # The frames of each tick of the schedule, bound from _feedback_tx at the first send after a layout
         # change (_bind_tx_plan; a benchmark may swap _feedback_tx's kernels before the run).
-        self._tx_plan: tuple[tuple[tuple[_TxFrame, ...], bool], ...] | None = None
+        self._tx_plan: tuple[_TxTick, ...] | None = None
         self._tx_plan_entries: object = None  # the schedule entries the plan is of
         self._fused = True  # the realtime tick's one-call step and sample (False: two calls, the plain order)
         self._row: np.ndarray | None = None
@@ -656,12 +743,15 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
         if plan is None:
             self._send_feedback_each(tick)
             return
-        frames, heartbeat_due = plan[tick % len(plan)]
+        due, frames, heartbeat_due = plan[tick % len(plan)]
+        payload = self._payload
+        refused = PACK_OK
+        if frames:
+            refused = pack_feedback(self._tx_ints, self._tx_floats, self._feedback, due, self._payload_u8)
+            if refused != PACK_OK:
+                frames = frames[:refused]  # those before the refused one go out, as they would frame by frame
         send = self.io.send
-        for int_layout, float_layout, state, values, length, frame_id, extended, fd, kernel in frames:
-            data = bytearray(length)
-            if pack_frame(int_layout, float_layout, state, values, data) != PACK_OK:
-                kernel.pack(values, data)  # raises the codec's error for the refused value
+        for start, length, frame_id, extended, fd, _, _ in frames:
             # The Message of can.Message(arbitration_id=frame_id, is_extended_id=extended, data=data), with
             # is_fd and bitrate_switch for a CAN FD frame as kernel_message sets them, slot by slot: without
             # Message.__init__'s keyword binding and checks, 0.5 against 1.4 us a frame here (2-3 a tick);
@@ -674,22 +764,26 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
             msg.channel = None
             msg.is_fd = msg.bitrate_switch = fd
             msg.is_rx = True
-            msg.data = data
+            msg.data = payload[start : start + length]  # a new bytearray: the Message owns its payload
             msg.dlc = length
             try:
                 send(msg)
             except can.CanError as exc:  # counted, as RigNode._send counts it
                 self._send_failed(exc)
+        if refused != PACK_OK:
+            _, length, _, _, _, kernel, values = plan[tick % len(plan)][1][refused]
+            kernel.pack(values, bytearray(length))  # raises the codec's error for the refused value
         if heartbeat_due:
             self._send_heartbeat()
 
-    def _bind_tx_plan(self) -> tuple[tuple[tuple[_TxFrame, ...], bool], ...] | None:
+    def _bind_tx_plan(self) -> tuple[_TxTick, ...] | None:
         """The feedback frames of each tick of the schedule's cycle, bound for :meth:`_send_feedback` (None: the
-        schedule is too long to tabulate or a frame's transmit path is not a compiled kernel, and every tick
-        looks its frames up by name). Bound again when the layout changes (:meth:`~RigNode.use_fd`).
+        schedule is too long to tabulate or a frame's transmit path is not one of the node's compiled kernels, and
+        every tick looks its frames up by name). Bound again when the layout changes (:meth:`~RigNode.use_fd`).
 
-        Each tick then packs each frame with one compiled call on arrays bound here, instead of a name lookup
-        and :func:`~hil.rig.frames.kernel_message`'s attribute walk per frame.
+        A tick then packs its frames in one compiled call (:func:`pack_feedback`) and fills their Messages from
+        what is bound here, instead of a name lookup, :func:`~hil.rig.frames.kernel_message`'s attribute walk
+        and a compiled call per frame.
         """
         tx = self.tx
         entries = tx.entries
@@ -700,25 +794,25 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
         due_table = [tx.due(k) for k in range(cycle)]
         if any("HeartbeatAct" in due[:-1] for due in due_table):
             return None  # the plan sends the heartbeat after the tick's feedback frames, as the schedule orders them
-        bound: dict[str, _TxFrame] = {}
-        for name, (kernel, values) in self._feedback_tx.items():
-            if type(kernel) is not FrameKernel:
+        bound: dict[str, tuple[int, _TxFrame]] = {}
+        for index, (name, (kernel, values)) in enumerate(self._feedback_tx.items()):
+            if kernel is not self._restacked.get(name):
                 return None  # another transmit path (the readable encoder of a benchmark): frame by frame
             spec = kernel.spec
-            bound[name] = (
-                kernel.int_layout,
-                kernel.float_layout,
-                kernel.state,
-                values,
-                spec.length,
-                spec.frame_id,
-                spec.is_extended_id,
-                spec.is_fd,
-                kernel,
+            start = int(self._tx_ints[index * TX_ROW + TX_PAYLOAD])
+            bound[name] = (index, (start, spec.length, spec.frame_id, spec.is_extended_id, spec.is_fd, kernel, values))
+        plan = []
+        for due in due_table:
+            names = [n for n in due if n in bound]
+            plan.append(
+                (
+                    np.array([bound[n][0] for n in names], dtype=np.int64),
+                    tuple(bound[n][1] for n in names),
+                    "HeartbeatAct" in due,
+                )
             )
-        plan = tuple((tuple(bound[n] for n in due if n in bound), "HeartbeatAct" in due) for due in due_table)
-        self._tx_plan = plan
-        return plan
+        self._tx_plan = tuple(plan)
+        return self._tx_plan
 
     def _send_feedback_each(self, tick: int) -> None:
         """:meth:`_send_feedback` by name, frame by frame (any transmit path, any schedule)."""
@@ -959,3 +1053,13 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
         super().finish()
         if self.truth is not None:
             self.truth.close()
+
+
+@jit.register_warm_up(__name__)
+def _warm_up() -> None:
+    """Compile (or load) :func:`pack_feedback` for the arrays a node passes (a tick with no frame due packs
+    nothing): the feedback block is a view into the node's work array, the payload a view of a bytearray."""
+    work = np.zeros(WORK_ROW)
+    feedback = work[WORK_OUT : WORK_OUT + OUT_SIZE][OUT_FEEDBACK:]
+    payload = np.frombuffer(bytearray(8), dtype=np.uint8)
+    pack_feedback(np.zeros(TX_ROW, dtype=np.int64), np.zeros(6), feedback, np.zeros(0, dtype=np.int64), payload)
