@@ -413,7 +413,12 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
         self._segment0 = self._segments[0]  # a view, taken once
         self._switch_at = np.zeros(n_max, dtype=np.int64)
         self._n_segments = 1
-        self._period_current = np.zeros(N_CHANNELS)  # the current a period ended with (truth, telemetry)
+        # The current a period ended with (truth, telemetry): the segment row itself after a realtime period
+        # (nothing writes it before the period's row is recorded; a copy was a view and a numpy assignment, about
+        # 2,500 instructions a tick), this array where the node sets it (lockstep, held periods).
+        self._own_current = np.zeros(N_CHANNELS)
+        self._period_current = self._own_current
+        self._segment_rows = tuple(self._segments)  # a view of each row, taken once
         plant.bind_segments(self._segments, self._switch_at, self.config.control_period_s)
         # The sample of the last tick (its period's truth row): state and forces in _out, and these.
         self._has_sample = False
@@ -528,7 +533,7 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
             return  # more commands than the receive budget allows: the latest ones win at the boundary
         if at == self._switch_at[i - 1] and i > 1:
             i -= 1  # two commands in one substep: the later one holds it
-        self._segments[i] = current_A
+        self._segment_rows[i][:] = current_A  # the row's view, not one made by self._segments[i]
         self._switch_at[i] = at
         self._n_segments = i + 1
 
@@ -550,8 +555,9 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
                 self._segment0[:] = 0.0
                 self._n_segments = 1
             n = self._n_segments
-            self._period_current[:] = self._segments[n - 1]
-        fresh = self.commands.take_fresh()
+            self._period_current = self._segment_rows[n - 1]
+        commands = self.commands
+        fresh, commands.current_fresh = commands.current_fresh, False  # Commands.take_fresh, inline
         total = self._total
         end = last or (total is not None and tick >= total)  # reached_duration, inline
         sample_t_s = tick * self.config.control_period_s
@@ -619,6 +625,7 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
         if held > 0:
             # The first held period starts at the last tick run: it closes with its row, on the held
             # command; the others pass in one step and leave no rows (their ticks were not run).
+            self._period_current = self._own_current
             np.copyto(self._period_current, self.applied_current_A)
             self.plant.step(self._period_current, period)
             self._record(self._ticks_done - 1)
@@ -1031,6 +1038,7 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
         fresh = self.commands.take_fresh()
         self._apply_commands(tick, fresh)
         latency = self.config.command_latency_substeps
+        self._period_current = self._own_current
         np.copyto(self._period_current, self.applied_current_A)
         if latency == 0 or self._failsafe_on:  # one segment: plant.step's bits
             np.copyto(previous, self._period_current)
