@@ -413,6 +413,8 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
         self._segment0 = self._segments[0]  # a view, taken once
         self._switch_at = np.zeros(n_max, dtype=np.int64)
         self._n_segments = 1
+        self._max_segments = n_max
+        self._last_switch_at = 0  # _switch_at[_n_segments - 1] as an int, once _arrive placed a segment (no numpy read)
         # The current a period ended with (truth, telemetry): the segment row itself after a realtime period
         # (nothing writes it before the period's row is recorded; a copy was a view and a numpy assignment, about
         # 2,500 instructions a tick), this array where the node sets it (lockstep, held periods).
@@ -529,12 +531,12 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
         if at >= n:
             return  # applied from the next period's start: it is the command held over that one
         i = self._n_segments
-        if i >= len(self._switch_at):
+        if i >= self._max_segments:
             return  # more commands than the receive budget allows: the latest ones win at the boundary
-        if at == self._switch_at[i - 1] and i > 1:
+        if i > 1 and at == self._last_switch_at:
             i -= 1  # two commands in one substep: the later one holds it
         self._segment_rows[i][:] = current_A  # the row's view, not one made by self._segments[i]
-        self._switch_at[i] = at
+        self._switch_at[i] = self._last_switch_at = at
         self._n_segments = i + 1
 
     def _close_period(self, tick: int, *, last: bool = False, sample: bool = False) -> bool:
