@@ -997,6 +997,14 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
         return True
 
     def _realtime_tick(self, tt: TickTiming) -> bool:
+        """The realtime tick (see :meth:`tick`): read period k-1's frames (I/O), close it and sample (one
+        compiled call), send the feedback (one compiled call packs the tick's frames), count the tick.
+
+        It runs 1000 times a second in the interpreter, so its helpers take what they need from what was
+        bound once (segment row views, the receive path's per-identifier entries, the transmit plan) instead
+        of looking it up per tick: 46 Python-level calls a tick (cProfile) became 24, and callgrind counts
+        about a fifth fewer instructions. Each such shortcut says what it replaces and what it saved.
+        """
         s, perf = self.summary, time.perf_counter
         if tt.skipped and not self._replay_skipped(tt):
             s.ticks = self._ticks_done
