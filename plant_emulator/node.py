@@ -35,11 +35,12 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import can
 import numpy as np
 
+from hil import jit
 from hil.arrays import FloatArray
 from hil.params import N_CHANNELS
 from hil.rig.clock import LatencyHistogram, TickTiming
@@ -52,12 +53,23 @@ from hil.rig.frames import (
     NODE_DEGRADED,
     NODE_RUN,
     Commands,
+    RxPath,
     heartbeat_values,
     kernel_message,
 )
 from hil.rig.node import LockstepFollower, NodeClock, NodeSummary, RealtimeClock, RigNode
 from hil.wire.codec import FrameCodec
-from hil.wire.kernels import FrameKernel
+from hil.wire.kernels import (
+    OK,
+    PACK_OK,
+    RX_STATUSES,
+    S_LENGTH,
+    SKIPPED,
+    STATE_SIZE,
+    FrameKernel,
+    pack_frame,
+    unpack_frame,
+)
 from plant_emulator.kernels import (
     CTX_FAIL_SAFE,
     CTX_LEVER,
@@ -108,6 +120,84 @@ _FEEDBACK_AT = {
     "FbForcePositionFd": FB_FORCE_POSITION_FD,
 }
 """Where each feedback frame's values start in the sample's feedback block (``plant_emulator.kernels.FB_*``)."""
+
+# One feedback message's entries in the transmit directory (the first rows of tx_ints, TX_ROW a message).
+TX_LAYOUT, TX_N, TX_FLOATS, TX_STATE, TX_VALUES, TX_PAYLOAD = range(6)
+"""Offsets of its int layout (7 a value) and kernel state in ``tx_ints``, its number of values, the offset of its
+float layout (6 a value) in ``tx_floats``, of its values in the sample's feedback block and of its payload."""
+TX_ROW = 6
+
+
+@jit.kernel
+def pack_feedback(tx_ints: Any, tx_floats: Any, feedback: Any, due: Any, payload: Any) -> int:
+    """:func:`~hil.wire.kernels.pack_frame` of each message of ``due`` (indices into the directory of ``tx_ints``,
+    layout ``TX_*``), in that order, from its values in ``feedback`` into its bytes of ``payload``: the frames of a
+    tick in one compiled call instead of one per frame (each call's dispatch costs about 1 us here).
+
+    Returns
+    -------
+    int
+        :data:`~hil.wire.kernels.PACK_OK`, or the position in ``due`` of the first message refused (a value
+        it cannot encode): that message and those after it are not packed, their counters unchanged.
+    """
+    for k in range(due.shape[0]):
+        row = due[k] * TX_ROW
+        n = tx_ints[row + TX_N]
+        layout, floats, state = tx_ints[row + TX_LAYOUT], tx_ints[row + TX_FLOATS], tx_ints[row + TX_STATE]
+        values, start = tx_ints[row + TX_VALUES], tx_ints[row + TX_PAYLOAD]
+        code = pack_frame(
+            tx_ints[layout : layout + 7 * n].reshape(n, 7),
+            tx_floats[floats : floats + 6 * n].reshape(n, 6),
+            tx_ints[state : state + STATE_SIZE],
+            feedback[values : values + n],
+            payload[start : start + tx_ints[state + S_LENGTH]],
+        )
+        if code != PACK_OK:
+            return k
+    return PACK_OK
+
+
+_Message = can.Message
+_new_message = can.Message.__new__  # a Message with no slot set: _send_feedback sets every one
+
+_TxFrame = tuple[int, int, int, bool, bool, FrameKernel, FloatArray]
+"""One feedback frame of a tick, for :meth:`EmulatorNode._send_feedback`: its payload's offset in the node's
+payload buffer and its length [bytes], identifier, extended and CAN FD flags, and its kernel and values (for the
+codec's error when a value is refused)."""
+_TxTick = tuple[np.ndarray, tuple[_TxFrame, ...], bool]
+"""One tick of the schedule's cycle: the directory indices of its feedback frames (:func:`pack_feedback`'s
+``due``), the frames, and whether the heartbeat is due."""
+
+
+def _restack_feedback(
+    feedback_tx: dict[str, tuple[FrameKernel, FloatArray]],
+) -> tuple[np.ndarray, FloatArray, bytearray]:
+    """The feedback kernels' layouts and states moved into one int and one float array (layout ``TX_*``, a
+    directory row per message in ``feedback_tx``'s order, then the arrays), and a payload buffer for all of them.
+
+    Each kernel's ``int_layout``, ``float_layout`` and ``state`` then view the new arrays (the same values), so
+    its counter advances whichever path packs it. The values' offsets are the sample's (:data:`_FEEDBACK_AT`).
+    """
+    kernels = [kernel for kernel, _ in feedback_tx.values()]
+    n_values = [len(kernel.names) for kernel in kernels]
+    tx_ints = np.zeros(TX_ROW * len(kernels) + sum(7 * n + STATE_SIZE for n in n_values), dtype=np.int64)
+    tx_floats = np.zeros(sum(6 * n for n in n_values))
+    at_int, at_float, at_payload = TX_ROW * len(kernels), 0, 0
+    for index, (name, kernel, n) in enumerate(zip(feedback_tx, kernels, n_values, strict=True)):
+        row = tx_ints[index * TX_ROW : (index + 1) * TX_ROW]
+        row[TX_N], row[TX_VALUES], row[TX_PAYLOAD] = n, _FEEDBACK_AT[name], at_payload
+        row[TX_LAYOUT], row[TX_STATE] = at_int, at_int + 7 * n
+        row[TX_FLOATS] = at_float
+        tx_ints[at_int : at_int + 7 * n] = kernel.int_layout.reshape(-1)
+        tx_ints[at_int + 7 * n : at_int + 7 * n + STATE_SIZE] = kernel.state
+        tx_floats[at_float : at_float + 6 * n] = kernel.float_layout.reshape(-1)
+        kernel.int_layout = tx_ints[at_int : at_int + 7 * n].reshape(n, 7)
+        kernel.state = tx_ints[at_int + 7 * n : at_int + 7 * n + STATE_SIZE]
+        kernel.float_layout = tx_floats[at_float : at_float + 6 * n].reshape(n, 6)
+        at_int += 7 * n + STATE_SIZE
+        at_float += 6 * n
+        at_payload += kernel.spec.length
+    return tx_ints, tx_floats, bytearray(at_payload)
 
 
 @dataclass(frozen=True)
@@ -296,6 +386,16 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
             name: (self.tx.kernel(name), feedback[_FEEDBACK_AT[name] : _FEEDBACK_AT[name] + len(order)])
             for name, order in FEEDBACK_ORDER.items()
         }
+        # Their layouts and counters in two arrays and their payloads in one buffer, for one compiled call that packs
+        # a tick's frames (pack_feedback; the kernels' attributes then view these arrays, as RxPath's do).
+        self._feedback = feedback
+        self._restacked = {name: kernel for name, (kernel, _) in self._feedback_tx.items()}
+        self._tx_ints, self._tx_floats, self._payload = _restack_feedback(self._feedback_tx)
+        self._payload_u8 = np.frombuffer(self._payload, dtype=np.uint8)  # the kernel's view of the buffer
+        # The frames of each tick of the schedule, bound from _feedback_tx at the first send after a layout
+        # change (_bind_tx_plan; a benchmark may swap _feedback_tx's kernels before the run).
+        self._tx_plan: tuple[_TxTick, ...] | None = None
+        self._tx_plan_entries: object = None  # the schedule entries the plan is of
         self._fused = True  # the realtime tick's one-call step and sample (False: two calls, the plain order)
         self._row: np.ndarray | None = None
         self._state_view = self._work[WORK_SCRATCH : WORK_SCRATCH + N_STATES]  # the telemetry row's raw state
@@ -310,9 +410,17 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
         # segment per command, from the substep after its arrival (at most one per frame read).
         n_max = self.config.max_rx_per_tick + 1
         self._segments = np.zeros((n_max, N_CHANNELS))
+        self._segment0 = self._segments[0]  # a view, taken once
         self._switch_at = np.zeros(n_max, dtype=np.int64)
         self._n_segments = 1
-        self._period_current = np.zeros(N_CHANNELS)  # the current a period ended with (truth, telemetry)
+        self._max_segments = n_max
+        self._last_switch_at = 0  # _switch_at[_n_segments - 1] as an int, once _arrive placed a segment (no numpy read)
+        # The current a period ended with (truth, telemetry): the segment row itself after a realtime period
+        # (nothing writes it before the period's row is recorded; a copy was a view and a numpy assignment, about
+        # 2,500 instructions a tick), this array where the node sets it (lockstep, held periods).
+        self._own_current = np.zeros(N_CHANNELS)
+        self._period_current = self._own_current
+        self._segment_rows = tuple(self._segments)  # a view of each row, taken once
         plant.bind_segments(self._segments, self._switch_at, self.config.control_period_s)
         # The sample of the last tick (its period's truth row): state and forces in _out, and these.
         self._has_sample = False
@@ -333,7 +441,60 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
         one is kept for the next call (a period must not see its successors' commands). With
         ``period_start_s`` (bus clock) each current command is also placed in the period being closed,
         at the substep after its receive time (:meth:`_arrive`).
+
+        On the node's own :class:`~hil.rig.frames.RxPath` each frame is classified by one compiled call
+        with the data :class:`~hil.rig.frames.RxPath` keeps per identifier (its ``_by_id``), as its own
+        ``drain`` does, and the accepted frames are counted once per call: the path's ``take`` goes
+        through two more call levels and counts each frame in the codec's enum-keyed dict (two
+        ``RxStatus.__hash__`` calls, each a Python call, per frame; now two per drain, so the counts are
+        exact after every tick). Another receive path (a subclass watching each frame, the readable
+        reference) gets every frame through its ``take``.
         """
+        if type(self.rx) is not RxPath:
+            self._drain_each(received_before_s, period_start_s)
+            return
+        accept, poll, by_id = self.commands.accept, self.io.poll, self.rx._by_id
+        place = period_start_s is not None
+        accepted = skipped = 0
+        try:
+            for _ in range(self.config.max_rx_per_tick):
+                msg = self._next_frame
+                if msg is None:
+                    msg = poll()
+                    if msg is None:
+                        return
+                received_s = msg.timestamp
+                if received_s >= received_before_s:
+                    self._next_frame = msg
+                    return
+                self._next_frame = None
+                entry = by_id.get(msg.arbitration_id)
+                if entry is None or entry[4] != msg.is_extended_id or msg.is_error_frame or msg.is_remote_frame:
+                    frame = self.rx.take(msg)  # a rejection (unknown identifier or type, no data), counted there
+                    if frame is not None:
+                        accept(frame, received_s)
+                    continue
+                code = unpack_frame(entry[0], entry[1], entry[2], msg.data, entry[3])
+                if code == OK:
+                    accepted += 1
+                elif code == SKIPPED:
+                    skipped += 1
+                else:
+                    self.codec.counts[RX_STATUSES[code]] += 1
+                    continue
+                frame = entry[5]
+                accept(frame, received_s)
+                if place and frame[0] in CURRENT_COMMANDS:
+                    self._arrive(received_s, period_start_s, frame[1])  # type: ignore[arg-type]
+            self.summary.rx_budget_exhausted += 1
+        finally:
+            if accepted:
+                self.codec.counts[RX_STATUSES[OK]] += accepted
+            if skipped:
+                self.codec.counts[RX_STATUSES[SKIPPED]] += skipped
+
+    def _drain_each(self, received_before_s: float, period_start_s: float | None) -> None:
+        """:meth:`_drain` through the receive path's ``take``, frame by frame (any receive path)."""
         accept, take, poll = self.commands.accept, self.rx.take, self.io.poll
         place = period_start_s is not None
         for _ in range(self.config.max_rx_per_tick):
@@ -353,7 +514,7 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
 
     def _begin_period(self) -> None:
         """The period being closed starts with the current held from the last one (segment 0)."""
-        np.copyto(self._segments[0], self.applied_current_A)
+        self._segment0[:] = self.applied_current_A  # a slice assignment: 0.4 us, np.copyto's dispatch 0.9 us here
         self._n_segments = 1
 
     def _arrive(self, received_s: float, period_start_s: float, current_A: FloatArray) -> None:
@@ -371,12 +532,12 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
         if at >= n:
             return  # applied from the next period's start: it is the command held over that one
         i = self._n_segments
-        if i >= len(self._switch_at):
+        if i >= self._max_segments:
             return  # more commands than the receive budget allows: the latest ones win at the boundary
-        if at == self._switch_at[i - 1] and i > 1:
+        if i > 1 and at == self._last_switch_at:
             i -= 1  # two commands in one substep: the later one holds it
-        self._segments[i] = current_A
-        self._switch_at[i] = at
+        self._segment_rows[i][:] = current_A  # the row's view, not one made by self._segments[i]
+        self._switch_at[i] = self._last_switch_at = at
         self._n_segments = i + 1
 
     def _close_period(self, tick: int, *, last: bool = False, sample: bool = False) -> bool:
@@ -394,12 +555,14 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
         n = 0
         if tick > 0:
             if self._failsafe_on:  # valves centred over the whole period, whatever arrived in it
-                self._segments[0] = 0.0
+                self._segment0[:] = 0.0
                 self._n_segments = 1
             n = self._n_segments
-            np.copyto(self._period_current, self._segments[n - 1])
-        fresh = self.commands.take_fresh()
-        end = last or self.reached_duration(tick)
+            self._period_current = self._segment_rows[n - 1]
+        commands = self.commands
+        fresh, commands.current_fresh = commands.current_fresh, False  # Commands.take_fresh, inline
+        total = self._total
+        end = last or (total is not None and tick >= total)  # reached_duration, inline
         sample_t_s = tick * self.config.control_period_s
         noise_row = -1
         if n and sample and self._fused and not end:
@@ -465,6 +628,7 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
         if held > 0:
             # The first held period starts at the last tick run: it closes with its row, on the held
             # command; the others pass in one step and leave no rows (their ticks were not run).
+            self._period_current = self._own_current
             np.copyto(self._period_current, self.applied_current_A)
             self.plant.step(self._period_current, period)
             self._record(self._ticks_done - 1)
@@ -520,7 +684,7 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
         if self._failsafe_on:
             self.applied_current_A[:] = 0.0
         else:
-            np.copyto(self.applied_current_A, self.commands.current_A)
+            self.applied_current_A[:] = self.commands.current_A
 
     def _set_fail_safe(self, on: bool) -> None:
         """Every channel into fail-safe damping (``on``) or out of it, for the supervision and the feedback."""
@@ -583,17 +747,97 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
 
     def _send_feedback(self, tick: int) -> None:
         """Send the feedback frames due at tick ``tick``, from the values the tick's sample wrote."""
-        due = self.tx.due(tick)
-        if not due:
+        if self._tx_plan_entries is not self.tx.entries:
+            self._bind_tx_plan()
+        plan = self._tx_plan
+        if plan is None:
+            self._send_feedback_each(tick)
             return
+        due, frames, heartbeat_due = plan[tick % len(plan)]
+        payload = self._payload
+        refused = PACK_OK
+        if frames:
+            refused = pack_feedback(self._tx_ints, self._tx_floats, self._feedback, due, self._payload_u8)
+            if refused != PACK_OK:
+                frames = frames[:refused]  # those before the refused one go out, as they would frame by frame
+        send = self.io.send
+        for start, length, frame_id, extended, fd, _, _ in frames:
+            # The Message of can.Message(arbitration_id=frame_id, is_extended_id=extended, data=data), with
+            # is_fd and bitrate_switch for a CAN FD frame as kernel_message sets them, slot by slot: without
+            # Message.__init__'s keyword binding and checks, 0.5 against 1.4 us a frame here (2-3 a tick);
+            # hil.wire.raw_socketcan fills its received Messages the same way.
+            msg = _new_message(_Message)
+            msg.timestamp = 0.0
+            msg.arbitration_id = frame_id
+            msg.is_extended_id = extended
+            msg.is_remote_frame = msg.is_error_frame = msg.error_state_indicator = False
+            msg.channel = None
+            msg.is_fd = msg.bitrate_switch = fd
+            msg.is_rx = True
+            msg.data = payload[start : start + length]  # a new bytearray: the Message owns its payload
+            msg.dlc = length
+            try:
+                send(msg)
+            except can.CanError as exc:  # counted, as RigNode._send counts it
+                self._send_failed(exc)
+        if refused != PACK_OK:
+            _, length, _, _, _, kernel, values = plan[tick % len(plan)][1][refused]
+            kernel.pack(values, bytearray(length))  # raises the codec's error for the refused value
+        if heartbeat_due:
+            self._send_heartbeat()
+
+    def _bind_tx_plan(self) -> tuple[_TxTick, ...] | None:
+        """The feedback frames of each tick of the schedule's cycle, bound for :meth:`_send_feedback` (None: the
+        schedule is too long to tabulate or a frame's transmit path is not one of the node's compiled kernels, and
+        every tick looks its frames up by name). Bound again when the layout changes (:meth:`~RigNode.use_fd`).
+
+        A tick then packs its frames in one compiled call (:func:`pack_feedback`) and fills their Messages from
+        what is bound here, instead of a name lookup, :func:`~hil.rig.frames.kernel_message`'s attribute walk
+        and a compiled call per frame.
+        """
+        tx = self.tx
+        entries = tx.entries
+        self._tx_plan, self._tx_plan_entries = None, entries
+        cycle = math.lcm(*(e.period_ticks for e in entries))
+        if cycle > tx.MAX_DUE_TABLE:
+            return None
+        due_table = [tx.due(k) for k in range(cycle)]
+        if any("HeartbeatAct" in due[:-1] for due in due_table):
+            return None  # the plan sends the heartbeat after the tick's feedback frames, as the schedule orders them
+        bound: dict[str, tuple[int, _TxFrame]] = {}
+        for index, (name, (kernel, values)) in enumerate(self._feedback_tx.items()):
+            if kernel is not self._restacked.get(name):
+                return None  # another transmit path (the readable encoder of a benchmark): frame by frame
+            spec = kernel.spec
+            start = int(self._tx_ints[index * TX_ROW + TX_PAYLOAD])
+            bound[name] = (index, (start, spec.length, spec.frame_id, spec.is_extended_id, spec.is_fd, kernel, values))
+        plan = []
+        for due in due_table:
+            names = [n for n in due if n in bound]
+            plan.append(
+                (
+                    np.array([bound[n][0] for n in names], dtype=np.int64),
+                    tuple(bound[n][1] for n in names),
+                    "HeartbeatAct" in due,
+                )
+            )
+        self._tx_plan = tuple(plan)
+        return self._tx_plan
+
+    def _send_feedback_each(self, tick: int) -> None:
+        """:meth:`_send_feedback` by name, frame by frame (any transmit path, any schedule)."""
         feedback_tx, send = self._feedback_tx, self._send
-        for name in due:
+        for name in self.tx.due(tick):
             entry = feedback_tx.get(name)
             if entry is not None:
                 send(kernel_message(entry[0], entry[1]))
             elif name == "HeartbeatAct":
-                node_state = NODE_DEGRADED if (self._failsafe_on or self._fault_code) else NODE_RUN
-                send(self.tx.message(name, heartbeat_values("Act", node_state, self._fault_code, self.codec)))
+                self._send_heartbeat()
+
+    def _send_heartbeat(self) -> None:
+        """The actuators' heartbeat: node state, fault code and the receive path's rejection counts."""
+        node_state = NODE_DEGRADED if (self._failsafe_on or self._fault_code) else NODE_RUN
+        self._send(self.tx.message("HeartbeatAct", heartbeat_values("Act", node_state, self._fault_code, self.codec)))
 
     def _sample_and_send(self, tick: int, sample_s: float = math.nan) -> None:
         """Read the sensors at t_k and send the feedback frames due at tick k.
@@ -753,6 +997,14 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
         return True
 
     def _realtime_tick(self, tt: TickTiming) -> bool:
+        """The realtime tick (see :meth:`tick`): read period k-1's frames (I/O), close it and sample (one
+        compiled call), send the feedback (one compiled call packs the tick's frames), count the tick.
+
+        It runs 1000 times a second in the interpreter, so its helpers take what they need from what was
+        bound once (segment row views, the receive path's per-identifier entries, the transmit plan) instead
+        of looking it up per tick: 46 Python-level calls a tick (cProfile) became 24, and callgrind counts
+        about a fifth fewer instructions. Each such shortcut says what it replaces and what it saved.
+        """
         s, perf = self.summary, time.perf_counter
         if tt.skipped and not self._replay_skipped(tt):
             s.ticks = self._ticks_done
@@ -762,7 +1014,8 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
         t0 = perf()
         bus_minus_perf = time.time() - t0
         deadline = bus_minus_perf + tt.deadline_s  # tick k's deadline on the bus clock
-        self._begin_period()
+        self._segment0[:] = self.applied_current_A  # _begin_period, inline
+        self._n_segments = 1
         if self._reads_frames:
             self._drain(deadline, deadline - period if tick > 0 else None)
         t1 = perf()
@@ -774,7 +1027,8 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
         self._sent_sample_s, self._sent_at_s = deadline, time.time()
         t2 = perf()
         self._ticks_done += 1
-        self._account(tt.lateness_s, (t1 - t0) + tt.waited_s, t2 - t1)
+        # LoopTiming.add_tick writes the three histogram adds out (NaN: the emulator hands no telemetry over).
+        s.timing.add_tick(tt.lateness_s, (t1 - t0) + tt.waited_s, t2 - t1, math.nan, math.nan)
         s.ticks = self._ticks_done
         return True
 
@@ -796,6 +1050,7 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
         fresh = self.commands.take_fresh()
         self._apply_commands(tick, fresh)
         latency = self.config.command_latency_substeps
+        self._period_current = self._own_current
         np.copyto(self._period_current, self.applied_current_A)
         if latency == 0 or self._failsafe_on:  # one segment: plant.step's bits
             np.copyto(previous, self._period_current)
@@ -818,3 +1073,13 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
         super().finish()
         if self.truth is not None:
             self.truth.close()
+
+
+@jit.register_warm_up(__name__)
+def _warm_up() -> None:
+    """Compile (or load) :func:`pack_feedback` for the arrays a node passes (a tick with no frame due packs
+    nothing): the feedback block is a view into the node's work array, the payload a view of a bytearray."""
+    work = np.zeros(WORK_ROW)
+    feedback = work[WORK_OUT : WORK_OUT + OUT_SIZE][OUT_FEEDBACK:]
+    payload = np.frombuffer(bytearray(8), dtype=np.uint8)
+    pack_feedback(np.zeros(TX_ROW, dtype=np.int64), np.zeros(6), feedback, np.zeros(0, dtype=np.int64), payload)
