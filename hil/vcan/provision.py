@@ -2,7 +2,7 @@
 
 Steps, each skipped when already done:
 
-1. Debian packages ``qemu-system-x86 busybox-static kmod cpio`` (``apt-get update``
+1. Debian packages ``qemu-system-x86 busybox-static kmod cpio can-utils`` (``apt-get update``
    first when the package lists are missing or stale).
 2. The Debian kernel package that ``linux-image-amd64`` depends on, fetched with
    ``apt-get download`` and unpacked with ``dpkg -x`` into
@@ -39,8 +39,10 @@ from hil.vcan.probe import (
     kernel_for_version,
 )
 
-#: Debian packages the VM path needs (``--no-install-recommends``).
-APT_PACKAGES: tuple[str, ...] = ("qemu-system-x86", "busybox-static", "kmod", "cpio")
+#: Debian packages the VM path needs (``--no-install-recommends``). ``can-utils``: the tier's realtime
+#: tests record the bus with its ``candump`` (C), which the guest runs from the shared root filesystem;
+#: python-can's ``can.logger``, the fallback, formats every frame in Python on the VM's two emulated CPUs.
+APT_PACKAGES: tuple[str, ...] = ("qemu-system-x86", "busybox-static", "kmod", "cpio", "can-utils")
 
 #: Debian metapackage whose dependency names the current kernel package.
 KERNEL_METAPACKAGE = "linux-image-amd64"
