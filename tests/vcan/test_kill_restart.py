@@ -40,11 +40,11 @@ from tests.vcan.test_two_process_loop import (
     TruthTail,
     _no_process_outlives_its_test,  # noqa: F401 (autouse: no process outlives its test)
     announce,
+    bus_recorder,
     controller,
     emulator,
     finish,
     read_csv,
-    spawn,
     wait_commanded,
 )
 
@@ -174,7 +174,7 @@ def failsafe_after(truth: dict[str, np.ndarray], row: int) -> int:
 def test_either_node_killed_and_restarted_the_other_meets_its_budget(vcan_channel: str, tmp_path: Path) -> None:
     rng = np.random.default_rng(SEED)
     log_path = tmp_path / "bus.log"
-    logger = spawn(["-m", "can.logger", "-i", "socketcan", "-c", vcan_channel, "-f", str(log_path)])
+    logger, recorder = bus_recorder(vcan_channel, log_path)  # candump where installed
     emu_dirs = [tmp_path / f"emulator-{i}" for i in range(KILLS + 1)]
     ctrl_dirs = [tmp_path / f"controller-{i}" for i in range(2 * KILLS + 1)]
     for d in (*emu_dirs, *ctrl_dirs):
@@ -220,7 +220,7 @@ def test_either_node_killed_and_restarted_the_other_meets_its_budget(vcan_channe
     emu.send_signal(signal.SIGTERM)
     finish(emu, f"emulator {KILLS}")
     logger.send_signal(signal.SIGINT)
-    finish(logger, "logger", 120)
+    finish(logger, recorder, 120)
     total_s = time.monotonic() - started
 
     # The emulator after each controller kill: fail-safe damping within --failsafe-ticks of the last command.

@@ -17,11 +17,13 @@ from __future__ import annotations
 import csv
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
 import time
 from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -43,60 +45,108 @@ def _env() -> dict[str, str]:
     return {**os.environ, "PYTHONDONTWRITEBYTECODE": "1", "PYTHONUNBUFFERED": "1"}
 
 
-#: Realtime settings for the VM: 50 Hz (20 ms is the longest period the coupled check accepts, for the
-#: per-channel modal law); the emulator integrates in 5 ms substeps (about 1e-3 error on this small
-#: step, docs/model.md): its tick took 14-23 ms (p50) of the 20 ms period in the VM with 1 ms substeps;
-#: failure and fail-safe thresholds sized for the VM's stalls: on a busy host a node there went 160 ms
-#: without a tick, so the controller fails a channel after 1 s without feedback, the emulator damps after
-#: 0.3 s without commands (tested below to the period). Plausibility fails a channel after 25 checks in a
-#: row (0.5 s): a loop at the longest period it is stable at, missing periods in a loaded VM, rings hard
+#: The realtime nodes' failure and fail-safe thresholds in the VM [s], the same time at every rate: on a
+#: busy host a node there went 160 ms without a tick, so the controller fails a channel after 1 s without
+#: feedback, the emulator damps after 0.3 s without commands (tested below to the period). Plausibility
+#: fails a channel after 0.5 s of failed checks in a row: a loop missing periods in a loaded VM rings hard
 #: enough for attachment forces and pressures of one sample to disagree by 170 kN and 0.6 mm (CI run of
-#: 2026-12-14, second controller of the kill test); the sensors were right, the loop was late.
-VM_FAILSAFE_TICKS = 15
+#: 2026-12-14, 50 Hz, second controller of the kill test); the sensors were right, the loop was late.
+VM_FAILED_AFTER_S = 1.0
+VM_FAILSAFE_S = 0.3
+VM_IMPLAUSIBLE_AFTER_S = 0.5
 #: The lockstep runs' length [ticks of 1 ms]: the first half of the ``paper`` scenario, the step and the
 #: force fight's transient. Each tick costs the emulated VM some 20 ms, and far more on a loaded host.
 LOCKSTEP_TICKS = 250
-VM_REALTIME_EMULATOR = (
-    "--period",
-    "0.02",
-    "--substep",
-    "0.005",
-    "--forever",
-    "--failsafe-ticks",
-    str(VM_FAILSAFE_TICKS),
-    # The realtime tests record the bus with a can.logger process of their own; the node's log writer
-    # thread would format every frame in Python beside the tick, on the VM's two emulated CPUs.
-    "--log",
-    "none",
-    # Normal scheduling in the guest, as the tier ran before --fifo auto: its two CPUs are threads of the
-    # host's emulator, and with both nodes under SCHED_FIFO a busy host's CI failed the kill test (the
-    # emulator missed its commands, went to fail-safe, every channel failed and the controller ended).
-    "--fifo",
-    "off",
-)
-VM_REALTIME_CONTROLLER = (
-    "--fifo",
-    "off",
-    "--period",
-    "0.02",
-    "--law",
-    "none",
-    "--scenario",
-    "paper",
-    "--spin-us",
-    "0",
-    "--startup-timeout",
-    "120",
-    "--failed-after",
-    "50",
-    "--implausible-after",
-    "25",
-    # designed for a command latency of one period, as tools/run_vcan_tier.py saves it (TIER_DESIGNS)
-    "--set",
-    "command_latency_s=0.02",
-    "--log",
-    "none",
-)
+
+
+@dataclass(frozen=True)
+class RealtimeLoop:
+    """One realtime configuration of the two nodes in the VM, as command-line arguments.
+
+    Attributes
+    ----------
+    period_s : float
+        Control period of both nodes [s].
+    substep_s : float
+        The emulator's plant substep [s] (a whole fraction of the period).
+    law : str
+        The controller's law.
+    design : str
+        The name of its design in ``tools/run_vcan_tier.py``'s ``TIER_DESIGNS``: made there for this
+        law and period with a command latency of one period (the loop applies a command one period
+        after its sample), so the controller asks for the same (``--set command_latency_s``).
+    """
+
+    period_s: float
+    substep_s: float
+    law: str
+    design: str
+
+    @property
+    def rate_hz(self) -> float:
+        return 1.0 / self.period_s
+
+    def periods(self, seconds: float) -> int:
+        """``seconds`` as a whole number of periods (at least one)."""
+        return max(1, round(seconds / self.period_s))
+
+    def emulator_args(self) -> tuple[str, ...]:
+        return (
+            "--period",
+            f"{self.period_s:g}",
+            "--substep",
+            f"{self.substep_s:g}",
+            "--forever",
+            "--failsafe-ticks",
+            str(self.periods(VM_FAILSAFE_S)),
+            # The realtime tests record the bus with a process of their own (candump); the node's log
+            # writer thread would format every frame in Python beside the tick, on the VM's two emulated CPUs.
+            "--log",
+            "none",
+            # Normal scheduling in the guest, as the tier ran before --fifo auto: its two CPUs are threads of
+            # the host's emulator, and with both nodes under SCHED_FIFO a busy host's CI failed the kill test
+            # (the emulator missed its commands, went to fail-safe, every channel failed, the controller ended).
+            "--fifo",
+            "off",
+        )
+
+    def controller_args(self) -> tuple[str, ...]:
+        return (
+            "--fifo",
+            "off",
+            "--period",
+            f"{self.period_s:g}",
+            "--law",
+            self.law,
+            "--scenario",
+            "paper",
+            "--spin-us",
+            "0",
+            "--startup-timeout",
+            "120",
+            "--failed-after",
+            str(self.periods(VM_FAILED_AFTER_S)),
+            "--implausible-after",
+            str(self.periods(VM_IMPLAUSIBLE_AFTER_S)),
+            "--set",
+            f"command_latency_s={self.period_s:g}",
+            "--log",
+            "none",
+        )
+
+
+#: The tier's realtime loop: 50 Hz (20 ms is the longest period the coupled check accepts, for the
+#: per-channel modal law ``none``), the emulator integrating in 5 ms substeps (about 1e-3 error on this
+#: small step, docs/model.md). Faster loops with the ``paper`` law (accepted from 8 ms down) diverged in
+#: the VM on a loaded host (docs/vcan-runner.md, "Faster in the VM"): ``tests/vcan/bench_realtime.py``
+#: measures them.
+VM_50HZ = RealtimeLoop(period_s=0.02, substep_s=0.005, law="none", design="none-50hz")
+#: The ``paper`` law at 125 and 250 Hz with 1 ms plant substeps (the benchmark's loops).
+VM_125HZ = RealtimeLoop(period_s=0.008, substep_s=0.001, law="paper", design="paper-125hz")
+VM_250HZ = RealtimeLoop(period_s=0.004, substep_s=0.001, law="paper", design="paper-250hz")
+VM_FAILSAFE_TICKS = VM_50HZ.periods(VM_FAILSAFE_S)
+VM_REALTIME_EMULATOR = VM_50HZ.emulator_args()
+VM_REALTIME_CONTROLLER = VM_50HZ.controller_args()
 
 
 #: A process of a test: forked (the default) or a fresh interpreter; both have what the tests use.
@@ -217,11 +267,12 @@ def announce(channel: str, **pids: int) -> None:
 
 def finish(proc: Proc, name: str, timeout: float = TIMEOUT_S) -> str:
     try:
-        out, _ = proc.communicate(timeout=timeout)
+        out, err = proc.communicate(timeout=timeout)
     except subprocess.TimeoutExpired:
         proc.kill()
-        out, _ = proc.communicate()
-        raise AssertionError(f"{name} did not finish within {timeout:g} s:\n{out}") from None
+        out, err = proc.communicate()
+        raise AssertionError(f"{name} did not finish within {timeout:g} s:\n{out or ''}{err or ''}") from None
+    out = f"{out or ''}{err or ''}"  # a recorder writing its log on stdout gives its stderr only
     print(f"----- {name} (exit {proc.returncode}) -----\n{out}")
     return out
 
@@ -347,50 +398,129 @@ def wait_commanded(path: Path, rows: int, *procs: Proc) -> None:
         time.sleep(0.5)
 
 
-def test_realtime_loop_with_a_logger(vcan_channel: str, tmp_path: Path) -> None:
-    """Realtime at 50 Hz (what the software-emulated VM holds: Python runs 15-60x slower there; at
-    20 ms the coupled check accepts the per-channel modal law ``none``, which is what this tier needs
-    to prove the realtime path, the laws are compared elsewhere): the loop closes, a third process
-    logs the bus to a candump file that decodes back to the same values. The nodes get the VM's
-    slowness as configuration (a failure after 50 missing periods, fail-safe after 15), not as
-    special cases in the code."""
-    import can
+def bus_recorder(channel: str, log_path: Path, kind: str | None = None) -> tuple[Proc, str]:
+    """Record every frame on ``channel`` into the candump log ``log_path`` (what ``can.LogReader`` reads).
 
-    from hil.wire.codec import FrameCodec
+    ``kind`` ``"candump"``: can-utils' ``candump -L`` (C; ``hil vcan setup`` installs can-utils), the
+    recorder users know, which costs the VM's two emulated CPUs next to nothing; ``"can.logger"``:
+    python-can's ``python -m can.logger``, forked from this interpreter, which formats every frame in
+    Python beside both nodes. Default: candump where it is installed, else can.logger, said in one line.
+    Either stops on SIGINT. Returns the process and the recorder's name.
+    """
+    if kind is None:
+        kind = "candump" if shutil.which("candump") else "can.logger"
+        if kind != "candump":
+            print("[vcan tier] candump not found (apt package can-utils, `make vcan-setup` installs it): recording")
+            print("[vcan tier] the bus with python -m can.logger, which costs the nodes' CPUs far more")
+    if kind == "candump":
+        exe = shutil.which("candump")
+        assert exe is not None, "candump asked for, not installed (apt package can-utils)"
+        with log_path.open("w") as out:
+            proc: Proc = subprocess.Popen(
+                [exe, "-L", channel], stdout=out, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL, text=True
+            )
+        _SPAWNED.append(proc)
+    elif kind == "can.logger":
+        proc = spawn(["-m", "can.logger", "-i", "socketcan", "-c", channel, "-f", str(log_path)])
+    else:
+        raise ValueError(f"unknown bus recorder {kind!r} (candump, can.logger)")
+    return proc, kind
 
-    log_path = tmp_path / "bus.log"
-    logger = spawn(["-m", "can.logger", "-i", "socketcan", "-c", vcan_channel, "-f", str(log_path)])
-    emu = emulator(vcan_channel, tmp_path, *VM_REALTIME_EMULATOR)
+
+#: The realtime runs' reference: a step of this size [rad] ...
+STEP_RAD = 0.05
+#: ... at this time of the controller's run [s], which lasts ``REALTIME_DURATION_S``.
+STEP_AT_S = 2.0
+REALTIME_DURATION_S = 6.0
+
+
+@dataclass
+class RealtimeRun:
+    """What a realtime run of the two nodes left: exit statuses, both summaries, the truth, the bus log."""
+
+    loop: RealtimeLoop
+    recorder: str
+    controller_exit: int
+    emulator_exit: int
+    controller: dict[str, Any]
+    emulator: dict[str, Any]
+    truth: dict[str, np.ndarray]
+    log_path: Path
+
+    @property
+    def expected_ticks(self) -> int:
+        """The controller's periods in its run."""
+        return self.loop.periods(REALTIME_DURATION_S)
+
+    def report(self) -> str:
+        """Both nodes' timing in one block (printed, never asserted: rates belong to benchmarks)."""
+
+        def span(h: dict[str, float]) -> str:
+            return f"p50 {h['p50'] / 1e3:.2f} / p99 {h['p99'] / 1e3:.2f} ms"
+
+        lines = [
+            f"[vcan tier] realtime {self.loop.rate_hz:g} Hz, law {self.loop.law}, bus recorded by {self.recorder}:"
+        ]
+        for name, summary in (("controller", self.controller), ("emulator", self.emulator)):
+            t = summary["timing"]
+            extra = (
+                f", replayed {summary['replayed_ticks']}, held {summary['held_ticks']}" if name == "emulator" else ""
+            )
+            lines.append(
+                f"[vcan tier]   {name:<10} ticks {t['ticks']}, skipped {t['skipped_ticks']}, overruns {t['overruns']} "
+                f"({t['overrun_pct']:.1f} %){extra}; compute {span(t['compute_us'])}, I/O {span(t['io_us'])}, "
+                f"wake lateness {span(t['wake_lateness_us'])}"
+            )
+        return "\n".join(lines)
+
+
+def run_realtime(
+    channel: str, run_dir: Path, loop: RealtimeLoop, *, recorder: str | None = None, truth: bool = True
+) -> RealtimeRun:
+    """Run ``loop`` in realtime for ``REALTIME_DURATION_S`` on a ``STEP_RAD`` step, the bus recorded by
+    ``recorder`` (:func:`bus_recorder`); the controller ends by itself, then the emulator and the recorder
+    are stopped as a user would (SIGTERM, SIGINT). ``truth`` False: the emulator writes no truth CSV
+    (``--no-truth``, to measure what its row costs a tick; the run's ``truth`` is then empty)."""
+    log_path = run_dir / "bus.log"
+    logger, kind = bus_recorder(channel, log_path, recorder)
+    emu = emulator(channel, run_dir, *loop.emulator_args(), *(() if truth else ("--no-truth",)))
     ctrl = controller(
-        vcan_channel,
-        tmp_path,
-        *VM_REALTIME_CONTROLLER,
+        channel,
+        run_dir,
+        *loop.controller_args(),
         "--duration",
-        "6",
+        f"{REALTIME_DURATION_S:g}",
         "--reference",
-        "step:amplitude_rad=0.05,start_s=2.0",
-        design="none-50hz",
+        f"step:amplitude_rad={STEP_RAD:g},start_s={STEP_AT_S:g}",
+        design=loop.design,
     )
-    announce(vcan_channel, emulator=emu.pid, controller=ctrl.pid, logger=logger.pid)
+    announce(channel, emulator=emu.pid, controller=ctrl.pid, recorder=logger.pid)
     finish(ctrl, "controller")
     emu.send_signal(signal.SIGTERM)
     finish(emu, "emulator")
     logger.send_signal(signal.SIGINT)
-    finish(logger, "logger", 120)
-
-    ctrl_summary = json.loads((tmp_path / "controller-summary.json").read_text())
-    emu_summary = json.loads((tmp_path / "plant-summary.json").read_text())
-    timing = ctrl_summary["timing"]
-    print(
-        f"[vcan tier] realtime 50 Hz: ticks {timing['ticks']}, overruns {timing['overruns']}, "
-        f"wake lateness {timing['wake_lateness_us']}, compute {timing['compute_us']} (us)"
+    finish(logger, kind, 120)
+    assert ctrl.returncode is not None and emu.returncode is not None
+    run = RealtimeRun(
+        loop=loop,
+        recorder=kind,
+        controller_exit=ctrl.returncode,
+        emulator_exit=emu.returncode,
+        controller=json.loads((run_dir / "controller-summary.json").read_text()),
+        emulator=json.loads((run_dir / "plant-summary.json").read_text()),
+        truth=read_csv(run_dir / "truth.csv") if truth else {},
+        log_path=log_path,
     )
-    truth = read_csv(tmp_path / "truth.csv")
-    assert timing["ticks"] > 100
-    assert abs(truth["theta"][-1] - 0.05) < 0.05 * 0.05, "the rudder follows the 0.05 rad step"
-    assert emu_summary["frames"]["bad_crc"] == 0
+    print(run.report())
+    return run
 
-    # The candump log decodes back into the forces the emulator sent (quantised to 10 N).
+
+def logged_forces(log_path: Path) -> np.ndarray:
+    """The forces [N] of every accepted ``FbForce`` frame of a candump log, one row a frame."""
+    import can
+
+    from hil.wire.codec import FrameCodec
+
     codec = FrameCodec()
     forces = []
     with can.LogReader(str(log_path)) as reader:
@@ -398,25 +528,64 @@ def test_realtime_loop_with_a_logger(vcan_channel: str, tmp_path: Path) -> None:
             result = codec.decode_message(msg)
             if result.name == "FbForce" and result.status.accepted and result.values is not None:
                 forces.append([result.values[f"Force{n}"] for n in (1, 2, 3)])
-    assert len(forces) > 100
-    sent = np.column_stack([truth["F1"], truth["F2"], truth["F3"]])
-    sample = np.array(forces)[:: max(1, len(forces) // 50)]
-    for row in sample:
-        assert np.any(np.all(np.abs(sent - row) <= 5.0 + 1e-6, axis=1)), f"logged forces {row} never sent"
-    print(f"[vcan tier] candump log: {len(forces)} FbForce frames decoded back to the emulator's forces")
+    return np.array(forces).reshape(-1, 3)
 
-    # Where the VM's limit is, in the same run: a loop on the rig's clock and deadlines that does no work
-    # (``hil bench loop``'s floor), at this test's 50 Hz and at 250 Hz and 1 kHz. Printed, not asserted:
-    # rates belong to benchmarks; this says how much of the period the emulated CPU leaves to a tick.
+
+def print_bare_loop_floor(periods_s: tuple[float, ...] = (0.02, 0.004, 0.001)) -> None:
+    """Where the VM's limit is, in the same run: a loop on the rig's clock and deadlines that does no work
+    (``hil bench loop``'s floor) for 1 s at each period. Printed, not asserted: rates belong to benchmarks;
+    this says how much of the period the emulated CPU leaves to a tick."""
     from hil.cli.bench import bare_loop
 
-    for period_s in (0.02, 0.004, 0.001):
+    for period_s in periods_s:
         floor = bare_loop(period_s, 1.0, spin_s=0.0)
         print(
             f"[vcan tier] bare-loop floor at {1 / period_s:g} Hz: {floor.ticks} ticks, {floor.overruns} overruns, "
             f"wake lateness p50 {floor.lateness.percentile_s(50) * 1e6:.0f} us, "
             f"p99 {floor.lateness.percentile_s(99) * 1e6:.0f} us"
         )
+
+
+#: How close the rudder must stay to the step in the last second the emulator ran on commands [rad]:
+#: every law settles within 1 % of a 0.05 rad step without overshoot in about 0.19 s (docs/controller.md,
+#: section 7), and that second begins some 3 s after the step. 5 % (the bound this test has always had)
+#: leaves room for what the VM adds and the law does not: 5 ms plant substeps, and a stalled period
+#: passing on the held command.
+FOLLOWS_STEP_RAD = 0.05 * STEP_RAD
+
+
+def test_realtime_loop_with_a_logger(vcan_channel: str, tmp_path: Path) -> None:
+    """Realtime in the software-emulated VM (``VM_50HZ``: law ``none`` at 50 Hz, the rate a busy host
+    still leaves the VM; the laws are compared elsewhere): the loop closes and follows the step, every
+    period is accounted for, both nodes end cleanly, and a third process (candump) records the bus to
+    a log that decodes back to the forces the emulator sent. The nodes get the VM's slowness as
+    configuration (a channel failed after 1 s without feedback, fail-safe after 0.3 s), not as special
+    cases in the code. Timing is printed, with the VM's bare-loop floor."""
+    run = run_realtime(vcan_channel, tmp_path, VM_50HZ)
+    ctrl, emu, truth = run.controller, run.emulator, run.truth
+
+    assert run.controller_exit == 0, ctrl["stop_reason"]
+    assert run.emulator_exit == 0, emu["stop_reason"]
+    assert ctrl["ticks"] + ctrl["timing"]["skipped_ticks"] == run.expected_ticks, "every period run or counted"
+    assert not [e for e in ctrl["health_events"] if e["to"] == "FAILED"], ctrl["health_events"]
+    assert emu["frames"]["bad_crc"] == 0 and ctrl["frames"]["bad_crc"] == 0
+    # The last second the emulator ran on commands (after the controller's end it damps, as it should).
+    commanded = np.all([truth[f"fail_safe{n}"] == 0.0 for n in (1, 2, 3)], axis=0)
+    t = truth["t"][commanded]
+    assert t.size and t[-1] - t[0] > REALTIME_DURATION_S - STEP_AT_S, "the emulator ran on commands throughout"
+    error = np.abs(truth["theta"][commanded][t >= t[-1] - 1.0] - STEP_RAD)
+    print(f"[vcan tier] the rudder's last second: |theta - {STEP_RAD:g}| max {error.max():.2e} rad")
+    assert error.max() < FOLLOWS_STEP_RAD, "the rudder follows the 0.05 rad step"
+
+    # The candump log decodes back into the forces the emulator sent (quantised to 10 N).
+    forces = logged_forces(run.log_path)
+    assert len(forces) > run.expected_ticks // 10
+    sent = np.column_stack([truth["F1"], truth["F2"], truth["F3"]])
+    for row in forces[:: max(1, len(forces) // 50)]:
+        assert np.any(np.all(np.abs(sent - row) <= 5.0 + 1e-6, axis=1)), f"logged forces {row} never sent"
+    print(f"[vcan tier] {run.recorder} log: {len(forces)} FbForce frames decoded back to the emulator's forces")
+
+    print_bare_loop_floor()
 
 
 def test_foreign_frames_are_rejected_by_both_nodes_and_the_loop_keeps_running(
