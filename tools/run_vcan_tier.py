@@ -13,7 +13,8 @@ module at every start), numba's cache is built for the portable CPU into the rea
 (``hil.vcan.numba_cache``), and the controllers' designs are saved there once ``hil design``
 can save them (``HIL_VCAN_DESIGN_DIR``). Every part's time is printed.
 
-Extra arguments are passed to pytest (default ``--durations=0``).
+Extra arguments are passed to pytest (default ``--durations=0``); a path among them (a file of
+``tests/vcan``) is run instead of the whole folder.
 """
 
 from __future__ import annotations
@@ -37,9 +38,16 @@ COMPILED_PACKAGES = ("hil", "plant_emulator", "tests")
 #: Used once ``hil design --save FILE`` exists (the tests then pass ``hil controller --design FILE``).
 TIER_DESIGNS: dict[str, tuple[str, ...]] = {
     "paper-lockstep": ("--scenario", "paper", "--law", "paper"),
-    # The 50 Hz VM loop applies a command one period after its sample: a latency of one period.
+    # The realtime tests' 50 Hz VM loop applies a command one period after its sample: a latency of one period.
     "none-50hz": ("--scenario", "paper", "--law", "none", "--period", "0.02", "--set", "command_latency_s=0.02"),
 }
+#: The designs of ``tests/vcan/bench_realtime.py``'s faster loops (law paper, one period of latency), saved
+#: only when that benchmark is named on the command line (each costs the host a few seconds).
+BENCH_DESIGNS: dict[str, tuple[str, ...]] = {
+    "paper-125hz": ("--scenario", "paper", "--law", "paper", "--period", "0.008", "--set", "command_latency_s=0.008"),
+    "paper-250hz": ("--scenario", "paper", "--law", "paper", "--period", "0.004", "--set", "command_latency_s=0.004"),
+}
+BENCH_MODULE = "bench_realtime.py"
 
 
 def in_ci() -> bool:
@@ -67,8 +75,8 @@ def compile_bytecode(root: Path) -> int:
     return ok
 
 
-def save_designs(folder: Path) -> list[str]:
-    """Save the tier's controller designs into ``folder``, if ``hil design`` can (``--save``).
+def save_designs(folder: Path, designs: dict[str, tuple[str, ...]] = TIER_DESIGNS) -> list[str]:
+    """Save ``designs`` (name: ``hil design`` arguments) into ``folder``, if ``hil design`` can (``--save``).
 
     Returns the names saved; none while ``hil design`` has no ``--save``.
     """
@@ -78,7 +86,7 @@ def save_designs(folder: Path) -> list[str]:
         return []
     folder.mkdir(parents=True, exist_ok=True)
     saved = []
-    for name, args in TIER_DESIGNS.items():
+    for name, args in designs.items():
         proc = subprocess.run(
             [*hil, "design", *args, "--save", str(folder / f"{name}.npz")], capture_output=True, text=True, check=False
         )
@@ -122,7 +130,8 @@ def main(argv: list[str]) -> int:
 
     t = time.monotonic()
     try:
-        designs = save_designs(rwdir / "designs")
+        bench = any(Path(a).name == BENCH_MODULE for a in argv)
+        designs = save_designs(rwdir / "designs", {**TIER_DESIGNS, **BENCH_DESIGNS} if bench else TIER_DESIGNS)
     except RuntimeError as exc:
         print(f"vcan tier: {exc}", file=sys.stderr)
         return 1
@@ -150,7 +159,9 @@ def main(argv: list[str]) -> int:
         "vcan",
         "-rA",
         "-s",
-        "tests/vcan",
+        # The tier's folder, unless a path is named (a module of it that is no test_*.py, such as
+        # tests/vcan/bench_realtime.py: pytest drops a file named beside the folder that holds it).
+        *([] if any(not a.startswith("-") and Path(a).exists() for a in argv) else ["tests/vcan"]),
         *(argv or ["--durations=0"]),
     ]
     try:

@@ -242,3 +242,38 @@ def test_vm_run_past_its_timeout_is_killed_and_reported(tmp_path: Path) -> None:
     ]
     shutil.rmtree(exchange, ignore_errors=True)
     assert survivors == [], "vng / qemu of the timed-out run are still running"
+
+
+def _tier_designs() -> dict[str, tuple[str, ...]]:
+    """``TIER_DESIGNS`` and ``BENCH_DESIGNS`` of ``tools/run_vcan_tier.py`` (a script: loaded from its file)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("run_vcan_tier", project_root() / "tools" / "run_vcan_tier.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    designs: dict[str, tuple[str, ...]] = {**module.TIER_DESIGNS, **module.BENCH_DESIGNS}
+    return designs
+
+
+def _option(args: tuple[str, ...], name: str) -> list[str]:
+    return [args[i + 1] for i, arg in enumerate(args[:-1]) if arg == name]
+
+
+@pytest.mark.parametrize("loop_name", ["VM_50HZ", "VM_125HZ", "VM_250HZ"])
+def test_each_realtime_loop_of_the_tier_runs_a_design_the_host_saves_for_it(loop_name: str) -> None:
+    """The guest's controller refuses a design made for another law, period or latency (and would then
+    design for a minute in the VM): the design the host saves under each realtime loop's name is made for
+    that loop's law and period, for the command latency the controller is told."""
+    from tests.vcan import test_two_process_loop as tier
+
+    loop = getattr(tier, loop_name)
+    design = _tier_designs()[loop.design]
+    controller = loop.controller_args()
+    assert _option(design, "--law") == _option(controller, "--law") == [loop.law]
+    assert [float(p) for p in _option(design, "--period")] == [float(p) for p in _option(controller, "--period")]
+    assert float(_option(controller, "--period")[0]) == loop.period_s
+    assert _option(design, "--set") == _option(controller, "--set") == [f"command_latency_s={loop.period_s:g}"]
+    emulator = loop.emulator_args()
+    assert float(_option(emulator, "--period")[0]) == loop.period_s
+    assert round(loop.period_s / float(_option(emulator, "--substep")[0]), 9).is_integer()
