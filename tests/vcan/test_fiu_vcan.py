@@ -95,6 +95,9 @@ def test_hil_fiu_between_vcan0_and_vcan1_both_nodes_count_and_survive(
         "paper",
         "--startup-timeout",
         "120",
+        # As tests/vcan/test_two_process_loop.py's lockstep runs: a stalled VM is waited for, not raced.
+        "--lockstep-timeout",
+        "20",
         design="paper-lockstep",
     )
     kernel = os.environ.get("HIL_VCAN_KERNEL") or os.uname().release

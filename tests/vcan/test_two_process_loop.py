@@ -253,6 +253,10 @@ def lockstep_controller(channel: str, run_dir: Path, *args: str) -> Proc:
         duration,
         "--startup-timeout",
         "120",
+        # Lockstep waits, it never races: a loaded host stalls the emulated VM for seconds (a CI run
+        # stopped at tick 263 on the default 2 s). The emulators here exit after 30 s idle.
+        "--lockstep-timeout",
+        "20",
     )
     return controller(channel, run_dir, *lockstep, *args, design="paper-lockstep")
 
