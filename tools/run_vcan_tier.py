@@ -7,11 +7,12 @@
 * neither possible: one line saying what is missing and how to get it, and exit 0 on a developer
   machine, but exit 1 under ``CI=true`` (a tier that should run but cannot is a failure, never a skip).
 
-Before the VM boots, on the host (where it is 40-60x faster than in the emulated guest):
-the project's bytecode is compiled (the guest's filesystem is read-only, it would compile every
-module at every start), numba's cache is built for the portable CPU into the read-write folder
-(``hil.vcan.numba_cache``), and the controllers' designs are saved there once ``hil design``
-can save them (``HIL_VCAN_DESIGN_DIR``). Every part's time is printed.
+On the host (where it is 40-60x faster than in the emulated guest), before the VM boots: the
+project's bytecode is compiled (the guest's filesystem is read-only, it would compile every module
+at every start) and the controllers' designs are saved into the read-write folder
+(``HIL_VCAN_DESIGN_DIR``); while the VM boots, on the other CPU: numba's cache is built for the
+portable CPU into that folder (``hil.vcan.numba_cache``), and the guest waits for it before pytest
+starts. Every part's time is printed.
 
 Extra arguments are passed to pytest (default ``--durations=0``); a path among them (a file of
 ``tests/vcan``) is run instead of the whole folder.
@@ -23,6 +24,7 @@ import compileall
 import os
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -114,19 +116,35 @@ def main(argv: list[str]) -> int:
     compiled = compile_bytecode(root)
     part("host: bytecode", time.monotonic() - t, f"{compiled}/{len(COMPILED_PACKAGES)} packages compiled")
 
-    t = time.monotonic()
+    # The guest's numba cache is built on the host while the VM boots (both take some 25 s, each on
+    # one of the two CPUs); the guest's command waits for the build's marker before pytest starts.
     cache = rwdir / "numba-cache"
-    try:
-        build = build_cache(cache)
-    except (NumbaCacheError, subprocess.TimeoutExpired) as exc:
-        print(f"vcan tier: {exc}", file=sys.stderr)
-        return 1
     env.update(cache_env(cache))
-    part(
-        "host: numba cache",
-        time.monotonic() - t,
-        f"{len(build.modules)} kernel modules ({', '.join(build.modules) or 'none yet'}) into {cache}",
-    )
+    cache_ready = rwdir / "numba-cache.ready"
+    cache_ready.unlink(missing_ok=True)
+    cache_failed = rwdir / "numba-cache.failed"
+    cache_failed.unlink(missing_ok=True)
+    cache_part: list[tuple[float, str]] = []
+
+    def build_guest_cache() -> None:
+        t = time.monotonic()
+        try:
+            build = build_cache(cache)
+        except (NumbaCacheError, subprocess.TimeoutExpired) as exc:
+            cache_failed.write_text(f"vcan tier: numba cache for the guest: {exc}\n")
+        else:
+            cache_part.append(
+                (
+                    time.monotonic() - t,
+                    f"{len(build.modules)} kernel modules ({', '.join(build.modules) or 'none yet'}) into {cache}"
+                    ", built while the VM booted",
+                )
+            )
+        finally:
+            cache_ready.touch()
+
+    builder = threading.Thread(target=build_guest_cache, name="numba-cache", daemon=True)
+    builder.start()
 
     t = time.monotonic()
     try:
@@ -164,12 +182,29 @@ def main(argv: list[str]) -> int:
         *([] if any(not a.startswith("-") and Path(a).exists() for a in argv) else ["tests/vcan"]),
         *(argv or ["--durations=0"]),
     ]
+    # In the guest: wait for the host's cache build (its marker on the shared folder), stop with its error
+    # if it failed, else run pytest.
+    waiting = [
+        "sh",
+        "-c",
+        'while [ ! -e "$0" ]; do sleep 0.2; done; if [ -e "$1" ]; then cat "$1" >&2; exit 1; fi; shift; exec "$@"',
+        str(cache_ready),
+        str(cache_failed),
+        *pytest,
+    ]
     try:
         result = run_in_vcan(
-            pytest, rwdirs=[rwdir], env=env, stream=sys.stdout, status_stream=sys.stderr, timeout_s=TIER_TIMEOUT_S
+            waiting, rwdirs=[rwdir], env=env, stream=sys.stdout, status_stream=sys.stderr, timeout_s=TIER_TIMEOUT_S
         )
     except VcanUnavailableError as exc:
         return unavailable(str(exc))
+    finally:
+        builder.join()
+    for seconds, detail in cache_part:
+        part("host: numba cache", seconds, detail)
+    if cache_failed.exists():
+        print(cache_failed.read_text().strip(), file=sys.stderr)
+        return 1
     where = "in the VM" if result.used_vm else "natively"
     if result.used_vm:
         part("VM boot", result.boot_s)
