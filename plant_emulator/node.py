@@ -54,6 +54,7 @@ from hil.rig.frames import (
     NODE_RUN,
     Commands,
     RxPath,
+    data_frame,
     heartbeat_values,
     kernel_message,
 )
@@ -156,9 +157,6 @@ def pack_feedback(tx_ints: Any, tx_floats: Any, feedback: Any, due: Any, payload
             return k
     return PACK_OK
 
-
-_Message = can.Message
-_new_message = can.Message.__new__  # a Message with no slot set: _send_feedback sets every one
 
 _TxFrame = tuple[int, int, int, bool, bool, FrameKernel, FloatArray]
 """One feedback frame of a tick, for :meth:`EmulatorNode._send_feedback`: its payload's offset in the node's
@@ -762,20 +760,7 @@ class EmulatorNode(RigNode[EmulatorConfig, EmulatorSummary]):
                 frames = frames[:refused]  # those before the refused one go out, as they would frame by frame
         send = self.io.send
         for start, length, frame_id, extended, fd, _, _ in frames:
-            # The Message of can.Message(arbitration_id=frame_id, is_extended_id=extended, data=data), with
-            # is_fd and bitrate_switch for a CAN FD frame as kernel_message sets them, slot by slot: without
-            # Message.__init__'s keyword binding and checks, 0.5 against 1.4 us a frame here (2-3 a tick);
-            # hil.wire.raw_socketcan fills its received Messages the same way.
-            msg = _new_message(_Message)
-            msg.timestamp = 0.0
-            msg.arbitration_id = frame_id
-            msg.is_extended_id = extended
-            msg.is_remote_frame = msg.is_error_frame = msg.error_state_indicator = False
-            msg.channel = None
-            msg.is_fd = msg.bitrate_switch = fd
-            msg.is_rx = True
-            msg.data = payload[start : start + length]  # a new bytearray: the Message owns its payload
-            msg.dlc = length
+            msg = data_frame(frame_id, extended, fd, payload[start : start + length])  # a new bytearray each
             try:
                 send(msg)
             except can.CanError as exc:  # counted, as RigNode._send counts it

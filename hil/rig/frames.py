@@ -711,6 +711,31 @@ def drain(
     return rx.drain(poll, accept, budget)
 
 
+_Message = can.Message
+_new_message = can.Message.__new__  # a Message with no slot set: data_frame sets every one
+
+
+def data_frame(frame_id: int, is_extended_id: bool, is_fd: bool, data: bytearray) -> can.Message:
+    """The Message of a transmitted data frame: every slot as ``can.Message(arbitration_id=frame_id,
+    is_extended_id=..., data=data)`` sets it, with ``is_fd`` and ``bitrate_switch`` for a CAN FD frame
+    (the DBC's frame format). ``data`` is owned by the Message from here on.
+
+    Slot by slot, as :mod:`hil.wire.raw_socketcan` fills received frames: without ``__init__``'s keyword
+    binding and checks, 0.5 against 1.4 us a frame (measured in the emulator's tick, 2-3 frames a tick).
+    """
+    msg = _new_message(_Message)
+    msg.timestamp = 0.0
+    msg.arbitration_id = frame_id
+    msg.is_extended_id = is_extended_id
+    msg.is_remote_frame = msg.is_error_frame = msg.error_state_indicator = False
+    msg.channel = None
+    msg.is_fd = msg.bitrate_switch = is_fd
+    msg.is_rx = True
+    msg.data = data
+    msg.dlc = len(data)
+    return msg
+
+
 def kernel_message(kernel: FrameKernel | EncoderKernel, values: FloatArray) -> can.Message:
     """The frame of ``values`` (SI, in the kernel's order) packed by ``kernel``, in a python-can Message."""
     spec = kernel.spec
@@ -720,10 +745,7 @@ def kernel_message(kernel: FrameKernel | EncoderKernel, values: FloatArray) -> c
             kernel.pack(values, data)  # raises the codec's error for the refused value
     else:
         data = kernel.frame(values)
-    msg = can.Message(arbitration_id=spec.frame_id, is_extended_id=spec.is_extended_id, data=data)
-    if spec.is_fd:  # the DBC's frame format: CAN FD with bit-rate switching
-        msg.is_fd = msg.bitrate_switch = True
-    return msg
+    return data_frame(spec.frame_id, spec.is_extended_id, spec.is_fd, data)
 
 
 def current_values(current_A: FloatArray) -> dict[str, float]:

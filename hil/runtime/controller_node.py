@@ -35,6 +35,7 @@ from hil.rig.frames import (
     NODE_RUN,
     NODE_STOPPING,
     Feedback,
+    data_frame,
     drain,
     heartbeat_values,
     kernel_message,
@@ -67,9 +68,6 @@ if TYPE_CHECKING:
     from hil.telemetry.schema import TelemetrySchema
 
 Reference = Callable[[float], float]
-
-_Message = can.Message
-_new_message = can.Message.__new__  # a Message with no slot set: _current_frame sets every one
 
 __all__ = ["ControllerConfig", "ControllerNode", "ControllerSummary", "LockstepTimeoutError", "StartupTimeoutError"]
 
@@ -356,22 +354,9 @@ class ControllerNode(RigNode[ControllerConfig, ControllerSummary]):
         return self._current_frame(payload)
 
     def _current_frame(self, payload: bytearray) -> can.Message:
-        """The current command's frame around ``payload``, every slot as ``can.Message(arbitration_id=...,
-        is_extended_id=..., data=payload)`` sets it, with the DBC's frame format (CAN FD with bit-rate
-        switching). Slot by slot, as :mod:`hil.wire.raw_socketcan` fills received frames: ``__init__``'s
-        keyword handling is skipped (tested field by field against ``can.Message``)."""
+        """The current command's frame around ``payload``, in the DBC's frame format (:func:`data_frame`)."""
         spec = self._current_kernel.spec
-        msg = _new_message(_Message)
-        msg.timestamp = 0.0
-        msg.arbitration_id = spec.frame_id
-        msg.is_extended_id = spec.is_extended_id
-        msg.is_remote_frame = msg.is_error_frame = msg.error_state_indicator = False
-        msg.channel = None
-        msg.is_fd = msg.bitrate_switch = spec.is_fd
-        msg.is_rx = True
-        msg.data = payload
-        msg.dlc = len(payload)
-        return msg
+        return data_frame(spec.frame_id, spec.is_extended_id, spec.is_fd, payload)
 
     def _fuse(self) -> tuple[Any, ...] | None:
         """The arrays of :func:`controller_step` when the tick's parts are the compiled ones it fuses
