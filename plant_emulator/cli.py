@@ -87,21 +87,13 @@ def plant_and_sensors(setup: ScenarioSetup, substep_s: float = 1e-4) -> tuple[Pl
 
 
 def summary_dict(summary: EmulatorSummary) -> dict[str, Any]:
-    """The emulator's end-of-run summary as JSON (``--summary-json``; ``hil run`` writes the same)."""
-    return {
-        "ticks": summary.ticks,
-        "stop_reason": summary.stop_reason,
-        "frames": summary.frames,
-        "failsafe_entries": summary.failsafe_entries,
-        "first_failsafe_tick": summary.first_failsafe_tick,
-        "last_valid_command_tick": summary.last_valid_command_tick,
-        "timing": summary.timing.summary(),
-        "lockstep_timeouts": summary.lockstep_timeouts,
-        "replayed_ticks": summary.replayed_ticks,
-        "held_ticks": summary.held_ticks,
-        "command_latency_us": summary.command_latency.summary_us(),
-        "commands_applied": summary.command_latency.count,
-    }
+    """The emulator's end-of-run summary as JSON (``--summary-json``; ``hil run`` writes the same): every
+    field of :class:`EmulatorSummary`, the command latency as percentiles [us] and its count."""
+    values = summary.fields_for_json()
+    latency = values.pop("command_latency")
+    values["command_latency_us"] = latency.summary_us()
+    values["commands_applied"] = latency.count
+    return values
 
 
 def main(argv: Sequence[str] | None = None) -> int:

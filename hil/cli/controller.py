@@ -113,22 +113,14 @@ CONTROLLER_LOG_NAME = "controller-bus.log"
 
 
 def summary_dict(summary: ControllerSummary) -> dict[str, Any]:
-    return {
-        "ticks": summary.ticks,
-        "stop_reason": summary.stop_reason,
-        "timing": summary.timing.summary(),
-        "frames": summary.frames,
-        "health_events": [
-            {"tick": e.tick, "channel": e.channel, "from": e.old.name, "to": e.new.name, "reason": e.reason}
-            for e in summary.health_events
-        ],
-        "lockstep_retries": summary.lockstep_retries,
-        "stale_at_start": summary.stale_at_start,
-        "kinematic_checks_skipped": summary.kinematic_checks_skipped,
-        "angle_disagreements": summary.angle_disagreements,
-        "load_checks_skipped": summary.load_checks_skipped,
-        "rx_budget_exhausted": summary.rx_budget_exhausted,
-    }
+    """The controller's end-of-run summary as JSON (``--summary-json``; ``hil run`` writes the same): every
+    field of :class:`ControllerSummary`, each health event as a record."""
+    values = summary.fields_for_json()
+    values["health_events"] = [
+        {"tick": e.tick, "channel": e.channel, "from": e.old.name, "to": e.new.name, "reason": e.reason}
+        for e in summary.health_events
+    ]
+    return values
 
 
 def controller_config(args: argparse.Namespace, setup: RigSetup) -> ControllerConfig:

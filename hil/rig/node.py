@@ -26,7 +26,7 @@ from __future__ import annotations
 import os
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import TYPE_CHECKING, Any, ClassVar, Generic, Protocol, TypeVar, cast
 
 import can
@@ -90,6 +90,14 @@ class NodeSummary:
     """The codec's receive counts by cause, and ``tx_error`` (sends that failed)."""
     rx_budget_exhausted: int = 0
     """Ticks that hit ``max_rx_per_tick`` (a flooded bus)."""
+
+    def fields_for_json(self) -> dict[str, Any]:
+        """Every field by its name, ``timing`` as :meth:`LoopTiming.summary`: the end-of-run JSON of a node
+        (``--summary-json``), so a count added to a summary is in it. A field JSON cannot hold (events,
+        histograms) is the node's CLI to convert."""
+        values = {f.name: getattr(self, f.name) for f in fields(self)}
+        values["timing"] = self.timing.summary()
+        return values
 
 
 class NodeClock(Protocol):
