@@ -37,6 +37,7 @@ __all__ = [
     "NoTelemetry",
     "RigSetup",
     "SetupError",
+    "add_decoder_arguments",
     "add_run_dir_argument",
     "add_scenario_arguments",
     "fail",
@@ -51,6 +52,21 @@ __all__ = [
 
 LAW_NAMES: tuple[str, ...] = ("none", "paper", "paper-diag", "deflection", "force-eq", "paper+force-eq", "lqr")
 """Mirrors :data:`hil.control.registry.LAW_NAMES` (checked by a test): ``--help`` loads no control code."""
+
+
+def add_decoder_arguments(parser: argparse.ArgumentParser, summary: str) -> None:
+    """The options of a command that decodes frames with the DBC into the dashboard (``hil monitor``,
+    ``hil replay``): the bus (python-can's ``-i``/``-c``/``-b``...), ``--dbc``, ``--summary-json`` (``summary``
+    says what is written), the run folder and ``--rerun``. Imported when a command registers, not with
+    this module: the CLI's start-up stays light."""
+    from hil.telemetry.sinks import add_rerun_argument
+    from hil.wire.bus import add_bus_arguments
+
+    add_bus_arguments(parser)
+    parser.add_argument("--dbc", type=Path, default=None, help="DBC file (default: the rig's)")
+    parser.add_argument("--summary-json", type=Path, default=None, metavar="FILE", help=f"write {summary} here")
+    add_run_dir_argument(parser)
+    add_rerun_argument(parser)
 
 
 def add_scenario_arguments(parser: argparse.ArgumentParser) -> None:

@@ -38,7 +38,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from hil.cli.common import add_run_dir_argument, fail, make_run_dir, write_json
+from hil.cli.common import add_decoder_arguments, fail, make_run_dir, write_json
 from hil.telemetry.schema import FRAME_CAUSES, RAD_TO_DEG, Series, TelemetrySchema
 from hil.wire.busload import classic_frame_bits, fd_frame_bits
 from hil.wire.codec import FrameCodec, RxResult, RxStatus
@@ -451,17 +451,12 @@ def monitor_bus(
 
 
 def register(subparsers: Any) -> None:
-    from hil.telemetry.sinks import add_rerun_argument
-    from hil.wire.bus import add_bus_arguments
-
     parser = subparsers.add_parser(
         "monitor",
         help="passive bus tap: decode, count, plot (Rerun) and record every frame",
         description="Decode every frame on the bus with the rig's DBC (E2E checked), count every "
         "classification, stream the signals to Rerun and optionally write a candump log.",
     )
-    add_bus_arguments(parser)
-    parser.add_argument("--dbc", type=Path, default=None, help="DBC file (default: the rig's)")
     parser.add_argument("--duration", type=float, default=None, help="stop after this long [s] (default: until Ctrl-C)")
     parser.add_argument("--max-frames", type=int, default=None, help="stop after this many frames")
     parser.add_argument(
@@ -472,9 +467,7 @@ def register(subparsers: Any) -> None:
         help="also write every frame to this bus log, the format by the suffix (.log candump, .asc, .blf, .trc, "
         ".csv, .mf4 with asammdf); `hil replay` reads it back",
     )
-    parser.add_argument("--summary-json", type=Path, default=None, help="write the end-of-run summary here")
-    add_run_dir_argument(parser)
-    add_rerun_argument(parser)
+    add_decoder_arguments(parser, "the end-of-run summary")
     parser.set_defaults(func=run)
 
 

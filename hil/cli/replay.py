@@ -18,7 +18,7 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from hil.cli.common import add_run_dir_argument, fail, make_run_dir, write_json
+from hil.cli.common import add_decoder_arguments, fail, make_run_dir, write_json
 from hil.node_cli import SetupError
 
 if TYPE_CHECKING:
@@ -38,9 +38,6 @@ def _speed(text: str) -> float:
 
 
 def register(subparsers: Any) -> None:
-    from hil.telemetry.sinks import add_rerun_argument
-    from hil.wire.bus import add_bus_arguments
-
     parser = subparsers.add_parser(
         "replay",
         help="a bus log (.log .asc .blf .trc .csv .mf4) into the dashboard, or played onto a bus",
@@ -49,7 +46,6 @@ def register(subparsers: Any) -> None:
         "that bus with its original timing instead.",
     )
     parser.add_argument("log", type=Path, metavar="LOG", help="the bus log (format by suffix)")
-    parser.add_argument("--dbc", type=Path, default=None, help="DBC file (default: the rig's)")
     parser.add_argument("--period", type=float, default=1e-3, help="the run's control period [s] (default 1e-3)")
     parser.add_argument(
         "--speed", type=_speed, default=1.0, help="playing onto a bus: this many times the original pace"
@@ -60,10 +56,7 @@ def register(subparsers: Any) -> None:
         metavar="NODE",
         help="playing onto a bus: only the frames this DBC node sends (e.g. ACT: the actuators for a live controller)",
     )
-    parser.add_argument("--summary-json", type=Path, default=None, help="write the replay's summary here")
-    add_run_dir_argument(parser)
-    add_bus_arguments(parser)
-    add_rerun_argument(parser)
+    add_decoder_arguments(parser, "the replay's summary")
     parser.set_defaults(func=run)
 
 
