@@ -1,17 +1,32 @@
-"""Truth output: the emulator's full state trajectory, every sample, SI units, as CSV.
+"""Truth output: the emulator's full state trajectory, every sample, SI units.
 
-Each row goes to the file at once (one unbuffered ``write``), so a killed emulator leaves
-every row it wrote intact (at most the row being written is cut short).
+While the emulator runs, each row goes to a binary *journal* beside the CSV (``truth.csv.journal``):
+one unbuffered ``write`` of the row's 30 float64 values a tick, so a killed emulator leaves every row
+it wrote intact (at most the row being written is cut short). At :meth:`TruthWriter.close` the journal
+becomes the CSV users read (every float as its ``repr``: the values round-trip exactly) and is removed.
+:func:`read_truth` reads either: a finished run's CSV, or a killed (or still running) run's journal.
+
+The journal's format is in ``docs/architecture.md`` ("The truth file"): numpy's ``.npy`` version 1.0
+header (magic, version, a dict literal naming one little-endian float64 field per column, parsed by
+numpy's own safe reader) followed by fixed-size records. The header's ``shape`` is written as ``(0,)``
+and never updated (the file grows while the run runs): the rows are the file's size after the header
+divided by the record size, and a trailing partial record is the row a kill cut short.
+
+Why not the CSV row itself each tick: formatting 30 floats with ``repr`` and writing the text cost
+18-20 us of the emulator's tick on the host (about 15 % of it), far more in the software-emulated VM;
+filling a preallocated float64 record and writing its 240 bytes costs a few microseconds.
 """
 
 from __future__ import annotations
 
+import os
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, BinaryIO
 
 import numpy as np
 import numpy.typing as npt
+from numpy.lib import format as npy_format
 
 from plant_emulator.model import PlantState
 
@@ -50,44 +65,95 @@ TRUTH_COLUMNS: tuple[str, ...] = (
 """Units: s, rad, rad/s, m, m/s, Pa, m, N, A, N m; modes as the DBC's raw values; ``cmd_age``: periods
 since the last valid current command (0: one arrived for this tick)."""
 
+INTEGER_COLUMNS: frozenset[str] = frozenset(
+    {"tick", "mode1", "mode2", "mode3", "fail_safe1", "fail_safe2", "fail_safe3", "cmd_age"}
+)
+"""Columns the CSV writes as integers (the journal holds them as exact float64 values)."""
 
-_FLOAT64 = np.dtype(np.float64)
+JOURNAL_SUFFIX = ".journal"
+"""The journal of ``truth.csv`` is ``truth.csv.journal``."""
+
+#: Record layout: indices into the float64 row of the journal.
+_TICK, _TIME, _STATE = 0, 1, 2
+_CURRENT = _STATE + 17
+_MODES = _CURRENT + 3
+_FAIL_SAFE = _MODES + 3
+_TORQUE = _FAIL_SAFE + 3
+_AGE = _TORQUE + 1
+assert len(TRUTH_COLUMNS) == _AGE + 1
+
+#: The CSV's text of a row, one ``%`` conversion per column: ``%r`` (``repr``, exact: the format since the
+#: first row) for floats, ``%d`` for the integer columns; one C-level format call a row.
+_CSV_ROW = ",".join("%d" if name in INTEGER_COLUMNS else "%r" for name in TRUTH_COLUMNS) + "\n"
 
 
-def _floats(values: npt.NDArray[Any] | Sequence[float]) -> list[float]:
-    """``values`` as Python floats (for a float64 array that is one ``tolist``)."""
-    if isinstance(values, np.ndarray) and values.dtype is _FLOAT64:
-        floats: list[float] = values.tolist()
-        return floats
-    return [float(v) for v in values]
+class TruthFormatError(ValueError):
+    """A truth file (CSV or journal) that is not one: bad magic, foreign columns, wrong field types."""
+
+
+def journal_path(path: str | Path) -> Path:
+    """The journal a :class:`TruthWriter` of the CSV ``path`` writes while it runs."""
+    path = Path(path)
+    return path.with_name(path.name + JOURNAL_SUFFIX)
+
+
+def _record_dtype(columns: Sequence[str] = TRUTH_COLUMNS) -> np.dtype[np.void]:
+    return np.dtype([(name, "<f8") for name in columns])
+
+
+def _journal_header(columns: Sequence[str] = TRUTH_COLUMNS) -> bytes:
+    import io
+
+    out = io.BytesIO()
+    header = {"descr": npy_format.dtype_to_descr(_record_dtype(columns)), "fortran_order": False, "shape": (0,)}
+    npy_format.write_array_header_1_0(out, header)
+    return out.getvalue()
+
+
+def _put(file: BinaryIO, data: bytes | memoryview, where: Path) -> None:
+    """All of ``data`` with as few ``write`` calls as the kernel allows (a raw write may take fewer bytes)."""
+    view = memoryview(data).cast("B")
+    while view:
+        written = file.write(view)
+        if not written:
+            raise OSError(f"{where}: write made no progress")
+        view = view[written:]
+
+
+def _csv_lines(records: npt.NDArray[np.float64]) -> list[str]:
+    """The CSV's data lines of ``records`` (rows of :data:`TRUTH_COLUMNS`' float64 values)."""
+    row = _CSV_ROW
+    return [row % tuple(values) for values in records.tolist()]
 
 
 class TruthWriter:
-    """Append-only CSV of the plant's true state.
+    """The plant's true state, a row a tick: a kill-safe binary journal while running, a CSV once closed.
 
-    Every row goes to the file with one ``write`` system call (nothing is buffered in
-    the process), so a killed emulator loses at most the row being written.
+    Every row goes to the journal with one ``write`` system call (nothing is buffered in the process),
+    so a killed emulator loses at most the row being written. :meth:`close` writes the CSV ``path``
+    (atomically: a temporary file renamed) from the journal and removes the journal.
 
     Parameters
     ----------
     path : str or Path
-        Output file (parent directories are created).
+        The CSV (parent directories are created); the journal is :func:`journal_path` of it.
     """
 
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
+        self.journal = journal_path(self.path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file: BinaryIO = open(self.path, "wb", buffering=0)  # noqa: SIM115 - closed in close()
-        self._put((",".join(TRUTH_COLUMNS) + "\n").encode("ascii"))
+        self._file: BinaryIO = open(self.journal, "wb", buffering=0)  # noqa: SIM115 - closed in close()
+        _put(self._file, _journal_header(), self.journal)
+        self._record = np.zeros(len(TRUTH_COLUMNS))
+        self._bytes = memoryview(self._record.data).cast("B")  # the record's own bytes, no copy a tick
         self.rows = 0
 
-    def _put(self, data: bytes) -> None:
-        view = memoryview(data)
-        while view:  # a raw write may take fewer bytes than given
-            written = self._file.write(view)
-            if not written:
-                raise OSError(f"{self.path}: write made no progress")
-            view = view[written:]
+    def _commit(self) -> None:
+        written = self._file.write(self._bytes)
+        if written != len(self._bytes):  # a regular file takes it whole; finish a short write all the same
+            _put(self._file, self._bytes[written or 0 :], self.journal)
+        self.rows += 1
 
     def write(
         self,
@@ -99,22 +165,17 @@ class TruthWriter:
         command_age: int = 0,
     ) -> None:
         """One row: the state sampled at ``tick`` and the currents applied from it on."""
-        floats = [state.time_s, state.theta_rad, state.theta_dot_rad_s]
-        floats += _floats(state.position_m)
-        floats += _floats(state.velocity_m_s)
-        floats += _floats(state.load_pressure_Pa)
-        floats += _floats(state.spool_m)
-        floats += _floats(state.force_N)
-        floats += _floats(current_A)
-        mode_list: Sequence[int] = modes.tolist() if isinstance(modes, np.ndarray) else modes
-        flags: Sequence[bool] = fail_safe.tolist() if isinstance(fail_safe, np.ndarray) else fail_safe
-        line = (
-            f"{tick},{','.join(map(repr, map(float, floats)))},"
-            f"{','.join([str(int(m)) for m in mode_list])},{','.join(['1' if f else '0' for f in flags])},"
-            f"{state.external_torque_Nm!r},{command_age}\n"
-        )
-        self._put(line.encode("ascii"))
-        self.rows += 1
+        r = self._record
+        r[_TICK], r[_TIME], r[_STATE], r[_STATE + 1] = tick, state.time_s, state.theta_rad, state.theta_dot_rad_s
+        for k, values in enumerate(
+            (state.position_m, state.velocity_m_s, state.load_pressure_Pa, state.spool_m, state.force_N)
+        ):
+            r[_STATE + 2 + 3 * k : _STATE + 5 + 3 * k] = values
+        r[_CURRENT:_MODES] = current_A
+        r[_MODES:_FAIL_SAFE] = [int(m) for m in modes]
+        r[_FAIL_SAFE:_TORQUE] = [bool(f) for f in fail_safe]
+        r[_TORQUE], r[_AGE] = state.external_torque_Nm, command_age
+        self._commit()
 
     def write_sample(
         self,
@@ -127,17 +188,131 @@ class TruthWriter:
         external_torque_Nm: float,
         command_age: int = 0,
     ) -> None:
-        """:meth:`write`'s row (the same text) from a node's sample: the state vector sampled at ``tick``
-        (order ``hil.params.STATE_NAMES``) followed by its three attachment forces [N], 17 values."""
-        floats = [time_s, *state_and_force.tolist(), *current_A.tolist()]
-        flags = ",".join(["1" if f else "0" for f in fail_safe.tolist()])
-        line = (
-            f"{tick},{','.join(map(repr, floats))},{','.join([str(m) for m in modes])},{flags},"
-            f"{float(external_torque_Nm)!r},{command_age}\n"
-        )
-        self._put(line.encode("ascii"))
-        self.rows += 1
+        """:meth:`write`'s row from a node's sample: the state vector sampled at ``tick`` (order
+        ``hil.params.STATE_NAMES``) followed by its three attachment forces [N], 17 values."""
+        r = self._record
+        r[_TICK], r[_TIME] = tick, time_s
+        r[_STATE:_CURRENT] = state_and_force
+        r[_CURRENT:_MODES] = current_A
+        r[_MODES:_FAIL_SAFE] = modes
+        r[_FAIL_SAFE:_TORQUE] = fail_safe
+        r[_TORQUE], r[_AGE] = external_torque_Nm, command_age
+        self._commit()
 
     def close(self) -> None:
-        if not self._file.closed:
-            self._file.close()
+        """Write the CSV from the journal, then remove the journal (a second call does nothing)."""
+        if self._file.closed:
+            return
+        self._file.close()
+        records = read_journal(self.journal)
+        data = np.column_stack([records[name] for name in TRUTH_COLUMNS])
+        partial = self.path.with_name(self.path.name + ".partial")
+        with open(partial, "w", encoding="ascii", newline="") as out:
+            out.write(",".join(TRUTH_COLUMNS) + "\n")
+            out.writelines(_csv_lines(data))
+        os.replace(partial, self.path)  # the CSV is whole or absent; the journal goes only after it
+        self.journal.unlink()
+
+
+def _journal_layout(f: BinaryIO, path: Path) -> tuple[tuple[str, ...], int, int]:
+    """``(columns, offset of the first record, whole records)`` of the open journal ``f``, checked."""
+    try:
+        version = npy_format.read_magic(f)
+        if version != (1, 0):
+            raise TruthFormatError(f"{path}: journal header version {version}, expected (1, 0)")
+        _, fortran_order, dtype = npy_format.read_array_header_1_0(f)
+    except TruthFormatError:
+        raise
+    except ValueError as exc:  # numpy's own: bad magic, header not a dict literal, cut short
+        raise TruthFormatError(f"{path}: not a truth journal ({exc})") from exc
+    names = dtype.names
+    if fortran_order or names is None or dtype != _record_dtype(names):
+        raise TruthFormatError(f"{path}: journal records {dtype}, expected named little-endian float64 fields")
+    if "tick" not in names:
+        raise TruthFormatError(f"{path}: journal has no 'tick' column (columns {names})")
+    start = f.tell()
+    return names, start, (os.fstat(f.fileno()).st_size - start) // dtype.itemsize
+
+
+def read_journal(path: str | Path, first_row: int = 0) -> dict[str, npt.NDArray[np.float64]]:
+    """The whole rows of a truth journal from ``first_row`` on, column name to float64 values.
+
+    A trailing partial record (the row a kill cut short) is left out.
+
+    Raises
+    ------
+    TruthFormatError
+        If the file is not a truth journal (magic, version, header, fields not all float64).
+    OSError
+        If it cannot be read (``FileNotFoundError`` when it does not exist).
+    """
+    path = Path(path)
+    with open(path, "rb") as f:
+        names, start, whole = _journal_layout(f, path)
+        record = 8 * len(names)
+        first_row = min(max(first_row, 0), whole)
+        f.seek(start + first_row * record)
+        data = f.read((whole - first_row) * record)
+    n = len(data) // record  # the file may have been truncated between fstat and read
+    flat = np.frombuffer(data, dtype="<f8", count=n * len(names)).reshape(n, len(names))
+    return {name: flat[:, k].copy() for k, name in enumerate(names)}
+
+
+def _read_csv(path: Path, first_row: int) -> dict[str, npt.NDArray[np.float64]]:
+    with open(path, encoding="ascii", newline="") as f:
+        header = f.readline()
+        lines = f.read().splitlines()[max(first_row, 0) :]
+    columns = header.rstrip("\n").split(",")
+    if not header.endswith("\n") or "tick" not in columns:
+        raise TruthFormatError(f"{path}: not a truth CSV (header {header[:80]!r})")
+    try:
+        values = np.loadtxt(lines, delimiter=",", dtype=np.float64, ndmin=2) if lines else np.zeros((0, len(columns)))
+    except ValueError as exc:
+        raise TruthFormatError(f"{path}: a row that is not {len(columns)} numbers ({exc})") from exc
+    if values.shape[1] != len(columns):
+        raise TruthFormatError(f"{path}: rows of {values.shape[1]} values under {len(columns)} columns")
+    return {name: values[:, k].copy() for k, name in enumerate(columns)}
+
+
+def read_truth(path: str | Path, first_row: int = 0) -> dict[str, npt.NDArray[np.float64]]:
+    """The truth rows of a run, column name to float64 values: the one reader of truth files.
+
+    ``path`` is the CSV the run was given (``truth.csv``): once the emulator closed it, the CSV is read;
+    while the CSV does not exist (the emulator still runs, or was killed), its journal is read, every
+    whole row (:func:`read_journal`). A journal's path may be given directly. ``first_row`` skips the
+    rows before it (a reader following a growing journal).
+
+    Raises
+    ------
+    FileNotFoundError
+        If neither the CSV nor its journal exists.
+    TruthFormatError
+        If the file is not a truth file.
+    """
+    path = Path(path)
+    if path.name.endswith(JOURNAL_SUFFIX):
+        return read_journal(path, first_row)
+    if path.exists():
+        return _read_csv(path, first_row)
+    journal = journal_path(path)
+    try:
+        return read_journal(journal, first_row)
+    except FileNotFoundError:
+        if path.exists():  # closed between the two looks: the CSV is there now
+            return _read_csv(path, first_row)
+        raise FileNotFoundError(f"{path}: no truth CSV and no journal {journal.name}") from None
+
+
+def truth_rows(path: str | Path) -> int:
+    """How many whole rows the truth file of ``path`` holds now (CSV or journal, as :func:`read_truth`); a
+    journal's from its size, nothing parsed."""
+    path = Path(path)
+    journal = path if path.name.endswith(JOURNAL_SUFFIX) else journal_path(path)
+    if path == journal or not path.exists():
+        try:
+            with open(journal, "rb") as f:
+                return _journal_layout(f, journal)[2]
+        except FileNotFoundError:
+            if not path.exists():
+                raise FileNotFoundError(f"{path}: no truth CSV and no journal {journal.name}") from None
+    return len(read_truth(path)["tick"])

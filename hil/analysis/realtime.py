@@ -21,7 +21,6 @@ The peak force spread of a rig run comes from its truth CSV, the same metric as 
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 import json
 import math
@@ -136,19 +135,22 @@ class LawComparison:
 
 
 def peak_spread_of_truth(path: Path) -> tuple[float, int]:
-    """``(peak force spread [N], rows)`` of a truth CSV (columns ``F1..F3``).
+    """``(peak force spread [N], rows)`` of a run's truth (columns ``F1..F3``; the CSV, or the journal of a
+    run that did not close it: ``plant_emulator.truth.read_truth``).
 
     Raises
     ------
     ValueError
-        If the file has no rows or no force columns.
+        If the file has no rows or no force columns (``plant_emulator.truth.TruthFormatError``, a
+        ``ValueError``, if it is no truth file).
     """
-    with open(path, newline="") as f:
-        rows = list(csv.DictReader(f))
-    if not rows or "F1" not in rows[0]:
+    from plant_emulator.truth import read_truth
+
+    truth = read_truth(path)
+    if "F1" not in truth or not len(truth["F1"]):
         raise ValueError(f"{path}: no truth rows with forces F1..F3")
-    force = np.array([[float(r[f"F{i}"]) for i in (1, 2, 3)] for r in rows])
-    return float(force_spread(force).max()), len(rows)
+    force = np.column_stack([truth[f"F{i}"] for i in (1, 2, 3)])
+    return float(force_spread(force).max()), len(force)
 
 
 def load_1min() -> float:

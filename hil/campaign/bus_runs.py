@@ -17,7 +17,6 @@ rig did about it (:func:`bus_row`).
 
 from __future__ import annotations
 
-import csv
 import itertools
 import tempfile
 import threading
@@ -119,12 +118,12 @@ class LockstepRun:
 
 
 def _read_truth(path: Path) -> tuple[dict[str, np.ndarray], int]:
-    with open(path, newline="") as f:
-        rows = list(csv.DictReader(f))
-    complete = [r for r in rows if None not in r.values() and "" not in r.values()]
-    if not complete:
-        return {}, len(rows)
-    return {k: np.array([float(r[k]) for r in complete]) for k in complete[0]}, len(rows)
+    """The run's truth (the CSV once closed, else the journal: ``plant_emulator.truth.read_truth``) and its rows."""
+    from plant_emulator.truth import read_truth
+
+    truth = read_truth(path)
+    rows = len(truth["tick"])
+    return (truth if rows else {}), rows
 
 
 def _frames_in_log(path: Path) -> int:

@@ -17,7 +17,6 @@ each emulator wrote against the ticks it ran.
 
 from __future__ import annotations
 
-import csv
 import itertools
 import tempfile
 import time
@@ -158,10 +157,14 @@ def rejected(node: Any) -> int:
 
 
 def _truth_rows(path: Path) -> int:
-    """Complete rows of a truth CSV (a partly written last row is not counted)."""
-    with open(path, newline="") as f:
-        rows = list(csv.DictReader(f))
-    return sum(1 for r in rows if None not in r.values() and "" not in r.values())
+    """Whole rows of a run's truth: its CSV once closed, else its journal (a partly written last row is
+    not counted), as ``plant_emulator.truth.read_truth`` reads them."""
+    from plant_emulator.truth import truth_rows
+
+    try:
+        return truth_rows(path)
+    except FileNotFoundError:  # no row written yet
+        return 0
 
 
 def run_node_kills(
@@ -305,14 +308,14 @@ def run_process_kill(work_dir: Path, *, rows_before_kill: int = 500, start_timeo
     workers: list[Any] = []
     try:
         deadline = time.monotonic() + start_timeout_s
-        while not (truth_path.exists() and len(truth_path.read_bytes().splitlines()) > rows_before_kill):
+        while _truth_rows(truth_path) <= rows_before_kill:
             if proc.poll() is not None:
                 raise NodeKillError(f"hil run ended before the kill: {proc.communicate()[0][-2000:]}")
             if time.monotonic() > deadline:
                 raise NodeKillError(f"hil run wrote no {rows_before_kill} truth rows within {start_timeout_s:g} s")
             time.sleep(0.05)
         workers = [p for p in psutil.Process(proc.pid).children() if "hil.telemetry.worker" in " ".join(p.cmdline())]
-        rows_at_kill = len(truth_path.read_bytes().splitlines()) - 1
+        rows_at_kill = _truth_rows(truth_path)
         os.kill(proc.pid, signal.SIGKILL)
         proc.communicate(timeout=30)
     finally:
@@ -320,9 +323,10 @@ def run_process_kill(work_dir: Path, *, rows_before_kill: int = 500, start_timeo
             proc.kill()
             proc.wait()
     psutil.wait_procs(workers, timeout=60)  # they see the parent gone, drain and flush on their own
+    from plant_emulator.truth import read_truth
+
     rows_after = _truth_rows(truth_path)
-    with open(truth_path, newline="") as f:
-        ticks = [int(float(r["tick"])) for r in csv.DictReader(f) if r.get("tick")]
+    ticks = [int(t) for t in read_truth(truth_path)["tick"]]
     recordings: dict[str, int | None] = {}
     unreadable: dict[str, str] = {}
     for name, source in (("controller.rrd", "controller"), ("plant.rrd", "plant")):

@@ -104,16 +104,18 @@ def test_fd_frames_carry_the_loop_with_the_positions_at_their_finer_resolution(t
     assert all(m.is_fd == codec.spec_by_id(m.arbitration_id).is_fd for m in frames)  # type: ignore[union-attr]
     assert {m.is_fd for m in frames if not m.is_rx} == {m.is_fd for m in frames if m.is_rx} == {False, True}
     # The same loop, but for the positions: FbForcePositionFd carries them at 0.1 um (FbPosition: 1 um).
-    header = classic.truth_path.read_text().splitlines()[0].split(",")
-    truth = [np.loadtxt(rig.truth_path, delimiter=",", skiprows=1) for rig in (classic, fd)]
-    x = truth[1][:, [header.index(f"x{n}") for n in (1, 2, 3)]]
+    from plant_emulator.truth import read_truth
+
+    tables = [read_truth(rig.truth_path) for rig in (classic, fd)]
+    truth = [np.column_stack(list(t.values())) for t in tables]
+    x = np.column_stack([tables[1][f"x{n}"] for n in (1, 2, 3)])
     fd_id = codec.spec("FbForcePositionFd").frame_id
     decoded = [codec.decode(m.arbitration_id, bytes(m.data)).values for m in frames if m.arbitration_id == fd_id]
     received = np.array([[v[f"Position{n}"] for n in (1, 2, 3)] for v in decoded if v is not None])
     assert len(received) >= len(x)
     np.testing.assert_allclose(received[: len(x)], x, rtol=0, atol=0.5e-7 + 1e-15)
     assert not np.array_equal(truth[0], truth[1])
-    theta = header.index("theta")
+    theta = list(tables[0]).index("theta")
     np.testing.assert_allclose(truth[1][:, theta], truth[0][:, theta], rtol=0, atol=1e-4)
 
 

@@ -3,8 +3,6 @@ exactly as the offline loop plays them (the node and ``hil sim`` share the plant
 
 from __future__ import annotations
 
-import csv
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -27,15 +25,10 @@ from hil.sim import run_closed_loop
 from hil.wire.inprocess import WireImage
 from plant_emulator.model import Plant
 from plant_emulator.sensors import SensorConfig, SensorModel
+from plant_emulator.truth import read_truth
 
 DURATION_S = 0.25
 REFERENCE = Step(0.05, 0.01)
-
-
-def read_truth(path: Path) -> dict[str, np.ndarray]:
-    with open(path) as f:
-        rows = list(csv.DictReader(f))
-    return {k: np.array([float(r[k]) for r in rows]) for k in rows[0]}
 
 
 def simulate_like_the_wire(faults: FaultSet) -> Any:

@@ -9,7 +9,6 @@
 
 from __future__ import annotations
 
-import csv
 import itertools
 import json
 import threading
@@ -34,7 +33,7 @@ from hil.wire.loopback import LoopbackBus
 from plant_emulator.model import Plant
 from plant_emulator.node import EmulatorConfig, EmulatorNode
 from plant_emulator.sensors import SensorConfig, SensorModel
-from plant_emulator.truth import TruthWriter
+from plant_emulator.truth import TruthWriter, read_truth
 
 _channels = itertools.count()
 _DESIGNS: dict[bool, Any] = {}
@@ -80,9 +79,7 @@ def make_nodes(controller_bus: Any, emulator_bus: Any, truth_path: Path, *, lock
 
 
 def truth(path: Path) -> dict[str, np.ndarray]:
-    with open(path) as f:
-        rows = list(csv.DictReader(f))
-    return {k: np.array([float(r[k]) for r in rows]) for k in rows[0]}
+    return read_truth(path)
 
 
 def read_events(path: Path) -> list[dict[str, Any]]:

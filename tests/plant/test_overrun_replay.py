@@ -12,7 +12,6 @@ so the schedule is exact however loaded the machine is.
 
 from __future__ import annotations
 
-import csv
 from collections import deque
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -29,7 +28,7 @@ from plant_emulator import node as emulator_node
 from plant_emulator.model import Plant
 from plant_emulator.node import EmulatorConfig, EmulatorNode
 from plant_emulator.sensors import SensorConfig, SensorModel
-from plant_emulator.truth import TruthWriter
+from plant_emulator.truth import TruthWriter, read_truth
 
 PERIOD = 1e-3
 T0 = 1000.0  # tick 0's deadline, perf_counter clock [s]
@@ -91,8 +90,9 @@ def _shut_the_buses() -> Iterator[None]:
 
 
 def rows(path: Path) -> list[dict[str, float]]:
-    with open(path) as f:
-        return [{k: float(v) for k, v in r.items()} for r in csv.DictReader(f)]
+    """The truth's rows so far (the node still runs: its journal), one dict a row."""
+    table = read_truth(path)
+    return [dict(zip(table, values, strict=True)) for values in zip(*(v.tolist() for v in table.values()), strict=True)]
 
 
 def frozen_clock() -> float:

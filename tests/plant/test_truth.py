@@ -1,4 +1,5 @@
-"""Truth CSV: the text of every row is exactly the original format, and it is on disk as soon as written."""
+"""Truth CSV: the text of every row is exactly the original format (written from the journal at close), and
+every row is on disk, in the journal, as soon as written."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ from hypothesis import strategies as st
 
 from hil.params import RigParameters
 from plant_emulator.model import ChannelMode, Plant, PlantState
-from plant_emulator.truth import TRUTH_COLUMNS, TruthWriter
+from plant_emulator.truth import TRUTH_COLUMNS, TruthWriter, journal_path, read_truth
 
 
 def reference_row(
@@ -64,8 +65,7 @@ def test_rows_are_the_reference_text_and_on_disk_at_once(
     path, sample_path = folder / "truth.csv", folder / "from_samples.csv"
     writer, sample_writer = TruthWriter(path), TruthWriter(sample_path)
     expected = ",".join(TRUTH_COLUMNS) + "\n"
-    assert path.read_text() == expected
-    for tick, state, current, modes, fail_safe, age in cases:
+    for n, (tick, state, current, modes, fail_safe, age) in enumerate(cases, 1):
         writer.write(tick, state, current, modes, fail_safe, age)
         # the node's form: the sampled state vector and forces in one array, modes a tuple of ints
         vector = np.concatenate(
@@ -82,11 +82,15 @@ def test_rows_are_the_reference_text_and_on_disk_at_once(
             tick, state.time_s, vector, current, tuple(modes.tolist()), fail_safe, state.external_torque_Nm, age
         )
         expected += reference_row(tick, state, current, modes, fail_safe, age)
-        assert path.read_text() == expected  # nothing waits in a buffer (a killed emulator loses no row)
-        assert sample_path.read_text() == expected
+        # nothing waits in a buffer (a killed emulator loses no row): the journal reads back every row now
+        for p in (path, sample_path):
+            assert not p.exists() and len(read_truth(p)["tick"]) == n
     writer.close()
     sample_writer.close()
     assert writer.rows == sample_writer.rows == len(cases)
+    assert path.read_text() == expected
+    assert sample_path.read_text() == expected
+    assert not journal_path(path).exists() and not journal_path(sample_path).exists()
 
 
 def test_a_plant_trajectory_and_list_arguments(tmp_path: Path) -> None:

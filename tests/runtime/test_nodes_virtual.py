@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import csv
 import threading
 import time
 from typing import Any
@@ -29,12 +28,11 @@ from plant_emulator.faults import (
     ValveJam,
     ValveNullBias,
 )
+from plant_emulator.truth import read_truth
 
 
 def truth(rig: Any) -> dict[str, np.ndarray]:
-    with open(rig.truth_path) as f:
-        rows = list(csv.DictReader(f))
-    return {k: np.array([float(r[k]) for r in rows]) for k in rows[0]}
+    return read_truth(rig.truth_path)
 
 
 def test_lockstep_closes_the_loop_and_is_deterministic(rigs: Any) -> None:

@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import csv
 from collections import Counter
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -18,12 +16,7 @@ from hil.wire.inprocess import WireImage
 from hil.wire.schedule import layout_messages
 from plant_emulator.model import Plant
 from plant_emulator.sensors import SensorConfig, SensorModel
-
-
-def read_truth(path: Path) -> dict[str, np.ndarray]:
-    with open(path) as f:
-        rows = list(csv.DictReader(f))
-    return {k: np.array([float(r[k]) for r in rows]) for k in rows[0]}
+from plant_emulator.truth import read_truth
 
 
 def simulate_like_the_wire(

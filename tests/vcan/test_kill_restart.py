@@ -73,20 +73,19 @@ def wait_for(tail: TruthTail, condition: object, what: str, *procs: Proc) -> Non
 
 
 class Rows:
-    """Complete data rows of a growing CSV, counted from where the last look ended (the VM has 2 CPUs)."""
+    """Whole rows of an emulator's growing truth (its journal while it runs): the journal's size says how
+    many, nothing is parsed (the VM has 2 CPUs)."""
 
     def __init__(self, path: Path) -> None:
-        self.path, self.offset, self.lines = path, 0, 0
+        self.path = path
 
     def count(self) -> int:
-        if self.path.exists():
-            with self.path.open("rb") as f:
-                f.seek(self.offset)
-                data = f.read()
-            end = data.rfind(b"\n") + 1
-            self.offset += end
-            self.lines += data[:end].count(b"\n")
-        return max(0, self.lines - 1)
+        from plant_emulator.truth import truth_rows
+
+        try:
+            return truth_rows(self.path)
+        except FileNotFoundError:
+            return 0
 
     def wait_past(self, extra: int, *procs: Proc) -> int:
         """Wait until ``extra`` more rows are written; returns the row count then."""
@@ -97,7 +96,7 @@ class Rows:
                 assert p.poll() is None, f"process {p.args!r} exited early:\n{p.communicate()[0]}"
             assert time.monotonic() < deadline, f"{self.path}: {target} rows not reached"
             time.sleep(0.05)
-        return self.lines - 1
+        return self.count()
 
 
 def commanded_active(row: dict[str, float]) -> bool:

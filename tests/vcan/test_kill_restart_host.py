@@ -27,7 +27,6 @@ CSV and both recordings are readable to their last flushed row.
 
 from __future__ import annotations
 
-import csv
 import os
 import signal
 import subprocess
@@ -42,6 +41,7 @@ from hil.campaign.node_kill import KillRig, rejected
 from hil.rig.frames import MODE_ACTIVE, MODE_DAMPING
 from hil.runtime.health import HealthSettings, HealthState
 from plant_emulator.node import EmulatorNode
+from plant_emulator.truth import journal_path, read_truth, truth_rows
 
 KILLS_PER_NODE = 20
 SEED = 20261217
@@ -55,14 +55,6 @@ HIL_RUN = (sys.executable, "-m", "hil", "run", "--transport", "virtual", "--view
 
 def emulator_in_failsafe(emu: EmulatorNode) -> bool:
     return bool(emu.fail_safe.all())
-
-
-def read_truth(path: Path) -> dict[str, np.ndarray]:
-    with open(path) as f:
-        rows = list(csv.DictReader(f))
-    complete = [r for r in rows if None not in r.values() and "" not in r.values()]
-    assert len(complete) >= len(rows) - 1, f"{path}: a row other than the last is incomplete"
-    return {k: np.array([float(r[k]) for r in complete]) for k in complete[0]}
 
 
 def kill_and_restart_the_controller(rig: KillRig, seen: dict[str, list[int]]) -> None:
@@ -157,12 +149,12 @@ def test_a_sigkilled_hil_run_leaves_its_truth_csv_and_recordings_readable(tmp_pa
     truth_path = run_dir / "truth.csv"
     try:
         deadline = time.monotonic() + 120
-        while not (truth_path.exists() and len(truth_path.read_bytes().splitlines()) > 500):
+        while not (journal_path(truth_path).exists() and truth_rows(truth_path) > 500):
             assert proc.poll() is None, proc.communicate()[0]
             assert time.monotonic() < deadline, "hil run did not get going"
             time.sleep(0.1)
         workers = [p for p in psutil.Process(proc.pid).children() if "hil.telemetry.worker" in " ".join(p.cmdline())]
-        rows_at_kill = len(truth_path.read_bytes().splitlines()) - 1
+        rows_at_kill = truth_rows(truth_path)
         os.kill(proc.pid, signal.SIGKILL)
         proc.communicate(timeout=30)
     finally:
