@@ -14,7 +14,6 @@ host suite cover.
 
 from __future__ import annotations
 
-import csv
 import json
 import os
 import shutil
@@ -282,9 +281,11 @@ def finish(proc: Proc, name: str, timeout: float = TIMEOUT_S) -> str:
 
 
 def read_csv(path: Path) -> dict[str, np.ndarray]:
-    with open(path) as f:
-        rows = [r for r in csv.DictReader(f) if None not in r.values() and "" not in r.values()]
-    return {k: np.array([float(r[k]) for r in rows]) for k in rows[0]}
+    """The run's truth: the CSV the emulator wrote at its end, or the journal of one killed or still running
+    (every whole row: ``plant_emulator.truth.read_truth``, the one reader of truth files)."""
+    from plant_emulator.truth import read_truth
+
+    return read_truth(path)
 
 
 def offline_sim_on_the_wire(duration_s: float | None = None, *, fd: bool = False) -> SimResult:
@@ -360,31 +361,32 @@ def test_lockstep_over_vcan_equals_the_offline_sim_with_quantisation(vcan_channe
 
 
 class TruthTail:
-    """The emulator's truth CSV as it grows, read from where the last look ended: parsing the whole file
-    every half second, as the waits once did, kept one of the VM's two CPUs from the nodes."""
+    """The emulator's truth as it grows (its journal while it runs), read from the row the last look ended
+    at: reading the whole file every half second, as the waits once did, kept one of the VM's two CPUs
+    from the nodes."""
 
     def __init__(self, path: Path) -> None:
         self.path = path
-        self.columns: list[str] = []
-        self.offset = 0
-        self.commanded = 0  # complete rows with channel 1 out of fail-safe
+        self.rows = 0  # whole rows read so far
+        self.commanded = 0  # of them, rows with channel 1 out of fail-safe
         self.last: dict[str, float] = {}
 
     def update(self) -> None:
-        if not self.path.exists():
+        try:
+            new = read_csv(self.path) if self.rows == 0 else _read_from(self.path, self.rows)
+        except FileNotFoundError:  # the emulator has not opened it yet
             return
-        with self.path.open("rb") as f:
-            f.seek(self.offset)
-            data = f.read()
-        end = data.rfind(b"\n") + 1  # complete lines only: a row is written by one write, but may be mid-way
-        self.offset += end
-        for line in data[:end].decode().splitlines():
-            fields = line.split(",")
-            if not self.columns:
-                self.columns = fields
-            elif len(fields) == len(self.columns) and "" not in fields:  # the rows read_csv keeps
-                self.last = dict(zip(self.columns, map(float, fields), strict=True))
-                self.commanded += self.last["fail_safe1"] == 0.0
+        n = len(new["tick"])
+        if n:
+            self.rows += n
+            self.commanded += int(np.count_nonzero(new["fail_safe1"] == 0.0))
+            self.last = {name: float(values[-1]) for name, values in new.items()}
+
+
+def _read_from(path: Path, first_row: int) -> dict[str, np.ndarray]:
+    from plant_emulator.truth import read_truth
+
+    return read_truth(path, first_row=first_row)
 
 
 def wait_commanded(path: Path, rows: int, *procs: Proc) -> None:
@@ -478,6 +480,25 @@ class RealtimeRun:
         return "\n".join(lines)
 
 
+def filesystem_of(path: Path) -> str:
+    """The type and mount point of the filesystem ``path`` is on (``/proc/mounts``' longest prefix): in the
+    VM the rw folders are 9p (every write a round trip to the host), the guest's ``/tmp`` is local."""
+    resolved, best = str(path.resolve()), ("?", "")
+    try:
+        mounts = Path("/proc/mounts").read_text().splitlines()
+    except OSError:
+        return "unknown"
+    for line in mounts:
+        fields = line.split()
+        if len(fields) < 3:
+            continue
+        point = fields[1].replace("\\040", " ")
+        inside = resolved == point or resolved.startswith(point.rstrip("/") + "/")
+        if inside and len(point) >= len(best[1]):
+            best = (fields[2], point)
+    return f"{best[0]} on {best[1]}"
+
+
 def run_realtime(
     channel: str, run_dir: Path, loop: RealtimeLoop, *, recorder: str | None = None, truth: bool = True
 ) -> RealtimeRun:
@@ -499,6 +520,7 @@ def run_realtime(
         design=loop.design,
     )
     announce(channel, emulator=emu.pid, controller=ctrl.pid, recorder=logger.pid)
+    print(f"[vcan tier] run files in {run_dir} ({filesystem_of(run_dir)})")
     finish(ctrl, "controller")
     emu.send_signal(signal.SIGTERM)
     finish(emu, "emulator")
