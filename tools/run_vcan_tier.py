@@ -42,14 +42,21 @@ TIER_DESIGNS: dict[str, tuple[str, ...]] = {
     "paper-lockstep": ("--scenario", "paper", "--law", "paper"),
     # The realtime tests' 50 Hz VM loop applies a command one period after its sample: a latency of one period.
     "none-50hz": ("--scenario", "paper", "--law", "none", "--period", "0.02", "--set", "command_latency_s=0.02"),
+    # The realtime test's loop (law paper at 125 Hz, one period of command latency).
+    "paper-125hz": ("--scenario", "paper", "--law", "paper", "--period", "0.008", "--set", "command_latency_s=0.008"),
 }
-#: The designs of ``tests/vcan/bench_realtime.py``'s faster loops (law paper, one period of latency), saved
+#: The designs of ``tests/vcan/bench_realtime.py``'s other loops (law paper, one period of latency), saved
 #: only when that benchmark is named on the command line (each costs the host a few seconds).
 BENCH_DESIGNS: dict[str, tuple[str, ...]] = {
-    "paper-125hz": ("--scenario", "paper", "--law", "paper", "--period", "0.008", "--set", "command_latency_s=0.008"),
     "paper-250hz": ("--scenario", "paper", "--law", "paper", "--period", "0.004", "--set", "command_latency_s=0.004"),
 }
 BENCH_MODULE = "bench_realtime.py"
+#: The VM's niceness on the host (``HIL_VCAN_NICE`` overrides): its two emulated CPUs are two host threads,
+#: and with a busy loop on the host (CI's load test) the one sharing a core with it got half of that core in
+#: slices of milliseconds, so the node on it stalled for several 4 ms periods at a time and the 250 Hz
+#: ``paper`` loop diverged; ahead of the host's batch jobs the guest keeps its CPUs, as the rig's own loops
+#: run under ``SCHED_FIFO`` on a host (docs/vcan-runner.md, "Realtime in the VM").
+VM_NICE = -10
 
 
 def in_ci() -> bool:
@@ -194,7 +201,13 @@ def main(argv: list[str]) -> int:
     ]
     try:
         result = run_in_vcan(
-            waiting, rwdirs=[rwdir], env=env, stream=sys.stdout, status_stream=sys.stderr, timeout_s=TIER_TIMEOUT_S
+            waiting,
+            rwdirs=[rwdir],
+            env=env,
+            stream=sys.stdout,
+            status_stream=sys.stderr,
+            timeout_s=TIER_TIMEOUT_S,
+            nice=int(os.environ.get("HIL_VCAN_NICE", VM_NICE)),
         )
     except VcanUnavailableError as exc:
         return unavailable(str(exc))

@@ -480,6 +480,35 @@ def _run_native(
     )
 
 
+def niced(
+    cmd: Sequence[str], nice: int, *, current: int | None = None, may_lower: bool | None = None
+) -> tuple[list[str], str]:
+    """``cmd`` run at niceness ``nice`` (through ``nice -n``, relative to ``current``, this process's by
+    default) and a few words saying what it runs at; unchanged where ``nice`` is 0 or is lower than
+    ``current`` without the privilege (``may_lower``, tried on a child when not given) or a ``nice``."""
+    if not nice:
+        return list(cmd), ""
+    current = os.nice(0) if current is None else current
+    nice_exe = shutil.which("nice")
+    if nice_exe is None:
+        return list(cmd), f", nice {current} (asked {nice}: no nice command)"
+    if nice < current and not (_may_lower_niceness() if may_lower is None else may_lower):
+        return list(cmd), f", nice {current} (asked {nice}: not permitted)"
+    return [nice_exe, "-n", str(nice - current), *cmd], f", nice {nice}"
+
+
+def _may_lower_niceness() -> bool:
+    """Whether this process may lower a niceness (root or ``CAP_SYS_NICE``, or an ``RLIMIT_NICE``): tried on
+    a throw-away child, so this process keeps its own."""
+    try:
+        probe = subprocess.run(
+            [sys.executable, "-c", "import os; os.nice(-1)"], capture_output=True, timeout=30, check=False
+        )
+    except (OSError, subprocess.TimeoutExpired):
+        return False
+    return probe.returncode == 0
+
+
 def _run_vm(
     cmd: Sequence[str],
     *,
@@ -494,6 +523,7 @@ def _run_vm(
     stream: TextIO | None,
     status_stream: TextIO | None,
     keep_exchange: bool,
+    nice: int = 0,
 ) -> CompletedRun:
     status = vm_status()
     if not status.ready or status.kernel is None or status.vng is None:
@@ -519,8 +549,9 @@ def _run_vm(
         if status_stream is not None:
             print(f"hil vcan: {message}", file=status_stream, flush=True)
 
+    vng_cmd, niceness = niced(vng_cmd, nice)
     note(
-        f"booting VM (kernel {status.kernel.version}, software emulation, {cpus} CPUs, {memory}); "
+        f"booting VM (kernel {status.kernel.version}, software emulation, {cpus} CPUs, {memory}{niceness}); "
         f"rw: {', '.join(str(d) for d in rwdirs)}"
     )
     started = time.monotonic()
@@ -597,6 +628,7 @@ def run_in_vcan(
     stream: TextIO | None = None,
     status_stream: TextIO | None = None,
     keep_exchange: bool = False,
+    nice: int = 0,
 ) -> CompletedRun:
     """Run ``cmd`` where a real, up SocketCAN ``channel`` exists and return its outcome.
 
@@ -634,6 +666,10 @@ def run_in_vcan(
         Receives the runner's own progress lines (boot, timings).
     keep_exchange : bool
         Keep the VM exchange folder (script, env, logs) even on success.
+    nice : int
+        The VM's niceness on the host (``nice -n``, inherited by every QEMU thread; 0: unchanged). A
+        negative value gives the guest's CPUs precedence over the host's batch jobs, as the rig's own
+        loops get ``SCHED_FIFO``; without the privilege to lower it the VM runs at the caller's.
 
     Returns
     -------
@@ -673,4 +709,5 @@ def run_in_vcan(
         stream=stream,
         status_stream=status_stream,
         keep_exchange=keep_exchange,
+        nice=nice,
     )

@@ -277,3 +277,15 @@ def test_each_realtime_loop_of_the_tier_runs_a_design_the_host_saves_for_it(loop
     emulator = loop.emulator_args()
     assert float(_option(emulator, "--period")[0]) == loop.period_s
     assert round(loop.period_s / float(_option(emulator, "--substep")[0]), 9).is_integer()
+
+
+def test_the_vm_runs_at_the_niceness_asked_where_it_may() -> None:
+    from hil.vcan.runner import niced
+
+    cmd = ["vng", "--run", "k"]
+    assert niced(cmd, 0) == (cmd, "")
+    lowered, said = niced(cmd, -10, current=0, may_lower=True)
+    assert lowered[1:] == ["-n", "-10", *cmd] and Path(lowered[0]).name == "nice" and said == ", nice -10"
+    assert niced(cmd, -10, current=5, may_lower=True)[0][1:3] == ["-n", "-15"]  # nice -n is relative
+    assert niced(cmd, -10, current=0, may_lower=False) == (cmd, ", nice 0 (asked -10: not permitted)")
+    assert niced(cmd, 5, current=0, may_lower=False)[0][1:3] == ["-n", "5"]  # raising needs no privilege
