@@ -11,12 +11,15 @@ the rates need saved on the host (``HIL_VCAN_DESIGN_DIR``, as ``tools/run_vcan_t
 ``DEFAULT_RUNS``: ``none`` at 50 Hz with 5 ms substeps, as the kill test runs, ``paper`` at 125 and 250 Hz
 with 1 ms substeps, each recorded by candump and by can.logger); a design not saved there is computed in
 the guest (a minute each). ``HIL_VCAN_BENCH_ROUNDS`` rounds (default 1), every other one in reverse
-order. The runs' folders go under ``$HIL_VCAN_RWDIR/vcan-bench/`` (the host's ``runs/``).
+order. The runs write their files in the guest's own ``/tmp`` (pytest's ``tmp_path``: a tmpfs; the shared
+folder is 9p, where every write of the truth journal or the candump log is a round trip to the host),
+and each run's folder is copied to ``$HIL_VCAN_RWDIR/vcan-bench/`` (the host's ``runs/``) after it.
 """
 
 from __future__ import annotations
 
 import os
+import shutil
 import time
 from pathlib import Path
 
@@ -47,23 +50,26 @@ DEFAULT_RUNS = "50:candump,50:can.logger,125:candump,125:can.logger,250:candump,
 def test_rates_and_recorders_side_by_side(vcan_channel: str, tmp_path: Path) -> None:
     entries = os.environ.get("HIL_VCAN_BENCH_RUNS", DEFAULT_RUNS).split(",")
     rounds = int(os.environ.get("HIL_VCAN_BENCH_ROUNDS", "1"))
-    # The runs' folders where the host can read them afterwards (the guest's /tmp is thrown away).
+    # Copied after each run where the host can read them (the guest's /tmp is thrown away).
     rw = os.environ.get("HIL_VCAN_RWDIR")
-    out = Path(rw, "vcan-bench", time.strftime("%Y%m%dT%H%M%S")) if rw else tmp_path
+    keep = Path(rw, "vcan-bench", time.strftime("%Y%m%dT%H%M%S")) if rw else None
     lines = []
     for k in range(rounds):
         for entry in entries if k % 2 == 0 else entries[::-1]:
             rate, recorder, *variant = entry.split(":")
             truth = "no-truth" not in variant
-            run_dir = out / f"{k}-{entry.replace(':', '-')}"
+            run_dir = tmp_path / f"{k}-{entry.replace(':', '-')}"
             run_dir.mkdir(parents=True)
             run = run_realtime(vcan_channel, run_dir, LOOPS[rate], recorder=recorder, truth=truth)
+            if keep is not None:
+                shutil.copytree(run_dir, keep / run_dir.name)
             ctrl = run.controller
             theta = f"last theta {run.truth['theta'][-1]:.5f} rad" if truth else "no truth"
             lines.append(
                 f"{run.report()}{'' if truth else ' (emulator --no-truth)'}\n[vcan tier]   controller exit "
                 f"{run.controller_exit}, stop {ctrl['stop_reason']!r}; ticks + skipped {ctrl['ticks']} + "
-                f"{ctrl['timing']['skipped_ticks']} of {run.expected_ticks}; {theta}; in {run_dir}"
+                f"{ctrl['timing']['skipped_ticks']} of {run.expected_ticks}; {theta}; in "
+                f"{keep or tmp_path}/{run_dir.name}"
             )
         print_bare_loop_floor()
     print("\n[vcan tier] ===== bench summary =====\n" + "\n".join(lines))

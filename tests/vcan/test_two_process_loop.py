@@ -136,13 +136,18 @@ class RealtimeLoop:
 
 #: The tier's realtime loop: 50 Hz (20 ms is the longest period the coupled check accepts, for the
 #: per-channel modal law ``none``), the emulator integrating in 5 ms substeps (about 1e-3 error on this
-#: small step, docs/model.md). Faster loops with the ``paper`` law (accepted from 8 ms down) diverged in
-#: the VM on a loaded host (docs/vcan-runner.md, "Faster in the VM"): ``tests/vcan/bench_realtime.py``
-#: measures them.
+#: small step, docs/model.md): the kill test's loop.
 VM_50HZ = RealtimeLoop(period_s=0.02, substep_s=0.005, law="none", design="none-50hz")
-#: The ``paper`` law at 125 and 250 Hz with 1 ms plant substeps (the benchmark's loops).
+#: The ``paper`` law at 125 and 250 Hz with 1 ms plant substeps (accepted by the coupled check from 8 ms
+#: down, with one period of command latency).
 VM_125HZ = RealtimeLoop(period_s=0.008, substep_s=0.001, law="paper", design="paper-125hz")
 VM_250HZ = RealtimeLoop(period_s=0.004, substep_s=0.001, law="paper", design="paper-250hz")
+#: The realtime test's loop: ``paper`` at 125 Hz, the fastest that passed with a busy loop on the host (and
+#: other jobs, load 4-5). At 250 Hz it passed only while the host left the VM its CPUs (load under 2): both
+#: nodes' guest ticks take most of the 4 ms period (controller compute + I/O 2.4-3.9 ms p50, emulator
+#: compute 2.3-3.9 ms p50), so a host that takes half of each emulated CPU makes them skip periods by the
+#: hundred and the loop diverges (docs/vcan-runner.md, "Realtime in the VM"); the benchmark measures both.
+VM_REALTIME_TEST = VM_125HZ
 VM_FAILSAFE_TICKS = VM_50HZ.periods(VM_FAILSAFE_S)
 VM_REALTIME_EMULATOR = VM_50HZ.emulator_args()
 VM_REALTIME_CONTROLLER = VM_50HZ.controller_args()
@@ -481,22 +486,37 @@ class RealtimeRun:
 
 
 def filesystem_of(path: Path) -> str:
-    """The type and mount point of the filesystem ``path`` is on (``/proc/mounts``' longest prefix): in the
-    VM the rw folders are 9p (every write a round trip to the host), the guest's ``/tmp`` is local."""
-    resolved, best = str(path.resolve()), ("?", "")
+    """The type and mount point of the filesystem ``path`` is on (``/proc/mounts``' longest prefix), and for
+    an overlay where its writes go: in the VM the rw folders are 9p (every write a round trip to the host),
+    the guest's ``/tmp`` an overlay whose upper layer is guest-local."""
     try:
-        mounts = Path("/proc/mounts").read_text().splitlines()
+        mounts = [line.split() for line in Path("/proc/mounts").read_text().splitlines()]
     except OSError:
         return "unknown"
-    for line in mounts:
-        fields = line.split()
-        if len(fields) < 3:
-            continue
-        point = fields[1].replace("\\040", " ")
-        inside = resolved == point or resolved.startswith(point.rstrip("/") + "/")
-        if inside and len(point) >= len(best[1]):
-            best = (fields[2], point)
-    return f"{best[0]} on {best[1]}"
+
+    def mount_of(p: str) -> list[str]:
+        best = ["?", "", "?", ""]
+        for fields in mounts:
+            if len(fields) < 4:
+                continue
+            point = fields[1].replace("\\040", " ")
+            if (p == point or p.startswith(point.rstrip("/") + "/")) and len(point) >= len(best[1]):
+                best = fields
+        return best
+
+    fields = mount_of(str(path.resolve()))
+    where = f"{fields[2]} on {fields[1]}"
+    upper = [o.split("=", 1)[1] for o in fields[3].split(",") if o.startswith("upperdir=")]
+    if fields[2] == "overlay" and upper:
+        below = mount_of(upper[0])
+        where += f", writes to {upper[0]} ({below[2]} on {below[1]})"
+    return where
+
+
+def pinned(cpu: int) -> tuple[str, ...]:
+    """``--cpu CPU`` where this machine has that many CPUs (the VM has two: one node on each, so neither
+    waits for the other's tick on a shared CPU; candump and pytest, nearly idle, float), else nothing."""
+    return ("--cpu", str(cpu)) if len(os.sched_getaffinity(0)) > max(cpu, 1) else ()
 
 
 def run_realtime(
@@ -508,11 +528,12 @@ def run_realtime(
     (``--no-truth``, to measure what its row costs a tick; the run's ``truth`` is then empty)."""
     log_path = run_dir / "bus.log"
     logger, kind = bus_recorder(channel, log_path, recorder)
-    emu = emulator(channel, run_dir, *loop.emulator_args(), *(() if truth else ("--no-truth",)))
+    emu = emulator(channel, run_dir, *loop.emulator_args(), *pinned(1), *(() if truth else ("--no-truth",)))
     ctrl = controller(
         channel,
         run_dir,
         *loop.controller_args(),
+        *pinned(0),
         "--duration",
         f"{REALTIME_DURATION_S:g}",
         "--reference",
@@ -573,21 +594,25 @@ def print_bare_loop_floor(periods_s: tuple[float, ...] = (0.02, 0.004, 0.001)) -
 
 
 #: How close the rudder must stay to the step in the last second the emulator ran on commands [rad]:
-#: every law settles within 1 % of a 0.05 rad step without overshoot in about 0.19 s (docs/controller.md,
-#: section 7), and that second begins some 3 s after the step. 5 % (the bound this test has always had)
-#: leaves room for what the VM adds and the law does not: 5 ms plant substeps, and a stalled period
-#: passing on the held command.
+#: every law settles within 1 % of a 0.05 rad step without overshoot in about 0.19 s at 1 kHz
+#: (docs/controller.md, section 7); ``paper`` at 8 ms and 4 ms with one period of command latency in
+#: 0.15 and 0.17 s, overshoot 0.02 % and 0.002 % (``hil sim --period 0.008 --set command_latency_s=0.008
+#: --command-latency 79 --wire``, docs/vcan-runner.md); and that second begins some 3 s after the step.
+#: 5 % (the bound this test has always had) leaves room for what the VM adds and the law does not:
+#: periods a stall made the controller skip, passing on the held command. A loop that diverged is off by
+#: tenths of a radian (seen at 250 Hz on a loaded host: 0.15-2 rad).
 FOLLOWS_STEP_RAD = 0.05 * STEP_RAD
 
 
 def test_realtime_loop_with_a_logger(vcan_channel: str, tmp_path: Path) -> None:
-    """Realtime in the software-emulated VM (``VM_50HZ``: law ``none`` at 50 Hz, the rate a busy host
-    still leaves the VM; the laws are compared elsewhere): the loop closes and follows the step, every
+    """Realtime in the software-emulated VM (``VM_REALTIME_TEST``: law ``paper`` at 125 Hz, 1 ms plant
+    substeps, the nodes on the VM's two CPUs, one each): the loop closes and follows the step, every
     period is accounted for, both nodes end cleanly, and a third process (candump) records the bus to
     a log that decodes back to the forces the emulator sent. The nodes get the VM's slowness as
     configuration (a channel failed after 1 s without feedback, fail-safe after 0.3 s), not as special
-    cases in the code. Timing is printed, with the VM's bare-loop floor."""
-    run = run_realtime(vcan_channel, tmp_path, VM_50HZ)
+    cases in the code. Timing is printed (never asserted), with the VM's bare-loop floor."""
+    run = run_realtime(vcan_channel, tmp_path, VM_REALTIME_TEST)
+    print_bare_loop_floor()  # before the assertions: where the limit is, whatever they find
     ctrl, emu, truth = run.controller, run.emulator, run.truth
 
     assert run.controller_exit == 0, ctrl["stop_reason"]
@@ -612,8 +637,6 @@ def test_realtime_loop_with_a_logger(vcan_channel: str, tmp_path: Path) -> None:
     for row in forces[:: max(1, len(forces) // 50)]:
         assert np.any(np.all(np.abs(sent - row) <= 5.0 + 1e-6, axis=1)), f"logged forces {row} never sent"
     print(f"[vcan tier] {run.recorder} log: {len(forces)} FbForce frames decoded back to the emulator's forces")
-
-    print_bare_loop_floor()
 
 
 def test_foreign_frames_are_rejected_by_both_nodes_and_the_loop_keeps_running(
