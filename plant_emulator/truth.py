@@ -6,15 +6,16 @@ it wrote intact (at most the row being written is cut short). At :meth:`TruthWri
 becomes the CSV users read (every float as its ``repr``: the values round-trip exactly) and is removed.
 :func:`read_truth` reads either: a finished run's CSV, or a killed (or still running) run's journal.
 
-The journal's format is in ``docs/architecture.md`` ("The truth file"): numpy's ``.npy`` version 1.0
+The format is documented in ``docs/truth.md``: numpy's ``.npy`` version 1.0
 header (magic, version, a dict literal naming one little-endian float64 field per column, parsed by
 numpy's own safe reader) followed by fixed-size records. The header's ``shape`` is written as ``(0,)``
 and never updated (the file grows while the run runs): the rows are the file's size after the header
 divided by the record size, and a trailing partial record is the row a kill cut short.
 
 Why not the CSV row itself each tick: formatting 30 floats with ``repr`` and writing the text cost
-18-20 us of the emulator's tick on the host (about 15 % of it), far more in the software-emulated VM;
-filling a preallocated float64 record and writing its 240 bytes costs a few microseconds.
+15-20 us of the emulator's tick on the host (about 15 % of it), some 50x that in the software-emulated
+VM; filling a preallocated float64 record and writing its 240 bytes costs 2.3-2.5 us
+(``tests/plant/bench_truth_row.py``, both side by side).
 """
 
 from __future__ import annotations
