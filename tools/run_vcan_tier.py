@@ -42,12 +42,11 @@ TIER_DESIGNS: dict[str, tuple[str, ...]] = {
     "paper-lockstep": ("--scenario", "paper", "--law", "paper"),
     # The realtime tests' 50 Hz VM loop applies a command one period after its sample: a latency of one period.
     "none-50hz": ("--scenario", "paper", "--law", "none", "--period", "0.02", "--set", "command_latency_s=0.02"),
-    # The realtime test's loop (law paper at 125 Hz, one period of command latency).
-    "paper-125hz": ("--scenario", "paper", "--law", "paper", "--period", "0.008", "--set", "command_latency_s=0.008"),
 }
 #: The designs of ``tests/vcan/bench_realtime.py``'s other loops (law paper, one period of latency), saved
 #: only when that benchmark is named on the command line (each costs the host a few seconds).
 BENCH_DESIGNS: dict[str, tuple[str, ...]] = {
+    "paper-125hz": ("--scenario", "paper", "--law", "paper", "--period", "0.008", "--set", "command_latency_s=0.008"),
     "paper-250hz": ("--scenario", "paper", "--law", "paper", "--period", "0.004", "--set", "command_latency_s=0.004"),
 }
 BENCH_MODULE = "bench_realtime.py"

@@ -142,12 +142,14 @@ VM_50HZ = RealtimeLoop(period_s=0.02, substep_s=0.005, law="none", design="none-
 #: down, with one period of command latency).
 VM_125HZ = RealtimeLoop(period_s=0.008, substep_s=0.001, law="paper", design="paper-125hz")
 VM_250HZ = RealtimeLoop(period_s=0.004, substep_s=0.001, law="paper", design="paper-250hz")
-#: The realtime test's loop: ``paper`` at 125 Hz, the fastest that passed with a busy loop on the host (and
-#: other jobs, load 4-5). At 250 Hz it passed only while the host left the VM its CPUs (load under 2): both
-#: nodes' guest ticks take most of the 4 ms period (controller compute + I/O 2.4-3.9 ms p50, emulator
-#: compute 2.3-3.9 ms p50), so a host that takes half of each emulated CPU makes them skip periods by the
-#: hundred and the loop diverges (docs/vcan-runner.md, "Realtime in the VM"); the benchmark measures both.
-VM_REALTIME_TEST = VM_125HZ
+#: The realtime test's loop: law ``none`` at 50 Hz, the rate a busy host still leaves the VM. The ``paper``
+#: law does not hold there yet: at 250 Hz it passed only while the host left the VM its CPUs (load under 2),
+#: at 125 Hz once of twice on a host loaded to 4-5 (docs/vcan-runner.md, "The paper law in the realtime
+#: test"): both nodes' guest ticks take most of the period (at 250 Hz controller compute + I/O 2.4-3.9 ms
+#: p50, emulator compute 2.3-3.9 ms p50 of 4 ms; at 125 Hz the emulator's 4.8-7.1 ms of 8), so a host that
+#: takes half of each emulated CPU makes them skip periods by the hundred and the loop diverges.
+#: ``tests/vcan/bench_realtime.py`` measures the faster loops.
+VM_REALTIME_TEST = VM_50HZ
 VM_FAILSAFE_TICKS = VM_50HZ.periods(VM_FAILSAFE_S)
 VM_REALTIME_EMULATOR = VM_50HZ.emulator_args()
 VM_REALTIME_CONTROLLER = VM_50HZ.controller_args()
@@ -599,18 +601,20 @@ def print_bare_loop_floor(periods_s: tuple[float, ...] = (0.02, 0.004, 0.001)) -
 #: 0.15 and 0.17 s, overshoot 0.02 % and 0.002 % (``hil sim --period 0.008 --set command_latency_s=0.008
 #: --command-latency 79 --wire``, docs/vcan-runner.md); and that second begins some 3 s after the step.
 #: 5 % (the bound this test has always had) leaves room for what the VM adds and the law does not:
-#: periods a stall made the controller skip, passing on the held command. A loop that diverged is off by
-#: tenths of a radian (seen at 250 Hz on a loaded host: 0.15-2 rad).
+#: 5 ms plant substeps at 50 Hz, and periods a stall made the controller skip, passing on the held
+#: command. A loop that diverged is off by tenths of a radian (seen at 125 and 250 Hz on a loaded host:
+#: 0.1-2 rad).
 FOLLOWS_STEP_RAD = 0.05 * STEP_RAD
 
 
 def test_realtime_loop_with_a_logger(vcan_channel: str, tmp_path: Path) -> None:
-    """Realtime in the software-emulated VM (``VM_REALTIME_TEST``: law ``paper`` at 125 Hz, 1 ms plant
-    substeps, the nodes on the VM's two CPUs, one each): the loop closes and follows the step, every
-    period is accounted for, both nodes end cleanly, and a third process (candump) records the bus to
-    a log that decodes back to the forces the emulator sent. The nodes get the VM's slowness as
-    configuration (a channel failed after 1 s without feedback, fail-safe after 0.3 s), not as special
-    cases in the code. Timing is printed (never asserted), with the VM's bare-loop floor."""
+    """Realtime in the software-emulated VM (``VM_REALTIME_TEST``: law ``none`` at 50 Hz, 5 ms plant
+    substeps, the nodes on the VM's two CPUs, one each; the laws are compared elsewhere): the loop closes
+    and follows the step, every period is accounted for, both nodes end cleanly, and a third process
+    (candump) records the bus to a log that decodes back to the forces the emulator sent. The nodes get
+    the VM's slowness as configuration (a channel failed after 1 s without feedback, fail-safe after
+    0.3 s), not as special cases in the code. Timing is printed (never asserted), with the VM's bare-loop
+    floor."""
     run = run_realtime(vcan_channel, tmp_path, VM_REALTIME_TEST)
     print_bare_loop_floor()  # before the assertions: where the limit is, whatever they find
     ctrl, emu, truth = run.controller, run.emulator, run.truth
