@@ -13,8 +13,8 @@ and never updated (the file grows while the run runs): the rows are the file's s
 divided by the record size, and a trailing partial record is the row a kill cut short.
 
 Why not the CSV row itself each tick: formatting 30 floats with ``repr`` and writing the text cost
-15-20 us of the emulator's tick on the host (about 15 % of it), some 50x that in the software-emulated
-VM; filling a preallocated float64 record and writing its 240 bytes costs 2.3-2.5 us
+15-21 us of the emulator's tick on the host (about 15 % of it), some 50x that in the software-emulated
+VM; filling a preallocated float64 record and writing its 240 bytes costs 2.3-2.7 us
 (``tests/plant/bench_truth_row.py``, both side by side).
 """
 
