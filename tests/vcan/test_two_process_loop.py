@@ -14,7 +14,6 @@ host suite cover.
 
 from __future__ import annotations
 
-import csv
 import json
 import os
 import shutil
@@ -137,13 +136,20 @@ class RealtimeLoop:
 
 #: The tier's realtime loop: 50 Hz (20 ms is the longest period the coupled check accepts, for the
 #: per-channel modal law ``none``), the emulator integrating in 5 ms substeps (about 1e-3 error on this
-#: small step, docs/model.md). Faster loops with the ``paper`` law (accepted from 8 ms down) diverged in
-#: the VM on a loaded host (docs/vcan-runner.md, "Faster in the VM"): ``tests/vcan/bench_realtime.py``
-#: measures them.
+#: small step, docs/model.md): the kill test's loop.
 VM_50HZ = RealtimeLoop(period_s=0.02, substep_s=0.005, law="none", design="none-50hz")
-#: The ``paper`` law at 125 and 250 Hz with 1 ms plant substeps (the benchmark's loops).
+#: The ``paper`` law at 125 and 250 Hz with 1 ms plant substeps (accepted by the coupled check from 8 ms
+#: down, with one period of command latency).
 VM_125HZ = RealtimeLoop(period_s=0.008, substep_s=0.001, law="paper", design="paper-125hz")
 VM_250HZ = RealtimeLoop(period_s=0.004, substep_s=0.001, law="paper", design="paper-250hz")
+#: The realtime test's loop: law ``none`` at 50 Hz, the rate a busy host still leaves the VM. The ``paper``
+#: law does not hold there yet: at 250 Hz it passed only while the host left the VM its CPUs (load under 2),
+#: at 125 Hz once of twice on a host loaded to 4-5 (docs/vcan-runner.md, "The paper law in the realtime
+#: test"): both nodes' guest ticks take most of the period (at 250 Hz controller compute + I/O 2.4-3.9 ms
+#: p50, emulator compute 2.3-3.9 ms p50 of 4 ms; at 125 Hz the emulator's 4.8-7.1 ms of 8), so a host that
+#: takes half of each emulated CPU makes them skip periods by the hundred and the loop diverges.
+#: ``tests/vcan/bench_realtime.py`` measures the faster loops.
+VM_REALTIME_TEST = VM_50HZ
 VM_FAILSAFE_TICKS = VM_50HZ.periods(VM_FAILSAFE_S)
 VM_REALTIME_EMULATOR = VM_50HZ.emulator_args()
 VM_REALTIME_CONTROLLER = VM_50HZ.controller_args()
@@ -282,9 +288,11 @@ def finish(proc: Proc, name: str, timeout: float = TIMEOUT_S) -> str:
 
 
 def read_csv(path: Path) -> dict[str, np.ndarray]:
-    with open(path) as f:
-        rows = [r for r in csv.DictReader(f) if None not in r.values() and "" not in r.values()]
-    return {k: np.array([float(r[k]) for r in rows]) for k in rows[0]}
+    """The run's truth: the CSV the emulator wrote at its end, or the journal of one killed or still running
+    (every whole row: ``plant_emulator.truth.read_truth``, the one reader of truth files)."""
+    from plant_emulator.truth import read_truth
+
+    return read_truth(path)
 
 
 def offline_sim_on_the_wire(duration_s: float | None = None, *, fd: bool = False) -> SimResult:
@@ -360,31 +368,32 @@ def test_lockstep_over_vcan_equals_the_offline_sim_with_quantisation(vcan_channe
 
 
 class TruthTail:
-    """The emulator's truth CSV as it grows, read from where the last look ended: parsing the whole file
-    every half second, as the waits once did, kept one of the VM's two CPUs from the nodes."""
+    """The emulator's truth as it grows (its journal while it runs), read from the row the last look ended
+    at: reading the whole file every half second, as the waits once did, kept one of the VM's two CPUs
+    from the nodes."""
 
     def __init__(self, path: Path) -> None:
         self.path = path
-        self.columns: list[str] = []
-        self.offset = 0
-        self.commanded = 0  # complete rows with channel 1 out of fail-safe
+        self.rows = 0  # whole rows read so far
+        self.commanded = 0  # of them, rows with channel 1 out of fail-safe
         self.last: dict[str, float] = {}
 
     def update(self) -> None:
-        if not self.path.exists():
+        try:
+            new = read_csv(self.path) if self.rows == 0 else _read_from(self.path, self.rows)
+        except FileNotFoundError:  # the emulator has not opened it yet
             return
-        with self.path.open("rb") as f:
-            f.seek(self.offset)
-            data = f.read()
-        end = data.rfind(b"\n") + 1  # complete lines only: a row is written by one write, but may be mid-way
-        self.offset += end
-        for line in data[:end].decode().splitlines():
-            fields = line.split(",")
-            if not self.columns:
-                self.columns = fields
-            elif len(fields) == len(self.columns) and "" not in fields:  # the rows read_csv keeps
-                self.last = dict(zip(self.columns, map(float, fields), strict=True))
-                self.commanded += self.last["fail_safe1"] == 0.0
+        n = len(new["tick"])
+        if n:
+            self.rows += n
+            self.commanded += int(np.count_nonzero(new["fail_safe1"] == 0.0))
+            self.last = {name: float(values[-1]) for name, values in new.items()}
+
+
+def _read_from(path: Path, first_row: int) -> dict[str, np.ndarray]:
+    from plant_emulator.truth import read_truth
+
+    return read_truth(path, first_row=first_row)
 
 
 def wait_commanded(path: Path, rows: int, *procs: Proc) -> None:
@@ -478,6 +487,40 @@ class RealtimeRun:
         return "\n".join(lines)
 
 
+def filesystem_of(path: Path) -> str:
+    """The type and mount point of the filesystem ``path`` is on (``/proc/mounts``' longest prefix), and for
+    an overlay where its writes go: in the VM the rw folders are 9p (every write a round trip to the host),
+    the guest's ``/tmp`` an overlay whose upper layer is guest-local."""
+    try:
+        mounts = [line.split() for line in Path("/proc/mounts").read_text().splitlines()]
+    except OSError:
+        return "unknown"
+
+    def mount_of(p: str) -> list[str]:
+        best = ["?", "", "?", ""]
+        for fields in mounts:
+            if len(fields) < 4:
+                continue
+            point = fields[1].replace("\\040", " ")
+            if (p == point or p.startswith(point.rstrip("/") + "/")) and len(point) >= len(best[1]):
+                best = fields
+        return best
+
+    fields = mount_of(str(path.resolve()))
+    where = f"{fields[2]} on {fields[1]}"
+    upper = [o.split("=", 1)[1] for o in fields[3].split(",") if o.startswith("upperdir=")]
+    if fields[2] == "overlay" and upper:
+        below = mount_of(upper[0])
+        where += f", writes to {upper[0]} ({below[2]} on {below[1]})"
+    return where
+
+
+def pinned(cpu: int) -> tuple[str, ...]:
+    """``--cpu CPU`` where this machine has that many CPUs (the VM has two: one node on each, so neither
+    waits for the other's tick on a shared CPU; candump and pytest, nearly idle, float), else nothing."""
+    return ("--cpu", str(cpu)) if len(os.sched_getaffinity(0)) > max(cpu, 1) else ()
+
+
 def run_realtime(
     channel: str, run_dir: Path, loop: RealtimeLoop, *, recorder: str | None = None, truth: bool = True
 ) -> RealtimeRun:
@@ -487,11 +530,12 @@ def run_realtime(
     (``--no-truth``, to measure what its row costs a tick; the run's ``truth`` is then empty)."""
     log_path = run_dir / "bus.log"
     logger, kind = bus_recorder(channel, log_path, recorder)
-    emu = emulator(channel, run_dir, *loop.emulator_args(), *(() if truth else ("--no-truth",)))
+    emu = emulator(channel, run_dir, *loop.emulator_args(), *pinned(1), *(() if truth else ("--no-truth",)))
     ctrl = controller(
         channel,
         run_dir,
         *loop.controller_args(),
+        *pinned(0),
         "--duration",
         f"{REALTIME_DURATION_S:g}",
         "--reference",
@@ -499,6 +543,7 @@ def run_realtime(
         design=loop.design,
     )
     announce(channel, emulator=emu.pid, controller=ctrl.pid, recorder=logger.pid)
+    print(f"[vcan tier] run files in {run_dir} ({filesystem_of(run_dir)})")
     finish(ctrl, "controller")
     emu.send_signal(signal.SIGTERM)
     finish(emu, "emulator")
@@ -551,21 +596,27 @@ def print_bare_loop_floor(periods_s: tuple[float, ...] = (0.02, 0.004, 0.001)) -
 
 
 #: How close the rudder must stay to the step in the last second the emulator ran on commands [rad]:
-#: every law settles within 1 % of a 0.05 rad step without overshoot in about 0.19 s (docs/controller.md,
-#: section 7), and that second begins some 3 s after the step. 5 % (the bound this test has always had)
-#: leaves room for what the VM adds and the law does not: 5 ms plant substeps, and a stalled period
-#: passing on the held command.
+#: every law settles within 1 % of a 0.05 rad step without overshoot in about 0.19 s at 1 kHz
+#: (docs/controller.md, section 7); ``paper`` at 8 ms and 4 ms with one period of command latency in
+#: 0.15 and 0.17 s, overshoot 0.02 % and 0.002 % (``hil sim --period 0.008 --set command_latency_s=0.008
+#: --command-latency 79 --wire``, docs/vcan-runner.md); and that second begins some 3 s after the step.
+#: 5 % (the bound this test has always had) leaves room for what the VM adds and the law does not:
+#: 5 ms plant substeps at 50 Hz, and periods a stall made the controller skip, passing on the held
+#: command. A loop that diverged is off by tenths of a radian (seen at 125 and 250 Hz on a loaded host:
+#: 0.1-2 rad).
 FOLLOWS_STEP_RAD = 0.05 * STEP_RAD
 
 
 def test_realtime_loop_with_a_logger(vcan_channel: str, tmp_path: Path) -> None:
-    """Realtime in the software-emulated VM (``VM_50HZ``: law ``none`` at 50 Hz, the rate a busy host
-    still leaves the VM; the laws are compared elsewhere): the loop closes and follows the step, every
-    period is accounted for, both nodes end cleanly, and a third process (candump) records the bus to
-    a log that decodes back to the forces the emulator sent. The nodes get the VM's slowness as
-    configuration (a channel failed after 1 s without feedback, fail-safe after 0.3 s), not as special
-    cases in the code. Timing is printed, with the VM's bare-loop floor."""
-    run = run_realtime(vcan_channel, tmp_path, VM_50HZ)
+    """Realtime in the software-emulated VM (``VM_REALTIME_TEST``: law ``none`` at 50 Hz, 5 ms plant
+    substeps, the nodes on the VM's two CPUs, one each; the laws are compared elsewhere): the loop closes
+    and follows the step, every period is accounted for, both nodes end cleanly, and a third process
+    (candump) records the bus to a log that decodes back to the forces the emulator sent. The nodes get
+    the VM's slowness as configuration (a channel failed after 1 s without feedback, fail-safe after
+    0.3 s), not as special cases in the code. Timing is printed (never asserted), with the VM's bare-loop
+    floor."""
+    run = run_realtime(vcan_channel, tmp_path, VM_REALTIME_TEST)
+    print_bare_loop_floor()  # before the assertions: where the limit is, whatever they find
     ctrl, emu, truth = run.controller, run.emulator, run.truth
 
     assert run.controller_exit == 0, ctrl["stop_reason"]
@@ -590,8 +641,6 @@ def test_realtime_loop_with_a_logger(vcan_channel: str, tmp_path: Path) -> None:
     for row in forces[:: max(1, len(forces) // 50)]:
         assert np.any(np.all(np.abs(sent - row) <= 5.0 + 1e-6, axis=1)), f"logged forces {row} never sent"
     print(f"[vcan tier] {run.recorder} log: {len(forces)} FbForce frames decoded back to the emulator's forces")
-
-    print_bare_loop_floor()
 
 
 def test_foreign_frames_are_rejected_by_both_nodes_and_the_loop_keeps_running(
