@@ -205,14 +205,55 @@ class TruthWriter:
         if self._file.closed:
             return
         self._file.close()
-        records = read_journal(self.journal)
-        data = np.column_stack([records[name] for name in TRUTH_COLUMNS])
-        partial = self.path.with_name(self.path.name + ".partial")
-        with open(partial, "w", encoding="ascii", newline="") as out:
-            out.write(",".join(TRUTH_COLUMNS) + "\n")
-            out.writelines(_csv_lines(data))
-        os.replace(partial, self.path)  # the CSV is whole or absent; the journal goes only after it
-        self.journal.unlink()
+        csv_from_journal(self.journal, self.path)
+
+
+CSV_CHUNK_ROWS = 65_536
+"""Rows read from the journal and formatted at a time when the CSV is written (16 MB of records): a long
+run's journal is never held in memory whole."""
+
+
+def csv_from_journal(journal: str | Path, csv: str | Path | None = None) -> Path:
+    """Write the truth CSV of ``journal`` (a :class:`TruthWriter`'s, or one a killed emulator left), then
+    remove the journal. What :meth:`TruthWriter.close` does; for a killed run, ``hil truth``.
+
+    Parameters
+    ----------
+    journal : str or Path
+        The journal (``truth.csv.journal``).
+    csv : str or Path, optional
+        The CSV to write (default: the journal's name without ``.journal``).
+
+    Returns
+    -------
+    Path
+        The CSV. It is written to ``<csv>.partial`` and renamed, so it is whole or absent, and the journal
+        is removed only after the rename.
+
+    Raises
+    ------
+    TruthFormatError
+        If ``journal`` is not a truth journal (nothing is written).
+    """
+    journal = Path(journal)
+    if csv is None:
+        if not journal.name.endswith(JOURNAL_SUFFIX):
+            raise TruthFormatError(f"{journal}: a journal's name ends with {JOURNAL_SUFFIX}; name the CSV to write")
+        csv = journal.with_name(journal.name[: -len(JOURNAL_SUFFIX)])
+    csv = Path(csv)
+    with open(journal, "rb") as f:
+        names, _, whole = _journal_layout(f, journal)
+    if names != TRUTH_COLUMNS:
+        raise TruthFormatError(f"{journal}: columns {names}, expected {TRUTH_COLUMNS}")
+    partial = csv.with_name(csv.name + ".partial")
+    with open(partial, "w", encoding="ascii", newline="") as out:
+        out.write(",".join(TRUTH_COLUMNS) + "\n")
+        for first in range(0, whole, CSV_CHUNK_ROWS):
+            records = read_journal(journal, first, rows=min(CSV_CHUNK_ROWS, whole - first))
+            out.writelines(_csv_lines(np.column_stack([records[name] for name in TRUTH_COLUMNS])))
+    os.replace(partial, csv)  # the CSV is whole or absent; the journal goes only after it
+    journal.unlink()
+    return csv
 
 
 def _journal_layout(f: BinaryIO, path: Path) -> tuple[tuple[str, ...], int, int]:
@@ -235,8 +276,9 @@ def _journal_layout(f: BinaryIO, path: Path) -> tuple[tuple[str, ...], int, int]
     return names, start, (os.fstat(f.fileno()).st_size - start) // dtype.itemsize
 
 
-def read_journal(path: str | Path, first_row: int = 0) -> dict[str, npt.NDArray[np.float64]]:
-    """The whole rows of a truth journal from ``first_row`` on, column name to float64 values.
+def read_journal(path: str | Path, first_row: int = 0, rows: int | None = None) -> dict[str, npt.NDArray[np.float64]]:
+    """The whole rows of a truth journal from ``first_row`` on (at most ``rows`` of them), column name to
+    float64 values.
 
     A trailing partial record (the row a kill cut short) is left out.
 
@@ -252,8 +294,9 @@ def read_journal(path: str | Path, first_row: int = 0) -> dict[str, npt.NDArray[
         names, start, whole = _journal_layout(f, path)
         record = 8 * len(names)
         first_row = min(max(first_row, 0), whole)
+        last_row = whole if rows is None else min(whole, first_row + max(rows, 0))
         f.seek(start + first_row * record)
-        data = f.read((whole - first_row) * record)
+        data = f.read((last_row - first_row) * record)
     n = len(data) // record  # the file may have been truncated between fstat and read
     flat = np.frombuffer(data, dtype="<f8", count=n * len(names)).reshape(n, len(names))
     return {name: flat[:, k].copy() for k, name in enumerate(names)}

@@ -29,6 +29,7 @@ SUBCOMMANDS: tuple[str, ...] = (
     "campaign",
     "fiu",
     "fuzz",
+    "truth",
 )
 
 

@@ -193,3 +193,37 @@ def test_a_sigkilled_writer_leaves_a_journal_of_whole_consecutive_rows(tmp_path:
     assert n > 500 and truth_rows(path) == n
     np.testing.assert_array_equal(table["tick"], np.arange(n))
     np.testing.assert_array_equal(table["theta"], 1.0 + np.arange(n))
+
+
+def test_a_killed_runs_journal_becomes_the_csv_a_closed_run_writes(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """``hil truth`` on the journal a kill left: the CSV has the same text as a closed writer's, in chunks
+    (a long run's journal is never read whole), and the journal is gone."""
+    import plant_emulator.truth as truth
+
+    monkeypatch.setattr(truth, "CSV_CHUNK_ROWS", 7)  # several chunks, one of them partial
+    values = np.random.default_rng(5).normal(size=(40, 22))
+    closed = TruthWriter(tmp_path / "closed" / "truth.csv")
+    write_rows(closed, values, range(40))
+    closed.close()
+    killed = TruthWriter(tmp_path / "killed" / "truth.csv")
+    write_rows(killed, values, range(40))
+    killed._file.close()  # what a SIGKILL leaves: the journal, no CSV
+    with open(killed.journal, "ab") as f:
+        f.write(b"\x01" * 100)  # and the row it cut short
+    from hil.cli import main
+
+    assert main(["truth", str(killed.journal)]) == 0
+    assert not killed.journal.exists()
+    assert killed.path.read_text() == closed.path.read_text()
+
+
+def test_hil_truth_refuses_a_file_that_is_not_a_journal(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    bogus = tmp_path / "truth.csv.journal"
+    bogus.write_bytes(b"tick,t\n0,0.0\n")
+    from hil.cli import main
+
+    assert main(["truth", str(bogus)]) != 0
+    assert "not a truth journal" in capsys.readouterr().err
+    assert bogus.exists() and not (tmp_path / "truth.csv").exists()  # nothing written, nothing removed
