@@ -8,6 +8,7 @@ schedule (from the DBC) of who sends what on which tick.
 from __future__ import annotations
 
 import math
+import struct
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -21,11 +22,15 @@ from hil.arrays import BoolArray, FloatArray
 from hil.params import N_CHANNELS
 from hil.wire.codec import FrameCodec, MessageEncoder, RxStatus
 from hil.wire.kernels import (
+    BAD_LENGTH,
     ID_TYPE_MISMATCH,
+    MAX_LENGTH,
     NOT_DATA,
     PACK_OK,
     RX_STATUSES,
     S_LENGTH,
+    S_RX_COUNTER,
+    S_RX_LOST,
     SKIPPED,
     STATE_SIZE,
     UNKNOWN_ID,
@@ -95,8 +100,8 @@ _RxEntry = tuple[NDArray[np.int64], FloatArray, NDArray[np.int64], FloatArray, b
 TO_NOWHERE, TO_SAMPLE, TO_STATUS, TO_SCALAR = -1, 0, 1, 2
 """A value's destination: none, ``Feedback.samples`` (flat index), ``Feedback.status`` (flat index, value >= 0.5),
 ``Feedback.scalars``."""
-_SAMPLE_ROWS = {"Force": 0, "Position": 1, "LoadPressure": 2}
-_STATUS_ROWS = {"FailSafe": 0}
+_SAMPLE_ROWS = {"Force": 0, "Position": 1, "LoadPressure": 2, "SpoolPosition": 3}
+_STATUS_ROWS = {"FailSafe": 0, "SupplyLow": 1, "CmdTimeout": 2}
 FEEDBACK_TIMES: dict[str, tuple[int, ...]] = {
     "FbForce": (FB_FORCE_TIME,),
     "FbPosition": (FB_POSITION_TIME,),
@@ -105,7 +110,11 @@ FEEDBACK_TIMES: dict[str, tuple[int, ...]] = {
     "FbForcePositionFd": (FB_FORCE_TIME, FB_POSITION_TIME),
 }
 """The feedback frames received by the compiled path, and the receive-time entries of ``Feedback.scalars`` each
-sets; the others (FbSpoolStatus, heartbeats, SimAck) go through :meth:`Feedback.accept`."""
+sets; the others (heartbeats, SimAck) go through :meth:`Feedback.accept`, and so does FbSpoolStatus, whose
+spools and flags :func:`receive_frames` also stores (the health monitor reads them in the same compiled call;
+its channel modes only Python reads)."""
+ROUTED_AND_ACCEPTED = frozenset({"FbSpoolStatus"})
+"""Feedback frames :func:`receive_frames` stores in part (routes) and lists for :meth:`Feedback.accept` too."""
 
 
 def _route(signal: str) -> tuple[int, int]:
@@ -123,20 +132,44 @@ def _route(signal: str) -> tuple[int, int]:
 
 
 # One message's receive data as two flat arrays (one array a compiled call receives costs a type check).
-M_N, M_TIME_A, M_TIME_B, M_ROUTE = STATE_SIZE, STATE_SIZE + 1, STATE_SIZE + 2, STATE_SIZE + 3
-"""``msg_ints``: the kernel state (``S_*``), the number of values, two receive-time entries (-1: none), then a
+M_N, M_TIME_A, M_TIME_B, M_ACCEPT, M_ROUTE = STATE_SIZE, STATE_SIZE + 1, STATE_SIZE + 2, STATE_SIZE + 3, STATE_SIZE + 4
+"""``msg_ints``: the kernel state (``S_*``), the number of values, two receive-time entries (-1: none), whether an
+accepted frame goes to :meth:`Feedback.accept` in Python (1: not a frame the compiled receive stores), then a
 ``(TO_*, index)`` pair per value, then the integer layout (7 a value). ``msg_floats``: the float layout (6 a
 value), then the values."""
 
+# The receive table (RxPath.rx_ints): a header, a row per identifier, then each message's msg_ints.
+T_N_MESSAGES = 0
+T_ROWS = 1
+R_FRAME_ID, R_EXTENDED, R_INTS, R_FLOATS = range(4)
+"""Columns of a table row: the identifier, extended (0/1), where the message's ``msg_ints`` start in the table and
+where its ``msg_floats`` start in ``RxPath.rx_floats``."""
+R_WIDTH = 4
+
+# The frames of a tick, one record each (RxPath.records, filled by RxPath.collect): a python-can Message's fields.
+RECORD_SIZE = 96
+"""Bytes a record: identifier, payload length (int64), extended, error, remote (one byte each, then 5 spare),
+receive time [s] (float64), then the payload (up to :data:`~hil.wire.kernels.MAX_LENGTH` bytes)."""
+REC_FRAME_ID, REC_LENGTH, REC_FLAGS, REC_TIMESTAMP = 0, 1, 2, 3
+"""Entries of a record as int64 / float64 words."""
+REC_DATA = 32
+"""Byte offset of the payload in a record."""
+RECORD = struct.Struct(f"<qq???5xd{MAX_LENGTH}s")
+"""A record's packing: ``RECORD.pack_into(records, r * RECORD_SIZE, frame_id, length, extended, error, remote,
+timestamp_s, data)`` (a longer payload is cut to MAX_LENGTH bytes; its length says it is too long)."""
+
+# rx_out (RxPath.rx_out): what one receive_frames call leaves for Python.
+O_ACCEPT = len(RX_STATUSES)
+"""``rx_out[:O_ACCEPT]``: frames classified by status code since the counts were last taken; from ``O_ACCEPT``,
+``(message row, record)`` pairs of the accepted frames Python hands to :meth:`Feedback.accept`."""
+
 
 @jit.kernel
-def receive_feedback(msg_ints: Any, msg_floats: Any, data: Any, timestamp_s: float, fb_arrays: Any) -> int:
-    """:func:`~hil.wire.kernels.unpack_frame` of one feedback frame, and for an accepted one its values stored in
-    the :class:`Feedback` as :meth:`Feedback.accept` stores them; returns the status code.
-
-    ``fb_arrays`` is ``(samples, status, scalars)`` of the Feedback.
-    """
-    samples, status, scalars = fb_arrays
+def _store_feedback(
+    msg_ints: Any, msg_floats: Any, data: Any, timestamp_s: float, samples: Any, status: Any, scalars: Any
+) -> int:
+    """:func:`~hil.wire.kernels.unpack_frame` of one frame, and for an accepted one its routed values stored in
+    the Feedback's arrays as :meth:`Feedback.accept` stores them; returns the status code."""
     n = msg_ints[M_N]
     layout = M_ROUTE + 2 * n
     values = msg_floats[6 * n : 7 * n]
@@ -164,27 +197,125 @@ def receive_feedback(msg_ints: Any, msg_floats: Any, data: Any, timestamp_s: flo
     return code
 
 
-def _restack(
-    kernel: FrameKernel, values: FloatArray, times: tuple[int, ...], routes: list[tuple[int, int]]
-) -> tuple[NDArray[np.int64], FloatArray]:
-    """``kernel``'s layouts, state and ``values`` moved into one int and one float array (the kernel's and the
-    receiver's attributes then view them, so every other path sees the same state and values)."""
-    n = len(kernel.names)
-    msg_ints = np.zeros(M_ROUTE + 2 * n + 7 * n, dtype=np.int64)
-    msg_ints[:STATE_SIZE] = kernel.state
-    msg_ints[M_N] = n
-    msg_ints[M_TIME_A] = times[0] if times else -1
-    msg_ints[M_TIME_B] = times[1] if len(times) > 1 else -1
-    msg_ints[M_ROUTE : M_ROUTE + 2 * n] = np.array(routes, dtype=np.int64).reshape(-1)
-    layout = M_ROUTE + 2 * n
-    msg_ints[layout:] = kernel.int_layout.reshape(-1)
-    msg_floats = np.zeros(7 * n)
-    msg_floats[: 6 * n] = kernel.float_layout.reshape(-1)
-    msg_floats[6 * n :] = values
-    kernel.state = msg_ints[:STATE_SIZE]
-    kernel.int_layout = msg_ints[layout:].reshape(n, 7)
-    kernel.float_layout = msg_floats[: 6 * n].reshape(n, 6)
-    return msg_ints, msg_floats
+@jit.kernel
+def receive_feedback(msg_ints: Any, msg_floats: Any, data: Any, timestamp_s: float, fb_arrays: Any) -> int:
+    """:func:`~hil.wire.kernels.unpack_frame` of one feedback frame, and for an accepted one its values stored in
+    the :class:`Feedback` as :meth:`Feedback.accept` stores them; returns the status code.
+
+    ``fb_arrays`` is ``(samples, status, scalars)`` of the Feedback.
+    """
+    samples, status, scalars = fb_arrays
+    return _store_feedback(msg_ints, msg_floats, data, timestamp_s, samples, status, scalars)
+
+
+@jit.kernel
+def receive_frames(
+    records: Any, n_frames: int, rx_ints: Any, rx_floats: Any, rx_out: Any, samples: Any, status: Any, scalars: Any
+) -> tuple[int, int]:
+    """Classify the first ``n_frames`` records as :meth:`RxPath._classify` does (not data, unknown identifier,
+    standard/extended mismatch, then :func:`~hil.wire.kernels.unpack_frame`), count them by status code in
+    ``rx_out[:O_ACCEPT]`` (this call's counts: zeroed first), and store each accepted feedback frame as
+    :func:`receive_feedback` does.
+
+    The accepted frames of the other messages (spool status, heartbeats, ``SimAck``, commands) are listed in
+    ``rx_out`` from ``O_ACCEPT`` as ``(message row, record)`` pairs, in order, for :meth:`Feedback.accept`.
+    Returns (frames accepted (ok or skipped), pairs listed).
+    """
+    words = records.view(np.int64)
+    times = records.view(np.float64)
+    n_messages = rx_ints[T_N_MESSAGES]
+    rx_out[:O_ACCEPT] = 0
+    listed = 0
+    accepted = 0
+    for r in range(n_frames):
+        word = r * (RECORD_SIZE // 8)
+        byte = r * RECORD_SIZE
+        frame_id = words[word + REC_FRAME_ID]
+        length = words[word + REC_LENGTH]
+        flags = byte + 8 * REC_FLAGS
+        row = -1
+        for m in range(n_messages):
+            if rx_ints[T_ROWS + R_WIDTH * m + R_FRAME_ID] == frame_id:
+                row = m
+                break
+        if records[flags + 1] != 0 or records[flags + 2] != 0:  # error or remote frame
+            code = NOT_DATA
+        elif row < 0:
+            code = UNKNOWN_ID
+        elif rx_ints[T_ROWS + R_WIDTH * row + R_EXTENDED] != records[flags]:
+            code = ID_TYPE_MISMATCH
+        else:
+            start = rx_ints[T_ROWS + R_WIDTH * row + R_INTS]
+            fstart = rx_ints[T_ROWS + R_WIDTH * row + R_FLOATS]
+            n = rx_ints[start + M_N]
+            msg_ints = rx_ints[start : start + M_ROUTE + 9 * n]
+            msg_floats = rx_floats[fstart : fstart + 7 * n]
+            if length > MAX_LENGTH:  # cut in the record: longer than any message, as unpack_frame would say
+                msg_ints[S_RX_COUNTER] = -1
+                msg_ints[S_RX_LOST] = 0
+                code = BAD_LENGTH
+            else:
+                data = records[byte + REC_DATA : byte + REC_DATA + length]
+                code = _store_feedback(
+                    msg_ints, msg_floats, data, times[word + REC_TIMESTAMP], samples, status, scalars
+                )
+            if code <= SKIPPED:
+                accepted += 1
+                if msg_ints[M_ACCEPT] != 0:
+                    rx_out[O_ACCEPT + 2 * listed] = row
+                    rx_out[O_ACCEPT + 2 * listed + 1] = r
+                    listed += 1
+        rx_out[code] += 1
+    return accepted, listed
+
+
+def _receive_table(
+    receiver: KernelReceiver,
+    routed: Mapping[int, tuple[tuple[int, ...], list[tuple[int, int]]] | None],
+    also_accepted: frozenset[str] = frozenset(),
+) -> tuple[NDArray[np.int64], FloatArray, dict[int, int]]:
+    """Every message of ``receiver`` in one int and one float table (see :data:`T_ROWS`, :data:`M_ROUTE`), each
+    :class:`FrameKernel`'s layouts and state and the receiver's value buffer then views of them (so every path
+    sees the same counters and values). ``routed``: per identifier, the receive times and routes of a feedback
+    frame the compiled receive stores, or None (its accepted frames go to :meth:`Feedback.accept`, as do those of
+    the messages named in ``also_accepted``).
+    Returns the tables and the row of each identifier."""
+    kernels = list(receiver.by_id.items())
+    sizes = [M_ROUTE + 9 * len(kernel.names) for _, kernel in kernels]
+    rx_ints = np.zeros(T_ROWS + R_WIDTH * len(kernels) + sum(sizes), dtype=np.int64)
+    rx_floats = np.zeros(sum(7 * len(kernel.names) for _, kernel in kernels))
+    rx_ints[T_N_MESSAGES] = len(kernels)
+    start, fstart = T_ROWS + R_WIDTH * len(kernels), 0
+    rows: dict[int, int] = {}
+    for row, ((frame_id, kernel), size) in enumerate(zip(kernels, sizes, strict=True)):
+        n = len(kernel.names)
+        rx_ints[T_ROWS + R_WIDTH * row : T_ROWS + R_WIDTH * (row + 1)] = (
+            frame_id,
+            int(kernel.spec.is_extended_id),
+            start,
+            fstart,
+        )
+        msg_ints = rx_ints[start : start + size]
+        msg_floats = rx_floats[fstart : fstart + 7 * n]
+        msg_ints[:STATE_SIZE] = kernel.state
+        msg_ints[M_N] = n
+        route = routed.get(frame_id)
+        times, routes = route if route is not None else ((), [(TO_NOWHERE, 0)] * n)
+        msg_ints[M_TIME_A] = times[0] if times else -1
+        msg_ints[M_TIME_B] = times[1] if len(times) > 1 else -1
+        msg_ints[M_ACCEPT] = route is None or kernel.spec.name in also_accepted
+        msg_ints[M_ROUTE : M_ROUTE + 2 * n] = np.array(routes, dtype=np.int64).reshape(-1)
+        layout = M_ROUTE + 2 * n
+        msg_ints[layout:] = kernel.int_layout.reshape(-1)
+        msg_floats[: 6 * n] = kernel.float_layout.reshape(-1)
+        msg_floats[6 * n :] = receiver.values[frame_id]
+        kernel.state = msg_ints[:STATE_SIZE]
+        kernel.int_layout = msg_ints[layout:].reshape(n, 7)
+        kernel.float_layout = msg_floats[: 6 * n].reshape(n, 6)
+        receiver.values[frame_id] = msg_floats[6 * n :]
+        rows[frame_id] = row
+        start, fstart = start + size, fstart + 7 * n
+    return rx_ints, rx_floats, rows
 
 
 class RxPath:
@@ -197,9 +328,24 @@ class RxPath:
     receiver's ``counts``: this path counts in the codec's only.
     """
 
-    __slots__ = ("_by_id", "_counts", "_fb_by_id", "_frames", "_pending", "_watched", "receiver")
+    __slots__ = (
+        "_by_id",
+        "_counts",
+        "_fb_by_id",
+        "_frame_rows",
+        "_frames",
+        "_pending",
+        "_record_view",
+        "_watched",
+        "collected",
+        "receiver",
+        "records",
+        "rx_floats",
+        "rx_ints",
+        "rx_out",
+    )
 
-    def __init__(self, codec: FrameCodec) -> None:
+    def __init__(self, codec: FrameCodec, capacity: int = 64) -> None:
         self.receiver = KernelReceiver(codec, orders={**FEEDBACK_ORDER, **COMMAND_ORDER})
         self._counts = codec.counts
         if tuple(self._counts) != RX_STATUSES:
@@ -210,20 +356,33 @@ class RxPath:
         self._watched = (
             kind.take is not RxPath.take or kind._classify is not RxPath._classify or kind.drain is not RxPath.drain
         )
-        # The feedback frames the compiled path stores (drain_feedback): each message's data as two arrays.
-        self._fb_by_id: dict[int, tuple[NDArray[np.int64], FloatArray, bool]] = {}
+        # Every message in one receive table (receive_frames); the feedback frames it stores have routes.
+        routed: dict[int, tuple[tuple[int, ...], list[tuple[int, int]]] | None] = {}
         for frame_id, kernel in self.receiver.by_id.items():
-            times = FEEDBACK_TIMES.get(kernel.spec.name)
-            if times is None:
+            name = kernel.spec.name
+            times = FEEDBACK_TIMES.get(name, () if name in ROUTED_AND_ACCEPTED else None)
+            routed[frame_id] = None if times is None else (times, [_route(signal) for signal in kernel.names])
+        self.rx_ints, self.rx_floats, rows = _receive_table(self.receiver, routed, ROUTED_AND_ACCEPTED)
+        """The receive table of every message (:data:`T_ROWS`): layouts, counters, routes; and their values."""
+        # The feedback frames the per-frame compiled receive stores (receive_feedback): views of the tables.
+        self._fb_by_id: dict[int, tuple[NDArray[np.int64], FloatArray, bool]] = {}
+        for frame_id, row in rows.items():
+            if self.receiver.by_id[frame_id].spec.name not in FEEDBACK_TIMES:
                 continue
-            routes = [_route(name) for name in kernel.names]
-            msg_ints, msg_floats = _restack(kernel, self.receiver.values[frame_id], times, routes)
-            self.receiver.values[frame_id] = msg_floats[6 * len(kernel.names) :]
-            self._fb_by_id[frame_id] = (msg_ints, msg_floats, kernel.spec.is_extended_id)
+            start, fstart = (
+                int(v) for v in self.rx_ints[T_ROWS + R_WIDTH * row + R_INTS : T_ROWS + R_WIDTH * (row + 1)]
+            )
+            n = int(self.rx_ints[start + M_N])
+            self._fb_by_id[frame_id] = (
+                self.rx_ints[start : start + M_ROUTE + 9 * n],
+                self.rx_floats[fstart : fstart + 7 * n],
+                self.receiver.by_id[frame_id].spec.is_extended_id,
+            )
         self._frames: dict[int, RxFrame] = {
             frame_id: (kernel.spec.name, self.receiver.values[frame_id], kernel.names)
             for frame_id, kernel in self.receiver.by_id.items()
         }
+        self._frame_rows: list[RxFrame] = [self._frames[frame_id] for frame_id in rows]  # by table row
         # Per identifier, what one frame's classification needs, in one lookup (a tick reads a few frames,
         # and each attribute or call level between the frame and the kernel costs about 0.1-0.3 us).
         self._by_id: dict[int, _RxEntry] = {
@@ -238,6 +397,86 @@ class RxPath:
             for frame_id, kernel in self.receiver.by_id.items()
         }
         self._pending = [0] * len(RX_STATUSES)  # drain's counts, added to the codec's once per call
+        self.records = np.zeros(0, dtype=np.uint8)
+        """The frames of a tick, one :data:`RECORD_SIZE`-byte record each (:meth:`collect`)."""
+        self._record_view = memoryview(self.records)
+        self.rx_out = np.zeros(0, dtype=np.int64)
+        """What :func:`receive_frames` leaves for Python (:data:`O_ACCEPT`)."""
+        self.collected = 0
+        """Frames the last :meth:`collect` read."""
+        self.reserve(capacity)
+
+    def reserve(self, capacity: int) -> None:
+        """Room for ``capacity`` frames a call in :attr:`records` and :attr:`rx_out` (new buffers if larger)."""
+        if capacity * RECORD_SIZE <= len(self.records):
+            return
+        self.records = np.zeros(capacity * RECORD_SIZE, dtype=np.uint8)
+        self._record_view = memoryview(self.records)
+        self.rx_out = np.zeros(O_ACCEPT + 2 * capacity, dtype=np.int64)
+
+    def collect(self, poll: Callable[[], can.Message | None], budget: int) -> int:
+        """Read the frames waiting (``poll()``, None when none waits), at most ``budget``, into :attr:`records`
+        (one :data:`RECORD` each, nothing classified yet); returns how many (also in :attr:`collected`, set
+        when ``poll`` raises too)."""
+        if budget * RECORD_SIZE > len(self.records):
+            self.reserve(budget)
+        pack, view = RECORD.pack_into, self._record_view
+        n = 0
+        try:
+            while n < budget:
+                msg = poll()
+                if msg is None:
+                    break
+                try:
+                    pack(
+                        view,
+                        n * RECORD_SIZE,
+                        msg.arbitration_id,
+                        len(msg.data),
+                        msg.is_extended_id,
+                        msg.is_error_frame,
+                        msg.is_remote_frame,
+                        msg.timestamp,
+                        msg.data,
+                    )
+                except (struct.error, TypeError):  # a payload that is not bytes (a memoryview, a list), no stamp
+                    self._pack_odd(n, msg)
+                n += 1
+        finally:
+            self.collected = n
+        return n
+
+    def _pack_odd(self, n: int, msg: can.Message) -> None:
+        """Record ``n`` of a Message whose fields are not the types python-can's buses give (converted)."""
+        data = bytes(msg.data or b"")
+        stamp = msg.timestamp
+        RECORD.pack_into(
+            self._record_view,
+            n * RECORD_SIZE,
+            int(msg.arbitration_id),
+            len(data),
+            bool(msg.is_extended_id),
+            bool(msg.is_error_frame),
+            bool(msg.is_remote_frame),
+            math.nan if stamp is None else float(stamp),
+            data,
+        )
+
+    def accept_listed(self, listed: int, accept: Callable[[RxFrame, float], bool]) -> None:
+        """Hand the frames :func:`receive_frames` listed (``listed`` of them) to ``accept``, in order."""
+        pairs = self.rx_out[O_ACCEPT : O_ACCEPT + 2 * listed].tolist()
+        times = self.records.view(np.float64)
+        frames = self._frame_rows
+        for k in range(0, 2 * listed, 2):
+            record = pairs[k + 1]
+            accept(frames[pairs[k]], float(times[record * (RECORD_SIZE // 8) + REC_TIMESTAMP]))
+
+    def take_counts(self) -> None:
+        """Add the counts of the last :func:`receive_frames` call (in :attr:`rx_out`) to the codec's."""
+        counts = self._counts
+        for code, n in enumerate(self.rx_out[:O_ACCEPT].tolist()):
+            if n:
+                counts[RX_STATUSES[code]] += n
 
     def _classify(self, msg: can.Message) -> tuple[int, RxFrame | None]:
         """Status code of ``msg`` (``RX_STATUSES[code]``) and, when accepted, its frame; nothing counted."""
@@ -293,11 +532,27 @@ class RxPath:
         return read
 
     def drain_feedback(self, poll: Callable[[], can.Message | None], fb: Feedback, budget: int) -> int:
-        """:meth:`drain` into ``fb`` (``accept`` is ``fb.accept``): the every-tick feedback frames are classified
-        and stored by one compiled call each (:func:`receive_feedback`), the rest as :meth:`drain` does. A
-        subclass that overrides ``take``, ``_classify`` or ``drain`` (to watch every frame) gets its ``drain``."""
+        """:meth:`drain` into ``fb`` (``accept`` is ``fb.accept``): the frames waiting are collected
+        (:meth:`collect`), then classified, counted and the feedback frames stored by one compiled call
+        (:func:`receive_frames`); the other accepted frames go to ``fb.accept``. A subclass that overrides
+        ``take``, ``_classify`` or ``drain`` (to watch every frame) gets its ``drain``."""
         if self._watched:
             return self.drain(poll, fb.accept, budget)
+        try:
+            self.collect(poll, budget)
+        finally:  # what was read is counted, even when poll raised
+            read = self.collected
+            _, listed = receive_frames(
+                self.records, read, self.rx_ints, self.rx_floats, self.rx_out, fb.samples, fb.status, fb.scalars
+            )
+            self.take_counts()
+            if listed:
+                self.accept_listed(listed, fb.accept)
+        return read
+
+    def drain_feedback_each(self, poll: Callable[[], can.Message | None], fb: Feedback, budget: int) -> int:
+        """:meth:`drain_feedback` one compiled call a feedback frame (:func:`receive_feedback`), the other frames
+        as :meth:`drain` takes them: the per-frame path :func:`receive_frames` is held to."""
         fb_by_id, pending, accept = self._fb_by_id, self._pending, fb.accept
         fb_arrays = (fb.samples, fb.status, fb.scalars)
         read = 0
@@ -774,9 +1029,10 @@ def heartbeat_values(prefix: str, state: int, fault_code: int, codec: FrameCodec
 
 @jit.register_warm_up(__name__)
 def _warm_up() -> None:
-    """Compile the feedback receive for the payload types the buses give (bytearray, bytes)."""
+    """Compile the feedback receive for the payload types the buses give (bytearray, bytes), and the batch
+    receive (on a copy of the tables: nothing of a node's is touched)."""
     codec = FrameCodec()
-    rx = RxPath(codec)
+    rx = RxPath(codec, capacity=1)
     fb = Feedback()
     fb_arrays = (fb.samples, fb.status, fb.scalars)
     for msg_ints, msg_floats, _ in rx._fb_by_id.values():
@@ -784,3 +1040,4 @@ def _warm_up() -> None:
         receive_feedback(msg_ints.copy(), msg_floats.copy(), data, 0.0, fb_arrays)
         receive_feedback(msg_ints.copy(), msg_floats.copy(), bytes(data), 0.0, fb_arrays)
         break
+    receive_frames(rx.records, 0, rx.rx_ints, rx.rx_floats, rx.rx_out, fb.samples, fb.status, fb.scalars)

@@ -35,11 +35,13 @@ from hil.rig.frames import (
     NODE_RUN,
     NODE_STOPPING,
     Feedback,
+    RxPath,
     data_frame,
     drain,
     heartbeat_values,
     kernel_message,
     mode_values,
+    receive_frames,
     rows_block,
 )
 from hil.rig.node import (
@@ -59,8 +61,8 @@ from hil.runtime.health import (
     ReferenceHealthMonitor,
     health_update,
 )
-from hil.wire.codec import FrameCodec
-from hil.wire.kernels import PACK_OK, FrameKernel, pack_frame
+from hil.wire.codec import FrameCodec, RxStatus
+from hil.wire.kernels import OK, PACK_OK, FrameKernel, pack_frame
 
 if TYPE_CHECKING:
     from hil.telemetry.buffer import TickBuffer
@@ -174,6 +176,71 @@ def controller_step(
     )
     code = pack_frame(tx_int_layout, tx_float_layout, tx_state, current, payload)
     return n_events, n_active, code
+
+
+@jit.kernel
+def controller_tick(
+    tick: int,
+    sent_tick: int,
+    theta_ref_rad: float,
+    n_frames: int,
+    records: Any,
+    rx_out: Any,
+    rx_ints: Any,
+    rx_floats: Any,
+    fb_scalars: Any,
+    fb_samples: Any,
+    fb_status: Any,
+    health_ints: Any,
+    health_floats: Any,
+    law_samples: Any,
+    law_switches: Any,
+    law_state: Any,
+    law_design: Any,
+    law_tick_rows: Any,
+    law_out_rows: Any,
+    tx_int_layout: Any,
+    tx_float_layout: Any,
+    tx_state: Any,
+    payload: Any,
+) -> tuple[int, int, int, int, int, float, float]:
+    """The controller's whole compiled tick in one call: the tick's frames (``n_frames`` records, read by
+    :meth:`~hil.rig.frames.RxPath.collect`; ``n_frames < 0``: none read here, the feedback kept as the lockstep
+    clock stored it) classified, counted and stored by :func:`~hil.rig.frames.receive_frames` into the cleared
+    feedback arrays, then :func:`controller_step`: what the composed tick does with
+    :meth:`~hil.rig.frames.RxPath.drain_feedback` and :func:`controller_step`, on the same arrays.
+
+    Returns (events written, active channels, pack code, frames not ``OK``, frames listed for
+    :meth:`~hil.rig.frames.Feedback.accept`, rudder angle [rad], rudder rate [rad/s]).
+    """
+    not_ok = 0
+    listed = 0
+    if n_frames >= 0:
+        fb_samples[:] = np.nan
+        fb_scalars[:] = np.nan
+        _, listed = receive_frames(records, n_frames, rx_ints, rx_floats, rx_out, fb_samples, fb_status, fb_scalars)
+        not_ok = n_frames - rx_out[OK]
+    n_events, n_active, code = controller_step(
+        tick,
+        sent_tick,
+        theta_ref_rad,
+        fb_scalars,
+        fb_samples,
+        fb_status,
+        health_ints,
+        health_floats,
+        law_samples,
+        law_switches,
+        law_state,
+        law_design,
+        law_tick_rows,
+        law_out_rows,
+        tx_int_layout,
+        tx_float_layout,
+        tx_state,
+        payload,
+    )
+    return n_events, n_active, code, not_ok, listed, fb_scalars[FB_ANGLE], fb_scalars[FB_RATE]
 
 
 _SCHEDULED = ("CmdMode", "HeartbeatCtrl")
@@ -307,6 +374,12 @@ class ControllerNode(RigNode[ControllerConfig, ControllerSummary]):
         self._step_kernel: Callable[..., tuple[int, int, int]] = controller_step
         self._post_fused_events: Callable[[int, int], None] = lambda tick, n: None
         self._payload_length = 0
+        # The whole compiled tick in one call (prepare): controller_tick's entry point for the node's argument
+        # types, and its arrays after the records; None: the composed receive, then controller_step.
+        self._tick_step: Callable[..., tuple[int, int, int, int, int, float, float]] | None = None
+        self._tick_arrays: tuple[Any, ...] = ()
+        self._poll: Callable[[], can.Message | None] = self.io.poll
+        self._ok_counts = self.codec.counts
         self._due_flags = self.tx.due_flags(_SCHEDULED)
         self._events_seen = 0
         self._row: np.ndarray | None = None
@@ -380,6 +453,34 @@ class ControllerNode(RigNode[ControllerConfig, ControllerSummary]):
             kernel.float_layout,
             kernel.state,
         )
+
+    def _one_call_tick(self) -> Callable[..., tuple[int, int, int, int, int, float, float]] | None:
+        """:func:`controller_tick` for this node's arrays when the tick is fused and reads through a plain
+        :class:`~hil.rig.frames.RxPath` (else None: a receive path that watches each frame keeps its own).
+
+        The entry point numba compiled (or loaded) for exactly these argument types: the arrays are the same
+        ones every tick, so the dispatcher's per-argument type check, about a third of the call, is done
+        once here.
+        """
+        rx = self.rx
+        if self._fused is None or not isinstance(rx, RxPath) or rx._watched:
+            return None
+        rx.reserve(self.config.max_rx_per_tick)
+        self._poll = self.io.poll  # the I/O of the run (a bus logger wraps it)
+        fb = self.feedback
+        self._tick_arrays = (rx.rx_ints, rx.rx_floats, fb.scalars, fb.samples, fb.status, *self._fused)
+        kernel: Any = controller_tick
+        if not hasattr(kernel, "compile"):  # NUMBA_DISABLE_JIT: the plain function
+            step: Callable[..., tuple[int, int, int, int, int, float, float]] = kernel
+            return step
+        import numba
+
+        args = (0, 0, 0.0, 0, rx.records, rx.rx_out, *self._tick_arrays, bytearray(self._payload_length))
+        typeof: Any = numba.typeof
+        entry: Callable[..., tuple[int, int, int, int, int, float, float]] = kernel.compile(
+            tuple(typeof(a) for a in args)
+        )
+        return entry
 
     def _send_commands(self, tick: int, current: can.Message | None) -> list[bool]:
         """The tick's commands (``current``: the current command's frame, if packed already); returns the
@@ -493,6 +594,7 @@ class ControllerNode(RigNode[ControllerConfig, ControllerSummary]):
         tick fused when its parts are the compiled ones."""
         self.monitor.start(0)
         self._fused = self._fuse()
+        self._tick_step = self._one_call_tick()
         self._total = self._ticks_total()
         self._skipped_past_end = 0
         # Lockstep plays a scenario to its end, as `hil sim` does (their results are compared); only a
@@ -548,14 +650,44 @@ class ControllerNode(RigNode[ControllerConfig, ControllerSummary]):
             return self._run_length_reached(tt)
         t_s = tick * self.config.control_period_s
         t0 = perf()
-        if self._reads_frames:
-            self.feedback.clear()
-            # What a flood leaves over waits for the next tick; the health monitor sees any loss.
-            budget = self.config.max_rx_per_tick
-            if self.rx.drain_feedback(self.io.poll, self.feedback, budget) == budget:
-                self.summary.rx_budget_exhausted += 1
-        t1 = perf()
-        current = self._compute(tick, t_s)
+        step = self._tick_step
+        if step is not None:  # one compiled call: the frames, health, law, the command frame
+            rx, fb, inp = self.rx, self.feedback, self.inputs
+            if self._reads_frames:
+                fb.actuator_heartbeat = fb.sim_ack_tick = fb.sim_ack_values = None  # the rest: in the call
+                budget = self.config.max_rx_per_tick
+                n_frames = rx.collect(self._poll, budget)
+                if n_frames == budget:
+                    self.summary.rx_budget_exhausted += 1
+            else:
+                n_frames = -1  # the lockstep clock stored the tick's frames
+            t1 = perf()
+            theta_ref = inp.theta_ref_rad = self.reference(t_s)
+            payload = bytearray(self._payload_length)
+            n_events, self.law.outputs.n_active, code, not_ok, listed, inp.rudder_angle_rad, inp.rudder_rate_rad_s = (
+                step(tick, self._sent_tick, theta_ref, n_frames, rx.records, rx.rx_out, *self._tick_arrays, payload)
+            )
+            if not_ok:
+                rx.take_counts()
+            elif n_frames > 0:
+                self._ok_counts[RxStatus.OK] += n_frames
+            if listed:
+                rx.accept_listed(listed, fb.accept)
+            if n_events:
+                self._post_fused_events(tick, n_events)
+            if code != PACK_OK:
+                self._current_kernel.pack(self.law.outputs.current_A, payload)  # raises the codec's error for it
+            spec = self._current_kernel.spec
+            current: can.Message | None = data_frame(spec.frame_id, spec.is_extended_id, spec.is_fd, payload)
+        else:
+            if self._reads_frames:
+                self.feedback.clear()
+                # What a flood leaves over waits for the next tick; the health monitor sees any loss.
+                budget = self.config.max_rx_per_tick
+                if self.rx.drain_feedback(self.io.poll, self.feedback, budget) == budget:
+                    self.summary.rx_budget_exhausted += 1
+            t1 = perf()
+            current = self._compute(tick, t_s)
         t2 = perf()
         healthy = self._send_commands(tick, current)
         hand_over = self._hand_over
@@ -603,15 +735,12 @@ class ControllerNode(RigNode[ControllerConfig, ControllerSummary]):
 
 @jit.register_warm_up(__name__)
 def _warm_up() -> None:
-    """Compile (or load) :func:`controller_step` for the argument types a node passes, without running it on
-    arrays that are not a node's (it indexes them by the layouts of their owners)."""
+    """Compile (or load) :func:`controller_step` and :func:`controller_tick` for the argument types a node passes,
+    without running them on arrays that are not a node's (they index them by the layouts of their owners)."""
     import numba
 
     f64, i64 = np.float64, np.int64
-    args = (
-        0,
-        0,
-        0.0,
+    step_args = (
         np.zeros(6),
         np.zeros((4, N_CHANNELS)),
         np.zeros((3, N_CHANNELS), dtype=bool),
@@ -628,6 +757,9 @@ def _warm_up() -> None:
         np.zeros(8, dtype=i64),
         bytearray(8),
     )
-    dispatcher: Any = controller_step  # a numba dispatcher: compile() types without a call
+    rx_args = (np.zeros(96, dtype=np.uint8), np.zeros(12, dtype=i64), np.zeros(4, dtype=i64), np.zeros(4))
     typeof: Any = numba.typeof
-    dispatcher.compile(tuple(typeof(a) for a in args))
+    step: Any = controller_step  # numba dispatchers: compile() types without a call
+    step.compile(tuple(typeof(a) for a in (0, 0, 0.0, *step_args)))
+    whole: Any = controller_tick
+    whole.compile(tuple(typeof(a) for a in (0, 0, 0.0, 0, *rx_args, *step_args)))
