@@ -8,51 +8,88 @@ is an overrun: the missed deadlines are skipped (counted), never replayed in a b
 
 from __future__ import annotations
 
+import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
+
+from hil import jit
+
+H_COUNT, H_TOTAL, H_MAX = range(3)
+"""Entries of a histogram's ``stats`` row: samples, their sum [s], the largest [s]."""
 
 
 class LatencyHistogram:
     """Streaming histogram of durations with 1 us bins up to ``max_us`` (fixed memory).
 
-    Percentiles are exact to one bin; the maximum is exact. The bins are a Python list:
-    :meth:`add` runs every tick, and a list increment is much cheaper than a numpy one.
+    Percentiles are exact to one bin; the maximum is exact. The bins and the three statistics are numpy
+    rows, so :class:`LoopTiming` keeps its five histograms as rows of one block that the tick's compiled
+    accounting (:func:`add_spans`) updates in one call.
+
+    Parameters
+    ----------
+    max_us : int
+        The last bin [us]; longer samples count in one overflow bin.
+    bins, stats : ndarray, optional
+        The (max_us + 2,) int64 bins and (3,) float64 statistics (``H_*``) to count into (rows of a block);
+        default new zeroed arrays.
     """
 
-    __slots__ = ("_bins", "count", "max_s", "max_us", "total_s")
+    __slots__ = ("_bins", "_stats", "max_us")
 
-    def __init__(self, max_us: int = 50_000) -> None:
+    def __init__(
+        self, max_us: int = 50_000, *, bins: NDArray[np.int64] | None = None, stats: NDArray[np.float64] | None = None
+    ) -> None:
         self.max_us = max_us
-        self._bins: list[int] = [0] * (max_us + 2)
-        self.count = 0
-        self.max_s = 0.0
-        self.total_s = 0.0
+        self._bins = np.zeros(max_us + 2, dtype=np.int64) if bins is None else bins
+        self._stats = np.zeros(3) if stats is None else stats
+        if self._bins.shape != (max_us + 2,) or self._stats.shape != (3,):
+            raise ValueError(f"histogram rows of shape {self._bins.shape} and {self._stats.shape} for max_us {max_us}")
+
+    @property
+    def count(self) -> int:
+        """Samples added."""
+        return int(self._stats[H_COUNT])
+
+    @property
+    def total_s(self) -> float:
+        """Their sum [s]."""
+        return float(self._stats[H_TOTAL])
+
+    @property
+    def max_s(self) -> float:
+        """The largest [s] (0 when empty)."""
+        return float(self._stats[H_MAX])
 
     def add(self, seconds: float) -> None:
         us = int(seconds * 1e6)
         self._bins[us if 0 <= us <= self.max_us else (0 if us < 0 else self.max_us + 1)] += 1
-        self.count += 1
-        self.total_s += seconds
-        if seconds > self.max_s:
-            self.max_s = seconds
+        stats = self._stats
+        stats[H_COUNT] += 1
+        stats[H_TOTAL] += seconds
+        if seconds > stats[H_MAX]:
+            stats[H_MAX] = seconds
 
     def merge(self, other: LatencyHistogram) -> None:
         """Add ``other``'s samples (bin by bin; same range)."""
         if other.max_us != self.max_us:
             raise ValueError(f"histograms of different ranges ({self.max_us} and {other.max_us} us)")
-        self._bins = [x + y for x, y in zip(self._bins, other._bins, strict=True)]
-        self.count += other.count
-        self.total_s += other.total_s
-        self.max_s = max(self.max_s, other.max_s)
+        self._bins += other._bins
+        self._stats[H_COUNT] += other._stats[H_COUNT]
+        self._stats[H_TOTAL] += other._stats[H_TOTAL]
+        self._stats[H_MAX] = max(self._stats[H_MAX], other._stats[H_MAX])
 
     def percentile_s(self, q: float) -> float:
         """The ``q``-th percentile (0..100) [s], to 1 us (NaN when empty)."""
-        if self.count == 0:
+        count = self.count
+        if count == 0:
             return float("nan")
-        rank = max(1, int(np.ceil(q / 100.0 * self.count)))
-        index = int(np.searchsorted(np.cumsum(np.array(self._bins, dtype=np.int64)), rank))
+        rank = max(1, int(np.ceil(q / 100.0 * count)))
+        index = int(np.searchsorted(np.cumsum(self._bins), rank))
         return min(index, self.max_us + 1) * 1e-6
 
     def summary_us(self) -> dict[str, float]:
@@ -65,6 +102,35 @@ class LatencyHistogram:
             "max": self.max_s * 1e6,
             "mean": self.total_s / self.count * 1e6,
         }
+
+
+@jit.kernel
+def add_spans(
+    bins: Any, stats: Any, lateness_s: float, io_s: float, compute_s: float, telemetry_s: float, push_s: float
+) -> None:
+    """:meth:`LatencyHistogram.add` of one tick's five spans [s] into the rows of ``bins`` ((5, max_us + 2) int64)
+    and ``stats`` ((5, 3) float64), in :class:`LoopTiming`'s order (lateness, I/O, compute, telemetry, push);
+    a NaN span is not counted."""
+    top = bins.shape[1] - 2
+    for h in range(5):
+        if h == 0:
+            seconds = lateness_s
+        elif h == 1:
+            seconds = io_s
+        elif h == 2:
+            seconds = compute_s
+        elif h == 3:
+            seconds = telemetry_s
+        else:
+            seconds = push_s
+        if seconds != seconds:
+            continue
+        us = int(seconds * 1e6)
+        bins[h, us if 0 <= us <= top else (0 if us < 0 else top + 1)] += 1
+        stats[h, H_COUNT] += 1
+        stats[h, H_TOTAL] += seconds
+        if seconds > stats[h, H_MAX]:
+            stats[h, H_MAX] = seconds
 
 
 @dataclass(slots=True)
@@ -157,31 +223,39 @@ class LoopTiming:
     ticks: int = 0
     overruns: int = 0
     skipped_ticks: int = 0
+    _block: tuple[NDArray[np.int64], NDArray[np.float64]] | None = field(default=None, repr=False, compare=False)
+    """The bins and statistics of the five histograms as rows of two arrays (:meth:`new`), for :func:`add_spans`."""
 
     @classmethod
-    def new(cls) -> LoopTiming:
-        return cls(LatencyHistogram(), LatencyHistogram(), LatencyHistogram(), LatencyHistogram())
+    def new(cls, max_us: int = 50_000) -> LoopTiming:
+        bins = np.zeros((5, max_us + 2), dtype=np.int64)
+        stats = np.zeros((5, 3))
+        # The order of add_spans: lateness, I/O, compute, telemetry, push.
+        lateness, io, compute, telemetry, push = (
+            LatencyHistogram(max_us, bins=bins[h], stats=stats[h]) for h in range(5)
+        )
+        return cls(lateness, compute, io, telemetry, push, _block=(bins, stats))
 
     def add_tick(self, lateness_s: float, io_s: float, compute_s: float, telemetry_s: float, push_s: float) -> None:
         """Count one tick and its spans [s] (``push_s`` NaN: no telemetry push): :meth:`LatencyHistogram.add`
-        of each, written out here, since five calls a tick were the clock's whole cost in a profile."""
+        of each, in one compiled call (:func:`add_spans`) when the histograms are the rows of :meth:`new`'s
+        block (in Python they were the clock's whole cost in a profile: about 15k instructions a tick)."""
         self.ticks += 1
-        for h, seconds in (
-            (self.lateness, lateness_s),
-            (self.io, io_s),
-            (self.compute, compute_s),
-            (self.telemetry, telemetry_s),
-            (self.telemetry_push, push_s),
-        ):
-            if seconds != seconds:
-                continue
-            us = int(seconds * 1e6)
-            top = h.max_us
-            h._bins[us if 0 <= us <= top else (0 if us < 0 else top + 1)] += 1
-            h.count += 1
-            h.total_s += seconds
-            if seconds > h.max_s:
-                h.max_s = seconds
+        block = self._block
+        if block is None:
+            for h, seconds in (
+                (self.lateness, lateness_s),
+                (self.io, io_s),
+                (self.compute, compute_s),
+                (self.telemetry, telemetry_s),
+                (self.telemetry_push, push_s),
+            ):
+                if seconds == seconds:
+                    h.add(seconds)
+            return
+        if not _ADD_SPANS:  # the one signature every block has
+            _ADD_SPANS.append(_entry_point(add_spans, (*block, 0.0, 0.0, 0.0, 0.0, 0.0)))
+        _ADD_SPANS[0](block[0], block[1], lateness_s, io_s, compute_s, telemetry_s, push_s)
 
     def summary(self) -> dict[str, object]:
         return {
@@ -215,3 +289,29 @@ class LoopTiming:
             if h.count
         ]
         return "\n".join(rows)
+
+
+_ADD_SPANS: list[Callable[..., None]] = []
+""":func:`add_spans`' entry point for a block of :meth:`LoopTiming.new` (once resolved; a module global, so a
+summary that holds a LoopTiming still pickles)."""
+
+
+def _entry_point(kernel: Any, args: tuple[Any, ...]) -> Callable[..., Any]:
+    """The compiled ``kernel``'s entry point for the types of ``args`` (compiled, or loaded from the cache, now):
+    a caller that passes the same arrays every tick skips the dispatcher's per-argument type check. The plain
+    function under ``NUMBA_DISABLE_JIT``."""
+    if not hasattr(kernel, "compile"):
+        plain: Callable[..., Any] = kernel
+        return plain
+    import numba
+
+    typeof: Any = numba.typeof
+    entry: Callable[..., Any] = kernel.compile(tuple(typeof(a) for a in args))
+    return entry
+
+
+@jit.register_warm_up(__name__)
+def _warm_up() -> None:
+    """Compile the tick's accounting for the block :meth:`LoopTiming.new` makes."""
+    timing = LoopTiming.new(max_us=10)
+    timing.add_tick(0.0, 0.0, 0.0, 0.0, math.nan)

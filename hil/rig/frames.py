@@ -399,7 +399,7 @@ class RxPath:
         self._pending = [0] * len(RX_STATUSES)  # drain's counts, added to the codec's once per call
         self.records = np.zeros(0, dtype=np.uint8)
         """The frames of a tick, one :data:`RECORD_SIZE`-byte record each (:meth:`collect`)."""
-        self._record_view = memoryview(self.records)
+        self._record_view = self.records.data
         self.rx_out = np.zeros(0, dtype=np.int64)
         """What :func:`receive_frames` leaves for Python (:data:`O_ACCEPT`)."""
         self.collected = 0
@@ -411,7 +411,7 @@ class RxPath:
         if capacity * RECORD_SIZE <= len(self.records):
             return
         self.records = np.zeros(capacity * RECORD_SIZE, dtype=np.uint8)
-        self._record_view = memoryview(self.records)
+        self._record_view = self.records.data
         self.rx_out = np.zeros(O_ACCEPT + 2 * capacity, dtype=np.int64)
 
     def collect(self, poll: Callable[[], can.Message | None], budget: int) -> int:
