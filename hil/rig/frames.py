@@ -135,15 +135,15 @@ def _route(signal: str) -> tuple[int, int]:
 M_N, M_TIME_A, M_TIME_B, M_ACCEPT, M_ROUTE = STATE_SIZE, STATE_SIZE + 1, STATE_SIZE + 2, STATE_SIZE + 3, STATE_SIZE + 4
 """``msg_ints``: the kernel state (``S_*``), the number of values, two receive-time entries (-1: none), whether an
 accepted frame goes to :meth:`Feedback.accept` in Python (1: not a frame the compiled receive stores), then a
-``(TO_*, index)`` pair per value, then the integer layout (7 a value). ``msg_floats``: the float layout (6 a
-value), then the values."""
+``(TO_*, index)`` pair per value. The message's layouts and values are rows of the receive path's
+``rx_int_layouts``, ``rx_float_layouts`` and ``rx_values`` (from the row's :data:`R_SIGNAL0`)."""
 
 # The receive table (RxPath.rx_ints): a header, a row per identifier, then each message's msg_ints.
 T_N_MESSAGES = 0
 T_ROWS = 1
-R_FRAME_ID, R_EXTENDED, R_INTS, R_FLOATS = range(4)
+R_FRAME_ID, R_EXTENDED, R_INTS, R_SIGNAL0 = range(4)
 """Columns of a table row: the identifier, extended (0/1), where the message's ``msg_ints`` start in the table and
-where its ``msg_floats`` start in ``RxPath.rx_floats``."""
+the row of its first signal in the layout and value arrays (one row a signal, the messages one after another)."""
 R_WIDTH = 4
 
 # The frames of a tick, one record each (RxPath.records, filled by RxPath.collect): a python-can Message's fields.
@@ -166,23 +166,22 @@ O_ACCEPT = len(RX_STATUSES)
 
 @jit.kernel
 def _store_feedback(
-    msg_ints: Any, msg_floats: Any, data: Any, timestamp_s: float, samples: Any, status: Any, scalars: Any
+    msg_ints: Any,
+    int_layout: Any,
+    float_layout: Any,
+    values: Any,
+    data: Any,
+    timestamp_s: float,
+    samples: Any,
+    status: Any,
+    scalars: Any,
 ) -> int:
     """:func:`~hil.wire.kernels.unpack_frame` of one frame, and for an accepted one its routed values stored in
     the Feedback's arrays as :meth:`Feedback.accept` stores them; returns the status code."""
-    n = msg_ints[M_N]
-    layout = M_ROUTE + 2 * n
-    values = msg_floats[6 * n : 7 * n]
-    code: int = unpack_frame(
-        msg_ints[layout : layout + 7 * n].reshape(n, 7),
-        msg_floats[: 6 * n].reshape(n, 6),
-        msg_ints[:STATE_SIZE],
-        data,
-        values,
-    )
+    code: int = unpack_frame(int_layout, float_layout, msg_ints[:STATE_SIZE], data, values)
     if code < 0 or code > SKIPPED:
         return code
-    for i in range(n):
+    for i in range(msg_ints[M_N]):
         to, index = msg_ints[M_ROUTE + 2 * i], msg_ints[M_ROUTE + 2 * i + 1]
         if to == TO_SAMPLE:
             samples[index // N_CHANNELS, index % N_CHANNELS] = values[i]
@@ -198,19 +197,30 @@ def _store_feedback(
 
 
 @jit.kernel
-def receive_feedback(msg_ints: Any, msg_floats: Any, data: Any, timestamp_s: float, fb_arrays: Any) -> int:
+def receive_feedback(msg: Any, data: Any, timestamp_s: float, fb_arrays: Any) -> int:
     """:func:`~hil.wire.kernels.unpack_frame` of one feedback frame, and for an accepted one its values stored in
     the :class:`Feedback` as :meth:`Feedback.accept` stores them; returns the status code.
 
-    ``fb_arrays`` is ``(samples, status, scalars)`` of the Feedback.
+    ``msg`` is ``(msg_ints, int_layout, float_layout, values)`` of the message, ``fb_arrays``
+    ``(samples, status, scalars)`` of the Feedback.
     """
+    msg_ints, int_layout, float_layout, values = msg
     samples, status, scalars = fb_arrays
-    return _store_feedback(msg_ints, msg_floats, data, timestamp_s, samples, status, scalars)
+    return _store_feedback(msg_ints, int_layout, float_layout, values, data, timestamp_s, samples, status, scalars)
 
 
 @jit.kernel
 def receive_frames(
-    records: Any, n_frames: int, rx_ints: Any, rx_floats: Any, rx_out: Any, samples: Any, status: Any, scalars: Any
+    records: Any,
+    n_frames: int,
+    rx_ints: Any,
+    rx_int_layouts: Any,
+    rx_float_layouts: Any,
+    rx_values: Any,
+    rx_out: Any,
+    samples: Any,
+    status: Any,
+    scalars: Any,
 ) -> tuple[int, int]:
     """Classify the first ``n_frames`` records as :meth:`RxPath._classify` does (not data, unknown identifier,
     standard/extended mismatch, then :func:`~hil.wire.kernels.unpack_frame`), count them by status code in
@@ -246,18 +256,24 @@ def receive_frames(
             code = ID_TYPE_MISMATCH
         else:
             start = rx_ints[T_ROWS + R_WIDTH * row + R_INTS]
-            fstart = rx_ints[T_ROWS + R_WIDTH * row + R_FLOATS]
+            first = rx_ints[T_ROWS + R_WIDTH * row + R_SIGNAL0]
             n = rx_ints[start + M_N]
-            msg_ints = rx_ints[start : start + M_ROUTE + 9 * n]
-            msg_floats = rx_floats[fstart : fstart + 7 * n]
+            msg_ints = rx_ints[start : start + M_ROUTE + 2 * n]
             if length > MAX_LENGTH:  # cut in the record: longer than any message, as unpack_frame would say
                 msg_ints[S_RX_COUNTER] = -1
                 msg_ints[S_RX_LOST] = 0
                 code = BAD_LENGTH
             else:
-                data = records[byte + REC_DATA : byte + REC_DATA + length]
                 code = _store_feedback(
-                    msg_ints, msg_floats, data, times[word + REC_TIMESTAMP], samples, status, scalars
+                    msg_ints,
+                    rx_int_layouts[first : first + n],
+                    rx_float_layouts[first : first + n],
+                    rx_values[first : first + n],
+                    records[byte + REC_DATA : byte + REC_DATA + length],
+                    times[word + REC_TIMESTAMP],
+                    samples,
+                    status,
+                    scalars,
                 )
             if code <= SKIPPED:
                 accepted += 1
@@ -269,23 +285,30 @@ def receive_frames(
     return accepted, listed
 
 
+RxTables = tuple[NDArray[np.int64], NDArray[np.int64], FloatArray, FloatArray]
+"""``(rx_ints, rx_int_layouts, rx_float_layouts, rx_values)`` of a receive path (:func:`_receive_table`)."""
+
+
 def _receive_table(
     receiver: KernelReceiver,
     routed: Mapping[int, tuple[tuple[int, ...], list[tuple[int, int]]] | None],
     also_accepted: frozenset[str] = frozenset(),
-) -> tuple[NDArray[np.int64], FloatArray, dict[int, int]]:
-    """Every message of ``receiver`` in one int and one float table (see :data:`T_ROWS`, :data:`M_ROUTE`), each
-    :class:`FrameKernel`'s layouts and state and the receiver's value buffer then views of them (so every path
-    sees the same counters and values). ``routed``: per identifier, the receive times and routes of a feedback
-    frame the compiled receive stores, or None (its accepted frames go to :meth:`Feedback.accept`, as do those of
-    the messages named in ``also_accepted``).
+) -> tuple[RxTables, dict[int, int]]:
+    """Every message of ``receiver`` in one receive table (see :data:`T_ROWS`, :data:`M_ROUTE`) and the layout
+    and value arrays, one row a signal; each :class:`FrameKernel`'s layouts and state and the receiver's value
+    buffer then views of them (so every path sees the same counters and values). ``routed``: per identifier,
+    the receive times and routes of a feedback frame the compiled receive stores, or None (its accepted frames
+    go to :meth:`Feedback.accept`, as do those of the messages named in ``also_accepted``).
     Returns the tables and the row of each identifier."""
     kernels = list(receiver.by_id.items())
-    sizes = [M_ROUTE + 9 * len(kernel.names) for _, kernel in kernels]
+    sizes = [M_ROUTE + 2 * len(kernel.names) for _, kernel in kernels]
+    n_signals = sum(len(kernel.names) for _, kernel in kernels)
     rx_ints = np.zeros(T_ROWS + R_WIDTH * len(kernels) + sum(sizes), dtype=np.int64)
-    rx_floats = np.zeros(sum(7 * len(kernel.names) for _, kernel in kernels))
+    int_layouts = np.zeros((n_signals, 7), dtype=np.int64)
+    float_layouts = np.zeros((n_signals, 6))
+    values = np.full(n_signals, np.nan)
     rx_ints[T_N_MESSAGES] = len(kernels)
-    start, fstart = T_ROWS + R_WIDTH * len(kernels), 0
+    start, first = T_ROWS + R_WIDTH * len(kernels), 0
     rows: dict[int, int] = {}
     for row, ((frame_id, kernel), size) in enumerate(zip(kernels, sizes, strict=True)):
         n = len(kernel.names)
@@ -293,10 +316,9 @@ def _receive_table(
             frame_id,
             int(kernel.spec.is_extended_id),
             start,
-            fstart,
+            first,
         )
         msg_ints = rx_ints[start : start + size]
-        msg_floats = rx_floats[fstart : fstart + 7 * n]
         msg_ints[:STATE_SIZE] = kernel.state
         msg_ints[M_N] = n
         route = routed.get(frame_id)
@@ -305,17 +327,17 @@ def _receive_table(
         msg_ints[M_TIME_B] = times[1] if len(times) > 1 else -1
         msg_ints[M_ACCEPT] = route is None or kernel.spec.name in also_accepted
         msg_ints[M_ROUTE : M_ROUTE + 2 * n] = np.array(routes, dtype=np.int64).reshape(-1)
-        layout = M_ROUTE + 2 * n
-        msg_ints[layout:] = kernel.int_layout.reshape(-1)
-        msg_floats[: 6 * n] = kernel.float_layout.reshape(-1)
-        msg_floats[6 * n :] = receiver.values[frame_id]
+        signals = slice(first, first + n)
+        int_layouts[signals] = kernel.int_layout
+        float_layouts[signals] = kernel.float_layout
+        values[signals] = receiver.values[frame_id]
         kernel.state = msg_ints[:STATE_SIZE]
-        kernel.int_layout = msg_ints[layout:].reshape(n, 7)
-        kernel.float_layout = msg_floats[: 6 * n].reshape(n, 6)
-        receiver.values[frame_id] = msg_floats[6 * n :]
+        kernel.int_layout = int_layouts[signals]
+        kernel.float_layout = float_layouts[signals]
+        receiver.values[frame_id] = values[signals]
         rows[frame_id] = row
-        start, fstart = start + size, fstart + 7 * n
-    return rx_ints, rx_floats, rows
+        start, first = start + size, first + n
+    return (rx_ints, int_layouts, float_layouts, values), rows
 
 
 class RxPath:
@@ -340,9 +362,9 @@ class RxPath:
         "collected",
         "receiver",
         "records",
-        "rx_floats",
         "rx_ints",
         "rx_out",
+        "rx_tables",
     )
 
     def __init__(self, codec: FrameCodec, capacity: int = 64) -> None:
@@ -362,22 +384,21 @@ class RxPath:
             name = kernel.spec.name
             times = FEEDBACK_TIMES.get(name, () if name in ROUTED_AND_ACCEPTED else None)
             routed[frame_id] = None if times is None else (times, [_route(signal) for signal in kernel.names])
-        self.rx_ints, self.rx_floats, rows = _receive_table(self.receiver, routed, ROUTED_AND_ACCEPTED)
-        """The receive table of every message (:data:`T_ROWS`): layouts, counters, routes; and their values."""
+        self.rx_tables, rows = _receive_table(self.receiver, routed, ROUTED_AND_ACCEPTED)
+        """``(rx_ints, rx_int_layouts, rx_float_layouts, rx_values)``: every message's counters, routes, layouts
+        and values (:data:`T_ROWS`), for :func:`receive_frames`."""
+        self.rx_ints = self.rx_tables[0]
         # The feedback frames the per-frame compiled receive stores (receive_feedback): views of the tables.
-        self._fb_by_id: dict[int, tuple[NDArray[np.int64], FloatArray, bool]] = {}
+        self._fb_by_id: dict[int, tuple[tuple[NDArray[np.int64], NDArray[np.int64], FloatArray, FloatArray], bool]] = {}
         for frame_id, row in rows.items():
-            if self.receiver.by_id[frame_id].spec.name not in FEEDBACK_TIMES:
+            kernel = self.receiver.by_id[frame_id]
+            if kernel.spec.name not in FEEDBACK_TIMES:
                 continue
-            start, fstart = (
-                int(v) for v in self.rx_ints[T_ROWS + R_WIDTH * row + R_INTS : T_ROWS + R_WIDTH * (row + 1)]
-            )
-            n = int(self.rx_ints[start + M_N])
-            self._fb_by_id[frame_id] = (
-                self.rx_ints[start : start + M_ROUTE + 9 * n],
-                self.rx_floats[fstart : fstart + 7 * n],
-                self.receiver.by_id[frame_id].spec.is_extended_id,
-            )
+            start = int(self.rx_ints[T_ROWS + R_WIDTH * row + R_INTS])
+            n = len(kernel.names)
+            msg_ints = self.rx_ints[start : start + M_ROUTE + 2 * n]
+            msg = (msg_ints, kernel.int_layout, kernel.float_layout, self.receiver.values[frame_id])
+            self._fb_by_id[frame_id] = (msg, kernel.spec.is_extended_id)
         self._frames: dict[int, RxFrame] = {
             frame_id: (kernel.spec.name, self.receiver.values[frame_id], kernel.names)
             for frame_id, kernel in self.receiver.by_id.items()
@@ -543,7 +564,7 @@ class RxPath:
         finally:  # what was read is counted, even when poll raised
             read = self.collected
             _, listed = receive_frames(
-                self.records, read, self.rx_ints, self.rx_floats, self.rx_out, fb.samples, fb.status, fb.scalars
+                self.records, read, *self.rx_tables, self.rx_out, fb.samples, fb.status, fb.scalars
             )
             self.take_counts()
             if listed:
@@ -565,10 +586,10 @@ class RxPath:
                 routed = fb_by_id.get(msg.arbitration_id)
                 if (
                     routed is not None
-                    and routed[2] == msg.is_extended_id
+                    and routed[1] == msg.is_extended_id
                     and not (msg.is_error_frame or msg.is_remote_frame)
                 ):
-                    pending[receive_feedback(routed[0], routed[1], msg.data, msg.timestamp, fb_arrays)] += 1
+                    pending[receive_feedback(routed[0], msg.data, msg.timestamp, fb_arrays)] += 1
                     continue
                 code, frame = self._classify(msg)
                 pending[code] += 1
@@ -1035,9 +1056,10 @@ def _warm_up() -> None:
     rx = RxPath(codec, capacity=1)
     fb = Feedback()
     fb_arrays = (fb.samples, fb.status, fb.scalars)
-    for msg_ints, msg_floats, _ in rx._fb_by_id.values():
-        data = bytearray(int(msg_ints[S_LENGTH]))
-        receive_feedback(msg_ints.copy(), msg_floats.copy(), data, 0.0, fb_arrays)
-        receive_feedback(msg_ints.copy(), msg_floats.copy(), bytes(data), 0.0, fb_arrays)
+    for msg, _ in rx._fb_by_id.values():
+        copy = tuple(a.copy() for a in msg)
+        data = bytearray(int(msg[0][S_LENGTH]))
+        receive_feedback(copy, data, 0.0, fb_arrays)
+        receive_feedback(copy, bytes(data), 0.0, fb_arrays)
         break
-    receive_frames(rx.records, 0, rx.rx_ints, rx.rx_floats, rx.rx_out, fb.samples, fb.status, fb.scalars)
+    receive_frames(rx.records, 0, *rx.rx_tables, rx.rx_out, fb.samples, fb.status, fb.scalars)

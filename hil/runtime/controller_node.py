@@ -20,6 +20,10 @@ from typing import TYPE_CHECKING, Any
 
 import can
 import numpy as np
+from numba.core import types
+from numba.extending import intrinsic
+from numba.np.numpy_support import carray
+from numpy.typing import NDArray
 
 from hil import jit
 from hil.control.kernels import SW_HEALTHY, law_step
@@ -187,7 +191,9 @@ def controller_tick(
     records: Any,
     rx_out: Any,
     rx_ints: Any,
-    rx_floats: Any,
+    rx_int_layouts: Any,
+    rx_float_layouts: Any,
+    rx_values: Any,
     fb_scalars: Any,
     fb_samples: Any,
     fb_status: Any,
@@ -218,7 +224,18 @@ def controller_tick(
     if n_frames >= 0:
         fb_samples[:] = np.nan
         fb_scalars[:] = np.nan
-        _, listed = receive_frames(records, n_frames, rx_ints, rx_floats, rx_out, fb_samples, fb_status, fb_scalars)
+        _, listed = receive_frames(
+            records,
+            n_frames,
+            rx_ints,
+            rx_int_layouts,
+            rx_float_layouts,
+            rx_values,
+            rx_out,
+            fb_samples,
+            fb_status,
+            fb_scalars,
+        )
         not_ok = n_frames - rx_out[OK]
     n_events, n_active, code = controller_step(
         tick,
@@ -241,6 +258,122 @@ def controller_tick(
         payload,
     )
     return n_events, n_active, code, not_ok, listed, fb_scalars[FB_ANGLE], fb_scalars[FB_RATE]
+
+
+TICK_ARRAYS: tuple[tuple[str, type[np.generic], int], ...] = (
+    ("rx_ints", np.int64, 1),
+    ("rx_int_layouts", np.int64, 2),
+    ("rx_float_layouts", np.float64, 2),
+    ("rx_values", np.float64, 1),
+    ("fb_scalars", np.float64, 1),
+    ("fb_samples", np.float64, 2),
+    ("fb_status", np.bool_, 2),
+    ("health_ints", np.int64, 1),
+    ("health_floats", np.float64, 1),
+    ("law_samples", np.float64, 2),
+    ("law_switches", np.bool_, 1),
+    ("law_state", np.float64, 1),
+    ("law_design", np.float64, 1),
+    ("law_tick_rows", np.float64, 2),
+    ("law_out_rows", np.float64, 2),
+    ("tx_int_layout", np.int64, 2),
+    ("tx_float_layout", np.float64, 2),
+    ("tx_state", np.int64, 1),
+)
+"""The arrays :func:`controller_tick` takes after ``rx_out``, in its order: name, dtype, dimensions (the entries
+of an :func:`array_table`)."""
+
+
+def _pointer_typing(typingctx: Any, address: Any, dtype: Any) -> Any:
+    """A pointer to ``dtype`` items at ``address`` (int64), for :func:`numba.carray` (a numba intrinsic: the
+    integer's bits as the pointer, nothing else)."""
+    cpointer: Any = types.CPointer
+    pointer = cpointer(dtype.dtype)
+
+    def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
+        return builder.inttoptr(args[0], context.get_value_type(pointer))
+
+    return pointer(address, dtype), codegen
+
+
+_pointer: Any = intrinsic(_pointer_typing)
+
+
+@jit.kernel
+def _vector(table: Any, k: int, dtype: Any) -> Any:
+    """Entry ``k`` of ``table`` (:func:`array_table`) as a 1-d array of ``dtype``."""
+    return carray(_pointer(table[3 * k], dtype), (table[3 * k + 1],))
+
+
+@jit.kernel
+def _matrix(table: Any, k: int, dtype: Any) -> Any:
+    """Entry ``k`` of ``table`` (:func:`array_table`) as a C-contiguous 2-d array of ``dtype``."""
+    return carray(_pointer(table[3 * k], dtype), (table[3 * k + 1], table[3 * k + 2]))
+
+
+def array_table(arrays: tuple[np.ndarray, ...]) -> NDArray[np.int64]:
+    """The address and shape of each of ``arrays`` (one :data:`TICK_ARRAYS` entry each), three int64 an array,
+    for :func:`controller_tick_at`.
+
+    The caller keeps ``arrays`` alive as long as it uses the table (the node holds them with it).
+
+    Raises
+    ------
+    ValueError
+        An array is not of its entry's dtype and dimensions, not C-contiguous or not writeable: it cannot be
+        viewed by address.
+    """
+    if len(arrays) != len(TICK_ARRAYS):
+        raise ValueError(f"{len(arrays)} arrays for the {len(TICK_ARRAYS)} of controller_tick")
+    table = np.zeros(3 * len(arrays), dtype=np.int64)
+    for k, (array, (name, dtype, ndim)) in enumerate(zip(arrays, TICK_ARRAYS, strict=True)):
+        if array.dtype != dtype or array.ndim != ndim or not array.flags.c_contiguous or not array.flags.writeable:
+            raise ValueError(
+                f"{name}: {array.dtype} {array.shape} (C-contiguous {array.flags.c_contiguous}, writeable "
+                f"{array.flags.writeable}); controller_tick views a writeable C-contiguous {np.dtype(dtype)} "
+                f"array of {ndim} dimension(s)"
+            )
+        table[3 * k : 3 * k + 3] = (array.ctypes.data, array.shape[0], array.shape[1] if ndim == 2 else 1)
+    return table
+
+
+@jit.kernel
+def controller_tick_at(
+    tick: int, sent_tick: int, theta_ref_rad: float, n_frames: int, records: Any, rx_out: Any, table: Any, payload: Any
+) -> tuple[int, int, int, int, int, float, float]:
+    """:func:`controller_tick` over the arrays of ``table`` (:func:`array_table` of :data:`TICK_ARRAYS`),
+    viewed in place by address.
+
+    A compiled call's cost grows with the arrays it takes (each is checked, then wrapped and released: about
+    600 instructions an array, measured with callgrind); this call takes three.
+    """
+    return controller_tick(
+        tick,
+        sent_tick,
+        theta_ref_rad,
+        n_frames,
+        records,
+        rx_out,
+        _vector(table, 0, np.int64),
+        _matrix(table, 1, np.int64),
+        _matrix(table, 2, np.float64),
+        _vector(table, 3, np.float64),
+        _vector(table, 4, np.float64),
+        _matrix(table, 5, np.float64),
+        _matrix(table, 6, np.bool_),
+        _vector(table, 7, np.int64),
+        _vector(table, 8, np.float64),
+        _matrix(table, 9, np.float64),
+        _vector(table, 10, np.bool_),
+        _vector(table, 11, np.float64),
+        _vector(table, 12, np.float64),
+        _matrix(table, 13, np.float64),
+        _matrix(table, 14, np.float64),
+        _matrix(table, 15, np.int64),
+        _matrix(table, 16, np.float64),
+        _vector(table, 17, np.int64),
+        payload,
+    )
 
 
 _SCHEDULED = ("CmdMode", "HeartbeatCtrl")
@@ -378,6 +511,7 @@ class ControllerNode(RigNode[ControllerConfig, ControllerSummary]):
         # types, and its arrays after the records; None: the composed receive, then controller_step.
         self._tick_step: Callable[..., tuple[int, int, int, int, int, float, float]] | None = None
         self._tick_arrays: tuple[Any, ...] = ()
+        self._tick_keep: tuple[Any, ...] = ()
         self._poll: Callable[[], can.Message | None] = self.io.poll
         self._ok_counts = self.codec.counts
         self._due_flags = self.tx.due_flags(_SCHEDULED)
@@ -455,12 +589,13 @@ class ControllerNode(RigNode[ControllerConfig, ControllerSummary]):
         )
 
     def _one_call_tick(self) -> Callable[..., tuple[int, int, int, int, int, float, float]] | None:
-        """:func:`controller_tick` for this node's arrays when the tick is fused and reads through a plain
-        :class:`~hil.rig.frames.RxPath` (else None: a receive path that watches each frame keeps its own).
+        """:func:`controller_tick_at` for this node's arrays (:attr:`_tick_table`) when the tick is fused and reads
+        through a plain :class:`~hil.rig.frames.RxPath` (else None: a receive path that watches each frame
+        keeps its own).
 
-        The entry point numba compiled (or loaded) for exactly these argument types: the arrays are the same
-        ones every tick, so the dispatcher's per-argument type check, about a third of the call, is done
-        once here.
+        The entry point numba compiled (or loaded) for exactly these argument types: the arguments are of the
+        same types every tick, so the dispatcher's per-argument type check is done once here. Under
+        ``NUMBA_DISABLE_JIT``, :func:`controller_tick` on the arrays themselves.
         """
         rx = self.rx
         if self._fused is None or not isinstance(rx, RxPath) or rx._watched:
@@ -468,14 +603,21 @@ class ControllerNode(RigNode[ControllerConfig, ControllerSummary]):
         rx.reserve(self.config.max_rx_per_tick)
         self._poll = self.io.poll  # the I/O of the run (a bus logger wraps it)
         fb = self.feedback
-        self._tick_arrays = (rx.rx_ints, rx.rx_floats, fb.scalars, fb.samples, fb.status, *self._fused)
-        kernel: Any = controller_tick
-        if not hasattr(kernel, "compile"):  # NUMBA_DISABLE_JIT: the plain function
-            step: Callable[..., tuple[int, int, int, int, int, float, float]] = kernel
-            return step
+        arrays = (*rx.rx_tables, fb.scalars, fb.samples, fb.status, *self._fused)
+        kernel: Any = controller_tick_at
+        if not hasattr(kernel, "compile"):  # NUMBA_DISABLE_JIT: no addresses, the arrays themselves
+            self._tick_arrays = arrays
+            plain: Callable[..., tuple[int, int, int, int, int, float, float]] = controller_tick
+            return plain
+        try:
+            table = array_table(arrays)
+        except ValueError:
+            return None  # an array it cannot view in place (say, a law's strided buffer): the composed call
+        self._tick_arrays = (table,)
+        self._tick_keep = arrays  # the table's arrays live as long as the table
         import numba
 
-        args = (0, 0, 0.0, 0, rx.records, rx.rx_out, *self._tick_arrays, bytearray(self._payload_length))
+        args = (0, 0, 0.0, 0, rx.records, rx.rx_out, table, bytearray(self._payload_length))
         typeof: Any = numba.typeof
         entry: Callable[..., tuple[int, int, int, int, int, float, float]] = kernel.compile(
             tuple(typeof(a) for a in args)
@@ -757,9 +899,19 @@ def _warm_up() -> None:
         np.zeros(8, dtype=i64),
         bytearray(8),
     )
-    rx_args = (np.zeros(96, dtype=np.uint8), np.zeros(12, dtype=i64), np.zeros(4, dtype=i64), np.zeros(4))
+    rx_args = (
+        np.zeros(96, dtype=np.uint8),
+        np.zeros(12, dtype=i64),
+        np.zeros(4, dtype=i64),
+        np.zeros((1, 7), dtype=i64),
+        np.zeros((1, 6)),
+        np.zeros(1),
+    )
     typeof: Any = numba.typeof
     step: Any = controller_step  # numba dispatchers: compile() types without a call
     step.compile(tuple(typeof(a) for a in (0, 0, 0.0, *step_args)))
     whole: Any = controller_tick
     whole.compile(tuple(typeof(a) for a in (0, 0, 0.0, 0, *rx_args, *step_args)))
+    by_address: Any = controller_tick_at
+    table = np.zeros(3 * len(TICK_ARRAYS), dtype=i64)
+    by_address.compile(tuple(typeof(a) for a in (0, 0, 0.0, 0, *rx_args[:2], table, bytearray(8))))
