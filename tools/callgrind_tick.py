@@ -9,7 +9,8 @@ without a clock, under ``valgrind --tool=callgrind``, twice:
   and the sensors);
 * ``reference``: the same nodes with every compiled part swapped for the readable reference it is
   tested against: ``law.step_reference``, :class:`hil.runtime.health.ReferenceHealthMonitor`, the codec's
-  receive path (:class:`hil.rig.frames.ReferenceRxPath`)
+  receive path (:class:`hil.rig.frames.ReferenceRxPath`), the tick's accounting in Python
+  (:meth:`hil.rig.clock.LatencyHistogram.add`, not :func:`hil.rig.clock.add_spans`)
   and transmit path (:class:`hil.rig.frames.EncoderKernel`), :class:`plant_emulator.reference.ReferencePlant`
   and :func:`plant_emulator.reference.measure`.
 
@@ -57,6 +58,7 @@ def _build_rig(variant: str) -> tuple[Any, Any]:
     import functools
 
     from hil.control.registry import design_law, settings_for_law
+    from hil.rig.clock import LatencyHistogram, LoopTiming
     from hil.rig.frames import COMMAND_ORDER, FEEDBACK_ORDER, EncoderKernel, ReferenceRxPath
     from hil.runtime.controller_node import ControllerConfig, ControllerNode
     from hil.runtime.health import ReferenceHealthMonitor
@@ -101,6 +103,8 @@ def _build_rig(variant: str) -> tuple[Any, Any]:
         monitor.share_healthy(controller.inputs.healthy)
         controller.monitor = monitor
         emulator.sensors.measure = functools.partial(plant_reference.measure, emulator.sensors)  # type: ignore[method-assign]
+        for node in (controller, emulator):  # the tick's accounting: LatencyHistogram.add, not add_spans
+            node.summary.timing = LoopTiming(*(LatencyHistogram() for _ in range(5)))
         orders = {**FEEDBACK_ORDER, **COMMAND_ORDER}
         for node in (controller, emulator):
             node.rx = ReferenceRxPath(node.codec)  # type: ignore[assignment]

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 import struct
+from collections import deque
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -435,8 +436,11 @@ class RxPath:
         self._record_view = self.records.data
         self.rx_out = np.zeros(O_ACCEPT + 2 * capacity, dtype=np.int64)
 
-    def collect(self, poll: Callable[[], can.Message | None], budget: int) -> int:
-        """Read the frames waiting (``poll()``, None when none waits), at most ``budget``, into :attr:`records`
+    def collect(
+        self, poll: Callable[[], can.Message | None], budget: int, queue: deque[can.Message] | None = None
+    ) -> int:
+        """Read the frames waiting (``poll()``, None when none waits; or, given, straight from ``queue``, an
+        in-process bus's: :class:`~hil.wire.loopback.LoopbackIO`), at most ``budget``, into :attr:`records`
         (one :data:`RECORD` each, nothing classified yet); returns how many (also in :attr:`collected`, set
         when ``poll`` raises too)."""
         if budget * RECORD_SIZE > len(self.records):
@@ -445,9 +449,15 @@ class RxPath:
         n = 0
         try:
             while n < budget:
-                msg = poll()
-                if msg is None:
-                    break
+                if queue is not None:
+                    if not queue:
+                        break
+                    msg = queue.popleft()
+                else:
+                    polled = poll()
+                    if polled is None:
+                        break
+                    msg = polled
                 try:
                     pack(
                         view,

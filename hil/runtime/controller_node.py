@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
@@ -67,6 +68,7 @@ from hil.runtime.health import (
 )
 from hil.wire.codec import FrameCodec, RxStatus
 from hil.wire.kernels import OK, PACK_OK, FrameKernel, pack_frame
+from hil.wire.loopback import LoopbackIO
 
 if TYPE_CHECKING:
     from hil.telemetry.buffer import TickBuffer
@@ -513,6 +515,9 @@ class ControllerNode(RigNode[ControllerConfig, ControllerSummary]):
         self._tick_arrays: tuple[Any, ...] = ()
         self._tick_keep: tuple[Any, ...] = ()
         self._poll: Callable[[], can.Message | None] = self.io.poll
+        self._rx_queue: deque[can.Message] | None = None
+        self._law_outputs = law.outputs
+        self._current_format: tuple[int, bool, bool] = (0, False, False)
         self._ok_counts = self.codec.counts
         self._due_flags = self.tx.due_flags(_SCHEDULED)
         self._events_seen = 0
@@ -602,6 +607,11 @@ class ControllerNode(RigNode[ControllerConfig, ControllerSummary]):
             return None
         rx.reserve(self.config.max_rx_per_tick)
         self._poll = self.io.poll  # the I/O of the run (a bus logger wraps it)
+        # On the in-process bus the tick reads the queue itself (no poll call a frame).
+        self._rx_queue = self.io.queue if type(self.io) is LoopbackIO else None
+        self._law_outputs = self.law.outputs  # as bound now (the telemetry row's views)
+        spec = self._current_kernel.spec
+        self._current_format = (spec.frame_id, spec.is_extended_id, spec.is_fd)
         fb = self.feedback
         arrays = (*rx.rx_tables, fb.scalars, fb.samples, fb.status, *self._fused)
         kernel: Any = controller_tick_at
@@ -629,7 +639,10 @@ class ControllerNode(RigNode[ControllerConfig, ControllerSummary]):
         healthy mask they were made for, as a list."""
         if current is None:
             current = kernel_message(self._current_kernel, self.law.outputs.current_A)
-        self._send(current)
+        try:  # RigNode._send, written out: it is the tick's every-period send
+            self.io.send(current)
+        except can.CanError as exc:
+            self._send_failed(exc)
         self._sent_tick = tick  # noted by the monitor at the next tick (update_for_law)
         # Three channels: Python lists, not np.where + np.array_equal (2.3 us a tick, measured).
         healthy: list[bool] = self.inputs.healthy.tolist()
@@ -794,11 +807,11 @@ class ControllerNode(RigNode[ControllerConfig, ControllerSummary]):
         t0 = perf()
         step = self._tick_step
         if step is not None:  # one compiled call: the frames, health, law, the command frame
-            rx, fb, inp = self.rx, self.feedback, self.inputs
+            rx, fb, inp, outputs = self.rx, self.feedback, self.inputs, self._law_outputs
             if self._reads_frames:
                 fb.actuator_heartbeat = fb.sim_ack_tick = fb.sim_ack_values = None  # the rest: in the call
                 budget = self.config.max_rx_per_tick
-                n_frames = rx.collect(self._poll, budget)
+                n_frames = rx.collect(self._poll, budget, self._rx_queue)
                 if n_frames == budget:
                     self.summary.rx_budget_exhausted += 1
             else:
@@ -806,8 +819,8 @@ class ControllerNode(RigNode[ControllerConfig, ControllerSummary]):
             t1 = perf()
             theta_ref = inp.theta_ref_rad = self.reference(t_s)
             payload = bytearray(self._payload_length)
-            n_events, self.law.outputs.n_active, code, not_ok, listed, inp.rudder_angle_rad, inp.rudder_rate_rad_s = (
-                step(tick, self._sent_tick, theta_ref, n_frames, rx.records, rx.rx_out, *self._tick_arrays, payload)
+            n_events, outputs.n_active, code, not_ok, listed, inp.rudder_angle_rad, inp.rudder_rate_rad_s = step(
+                tick, self._sent_tick, theta_ref, n_frames, rx.records, rx.rx_out, *self._tick_arrays, payload
             )
             if not_ok:
                 rx.take_counts()
@@ -818,9 +831,8 @@ class ControllerNode(RigNode[ControllerConfig, ControllerSummary]):
             if n_events:
                 self._post_fused_events(tick, n_events)
             if code != PACK_OK:
-                self._current_kernel.pack(self.law.outputs.current_A, payload)  # raises the codec's error for it
-            spec = self._current_kernel.spec
-            current: can.Message | None = data_frame(spec.frame_id, spec.is_extended_id, spec.is_fd, payload)
+                self._current_kernel.pack(outputs.current_A, payload)  # raises the codec's error for it
+            current: can.Message | None = data_frame(*self._current_format, payload)
         else:
             if self._reads_frames:
                 self.feedback.clear()

@@ -96,7 +96,8 @@ class LoopbackIO:
 
     def __init__(self, bus: LoopbackBus) -> None:
         self.send: Callable[[can.Message], None] = bus.send  # the bus's own: no call level in between
-        self._queue = bus.queue
+        self.queue = self._queue = bus.queue
+        """The bus's receive queue, for a reader that pops it itself (:meth:`hil.rig.frames.RxPath.collect`)."""
 
     def poll(self) -> can.Message | None:
         queue = self._queue
