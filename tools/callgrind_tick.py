@@ -104,7 +104,8 @@ def _build_rig(variant: str) -> tuple[Any, Any]:
         controller.monitor = monitor
         emulator.sensors.measure = functools.partial(plant_reference.measure, emulator.sensors)  # type: ignore[method-assign]
         for node in (controller, emulator):  # the tick's accounting: LatencyHistogram.add, not add_spans
-            node.summary.timing = LoopTiming(*(LatencyHistogram() for _ in range(5)))
+            h = LatencyHistogram
+            node.summary.timing = LoopTiming(h(), h(), h(), h(), h())
         orders = {**FEEDBACK_ORDER, **COMMAND_ORDER}
         for node in (controller, emulator):
             node.rx = ReferenceRxPath(node.codec)  # type: ignore[assignment]

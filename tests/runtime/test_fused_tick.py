@@ -15,7 +15,9 @@ import numpy as np
 import pytest
 
 from hil.faults import FaultSet, SilentChannel, ValveJam
+from hil.params import RigParameters
 from hil.runtime.health import HealthSettings, HealthState, ReferenceHealthMonitor
+from hil.wire.codec import RxStatus
 from tests.runtime.conftest import Rig
 from tests.runtime.test_nodes_virtual import truth
 
@@ -98,3 +100,90 @@ def test_the_command_frame_has_every_field_can_message_gives_it(rigs: Any, fd: b
         if slot != "__weakref__":
             assert getattr(built, slot) == getattr(expected, slot), slot
     assert built.data is payload and built.equals(expected, timestamp_delta=None)
+
+
+def _controller(channel: str, capacity: int = 4096) -> tuple[Any, Any]:
+    """A realtime controller on an in-process channel of its own, with telemetry, and a bus that hears it."""
+    from hil.runtime.controller_node import ControllerConfig, ControllerNode
+    from hil.telemetry import TickBuffer, controller_schema
+    from hil.wire.loopback import LoopbackBus
+    from tests.runtime.conftest import law
+
+    node = ControllerNode(
+        LoopbackBus(channel),
+        law("paper"),
+        RigParameters.paper(),
+        lambda t: 0.05 if t >= 0.01 else 0.0,
+        ControllerConfig(duration_s=None, spin_s=0.0, max_rx_per_tick=5, health=HEALTH),
+        telemetry=TickBuffer(controller_schema(), capacity=capacity),
+        log=lambda s: None,
+    )
+    return node, LoopbackBus(channel)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_the_one_call_realtime_tick_reads_every_frame_as_the_readable_receive_path(seed: int) -> None:
+    """The realtime tick's one compiled call (frames, health, law, command) against the same controller reading
+    through the codec's readable receive path (ReferenceRxPath, then controller_step), tick by tick on one
+    stream of feedback frames with every kind of damage (bad CRC, repeated, skipped, bad length, unknown and
+    mismatched identifiers, remote and error frames), a flood beyond the tick's budget included."""
+    import random
+
+    from hil.rig.clock import TickTiming
+    from hil.rig.frames import ReferenceRxPath
+    from tests.runtime.test_rx_path import _frames
+
+    rnd = random.Random(seed)
+    frames = _frames(seed, 900)
+    fused, fused_ear = _controller(f"one-call-{seed}")
+    readable, readable_ear = _controller(f"readable-{seed}")
+    readable.rx = ReferenceRxPath(readable.codec)
+    for node in (fused, readable):
+        node.start_realtime()
+    assert fused._tick_step is not None and readable._tick_step is None and readable._fused is not None
+    k = 0
+    while frames:
+        size = rnd.choice([0, 1, 2, 3, 4, 8])
+        batch, frames = frames[:size], frames[size:]
+        for node in (fused, readable):
+            node.io.queue.extend(batch)  # the same Message objects, receive times and all
+            assert node.tick(TickTiming(k, k * 1e-3, 0.0, 0))
+        k += 1
+    assert fused.summary.rx_budget_exhausted == readable.summary.rx_budget_exhausted > 0
+    assert fused.codec.counts == readable.codec.counts
+    assert {s for s, n in fused.codec.counts.items() if n} >= {RxStatus.OK, RxStatus.BAD_CRC, RxStatus.NOT_DATA}
+    sent = [[(m.arbitration_id, bytes(m.data)) for m in ear.queue] for ear in (fused_ear, readable_ear)]
+    assert sent[0] == sent[1] and len(sent[0]) >= k
+    assert fused.monitor.events == readable.monitor.events
+    np.testing.assert_array_equal(fused.law.state_vector(), readable.law.state_vector())
+    np.testing.assert_array_equal(fused.feedback.samples, readable.feedback.samples)
+    np.testing.assert_array_equal(fused.feedback.status, readable.feedback.status)
+    np.testing.assert_array_equal(fused.feedback.mode, readable.feedback.mode)
+    assert fused.feedback.actuator_heartbeat == readable.feedback.actuator_heartbeat
+    rows = [node.telemetry.drain() for node in (fused, readable)]
+    np.testing.assert_array_equal(rows[0].ticks, rows[1].ticks)
+    schema = fused.telemetry.schema
+    timing = [schema.index(n) for n in ("wake_lateness", "compute_time", "io_time")]
+    a, b = (np.delete(r.values, timing, axis=1) for r in rows)
+    np.testing.assert_array_equal(a, b)  # every value of every tick but its timings
+    for node in (fused, readable, fused_ear, readable_ear):
+        bus = node if not hasattr(node, "bus") else node.bus
+        bus.shutdown()
+
+
+def test_an_array_the_one_call_cannot_view_in_place_is_refused_with_its_name() -> None:
+    from hil.runtime.controller_node import TICK_ARRAYS, array_table
+
+    arrays = [np.zeros((2, 3) if ndim == 2 else 4, dtype=dtype) for _, dtype, ndim in TICK_ARRAYS]
+    table = array_table(tuple(arrays))
+    assert table[0] == arrays[0].ctypes.data and table[3 * 1 + 1 : 3 * 1 + 3].tolist() == [2, 3]
+    for k, bad in ((3, np.zeros(8)[::2]), (6, np.zeros((2, 3))), (11, np.zeros(4, dtype=np.float32))):
+        name = TICK_ARRAYS[k][0]
+        with pytest.raises(ValueError, match=name):
+            array_table((*arrays[:k], bad, *arrays[k + 1 :]))
+    frozen = np.zeros(4)
+    frozen.flags.writeable = False
+    with pytest.raises(ValueError, match="writeable False"):
+        array_table((*arrays[:4], frozen, *arrays[5:]))
+    with pytest.raises(ValueError, match="arrays for the"):
+        array_table(tuple(arrays[:-1]))

@@ -187,11 +187,11 @@ def _poller(frames: list[can.Message]) -> Callable[[], can.Message | None]:
 
 @pytest.mark.parametrize("seed", range(6))
 def test_drain_feedback_stores_what_accept_stores_and_counts_the_same(seed: int) -> None:
-    """The compiled feedback receive (one call a frame) against drain + Feedback.accept and the readable
-    path, in batches of a few frames as ticks read them, each batch on a cleared Feedback."""
+    """The compiled feedback receive (one call a batch, and one call a frame) against drain + Feedback.accept
+    and the readable path, in batches of a few frames as ticks read them, each batch on a cleared Feedback."""
     frames = _frames(seed, 600)
-    codecs = {name: FrameCodec() for name in ("compiled", "accept", "reference")}
-    compiled, by_accept = RxPath(codecs["compiled"]), RxPath(codecs["accept"])
+    codecs = {name: FrameCodec() for name in ("compiled", "accept", "reference", "each")}
+    compiled, by_accept, each = RxPath(codecs["compiled"]), RxPath(codecs["accept"]), RxPath(codecs["each"])
     reference = ReferenceRxPath(codecs["reference"])
     feedbacks = {name: Feedback() for name in codecs}
     rnd = random.Random(seed)
@@ -204,11 +204,14 @@ def test_drain_feedback_stores_what_accept_stores_and_counts_the_same(seed: int)
         assert compiled.drain_feedback(_poller(batch), feedbacks["compiled"], len(batch)) == len(batch)
         assert by_accept.drain(_poller(batch), feedbacks["accept"].accept, len(batch)) == len(batch)
         assert reference.drain_feedback(_poller(batch), feedbacks["reference"], len(batch)) == len(batch)
+        assert each.drain_feedback_each(_poller(batch), feedbacks["each"], len(batch)) == len(batch)
         states = {name: _feedback_state(fb) for name, fb in feedbacks.items()}
         np.testing.assert_equal(states["compiled"], states["accept"])  # NaN == NaN here
         np.testing.assert_equal(states["compiled"], states["reference"])
+        np.testing.assert_equal(states["compiled"], states["each"])
         batches_with_fused_frames += any(m.arbitration_id in compiled._fb_by_id for m in batch)
     assert codecs["compiled"].counts == codecs["accept"].counts == codecs["reference"].counts
+    assert codecs["compiled"].counts == codecs["each"].counts
     assert batches_with_fused_frames > 50
 
 
@@ -232,3 +235,42 @@ def test_a_subclass_that_watches_every_frame_sees_them_through_drain_feedback() 
     assert seen == [m.arbitration_id for m in frames]
     RxPath(FrameCodec()).drain_feedback(_poller(frames), plain_fb, 100)
     np.testing.assert_equal(_feedback_state(fb), _feedback_state(plain_fb))
+
+
+def test_odd_messages_are_classified_as_the_codec_classifies_them_and_never_raise() -> None:
+    """Messages no python-can bus gives but a caller may build: a payload longer than any frame (on a known and
+    an unknown identifier), a memoryview or list payload, no receive time. The batch receive records and
+    classifies them as the readable path does."""
+    tx = NodeTx(FrameCodec(), "ACT", 1e-3)
+    good = kernel_message(tx.kernel("FbPosition"), np.array([1e-3, 2e-3, 3e-3]))
+    position = good.arbitration_id
+    odd = [
+        can.Message(arbitration_id=position, data=bytes(72), is_extended_id=False, is_fd=True),
+        can.Message(arbitration_id=0x7EE, data=bytes(72), is_extended_id=False, is_fd=True),
+        can.Message(arbitration_id=position, data=bytes(good.data[:-1]), is_extended_id=False),
+        good,
+    ]
+    as_view = kernel_message(tx.kernel("FbPosition"), np.array([4e-3, 5e-3, 6e-3]))
+    as_view.data = memoryview(bytes(as_view.data))  # type: ignore[assignment]
+    as_list = kernel_message(tx.kernel("FbPosition"), np.array([7e-3, 8e-3, 9e-3]))
+    as_list.data = list(as_list.data)  # type: ignore[assignment]
+    as_list.timestamp = None  # type: ignore[assignment]
+    odd += [as_view, as_list]
+    compiled_codec, reference_codec = FrameCodec(), FrameCodec()
+    compiled, reference = RxPath(compiled_codec), ReferenceRxPath(reference_codec)
+    fb, ref_fb = Feedback(), Feedback()
+    assert compiled.drain_feedback(_poller(odd), fb, 100) == len(odd)
+    assert reference.drain_feedback(_poller(odd), ref_fb, 100) == len(odd)
+    assert compiled_codec.counts == reference_codec.counts
+    assert compiled_codec.counts[RxStatus.BAD_LENGTH] == 2 and compiled_codec.counts[RxStatus.UNKNOWN_ID] == 1
+    np.testing.assert_allclose(fb.position_m, [7e-3, 8e-3, 9e-3], atol=1e-6)
+    np.testing.assert_equal(fb.position_m, ref_fb.position_m)
+
+
+def test_collect_reads_at_most_its_budget_and_leaves_the_rest_waiting() -> None:
+    frames = _frames(2, 30)
+    queue = deque(frames)
+    rx = RxPath(FrameCodec(), capacity=4)
+    assert rx.collect(lambda: None, 10, queue) == 10 and len(queue) == 20  # grows its records for the budget
+    assert len(rx.records) >= 10 * 96
+    assert rx.collect(_poller(list(queue)), 50) == 20
