@@ -9,10 +9,12 @@ without a clock, under ``valgrind --tool=callgrind``, twice:
   and the sensors);
 * ``reference``: the same nodes with every compiled part swapped for the readable reference it is
   tested against: ``law.step_reference``, :class:`hil.runtime.health.ReferenceHealthMonitor`, the codec's
-  receive path (:class:`hil.rig.frames.ReferenceRxPath`), the tick's accounting in Python
-  (:meth:`hil.rig.clock.LatencyHistogram.add`, not :func:`hil.rig.clock.add_spans`)
+  receive path (:class:`hil.rig.frames.ReferenceRxPath`)
   and transmit path (:class:`hil.rig.frames.EncoderKernel`), :class:`plant_emulator.reference.ReferencePlant`
-  and :func:`plant_emulator.reference.measure`.
+  and :func:`plant_emulator.reference.measure`. The loop's accounting (:func:`hil.rig.clock.add_spans`,
+  the histograms of both nodes) is the compiled one in both: it is the skeleton's bookkeeping, not the
+  tick's work, and its readable form (:meth:`hil.rig.clock.LatencyHistogram.add` on numpy rows) costs
+  more than the list-based Python loop it replaced, which would inflate the reference.
 
 Only warm ticks are counted: numba's cache is built before valgrind starts and loaded in the child
 before the first tick, then ``--warm`` ticks run uncounted. The start-up runs uninstrumented
@@ -58,7 +60,6 @@ def _build_rig(variant: str) -> tuple[Any, Any]:
     import functools
 
     from hil.control.registry import design_law, settings_for_law
-    from hil.rig.clock import LatencyHistogram, LoopTiming
     from hil.rig.frames import COMMAND_ORDER, FEEDBACK_ORDER, EncoderKernel, ReferenceRxPath
     from hil.runtime.controller_node import ControllerConfig, ControllerNode
     from hil.runtime.health import ReferenceHealthMonitor
@@ -103,9 +104,6 @@ def _build_rig(variant: str) -> tuple[Any, Any]:
         monitor.share_healthy(controller.inputs.healthy)
         controller.monitor = monitor
         emulator.sensors.measure = functools.partial(plant_reference.measure, emulator.sensors)  # type: ignore[method-assign]
-        for node in (controller, emulator):  # the tick's accounting: LatencyHistogram.add, not add_spans
-            h = LatencyHistogram
-            node.summary.timing = LoopTiming(h(), h(), h(), h(), h())
         orders = {**FEEDBACK_ORDER, **COMMAND_ORDER}
         for node in (controller, emulator):
             node.rx = ReferenceRxPath(node.codec)  # type: ignore[assignment]
