@@ -159,6 +159,8 @@ RECORD = struct.Struct(f"<qq???5xd{MAX_LENGTH}s")
 """A record's packing: ``RECORD.pack_into(records, r * RECORD_SIZE, frame_id, length, extended, error, remote,
 timestamp_s, data)`` (a longer payload is cut to MAX_LENGTH bytes; its length says it is too long)."""
 
+_TIMESTAMP = struct.Struct("<d")
+
 # rx_out (RxPath.rx_out): what one receive_frames call leaves for Python.
 O_ACCEPT = len(RX_STATUSES)
 """``rx_out[:O_ACCEPT]``: frames classified by status code since the counts were last taken; from ``O_ACCEPT``,
@@ -496,11 +498,10 @@ class RxPath:
     def accept_listed(self, listed: int, accept: Callable[[RxFrame, float], bool]) -> None:
         """Hand the frames :func:`receive_frames` listed (``listed`` of them) to ``accept``, in order."""
         pairs = self.rx_out[O_ACCEPT : O_ACCEPT + 2 * listed].tolist()
-        times = self.records.view(np.float64)
-        frames = self._frame_rows
+        frames, view, unpack = self._frame_rows, self._record_view, _TIMESTAMP.unpack_from
         for k in range(0, 2 * listed, 2):
-            record = pairs[k + 1]
-            accept(frames[pairs[k]], float(times[record * (RECORD_SIZE // 8) + REC_TIMESTAMP]))
+            (timestamp_s,) = unpack(view, pairs[k + 1] * RECORD_SIZE + 8 * REC_TIMESTAMP)
+            accept(frames[pairs[k]], timestamp_s)
 
     def take_counts(self) -> None:
         """Add the counts of the last :func:`receive_frames` call (in :attr:`rx_out`) to the codec's."""

@@ -822,17 +822,20 @@ class ControllerNode(RigNode[ControllerConfig, ControllerSummary]):
             n_events, outputs.n_active, code, not_ok, listed, inp.rudder_angle_rad, inp.rudder_rate_rad_s = step(
                 tick, self._sent_tick, theta_ref, n_frames, rx.records, rx.rx_out, *self._tick_arrays, payload
             )
+            if n_events:
+                self._post_fused_events(tick, n_events)
+            if code != PACK_OK:
+                self._current_kernel.pack(outputs.current_A, payload)  # raises the codec's error for it
+            current: can.Message | None = data_frame(*self._current_format, payload)
+            t2 = perf()
+            # The receive's Python share (I/O, as it was in the drain): counts before the sends (the heartbeat
+            # carries them), then what only Python stores (channel modes, heartbeats, SimAck).
             if not_ok:
                 rx.take_counts()
             elif n_frames > 0:
                 self._ok_counts[RxStatus.OK] += n_frames
             if listed:
                 rx.accept_listed(listed, fb.accept)
-            if n_events:
-                self._post_fused_events(tick, n_events)
-            if code != PACK_OK:
-                self._current_kernel.pack(outputs.current_A, payload)  # raises the codec's error for it
-            current: can.Message | None = data_frame(*self._current_format, payload)
         else:
             if self._reads_frames:
                 self.feedback.clear()
@@ -842,7 +845,7 @@ class ControllerNode(RigNode[ControllerConfig, ControllerSummary]):
                     self.summary.rx_budget_exhausted += 1
             t1 = perf()
             current = self._compute(tick, t_s)
-        t2 = perf()
+            t2 = perf()
         healthy = self._send_commands(tick, current)
         hand_over = self._hand_over
         if hand_over is not None:
