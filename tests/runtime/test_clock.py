@@ -123,3 +123,20 @@ def test_add_tick_counts_as_one_add_per_histogram() -> None:
             one_by_one.telemetry_push.add(push)
     assert fused.summary() == one_by_one.summary()
     assert fused.telemetry_push.count == 1333
+
+
+def test_a_loop_timing_of_separate_histograms_counts_as_the_compiled_block() -> None:
+    """``LoopTiming.new`` counts in one compiled call over its block; one built from separate histograms takes
+    the Python adds: the same summaries, and the histograms' own arrays hold the counts."""
+    rng = np.random.default_rng(11)
+    block = LoopTiming.new()
+    separate = LoopTiming(*(LatencyHistogram() for _ in range(5)))  # type: ignore[arg-type]
+    assert block._block is not None and separate._block is None
+    for k in range(500):
+        spans = rng.exponential(40e-6, 5).tolist()
+        spans[4] = math.nan if k % 4 == 0 else spans[4]
+        block.add_tick(*spans)
+        separate.add_tick(*spans)
+    assert block.summary() == separate.summary()
+    assert block.ticks == 500 and block.telemetry_push.count == 375
+    assert int(block._block[0][2].sum()) == block.compute.count == 500
