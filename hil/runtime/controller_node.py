@@ -907,8 +907,9 @@ class ControllerNode(RigNode[ControllerConfig, ControllerSummary]):
 
 @jit.register_warm_up(__name__)
 def _warm_up() -> None:
-    """Compile (or load) :func:`controller_step` and :func:`controller_tick` for the argument types a node passes,
-    without running them on arrays that are not a node's (they index them by the layouts of their owners)."""
+    """Compile (or load) :func:`controller_step` (the composed tick's) and :func:`controller_tick_at` (the one-call
+    tick's) for the argument types a node passes, without running them on arrays that are not a node's (they
+    index them by the layouts of their owners)."""
     import numba
 
     f64, i64 = np.float64, np.int64
@@ -929,19 +930,11 @@ def _warm_up() -> None:
         np.zeros(8, dtype=i64),
         bytearray(8),
     )
-    rx_args = (
-        np.zeros(96, dtype=np.uint8),
-        np.zeros(12, dtype=i64),
-        np.zeros(4, dtype=i64),
-        np.zeros((1, 7), dtype=i64),
-        np.zeros((1, 6)),
-        np.zeros(1),
-    )
     typeof: Any = numba.typeof
     step: Any = controller_step  # numba dispatchers: compile() types without a call
     step.compile(tuple(typeof(a) for a in (0, 0, 0.0, *step_args)))
-    whole: Any = controller_tick
-    whole.compile(tuple(typeof(a) for a in (0, 0, 0.0, 0, *rx_args, *step_args)))
+    # controller_tick itself is compiled into controller_tick_at (a node calls it alone only without numba).
     by_address: Any = controller_tick_at
     table = np.zeros(3 * len(TICK_ARRAYS), dtype=i64)
-    by_address.compile(tuple(typeof(a) for a in (0, 0, 0.0, 0, *rx_args[:2], table, bytearray(8))))
+    records, rx_out = np.zeros(96, dtype=np.uint8), np.zeros(12, dtype=i64)
+    by_address.compile(tuple(typeof(a) for a in (0, 0, 0.0, 0, records, rx_out, table, bytearray(8))))
