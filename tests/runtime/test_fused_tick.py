@@ -187,3 +187,25 @@ def test_an_array_the_one_call_cannot_view_in_place_is_refused_with_its_name() -
         array_table((*arrays[:4], frozen, *arrays[5:]))
     with pytest.raises(ValueError, match="arrays for the"):
         array_table(tuple(arrays[:-1]))
+
+
+def test_after_the_warm_up_a_realtime_controller_never_compiles() -> None:
+    """The one-call tick's entry point is resolved at prepare for the node's own argument types: after
+    ``hil.jit.warm_up`` neither that nor the first ticks add a signature to any kernel of the tick."""
+    from hil import jit
+    from hil.rig.clock import TickTiming, add_spans
+    from hil.rig.frames import receive_frames
+    from hil.runtime.controller_node import controller_step, controller_tick_at
+    from tests.compiled import dispatcher
+
+    node, ear = _controller("never-compiles")
+    jit.warm_up()
+    kernels = [dispatcher(k) for k in (controller_tick_at, controller_step, receive_frames, add_spans)]
+    before = [len(k.signatures) for k in kernels]
+    node.start_realtime()
+    for k in range(3):
+        assert node.tick(TickTiming(k, k * 1e-3, 0.0, 0))
+    assert node._tick_step is not None and len(ear.queue) >= 3
+    assert [len(k.signatures) for k in kernels] == before
+    node.bus.shutdown()
+    ear.shutdown()
