@@ -11,7 +11,10 @@ without a clock, under ``valgrind --tool=callgrind``, twice:
   tested against: ``law.step_reference``, :class:`hil.runtime.health.ReferenceHealthMonitor`, the codec's
   receive path (:class:`hil.rig.frames.ReferenceRxPath`)
   and transmit path (:class:`hil.rig.frames.EncoderKernel`), :class:`plant_emulator.reference.ReferencePlant`
-  and :func:`plant_emulator.reference.measure`.
+  and :func:`plant_emulator.reference.measure`. The loop's accounting (:func:`hil.rig.clock.add_spans`,
+  the histograms of both nodes) is the compiled one in both: it is the skeleton's bookkeeping, not the
+  tick's work, and its readable form (:meth:`hil.rig.clock.LatencyHistogram.add` on numpy rows) costs
+  more than the list-based Python loop it replaced, which would inflate the reference.
 
 Only warm ticks are counted: numba's cache is built before valgrind starts and loaded in the child
 before the first tick, then ``--warm`` ticks run uncounted. The start-up runs uninstrumented

@@ -14,12 +14,17 @@ from __future__ import annotations
 
 import math
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import can
 import numpy as np
+from numba.core import types
+from numba.extending import intrinsic
+from numba.np.numpy_support import carray
+from numpy.typing import NDArray
 
 from hil import jit
 from hil.control.kernels import SW_HEALTHY, law_step
@@ -35,11 +40,13 @@ from hil.rig.frames import (
     NODE_RUN,
     NODE_STOPPING,
     Feedback,
+    RxPath,
     data_frame,
     drain,
     heartbeat_values,
     kernel_message,
     mode_values,
+    receive_frames,
     rows_block,
 )
 from hil.rig.node import (
@@ -59,8 +66,9 @@ from hil.runtime.health import (
     ReferenceHealthMonitor,
     health_update,
 )
-from hil.wire.codec import FrameCodec
-from hil.wire.kernels import PACK_OK, FrameKernel, pack_frame
+from hil.wire.codec import FrameCodec, RxStatus
+from hil.wire.kernels import OK, PACK_OK, FrameKernel, pack_frame
+from hil.wire.loopback import LoopbackIO
 
 if TYPE_CHECKING:
     from hil.telemetry.buffer import TickBuffer
@@ -174,6 +182,200 @@ def controller_step(
     )
     code = pack_frame(tx_int_layout, tx_float_layout, tx_state, current, payload)
     return n_events, n_active, code
+
+
+@jit.kernel
+def controller_tick(
+    tick: int,
+    sent_tick: int,
+    theta_ref_rad: float,
+    n_frames: int,
+    records: Any,
+    rx_out: Any,
+    rx_ints: Any,
+    rx_int_layouts: Any,
+    rx_float_layouts: Any,
+    rx_values: Any,
+    fb_scalars: Any,
+    fb_samples: Any,
+    fb_status: Any,
+    health_ints: Any,
+    health_floats: Any,
+    law_samples: Any,
+    law_switches: Any,
+    law_state: Any,
+    law_design: Any,
+    law_tick_rows: Any,
+    law_out_rows: Any,
+    tx_int_layout: Any,
+    tx_float_layout: Any,
+    tx_state: Any,
+    payload: Any,
+) -> tuple[int, int, int, int, int, float, float]:
+    """The controller's whole compiled tick in one call: the tick's frames (``n_frames`` records, read by
+    :meth:`~hil.rig.frames.RxPath.collect`; ``n_frames < 0``: none read here, the feedback kept as the lockstep
+    clock stored it) classified, counted and stored by :func:`~hil.rig.frames.receive_frames` into the cleared
+    feedback arrays, then :func:`controller_step`: what the composed tick does with
+    :meth:`~hil.rig.frames.RxPath.drain_feedback` and :func:`controller_step`, on the same arrays.
+
+    Returns (events written, active channels, pack code, frames not ``OK``, frames listed for
+    :meth:`~hil.rig.frames.Feedback.accept`, rudder angle [rad], rudder rate [rad/s]).
+    """
+    not_ok = 0
+    listed = 0
+    if n_frames >= 0:
+        fb_samples[:] = np.nan
+        fb_scalars[:] = np.nan
+        _, listed = receive_frames(
+            records,
+            n_frames,
+            rx_ints,
+            rx_int_layouts,
+            rx_float_layouts,
+            rx_values,
+            rx_out,
+            fb_samples,
+            fb_status,
+            fb_scalars,
+        )
+        not_ok = n_frames - rx_out[OK]
+    n_events, n_active, code = controller_step(
+        tick,
+        sent_tick,
+        theta_ref_rad,
+        fb_scalars,
+        fb_samples,
+        fb_status,
+        health_ints,
+        health_floats,
+        law_samples,
+        law_switches,
+        law_state,
+        law_design,
+        law_tick_rows,
+        law_out_rows,
+        tx_int_layout,
+        tx_float_layout,
+        tx_state,
+        payload,
+    )
+    return n_events, n_active, code, not_ok, listed, fb_scalars[FB_ANGLE], fb_scalars[FB_RATE]
+
+
+TICK_ARRAYS: tuple[tuple[str, type[np.generic], int], ...] = (
+    ("rx_ints", np.int64, 1),
+    ("rx_int_layouts", np.int64, 2),
+    ("rx_float_layouts", np.float64, 2),
+    ("rx_values", np.float64, 1),
+    ("fb_scalars", np.float64, 1),
+    ("fb_samples", np.float64, 2),
+    ("fb_status", np.bool_, 2),
+    ("health_ints", np.int64, 1),
+    ("health_floats", np.float64, 1),
+    ("law_samples", np.float64, 2),
+    ("law_switches", np.bool_, 1),
+    ("law_state", np.float64, 1),
+    ("law_design", np.float64, 1),
+    ("law_tick_rows", np.float64, 2),
+    ("law_out_rows", np.float64, 2),
+    ("tx_int_layout", np.int64, 2),
+    ("tx_float_layout", np.float64, 2),
+    ("tx_state", np.int64, 1),
+)
+"""The arrays :func:`controller_tick` takes after ``rx_out``, in its order: name, dtype, dimensions (the entries
+of an :func:`array_table`)."""
+
+
+def _pointer_typing(typingctx: Any, address: Any, dtype: Any) -> Any:
+    """A pointer to ``dtype`` items at ``address`` (int64), for :func:`numba.carray` (a numba intrinsic: the
+    integer's bits as the pointer, nothing else)."""
+    cpointer: Any = types.CPointer
+    pointer = cpointer(dtype.dtype)
+
+    def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
+        return builder.inttoptr(args[0], context.get_value_type(pointer))
+
+    return pointer(address, dtype), codegen
+
+
+_pointer: Any = intrinsic(_pointer_typing)
+
+
+@jit.kernel
+def _vector(table: Any, k: int, dtype: Any) -> Any:
+    """Entry ``k`` of ``table`` (:func:`array_table`) as a 1-d array of ``dtype``."""
+    return carray(_pointer(table[3 * k], dtype), (table[3 * k + 1],))
+
+
+@jit.kernel
+def _matrix(table: Any, k: int, dtype: Any) -> Any:
+    """Entry ``k`` of ``table`` (:func:`array_table`) as a C-contiguous 2-d array of ``dtype``."""
+    return carray(_pointer(table[3 * k], dtype), (table[3 * k + 1], table[3 * k + 2]))
+
+
+def array_table(arrays: tuple[np.ndarray, ...]) -> NDArray[np.int64]:
+    """The address and shape of each of ``arrays`` (one :data:`TICK_ARRAYS` entry each), three int64 an array,
+    for :func:`controller_tick_at`.
+
+    The caller keeps ``arrays`` alive as long as it uses the table (the node holds them with it).
+
+    Raises
+    ------
+    ValueError
+        An array is not of its entry's dtype and dimensions, not C-contiguous or not writeable: it cannot be
+        viewed by address.
+    """
+    if len(arrays) != len(TICK_ARRAYS):
+        raise ValueError(f"{len(arrays)} arrays for the {len(TICK_ARRAYS)} of controller_tick")
+    table = np.zeros(3 * len(arrays), dtype=np.int64)
+    for k, (array, (name, dtype, ndim)) in enumerate(zip(arrays, TICK_ARRAYS, strict=True)):
+        if array.dtype != dtype or array.ndim != ndim or not array.flags.c_contiguous or not array.flags.writeable:
+            raise ValueError(
+                f"{name}: {array.dtype} {array.shape} (C-contiguous {array.flags.c_contiguous}, writeable "
+                f"{array.flags.writeable}); controller_tick views a writeable C-contiguous {np.dtype(dtype)} "
+                f"array of {ndim} dimension(s)"
+            )
+        table[3 * k : 3 * k + 3] = (array.ctypes.data, array.shape[0], array.shape[1] if ndim == 2 else 1)
+    return table
+
+
+@jit.kernel
+def controller_tick_at(
+    tick: int, sent_tick: int, theta_ref_rad: float, n_frames: int, records: Any, rx_out: Any, table: Any, payload: Any
+) -> tuple[int, int, int, int, int, float, float]:
+    """:func:`controller_tick` over the arrays of ``table`` (:func:`array_table` of :data:`TICK_ARRAYS`),
+    viewed in place by address.
+
+    A compiled call's cost grows with the arrays it takes (each is checked, then wrapped and released: about
+    600 instructions an array, measured with callgrind); this call takes three.
+    """
+    return controller_tick(
+        tick,
+        sent_tick,
+        theta_ref_rad,
+        n_frames,
+        records,
+        rx_out,
+        _vector(table, 0, np.int64),
+        _matrix(table, 1, np.int64),
+        _matrix(table, 2, np.float64),
+        _vector(table, 3, np.float64),
+        _vector(table, 4, np.float64),
+        _matrix(table, 5, np.float64),
+        _matrix(table, 6, np.bool_),
+        _vector(table, 7, np.int64),
+        _vector(table, 8, np.float64),
+        _matrix(table, 9, np.float64),
+        _vector(table, 10, np.bool_),
+        _vector(table, 11, np.float64),
+        _vector(table, 12, np.float64),
+        _matrix(table, 13, np.float64),
+        _matrix(table, 14, np.float64),
+        _matrix(table, 15, np.int64),
+        _matrix(table, 16, np.float64),
+        _vector(table, 17, np.int64),
+        payload,
+    )
 
 
 _SCHEDULED = ("CmdMode", "HeartbeatCtrl")
@@ -307,6 +509,16 @@ class ControllerNode(RigNode[ControllerConfig, ControllerSummary]):
         self._step_kernel: Callable[..., tuple[int, int, int]] = controller_step
         self._post_fused_events: Callable[[int, int], None] = lambda tick, n: None
         self._payload_length = 0
+        # The whole compiled tick in one call (prepare): controller_tick's entry point for the node's argument
+        # types, and its arrays after the records; None: the composed receive, then controller_step.
+        self._tick_step: Callable[..., tuple[int, int, int, int, int, float, float]] | None = None
+        self._tick_arrays: tuple[Any, ...] = ()
+        self._tick_keep: tuple[Any, ...] = ()
+        self._poll: Callable[[], can.Message | None] = self.io.poll
+        self._rx_queue: deque[can.Message] | None = None
+        self._law_outputs = law.outputs
+        self._current_format: tuple[int, bool, bool] = (0, False, False)
+        self._ok_counts = self.codec.counts
         self._due_flags = self.tx.due_flags(_SCHEDULED)
         self._events_seen = 0
         self._row: np.ndarray | None = None
@@ -381,12 +593,56 @@ class ControllerNode(RigNode[ControllerConfig, ControllerSummary]):
             kernel.state,
         )
 
+    def _one_call_tick(self) -> Callable[..., tuple[int, int, int, int, int, float, float]] | None:
+        """:func:`controller_tick_at` for this node's arrays (:attr:`_tick_table`) when the tick is fused and reads
+        through a plain :class:`~hil.rig.frames.RxPath` (else None: a receive path that watches each frame
+        keeps its own).
+
+        The entry point numba compiled (or loaded) for exactly these argument types: the arguments are of the
+        same types every tick, so the dispatcher's per-argument type check is done once here. Under
+        ``NUMBA_DISABLE_JIT``, :func:`controller_tick` on the arrays themselves.
+        """
+        rx = self.rx
+        if self._fused is None or not isinstance(rx, RxPath) or rx._watched:
+            return None
+        rx.reserve(self.config.max_rx_per_tick)
+        self._poll = self.io.poll  # the I/O of the run (a bus logger wraps it)
+        # On the in-process bus the tick reads the queue itself (no poll call a frame).
+        self._rx_queue = self.io.queue if type(self.io) is LoopbackIO else None
+        self._law_outputs = self.law.outputs  # as bound now (the telemetry row's views)
+        spec = self._current_kernel.spec
+        self._current_format = (spec.frame_id, spec.is_extended_id, spec.is_fd)
+        fb = self.feedback
+        arrays = (*rx.rx_tables, fb.scalars, fb.samples, fb.status, *self._fused)
+        kernel: Any = controller_tick_at
+        if not hasattr(kernel, "compile"):  # NUMBA_DISABLE_JIT: no addresses, the arrays themselves
+            self._tick_arrays = arrays
+            plain: Callable[..., tuple[int, int, int, int, int, float, float]] = controller_tick
+            return plain
+        try:
+            table = array_table(arrays)
+        except ValueError:
+            return None  # an array it cannot view in place (say, a law's strided buffer): the composed call
+        self._tick_arrays = (table,)
+        self._tick_keep = arrays  # the table's arrays live as long as the table
+        import numba
+
+        args = (0, 0, 0.0, 0, rx.records, rx.rx_out, table, bytearray(self._payload_length))
+        typeof: Any = numba.typeof
+        entry: Callable[..., tuple[int, int, int, int, int, float, float]] = kernel.compile(
+            tuple(typeof(a) for a in args)
+        )
+        return entry
+
     def _send_commands(self, tick: int, current: can.Message | None) -> list[bool]:
         """The tick's commands (``current``: the current command's frame, if packed already); returns the
         healthy mask they were made for, as a list."""
         if current is None:
             current = kernel_message(self._current_kernel, self.law.outputs.current_A)
-        self._send(current)
+        try:  # RigNode._send, written out: it is the tick's every-period send
+            self.io.send(current)
+        except can.CanError as exc:
+            self._send_failed(exc)
         self._sent_tick = tick  # noted by the monitor at the next tick (update_for_law)
         # Three channels: Python lists, not np.where + np.array_equal (2.3 us a tick, measured).
         healthy: list[bool] = self.inputs.healthy.tolist()
@@ -446,7 +702,7 @@ class ControllerNode(RigNode[ControllerConfig, ControllerSummary]):
 
     def _push_telemetry(self, tick: int, t_s: float, lateness_s: float, compute_s: float, io_s: float) -> float:
         """Hand the tick to telemetry; returns when the push began (perf_counter s), so the caller
-        can time the push without a histogram update inside the measured span."""
+        can time the push without a histogram update inside the measured span (:meth:`tick` writes it out)."""
         row = self._row
         if row is None or self.telemetry is None:
             return math.nan
@@ -493,6 +749,7 @@ class ControllerNode(RigNode[ControllerConfig, ControllerSummary]):
         tick fused when its parts are the compiled ones."""
         self.monitor.start(0)
         self._fused = self._fuse()
+        self._tick_step = self._one_call_tick()
         self._total = self._ticks_total()
         self._skipped_past_end = 0
         # Lockstep plays a scenario to its end, as `hil sim` does (their results are compared); only a
@@ -548,15 +805,47 @@ class ControllerNode(RigNode[ControllerConfig, ControllerSummary]):
             return self._run_length_reached(tt)
         t_s = tick * self.config.control_period_s
         t0 = perf()
-        if self._reads_frames:
-            self.feedback.clear()
-            # What a flood leaves over waits for the next tick; the health monitor sees any loss.
-            budget = self.config.max_rx_per_tick
-            if self.rx.drain_feedback(self.io.poll, self.feedback, budget) == budget:
-                self.summary.rx_budget_exhausted += 1
-        t1 = perf()
-        current = self._compute(tick, t_s)
-        t2 = perf()
+        step = self._tick_step
+        if step is not None:  # one compiled call: the frames, health, law, the command frame
+            rx, fb, inp, outputs = self.rx, self.feedback, self.inputs, self._law_outputs
+            if self._reads_frames:
+                fb.actuator_heartbeat = fb.sim_ack_tick = fb.sim_ack_values = None  # the rest: in the call
+                budget = self.config.max_rx_per_tick
+                n_frames = rx.collect(self._poll, budget, self._rx_queue)
+                if n_frames == budget:
+                    self.summary.rx_budget_exhausted += 1
+            else:
+                n_frames = -1  # the lockstep clock stored the tick's frames
+            t1 = perf()
+            theta_ref = inp.theta_ref_rad = self.reference(t_s)
+            payload = bytearray(self._payload_length)
+            n_events, outputs.n_active, code, not_ok, listed, inp.rudder_angle_rad, inp.rudder_rate_rad_s = step(
+                tick, self._sent_tick, theta_ref, n_frames, rx.records, rx.rx_out, *self._tick_arrays, payload
+            )
+            if n_events:
+                self._post_fused_events(tick, n_events)
+            if code != PACK_OK:
+                self._current_kernel.pack(outputs.current_A, payload)  # raises the codec's error for it
+            current: can.Message | None = data_frame(*self._current_format, payload)
+            t2 = perf()
+            # The receive's Python share (I/O, as it was in the drain): counts before the sends (the heartbeat
+            # carries them), then what only Python stores (channel modes, heartbeats, SimAck).
+            if not_ok:
+                rx.take_counts()
+            elif n_frames > 0:
+                self._ok_counts[RxStatus.OK] += n_frames
+            if listed:
+                rx.accept_listed(listed, fb.accept)
+        else:
+            if self._reads_frames:
+                self.feedback.clear()
+                # What a flood leaves over waits for the next tick; the health monitor sees any loss.
+                budget = self.config.max_rx_per_tick
+                if self.rx.drain_feedback(self.io.poll, self.feedback, budget) == budget:
+                    self.summary.rx_budget_exhausted += 1
+            t1 = perf()
+            current = self._compute(tick, t_s)
+            t2 = perf()
         healthy = self._send_commands(tick, current)
         hand_over = self._hand_over
         if hand_over is not None:
@@ -565,7 +854,22 @@ class ControllerNode(RigNode[ControllerConfig, ControllerSummary]):
         io_s = (t1 - t0) + (t3 - t2) + tt.waited_s
         if self._events_seen < len(self.monitor.events):
             self._post_events(tick, t_s)
-        push_start = self._push_telemetry(tick, t_s, tt.lateness_s, t2 - t1, io_s)
+        row, telemetry = self._row, self.telemetry
+        if row is not None and telemetry is not None:  # _push_telemetry, written out
+            inp = self.inputs
+            self._tick_pack(
+                inp.theta_ref_rad,
+                inp.rudder_angle_rad,
+                tt.lateness_s,
+                t2 - t1,
+                io_s,
+                self.summary.timing.overruns,
+                *self.codec.counts.values(),
+            )
+            push_start = perf()
+            telemetry.push(tick, t_s, row)
+        else:
+            push_start = math.nan
         t4 = perf()
         s = self.summary
         s.timing.add_tick(tt.lateness_s, io_s, t2 - t1, t4 - t3, t4 - push_start)
@@ -603,15 +907,13 @@ class ControllerNode(RigNode[ControllerConfig, ControllerSummary]):
 
 @jit.register_warm_up(__name__)
 def _warm_up() -> None:
-    """Compile (or load) :func:`controller_step` for the argument types a node passes, without running it on
-    arrays that are not a node's (it indexes them by the layouts of their owners)."""
+    """Compile (or load) :func:`controller_step` (the composed tick's) and :func:`controller_tick_at` (the one-call
+    tick's) for the argument types a node passes, without running them on arrays that are not a node's (they
+    index them by the layouts of their owners)."""
     import numba
 
     f64, i64 = np.float64, np.int64
-    args = (
-        0,
-        0,
-        0.0,
+    step_args = (
         np.zeros(6),
         np.zeros((4, N_CHANNELS)),
         np.zeros((3, N_CHANNELS), dtype=bool),
@@ -628,6 +930,11 @@ def _warm_up() -> None:
         np.zeros(8, dtype=i64),
         bytearray(8),
     )
-    dispatcher: Any = controller_step  # a numba dispatcher: compile() types without a call
     typeof: Any = numba.typeof
-    dispatcher.compile(tuple(typeof(a) for a in args))
+    step: Any = controller_step  # numba dispatchers: compile() types without a call
+    step.compile(tuple(typeof(a) for a in (0, 0, 0.0, *step_args)))
+    # controller_tick itself is compiled into controller_tick_at (a node calls it alone only without numba).
+    by_address: Any = controller_tick_at
+    table = np.zeros(3 * len(TICK_ARRAYS), dtype=i64)
+    records, rx_out = np.zeros(96, dtype=np.uint8), np.zeros(12, dtype=i64)
+    by_address.compile(tuple(typeof(a) for a in (0, 0, 0.0, 0, records, rx_out, table, bytearray(8))))
