@@ -29,7 +29,6 @@ from hil.wire.kernels import (
     NOT_DATA,
     PACK_OK,
     RX_STATUSES,
-    S_LENGTH,
     S_RX_COUNTER,
     S_RX_LOST,
     SKIPPED,
@@ -97,7 +96,7 @@ N_FB_SCALARS = 6
 _RxEntry = tuple[NDArray[np.int64], FloatArray, NDArray[np.int64], FloatArray, bool, RxFrame]
 """One identifier's receive data in :class:`RxPath`: layouts, state, value buffer, extended, its frame."""
 
-# Where a feedback frame's values go in a Feedback, for the compiled receive (receive_feedback).
+# Where a feedback frame's values go in a Feedback, for the compiled receive (receive_frames).
 TO_NOWHERE, TO_SAMPLE, TO_STATUS, TO_SCALAR = -1, 0, 1, 2
 """A value's destination: none, ``Feedback.samples`` (flat index), ``Feedback.status`` (flat index, value >= 0.5),
 ``Feedback.scalars``."""
@@ -200,19 +199,6 @@ def _store_feedback(
 
 
 @jit.kernel
-def receive_feedback(msg: Any, data: Any, timestamp_s: float, fb_arrays: Any) -> int:
-    """:func:`~hil.wire.kernels.unpack_frame` of one feedback frame, and for an accepted one its values stored in
-    the :class:`Feedback` as :meth:`Feedback.accept` stores them; returns the status code.
-
-    ``msg`` is ``(msg_ints, int_layout, float_layout, values)`` of the message, ``fb_arrays``
-    ``(samples, status, scalars)`` of the Feedback.
-    """
-    msg_ints, int_layout, float_layout, values = msg
-    samples, status, scalars = fb_arrays
-    return _store_feedback(msg_ints, int_layout, float_layout, values, data, timestamp_s, samples, status, scalars)
-
-
-@jit.kernel
 def receive_frames(
     records: Any,
     n_frames: int,
@@ -227,8 +213,8 @@ def receive_frames(
 ) -> tuple[int, int]:
     """Classify the first ``n_frames`` records as :meth:`RxPath._classify` does (not data, unknown identifier,
     standard/extended mismatch, then :func:`~hil.wire.kernels.unpack_frame`), count them by status code in
-    ``rx_out[:O_ACCEPT]`` (this call's counts: zeroed first), and store each accepted feedback frame as
-    :func:`receive_feedback` does.
+    ``rx_out[:O_ACCEPT]`` (this call's counts: zeroed first), and store each accepted feedback frame in the
+    :class:`Feedback` arrays as :meth:`Feedback.accept` stores it.
 
     The accepted frames of the other messages (spool status, heartbeats, ``SimAck``, commands) are listed in
     ``rx_out`` from ``O_ACCEPT`` as ``(message row, record)`` pairs, in order, for :meth:`Feedback.accept`.
@@ -356,7 +342,6 @@ class RxPath:
     __slots__ = (
         "_by_id",
         "_counts",
-        "_fb_by_id",
         "_frame_rows",
         "_frames",
         "_pending",
@@ -391,17 +376,6 @@ class RxPath:
         """``(rx_ints, rx_int_layouts, rx_float_layouts, rx_values)``: every message's counters, routes, layouts
         and values (:data:`T_ROWS`), for :func:`receive_frames`."""
         self.rx_ints = self.rx_tables[0]
-        # The feedback frames the per-frame compiled receive stores (receive_feedback): views of the tables.
-        self._fb_by_id: dict[int, tuple[tuple[NDArray[np.int64], NDArray[np.int64], FloatArray, FloatArray], bool]] = {}
-        for frame_id, row in rows.items():
-            kernel = self.receiver.by_id[frame_id]
-            if kernel.spec.name not in FEEDBACK_TIMES:
-                continue
-            start = int(self.rx_ints[T_ROWS + R_WIDTH * row + R_INTS])
-            n = len(kernel.names)
-            msg_ints = self.rx_ints[start : start + M_ROUTE + 2 * n]
-            msg = (msg_ints, kernel.int_layout, kernel.float_layout, self.receiver.values[frame_id])
-            self._fb_by_id[frame_id] = (msg, kernel.spec.is_extended_id)
         self._frames: dict[int, RxFrame] = {
             frame_id: (kernel.spec.name, self.receiver.values[frame_id], kernel.names)
             for frame_id, kernel in self.receiver.by_id.items()
@@ -580,34 +554,6 @@ class RxPath:
             self.take_counts()
             if listed:
                 self.accept_listed(listed, fb.accept)
-        return read
-
-    def drain_feedback_each(self, poll: Callable[[], can.Message | None], fb: Feedback, budget: int) -> int:
-        """:meth:`drain_feedback` one compiled call a feedback frame (:func:`receive_feedback`), the other frames
-        as :meth:`drain` takes them: the per-frame path :func:`receive_frames` is held to."""
-        fb_by_id, pending, accept = self._fb_by_id, self._pending, fb.accept
-        fb_arrays = (fb.samples, fb.status, fb.scalars)
-        read = 0
-        try:
-            while read < budget:
-                msg = poll()
-                if msg is None:
-                    break
-                read += 1
-                routed = fb_by_id.get(msg.arbitration_id)
-                if (
-                    routed is not None
-                    and routed[1] == msg.is_extended_id
-                    and not (msg.is_error_frame or msg.is_remote_frame)
-                ):
-                    pending[receive_feedback(routed[0], msg.data, msg.timestamp, fb_arrays)] += 1
-                    continue
-                code, frame = self._classify(msg)
-                pending[code] += 1
-                if frame is not None:
-                    accept(frame, msg.timestamp)
-        finally:
-            self._flush_counts()
         return read
 
     def drain_each(
@@ -1061,16 +1007,7 @@ def heartbeat_values(prefix: str, state: int, fault_code: int, codec: FrameCodec
 
 @jit.register_warm_up(__name__)
 def _warm_up() -> None:
-    """Compile the feedback receive for the payload types the buses give (bytearray, bytes), and the batch
-    receive (on a copy of the tables: nothing of a node's is touched)."""
-    codec = FrameCodec()
-    rx = RxPath(codec, capacity=1)
+    """Compile the batch receive (on a fresh receive path's tables: nothing of a node's is touched)."""
+    rx = RxPath(FrameCodec(), capacity=1)
     fb = Feedback()
-    fb_arrays = (fb.samples, fb.status, fb.scalars)
-    for msg, _ in rx._fb_by_id.values():
-        copy = tuple(a.copy() for a in msg)
-        data = bytearray(int(msg[0][S_LENGTH]))
-        receive_feedback(copy, data, 0.0, fb_arrays)
-        receive_feedback(copy, bytes(data), 0.0, fb_arrays)
-        break
     receive_frames(rx.records, 0, *rx.rx_tables, rx.rx_out, fb.samples, fb.status, fb.scalars)

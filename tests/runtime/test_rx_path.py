@@ -19,6 +19,7 @@ import pytest
 from hil.rig.frames import (
     COMMAND_ORDER,
     FEEDBACK_ORDER,
+    FEEDBACK_TIMES,
     EncoderKernel,
     Feedback,
     NodeTx,
@@ -187,11 +188,12 @@ def _poller(frames: list[can.Message]) -> Callable[[], can.Message | None]:
 
 @pytest.mark.parametrize("seed", range(6))
 def test_drain_feedback_stores_what_accept_stores_and_counts_the_same(seed: int) -> None:
-    """The compiled feedback receive (one call a batch, and one call a frame) against drain + Feedback.accept
-    and the readable path, in batches of a few frames as ticks read them, each batch on a cleared Feedback."""
+    """The compiled feedback receive (one call a batch) against drain + Feedback.accept and the readable path,
+    in batches of a few frames as ticks read them, each batch on a cleared Feedback."""
     frames = _frames(seed, 600)
-    codecs = {name: FrameCodec() for name in ("compiled", "accept", "reference", "each")}
-    compiled, by_accept, each = RxPath(codecs["compiled"]), RxPath(codecs["accept"]), RxPath(codecs["each"])
+    codecs = {name: FrameCodec() for name in ("compiled", "accept", "reference")}
+    compiled, by_accept = RxPath(codecs["compiled"]), RxPath(codecs["accept"])
+    feedback_ids = {i for i, k in compiled.receiver.by_id.items() if k.spec.name in FEEDBACK_TIMES}
     reference = ReferenceRxPath(codecs["reference"])
     feedbacks = {name: Feedback() for name in codecs}
     rnd = random.Random(seed)
@@ -204,14 +206,11 @@ def test_drain_feedback_stores_what_accept_stores_and_counts_the_same(seed: int)
         assert compiled.drain_feedback(_poller(batch), feedbacks["compiled"], len(batch)) == len(batch)
         assert by_accept.drain(_poller(batch), feedbacks["accept"].accept, len(batch)) == len(batch)
         assert reference.drain_feedback(_poller(batch), feedbacks["reference"], len(batch)) == len(batch)
-        assert each.drain_feedback_each(_poller(batch), feedbacks["each"], len(batch)) == len(batch)
         states = {name: _feedback_state(fb) for name, fb in feedbacks.items()}
         np.testing.assert_equal(states["compiled"], states["accept"])  # NaN == NaN here
         np.testing.assert_equal(states["compiled"], states["reference"])
-        np.testing.assert_equal(states["compiled"], states["each"])
-        batches_with_fused_frames += any(m.arbitration_id in compiled._fb_by_id for m in batch)
+        batches_with_fused_frames += any(m.arbitration_id in feedback_ids for m in batch)
     assert codecs["compiled"].counts == codecs["accept"].counts == codecs["reference"].counts
-    assert codecs["compiled"].counts == codecs["each"].counts
     assert batches_with_fused_frames > 50
 
 
