@@ -184,6 +184,10 @@ def controller_step(
     return n_events, n_active, code
 
 
+StepArrays = tuple[Any, Any, Any, Any, Any, Any, Any, Any, Any, Any, Any, Any, Any, Any]
+"""The 14 arrays of :func:`controller_step` between its scalars and its payload (``fb_scalars`` to ``tx_state``)."""
+
+
 @jit.kernel
 def controller_tick(
     tick: int,
@@ -192,24 +196,8 @@ def controller_tick(
     n_frames: int,
     records: Any,
     rx_out: Any,
-    rx_ints: Any,
-    rx_int_layouts: Any,
-    rx_float_layouts: Any,
-    rx_values: Any,
-    fb_scalars: Any,
-    fb_samples: Any,
-    fb_status: Any,
-    health_ints: Any,
-    health_floats: Any,
-    law_samples: Any,
-    law_switches: Any,
-    law_state: Any,
-    law_design: Any,
-    law_tick_rows: Any,
-    law_out_rows: Any,
-    tx_int_layout: Any,
-    tx_float_layout: Any,
-    tx_state: Any,
+    rx_tables: tuple[Any, Any, Any, Any],
+    step_arrays: StepArrays,
     payload: Any,
 ) -> tuple[int, int, int, int, int, float, float]:
     """The controller's whole compiled tick in one call: the tick's frames (``n_frames`` records, read by
@@ -218,47 +206,21 @@ def controller_tick(
     feedback arrays, then :func:`controller_step`: what the composed tick does with
     :meth:`~hil.rig.frames.RxPath.drain_feedback` and :func:`controller_step`, on the same arrays.
 
+    ``rx_tables`` is the receive path's ``rx_tables``; ``step_arrays`` the arrays :func:`controller_step` takes
+    after its three scalars, up to ``payload`` (the feedback's ``scalars``, ``samples`` and ``status`` first).
+
     Returns (events written, active channels, pack code, frames not ``OK``, frames listed for
     :meth:`~hil.rig.frames.Feedback.accept`, rudder angle [rad], rudder rate [rad/s]).
     """
+    fb_scalars, fb_samples, fb_status = step_arrays[0], step_arrays[1], step_arrays[2]
     not_ok = 0
     listed = 0
     if n_frames >= 0:
         fb_samples[:] = np.nan
         fb_scalars[:] = np.nan
-        _, listed = receive_frames(
-            records,
-            n_frames,
-            rx_ints,
-            rx_int_layouts,
-            rx_float_layouts,
-            rx_values,
-            rx_out,
-            fb_samples,
-            fb_status,
-            fb_scalars,
-        )
+        _, listed = receive_frames(records, n_frames, *rx_tables, rx_out, fb_samples, fb_status, fb_scalars)
         not_ok = n_frames - rx_out[OK]
-    n_events, n_active, code = controller_step(
-        tick,
-        sent_tick,
-        theta_ref_rad,
-        fb_scalars,
-        fb_samples,
-        fb_status,
-        health_ints,
-        health_floats,
-        law_samples,
-        law_switches,
-        law_state,
-        law_design,
-        law_tick_rows,
-        law_out_rows,
-        tx_int_layout,
-        tx_float_layout,
-        tx_state,
-        payload,
-    )
+    n_events, n_active, code = controller_step(tick, sent_tick, theta_ref_rad, *step_arrays, payload)
     return n_events, n_active, code, not_ok, listed, fb_scalars[FB_ANGLE], fb_scalars[FB_RATE]
 
 
@@ -349,17 +311,13 @@ def controller_tick_at(
     A compiled call's cost grows with the arrays it takes (each is checked, then wrapped and released: about
     600 instructions an array, measured with callgrind); this call takes three.
     """
-    return controller_tick(
-        tick,
-        sent_tick,
-        theta_ref_rad,
-        n_frames,
-        records,
-        rx_out,
+    rx_tables = (
         _vector(table, 0, np.int64),
         _matrix(table, 1, np.int64),
         _matrix(table, 2, np.float64),
         _vector(table, 3, np.float64),
+    )
+    step_arrays = (
         _vector(table, 4, np.float64),
         _matrix(table, 5, np.float64),
         _matrix(table, 6, np.bool_),
@@ -374,8 +332,8 @@ def controller_tick_at(
         _matrix(table, 15, np.int64),
         _matrix(table, 16, np.float64),
         _vector(table, 17, np.int64),
-        payload,
     )
+    return controller_tick(tick, sent_tick, theta_ref_rad, n_frames, records, rx_out, rx_tables, step_arrays, payload)
 
 
 _SCHEDULED = ("CmdMode", "HeartbeatCtrl")
@@ -616,7 +574,7 @@ class ControllerNode(RigNode[ControllerConfig, ControllerSummary]):
         arrays = (*rx.rx_tables, fb.scalars, fb.samples, fb.status, *self._fused)
         kernel: Any = controller_tick_at
         if not hasattr(kernel, "compile"):  # NUMBA_DISABLE_JIT: no addresses, the arrays themselves
-            self._tick_arrays = arrays
+            self._tick_arrays = (rx.rx_tables, (fb.scalars, fb.samples, fb.status, *self._fused))
             plain: Callable[..., tuple[int, int, int, int, int, float, float]] = controller_tick
             return plain
         try:
@@ -932,6 +890,8 @@ def _warm_up() -> None:
     )
     typeof: Any = numba.typeof
     step: Any = controller_step  # numba dispatchers: compile() types without a call
+    if not hasattr(step, "compile"):  # NUMBA_DISABLE_JIT (debugging): plain Python, nothing to compile
+        return
     step.compile(tuple(typeof(a) for a in (0, 0, 0.0, *step_args)))
     # controller_tick itself is compiled into controller_tick_at (a node calls it alone only without numba).
     by_address: Any = controller_tick_at
