@@ -660,7 +660,7 @@ class ControllerNode(RigNode[ControllerConfig, ControllerSummary]):
 
     def _push_telemetry(self, tick: int, t_s: float, lateness_s: float, compute_s: float, io_s: float) -> float:
         """Hand the tick to telemetry; returns when the push began (perf_counter s), so the caller
-        can time the push without a histogram update inside the measured span (:meth:`tick` writes it out)."""
+        can time the push without a histogram update inside the measured span."""
         row = self._row
         if row is None or self.telemetry is None:
             return math.nan
@@ -812,22 +812,7 @@ class ControllerNode(RigNode[ControllerConfig, ControllerSummary]):
         io_s = (t1 - t0) + (t3 - t2) + tt.waited_s
         if self._events_seen < len(self.monitor.events):
             self._post_events(tick, t_s)
-        row, telemetry = self._row, self.telemetry
-        if row is not None and telemetry is not None:  # _push_telemetry, written out
-            inp = self.inputs
-            self._tick_pack(
-                inp.theta_ref_rad,
-                inp.rudder_angle_rad,
-                tt.lateness_s,
-                t2 - t1,
-                io_s,
-                self.summary.timing.overruns,
-                *self.codec.counts.values(),
-            )
-            push_start = perf()
-            telemetry.push(tick, t_s, row)
-        else:
-            push_start = math.nan
+        push_start = self._push_telemetry(tick, t_s, tt.lateness_s, t2 - t1, io_s)
         t4 = perf()
         s = self.summary
         s.timing.add_tick(tt.lateness_s, io_s, t2 - t1, t4 - t3, t4 - push_start)
